@@ -1,0 +1,49 @@
+"""What every camera backend delivers: grayscale frames stamped with what the sensor really did.
+
+Clock: all timestamps in movitd are CLOCK_MONOTONIC nanoseconds (`time.monotonic_ns()`), taken
+at the middle of the exposure, so capture-to-send latency is one subtraction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol
+
+
+class CameraError(RuntimeError):
+    """The camera failed (timeout, unplugged, driver error); the service reopens it with back-off."""
+
+
+class EndOfStream(Exception):
+    """A finite source (video file, image folder) has no more frames."""
+
+
+def _noop() -> None:
+    pass
+
+
+@dataclass
+class Frame:
+    image: Any  # HxW uint8 numpy array, grayscale; may be a view into a camera buffer
+    seq: int  # counts frames delivered by this camera since it was opened
+    t_capture_ns: int  # CLOCK_MONOTONIC, mid-exposure
+    exposure_us: int  # as applied by the sensor (read back), not as requested
+    gain: float  # analogue gain as applied
+    truth: Any = None  # simulated camera only: the scene's true poses (camera.synthetic.SceneTruth)
+    release: Callable[[], None] = field(default=_noop, repr=False)  # give the buffer back; call once
+
+
+class Camera(Protocol):
+    """A narrow seam: open, read frames, change exposure, close. Backends live beside this file."""
+
+    description: str  # for logs: "OV5647 1296x972 @ 40 fps", "images: /data/run3 (1200 frames)"
+
+    def open(self) -> None: ...
+
+    def read(self) -> Frame:
+        """The next frame; raises CameraError on failure, EndOfStream when a finite source ends."""
+        ...
+
+    def set_exposure(self, exposure_us: int, gain: float) -> None: ...
+
+    def close(self) -> None: ...

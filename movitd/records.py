@@ -1,0 +1,92 @@
+"""The frame record: what the pipeline concludes about one frame, and what the sinks send.
+
+One record per frame. Every configured limb and single appears in every record; one that was
+not seen has ``valid=False`` and no position (never zeros). Positions are in the reference
+marker's frame (x right, y up on the printed marker, z out of it), in millimetres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+PROTOCOL_VERSION = 1  # the "v" of FRAME messages; see docs/protocol.md
+
+
+@dataclass(frozen=True)
+class MarkerPose:
+    """One detected marker, in the camera frame (only reported when asked, e.g. `track --markers`)."""
+
+    id: int
+    corners_px: tuple[tuple[float, float], ...]
+    rvec: tuple[float, float, float]
+    tvec_mm: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class ReferenceState:
+    valid: bool
+    reproj_px: float | None = None
+    rvec: tuple[float, float, float] | None = None  # camera frame
+    tvec_mm: tuple[float, float, float] | None = None  # camera frame
+
+
+@dataclass(frozen=True)
+class ObjectState:
+    """A limb (bracelet) or a single marker as seen in one frame."""
+
+    valid: bool
+    pos_mm: tuple[float, float, float] | None = None  # reference frame
+    faces: tuple[int, ...] = ()  # marker ids the pose was solved from
+    reproj_px: float | None = None
+    cam_pos_mm: tuple[float, float, float] | None = None  # camera frame; valid even without the reference
+
+
+NOT_SEEN = ObjectState(valid=False)
+
+
+@dataclass(frozen=True)
+class FrameRecord:
+    seq: int
+    t_capture_ns: int  # CLOCK_MONOTONIC, mid-exposure
+    exposure_us: int
+    gain: float
+    reference: ReferenceState
+    limbs: dict[str, ObjectState]
+    singles: dict[str, ObjectState] = field(default_factory=dict)
+    markers: tuple[MarkerPose, ...] | None = None
+    t_processed_ns: int = 0  # CLOCK_MONOTONIC, when the pose was ready
+
+    def to_dict(self) -> dict:
+        """The JSON FRAME message body (gpsd style: a `class` and a protocol version)."""
+        d: dict = {
+            "class": "FRAME", "v": PROTOCOL_VERSION, "seq": self.seq,
+            "t_capture_ns": self.t_capture_ns, "exposure_us": self.exposure_us,
+            "gain": round(self.gain, 3),
+            "reference": _reference_dict(self.reference),
+            "limbs": {k: _object_dict(v) for k, v in self.limbs.items()},
+            "singles": {k: _object_dict(v) for k, v in self.singles.items()},
+        }
+        if self.markers is not None:
+            d["markers"] = [
+                {"id": m.id, "corners_px": [[round(u, 3), round(v, 3)] for u, v in m.corners_px],
+                 "rvec": [round(x, 6) for x in m.rvec], "tvec_mm": [round(x, 3) for x in m.tvec_mm]}
+                for m in self.markers]
+        return d
+
+
+def _reference_dict(r: ReferenceState) -> dict:
+    d: dict = {"valid": r.valid}
+    if r.reproj_px is not None:
+        d["reproj_px"] = round(r.reproj_px, 3)
+    return d
+
+
+def _object_dict(o: ObjectState) -> dict:
+    d: dict = {"valid": o.valid}
+    if o.pos_mm is not None:
+        d["pos_mm"] = [round(x, 2) for x in o.pos_mm]
+    if o.faces:
+        d["faces"] = list(o.faces)
+    if o.reproj_px is not None:
+        d["reproj_px"] = round(o.reproj_px, 3)
+    return d

@@ -1,0 +1,121 @@
+"""Where every marker corner is, in the frame of the object that carries it.
+
+Conventions (README "Geometry" says the same):
+- A MoViT face is 8q x 8q: 1q white border, 1q black border, a 4x4 code. Sizes in the config
+  (`size_mm`, `face_size_mm`) are the black square, 6q. q = black / 6.
+- Marker frame = OpenCV's: origin at the centre, x right, y up on the printed marker, z out of
+  it; corners in ArUco order top-left, top-right, bottom-right, bottom-left.
+- A bracelet with n faces on a limb of diameter D has face width w = D·tan(π/n) (eq 3.4); its
+  black square is 0.75·w unless `face_size_mm` says otherwise.
+- Bracelet frame: origin on the limb axis at the faces' mid-height, z along the limb pointing
+  distally. Face k has outward normal (cos 2πk/n, sin 2πk/n, 0), its centre at D/2 + thickness
+  along it; the marker's +y is the bracelet's +z and its +x is z × normal.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import MarkersConfig
+
+
+def face_width(diameter_mm: float, n_faces: int) -> float:
+    """Side of the regular n-gon whose inscribed circle is the limb (eq 3.4)."""
+    return diameter_mm * math.tan(math.pi / n_faces)
+
+
+def square_corners(size: float) -> np.ndarray:
+    """The 4 corners of a square of side `size` in its own marker frame, ArUco order, (4, 3)."""
+    h = size / 2.0
+    return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+
+
+@dataclass(frozen=True)
+class Face:
+    """One marker on a rigid object: its pose in the object frame and its corners there."""
+
+    id: int
+    index: int  # position in the object's id list
+    rotation: np.ndarray  # 3x3, marker frame -> object frame
+    centre: np.ndarray  # (3,), marker centre in the object frame
+    size: float  # black square, mm
+    corners: np.ndarray  # (4, 3) black-square corners in the object frame, ArUco order
+
+    @property
+    def normal(self) -> np.ndarray:
+        return self.rotation[:, 2]
+
+
+@dataclass(frozen=True)
+class RigidModel:
+    """A tracked object: the reference marker, a single marker, or a bracelet of faces."""
+
+    name: str
+    kind: str  # "reference" | "single" | "bracelet"
+    faces: tuple[Face, ...]
+    diameter_mm: float | None = None
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        return tuple(f.id for f in self.faces)
+
+    @property
+    def q_mm(self) -> float:
+        """Grid pitch of the smallest face (for the blur budget, eq 3.8)."""
+        return min(f.size for f in self.faces) / 6.0
+
+
+def single_model(name: str, kind: str, marker_id: int, size: float) -> RigidModel:
+    """A flat marker whose object frame is its own marker frame."""
+    face = Face(marker_id, 0, np.eye(3), np.zeros(3), size, square_corners(size))
+    return RigidModel(name, kind, (face,))
+
+
+def bracelet_model(name: str, ids: tuple[int, ...], diameter_mm: float,
+                   face_size_mm: float | None = None, thickness_mm: float = 0.0) -> RigidModel:
+    n = len(ids)
+    w = face_width(diameter_mm, n)
+    size = face_size_mm if face_size_mm is not None else 0.75 * w
+    radius = diameter_mm / 2.0 + thickness_mm
+    z = np.array([0.0, 0.0, 1.0])
+    faces = []
+    for k, marker_id in enumerate(ids):
+        a = 2.0 * math.pi * k / n
+        normal = np.array([math.cos(a), math.sin(a), 0.0])
+        x = np.cross(z, normal)
+        rot = np.column_stack([x, z, normal])  # marker x, y, z in bracelet coordinates
+        centre = radius * normal
+        corners = centre + square_corners(size) @ rot.T
+        faces.append(Face(marker_id, k, rot, centre, size, corners))
+    return RigidModel(name, "bracelet", tuple(faces), diameter_mm)
+
+
+@dataclass(frozen=True)
+class MarkerSet:
+    """All configured objects, and the id -> (object, face) lookup the detector filters by."""
+
+    reference: RigidModel
+    bracelets: tuple[RigidModel, ...]
+    singles: tuple[RigidModel, ...]
+
+    @property
+    def objects(self) -> tuple[RigidModel, ...]:
+        return (self.reference, *self.bracelets, *self.singles)
+
+    def owner(self) -> dict[int, tuple[RigidModel, Face]]:
+        return {f.id: (obj, f) for obj in self.objects for f in obj.faces}
+
+    @property
+    def q_min_mm(self) -> float:
+        return min(obj.q_mm for obj in self.objects)
+
+
+def marker_set(cfg: MarkersConfig) -> MarkerSet:
+    ref = single_model("reference", "reference", cfg.reference.id, cfg.reference.size_mm)
+    bracelets = tuple(bracelet_model(name, b.ids, b.diameter_mm, b.face_size_mm, b.thickness_mm)
+                      for name, b in cfg.bracelets.items())
+    singles = tuple(single_model(name, "single", s.id, s.size_mm) for name, s in cfg.singles.items())
+    return MarkerSet(ref, bracelets, singles)

@@ -119,3 +119,22 @@ def marker_set(cfg: MarkersConfig) -> MarkerSet:
                       for name, b in cfg.bracelets.items())
     singles = tuple(single_model(name, "single", s.id, s.size_mm) for name, s in cfg.singles.items())
     return MarkerSet(ref, bracelets, singles)
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A rigid transform object -> camera: p_cam = R @ p_obj + t (t in mm)."""
+
+    R: np.ndarray  # 3x3
+    t: np.ndarray  # (3,)
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        return points @ self.R.T + self.t
+
+    def inverse(self) -> Pose:
+        return Pose(self.R.T, -self.R.T @ self.t)
+
+
+def in_reference_frame(ref: Pose, point_cam: np.ndarray) -> np.ndarray:
+    """Eqs 3.1-3.3: T = R_ref^T (T_m - T_ref), a camera-frame point in the reference marker's frame."""
+    return ref.R.T @ (np.asarray(point_cam, dtype=np.float64) - ref.t)

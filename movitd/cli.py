@@ -1,0 +1,49 @@
+"""`movitd COMMAND ...`: each command lives in its own module, imported only when it is run.
+
+A command module provides `configure(parser)` to declare its arguments and `main(args) -> int`.
+Importing lazily keeps `movitd --help` and boot fast on a Pi 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from . import __version__
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("movitd.service", "run the tracking daemon on the configured camera and outputs"),
+    "track": ("movitd.offline", "track a recorded video or image folder, one record per frame"),
+    "calibrate-exposure": ("movitd.calibrate_exposure", "set exposure from the speed budget and tune gain on live frames"),
+    "calibrate-camera": ("movitd.calibrate_camera", "intrinsic calibration from ChArUco photos"),
+    "markers": ("movitd.printing", "print markers, bracelets and calibration boards"),
+    "listen": ("movitd.client", "receive and print the stream, as the gesture computer would"),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = argparse.ArgumentParser(prog="movitd", description="MoViT tracking daemon")
+    parser.add_argument("--version", action="version", version=f"movitd {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    chosen = next((a for a in argv if a in COMMANDS), None)
+    module = None
+    for name, (module_name, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == chosen:
+            module = importlib.import_module(module_name)
+            module.configure(p)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        return int(module.main(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

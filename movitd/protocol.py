@@ -1,0 +1,566 @@
+"""The movitd wire protocol v1: message types, their JSON and binary encodings, and the decoders.
+
+docs/protocol.md is the specification; this module is its reference implementation and is
+deliberately stdlib-only (struct, json, binascii, hmac) so that `movitd.client` can
+be imported on the gesture computer without OpenCV or numpy.
+
+Every message, in either encoding, carries `msg_seq`: one counter per daemon session, +1 for
+every message of any type. A receiver finds link loss and reordering from its gaps; the FRAME's
+own `seq` (the camera frame number) tells frames the daemon skipped apart from frames the link
+lost.
+"""
+
+from __future__ import annotations
+
+import binascii
+import hashlib
+import hmac
+import json
+import struct
+from dataclasses import dataclass
+from typing import Iterable, Sequence, Union
+
+from .records import PROTOCOL_VERSION, FrameRecord
+
+MAJOR = PROTOCOL_VERSION  # incompatible change => bump
+MINOR = 0  # appended fields => bump
+MAGIC = b"MV"
+CLOCK = "CLOCK_MONOTONIC"
+
+# message types (binary `type` byte; JSON `class`)
+HELLO, FRAME, HEARTBEAT, STATUS = 1, 2, 3, 4
+CLASS_NAMES = {HELLO: "HELLO", FRAME: "FRAME", HEARTBEAT: "HEARTBEAT", STATUS: "STATUS"}
+CLASS_CODES = {v: k for k, v in CLASS_NAMES.items()}
+
+FLAG_TAG = 0x01  # an HMAC tag precedes the CRC
+TAG_LEN = 16  # bytes of HMAC-SHA256 kept
+CRC_LEN = 4
+
+# object status byte (FRAME, per limb/single)
+OBJ_VALID = 0x01
+OBJ_CLAMPED = 0x02  # a coordinate was beyond ±3276.7 mm and was clamped
+OBJ_FACES_SHIFT = 4  # bits 4..7: number of faces the pose used (0..15, saturating)
+
+# state codes (HEARTBEAT, STATUS); unknown names travel as OTHER with the name in STATUS
+STATES = {"starting": 1, "tracking": 2, "no-reference": 3, "nothing-tracked": 4,
+          "camera-lost": 5, "stopped": 6}
+STATE_NAMES = {v: k for k, v in STATES.items()}
+STATE_OTHER = 255
+
+HEADER = struct.Struct("<2sBBBBHI")  # magic, major, minor, type, flags, body length, msg_seq
+FRAME_FIXED = struct.Struct("<IQIIIHBBB")  # seq, t_capture_ns, send_us, proc_us, exposure_us, gain_cB, ref status, ref reproj, n objects
+OBJECT = struct.Struct("<BhhhB")  # status, x, y, z (0.1 mm), reproj (1/20 px)
+HEARTBEAT_BODY = struct.Struct("<QBI")  # t_sent_ns, state code, frames sent
+HELLO_FIXED = struct.Struct("<IQ8sHB")  # session, t_sent_ns, digest, fps (1/100 Hz), clock id
+STATUS_FIXED = struct.Struct("<QB")  # t_sent_ns, state code
+CRC = struct.Struct("<I")
+
+POS_SCALE = 10.0  # binary positions in 0.1 mm units
+REPROJ_SCALE = 20.0  # binary reprojection errors in 1/20 px units
+GAIN_SCALE = 100.0
+U8_MAX, U16_MAX, U32_MAX, I16_MAX = 0xFF, 0xFFFF, 0xFFFFFFFF, 0x7FFF
+MAX_MESSAGE = 1400  # stays inside one Ethernet datagram; receivers may reject larger
+
+
+class ProtocolError(ValueError):
+    """A message that must be dropped: truncated, corrupted, forged, or of another major version."""
+
+
+# --- decoded messages --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Tracked:
+    """One object (or the reference) as received. `pos_mm` is None whenever `valid` is False."""
+
+    valid: bool
+    pos_mm: tuple[float, float, float] | None = None
+    n_faces: int = 0
+    reproj_px: float | None = None
+    clamped: bool = False
+
+
+@dataclass(frozen=True)
+class Hello:
+    msg_seq: int
+    session: int  # random per daemon start; a new value means counters restart
+    t_sent_ns: int
+    digest: str  # 16 hex digits: hash of the marker/limb configuration
+    fps: float
+    daemon: str
+    limbs: tuple[str, ...]
+    singles: tuple[str, ...]
+    major: int = MAJOR
+    minor: int = MINOR
+    clock: str = CLOCK
+    authenticated: bool = False
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Object order of binary FRAMEs: limbs, then singles."""
+        return self.limbs + self.singles
+
+
+@dataclass(frozen=True)
+class Frame:
+    msg_seq: int
+    seq: int  # camera frame number
+    t_capture_ns: int  # sender's CLOCK_MONOTONIC, mid-exposure
+    send_latency_us: int  # capture -> send
+    proc_latency_us: int  # capture -> pose ready
+    exposure_us: int
+    gain: float
+    reference: Tracked
+    objects: tuple[Tracked, ...]  # in HELLO order (limbs then singles)
+    names: tuple[str, ...] | None = None  # JSON always; binary once a matching HELLO was seen
+    authenticated: bool = False
+
+    @property
+    def t_sent_ns(self) -> int:
+        return self.t_capture_ns + self.send_latency_us * 1000
+
+    def by_name(self) -> dict[str, Tracked]:
+        names = self.names or tuple(f"#{i}" for i in range(len(self.objects)))
+        return dict(zip(names, self.objects))
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    msg_seq: int
+    t_sent_ns: int
+    state: str
+    frames: int  # FRAMEs sent this session
+    authenticated: bool = False
+
+
+@dataclass(frozen=True)
+class Status:
+    msg_seq: int
+    t_sent_ns: int
+    state: str
+    detail: str
+    authenticated: bool = False
+
+
+@dataclass(frozen=True)
+class Unknown:
+    """A message type this receiver does not know; valid CRC/tag, to be ignored."""
+
+    msg_seq: int
+    type: int | str
+    authenticated: bool = False
+
+
+Message = Union[Hello, Frame, Heartbeat, Status, Unknown]
+
+
+# --- helpers -----------------------------------------------------------------------------------
+
+def config_digest(markers: object) -> str:
+    """16 hex digits identifying the marker/limb configuration (any JSON-able description).
+
+    The daemon passes its MarkersConfig as a dict; a receiver compares the HELLO's digest with
+    the one it was set up for, so a bracelet swapped in the config cannot go unnoticed.
+    """
+    canonical = json.dumps(markers, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+
+
+def tag(key: bytes, data: bytes) -> bytes:
+    return hmac.new(key, data, hashlib.sha256).digest()[:TAG_LEN]
+
+
+def _u(value: float, limit: int) -> int:
+    """Round and saturate into 0..limit (fields where saturation is stated in the spec)."""
+    v = int(round(value))
+    return 0 if v < 0 else limit if v > limit else v
+
+
+def _str8(s: str) -> bytes:
+    b = s.encode("utf-8")[:255]
+    while True:  # never cut a UTF-8 sequence in half
+        try:
+            b.decode("utf-8")
+            return bytes([len(b)]) + b
+        except UnicodeDecodeError:
+            b = b[:-1]
+
+
+def state_code(state: str) -> int:
+    return STATES.get(state, STATE_OTHER)
+
+
+# --- encoder -----------------------------------------------------------------------------------
+
+class Encoder:
+    """Builds the bytes of each message in one encoding, optionally tagged with an HMAC.
+
+    Stateless apart from the key and the object order; the caller owns msg_seq so that one
+    message encoded in both formats carries the same number.
+    """
+
+    def __init__(self, limbs: Sequence[str], singles: Sequence[str] = (), key: bytes | None = None):
+        self.limbs = tuple(limbs)
+        self.singles = tuple(singles)
+        self.key = key
+        if len(self.limbs) + len(self.singles) > 255:
+            raise ValueError("at most 255 limbs and singles fit a binary FRAME")
+
+    # binary
+
+    def _pack(self, mtype: int, msg_seq: int, body: bytes) -> bytes:
+        flags = FLAG_TAG if self.key else 0
+        head = HEADER.pack(MAGIC, MAJOR, MINOR, mtype, flags, len(body), msg_seq & U32_MAX)
+        msg = head + body
+        if self.key:
+            msg += tag(self.key, msg)
+        return msg + CRC.pack(binascii.crc32(msg))
+
+    def frame_binary(self, record: FrameRecord, msg_seq: int, t_sent_ns: int) -> bytes:
+        ref = record.reference
+        parts = [FRAME_FIXED.pack(
+            record.seq & U32_MAX, record.t_capture_ns,
+            _u((t_sent_ns - record.t_capture_ns) / 1000, U32_MAX),
+            _u((record.t_processed_ns - record.t_capture_ns) / 1000, U32_MAX) if record.t_processed_ns else 0,
+            _u(record.exposure_us, U32_MAX), _u(record.gain * GAIN_SCALE, U16_MAX),
+            OBJ_VALID if ref.valid else 0,
+            _u(ref.reproj_px * REPROJ_SCALE, U8_MAX) if ref.reproj_px is not None else U8_MAX,
+            len(self.limbs) + len(self.singles))]
+        for names, table in ((self.limbs, record.limbs), (self.singles, record.singles)):
+            for name in names:
+                parts.append(_pack_object(table.get(name)))
+        return self._pack(FRAME, msg_seq, b"".join(parts))
+
+    def hello_binary(self, h: Hello) -> bytes:
+        body = HELLO_FIXED.pack(h.session & U32_MAX, h.t_sent_ns, bytes.fromhex(h.digest),
+                                _u(h.fps * 100, U16_MAX), 1) + _str8(h.daemon)
+        body += bytes([len(h.limbs)]) + b"".join(_str8(n) for n in h.limbs)
+        body += bytes([len(h.singles)]) + b"".join(_str8(n) for n in h.singles)
+        return self._pack(HELLO, h.msg_seq, body)
+
+    def heartbeat_binary(self, hb: Heartbeat) -> bytes:
+        return self._pack(HEARTBEAT, hb.msg_seq,
+                          HEARTBEAT_BODY.pack(hb.t_sent_ns, state_code(hb.state), hb.frames & U32_MAX))
+
+    def status_binary(self, st: Status) -> bytes:
+        body = STATUS_FIXED.pack(st.t_sent_ns, state_code(st.state)) + _str8(st.state) + _str8(st.detail)
+        return self._pack(STATUS, st.msg_seq, body)
+
+    # JSON
+
+    def _line(self, d: dict) -> bytes:
+        text = json.dumps(d, separators=(",", ":"), ensure_ascii=False, allow_nan=False).encode()
+        if self.key:
+            text = text[:-1] + b',"hmac":"' + tag(self.key, text).hex().encode() + b'"}'
+        return text + b"\n"
+
+    def frame_json(self, record: FrameRecord, msg_seq: int, t_sent_ns: int) -> bytes:
+        d = record.to_dict()
+        d["msg_seq"] = msg_seq
+        d["t_sent_ns"] = t_sent_ns
+        d["latency_us"] = _u((t_sent_ns - record.t_capture_ns) / 1000, U32_MAX)
+        if record.t_processed_ns:
+            d["proc_us"] = _u((record.t_processed_ns - record.t_capture_ns) / 1000, U32_MAX)
+        return self._line(d)
+
+    def hello_json(self, h: Hello) -> bytes:
+        return self._line({
+            "class": "HELLO", "v": MAJOR, "msg_seq": h.msg_seq, "proto_major": MAJOR, "proto_minor": MINOR,
+            "daemon": h.daemon, "session": h.session, "t_sent_ns": h.t_sent_ns, "clock": CLOCK,
+            "digest": h.digest, "fps": round(h.fps, 2), "limbs": list(h.limbs), "singles": list(h.singles)})
+
+    def heartbeat_json(self, hb: Heartbeat) -> bytes:
+        return self._line({"class": "HEARTBEAT", "v": MAJOR, "msg_seq": hb.msg_seq,
+                           "t_sent_ns": hb.t_sent_ns, "state": hb.state, "frames": hb.frames})
+
+    def status_json(self, st: Status) -> bytes:
+        return self._line({"class": "STATUS", "v": MAJOR, "msg_seq": st.msg_seq,
+                           "t_sent_ns": st.t_sent_ns, "state": st.state, "detail": st.detail})
+
+    def encode(self, message: Hello | Heartbeat | Status, fmt: str) -> bytes:
+        """A non-FRAME message in `fmt` ("json" or "binary")."""
+        kind = type(message).__name__.lower()
+        return getattr(self, f"{kind}_{fmt}")(message)
+
+
+def _clamp_pos(v: float) -> tuple[int, bool]:
+    q = int(round(v * POS_SCALE))
+    if q > I16_MAX:
+        return I16_MAX, True
+    if q < -I16_MAX:
+        return -I16_MAX, True
+    return q, False
+
+
+def _pack_object(o) -> bytes:
+    if o is None or not o.valid or o.pos_mm is None:
+        return OBJECT.pack(0, 0, 0, 0, U8_MAX)
+    (x, cx), (y, cy), (z, cz) = (_clamp_pos(c) for c in o.pos_mm)
+    status = OBJ_VALID | (OBJ_CLAMPED if cx or cy or cz else 0) | (min(len(o.faces), 15) << OBJ_FACES_SHIFT)
+    reproj = _u(o.reproj_px * REPROJ_SCALE, U8_MAX) if o.reproj_px is not None else U8_MAX
+    return OBJECT.pack(status, x, y, z, reproj)
+
+
+# --- decoders ----------------------------------------------------------------------------------
+
+def decode(data: bytes, key: bytes | None = None, names: Sequence[str] | None = None) -> Message:
+    """One message in either encoding (JSON starts with '{', binary with the magic 'MV').
+
+    With a key, untagged and wrongly tagged messages are rejected. `names` (from a HELLO) names
+    the objects of binary FRAMEs. Raises ProtocolError for anything that must be dropped.
+    """
+    if data[:1] == b"{":
+        return decode_json(data, key)
+    return decode_binary(data, key, names)
+
+
+def decode_binary(data: bytes, key: bytes | None = None, names: Sequence[str] | None = None) -> Message:
+    data = bytes(data)
+    if len(data) < HEADER.size + CRC_LEN:
+        raise ProtocolError(f"truncated: {len(data)} bytes")
+    magic, major, minor, mtype, flags, length, msg_seq = HEADER.unpack_from(data)
+    if magic != MAGIC:
+        raise ProtocolError("bad magic")
+    tagged = bool(flags & FLAG_TAG)
+    expected = HEADER.size + length + (TAG_LEN if tagged else 0) + CRC_LEN
+    if len(data) != expected:
+        raise ProtocolError(f"length mismatch: {len(data)} bytes, header says {expected}")
+    (crc,) = CRC.unpack_from(data, len(data) - CRC_LEN)
+    if binascii.crc32(data[:-CRC_LEN]) != crc:
+        raise ProtocolError("CRC mismatch")
+    if major != MAJOR:
+        raise ProtocolError(f"protocol major {major}, this receiver speaks {MAJOR}")
+    end = HEADER.size + length
+    if key is not None:
+        if not tagged:
+            raise ProtocolError("untagged message while a key is configured")
+        if not hmac.compare_digest(data[end:end + TAG_LEN], tag(key, data[:end])):
+            raise ProtocolError("HMAC mismatch")
+    body = data[HEADER.size:end]
+    auth = key is not None
+    try:
+        if mtype == FRAME:
+            return _frame_binary(body, msg_seq, names, auth)
+        if mtype == HELLO:
+            return _hello_binary(body, msg_seq, major, minor, auth)
+        if mtype == HEARTBEAT:
+            t, code, frames = HEARTBEAT_BODY.unpack_from(body)
+            return Heartbeat(msg_seq, t, STATE_NAMES.get(code, "other"), frames, auth)
+        if mtype == STATUS:
+            t, code = STATUS_FIXED.unpack_from(body)
+            name, off = _read_str8(body, STATUS_FIXED.size)
+            detail, _ = _read_str8(body, off)
+            return Status(msg_seq, t, name, detail, auth)
+    except (struct.error, IndexError, UnicodeDecodeError) as e:
+        raise ProtocolError(f"malformed {CLASS_NAMES.get(mtype)} body: {e}") from None
+    return Unknown(msg_seq, mtype, auth)
+
+
+def _read_str8(body: bytes, off: int) -> tuple[str, int]:
+    n = body[off]
+    if off + 1 + n > len(body):
+        raise ProtocolError("string runs past the end of the body")
+    return body[off + 1:off + 1 + n].decode("utf-8"), off + 1 + n
+
+
+def _unq_reproj(v: int) -> float | None:
+    return None if v == U8_MAX else v / REPROJ_SCALE
+
+
+def _frame_binary(body: bytes, msg_seq: int, names: Sequence[str] | None, auth: bool) -> Frame:
+    seq, t_cap, send_us, proc_us, exposure, gain_c, ref_status, ref_reproj, n = FRAME_FIXED.unpack_from(body)
+    if len(body) < FRAME_FIXED.size + n * OBJECT.size:
+        raise ProtocolError(f"FRAME body too short for {n} objects")
+    objects = []
+    for i in range(n):
+        status, x, y, z, reproj = OBJECT.unpack_from(body, FRAME_FIXED.size + i * OBJECT.size)
+        valid = bool(status & OBJ_VALID)
+        objects.append(Tracked(
+            valid, (x / POS_SCALE, y / POS_SCALE, z / POS_SCALE) if valid else None,
+            status >> OBJ_FACES_SHIFT, _unq_reproj(reproj) if valid else None, bool(status & OBJ_CLAMPED)))
+    ref_valid = bool(ref_status & OBJ_VALID)
+    reference = Tracked(ref_valid, None, 0, _unq_reproj(ref_reproj))
+    known = tuple(names) if names is not None and len(names) == n else None
+    return Frame(msg_seq, seq, t_cap, send_us, proc_us, exposure, gain_c / GAIN_SCALE, reference,
+                 tuple(objects), known, auth)
+
+
+def _hello_binary(body: bytes, msg_seq: int, major: int, minor: int, auth: bool) -> Hello:
+    session, t, digest, fps_c, clock = HELLO_FIXED.unpack_from(body)
+    daemon, off = _read_str8(body, HELLO_FIXED.size)
+    lists = []
+    for _ in range(2):
+        count = body[off]
+        off += 1
+        items = []
+        for _ in range(count):
+            s, off = _read_str8(body, off)
+            items.append(s)
+        lists.append(tuple(items))
+    return Hello(msg_seq, session, t, digest.hex(), fps_c / 100, daemon, lists[0], lists[1], major, minor,
+                 CLOCK if clock == 1 else f"clock {clock}", auth)
+
+
+def decode_json(data: bytes, key: bytes | None = None) -> Message:
+    data = bytes(data).rstrip(b"\r\n")
+    if key is not None:
+        marker = data.rfind(b',"hmac":"')
+        if marker < 0:
+            raise ProtocolError("untagged message while a key is configured")
+        hexpart = data[marker + 9:]
+        if len(hexpart) != TAG_LEN * 2 + 2 or not hexpart.endswith(b'"}'):
+            raise ProtocolError("malformed hmac field")
+        try:
+            sent = bytes.fromhex(hexpart[:-2].decode("ascii"))
+        except (ValueError, UnicodeDecodeError):
+            raise ProtocolError("malformed hmac field") from None
+        if not hmac.compare_digest(sent, tag(key, data[:marker] + b"}")):
+            raise ProtocolError("HMAC mismatch")
+    try:
+        d = json.loads(data)
+    except (ValueError, RecursionError) as e:
+        raise ProtocolError(f"not JSON: {e}") from None
+    if not isinstance(d, dict):
+        raise ProtocolError("not a JSON object")
+    auth = key is not None
+    try:
+        if d.get("v") != MAJOR:
+            raise ProtocolError(f"protocol major {d.get('v')!r}, this receiver speaks {MAJOR}")
+        cls = d["class"]
+        msg_seq = _int(d["msg_seq"])
+        if cls == "FRAME":
+            return _frame_json(d, msg_seq, auth)
+        if cls == "HELLO":
+            return Hello(msg_seq, _int(d["session"]), _int(d["t_sent_ns"]), str(d["digest"]), float(d["fps"]),
+                         str(d["daemon"]), _names(d["limbs"]), _names(d.get("singles", [])),
+                         _int(d["proto_major"]), _int(d["proto_minor"]), str(d.get("clock", CLOCK)), auth)
+        if cls == "HEARTBEAT":
+            return Heartbeat(msg_seq, _int(d["t_sent_ns"]), str(d["state"]), _int(d["frames"]), auth)
+        if cls == "STATUS":
+            return Status(msg_seq, _int(d["t_sent_ns"]), str(d["state"]), str(d["detail"]), auth)
+        return Unknown(msg_seq, str(cls), auth)
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        if isinstance(e, ProtocolError):
+            raise
+        raise ProtocolError(f"malformed {d.get('class')!r} message: {e!r}") from None
+
+
+def _int(v) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise TypeError(f"expected an integer, got {v!r}")
+    return v
+
+
+def _names(v) -> tuple[str, ...]:
+    if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
+        raise TypeError(f"expected a list of names, got {v!r}")
+    return tuple(v)
+
+
+def _tracked_json(o: dict) -> Tracked:
+    valid = o["valid"]
+    if not isinstance(valid, bool):
+        raise TypeError(f"valid must be true/false, got {valid!r}")
+    pos = o.get("pos_mm")
+    if pos is not None:
+        if not isinstance(pos, list) or len(pos) != 3:
+            raise TypeError(f"pos_mm must be [x, y, z], got {pos!r}")
+        pos = tuple(float(c) for c in pos)
+    faces = o.get("faces", [])
+    if not isinstance(faces, list):
+        raise TypeError(f"faces must be a list, got {faces!r}")
+    reproj = o.get("reproj_px")
+    return Tracked(valid, pos if valid else None, len(faces), float(reproj) if reproj is not None else None)
+
+
+def _frame_json(d: dict, msg_seq: int, auth: bool) -> Frame:
+    limbs, singles = d["limbs"], d.get("singles", {})
+    if not isinstance(limbs, dict) or not isinstance(singles, dict):
+        raise TypeError("limbs and singles must be objects")
+    names = tuple(limbs) + tuple(singles)
+    objects = tuple(_tracked_json(o) for o in list(limbs.values()) + list(singles.values()))
+    t_cap = _int(d["t_capture_ns"])
+    return Frame(msg_seq, _int(d["seq"]), t_cap, _int(d["latency_us"]), _int(d.get("proc_us", 0)),
+                 _int(d["exposure_us"]), float(d["gain"]), _tracked_json(d["reference"]), objects, names, auth)
+
+
+# --- COBS framing (serial) ---------------------------------------------------------------------
+
+def cobs_encode(data: bytes) -> bytes:
+    """Consistent Overhead Byte Stuffing: no 0x00 in the output, ≤ 1 byte overhead per 254."""
+    out = bytearray()
+    block = bytearray()
+    for byte in data:
+        if byte == 0:
+            out.append(len(block) + 1)
+            out += block
+            block.clear()
+        else:
+            block.append(byte)
+            if len(block) == 254:
+                out.append(255)
+                out += block
+                block.clear()
+    out.append(len(block) + 1)
+    out += block
+    return bytes(out)
+
+
+def cobs_decode(data: bytes) -> bytes:
+    out = bytearray()
+    i, n = 0, len(data)
+    while i < n:
+        code = data[i]
+        if code == 0:
+            raise ProtocolError("COBS: zero byte inside a frame")
+        end = i + code
+        if end > n:
+            raise ProtocolError("COBS: block runs past the end of the frame")
+        chunk = data[i + 1:end]
+        if 0 in chunk:
+            raise ProtocolError("COBS: zero byte inside a frame")
+        out += chunk
+        i = end
+        if code != 255 and i < n:
+            out.append(0)
+    return bytes(out)
+
+
+def serial_frame(message: bytes) -> bytes:
+    """A binary message as it goes on the wire: COBS-encoded, 0x00-terminated."""
+    return cobs_encode(message) + b"\x00"
+
+
+class Deframer:
+    """Splits a serial byte stream into messages at 0x00; starting mid-frame costs one frame."""
+
+    def __init__(self, max_frame: int = MAX_MESSAGE + 16):
+        self._buf = bytearray()
+        self.max_frame = max_frame
+        self.overruns = 0  # frames longer than max_frame (garbage or a lost delimiter)
+
+    def feed(self, data: bytes) -> list[bytes]:
+        """Complete frames (still COBS-encoded) found so far."""
+        self._buf += data
+        if b"\x00" not in data:
+            if len(self._buf) > self.max_frame:
+                self._buf.clear()
+                self.overruns += 1
+            return []
+        *frames, rest = self._buf.split(b"\x00")
+        self._buf = bytearray(rest)
+        out = []
+        for f in frames:
+            if len(f) > self.max_frame:
+                self.overruns += 1
+            elif f:
+                out.append(bytes(f))
+        return out
+
+
+def iter_hex_vectors(text: str) -> Iterable[tuple[str, bytes]]:
+    """`name: hex` lines of tests/golden/*.hex (comments with #)."""
+    for line in text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            name, _, hexdata = line.partition(":")
+            yield name.strip(), bytes.fromhex(hexdata.strip())

@@ -1,0 +1,166 @@
+"""Object poses from detected corners.
+
+A flat marker (reference, single) has two plausible poses when it is small or seen head-on
+(the planar ambiguity): IPPE_SQUARE gives both, and we keep the one that reprojects better,
+unless the two are close in error, in which case the one nearer the previous frame's wins.
+A bracelet is solved once over the corners of *all* its visible faces against its 3D model:
+two faces at 72° to each other pin the pose down far better than either face alone.
+
+All PnP runs in undistorted pixel coordinates (Detection.ideal) with the pinhole matrix.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .detect import Detection
+from .geometry import Face, Pose, RigidModel, square_corners as _square
+
+# the second IPPE solution must reproject this much worse before we ignore the previous frame
+AMBIGUITY_RATIO = 2.0
+# a face whose corners sit this far off the jointly fitted bracelet is a misdetection: drop it
+FACE_OUTLIER_PX = 3.0
+# beyond this many seconds a previous pose says nothing about the current one
+PRIOR_MAX_AGE_NS = 500_000_000
+
+
+@dataclass(frozen=True)
+class ObjectPose:
+    pose: Pose  # object -> camera
+    reproj_px: float  # RMS over the corners used
+    faces: tuple[int, ...]  # marker ids used
+
+
+def _rvec(R: np.ndarray) -> np.ndarray:
+    return cv2.Rodrigues(R)[0].ravel()
+
+
+def _rot(rvec: np.ndarray) -> np.ndarray:
+    return cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0]
+
+
+def _rms(obj: np.ndarray, img: np.ndarray, pose: Pose, k: np.ndarray) -> float:
+    proj, _ = cv2.projectPoints(obj, _rvec(pose.R), pose.t, k, None)
+    return float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
+
+
+def _angle_between(a: np.ndarray, b: np.ndarray) -> float:
+    c = (np.trace(a.T @ b) - 1.0) / 2.0
+    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def _face_to_object(face: Face, marker_pose: Pose) -> Pose:
+    """Marker pose in the camera -> pose of the object that carries it."""
+    R = marker_pose.R @ face.rotation.T
+    return Pose(R, marker_pose.t - R @ face.centre)
+
+
+class PoseSolver:
+    """Per-object pose estimation with a one-frame memory for disambiguation."""
+
+    def __init__(self, camera_matrix: np.ndarray, method: str = "movit"):
+        self.k = np.asarray(camera_matrix, dtype=np.float64)
+        self.method = method  # "movit" | "prototype" (SOLVEPNP_ITERATIVE, one face)
+        self._prior: dict[str, tuple[Pose, int]] = {}
+
+    def reset(self) -> None:
+        self._prior.clear()
+
+    def _prior_for(self, name: str, t_ns: int) -> Pose | None:
+        p = self._prior.get(name)
+        if p is None or abs(t_ns - p[1]) > PRIOR_MAX_AGE_NS:
+            return None
+        return p[0]
+
+    def solve(self, model: RigidModel, detections: list[Detection], t_ns: int) -> ObjectPose | None:
+        """The object's pose from its detected faces, or None when it cannot be trusted."""
+        if not detections:
+            return None
+        if self.method == "prototype":
+            result = self._prototype(model, detections)
+        elif len(model.faces) == 1:
+            result = self._flat(model, detections[0], self._prior_for(model.name, t_ns))
+        else:
+            result = self._bracelet(model, detections, self._prior_for(model.name, t_ns))
+        if result is not None:
+            self._prior[model.name] = (result.pose, t_ns)
+        return result
+
+    def _ippe(self, size: float, det: Detection) -> list[tuple[float, Pose]]:
+        """Both IPPE_SQUARE solutions for one face (marker -> camera), best reprojection first."""
+        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(_square(size), det.ideal, self.k, None,
+                                                    flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        cands = [(float(e), Pose(_rot(r), np.asarray(t, dtype=np.float64).ravel()))
+                 for r, t, e in zip(rvecs, tvecs, np.asarray(errs).ravel())]
+        return sorted(cands, key=lambda c: c[0])
+
+    def marker_pose(self, size: float, det: Detection) -> Pose:
+        """One marker's own pose, for the raw per-marker list (no disambiguation by history)."""
+        return self._ippe(size, det)[0][1]
+
+    def _flat(self, model: RigidModel, det: Detection, prior: Pose | None) -> ObjectPose | None:
+        cands = self._ippe(model.faces[0].size, det)
+        if not cands:
+            return None
+        best_err, best = cands[0]
+        if len(cands) > 1 and prior is not None and cands[1][0] < AMBIGUITY_RATIO * max(best_err, 0.05):
+            best_err, best = min(cands, key=lambda c: _angle_between(c[1].R, prior.R))
+        if best.t[2] <= 0:
+            return None
+        return ObjectPose(best, best_err, (det.id,))
+
+    def _bracelet(self, model: RigidModel, detections: list[Detection], prior: Pose | None) -> ObjectPose | None:
+        by_id = {f.id: f for f in model.faces}
+        faces = [by_id[d.id] for d in detections]
+        obj = np.concatenate([f.corners for f in faces])
+        img = np.concatenate([d.ideal for d in detections])
+        # candidates: both IPPE solutions of every face, carried to the bracelet frame, and the prior
+        cands: list[Pose] = [] if prior is None else [prior]
+        for f, d in zip(faces, detections):
+            cands.extend(_face_to_object(f, marker) for _, marker in self._ippe(f.size, d))
+        scored = sorted(((_rms(obj, img, c, self.k), i, c) for i, c in enumerate(cands)), key=lambda s: s[:2])
+        err0, _, pose = scored[0]
+        if len(faces) == 1 and prior is not None and len(scored) > 1:
+            close = [s for s in scored if s[0] < AMBIGUITY_RATIO * max(err0, 0.05)]
+            err0, _, pose = min(close, key=lambda s: _angle_between(s[2].R, prior.R))
+        pose, err = self._refine(obj, img, pose)
+        used = list(range(len(faces)))
+        if len(faces) > 1:
+            # drop a face that disagrees with the others, then refit
+            per_face = self._per_face_error(obj, img, pose)
+            worst = int(np.argmax(per_face))
+            if per_face[worst] > FACE_OUTLIER_PX:
+                used = [i for i in used if i != worst]
+                obj = np.concatenate([faces[i].corners for i in used])
+                img = np.concatenate([detections[i].ideal for i in used])
+                pose, err = self._refine(obj, img, pose)
+        if pose.t[2] <= 0:
+            return None
+        return ObjectPose(pose, err, tuple(detections[i].id for i in used))
+
+    def _refine(self, obj: np.ndarray, img: np.ndarray, pose: Pose) -> tuple[Pose, float]:
+        rvec, tvec = cv2.solvePnPRefineLM(obj, img, self.k, None, _rvec(pose.R).reshape(3, 1),
+                                          pose.t.reshape(3, 1).copy())
+        refined = Pose(_rot(rvec), tvec.ravel())
+        return refined, _rms(obj, img, refined, self.k)
+
+    def _per_face_error(self, obj: np.ndarray, img: np.ndarray, pose: Pose) -> np.ndarray:
+        proj, _ = cv2.projectPoints(obj, _rvec(pose.R), pose.t, self.k, None)
+        d = np.linalg.norm(proj.reshape(-1, 2) - img, axis=1).reshape(-1, 4)
+        return d.mean(axis=1)
+
+    def _prototype(self, model: RigidModel, detections: list[Detection]) -> ObjectPose | None:
+        """The dissertation's method: SOLVEPNP_ITERATIVE on one marker (the largest in view)."""
+        det = max(detections, key=lambda d: cv2.contourArea(d.ideal.astype(np.float32)))
+        face = next(f for f in model.faces if f.id == det.id)
+        obj = _square(face.size)
+        ok, rvec, tvec = cv2.solvePnP(obj, det.ideal, self.k, None, flags=cv2.SOLVEPNP_ITERATIVE)
+        if not ok:
+            return None
+        marker = Pose(_rot(rvec), tvec.ravel())
+        pose = _face_to_object(face, marker)
+        return ObjectPose(pose, _rms(face.corners, det.ideal, pose, self.k), (det.id,))
+

@@ -564,3 +564,38 @@ def iter_hex_vectors(text: str) -> Iterable[tuple[str, bytes]]:
         if line:
             name, _, hexdata = line.partition(":")
             yield name.strip(), bytes.fromhex(hexdata.strip())
+
+
+# --- keys --------------------------------------------------------------------------------------
+
+class KeyFileError(ValueError):
+    """The HMAC key file is missing, unreadable, too short or readable by others."""
+
+
+MIN_KEY_LEN = 16
+
+
+def load_key(path, private: bool = True) -> bytes:
+    """The shared HMAC key: the file's bytes with surrounding whitespace removed (≥ 16 bytes).
+
+    With `private`, refuse a file that group or others may access: a key anyone on the Pi can
+    read authenticates nothing.
+    """
+    import os
+    import stat
+
+    try:
+        st = os.stat(path)
+        if private and st.st_mode & 0o077:
+            raise KeyFileError(f"key file {path}: mode {stat.filemode(st.st_mode)} lets group/others access it; "
+                               f"run: chmod 600 {path}")
+        with open(path, "rb") as f:
+            key = f.read().strip()
+    except FileNotFoundError:
+        raise KeyFileError(f"key file {path}: missing") from None
+    except OSError as e:
+        raise KeyFileError(f"key file {path}: cannot read: {e.strerror}") from None
+    if len(key) < MIN_KEY_LEN:
+        raise KeyFileError(f"key file {path}: key is {len(key)} bytes, need at least {MIN_KEY_LEN} "
+                           "(e.g. head -c 32 /dev/urandom | xxd -p -c 64 > FILE)")
+    return key

@@ -1,17 +1,26 @@
-"""The sink seam. A sink must never block or raise into the tracking loop: it counts and logs."""
+"""The sink seam. A sink must never block or raise into the tracking loop: it counts and logs.
+
+Sinks receive messages already encoded by the Streamer (movitd/stream.py), in the encoding they
+ask for, so a record goes through json.dumps once however many JSON sinks there are.
+"""
 
 from __future__ import annotations
 
-from typing import Protocol
+import collections
+import logging
+import threading
+import time
+from typing import Callable, Literal, Protocol
 
-from ..records import FrameRecord
+Format = Literal["json", "binary"]
 
 
 class Sink(Protocol):
     description: str  # for logs: "udp 127.0.0.1:5005 json"
+    format: Format  # the encoding this sink wants from the Streamer
 
-    def send(self, record: FrameRecord) -> None:
-        """Queue or send one record; failures are counted and rate-limited in the log, never raised."""
+    def send(self, message: bytes) -> None:
+        """Queue or send one encoded message; failures are counted and rate-limited in the log, never raised."""
         ...
 
     def stats(self) -> dict:
@@ -19,3 +28,95 @@ class Sink(Protocol):
         ...
 
     def close(self) -> None: ...
+
+
+class RateLimitedLog:
+    """Logs the first failure of a kind at once, then at most one summary per `interval_s`.
+
+    A receiver that is down makes every send fail; 40 warnings a second would drown the log.
+    """
+
+    def __init__(self, logger: logging.Logger, interval_s: float = 10.0, clock: Callable[[], float] = time.monotonic):
+        self.logger, self.interval_s, self.clock = logger, interval_s, clock
+        self._last: dict[str, float] = {}
+        self._suppressed: collections.Counter[str] = collections.Counter()
+
+    def warning(self, kind: str, message: str) -> None:
+        now = self.clock()
+        last = self._last.get(kind)
+        if last is not None and now - last < self.interval_s:
+            self._suppressed[kind] += 1
+            return
+        more = self._suppressed.pop(kind, 0)
+        suffix = f" ({more} more since the last report)" if more else ""
+        self._last[kind] = now
+        self.logger.warning("%s%s", message, suffix)
+
+    def recovered(self, kind: str, message: str) -> None:
+        """Log a recovery once, if the failure had been reported."""
+        if self._last.pop(kind, None) is not None:
+            self._suppressed.pop(kind, None)
+            self.logger.info("%s", message)
+
+
+class QueuedWriter:
+    """A bounded queue drained by one daemon thread: `put` never blocks, the oldest item is dropped.
+
+    Used by sinks whose writes can block (a serial line, an SD card under load). `write` runs on the
+    thread and may block or raise; exceptions are the caller's to catch inside `write`.
+    """
+
+    def __init__(self, name: str, maxlen: int, write: Callable[[bytes], None], idle: Callable[[], None] | None = None,
+                 idle_s: float = 0.5):
+        self._queue: collections.deque[bytes] = collections.deque()
+        self._maxlen = maxlen
+        self._write = write
+        self._idle = idle
+        self._idle_s = idle_s
+        self._cond = threading.Condition()
+        self._closing = False
+        self.dropped = 0
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def put(self, item: bytes) -> None:
+        with self._cond:
+            if len(self._queue) >= self._maxlen:
+                self._queue.popleft()
+                self.dropped += 1
+            self._queue.append(item)
+            self._cond.notify()
+
+    def clear(self) -> int:
+        """Drop everything waiting (stale after a reconnect); returns how many, counted as dropped."""
+        with self._cond:
+            n = len(self._queue)
+            self._queue.clear()
+            self.dropped += n
+            return n
+
+    def __len__(self) -> int:
+        return len(self._queue)
+
+    def _run(self) -> None:
+        if self._idle is not None:
+            self._idle()
+        while True:
+            with self._cond:
+                if not self._queue and not self._closing:
+                    self._cond.wait(self._idle_s)
+                if self._closing and not self._queue:
+                    return
+                item = self._queue.popleft() if self._queue else None
+            if item is None:
+                if self._idle is not None:
+                    self._idle()
+                continue
+            self._write(item)
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        """Let the thread write what is queued (up to `timeout_s`), then stop it."""
+        with self._cond:
+            self._closing = True
+            self._cond.notify()
+        self._thread.join(timeout_s)

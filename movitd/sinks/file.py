@@ -1,0 +1,124 @@
+"""File sink: the session log, NDJSON (one JSON message per line), one file per session, rotated.
+
+This is the record that survives a dead network link. Lines are written and flushed by a
+thread, so an SD card pausing for garbage collection cannot stall tracking; the queue is long
+(DEFAULT_QUEUE lines, minutes of frames) so only a disk stalled that long drops anything, and
+that is counted. A missing folder is created; a full disk or a permission error is reported,
+the line is counted as lost, and writing resumes as soon as the disk takes data again.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from pathlib import Path
+
+from ..config import FileOutput
+from .base import QueuedWriter, RateLimitedLog
+
+log = logging.getLogger(__name__)
+
+DEFAULT_QUEUE = 10_000
+RETRY_S = 2.0
+
+
+class FileSink:
+    format = "json"
+
+    def __init__(self, cfg: FileOutput, session: int = 0, queue: int = DEFAULT_QUEUE, wall_clock=time.time,
+                 clock=time.monotonic):
+        self.cfg = cfg
+        self.folder = Path(cfg.path)
+        self.description = f"file {self.folder}"
+        self.rotate_bytes = int(cfg.rotate_mb * 1024 * 1024)
+        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(wall_clock()))
+        self.stem = f"movitd-{stamp}-{session & 0xFFFFFFFF:08x}"
+        self.clock = clock
+        self._log = RateLimitedLog(log)
+        self._file = None
+        self._part = 0
+        self._size = 0
+        self._retry_at = 0.0
+        self.path: Path | None = None  # the file being written
+        self.files: list[Path] = []  # all files of this session, in order
+        self.counters = {"written": 0, "bytes": 0, "errors": 0, "lost": 0, "rotations": 0}
+        self._writer = QueuedWriter(f"movitd-file {self.folder}", queue, self._write)
+
+    def send(self, message: bytes) -> None:
+        self._writer.put(message)
+
+    # --- writer thread ---
+
+    def _open(self) -> bool:
+        if self._file is not None:
+            return True
+        if self.clock() < self._retry_at:
+            return False
+        suffix = f"-{self._part:03d}" if self._part else ""
+        path = self.folder / f"{self.stem}{suffix}.ndjson"
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            self._file = open(path, "ab", buffering=0)
+        except OSError as e:
+            self.counters["errors"] += 1
+            self._retry_at = self.clock() + RETRY_S
+            self._log.warning("open", f"{self.description}: cannot open {path}: {e}; lines lost until it can")
+            return False
+        self._size = path.stat().st_size
+        if self._size and not _ends_with_newline(path):
+            self._file.write(b"\n")  # a line cut short by an earlier failure stays on its own line
+            self._size += 1
+        self.path = path
+        if path not in self.files:
+            self.files.append(path)
+        self._log.recovered("open", f"{self.description}: writing {path}")
+        return True
+
+    def _write(self, line: bytes) -> None:
+        if self._size + len(line) > self.rotate_bytes and self._size > 0 and self._file is not None:
+            self._close_file()
+            self._part += 1
+            self.counters["rotations"] += 1
+        if not self._open():
+            self.counters["lost"] += 1
+            return
+        try:
+            # unbuffered: one write(2) per line, so a crash or power cut loses at most the line in flight
+            n = self._file.write(line)
+            if n != len(line):
+                raise OSError(f"short write ({n} of {len(line)} bytes)")
+        except OSError as e:
+            self.counters["errors"] += 1
+            self.counters["lost"] += 1
+            self._log.warning("write", f"{self.description}: write failed: {e}; line lost")
+            self._close_file()
+            self._retry_at = self.clock() + RETRY_S
+            return
+        self._size += n
+        self.counters["written"] += 1
+        self.counters["bytes"] += n
+        self._log.recovered("write", f"{self.description}: writing again")
+
+    def _close_file(self) -> None:
+        f, self._file = self._file, None
+        if f is not None:
+            try:
+                os.fsync(f.fileno())
+                f.close()
+            except OSError as e:
+                self._log.warning("close", f"{self.description}: closing failed: {e}")
+
+    def stats(self) -> dict:
+        return {**self.counters, "dropped_queue": self._writer.dropped, "queued": len(self._writer),
+                "file": str(self.path) if self.path else None}
+
+    def close(self) -> None:
+        self._writer.close(timeout_s=5.0)
+        self._close_file()
+
+
+def _ends_with_newline(path: Path) -> bool:
+    with open(path, "rb") as f:
+        f.seek(-1, os.SEEK_END)
+        return f.read(1) == b"\n"

@@ -1,0 +1,117 @@
+"""Serial sink: binary messages, COBS-framed with a 0x00 delimiter, written by a thread.
+
+The tracking loop only appends to a bounded queue (oldest dropped, counted). The writer thread
+owns the port: a missing device at boot or a USB adapter pulled mid-session is reported and
+reopened with exponential back-off (capped at 5 s) while new messages are dropped and counted,
+since positions from seconds ago are worse than none for a robot moving now.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import serial
+
+from ..config import SerialOutput
+from ..protocol import serial_frame
+from .base import QueuedWriter, RateLimitedLog
+
+log = logging.getLogger(__name__)
+
+BACKOFF_START_S = 0.1
+BACKOFF_MAX_S = 5.0
+
+
+class SerialSink:
+    format = "binary"
+
+    def __init__(self, cfg: SerialOutput, write_timeout_s: float | None = None, serial_factory=serial.Serial):
+        self.cfg = cfg
+        self.description = f"serial {cfg.port} {cfg.baud} baud"
+        # time to send the whole queue at this baud, at least 50 ms: a stalled line fails fast
+        self.write_timeout_s = write_timeout_s if write_timeout_s is not None else max(0.05, cfg.queue * 100 * 10 / cfg.baud)
+        self._factory = serial_factory
+        self._log = RateLimitedLog(log)
+        self._port: serial.Serial | None = None
+        self._connected = threading.Event()
+        self._stop = threading.Event()
+        self._resync = False  # a write was cut short: start the next one with a delimiter
+        self._backoff = BACKOFF_START_S
+        self.counters = {"sent": 0, "bytes": 0, "dropped_disconnected": 0, "write_timeouts": 0, "errors": 0,
+                         "reconnects": 0}
+        self._writer = QueuedWriter(f"movitd-serial {cfg.port}", cfg.queue, self._write, idle=self._ensure_open)
+
+    def send(self, message: bytes) -> None:
+        if not self._connected.is_set():
+            self.counters["dropped_disconnected"] += 1  # the writer thread keeps trying to reopen
+            return
+        self._writer.put(serial_frame(message))
+
+    # --- writer thread ---
+
+    def _ensure_open(self) -> bool:
+        if self._port is not None:
+            return True
+        if self._stop.is_set():
+            return False
+        try:
+            port = self._factory(self.cfg.port, self.cfg.baud, timeout=0, write_timeout=self.write_timeout_s,
+                                 exclusive=True)
+        except (serial.SerialException, OSError, ValueError) as e:
+            self.counters["errors"] += 1
+            self._log.warning("open", f"{self.description}: cannot open: {e}; retrying in {self._backoff:.1f} s "
+                              f"(back-off up to {BACKOFF_MAX_S:g} s), messages dropped meanwhile")
+            self._stop.wait(self._backoff)
+            self._backoff = min(self._backoff * 2, BACKOFF_MAX_S)
+            return False
+        self._port = port
+        self._backoff = BACKOFF_START_S
+        self._resync = True
+        if self.counters["errors"] or self.counters["reconnects"]:
+            self.counters["reconnects"] += 1
+        self._writer.clear()
+        self._connected.set()
+        self._log.recovered("open", f"{self.description}: open")
+        log.info("%s: open", self.description)
+        return True
+
+    def _write(self, frame: bytes) -> None:
+        if not self._ensure_open():
+            return
+        data = b"\x00" + frame if self._resync else frame
+        try:
+            n = self._port.write(data)
+        except serial.SerialTimeoutException:
+            self.counters["write_timeouts"] += 1
+            self._resync = True
+            self._log.warning("timeout", f"{self.description}: write timed out (reader too slow or line stalled); "
+                              "message dropped")
+            return
+        except (serial.SerialException, OSError) as e:
+            self.counters["errors"] += 1
+            self._log.warning("lost", f"{self.description}: port lost: {e}; reopening")
+            self._drop_port()
+            return
+        self._resync = False
+        self.counters["sent"] += 1
+        self.counters["bytes"] += n or len(data)
+
+    def _drop_port(self) -> None:
+        self._connected.clear()
+        port, self._port = self._port, None
+        try:
+            if port is not None:
+                port.close()
+        except (serial.SerialException, OSError):
+            pass
+
+    def stats(self) -> dict:
+        return {**self.counters, "dropped_queue": self._writer.dropped, "queued": len(self._writer),
+                "connected": self._connected.is_set()}
+
+    def close(self) -> None:
+        self._stop.set()
+        self._writer.close()
+        self._drop_port()

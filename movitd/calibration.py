@@ -102,3 +102,10 @@ def save(cal: CameraCalibration, path: str | Path) -> None:
             fs.write("rms", float(cal.rms_px))
     finally:
         fs.release()
+
+
+def for_camera(calibration_path: Path | None, mode: tuple[int, int]) -> CameraCalibration:
+    """The calibration a configured camera runs with: the file, scaled to the sensor mode, or nominal."""
+    if calibration_path is None:
+        return nominal_ov5647(mode)
+    return load(calibration_path).scaled(mode)

@@ -1,0 +1,131 @@
+"""The camera's own thread: read frames as the sensor delivers them, hand over only the newest.
+
+Tracking must never fall behind the sensor: the hand-over queue is bounded and drops the *oldest*
+frame (giving its buffer back to the camera). A camera that fails is closed, reported and
+reopened with exponential back-off; the tracking loop just sees no frames meanwhile.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+from dataclasses import dataclass
+from typing import Callable
+
+from .camera.base import Camera, CameraError, EndOfStream, Frame
+
+log = logging.getLogger(__name__)
+
+
+class FrameQueue:
+    """A bounded queue of frames that drops (and releases) the oldest when full."""
+
+    def __init__(self, depth: int = 2):
+        self._frames: collections.deque[Frame] = collections.deque()
+        self._depth = depth
+        self._cond = threading.Condition()
+        self.dropped = 0
+        self.closed = False
+
+    def put(self, frame: Frame) -> None:
+        with self._cond:
+            while len(self._frames) >= self._depth:
+                self._frames.popleft().release()
+                self.dropped += 1
+            self._frames.append(frame)
+            self._cond.notify()
+
+    def get(self, timeout: float) -> Frame | None:
+        """The oldest queued frame, or None after `timeout` s (or when closed and empty)."""
+        with self._cond:
+            if not self._frames and not self.closed:
+                self._cond.wait(timeout)
+            return self._frames.popleft() if self._frames else None
+
+    def close(self) -> None:
+        with self._cond:
+            self.closed = True
+            while self._frames:
+                self._frames.popleft().release()
+            self._cond.notify_all()
+
+
+@dataclass
+class CaptureStats:
+    frames: int = 0
+    failures: int = 0
+    reopens: int = 0
+    last_error: str = ""
+    state: str = "starting"  # starting | streaming | failed | ended | stopped
+
+
+class Capture:
+    """Runs `camera` in a thread until stopped or the source ends."""
+
+    def __init__(self, camera: Camera, queue: FrameQueue,
+                 on_state: Callable[[str, str], None] = lambda state, detail: None,
+                 backoff_s: tuple[float, float] = (0.5, 10.0)):
+        self.camera = camera
+        self.queue = queue
+        self.stats = CaptureStats()
+        self._on_state = on_state
+        self._backoff = backoff_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="capture", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout: float = 3.0) -> None:
+        self._stop.set()
+        self._thread.join(timeout)
+        self.queue.close()
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
+    def _set_state(self, state: str, detail: str = "") -> None:
+        if state != self.stats.state:
+            self.stats.state = state
+            self._on_state(state, detail)
+
+    def _run(self) -> None:
+        delay = self._backoff[0]
+        while not self._stop.is_set():
+            try:
+                self.camera.open()
+                log.info("camera open: %s", self.camera.description)
+                self._set_state("streaming", self.camera.description)
+                delay = self._backoff[0]
+                while not self._stop.is_set():
+                    frame = self.camera.read()
+                    self.stats.frames += 1
+                    self.queue.put(frame)
+            except EndOfStream:
+                self._set_state("ended", "end of recording")
+                break
+            except Exception as e:  # CameraError, OSError, or a driver's own: all mean "reopen"
+                if not isinstance(e, (CameraError, OSError)):
+                    log.exception("unexpected camera error")
+                self.stats.failures += 1
+                self.stats.last_error = str(e)
+                log.error("camera failed: %s; reopening in %.1f s", e, delay)
+                self._set_state("failed", str(e))
+            finally:
+                self._close_quietly()
+            if self._stop.wait(delay):
+                break
+            delay = min(delay * 2.0, self._backoff[1])
+            self.stats.reopens += 1
+        if self.stats.state != "ended":
+            self._set_state("stopped")
+        self.queue.close()
+
+    def _close_quietly(self) -> None:
+        try:
+            self.camera.close()
+        except Exception as e:  # a half-dead camera may fail to close; it must not stop the retry
+            log.warning("camera close failed: %s", e)
+

@@ -1,0 +1,136 @@
+"""`movitd track INPUT`: the live pipeline over a recording, as fast as the CPU allows.
+
+Researchers reprocess sessions with it, and it is how the pipeline is measured: the same Tracker
+as `movitd run`, one NDJSON record per frame, and a summary at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import IO, Iterator
+
+from . import calibration as calib
+from . import config as config_mod
+from .camera.base import EndOfStream
+from .camera.images import ImageFolderCamera
+from .config import Config
+from .pipeline import Tracker, TrackerOptions
+from .records import FrameRecord
+from .vision.geometry import marker_set
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass
+class Summary:
+    frames: int = 0
+    reference: int = 0
+    tracked: dict[str, int] = dataclasses.field(default_factory=dict)
+    reproj: list[float] = dataclasses.field(default_factory=list)
+    seconds: float = 0.0
+
+    def add(self, r: FrameRecord) -> None:
+        self.frames += 1
+        self.reference += r.reference.valid
+        for name, o in {**r.limbs, **r.singles}.items():
+            self.tracked[name] = self.tracked.get(name, 0) + o.valid
+            if o.valid and o.reproj_px is not None:
+                self.reproj.append(o.reproj_px)
+
+    def text(self) -> str:
+        n = max(self.frames, 1)
+        rows = [f"frames: {self.frames}",
+                f"reference seen: {100.0 * self.reference / n:.1f}%"]
+        rows += [f"{name}: tracked {100.0 * c / n:.1f}%" for name, c in self.tracked.items()]
+        med = statistics.median(self.reproj) if self.reproj else float("nan")
+        rows += [f"median reprojection error: {med:.3f} px",
+                 f"time: {1e3 * self.seconds / n:.2f} ms/frame"]
+        return "\n".join(rows)
+
+
+def track(cfg: Config, source: Path, with_markers: bool = False) -> Iterator[FrameRecord]:
+    """One record per frame of a video file or image folder, in order."""
+    cam_cfg = dataclasses.replace(cfg.camera, backend="images", path=source, loop=False)
+    exposure_us = cfg.camera.exposure_us or 0
+    camera = ImageFolderCamera(cam_cfg, exposure_us, realtime=False)
+    camera.open()
+    try:
+        first = camera.read()
+    except EndOfStream:
+        camera.close()
+        return
+    size = (first.image.shape[1], first.image.shape[0])
+    cal = (calib.load(cfg.camera.calibration).scaled(size) if cfg.camera.calibration
+           else calib.nominal_ov5647(size))
+    tracker = Tracker(marker_set(cfg.markers), cfg.markers.dictionary, cal,
+                      TrackerOptions(with_markers=with_markers))
+    frame = first
+    try:
+        while True:
+            try:
+                yield tracker.process(frame)
+            finally:
+                frame.release()
+            try:
+                frame = camera.read()
+            except EndOfStream:
+                return
+    finally:
+        camera.close()
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", type=Path, help="a video file or a folder of images (sorted by name)")
+    parser.add_argument("--config", required=True, help="config file (markers, calibration)")
+    parser.add_argument("--output", "-o", type=Path, help="write NDJSON here instead of stdout")
+    parser.add_argument("--markers", action="store_true", help="include raw per-marker poses")
+
+
+def _progress(stream: IO[str], n: int, total: int | None, t0: float) -> None:
+    rate = n / max(time.perf_counter() - t0, 1e-9)
+    if total:
+        width = 30
+        done = int(width * n / total)
+        stream.write(f"\r[{'#' * done}{'.' * (width - done)}] {n}/{total} {rate:.1f} fps")
+    else:
+        stream.write(f"\r{n} frames {rate:.1f} fps")
+    stream.flush()
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        cfg = config_mod.load(args.config)
+    except config_mod.ConfigError as e:
+        log.error("%s", e)
+        return 2
+    if not args.input.exists():
+        log.error("%s: no such file or folder", args.input)
+        return 2
+    out = open(args.output, "w", encoding="utf-8") if args.output else sys.stdout
+    show_progress = sys.stderr.isatty()
+    summary = Summary()
+    t0 = time.perf_counter()
+    try:
+        for record in track(cfg, args.input, with_markers=args.markers):
+            out.write(json.dumps(record.to_dict(), separators=(",", ":")) + "\n")
+            summary.add(record)
+            if show_progress and summary.frames % 10 == 0:
+                _progress(sys.stderr, summary.frames, None, t0)
+    except (calib.CalibrationError, OSError, ValueError) as e:
+        log.error("%s", e)
+        return 1
+    finally:
+        if out is not sys.stdout:
+            out.close()
+    summary.seconds = time.perf_counter() - t0
+    if show_progress:
+        sys.stderr.write("\n")
+    print(summary.text(), file=sys.stderr)
+    return 0

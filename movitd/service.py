@@ -1,0 +1,147 @@
+"""`movitd run`: the live loop. Camera thread -> newest frame -> Tracker -> Streamer -> sinks.
+
+Data flows one way. The loop owns nothing but wiring and the status line; every part it calls
+reports its own failures and recovers, so the only ways out are a signal, the end of a recorded
+source, or a configuration that cannot work at all (exit code 2, before anything starts).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+
+from . import calibration as calib
+from . import config as config_mod
+from .camera import make_camera
+from .capture import Capture, FrameQueue
+from .config import Config
+from .exposure import plan_exposure
+from .pipeline import Tracker
+from .records import FrameRecord
+from .stream import Streamer
+from .vision.geometry import marker_set
+
+log = logging.getLogger("movitd")
+
+
+@dataclass
+class LoopStats:
+    """What the status line and (later) the health endpoint report."""
+
+    frames: int = 0
+    tracked: dict[str, int] = field(default_factory=dict)
+    reference_seen: int = 0
+    process_ms_total: float = 0.0
+    latency_ms_last: float = 0.0
+    started_ns: int = field(default_factory=time.monotonic_ns)
+
+    def add(self, record: FrameRecord, process_ms: float) -> None:
+        self.frames += 1
+        self.reference_seen += record.reference.valid
+        for name, limb in record.limbs.items():
+            self.tracked[name] = self.tracked.get(name, 0) + limb.valid
+        self.process_ms_total += process_ms
+        self.latency_ms_last = (record.t_processed_ns - record.t_capture_ns) / 1e6
+
+
+class Service:
+    def __init__(self, cfg: Config, streamer: Streamer | None = None):
+        self.cfg = cfg
+        self.calibration = calib.for_camera(cfg.camera.calibration, cfg.camera.mode)
+        self.markers = marker_set(cfg.markers)
+        self.exposure = plan_exposure(cfg, self.markers)
+        for warning in self.exposure.warnings:
+            log.warning("exposure: %s", warning)
+        self.tracker = Tracker(self.markers, cfg.markers.dictionary, self.calibration)
+        self.streamer = streamer if streamer is not None else Streamer(cfg)
+        self.queue = FrameQueue(depth=2)
+        self.camera = make_camera(cfg, self.calibration, self.exposure.exposure_us)
+        self.capture = Capture(self.camera, self.queue, on_state=self._camera_state)
+        self.stats = LoopStats()
+        self._stop = threading.Event()
+        self._camera_events: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()
+
+    def _camera_state(self, state: str, detail: str) -> None:
+        # called from the capture thread: only record it, the loop reports it
+        self._camera_events.put((state, detail))
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def run(self, max_frames: int | None = None) -> int:
+        """Track until stopped; returns the process exit code."""
+        log.info("movitd starting: camera %s, exposure %d us (budget %.0f us), gain %.2f, %d outputs",
+                 self.camera.description, self.exposure.exposure_us, self.exposure.budget_us,
+                 self.exposure.gain, len(self.cfg.outputs))
+        self.streamer.start()
+        self.capture.start()
+        next_status = time.monotonic() + self.cfg.status.interval_s
+        last_interval = (time.monotonic(), 0)
+        try:
+            while not self._stop.is_set():
+                self._report_camera_events()
+                frame = self.queue.get(timeout=0.1)
+                if frame is not None:
+                    try:
+                        t0 = time.perf_counter()
+                        record = self.tracker.process(frame)
+                        self.stats.add(record, (time.perf_counter() - t0) * 1e3)
+                        self.streamer.frame(record)
+                    except Exception:  # one bad frame must not end a therapy session
+                        log.exception("frame %d could not be processed", frame.seq)
+                    finally:
+                        frame.release()
+                    if max_frames is not None and self.stats.frames >= max_frames:
+                        break
+                elif not self.capture.running:
+                    break  # the recording ended (or the camera thread stopped)
+                self.streamer.tick()
+                now = time.monotonic()
+                if now >= next_status:
+                    last_interval = self._status_line(now, last_interval)
+                    next_status = now + self.cfg.status.interval_s
+        finally:
+            self.capture.stop()
+            self._report_camera_events()
+            self.streamer.close()
+            log.info("movitd stopped after %d frames", self.stats.frames)
+        return 0
+
+    def _report_camera_events(self) -> None:
+        while not self._camera_events.empty():
+            state, detail = self._camera_events.get()
+            self.streamer.status({"streaming": "tracking", "failed": "camera-lost",
+                                  "ended": "source-ended", "stopped": "stopped"}.get(state, state), detail)
+
+    def _status_line(self, now: float, last: tuple[float, int]) -> tuple[float, int]:
+        t_last, frames_last = last
+        s = self.stats
+        rate = (s.frames - frames_last) / max(now - t_last, 1e-9)
+        n = max(s.frames, 1)
+        limbs = " ".join(f"{name}={100.0 * c / n:.0f}%" for name, c in s.tracked.items())
+        log.info("%.1f fps, %.1f ms/frame, latency %.1f ms, reference %.0f%%, %s, dropped %d, camera %s",
+                 rate, s.process_ms_total / n, s.latency_ms_last, 100.0 * s.reference_seen / n, limbs,
+                 self.queue.dropped, self.capture.stats.state)
+        return now, s.frames
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", default="/etc/movitd/movitd.yaml", help="config file (YAML)")
+    parser.add_argument("--frames", type=int, default=None, help="stop after this many frames")
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        cfg = config_mod.load(args.config)
+        service = Service(cfg)
+    except (config_mod.ConfigError, calib.CalibrationError, ValueError) as e:
+        log.error("%s", e)
+        return 2
+    signal.signal(signal.SIGTERM, lambda *_: service.stop())
+    signal.signal(signal.SIGINT, lambda *_: service.stop())
+    return service.run(max_frames=args.frames)

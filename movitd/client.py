@@ -1,0 +1,382 @@
+"""The receiving side, for the gesture computer: decoded messages from UDP or serial, with counters.
+
+Depends on the standard library only (pyserial for serial), never on OpenCV or numpy::
+
+    from movitd.client import Receiver, udp_messages
+    rx = Receiver()
+    for got in udp_messages(5005, receiver=rx):
+        if isinstance(got.message, Frame) and not got.late:
+            positions = got.message.by_name()   # name -> Tracked(valid, pos_mm, ...)
+
+Loss and reordering come from `msg_seq` (see docs/protocol.md, "Loss and reordering"). Latency
+capture→send is measured by the daemon and carried in every FRAME; capture→receive is only
+meaningful when sender and receiver read the same CLOCK_MONOTONIC (same machine), so it is
+computed only when asked (`same_clock=True`, `listen --same-clock`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+import json
+import logging
+import socket
+import sys
+import time
+from dataclasses import dataclass
+from typing import Callable, Iterator
+
+from .protocol import (Deframer, Frame, Heartbeat, Hello, Message, ProtocolError, Status, Unknown, cobs_decode,
+                       decode, load_key)
+
+log = logging.getLogger(__name__)
+
+WINDOW = 64  # messages: how late a message may arrive and still count as reordered, not as a restart
+HALF = 1 << 31
+
+
+@dataclass(frozen=True)
+class Received:
+    message: Message
+    t_recv_ns: int  # receiver's CLOCK_MONOTONIC
+    late: bool  # arrived after a newer message (reordered); a position in it is already stale
+
+
+class SeqTracker:
+    """Counts lost, reordered and duplicate messages from a 32-bit wrapping sequence number.
+
+    A gap counts as lost at once; a late arrival inside the window turns one "lost" into one
+    "reordered". A number far behind the newest seen means the sender restarted.
+    """
+
+    def __init__(self, window: int = WINDOW):
+        self.window = window
+        self.highest: int | None = None
+        self._seen = 0  # bit i: highest - i was received
+        self.received = self.lost = self.reordered = self.duplicates = self.restarts = 0
+
+    def reset(self) -> None:
+        self.highest = None
+        self._seen = 0
+
+    def update(self, seq: int) -> str:
+        """"new", "late", "duplicate" or "restart"."""
+        if self.highest is None:
+            self.highest, self._seen = seq, 1
+            self.received += 1
+            return "new"
+        ahead = (seq - self.highest) & 0xFFFFFFFF
+        if ahead == 0:
+            self.duplicates += 1
+            return "duplicate"
+        if ahead < HALF:
+            self.lost += ahead - 1
+            self._seen = ((self._seen << ahead) | 1) & ((1 << self.window) - 1)
+            self.highest = seq
+            self.received += 1
+            return "new"
+        behind = (1 << 32) - ahead
+        if behind < self.window:
+            if self._seen >> behind & 1:
+                self.duplicates += 1
+                return "duplicate"
+            self._seen |= 1 << behind
+            self.lost -= 1
+            self.reordered += 1
+            self.received += 1
+            return "late"
+        self.restarts += 1
+        self.highest, self._seen = seq, 1
+        self.received += 1
+        return "restart"
+
+    @property
+    def loss_fraction(self) -> float:
+        total = self.received + self.lost
+        return self.lost / total if total else 0.0
+
+
+class Receiver:
+    """Decodes messages and keeps the link's books: HELLO, loss, reordering, latency, rejects."""
+
+    def __init__(self, key: bytes | None = None, same_clock: bool = False, window: int = WINDOW,
+                 clock: Callable[[], int] = time.monotonic_ns):
+        self.key = key
+        self.same_clock = same_clock
+        self.clock = clock
+        self.seq = SeqTracker(window)
+        self.hello: Hello | None = None
+        self.digest_changes = 0
+        self.frames = 0
+        self.frame_gaps = 0  # camera frames the daemon skipped (FRAME.seq gaps among in-order frames)
+        self._last_frame_seq: int | None = None
+        self.rejected: collections.Counter[str] = collections.Counter()
+        self.unknown = 0
+        self.state: str | None = None
+        self.send_latency_us = _Stat()
+        self.recv_latency_us = _Stat()  # only with same_clock
+
+    def feed(self, data: bytes, t_recv_ns: int | None = None) -> Received | None:
+        """One datagram / deframed serial message; None if it was rejected, a duplicate or unknown."""
+        t_recv = self.clock() if t_recv_ns is None else t_recv_ns
+        try:
+            msg = decode(data, self.key, self.hello.names if self.hello else None)
+        except ProtocolError as e:
+            self.rejected[_reason(str(e))] += 1
+            log.debug("rejected: %s", e)
+            return None
+        if isinstance(msg, Hello):
+            if self.hello is None or msg.session != self.hello.session:
+                self.seq.reset()
+                self._last_frame_seq = None
+            elif msg.digest != self.hello.digest:
+                self.digest_changes += 1
+            self.hello = msg
+        order = self.seq.update(msg.msg_seq)
+        if order == "duplicate":
+            return None
+        if order == "restart" and self.key is not None:
+            # with a key, an old number is a replay until a HELLO announces a new session
+            self.seq.restarts -= 1
+            self.rejected["replay"] += 1
+            return None
+        if isinstance(msg, Unknown):
+            self.unknown += 1
+            return None
+        late = order == "late"
+        if isinstance(msg, Frame):
+            self.frames += 1
+            self.send_latency_us.add(msg.send_latency_us)
+            if self.same_clock:
+                self.recv_latency_us.add((t_recv - msg.t_capture_ns) / 1000)
+            if not late:
+                if self._last_frame_seq is not None and msg.seq > self._last_frame_seq + 1:
+                    self.frame_gaps += msg.seq - self._last_frame_seq - 1
+                self._last_frame_seq = msg.seq
+        elif isinstance(msg, (Status, Heartbeat)):
+            self.state = msg.state
+        return Received(msg, t_recv, late)
+
+    def summary(self) -> dict:
+        s = self.seq
+        d = {"received": s.received, "frames": self.frames, "lost": s.lost, "reordered": s.reordered,
+             "duplicates": s.duplicates, "restarts": s.restarts, "loss_pct": round(100 * s.loss_fraction, 3),
+             "frames_skipped_by_daemon": self.frame_gaps, "rejected": dict(self.rejected), "unknown": self.unknown,
+             "state": self.state, "send_latency_us": self.send_latency_us.as_dict()}
+        if self.same_clock:
+            d["recv_latency_us"] = self.recv_latency_us.as_dict()
+        if self.hello:
+            d["hello"] = {"session": f"{self.hello.session:08x}", "daemon": self.hello.daemon,
+                          "digest": self.hello.digest, "limbs": list(self.hello.limbs),
+                          "singles": list(self.hello.singles), "fps": self.hello.fps,
+                          "proto": f"{self.hello.major}.{self.hello.minor}"}
+        return d
+
+
+class _Stat:
+    """Running count/mean/max (and the last second's worth for the live line)."""
+
+    def __init__(self):
+        self.n = 0
+        self.total = 0.0
+        self.max = 0.0
+        self.recent: collections.deque[float] = collections.deque(maxlen=256)
+
+    def add(self, v: float) -> None:
+        self.n += 1
+        self.total += v
+        self.max = max(self.max, v)
+        self.recent.append(v)
+
+    @property
+    def mean(self) -> float | None:
+        return self.total / self.n if self.n else None
+
+    def as_dict(self) -> dict:
+        return {"n": self.n, "mean": round(self.mean, 1) if self.n else None, "max": round(self.max, 1)}
+
+
+def _reason(text: str) -> str:
+    t = text.lower()
+    for key in ("crc", "hmac", "untagged", "major", "cobs", "truncated", "magic", "length"):
+        if key in t:
+            return key
+    return "malformed"
+
+
+# --- transports --------------------------------------------------------------------------------
+
+def udp_socket(port: int, group: str | None = None, interface: str = "0.0.0.0", bind: str = "") -> socket.socket:
+    """A bound UDP socket; with `group`, joined to that multicast group on `interface` (an IP)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind((bind or (group if group else ""), port))
+    if group:
+        mreq = socket.inet_aton(group) + socket.inet_aton(interface)
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
+    return sock
+
+
+def udp_messages(port: int | None = None, group: str | None = None, interface: str = "0.0.0.0",
+                 receiver: Receiver | None = None, sock: socket.socket | None = None,
+                 timeout_s: float | None = None) -> Iterator[Received]:
+    """Decoded messages from a UDP port (or a socket you made); stops after `timeout_s` of silence."""
+    rx = receiver or Receiver()
+    s = sock or udp_socket(port, group, interface)
+    s.settimeout(timeout_s)
+    try:
+        while True:
+            try:
+                data = s.recv(65535)
+            except socket.timeout:
+                return
+            got = rx.feed(data)
+            if got is not None:
+                yield got
+    finally:
+        if sock is None:
+            s.close()
+
+
+def serial_messages(device: str, baud: int = 115200, receiver: Receiver | None = None,
+                    timeout_s: float | None = None, reopen: bool = True) -> Iterator[Received]:
+    """Decoded messages from a serial line (COBS frames); reopens a vanished port with back-off."""
+    import serial  # only the serial path needs pyserial
+
+    rx = receiver or Receiver()
+    backoff = 0.1
+    silent_since = time.monotonic()
+    while True:
+        try:
+            port = serial.Serial(device, baud, timeout=0.05)
+        except (serial.SerialException, OSError) as e:
+            if not reopen or timeout_s is not None and time.monotonic() - silent_since > timeout_s:
+                raise
+            log.warning("%s: cannot open: %s; retrying in %.1f s", device, e, backoff)
+            time.sleep(backoff)
+            backoff = min(backoff * 2, 5.0)
+            continue
+        backoff = 0.1
+        deframer = Deframer()
+        try:
+            while True:
+                data = port.read(4096)
+                if not data:
+                    if timeout_s is not None and time.monotonic() - silent_since > timeout_s:
+                        return
+                    continue
+                silent_since = time.monotonic()
+                for frame in deframer.feed(data):
+                    try:
+                        message = cobs_decode(frame)
+                    except ProtocolError:
+                        rx.rejected["cobs"] += 1
+                        continue
+                    got = rx.feed(message)
+                    if got is not None:
+                        yield got
+        except (serial.SerialException, OSError) as e:
+            if not reopen:
+                raise
+            log.warning("%s: lost: %s; reopening", device, e)
+        finally:
+            port.close()
+
+
+# --- `movitd listen` ---------------------------------------------------------------------------
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    src = parser.add_mutually_exclusive_group(required=True)
+    src.add_argument("--udp", type=int, metavar="PORT", help="listen on this UDP port")
+    src.add_argument("--serial", metavar="DEV", help="read this serial device")
+    parser.add_argument("--group", metavar="ADDR", help="UDP: join this multicast group")
+    parser.add_argument("--interface", metavar="IP", default="0.0.0.0", help="UDP multicast: local interface IP")
+    parser.add_argument("--baud", type=int, default=115200, help="serial: baud rate (default 115200)")
+    parser.add_argument("--key-file", metavar="F", help="shared HMAC key; untagged or forged messages are dropped")
+    parser.add_argument("--json", action="store_true", help="print each message as one JSON line")
+    parser.add_argument("--quiet", action="store_true", help="only the summary line")
+    parser.add_argument("--same-clock", action="store_true",
+                        help="sender runs on this machine: also report capture->receive latency")
+    parser.add_argument("--count", type=int, metavar="N", help="exit after N frames")
+    parser.add_argument("--timeout", type=float, metavar="S", help="exit after S seconds without a message")
+
+
+def main(args: argparse.Namespace) -> int:
+    key = None
+    if args.key_file:
+        try:
+            key = load_key(args.key_file, private=False)
+        except ValueError as e:
+            print(f"movitd listen: {e}", file=sys.stderr)
+            return 2
+    rx = Receiver(key=key, same_clock=args.same_clock)
+    try:
+        if args.udp is not None:
+            source = udp_messages(args.udp, args.group, args.interface, receiver=rx, timeout_s=args.timeout)
+        else:
+            source = serial_messages(args.serial, args.baud, receiver=rx, timeout_s=args.timeout)
+        return _listen(source, rx, args)
+    except OSError as e:
+        print(f"movitd listen: {e}", file=sys.stderr)
+        return 1
+    finally:
+        print("summary " + json.dumps(rx.summary()), file=sys.stderr)
+
+
+def _listen(source: Iterator[Received], rx: Receiver, args) -> int:
+    out = sys.stdout
+    last_line = time.monotonic()
+    frames_at_line = 0
+    for got in source:
+        m = got.message
+        if not args.quiet:
+            out.write((json.dumps(_as_json(got)) if args.json else _as_text(got)) + "\n")
+            out.flush()
+        now = time.monotonic()
+        if now - last_line >= 1.0:
+            rate = (rx.frames - frames_at_line) / (now - last_line)
+            print(_live_line(rx, rate), file=sys.stderr, flush=True)
+            last_line, frames_at_line = now, rx.frames
+        if args.count is not None and isinstance(m, Frame) and rx.frames >= args.count:
+            break
+    return 0
+
+
+def _live_line(rx: Receiver, rate: float) -> str:
+    s = rx.seq
+    recent = rx.send_latency_us.recent
+    lat = f"capture->send {sum(recent) / len(recent) / 1000:.1f} ms" if recent else "capture->send -"
+    if rx.same_clock and rx.recv_latency_us.recent:
+        r = rx.recv_latency_us.recent
+        lat += f", capture->receive {sum(r) / len(r) / 1000:.1f} ms"
+    rejected = sum(rx.rejected.values())
+    return (f"{rate:5.1f} frames/s  loss {100 * s.loss_fraction:.2f}% ({s.lost} lost, {s.reordered} reordered, "
+            f"{s.duplicates} dup)  {lat}  rejected {rejected}  state {rx.state or '-'}")
+
+
+def _as_json(got: Received) -> dict:
+    d = dataclasses.asdict(got.message)
+    d = {"class": type(got.message).__name__.upper(), **d, "t_recv_ns": got.t_recv_ns, "late": got.late}
+    if isinstance(got.message, Frame):
+        d["objects"] = {name: dataclasses.asdict(t) for name, t in got.message.by_name().items()}
+        d.pop("names", None)
+    return d
+
+
+def _as_text(got: Received) -> str:
+    m = got.message
+    if isinstance(m, Frame):
+        parts = [f"FRAME {m.seq} msg {m.msg_seq} {m.send_latency_us / 1000:.1f} ms"
+                 + (" LATE" if got.late else "") + f" ref {'ok' if m.reference.valid else '--'}"]
+        for name, t in m.by_name().items():
+            parts.append(f"{name} " + (" ".join(f"{c:.1f}" for c in t.pos_mm) if t.valid and t.pos_mm else "--"))
+        return " | ".join(parts)
+    if isinstance(m, Hello):
+        return (f"HELLO {m.daemon} proto {m.major}.{m.minor} session {m.session:08x} digest {m.digest} "
+                f"fps {m.fps:g} limbs {','.join(m.limbs)} singles {','.join(m.singles) or '-'}")
+    if isinstance(m, Status):
+        return f"STATUS {m.state} {m.detail}"
+    if isinstance(m, Heartbeat):
+        return f"HEARTBEAT state {m.state} frames {m.frames}"
+    return repr(m)

@@ -1,0 +1,152 @@
+"""`movitd calibrate-camera IMAGES... --board charuco:COLSxROWS:SQUARE_MM:MARKER_MM:DICT --output camera.yml`
+
+Intrinsics from photos of a ChArUco board: OpenCV's CharucoDetector finds the chessboard
+corners, the board maps them to 3-D points, cv2.calibrateCamera fits the lens. Views with too few
+corners are named and left out. The result is written with calibration.save (FileStorage YAML
+with image size and RMS reprojection error) and read back by calibration.load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from . import calibration
+
+MIN_CORNERS = 6  # fewer and the view's homography is barely determined
+
+
+class BoardSpecError(ValueError):
+    pass
+
+
+class TooFewViews(ValueError):
+    """Not enough usable photos; `views` says what was wrong with each."""
+
+    def __init__(self, message: str, views: list):
+        super().__init__(message)
+        self.views = views
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    cols: int  # squares across
+    rows: int  # squares down
+    square_mm: float
+    marker_mm: float
+    dictionary: str
+    legacy: bool = False  # OpenCV < 4.6 layout (only differs for an even number of rows)
+
+    def board(self) -> cv2.aruco.CharucoBoard:
+        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        b = cv2.aruco.CharucoBoard((self.cols, self.rows), self.square_mm, self.marker_mm, d)
+        b.setLegacyPattern(self.legacy)
+        return b
+
+    def __str__(self) -> str:
+        return (f"charuco:{self.cols}x{self.rows}:{self.square_mm:g}:{self.marker_mm:g}:{self.dictionary}"
+                + (":legacy" if self.legacy else ""))
+
+
+def parse_board(text: str) -> BoardSpec:
+    """`charuco:5x7:40:20:DICT_6X6_250[:legacy]`."""
+    parts = text.split(":")
+    usage = "expected charuco:COLSxROWS:SQUARE_MM:MARKER_MM:DICT[:legacy], e.g. charuco:5x7:40:20:DICT_6X6_250"
+    if len(parts) not in (5, 6) or parts[0] != "charuco" or (len(parts) == 6 and parts[5] != "legacy"):
+        raise BoardSpecError(f"board {text!r}: {usage}")
+    try:
+        cols, rows = (int(x) for x in parts[1].lower().split("x"))
+        square, marker = float(parts[2]), float(parts[3])
+    except ValueError:
+        raise BoardSpecError(f"board {text!r}: {usage}") from None
+    if cols < 2 or rows < 2 or square <= 0 or not 0 < marker < square:
+        raise BoardSpecError(f"board {text!r}: needs at least 2x2 squares and 0 < marker < square")
+    if not (parts[4].startswith("DICT_") and hasattr(cv2.aruco, parts[4])):
+        raise BoardSpecError(f"board {text!r}: {parts[4]!r} is not a cv2.aruco dictionary")
+    return BoardSpec(cols, rows, square, marker, parts[4], len(parts) == 6)
+
+
+@dataclass
+class ViewResult:
+    path: Path
+    corners: int
+    used: bool
+    reason: str = ""
+
+
+def calibrate(paths: list[Path], spec: BoardSpec, min_corners: int = MIN_CORNERS
+              ) -> tuple[calibration.CameraCalibration, list[ViewResult]]:
+    board = spec.board()
+    detector = cv2.aruco.CharucoDetector(board)
+    object_points, image_points, views = [], [], []
+    size: tuple[int, int] | None = None
+    for path in paths:
+        gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if gray is None:
+            views.append(ViewResult(path, 0, False, "cannot be read as an image"))
+            continue
+        view_size = (gray.shape[1], gray.shape[0])
+        if size is not None and view_size != size:
+            views.append(ViewResult(path, 0, False, f"is {view_size[0]}x{view_size[1]}, the others {size[0]}x{size[1]}"))
+            continue
+        corners, ids, _, _ = detector.detectBoard(gray)
+        n = 0 if ids is None else len(ids)
+        if n < min_corners:
+            views.append(ViewResult(path, n, False, f"only {n} board corners found (need {min_corners})"))
+            continue
+        obj, img = board.matchImagePoints(corners, ids)
+        size = view_size
+        object_points.append(obj)
+        image_points.append(img)
+        views.append(ViewResult(path, n, True))
+    if len(object_points) < 3 or size is None:
+        raise TooFewViews(f"need at least 3 usable views, have {len(object_points)}", views)
+    rms, k, dist, _, _ = cv2.calibrateCamera(object_points, image_points, size, None, None)
+    cal = calibration.CameraCalibration(k, dist.reshape(1, -1), size, float(rms), f"calibrate-camera {spec}")
+    return cal, views
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("images", nargs="+", type=Path, help="photos of the board from different angles")
+    parser.add_argument("--board", required=True, help="charuco:COLSxROWS:SQUARE_MM:MARKER_MM:DICT[:legacy]")
+    parser.add_argument("--output", "-o", required=True, type=Path, help="calibration file to write (YAML)")
+    parser.add_argument("--min-corners", type=int, default=MIN_CORNERS)
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        spec = parse_board(args.board)
+    except BoardSpecError as e:
+        print(f"movitd calibrate-camera: {e}", file=sys.stderr)
+        return 2
+    missing = [p for p in args.images if not p.is_file()]
+    if missing:
+        print(f"movitd calibrate-camera: not found: {', '.join(map(str, missing))}", file=sys.stderr)
+        return 2
+    try:
+        cal, views = calibrate(args.images, spec, args.min_corners)
+    except TooFewViews as e:
+        _print_views(e.views)
+        print(f"movitd calibrate-camera: {e}", file=sys.stderr)
+        return 1
+    _print_views(views)
+    calibration.save(cal, args.output)
+    k = cal.camera_matrix
+    print(f"{sum(v.used for v in views)} views, {cal.size[0]}x{cal.size[1]}, RMS {cal.rms_px:.3f} px")
+    print(f"fx {k[0, 0]:.1f}  fy {k[1, 1]:.1f}  cx {k[0, 2]:.1f}  cy {k[1, 2]:.1f}  "
+          f"dist {np.array2string(cal.dist_coeffs.ravel(), precision=4)}")
+    print(f"wrote {args.output}")
+    return 0
+
+
+def _print_views(views: list[ViewResult]) -> None:
+    for v in views:
+        if v.used:
+            print(f"used     {v.path}: {v.corners} corners")
+        else:
+            print(f"rejected {v.path}: {v.reason}", file=sys.stderr)

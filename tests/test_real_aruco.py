@@ -1,0 +1,136 @@
+"""Real webcam images (ArUco's own test data): six 50 mm DICT_ARUCO_ORIGINAL markers on one sheet.
+
+expected.yml holds what the ArUco library computed. Its corners come from thresholded contours,
+which sit about half a pixel inside the true edge; our edge-fitted corners sit that much further
+out, so the poses agree to about a percent of the distance, and ArUco's contour refinement run
+through our pipeline reproduces its corners exactly.
+"""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from movitd import calibration, config
+from movitd.camera.base import Frame
+from movitd.pipeline import Tracker, TrackerOptions
+from movitd.vision.detect import DetectorOptions, MarkerDetector
+from movitd.vision.geometry import marker_set
+
+IDS = [101, 601, 701, 801, 901, 1001]
+SIDE_MM = 50.0
+ARUCO_FRAME = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+def load_expected(folder):
+    text = (folder / "expected.yml").read_text().split("\n", 1)[1]  # drop OpenCV's %YAML:1.0
+    return {m["id"]: m for m in yaml.safe_load(text)["Markers"]}
+
+
+def sheet_config(reference_id=101):
+    singles = "".join(f"    m{i}: {{id: {i}, size_mm: {SIDE_MM}}}\n" for i in IDS if i != reference_id)
+    return config.parse(f"markers:\n  dictionary: DICT_ARUCO_ORIGINAL\n"
+                        f"  reference: {{id: {reference_id}, size_mm: {SIDE_MM}}}\n"
+                        f"  bracelets: {{}}\n  singles:\n{singles}")
+
+
+@pytest.fixture
+def aruco(testdata):
+    folder = testdata / "aruco-single"
+    return folder, calibration.load(folder / "intrinsics.yml"), load_expected(folder)
+
+
+def test_all_six_markers_found_near_arucos_corners(aruco):
+    folder, cal, expected = aruco
+    image = cv2.imread(str(folder / "image-test.png"), cv2.IMREAD_GRAYSCALE)
+    found = MarkerDetector("DICT_ARUCO_ORIGINAL", set(IDS), cal).detect(image)
+    assert sorted(d.id for d in found) == IDS
+    for d in found:
+        ref = np.array(expected[d.id]["corners"])
+        assert np.abs(d.image - ref).max() < 1.6, d.id
+        # ours are larger by the half-pixel contour inset, never smaller
+        grow = np.linalg.norm(d.image - d.image.mean(0), axis=1) - np.linalg.norm(ref - ref.mean(0), axis=1)
+        assert 0.1 < grow.mean() < 1.2, (d.id, grow)
+
+
+def test_contour_refinement_reproduces_arucos_corners(aruco):
+    folder, cal, expected = aruco
+    image = cv2.imread(str(folder / "image-test.png"), cv2.IMREAD_GRAYSCALE)
+    det = MarkerDetector("DICT_ARUCO_ORIGINAL", set(IDS), cal, DetectorOptions(refine="contour"))
+    for d in det.detect(image):
+        assert np.abs(d.image - np.array(expected[d.id]["corners"])).max() < 0.5, d.id
+
+
+def test_poses_agree_with_arucos_reference_values(aruco):
+    folder, cal, expected = aruco
+    image = cv2.imread(str(folder / "image-test.png"), cv2.IMREAD_GRAYSCALE)
+    tracker = Tracker(marker_set(sheet_config().markers), "DICT_ARUCO_ORIGINAL", cal,
+                      TrackerOptions(with_markers=True))
+    record = tracker.process(Frame(image, 0, 0, 0, 1.0))
+    assert sorted(m.id for m in record.markers) == IDS
+    for m in record.markers:
+        t_ref = np.array(expected[m.id]["Tvec"]) * SIDE_MM  # expected.yml is in marker-side units
+        assert np.linalg.norm(np.array(m.tvec_mm) - t_ref) < 0.025 * np.linalg.norm(t_ref), m.id
+        r_ours = cv2.Rodrigues(np.array(m.rvec))[0]
+        # the ArUco library's marker frame is ours turned -90° about z (its x is our -y)
+        r_ref = cv2.Rodrigues(np.array(expected[m.id]["Rvec"]))[0] @ ARUCO_FRAME.T
+        angle = math.degrees(math.acos(np.clip((np.trace(r_ours.T @ r_ref) - 1) / 2, -1, 1)))
+        assert angle < 2.0, (m.id, angle)  # measured 0.2-0.6°
+
+
+def video_records(folder, cal):
+    tracker = Tracker(marker_set(sheet_config().markers), "DICT_ARUCO_ORIGINAL", cal,
+                      TrackerOptions(with_markers=True))
+    cap = cv2.VideoCapture(str(folder / "video.avi"))
+    seq = 0
+    try:
+        while True:
+            ok, bgr = cap.read()
+            if not ok:
+                break
+            gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+            yield tracker.process(Frame(gray, seq, seq * 33_333_333, 0, 1.0))
+            seq += 1
+    finally:
+        cap.release()
+
+
+def test_markers_on_one_sheet_keep_their_distances_through_the_video(aruco):
+    folder, cal, _ = aruco
+    dist: dict[tuple[int, int], list[float]] = {}
+    frames = 0
+    for record in video_records(folder, cal):
+        frames += 1
+        t = {m.id: np.array(m.tvec_mm) for m in record.markers}
+        for a in t:
+            for b in t:
+                if a < b:
+                    dist.setdefault((a, b), []).append(float(np.linalg.norm(t[a] - t[b])))
+    assert frames == 145
+    assert len(dist) == 15
+    for pair, d in dist.items():
+        assert len(d) > 60, pair
+        assert np.std(d) < 5.0, (pair, np.std(d))  # measured 2.7 mm median, 3.9 mm worst
+
+
+def test_positions_in_the_reference_frame_stay_constant_through_the_video(aruco):
+    folder, cal, _ = aruco
+    pos: dict[str, list] = {}
+    with_reference = 0
+    for record in video_records(folder, cal):
+        with_reference += record.reference.valid
+        for name, s in record.singles.items():
+            if s.valid:
+                pos.setdefault(name, []).append(s.pos_mm)
+            else:
+                assert s.pos_mm is None  # never zeros
+    assert with_reference > 110
+    for name, p in pos.items():
+        p = np.array(p)
+        assert len(p) > 80, name
+        # in-plane scatter comes from the 50 mm reference's own orientation noise at 100-190 mm
+        assert np.all(p.std(axis=0)[:2] < 6.0), (name, p.std(axis=0))
+        assert p.std(axis=0)[2] < 11.0, (name, p.std(axis=0))
+        assert abs(np.median(p[:, 2])) < 10.0  # the sheet is flat: z ≈ 0 in the reference frame

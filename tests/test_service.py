@@ -1,0 +1,134 @@
+"""The live loop: frames flow camera -> tracker -> UDP; a failing camera is reopened, never fatal."""
+
+import json
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from movitd import config
+from movitd.camera.base import CameraError, Frame
+from movitd.capture import Capture, FrameQueue
+from movitd.service import Service
+
+
+def udp_receiver():
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.2)
+    return sock
+
+
+def receive_json(sock, until, deadline_s=20.0):
+    """Decoded JSON datagrams until `until(messages)` or the deadline."""
+    messages = []
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end and not until(messages):
+        try:
+            data = sock.recv(65536)
+        except socket.timeout:
+            continue
+        messages.extend(json.loads(line) for line in data.decode().splitlines() if line)
+    return messages
+
+
+def sheet_service(testdata, port, **camera):
+    cal = testdata / "aruco-single" / "intrinsics.yml"
+    video = testdata / "aruco-single" / "video.avi"
+    text = (f"camera: {{backend: images, path: {video}, calibration: {cal}, mode: [640, 480], fps: 120,"
+            f" exposure_us: 4000}}\n"
+            "markers:\n  dictionary: DICT_ARUCO_ORIGINAL\n  reference: {id: 101, size_mm: 50}\n"
+            "  bracelets:\n    arm: {ids: [601, 701, 801], diameter_mm: 60}\n"
+            f"outputs:\n  - {{type: udp, host: 127.0.0.1, port: {port}, format: json}}\n"
+            "status: {interval_s: 0.2}\n")
+    return Service(config.parse(text, "sheet.yaml"))
+
+
+def test_a_recorded_session_streams_every_frame_over_udp_and_ends(testdata):
+    rx = udp_receiver()
+    service = sheet_service(testdata, rx.getsockname()[1])
+    done = threading.Thread(target=service.run)
+    done.start()
+    messages = receive_json(rx, lambda m: not done.is_alive())
+    messages += receive_json(rx, lambda m: False, deadline_s=0.3)  # the last datagrams in flight
+    done.join(10)
+    assert not done.is_alive(), "the loop ends with the recording"
+    frames = [m for m in messages if m["class"] == "FRAME"]
+    assert any(m["class"] == "HELLO" for m in messages)
+    # the queue drops the oldest frame rather than falling behind, so a few may be skipped
+    assert len(frames) >= 100
+    seqs = [f["seq"] for f in frames]
+    assert seqs == sorted(seqs)
+    assert all(set(f["limbs"]) == {"arm"} for f in frames)
+    assert sum(f["reference"]["valid"] for f in frames) > 0.7 * len(frames)
+    assert service.stats.frames == len(frames)
+
+
+class FlakyCamera:
+    """A camera that dies after a few frames, as an unplugged ribbon cable would."""
+
+    description = "flaky test camera"
+
+    def __init__(self, fail_after: int):
+        self.fail_after, self.opened, self.closed, self.n = fail_after, 0, 0, 0
+
+    def open(self):
+        self.opened += 1
+        self.since_open = 0
+
+    def read(self):
+        time.sleep(0.005)
+        self.since_open += 1
+        if self.opened == 1 and self.since_open > self.fail_after:
+            raise CameraError("frontend has timed out")
+        self.n += 1
+        return Frame(np.zeros((4, 4), np.uint8), self.n, time.monotonic_ns(), 4000, 2.0)
+
+    def set_exposure(self, exposure_us, gain):
+        pass
+
+    def close(self):
+        self.closed += 1
+
+
+def test_a_camera_that_fails_is_closed_reported_and_reopened():
+    states = []
+    cam = FlakyCamera(fail_after=3)
+    q = FrameQueue(depth=2)
+    cap = Capture(cam, q, on_state=lambda s, d: states.append((s, d)), backoff_s=(0.05, 0.2))
+    cap.start()
+    got = []
+    end = time.monotonic() + 5
+    while time.monotonic() < end and len(got) < 10:
+        f = q.get(0.1)
+        if f is not None:
+            got.append(f.seq)
+    cap.stop()
+    assert len(got) == 10
+    assert cam.opened >= 2 and cam.closed >= 2
+    assert ("failed", "frontend has timed out") in states
+    assert [s for s, _ in states][:3] == ["streaming", "failed", "streaming"]
+    assert cap.stats.failures == 1 and cap.stats.reopens >= 1
+
+
+def test_the_queue_drops_the_oldest_frame_and_gives_its_buffer_back():
+    released = []
+    q = FrameQueue(depth=2)
+    for i in range(5):
+        q.put(Frame(None, i, 0, 0, 1.0, release=lambda i=i: released.append(i)))
+    assert [q.get(0).seq, q.get(0).seq] == [3, 4]
+    assert released == [0, 1, 2] and q.dropped == 3
+    assert q.get(0.01) is None
+
+
+def test_run_exits_2_with_the_config_mistake_in_the_log(tmp_path):
+    import subprocess
+    import sys
+    bad = tmp_path / "movitd.yaml"
+    bad.write_text("markers:\n  reference: {id: 0, size_mm: 60}\ncamera: {backend: picamra2}\n")
+    p = subprocess.run([sys.executable, "-m", "movitd", "run", "--config", str(bad)],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2
+    assert "movitd.yaml:3: camera.backend: must be one of" in p.stderr and "did you mean 'picamera2'" in p.stderr

@@ -256,7 +256,6 @@ class Encoder:
     def frame_json(self, record: FrameRecord, msg_seq: int, t_sent_ns: int) -> bytes:
         d = record.to_dict()
         d["msg_seq"] = msg_seq
-        d["t_sent_ns"] = t_sent_ns
         d["latency_us"] = _u((t_sent_ns - record.t_capture_ns) / 1000, U32_MAX)
         if record.t_processed_ns:
             d["proc_us"] = _u((record.t_processed_ns - record.t_capture_ns) / 1000, U32_MAX)

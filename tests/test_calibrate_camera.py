@@ -6,6 +6,7 @@ import shutil
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 
 from movitd import calibration, cli
@@ -70,3 +71,28 @@ def test_bad_board_specs_are_refused(text):
 def test_legacy_layout_is_selectable():
     assert parse_board("charuco:5x6:40:20:DICT_6X6_250:legacy").board().getLegacyPattern()
     assert not parse_board(BOARD).board().getLegacyPattern()
+
+
+def test_printed_board_has_true_square_size_and_is_detected(tmp_path):
+    out = tmp_path / "board.png"
+    assert cli.main(["markers", "--board", BOARD, "--dpi", "127", "--output", str(out)]) == 0
+    image = cv2.imread(str(out), cv2.IMREAD_GRAYSCALE)
+    square_px, margin_px = 200, 50  # 40 mm and 10 mm at 127 dpi = 5 px/mm
+    assert image.shape == (7 * square_px + 2 * margin_px, 5 * square_px + 2 * margin_px)
+    spec = parse_board(BOARD)
+    corners, ids, _, _ = cv2.aruco.CharucoDetector(spec.board()).detectBoard(image)
+    assert len(ids) == 24  # every inner corner of the 5x7 board
+    # corner 0 sits one square in from the top-left of the board
+    assert corners[ids.ravel() == 0].reshape(2).tolist() == pytest.approx([margin_px + square_px] * 2, abs=1.5)
+
+
+def test_printed_bracelet_strip_carries_its_faces_in_order(tmp_path):
+    from movitd.printing import bracelet_strip
+    strip, w_mm, black_mm = bracelet_strip("DICT_4X4_50", (1, 2, 3, 4, 5), 32.0, None, 600)
+    assert w_mm == pytest.approx(23.25, abs=0.01) and black_mm == pytest.approx(0.75 * w_mm, rel=0.02)
+    paper = cv2.copyMakeBorder(strip, 50, 50, 50, 50, cv2.BORDER_CONSTANT, value=255)
+    corners, ids, _ = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)).detectMarkers(paper)
+    order = [int(i) for _, i in sorted(zip([c[0, :, 0].mean() for c in corners], ids.ravel()))]
+    assert order == [1, 2, 3, 4, 5]
+    side_px = np.linalg.norm(corners[0][0, 0] - corners[0][0, 1])
+    assert side_px / 600 * 25.4 == pytest.approx(black_mm, rel=0.02)

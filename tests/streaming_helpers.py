@@ -1,0 +1,62 @@
+"""Shared builders for the streaming tests: configs, frame records, a controllable clock."""
+
+from __future__ import annotations
+
+import socket
+
+from movitd import config
+from movitd.records import NOT_SEEN, FrameRecord, ObjectState, ReferenceState
+
+LIMBS = ("left_wrist", "right_wrist", "left_ankle", "right_ankle")
+
+
+def make_config(outputs_yaml: str = "[]", key_file: str | None = None):
+    auth = f"auth: {{key_file: {key_file}}}\n" if key_file else ""
+    return config.parse(f"markers: {{reference: {{id: 0, size_mm: 40}}}}\noutputs: {outputs_yaml}\n{auth}")
+
+
+def record(seq: int, t_ns: int = 1_000_000_000, tracked: bool = True) -> FrameRecord:
+    limbs = {n: ObjectState(True, (10.0 * i + seq % 100, -20.5 + i, 300.25), (i + 1, i + 2), 0.5) if tracked else NOT_SEEN
+             for i, n in enumerate(LIMBS)}
+    return FrameRecord(seq=seq, t_capture_ns=t_ns, exposure_us=2000, gain=2.0,
+                       reference=ReferenceState(tracked, 0.3 if tracked else None), limbs=limbs,
+                       t_processed_ns=t_ns + 5_000_000)
+
+
+class FakeClock:
+    """CLOCK_MONOTONIC stand-in the test advances by hand (HELLO and HEARTBEAT timing)."""
+
+    def __init__(self, t_ns: int = 10_000_000_000):
+        self.t = t_ns
+
+    def __call__(self) -> int:
+        return self.t
+
+    def advance(self, seconds: float) -> None:
+        self.t += int(seconds * 1e9)
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def bound_udp(port: int = 0, timeout_s: float = 1.0) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", port))
+    s.settimeout(timeout_s)
+    return s
+
+
+def drain(sock: socket.socket, timeout_s: float = 0.3) -> list[bytes]:
+    """Every datagram waiting, until `timeout_s` of silence."""
+    sock.settimeout(timeout_s)
+    out = []
+    while True:
+        try:
+            out.append(sock.recv(65535))
+        except socket.timeout:
+            return out

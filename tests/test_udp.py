@@ -1,0 +1,231 @@
+"""The Streamer over real UDP sockets on loopback: unicast, multicast, late and absent receivers, loss."""
+
+from __future__ import annotations
+
+import errno
+import socket
+import time
+
+import pytest
+
+from movitd.client import Receiver, udp_socket
+from movitd.protocol import Frame, Heartbeat, Hello, Status, decode
+from movitd.stream import Streamer
+
+from streaming_helpers import LIMBS, FakeClock, bound_udp, drain, free_udp_port, make_config, record
+
+
+def udp_outputs(port: int, fmt: str, host: str = "127.0.0.1", **extra) -> str:
+    more = "".join(f", {k}: {v}" for k, v in extra.items())
+    return f"[{{type: udp, host: {host}, port: {port}, format: {fmt}{more}}}]"
+
+
+@pytest.mark.parametrize("fmt", ["binary", "json"])
+def test_unicast_receiver_gets_hello_then_every_frame_in_order(fmt):
+    rx_sock = bound_udp()
+    port = rx_sock.getsockname()[1]
+    streamer = Streamer(make_config(udp_outputs(port, fmt)))
+    streamer.start()
+    for i in range(50):
+        streamer.frame(record(i, t_ns=2_000_000_000 + i * 25_000_000))
+    streamer.close()
+    rx = Receiver()
+    got = [rx.feed(d) for d in drain(rx_sock)]
+    rx_sock.close()
+    assert isinstance(got[0].message, Hello) and got[0].message.limbs == LIMBS
+    frames = [g.message for g in got if isinstance(g.message, Frame)]
+    assert [f.seq for f in frames] == list(range(50))
+    assert frames[3].names == LIMBS
+    assert frames[3].by_name()["right_wrist"].pos_mm == pytest.approx((13.0, -19.5, 300.2), abs=0.051)
+    assert frames[3].t_capture_ns == 2_075_000_000
+    assert isinstance(got[-1].message, Status) and got[-1].message.state == "stopped"
+    assert rx.seq.lost == 0 and rx.seq.reordered == 0
+    s = streamer.stats()["sinks"]
+    assert list(s.values())[0]["sent"] == 52  # HELLO + 50 FRAMEs + STATUS
+
+
+def test_json_datagrams_are_one_newline_terminated_object_each():
+    rx_sock = bound_udp()
+    streamer = Streamer(make_config(udp_outputs(rx_sock.getsockname()[1], "json")))
+    streamer.start()
+    streamer.frame(record(1))
+    datagrams = drain(rx_sock)
+    rx_sock.close()
+    streamer.close()
+    assert all(d.endswith(b"\n") and d.count(b"\n") == 1 and d.startswith(b"{") for d in datagrams)
+
+
+def multicast_probe(group: str, port: int) -> str | None:
+    """Why multicast on loopback cannot work here, or None if a probe datagram gets through."""
+    try:
+        rx = udp_socket(port, group=group, interface="127.0.0.1")
+    except OSError as e:
+        return f"joining {group} on 127.0.0.1 failed: {e}"
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+        tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+        tx.sendto(b"probe", (group, port))
+        rx.settimeout(1.0)
+        return None if rx.recv(100) == b"probe" else "probe datagram corrupted"
+    except OSError as e:
+        return f"multicast probe to {group} via 127.0.0.1 failed: {e}"
+    finally:
+        tx.close()
+        rx.close()
+
+
+def test_multicast_group_on_the_loopback_interface_reaches_two_receivers():
+    group, port = "239.255.42.99", free_udp_port()
+    reason = multicast_probe(group, port)
+    if reason:
+        pytest.skip(f"multicast unavailable in this environment: {reason}")
+    receivers = [udp_socket(port, group=group, interface="127.0.0.1") for _ in range(2)]
+    streamer = Streamer(make_config(udp_outputs(port, "binary", host=group, ttl=1, interface="127.0.0.1")))
+    assert "multicast" in streamer.sinks[0].description
+    streamer.start()
+    for i in range(20):
+        streamer.frame(record(i))
+    streamer.close()
+    for sock in receivers:
+        rx = Receiver()
+        got = [rx.feed(d) for d in drain(sock)]
+        sock.close()
+        assert [g.message.seq for g in got if isinstance(g.message, Frame)] == list(range(20))
+        assert rx.hello is not None and rx.seq.lost == 0
+
+
+def test_absent_receiver_is_counted_and_the_sender_keeps_going():
+    port = free_udp_port()  # nobody listens: loopback answers with ICMP port unreachable
+    streamer = Streamer(make_config(udp_outputs(port, "binary")))
+    streamer.start()
+    t0 = time.perf_counter()
+    for i in range(300):
+        streamer.frame(record(i))
+    elapsed = time.perf_counter() - t0
+    stats = streamer.stats()["sinks"][streamer.sinks[0].description]
+    streamer.close()
+    assert stats["refused"] > 0  # the kernel told us, we counted it
+    assert stats["sent"] + stats["refused"] == 301
+    assert elapsed < 1.0  # 300 frames with no receiver: no retries, no blocking
+
+
+def test_receiver_starting_late_learns_the_limb_names_from_the_periodic_hello():
+    port = free_udp_port()
+    clock = FakeClock()
+    streamer = Streamer(make_config(udp_outputs(port, "binary")), clock=clock)
+    streamer.start()  # HELLO goes nowhere
+    for i in range(5):
+        streamer.frame(record(i))
+    rx_sock = bound_udp(port)  # the gesture computer boots
+    rx = Receiver()
+    streamer.frame(record(5))
+    early = [rx.feed(d) for d in drain(rx_sock, 0.2)]
+    assert early and all(isinstance(g.message, Frame) and g.message.names is None for g in early)
+    clock.advance(5.0)
+    streamer.tick()  # periodic HELLO
+    streamer.frame(record(6))
+    later = [rx.feed(d) for d in drain(rx_sock, 0.2)]
+    rx_sock.close()
+    streamer.close()
+    assert isinstance(later[0].message, Hello)
+    assert later[-1].message.names == LIMBS and later[-1].message.seq == 6
+
+
+def test_heartbeat_at_one_hertz_only_while_nothing_is_tracked():
+    rx_sock = bound_udp()
+    clock = FakeClock()
+    streamer = Streamer(make_config(udp_outputs(rx_sock.getsockname()[1], "binary")), clock=clock)
+    streamer.start()
+    for _ in range(40):  # 2 s of tracked frames at 20 Hz: no heartbeat
+        clock.advance(0.05)
+        streamer.frame(record(1, clock.t))
+        streamer.tick()
+    streamer.status("nothing-tracked", "no bracelet in view")
+    for _ in range(40):  # 2 s with nothing tracked
+        clock.advance(0.05)
+        streamer.frame(record(2, clock.t, tracked=False))
+        streamer.tick()
+    for _ in range(30):  # 3 s with no frames at all (camera lost)
+        clock.advance(0.1)
+        streamer.tick()
+    msgs = [decode(d) for d in drain(rx_sock)]
+    rx_sock.close()
+    streamer.close()
+    beats = [m for m in msgs if isinstance(m, Heartbeat)]
+    assert len(beats) == 5  # 1, 2, ... 5 s after the last tracked frame
+    assert all(b.state == "nothing-tracked" for b in beats)
+    assert [b.t_sent_ns - beats[0].t_sent_ns for b in beats] == [i * 1_000_000_000 for i in range(5)]
+    assert beats[0].frames == 60 and beats[-1].frames == 80  # counts FRAMEs sent, tracked or not
+
+
+def test_status_is_sent_on_state_changes_only():
+    rx_sock = bound_udp()
+    streamer = Streamer(make_config(udp_outputs(rx_sock.getsockname()[1], "json")))
+    streamer.start()
+    for state in ("tracking", "tracking", "no-reference", "no-reference", "camera-lost", "tracking"):
+        streamer.status(state, f"now {state}")
+    streamer.close()
+    msgs = [decode(d) for d in drain(rx_sock)]
+    rx_sock.close()
+    assert [(m.state, m.detail) for m in msgs if isinstance(m, Status)] == [
+        ("tracking", "now tracking"), ("no-reference", "now no-reference"), ("camera-lost", "now camera-lost"),
+        ("tracking", "now tracking"), ("stopped", "")]
+
+
+class Relay:
+    """A loopback hop that drops and reorders datagrams on purpose, like a lossy Wi-Fi link."""
+
+    def __init__(self, to_port: int):
+        self.inbound = bound_udp()
+        self.port = self.inbound.getsockname()[1]
+        self.out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.to = ("127.0.0.1", to_port)
+
+    def forward(self, drop: set[int], swap: set[int]) -> None:
+        """Datagram i is dropped if i in drop; i and i+1 are exchanged if i in swap."""
+        datagrams = drain(self.inbound)
+        i = 0
+        while i < len(datagrams):
+            if i in swap and i + 1 < len(datagrams):
+                order = [i + 1, i]
+                i += 2
+            else:
+                order = [i]
+                i += 1
+            for j in order:
+                if j not in drop:
+                    self.out.sendto(datagrams[j], self.to)
+        self.inbound.close()
+        self.out.close()
+
+
+def test_client_counts_loss_and_reordering_induced_by_a_relay():
+    rx_sock = bound_udp()
+    relay = Relay(rx_sock.getsockname()[1])
+    streamer = Streamer(make_config(udp_outputs(relay.port, "binary")))
+    streamer.start()
+    for i in range(100):  # datagram 0 is the HELLO, datagram k is frame k-1
+        streamer.frame(record(i))
+    relay.forward(drop={10, 11, 12, 50, 99}, swap={20, 30, 70})
+    rx = Receiver()
+    got = [g for g in (rx.feed(d) for d in drain(rx_sock)) if g is not None]
+    rx_sock.close()
+    streamer.close()
+    assert rx.seq.lost == 5
+    assert rx.seq.reordered == 3
+    assert rx.seq.received == 96
+    assert rx.seq.loss_fraction == pytest.approx(5 / 101)
+    late = [g.message.seq for g in got if g.late]
+    assert late == [19, 29, 69]  # the frame that arrived after its successor is flagged stale
+
+
+def test_socket_errors_other_than_refused_are_counted_not_raised():
+    # 192.0.2.1 (TEST-NET-1): no route from a loopback-only sandbox, or a route that goes nowhere
+    streamer = Streamer(make_config("[{type: udp, host: 192.0.2.1, port: 9, format: binary}]"))
+    streamer.start()
+    for i in range(10):
+        streamer.frame(record(i))
+    s = streamer.stats()["sinks"][streamer.sinks[0].description]
+    streamer.close()
+    assert s["sent"] + s["unreachable"] + s["errors"] + s["not_ready"] + s["refused"] == 11

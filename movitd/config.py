@@ -90,6 +90,9 @@ class SyntheticConfig:
     noise: float = field(default=1.0, metadata=check(_non_negative))  # sensor noise scale
     blur_samples: int = field(default=6, metadata=check(_positive))  # sub-exposure renders
     realtime: bool = True  # pace frames at camera.fps like a real sensor
+    speed_mm_s: float | None = field(default=None, metadata=check(_positive))  # 95th-pct bracelet speed; None = natural pace at cycle_s, capped at 304
+    focus_mm: float | None = field(default=None, metadata=check(_positive))  # lens focus distance; None = distance_mm
+    aperture_mm: float = field(default=1.24, metadata=check(_non_negative))  # entrance pupil (OV5647: 3.6 mm f/2.9); 0 = no defocus
 
 
 @dataclass(frozen=True)

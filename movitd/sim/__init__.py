@@ -1,0 +1,9 @@
+"""The simulated MoViT scene: a crawling infant wearing bracelets, and a camera model that renders it.
+
+`scene` moves the body and limbs (the dissertation's 2-link limb model) and knows the true poses;
+`render` turns a scene instant into the image an OV5647 would have taken of it.
+"""
+
+from .scene import Scene, SceneState, SceneTruth
+
+__all__ = ["Scene", "SceneState", "SceneTruth"]

@@ -1,0 +1,459 @@
+"""The simulated OV5647: a scene instant in, the grayscale frame the sensor would have read out.
+
+Pipeline per frame (all float32 reflectance until the sensor step):
+1. an ideal pinhole image on a canvas with the calibration's focal lengths: the platform, the
+   body, upper arms and thighs and the flat markers once at mid-exposure (they move slowly);
+   then, inside the regions the forearms and shins sweep during the exposure only, those and
+   their bracelets re-drawn at `blur_samples` instants and averaged (motion blur), then
+   Gaussian-blurred by their depth (defocus);
+2. one `cv2.remap` through a map built once: for every distorted output pixel, where the
+   calibration's lens model (cv2.projectPoints) says it looked in the pinhole image;
+3. the sensor: signal ∝ reflectance × illumination × exposure × analogue gain, shot noise
+   growing with the signal plus read noise, quantised and clipped to uint8.
+
+Marker faces are real cv2.aruco codes with the MoViT white border, warped from a texture whose
+resolution matches their size on screen (so bilinear sampling is close to area-correct), with
+an alpha channel so their outline is anti-aliased too.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..calibration import CameraCalibration
+from ..config import Config
+from ..vision.geometry import Face, MarkerSet, Pose, RigidModel, marker_set, square_corners
+from .scene import LimbState, Scene, SceneState, SceneTruth
+
+# Reflectances (0..1) of what is in the scene.
+PAPER_WHITE = 0.85
+INK_BLACK = 0.05
+SKIN = 0.55
+
+# Sensor response, chosen so paper white in office light (illumination 1) at 5 ms and gain 2 reads
+# about 200 of 255: small 1.4 µm pixels, a few thousand electrons at most.
+ELECTRONS_PER_US = 2500.0 / (PAPER_WHITE * 5000.0)  # per unit reflectance·illumination
+DN_PER_ELECTRON = 200.0 / (2500.0 * 2.0)  # per unit analogue gain
+READ_NOISE_E = 3.0
+
+
+class Optics:
+    """The calibration as an image formation model: pinhole canvas plus one distortion remap."""
+
+    def __init__(self, calibration: CameraCalibration, max_margin: float = 0.25):
+        self.calibration = calibration
+        k, dist = calibration.camera_matrix, calibration.dist_coeffs
+        w, h = calibration.size
+        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        pix = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
+        ideal = cv2.undistortPoints(pix, k, dist, None, None, k, criteria=crit).reshape(h, w, 2)
+        # the canvas covers every ideal position the distorted frame looks at (barrel lenses look
+        # outside the frame), within a sane margin
+        lo = np.maximum(np.floor(ideal.reshape(-1, 2).min(axis=0)) - 2, [-max_margin * w, -max_margin * h])
+        hi = np.minimum(np.ceil(ideal.reshape(-1, 2).max(axis=0)) + 2, [(1 + max_margin) * w, (1 + max_margin) * h])
+        self.offset = np.array([-min(lo[0], 0.0), -min(lo[1], 0.0)])
+        self.canvas_size = (int(max(hi[0], w - 1) + self.offset[0] + 1), int(max(hi[1], h - 1) + self.offset[1] + 1))
+        self.K = k.copy()
+        self.K[0, 2] += self.offset[0]
+        self.K[1, 2] += self.offset[1]
+        self.map_x = (ideal[..., 0] + self.offset[0]).astype(np.float32)
+        self.map_y = (ideal[..., 1] + self.offset[1]).astype(np.float32)
+        self.fx, self.fy = float(k[0, 0]), float(k[1, 1])
+
+    def pinhole(self, points_cam: np.ndarray) -> np.ndarray:
+        """Camera-frame points (N, 3) -> canvas pixels (N, 2), no distortion."""
+        p = np.asarray(points_cam, dtype=np.float64)
+        z = p[:, 2:3]
+        return p[:, :2] / z * [self.fx, self.fy] + self.K[:2, 2]
+
+    def project(self, points_cam: np.ndarray) -> np.ndarray:
+        """Camera-frame points (N, 3) -> output image pixels (N, 2), with the lens distortion."""
+        c = self.calibration
+        uv, _ = cv2.projectPoints(np.asarray(points_cam, dtype=np.float64).reshape(-1, 1, 3),
+                                  np.zeros(3), np.zeros(3), c.camera_matrix, c.dist_coeffs)
+        return uv.reshape(-1, 2)
+
+    def distort(self, canvas: np.ndarray, out: np.ndarray) -> np.ndarray:
+        return cv2.remap(canvas, self.map_x, self.map_y, cv2.INTER_LINEAR, dst=out,
+                         borderMode=cv2.BORDER_REPLICATE)
+
+    def defocus_sigma_px(self, depth_mm: float, focus_mm: float, aperture_mm: float) -> float:
+        """Thin-lens blur circle A·f·|1/d_f − 1/d| in pixels, as a Gaussian sigma (≈ diameter / 2.5)."""
+        if aperture_mm <= 0:
+            return 0.0
+        return aperture_mm * self.fx * abs(1.0 / focus_mm - 1.0 / depth_mm) / 2.5
+
+
+class MarkerTextures:
+    """MoViT faces as premultiplied (grey·alpha, alpha) texture pairs, one per marker id and resolution."""
+
+    LEVELS = (1, 2, 4, 8, 16, 32)  # texels per grid pitch q
+
+    def __init__(self, dictionary: cv2.aruco.Dictionary):
+        self.dictionary = dictionary
+        self._cache: dict[tuple[int, int], np.ndarray] = {}
+
+    def texture(self, marker_id: int, q: int) -> np.ndarray:
+        key = (marker_id, q)
+        tex = self._cache.get(key)
+        if tex is None:
+            code = cv2.aruco.generateImageMarker(self.dictionary, marker_id, 6 * q, borderBits=1)
+            face = np.full((8 * q, 8 * q), PAPER_WHITE, np.float32)
+            face[q:7 * q, q:7 * q] = np.where(code > 127, PAPER_WHITE, INK_BLACK)
+            tex = np.zeros((2, 8 * q + 2, 8 * q + 2), np.float32)  # one transparent texel all round
+            tex[0, 1:-1, 1:-1] = face  # premultiplied by alpha = 1
+            tex[1, 1:-1, 1:-1] = 1.0
+            self._cache[key] = tex
+        return tex
+
+    def level_for(self, q_px: float) -> int:
+        for q in self.LEVELS:
+            if q >= q_px:
+                return q
+        return self.LEVELS[-1]
+
+
+def _face_outline(face: Face) -> np.ndarray:
+    """The 8q white-bordered square of a face, in its object's frame (ArUco corner order)."""
+    return face.centre + square_corners(face.size * 8.0 / 6.0) @ face.rotation.T
+
+
+def draw_face(canvas: np.ndarray, origin: tuple[int, int], textures: MarkerTextures, marker_id: int,
+              corners_px: np.ndarray) -> None:
+    """Composite one face whose 8q outline projects to `corners_px` (canvas px) into `canvas`.
+
+    `canvas` may be a region of the full canvas starting at `origin` (x, y); only the face's
+    bounding box inside it is touched.
+    """
+    ox, oy = origin
+    local = corners_px - [ox, oy]
+    x0 = max(int(math.floor(local[:, 0].min())) - 1, 0)
+    y0 = max(int(math.floor(local[:, 1].min())) - 1, 0)
+    x1 = min(int(math.ceil(local[:, 0].max())) + 2, canvas.shape[1])
+    y1 = min(int(math.ceil(local[:, 1].max())) + 2, canvas.shape[0])
+    if x1 <= x0 or y1 <= y0:
+        return
+    edge = max(float(np.linalg.norm(local[i] - local[(i + 1) % 4])) for i in range(4))
+    q = textures.level_for(edge / 8.0)
+    tex = textures.texture(marker_id, q)
+    n = 8 * q
+    # texel centres at integers; the 8q square spans texels 1..n, i.e. edges at 0.5 and n + 0.5
+    src = np.array([[0.5, 0.5], [n + 0.5, 0.5], [n + 0.5, n + 0.5], [0.5, n + 0.5]], np.float32)
+    dst = (local - [x0, y0]).astype(np.float32)
+    hmg = cv2.getPerspectiveTransform(src, dst)
+    size = (x1 - x0, y1 - y0)
+    # two single-channel warps are several times faster than one two-channel warp
+    grey = cv2.warpPerspective(tex[0], hmg, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    alpha = cv2.warpPerspective(tex[1], hmg, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    roi = canvas[y0:y1, x0:x1]
+    cv2.subtract(roi, cv2.multiply(roi, alpha), dst=roi)
+    cv2.add(roi, grey, dst=roi)
+
+
+def _fill(canvas: np.ndarray, origin: tuple[int, int], pts_px: np.ndarray, value: float) -> None:
+    shift = 4
+    p = np.round((pts_px - origin) * (1 << shift)).astype(np.int32)
+    cv2.fillConvexPoly(canvas, p, (float(value),), lineType=cv2.LINE_8, shift=shift)
+
+
+def _circle(canvas: np.ndarray, origin: tuple[int, int], centre_px: np.ndarray, r_px: float, value: float) -> None:
+    shift = 4
+    c = np.round((centre_px - origin) * (1 << shift)).astype(np.int32)
+    cv2.circle(canvas, (int(c[0]), int(c[1])), max(int(round(r_px * (1 << shift))), 1), (float(value),),
+               thickness=-1, lineType=cv2.LINE_8, shift=shift)
+
+
+@dataclass
+class _Region:
+    """A canvas rectangle that moving things sweep during the exposure."""
+
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+    limbs: list[int]
+
+    def overlaps(self, o: _Region) -> bool:
+        return self.x0 < o.x1 and o.x0 < self.x1 and self.y0 < o.y1 and o.y0 < self.y1
+
+
+class Sensor:
+    """Photons to 8-bit numbers: exposure × gain brightness, shot + read noise, clipping at 255.
+
+    The noise is drawn from a bank of standard normals generated once per camera (seeded), read at
+    a random offset each frame: drawing 1.3 M normals per frame would cost more than the render.
+    """
+
+    def __init__(self, size: tuple[int, int], seed: int, noise: float):
+        w, h = size
+        self.rng = np.random.default_rng(seed)
+        self.noise = noise
+        self._spare = 65536
+        self._bank = self.rng.standard_normal(w * h + self._spare, dtype=np.float32)
+        self._sd = np.empty((h, w), np.float32)
+        self._signal = np.empty((h, w), np.float32)
+
+    def expose(self, radiance: np.ndarray, illumination: float, exposure_us: float, gain: float,
+               out: np.ndarray | None = None) -> np.ndarray:
+        h, w = radiance.shape
+        e_per_unit = illumination * exposure_us * ELECTRONS_PER_US
+        dn_per_e = gain * DN_PER_ELECTRON
+        signal = cv2.multiply(radiance, e_per_unit * dn_per_e, dst=self._signal[:h, :w])
+        if self.noise > 0:
+            # variance in DN: shot (e·g²) = DN·dn_per_e, read (r·dn_per_e)²
+            sd = cv2.multiply(signal, dn_per_e, dst=self._sd[:h, :w])
+            cv2.add(sd, (READ_NOISE_E * dn_per_e) ** 2, dst=sd)
+            cv2.sqrt(sd, dst=sd)
+            start = int(self.rng.integers(0, self._spare))
+            z = self._bank[start:start + w * h].reshape(h, w)
+            cv2.multiply(sd, z, dst=sd, scale=self.noise)
+            cv2.add(signal, sd, dst=signal)
+        if out is None:
+            out = np.empty((h, w), np.uint8)
+        cv2.add(signal, 0.0, dst=out, dtype=cv2.CV_8U)  # rounds and saturates to 0..255
+        return out
+
+
+class Renderer:
+    """Renders the crawling-infant scene of a config through a calibration (see module doc)."""
+
+    def __init__(self, cfg: Config, calibration: CameraCalibration, *, scene: Scene | None = None,
+                 seed: int | None = None):
+        self.cfg = cfg
+        self.sc = cfg.camera.synthetic
+        self.calibration = calibration
+        self.markers: MarkerSet = marker_set(cfg.markers)
+        self.scene = scene if scene is not None else Scene(self.sc, self.markers)
+        self.optics = Optics(calibration)
+        dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, cfg.markers.dictionary))
+        self.textures = MarkerTextures(dictionary)
+        seed = self.sc.seed if seed is None else seed
+        self.sensor = Sensor(calibration.size, seed, self.sc.noise)
+        self.focus_mm = self.sc.focus_mm if self.sc.focus_mm is not None else self.sc.distance_mm
+        cw, ch = self.optics.canvas_size
+        w, h = calibration.size
+        self._canvas = np.empty((ch, cw), np.float32)
+        self._acc = np.empty((ch, cw), np.float32)
+        self._scratch = np.empty((ch, cw), np.float32)
+        self._distorted = np.empty((h, w), np.float32)
+        self._background = self._platform(np.random.default_rng(seed + 7919), (cw, ch))
+        shade = np.random.default_rng(seed + 104729)
+        self.clothing = float(shade.uniform(0.12, 0.4))  # sometimes a dark romper, sometimes light
+        self.skin = float(SKIN * shade.uniform(0.85, 1.1))
+        self._bracelet_models = {m.name: m for m in self.markers.bracelets}
+        self._single_models = {m.name: m for m in self.markers.singles}
+
+    @staticmethod
+    def _platform(rng: np.random.Generator, size: tuple[int, int]) -> np.ndarray:
+        """The robot's padded support: a soft mottled mid grey, fixed to the camera."""
+        cw, ch = size
+        coarse = rng.uniform(0.35, 0.6, (max(ch // 48, 2), max(cw // 48, 2))).astype(np.float32)
+        bg = cv2.resize(coarse, (cw, ch), interpolation=cv2.INTER_CUBIC)
+        fine = rng.uniform(-0.03, 0.03, (max(ch // 6, 2), max(cw // 6, 2))).astype(np.float32)
+        bg += cv2.resize(fine, (cw, ch), interpolation=cv2.INTER_LINEAR)
+        return np.clip(bg, 0.05, 0.95)
+
+    # --- drawing -------------------------------------------------------------------------------
+
+    def _draw_body(self, canvas: np.ndarray, body: Pose) -> None:
+        o = (0, 0)
+        for name, (centre, half, _) in self.scene.body_outline_mm.items():
+            a = np.linspace(0, 2 * math.pi, 48, endpoint=False)
+            pts_b = centre + np.stack([half[0] * np.cos(a), half[1] * np.sin(a), np.zeros_like(a)], axis=1)
+            value = self.clothing if name == "trunk" else self.skin * 0.9
+            _fill(canvas, o, self.optics.pinhole(body.apply(pts_b)), value)
+
+    def _draw_flat(self, canvas: np.ndarray, model: RigidModel, pose: Pose, origin: tuple[int, int]) -> None:
+        for f in model.faces:
+            if (pose.R @ f.normal) @ -pose.apply(f.centre) <= 0:
+                continue
+            corners = self.optics.pinhole(pose.apply(_face_outline(f)))
+            draw_face(canvas, origin, self.textures, f.id, corners)
+
+    def _segment(self, canvas: np.ndarray, origin: tuple[int, int], p0: np.ndarray, p1: np.ndarray,
+                 r0: float, r1: float, value: float) -> None:
+        """A limb segment as its silhouette: a tapered band between two discs."""
+        uv = self.optics.pinhole(np.vstack([p0, p1]))
+        rp0, rp1 = self.optics.fx * r0 / p0[2], self.optics.fx * r1 / p1[2]
+        d = uv[1] - uv[0]
+        n = np.array([-d[1], d[0]]) / max(float(np.linalg.norm(d)), 1e-6)
+        quad = np.array([uv[0] + n * rp0, uv[1] + n * rp1, uv[1] - n * rp1, uv[0] - n * rp0])
+        _fill(canvas, origin, quad, value)
+        _circle(canvas, origin, uv[1], rp1, value)
+
+    def _draw_proximal(self, canvas: np.ndarray, limb: LimbState) -> None:
+        """Shoulder/hip and upper arm/thigh, drawn once per frame: they move at most half as fast."""
+        p, r = limb.points, limb.radii
+        _circle(canvas, (0, 0), self.optics.pinhole(p[:1])[0], self.optics.fx * r[0] / p[0, 2], self.clothing)
+        self._segment(canvas, (0, 0), p[0], p[1], r[0], r[1], self.clothing)  # sleeve / trouser leg
+
+    def _draw_distal(self, canvas: np.ndarray, origin: tuple[int, int], limb: LimbState, draw_markers: bool) -> None:
+        """Forearm/shin, hand/foot and the bracelets on them, at one sub-exposure instant."""
+        p, r = limb.points, limb.radii
+        self._segment(canvas, origin, p[1], p[2], r[1], r[2], self.skin)
+        self._segment(canvas, origin, p[2], p[3], r[2], r[3], self.skin * 1.05)  # hand / foot
+        if not draw_markers:
+            return
+        faces = []
+        for name, pose in limb.bracelets.items():
+            for f in self._bracelet_models[name].faces:
+                centre = pose.apply(f.centre)
+                if (pose.R @ f.normal) @ -centre <= 0:
+                    continue  # turned away from the camera
+                faces.append((float(np.linalg.norm(centre)), f, pose))
+        for _, f, pose in sorted(faces, key=lambda x: -x[0]):  # painter's order: far first
+            draw_face(canvas, origin, self.textures, f.id, self.optics.pinhole(pose.apply(_face_outline(f))))
+
+    def _distal_box(self, limb: LimbState) -> np.ndarray:
+        """Canvas bounding box (x0, y0, x1, y1) of a limb's distal part, bracelets included."""
+        pts = [limb.points[1:]]
+        for name, pose in limb.bracelets.items():
+            pts.append(pose.apply(np.vstack([_face_outline(f) for f in self._bracelet_models[name].faces])))
+        uv = self.optics.pinhole(np.vstack(pts))
+        pad = self.optics.fx * float(limb.radii[1]) / float(limb.points[1:, 2].min()) + 2
+        return np.array([uv[:, 0].min() - pad, uv[:, 1].min() - pad, uv[:, 0].max() + pad, uv[:, 1].max() + pad])
+
+    def _flat_box(self, model: RigidModel, pose: Pose) -> np.ndarray:
+        uv = self.optics.pinhole(pose.apply(np.vstack([_face_outline(f) for f in model.faces])))
+        return np.array([uv[:, 0].min() - 2, uv[:, 1].min() - 2, uv[:, 0].max() + 2, uv[:, 1].max() + 2])
+
+    # --- frames -------------------------------------------------------------------------------
+
+    def instants(self, t_s: float, exposure_us: float, samples: int) -> list[float]:
+        """Sub-exposure times spread evenly over [t − exposure/2, t + exposure/2]."""
+        e = exposure_us * 1e-6
+        return [t_s + e * ((i + 0.5) / samples - 0.5) for i in range(samples)]
+
+    def render_radiance(self, t_s: float, exposure_us: float, *, blur_samples: int | None = None,
+                        draw_markers: bool = True) -> tuple[np.ndarray, SceneState]:
+        """The distorted, noise-free image (reflectance × 1, float32 HxW) and the mid-exposure state.
+
+        The returned array is the renderer's own buffer, overwritten by the next call.
+        """
+        n = self.sc.blur_samples if blur_samples is None else blur_samples
+        mid = self.scene.state(t_s)
+        canvas = self._canvas
+        np.copyto(canvas, self._background)
+        self._draw_body(canvas, mid.body)
+        by_depth = sorted(range(len(mid.limbs)), key=lambda i: -float(np.linalg.norm(mid.limbs[i].points[2])))
+        for i in by_depth:
+            self._draw_proximal(canvas, mid.limbs[i])
+        # the back is nearer the camera than any limb: flat markers go on top of the limbs
+        flats = [(self.markers.reference, mid.reference)]
+        flats += [(self._single_models[name], pose) for name, pose in mid.singles.items()]
+        flats = [(m, p, self._flat_box(m, p)) for m, p in flats] if draw_markers else []
+        for model, pose, _ in flats:
+            self._draw_flat(canvas, model, pose, (0, 0))
+        states = [self.scene.state(t) for t in self.instants(t_s, exposure_us, n)] if n > 1 else [mid]
+        ch, cw = canvas.shape
+        regions: list[_Region] = []
+        for i in range(len(mid.limbs)):
+            boxes = np.array([self._distal_box(st.limbs[i]) for st in states])
+            pad = 3.0 * self._limb_sigma(mid.limbs[i]) + 2.0
+            x0 = int(max(math.floor(boxes[:, 0].min() - pad), 0))
+            y0 = int(max(math.floor(boxes[:, 1].min() - pad), 0))
+            x1 = int(min(math.ceil(boxes[:, 2].max() + pad), cw))
+            y1 = int(min(math.ceil(boxes[:, 3].max() + pad), ch))
+            if x1 > x0 and y1 > y0:
+                regions.append(_Region(x0, y0, x1, y1, [i]))
+        for reg in _merge(regions):
+            acc = self._acc[reg.y0:reg.y1, reg.x0:reg.x1]
+            scratch = self._scratch[reg.y0:reg.y1, reg.x0:reg.x1]
+            base = canvas[reg.y0:reg.y1, reg.x0:reg.x1]
+            origin = (reg.x0, reg.y0)
+            acc[...] = 0.0
+            order = [i for i in by_depth if i in reg.limbs]
+            for st in states:
+                np.copyto(scratch, base)
+                for i in order:
+                    self._draw_distal(scratch, origin, st.limbs[i], draw_markers)
+                cv2.add(acc, scratch, dst=acc)
+            cv2.multiply(acc, 1.0 / len(states), dst=base)
+            sigma = max(self._limb_sigma(mid.limbs[i]) for i in reg.limbs)
+            if sigma > 0.3:
+                cv2.GaussianBlur(base, (0, 0), sigma, dst=base)
+            for model, pose, box in flats:
+                if box[0] < reg.x1 and reg.x0 < box[2] and box[1] < reg.y1 and reg.y0 < box[3]:
+                    self._draw_flat(base, model, pose, origin)
+        return self.optics.distort(canvas, self._distorted), mid
+
+    def _limb_sigma(self, limb: LimbState) -> float:
+        return self.optics.defocus_sigma_px(float(np.linalg.norm(limb.points[2])), self.focus_mm, self.sc.aperture_mm)
+
+    def render(self, t_s: float, exposure_us: float, gain: float, *, blur_samples: int | None = None,
+               draw_markers: bool = True, t_ns: int = 0, out: np.ndarray | None = None) -> tuple[np.ndarray, SceneTruth]:
+        """One sensor frame (uint8 HxW) at scene time `t_s` (mid-exposure) and what it truly shows."""
+        radiance, _ = self.render_radiance(t_s, exposure_us, blur_samples=blur_samples, draw_markers=draw_markers)
+        image = self.sensor.expose(radiance, self.sc.illumination, exposure_us, gain, out=out)
+        return image, self.scene.truth(t_s, t_ns, markers_drawn=draw_markers)
+
+    def true_corners(self, truth: SceneTruth) -> dict[int, np.ndarray]:
+        """Every face's black-square corners (4, 2) in output pixels (with distortion), by marker id.
+
+        Faces turned away are included; use `truth.face_view_deg` (< 90) to select visible ones.
+        """
+        out = {}
+        models = {m.name: m for m in self.markers.objects}
+        for name, pose in {"reference": truth.reference, **truth.objects}.items():
+            for f in models[name].faces:
+                out[f.id] = self.optics.project(pose.apply(f.corners))
+        return out
+
+
+def _merge(regions: list[_Region]) -> list[_Region]:
+    """Union overlapping rectangles until none overlap, so each is rendered with all it contains."""
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(regions)):
+            for j in range(i + 1, len(regions)):
+                a, b = regions[i], regions[j]
+                if a.overlaps(b):
+                    regions[i] = _Region(min(a.x0, b.x0), min(a.y0, b.y0), max(a.x1, b.x1), max(a.y1, b.y1),
+                                         a.limbs + b.limbs)
+                    del regions[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return regions
+
+
+@dataclass(frozen=True)
+class MarkerImage:
+    """A rendered flat marker and where its black square's corners truly are."""
+
+    image: np.ndarray  # uint8 HxW
+    corners_px: np.ndarray  # (4, 2) float64, ArUco order, output pixels (distortion included)
+
+
+def render_single_marker(calibration: CameraCalibration, dictionary: str | cv2.aruco.Dictionary, marker_id: int,
+                         size_mm: float, pose: Pose, *, background: float = 0.5, illumination: float = 1.0,
+                         exposure_us: float = 5000.0, gain: float = 2.0, noise: float = 1.0,
+                         defocus_sigma_px: float = 0.0, seed: int = 0, optics: Optics | None = None,
+                         sensor: Sensor | None = None) -> MarkerImage:
+    """One MoViT face (black square `size_mm`, white border 1q beyond) at `pose` (marker -> camera).
+
+    For measuring corner accuracy on rendered markers. Pass `optics` (and `sensor`) to reuse the
+    distortion map and noise bank across many calls; building them costs about half a second.
+    """
+    if isinstance(dictionary, str):
+        dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    optics = optics if optics is not None else Optics(calibration)
+    sensor = sensor if sensor is not None else Sensor(calibration.size, seed, noise)
+    cw, ch = optics.canvas_size
+    canvas = np.full((ch, cw), background, np.float32)
+    face = Face(marker_id, 0, np.eye(3), np.zeros(3), size_mm, square_corners(size_mm))
+    draw_face(canvas, (0, 0), MarkerTextures(dictionary), marker_id, optics.pinhole(pose.apply(_face_outline(face))))
+    if defocus_sigma_px > 0.3:
+        cv2.GaussianBlur(canvas, (0, 0), defocus_sigma_px, dst=canvas)
+    w, h = calibration.size
+    radiance = optics.distort(canvas, np.empty((h, w), np.float32))
+    sensor.noise = noise
+    image = sensor.expose(radiance, illumination, exposure_us, gain)
+    return MarkerImage(image, optics.project(pose.apply(face.corners)))

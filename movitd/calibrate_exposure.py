@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import logging
 import math
 import sys
 from dataclasses import dataclass
@@ -23,10 +22,9 @@ import numpy as np
 from . import calibration, config, configedit
 from .camera import make_camera
 from .camera.base import Camera, CameraError, EndOfStream
-from .exposure import ExposureLimits, gain_for_brightness, max_speed_for, plan_exposure
+from .exposure import max_speed_for, plan_exposure
 from .vision.geometry import marker_set
 
-log = logging.getLogger(__name__)
 
 WHITE_LOW, WHITE_HIGH, WHITE_TARGET = 170.0, 235.0, 205.0  # 8-bit level of the white border
 CLIPPED_LEVEL, CLIPPED_MAX = 250, 0.01  # at most 1 % of white samples at or above 250
@@ -163,10 +161,11 @@ def tune_gain(camera: Camera, meter: LevelMeter, exposure_us: int, start_gain: f
         if too_dark:
             lo, dark_seen = gain, True
             if gain >= max_gain:
-                needed = gain * (WHITE_TARGET / max(levels.white, 1.0)) ** GAMMA_Y
-                _, warn = gain_for_brightness(needed * exposure_us, exposure_us,
-                                              ExposureLimits(0.0, 0.0, max_gain, min_gain))
-                warnings.append(warn or f"too dark at the maximum gain {max_gain:g}: add light")
+                what = "white border" if levels.on_markers else "scene (99th percentile)"
+                warnings.append(
+                    f"still too dark at the sensor's maximum gain {max_gain:.1f}: {what} at {levels.white:.0f}, "
+                    f"want {WHITE_LOW:.0f}..{WHITE_HIGH:.0f}. Add light on the scene, use bigger markers or a "
+                    f"lower motion.max_speed_mm_s so the exposure ({exposure_us / 1000:.2f} ms) can be longer")
                 break
         else:
             hi, bright_seen = gain, True

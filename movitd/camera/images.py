@@ -32,7 +32,6 @@ class ImageFolderCamera:
         self.gain = 1.0
         self._files: list[Path] | None = None
         self._video: cv2.VideoCapture | None = None
-        self._gray: np.ndarray | None = None
         self._index = 0  # next frame of the source
         self._seq = 0
         self._t0 = 0

@@ -14,7 +14,6 @@ Install into `sys.modules["picamera2"]` with `install(monkeypatch)`.
 
 from __future__ import annotations
 
-import contextlib
 import sys
 import types
 from concurrent.futures import CancelledError, TimeoutError

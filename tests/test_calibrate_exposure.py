@@ -1,0 +1,121 @@
+"""calibrate-exposure: marker levels on a real photo, and the whole command on the simulated camera."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import cv2
+import pytest
+
+from movitd import calibrate_exposure, cli, config
+from movitd.calibrate_exposure import CLIPPED_MAX, WHITE_HIGH, WHITE_LOW, LevelMeter
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "testdata" / "aruco-single"
+ARUCO_SHEET = """\
+markers:
+  dictionary: DICT_ARUCO_ORIGINAL
+  reference: {id: 101, size_mm: 50}
+  bracelets: {}
+  singles: {a: {id: 601, size_mm: 50}, b: {id: 701, size_mm: 50}}
+"""
+
+
+@pytest.fixture
+def sheet():
+    path = SHARED / "image-test.png"
+    if not path.is_file():
+        pytest.skip(f"../shared/testdata absent: {path} not found")
+    return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+
+
+def test_levels_are_measured_on_the_markers_white_border_and_black_square(sheet):
+    levels = LevelMeter(config.parse(ARUCO_SHEET)).measure(sheet)
+    assert levels.on_markers and levels.markers == 3  # only the configured ids of the six
+    assert levels.black < 40 < 120 < levels.white  # printed black and paper white under office light
+    assert levels.contrast > 0.4 and levels.clipped == 0.0
+
+
+def test_overexposed_markers_show_as_clipped(sheet):
+    levels = LevelMeter(config.parse(ARUCO_SHEET)).measure(cv2.convertScaleAbs(sheet, alpha=2.0))
+    assert levels.on_markers and levels.clipped > 0.5 and levels.white == 255
+
+
+def test_without_markers_in_view_the_scene_is_measured(sheet):
+    levels = LevelMeter(config.parse(ARUCO_SHEET)).measure(sheet[:60, :60].copy())
+    assert not levels.on_markers and levels.markers == 0
+
+
+SIM_CONFIG = """\
+# session config for the simulated rig
+markers:
+  reference: {id: 0, size_mm: 60}   # lower back
+camera:
+  backend: synthetic   # no Pi in CI
+  mode: [640, 480]
+  fps: 30
+  gain: 1.0            # deliberately far off
+  synthetic:
+    realtime: false
+    illumination: 1.0
+motion:
+  max_speed_mm_s: 304  # design speed
+"""
+
+
+@pytest.fixture
+def sim_config(tmp_path):
+    if importlib.util.find_spec("movitd.camera.synthetic") is None:
+        pytest.skip("movitd/camera/synthetic.py not in this checkout yet")
+    path = tmp_path / "movitd.yaml"
+    path.write_text(SIM_CONFIG)
+    return path
+
+
+def test_gain_is_tuned_on_the_simulated_camera_and_written_back(sim_config, capsys):
+    assert cli.main(["calibrate-exposure", "--config", str(sim_config), "--seconds", "1", "--write"]) == 0
+    out = capsys.readouterr().out
+    assert "exposure" in out and "detection" in out and "mm/s" in out
+    cfg = config.load(sim_config)  # still a valid config
+    assert cfg.camera.exposure_us == 4780  # the defaults' budget
+    assert cfg.camera.gain > 1.0
+    text = sim_config.read_text()
+    for comment in ("# session config", "# lower back", "# no Pi in CI", "# design speed"):
+        assert comment in text
+    assert "  gain: 1.0            # deliberately far off" not in text
+    assert "# deliberately far off" in text
+
+
+def test_the_tuned_setting_puts_the_white_border_in_range(sim_config):
+    cfg = config.load(sim_config)
+    result, plan = calibrate_exposure.run(cfg, seconds=1.0)
+    assert result.levels.on_markers
+    assert WHITE_LOW <= result.levels.white <= WHITE_HIGH and result.levels.clipped <= CLIPPED_MAX
+    assert result.detection_rate > 0.9
+    assert result.exposure_us == pytest.approx(plan.exposure_us, rel=0.02)
+
+
+def test_a_dark_scene_ends_at_max_gain_with_advice(sim_config):
+    sim_config.write_text(SIM_CONFIG.replace("illumination: 1.0", "illumination: 0.002"))
+    result, _ = calibrate_exposure.run(config.load(sim_config), seconds=0.2)
+    assert any("maximum gain" in w and "add light" in w.lower() for w in result.warnings)
+
+
+def test_crash_while_writing_leaves_the_old_config(sim_config, monkeypatch):
+    from movitd import configedit
+    before = sim_config.read_text()
+
+    def crash(src, dst):
+        raise OSError("power cut")
+    monkeypatch.setattr(configedit.os, "replace", crash)
+    with pytest.raises(OSError, match="power cut"):
+        cli.main(["calibrate-exposure", "--config", str(sim_config), "--seconds", "0.2", "--write"])
+    assert sim_config.read_text() == before
+    assert [p.name for p in sim_config.parent.iterdir()] == ["movitd.yaml"]
+
+
+def test_bad_config_is_reported_not_raised(tmp_path, capsys):
+    path = tmp_path / "bad.yaml"
+    path.write_text("markers: {reference: {id: 0, size_mm: -1}}\n")
+    assert cli.main(["calibrate-exposure", "--config", str(path)]) == 2
+    assert "size_mm" in capsys.readouterr().err

@@ -34,7 +34,7 @@ class DetectorOptions:
     refine: str = "edges"  # "edges" (ours) | "subpix" | "contour" | "none" (ArUco's own)
     samples_per_edge: int = 12
     profile_halfwidth_q: float = 0.5  # profile reaches this far into black and white borders, in q
-    passes: int = 2
+    passes: int = 1
     aruco_defaults: bool = False  # the prototype's detector: OpenCV defaults, no refinement at all
 
 
@@ -55,6 +55,12 @@ class MarkerDetector:
                 "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
             }[options.refine]
             params.cornerRefinementWinSize = 3
+            # two adaptive-threshold windows (5 and 25 px) instead of ArUco's three (3, 13, 23): the
+            # white border gives every face a clean step, so this finds as many markers in 2/3 of
+            # the time (bench/bench_detector.py)
+            params.adaptiveThreshWinSizeMin = 5
+            params.adaptiveThreshWinSizeMax = 25
+            params.adaptiveThreshWinSizeStep = 20
             # small bracelet faces at 600 mm are ~25 px: let ArUco keep quads down to ~12 px
             params.minMarkerPerimeterRate = 0.03
             # the white MoViT border is 1q, so a quad next to an image edge is still usable
@@ -107,8 +113,12 @@ class MarkerDetector:
         return img.reshape(shape)
 
     def _refine_edges(self, gray: np.ndarray, quads: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        image_pts = quads
-        ideal_pts = self._undistort(quads)
+        # ArUco's quads trace the centres of the dark boundary pixels, half a pixel inside the true
+        # edge: start from the quad grown by that much, so one pass is usually enough
+        side = np.linalg.norm(quads - np.roll(quads, -1, axis=1), axis=2).mean(axis=1)
+        centre = quads.mean(axis=1, keepdims=True)
+        image_pts = centre + (quads - centre) * ((side + 1.0) / side)[:, None, None]
+        ideal_pts = self._undistort(image_pts)
         for _ in range(self.options.passes):
             new_ideal = self._edge_pass(gray, image_pts, ideal_pts)
             image_pts = self._distort(new_ideal)

@@ -1,0 +1,115 @@
+"""Tracking accuracy and cost on rendered scenes with known poses: movitd vs the prototype's method.
+
+Scenes: the simulated camera (OV5647 1296x972 binned, nominal lens), the crawling infant with
+four bracelets 300-600 mm from the camera, limbs at <= 304 mm/s, exposure 4 ms, several seeds.
+Both methods see the very same frames in the same run:
+- movitd: edge-fitted corners, IPPE with history, one PnP over all visible faces of a bracelet;
+- prototype (dissertation): OpenCV default detector parameters, SOLVEPNP_ITERATIVE per marker,
+  one face per bracelet (the largest in view), carried to the bracelet origin.
+Position error is measured in the reference frame against the renderer's truth. "tracked" counts
+frames in which the reference and at least one face of the limb turn within 70° of the camera.
+
+    python3 bench/bench_tracking.py [--seeds 4] [--frames 150]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from movitd import config  # noqa: E402
+from movitd.calibration import nominal_ov5647  # noqa: E402
+from movitd.camera.base import Frame  # noqa: E402
+from movitd.pipeline import Tracker, TrackerOptions  # noqa: E402
+from movitd.sim.render import Renderer  # noqa: E402
+from movitd.vision.geometry import marker_set  # noqa: E402
+
+SCENE = """\
+camera: {{backend: synthetic, mode: [1296, 972], fps: 40, exposure_us: 4000, gain: 2.0,
+          synthetic: {{seed: {seed}, distance_mm: {distance}, speed_mm_s: {speed}}}}}
+markers:
+  dictionary: DICT_4X4_50
+  reference: {{id: 0, size_mm: 60}}
+"""
+OUTLIER_MM = 37.3  # half the smallest meaningful crawling motion (74.6 mm)
+VISIBLE_DEG = 70.0
+
+
+@dataclasses.dataclass
+class Score:
+    errors: list[float] = dataclasses.field(default_factory=list)
+    eligible: int = 0
+    tracked: int = 0
+    outliers: int = 0
+    seconds: float = 0.0
+    frames: int = 0
+
+    def row(self, name: str) -> str:
+        e = np.array(self.errors) if self.errors else np.array([np.nan])
+        return (f"| {name:<10} | {np.mean(e):7.2f} | {np.percentile(e, 95):7.2f} | {np.max(e):8.1f} | "
+                f"{100.0 * self.tracked / max(self.eligible, 1):7.1f} | "
+                f"{100.0 * self.outliers / max(len(self.errors), 1):8.2f} | "
+                f"{1e3 * self.seconds / max(self.frames, 1):8.2f} |")
+
+
+def run(seeds: int, frames: int, speed: float, distance: float, exposure_us: int) -> dict[str, Score]:
+    cv2.setNumThreads(1)  # "on one core"
+    scores = {"movitd": Score(), "prototype": Score()}
+    for seed in range(seeds):
+        cfg = config.parse(SCENE.format(seed=seed, distance=distance, speed=speed))
+        cal = nominal_ov5647(cfg.camera.mode)
+        renderer = Renderer(cfg, cal)
+        markers = marker_set(cfg.markers)
+        trackers = {name: Tracker(markers, cfg.markers.dictionary, cal, TrackerOptions(method=name))
+                    for name in ("movitd", "prototype")}
+        for i in range(frames):
+            t_s = i / cfg.camera.fps
+            t_ns = int(t_s * 1e9)
+            image, truth = renderer.render(t_s, exposure_us, cfg.camera.gain, t_ns=t_ns)
+            ref_visible = truth.face_view_deg["reference"][0] < VISIBLE_DEG
+            for name, tracker in trackers.items():
+                score = scores[name]
+                t0 = time.perf_counter()
+                record = tracker.process(Frame(image, i, t_ns, exposure_us, cfg.camera.gain))
+                score.seconds += time.perf_counter() - t0
+                score.frames += 1
+                for limb, state in record.limbs.items():
+                    visible = ref_visible and min(truth.face_view_deg[limb].values()) < VISIBLE_DEG
+                    score.eligible += visible
+                    if state.valid:
+                        score.tracked += visible
+                        err = float(np.linalg.norm(np.array(state.pos_mm) - truth.limbs_ref_mm[limb]))
+                        score.errors.append(err)
+                        score.outliers += err > OUTLIER_MM
+    return scores
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument("--frames", type=int, default=150, help="per seed, at 40 fps")
+    ap.add_argument("--speed", type=float, default=304.0, help="95th-percentile limb speed, mm/s")
+    ap.add_argument("--distance", type=float, default=450.0, help="camera to reference marker, mm")
+    ap.add_argument("--exposure-us", type=int, default=4000)
+    a = ap.parse_args()
+    scores = run(a.seeds, a.frames, a.speed, a.distance, a.exposure_us)
+    print(f"{a.seeds} seeds x {a.frames} frames, 1296x972, {a.speed:.0f} mm/s, exposure {a.exposure_us} us,"
+          f" reference at {a.distance:.0f} mm")
+    print("| method     | mean mm |  p95 mm |   max mm | tracked%| outlier% | ms/frame |")
+    print("|------------|---------|---------|----------|---------|----------|----------|")
+    for name, s in scores.items():
+        print(s.row(name))
+    m, p = scores["movitd"], scores["prototype"]
+    print(f"speed ratio movitd/prototype: {m.seconds / max(p.seconds, 1e-9):.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -77,7 +77,10 @@ class QueuedWriter:
         self._closing = False
         self.dropped = 0
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> "QueuedWriter":
         self._thread.start()
+        return self
 
     def put(self, item: bytes) -> None:
         with self._cond:

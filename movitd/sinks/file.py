@@ -44,6 +44,7 @@ class FileSink:
         self.files: list[Path] = []  # all files of this session, in order
         self.counters = {"written": 0, "bytes": 0, "errors": 0, "lost": 0, "rotations": 0}
         self._writer = QueuedWriter(f"movitd-file {self.folder}", queue, self._write)
+        self._writer.start()
 
     def send(self, message: bytes) -> None:
         self._writer.put(message)

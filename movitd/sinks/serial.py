@@ -41,13 +41,19 @@ class SerialSink:
         self._backoff = BACKOFF_START_S
         self.counters = {"sent": 0, "bytes": 0, "dropped_disconnected": 0, "write_timeouts": 0, "errors": 0,
                          "reconnects": 0}
-        self._writer = QueuedWriter(f"movitd-serial {cfg.port}", cfg.queue, self._write, idle=self._ensure_open)
+        self._writer = QueuedWriter(f"movitd-serial {cfg.port}", cfg.queue, self._write, idle=self._ensure_open,
+                                   idle_s=0.1)
+        self._writer.start()  # after the assignment: the thread uses self._writer
 
     def send(self, message: bytes) -> None:
         if not self._connected.is_set():
             self.counters["dropped_disconnected"] += 1  # the writer thread keeps trying to reopen
             return
         self._writer.put(serial_frame(message))
+
+    def wait_open(self, timeout_s: float) -> bool:
+        """Block until the port is open (for start-up checks and tests); False on timeout."""
+        return self._connected.wait(timeout_s)
 
     # --- writer thread ---
 

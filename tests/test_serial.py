@@ -1,0 +1,296 @@
+"""The serial sink over a real pty pair made by socat: byte-exact frames, resync, reconnect, slow reader."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import serial
+
+from movitd.client import Receiver, serial_messages
+from movitd.protocol import Deframer, Frame, Hello, ProtocolError, cobs_decode, decode
+from movitd.stream import Streamer
+
+from streaming_helpers import LIMBS, make_config, record
+
+pytestmark = pytest.mark.skipif(shutil.which("socat") is None, reason="socat not installed (apt install socat)")
+
+
+class PtyPair:
+    """`socat pty,link=A pty,link=B`: what the daemon writes to A comes out of B, like a null-modem cable."""
+
+    def __init__(self, folder: Path):
+        self.a, self.b = str(folder / "daemon-side"), str(folder / "robot-side")
+        self.proc: subprocess.Popen | None = None
+
+    def start(self) -> "PtyPair":
+        self.proc = subprocess.Popen(
+            ["socat", "-d", "-d", f"pty,raw,echo=0,link={self.a}", f"pty,raw,echo=0,link={self.b}"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        deadline = time.monotonic() + 5
+        while not (os.path.exists(self.a) and os.path.exists(self.b)):
+            if time.monotonic() > deadline or self.proc.poll() is not None:
+                err = self.proc.stderr.read().decode() if self.proc.poll() is not None else ""
+                raise RuntimeError(f"socat did not create the pty pair: {err}")
+            time.sleep(0.01)
+        return self
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            self.proc.wait(5)
+        self.proc = None
+        deadline = time.monotonic() + 2
+        while os.path.lexists(self.a) and time.monotonic() < deadline:  # socat unlinks them on exit
+            time.sleep(0.01)
+
+
+@pytest.fixture
+def pty(tmp_path):
+    pair = PtyPair(tmp_path).start()
+    yield pair
+    pair.stop()
+
+
+class Reader(threading.Thread):
+    """The robot side: reads raw bytes from B into a buffer until stopped."""
+
+    def __init__(self, device: str, paused: bool = False):
+        super().__init__(daemon=True)
+        self.port = serial.Serial(device, 115200, timeout=0.05)
+        self.data = bytearray()
+        self.go = threading.Event()
+        self.halt = threading.Event()
+        if not paused:
+            self.go.set()
+        self.start()
+
+    def run(self) -> None:
+        self.go.wait()
+        while not self.halt.is_set():
+            try:
+                self.data += self.port.read(65536)
+            except serial.SerialException:  # the other end went away (socat stopped)
+                return
+
+    def stop(self) -> bytes:
+        self.go.set()
+        time.sleep(0.2)
+        self.halt.set()
+        self.join(2)
+        self.port.close()
+        return bytes(self.data)
+
+
+class Recording:
+    """A sink that keeps the exact bytes the Streamer handed to the sinks."""
+
+    description = "recording"
+    format = "binary"
+
+    def __init__(self):
+        self.messages: list[bytes] = []
+
+    def send(self, message: bytes) -> None:
+        self.messages.append(message)
+
+    def stats(self) -> dict:
+        return {"sent": len(self.messages)}
+
+    def close(self) -> None:
+        pass
+
+
+def serial_streamer(port: str, queue: int = 8, recording: Recording | None = None) -> Streamer:
+    from movitd.sinks.serial import SerialSink
+
+    cfg = make_config(f"[{{type: serial, port: {port}, baud: 115200, queue: {queue}}}]")
+    sink = SerialSink(cfg.outputs[0])
+    assert sink.wait_open(3), sink.stats()
+    return Streamer(cfg, sinks=[sink] + ([recording] if recording else []))
+
+
+def split(wire: bytes) -> list[bytes | None]:
+    """COBS-decoded messages on the wire, None for a frame that does not decode."""
+    out = []
+    for f in Deframer().feed(wire):
+        try:
+            out.append(cobs_decode(f))
+        except ProtocolError:
+            out.append(None)
+    return out
+
+
+def test_frames_arrive_byte_exact_through_the_pty_pair(pty):
+    reader = Reader(pty.b)
+    rec = Recording()
+    streamer = serial_streamer(pty.a, queue=256, recording=rec)
+    streamer.start()
+    for i in range(100):
+        streamer.frame(record(i))
+    time.sleep(0.3)
+    stats = streamer.stats()["sinks"]
+    streamer.close()
+    wire = reader.stop()
+    got = split(wire)
+    assert got == rec.messages[:len(got)] and len(got) >= 101  # HELLO + 100 FRAMEs (+ STATUS stopped)
+    assert stats[streamer.sinks[0].description]["dropped_queue"] == 0
+    assert isinstance(decode(got[0]), Hello)
+    assert [decode(m, names=LIMBS).seq for m in got[1:101]] == list(range(100))
+
+
+def test_receiver_attached_mid_frame_resyncs_on_the_next_delimiter(pty):
+    reader = Reader(pty.b)
+    # the tail of a frame already on the line when the receiver starts listening
+    rec = Recording()
+    probe = serial_streamer(pty.a, recording=rec)
+    probe.frame(record(999))
+    time.sleep(0.2)
+    probe.close()
+    reader.stop()
+    tail = bytes(reader.data)[37:]  # from the middle of that frame's COBS bytes
+    assert tail and tail[-1:] == b"\x00"
+
+    reader = Reader(pty.b)
+    with serial.Serial(pty.a, 115200) as raw:
+        raw.write(tail)  # the receiver sees 40-odd bytes of a frame it never saw start
+    streamer = serial_streamer(pty.a, queue=64)
+    streamer.start()
+    for i in range(20):
+        streamer.frame(record(i))
+    time.sleep(0.3)
+    streamer.close()
+    wire = reader.stop()
+    rx = Receiver()
+    messages = [rx.feed(m) if m is not None else None for m in split(wire)]
+    assert messages[0] is None  # the partial frame is rejected (CRC), nothing else is lost
+    assert sum(rx.rejected.values()) == 1
+    frames = [m.message for m in messages[1:] if m is not None and isinstance(m.message, Frame)]
+    assert [f.seq for f in frames] == list(range(20)) and frames[0].names == LIMBS
+
+
+def test_client_reads_the_pty_with_serial_messages(pty):
+    streamer = serial_streamer(pty.a, queue=64)
+    rx = Receiver()
+    received = []
+
+    def listen():
+        for got in serial_messages(pty.b, receiver=rx, timeout_s=1.0, reopen=False):
+            received.append(got.message)
+
+    t = threading.Thread(target=listen, daemon=True)
+    t.start()
+    time.sleep(0.3)
+    streamer.start()
+    for i in range(30):
+        streamer.frame(record(i))
+        time.sleep(0.002)
+    streamer.close()
+    t.join(5)
+    assert [m.seq for m in received if isinstance(m, Frame)] == list(range(30))
+    assert rx.hello is not None and rx.seq.lost == 0
+
+
+def test_pty_closed_and_recreated_while_sending_reconnects(pty):
+    reader = Reader(pty.b)
+    streamer = serial_streamer(pty.a, queue=64)
+    sink = streamer.sinks[0]
+    streamer.start()
+    for i in range(20):
+        streamer.frame(record(i))
+        time.sleep(0.002)
+    time.sleep(0.2)
+    before = reader.stop()
+    pty.stop()  # the USB adapter is pulled
+
+    i = 20
+    deadline = time.monotonic() + 3
+    while sink.stats()["connected"] and time.monotonic() < deadline:
+        streamer.frame(record(i))  # the daemon keeps going; the writer finds the port gone
+        i += 1
+        time.sleep(0.01)
+    assert not sink.stats()["connected"]
+    for _ in range(50):
+        streamer.frame(record(i))  # dropped and counted, never raised
+        i += 1
+        time.sleep(0.01)  # half a second unplugged: the writer retries and backs off
+    dropped = sink.stats()["dropped_disconnected"]
+    assert dropped >= 50
+
+    pty.start()  # plugged back in: same device name, new pty
+    reader = Reader(pty.b)
+    assert sink.wait_open(6), sink.stats()
+    first_after = i
+    for _ in range(20):
+        streamer.frame(record(i))
+        i += 1
+        time.sleep(0.002)
+    time.sleep(0.3)
+    stats = sink.stats()
+    streamer.close()
+    after = reader.stop()
+    assert stats["reconnects"] == 1 and stats["errors"] >= 2  # the EIO, then at least one failed reopen
+    seqs_before = [decode(m, names=LIMBS).seq for m in split(before)[1:] if m is not None]
+    seqs_after = [f.seq for f in (decode(m, names=LIMBS) for m in split(after) if m is not None) if isinstance(f, Frame)]
+    assert seqs_before == list(range(20))
+    assert seqs_after == list(range(first_after, first_after + 20))
+
+
+def test_slow_reader_costs_bounded_drops_and_never_stalls_the_sender(pty):
+    reader = Reader(pty.b, paused=True)  # the robot side is open but not reading: the pty buffers fill
+    streamer = serial_streamer(pty.a, queue=8)
+    sink = streamer.sinks[0]
+    streamer.start()
+    worst = 0.0
+    i = 0
+    deadline = time.monotonic() + 4
+    while sink.stats()["write_timeouts"] < 3 and time.monotonic() < deadline:  # until the line has stalled
+        t0 = time.perf_counter()
+        streamer.frame(record(i))
+        worst = max(worst, time.perf_counter() - t0)
+        assert sink.stats()["queued"] <= 8
+        i += 1
+        time.sleep(0.0005)
+    stats = sink.stats()
+    wire = reader.stop()  # now it reads what got through
+    streamer.close()
+    assert stats["write_timeouts"] >= 3, stats  # the line really stalled
+    assert stats["dropped_queue"] > 0  # and the queue shed the oldest frames meanwhile
+    assert worst < 0.05  # yet no frame() call waited for the line
+    rx = Receiver()
+    good = [g for g in (rx.feed(m) for m in split(wire) if m is not None) if g is not None]
+    frames = [g.message.seq for g in good if isinstance(g.message, Frame)]
+    assert frames and frames == sorted(frames)  # what arrives is intact (CRC-checked) and in order
+    assert rx.seq.lost > 0  # and the receiver can tell how much it missed
+
+
+def test_port_missing_at_start_is_reported_and_opened_when_it_appears(tmp_path, caplog):
+    from movitd.sinks.serial import SerialSink
+
+    pair = PtyPair(tmp_path)
+    cfg = make_config(f"[{{type: serial, port: {pair.a}, baud: 115200}}]")
+    sink = SerialSink(cfg.outputs[0])  # /dev/serial0 absent at boot: no exception
+    streamer = Streamer(cfg, sinks=[sink])
+    streamer.start()
+    streamer.frame(record(0))
+    time.sleep(0.4)
+    assert not sink.stats()["connected"] and sink.stats()["errors"] >= 1
+    assert sink.stats()["dropped_disconnected"] == 2
+    assert "cannot open" in caplog.text
+    pair.start()
+    try:
+        reader = Reader(pair.b)
+        assert sink.wait_open(6), sink.stats()
+        streamer.frame(record(1))
+        time.sleep(0.2)
+        streamer.close()
+        got = [decode(m, names=LIMBS) for m in split(reader.stop()) if m is not None]
+        assert [m.seq for m in got if isinstance(m, Frame)] == [1]
+    finally:
+        pair.stop()

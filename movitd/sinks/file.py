@@ -27,7 +27,7 @@ class FileSink:
     format = "json"
 
     def __init__(self, cfg: FileOutput, session: int = 0, queue: int = DEFAULT_QUEUE, wall_clock=time.time,
-                 clock=time.monotonic):
+                 clock=time.monotonic, retry_s: float = RETRY_S):
         self.cfg = cfg
         self.folder = Path(cfg.path)
         self.description = f"file {self.folder}"
@@ -35,6 +35,7 @@ class FileSink:
         stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(wall_clock()))
         self.stem = f"movitd-{stamp}-{session & 0xFFFFFFFF:08x}"
         self.clock = clock
+        self.retry_s = retry_s
         self._log = RateLimitedLog(log)
         self._file = None
         self._part = 0
@@ -49,6 +50,10 @@ class FileSink:
     def send(self, message: bytes) -> None:
         self._writer.put(message)
 
+    def part_path(self, part: int) -> Path:
+        """File `part` of this session: parts sort in the order they were written."""
+        return self.folder / f"{self.stem}-{part:03d}.ndjson"
+
     # --- writer thread ---
 
     def _open(self) -> bool:
@@ -56,15 +61,14 @@ class FileSink:
             return True
         if self.clock() < self._retry_at:
             return False
-        suffix = f"-{self._part:03d}" if self._part else ""
-        path = self.folder / f"{self.stem}{suffix}.ndjson"
+        path = self.part_path(self._part)
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
             self._file = open(path, "ab", buffering=0)
         except OSError as e:
             self.counters["errors"] += 1
-            self._retry_at = self.clock() + RETRY_S
-            self._log.warning("open", f"{self.description}: cannot open {path}: {e}; lines lost until it can")
+            self._retry_at = self.clock() + self.retry_s
+            self._log.warning("open", f"{self.description}: cannot open {path}: {e}; lines lost until it can (retry every {self.retry_s:g} s)")
             return False
         self._size = path.stat().st_size
         if self._size and not _ends_with_newline(path):
@@ -94,7 +98,7 @@ class FileSink:
             self.counters["lost"] += 1
             self._log.warning("write", f"{self.description}: write failed: {e}; line lost")
             self._close_file()
-            self._retry_at = self.clock() + RETRY_S
+            self._retry_at = self.clock() + self.retry_s
             return
         self._size += n
         self.counters["written"] += 1

@@ -1,0 +1,122 @@
+"""The NDJSON session log: one file per session, rotation without split lines, errors survived."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+from movitd.config import FileOutput
+from movitd.protocol import Frame, Hello, decode
+from movitd.sinks.file import FileSink
+from movitd.stream import Streamer
+
+from streaming_helpers import free_udp_port, make_config, record
+
+
+def lines_of(paths) -> list[bytes]:
+    return [line for p in paths for line in p.read_bytes().splitlines(keepends=True)]
+
+
+def wait_for(predicate, timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def test_a_session_is_one_ndjson_file_named_by_start_time_and_session(tmp_path):
+    folder = tmp_path / "sessions" / "nested"  # missing: created
+    cfg = make_config(f"[{{type: file, path: {folder}, rotate_mb: 64}}]")
+    streamer = Streamer(cfg, session=0xABCDEF01)
+    streamer.start()
+    for i in range(30):
+        streamer.frame(record(i))
+    streamer.close()
+    files = sorted(folder.iterdir())
+    assert len(files) == 1
+    name = files[0].name
+    assert name.startswith("movitd-20") and name.endswith("-abcdef01-000.ndjson"), name
+    messages = [decode(line) for line in lines_of(files)]
+    assert isinstance(messages[0], Hello)
+    assert [m.seq for m in messages if isinstance(m, Frame)] == list(range(30))
+    assert all(json.loads(line)["class"] for line in lines_of(files))
+
+
+def test_rotation_starts_a_new_part_and_never_splits_a_line(tmp_path):
+    sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=4096 / 2**20), session=1)
+    lines = [json.dumps({"class": "FRAME", "n": i, "pad": "x" * (i % 50)}).encode() + b"\n" for i in range(500)]
+    for line in lines:
+        sink.send(line)
+    sink.close()
+    assert len(sink.files) > 5 and sink.stats()["rotations"] == len(sink.files) - 1
+    assert [p.name for p in sink.files] == sorted(p.name for p in sink.files)  # part 001, 002, ... sort in order
+    assert all(p.stat().st_size <= 4096 for p in sink.files)
+    assert lines_of(sink.files) == lines  # nothing lost, nothing split, in order
+
+
+def test_close_writes_out_everything_queued(tmp_path):
+    sink = FileSink(FileOutput(type="file", path=tmp_path), session=2)
+    for i in range(3000):
+        sink.send(b'{"n":%d}\n' % i)
+    sink.close()
+    assert len(lines_of(sink.files)) == 3000 and sink.stats()["lost"] == 0
+
+
+def test_disk_full_is_reported_counted_and_writing_resumes_when_space_returns(tmp_path, caplog):
+    sink = FileSink(FileOutput(type="file", path=tmp_path), session=3, retry_s=0.05)
+    full = sink.part_path(0)
+    full.symlink_to("/dev/full")  # every write(2) to it fails with ENOSPC, as on a full SD card
+    for i in range(5):
+        sink.send(b'{"n":%d}\n' % i)
+    assert wait_for(lambda: sink.stats()["lost"] == 5)
+    assert "No space left on device" in caplog.text
+    full.unlink()  # space again
+    time.sleep(0.1)
+    for i in range(5, 10):
+        sink.send(b'{"n":%d}\n' % i)
+    sink.close()
+    assert [json.loads(line)["n"] for line in lines_of([full])] == [5, 6, 7, 8, 9]
+    assert sink.stats()["errors"] >= 1 and sink.stats()["lost"] == 5
+
+
+def test_folder_that_cannot_be_created_is_reported_not_raised(tmp_path, caplog):
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("a file where the session folder should be")
+    sink = FileSink(FileOutput(type="file", path=blocker / "sessions"), session=4, retry_s=0.05)
+    sink.send(b'{"n":0}\n')
+    assert wait_for(lambda: sink.stats()["lost"] == 1)
+    assert "cannot open" in caplog.text
+    blocker.unlink()  # someone fixes it
+    time.sleep(0.1)
+    sink.send(b'{"n":1}\n')
+    sink.close()
+    assert lines_of(sink.files) == [b'{"n":1}\n']
+
+
+def test_a_line_cut_short_earlier_does_not_merge_with_the_next(tmp_path):
+    sink = FileSink(FileOutput(type="file", path=tmp_path), session=5)
+    path = sink.part_path(0)
+    path.write_bytes(b'{"n":0}\n{"n":1, "cut sh')  # the previous run died mid-line
+    sink.send(b'{"n":2}\n')
+    sink.close()
+    assert path.read_bytes().splitlines()[-1] == b'{"n":2}'
+
+
+def test_the_log_keeps_every_frame_while_the_network_receiver_is_down(tmp_path):
+    port = free_udp_port()  # nobody listening
+    cfg = make_config(f"[{{type: udp, host: 127.0.0.1, port: {port}, format: json}}, "
+                      f"{{type: file, path: {tmp_path}, rotate_mb: 1}}]")
+    streamer = Streamer(cfg)
+    streamer.start()
+    for i in range(200):
+        streamer.frame(record(i))
+    stats = streamer.stats()
+    streamer.close()
+    udp = next(v for k, v in stats["sinks"].items() if k.startswith("udp"))
+    assert udp["refused"] > 0
+    frames = [m for m in map(decode, lines_of(sorted(tmp_path.iterdir()))) if isinstance(m, Frame)]
+    assert [f.seq for f in frames] == list(range(200))
+    assert os.listdir(tmp_path)

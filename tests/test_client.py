@@ -1,0 +1,218 @@
+"""The receiving side: sequence bookkeeping, sessions, authentication, and `movitd listen`."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from movitd.client import Receiver, SeqTracker, udp_messages
+from movitd.protocol import Encoder, Frame, Hello
+from movitd.stream import Streamer
+
+from streaming_helpers import LIMBS, bound_udp, drain, make_config, record
+
+KEY = b"0123456789abcdef0123456789abcdef"
+
+
+# --- sequence numbers ---------------------------------------------------------------------------
+
+def feed(tracker: SeqTracker, seqs) -> list[str]:
+    return [tracker.update(s) for s in seqs]
+
+
+def test_gaps_count_as_lost_and_late_arrivals_turn_lost_into_reordered():
+    t = SeqTracker()
+    assert feed(t, [0, 1, 2, 5, 3, 6, 6, 3]) == ["new", "new", "new", "new", "late", "new", "duplicate", "duplicate"]
+    assert (t.received, t.lost, t.reordered, t.duplicates) == (6, 1, 1, 2)  # 4 never came
+
+
+def test_sequence_numbers_wrap_at_two_to_the_32():
+    t = SeqTracker()
+    assert feed(t, [2**32 - 2, 2**32 - 1, 0, 2, 1]) == ["new", "new", "new", "new", "late"]
+    assert t.lost == 0 and t.reordered == 1
+
+
+def test_a_number_far_behind_means_the_sender_restarted():
+    t = SeqTracker(window=64)
+    feed(t, range(1000, 1100))
+    assert t.update(3) == "restart" and t.restarts == 1 and t.lost == 0
+    assert t.update(4) == "new"
+
+
+def test_loss_fraction_is_lost_over_expected():
+    t = SeqTracker()
+    feed(t, [0, 1, 2, 3, 8, 9])  # 4..7 lost
+    assert t.loss_fraction == pytest.approx(4 / 10)
+
+
+# --- the Receiver -------------------------------------------------------------------------------
+
+def hello(session: int, digest: str = "00112233aabbccdd", msg_seq: int = 0) -> Hello:
+    return Hello(msg_seq, session, 0, digest, 40.0, "movitd test", LIMBS, ())
+
+
+def test_a_new_session_in_hello_restarts_the_books_without_counting_loss():
+    enc = Encoder(LIMBS)
+    rx = Receiver()
+    rx.feed(enc.hello_binary(hello(1)))
+    for i in range(1, 50):
+        rx.feed(enc.frame_binary(record(i), i, 2_000_000_000))
+    rx.feed(enc.hello_binary(hello(2)))  # daemon restarted: msg_seq starts over
+    got = rx.feed(enc.frame_binary(record(0), 1, 2_000_000_000))
+    assert got is not None and not got.late
+    assert rx.seq.lost == 0 and rx.seq.restarts == 0 and rx.hello.session == 2
+
+
+def test_a_changed_configuration_digest_within_a_session_is_noticed():
+    enc = Encoder(LIMBS)
+    rx = Receiver()
+    rx.feed(enc.hello_binary(hello(1, "00112233aabbccdd", 0)))
+    rx.feed(enc.hello_binary(hello(1, "ffffffffffffffff", 1)))
+    assert rx.digest_changes == 1 and rx.hello.digest == "ffffffffffffffff"
+
+
+def test_capture_to_receive_latency_only_when_the_clocks_are_the_same():
+    enc = Encoder(LIMBS)
+    msg = enc.frame_binary(record(1, t_ns=5_000_000_000), 0, 5_010_000_000)
+    same = Receiver(same_clock=True)
+    same.feed(msg, t_recv_ns=5_012_000_000)
+    assert same.recv_latency_us.mean == pytest.approx(12_000) and same.send_latency_us.mean == 10_000
+    other = Receiver()
+    other.feed(msg, t_recv_ns=5_012_000_000)
+    assert "recv_latency_us" not in other.summary() and other.summary()["send_latency_us"]["mean"] == 10_000
+
+
+def test_with_a_key_forged_untagged_and_replayed_datagrams_are_dropped(tmp_path):
+    rx_sock = bound_udp()
+    port = rx_sock.getsockname()[1]
+    key_file = tmp_path / "key"
+    key_file.write_bytes(KEY)
+    key_file.chmod(0o600)
+    streamer = Streamer(make_config(f"[{{type: udp, host: 127.0.0.1, port: {port}, format: binary}}]",
+                                    key_file=str(key_file)))
+    streamer.start()
+    for i in range(5):
+        streamer.frame(record(i))
+    attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    attacker.sendto(Encoder(LIMBS).frame_binary(record(666), 100, 0), ("127.0.0.1", port))  # untagged
+    attacker.sendto(Encoder(LIMBS, key=b"a guessed key, not the real one").frame_binary(record(667), 101, 0),
+                    ("127.0.0.1", port))  # forged
+    datagrams = drain(rx_sock, 0.3)
+    attacker.sendto(datagrams[2], ("127.0.0.1", port))  # a recorded genuine frame, replayed
+    streamer.close()
+    datagrams += drain(rx_sock, 0.3)
+    attacker.close()
+    rx_sock.close()
+    rx = Receiver(key=KEY)
+    got = [g for g in (rx.feed(d) for d in datagrams) if g is not None]
+    frames = [g.message for g in got if isinstance(g.message, Frame)]
+    assert [f.seq for f in frames] == [0, 1, 2, 3, 4] and all(f.authenticated for f in frames)
+    assert rx.rejected["untagged"] == 1 and rx.rejected["hmac"] == 1
+    assert rx.seq.duplicates == 1  # the replay inside the window is dropped as a duplicate
+
+
+def test_with_a_key_an_old_message_outside_the_window_is_a_replay_not_a_restart():
+    enc = Encoder(LIMBS, key=KEY)
+    rx = Receiver(key=KEY)
+    old = enc.frame_binary(record(1), 1, 0)
+    rx.feed(enc.hello_binary(hello(9)))
+    for i in range(1, 200):
+        rx.feed(enc.frame_binary(record(i), i, 0))
+    assert rx.feed(old) is None and rx.rejected["replay"] == 1 and rx.seq.restarts == 0
+
+
+def test_the_streamer_refuses_a_key_file_others_can_read(tmp_path):
+    key = tmp_path / "key"
+    key.write_bytes(KEY)
+    key.chmod(0o644)
+    with pytest.raises(ValueError, match="chmod 600"):
+        Streamer(make_config("[]", key_file=str(key)))
+    with pytest.raises(ValueError, match="missing"):
+        Streamer(make_config("[]", key_file=str(tmp_path / "absent")))
+
+
+def test_client_imports_without_opencv_or_numpy():
+    code = ("import sys; sys.modules['cv2'] = None; sys.modules['numpy'] = None; sys.modules['yaml'] = None\n"
+            "import movitd.client, movitd.protocol\nprint('ok')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30)
+    assert out.stdout.strip() == "ok", out.stderr
+
+
+def test_udp_messages_iterates_until_silence():
+    rx_sock = bound_udp()
+    streamer = Streamer(make_config(f"[{{type: udp, host: 127.0.0.1, port: {rx_sock.getsockname()[1]}, "
+                                    "format: json}]"))
+    streamer.start()
+    for i in range(10):
+        streamer.frame(record(i))
+    streamer.close()
+    rx = Receiver()
+    got = list(udp_messages(sock=rx_sock, receiver=rx, timeout_s=0.3))
+    rx_sock.close()
+    assert [g.message.seq for g in got if isinstance(g.message, Frame)] == list(range(10))
+
+
+# --- movitd listen ------------------------------------------------------------------------------
+
+def run_listen(args: list[str], send, timeout_s: float = 20):
+    proc = subprocess.Popen([sys.executable, "-m", "movitd", "listen", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(0.8)  # let it bind
+        send()
+        out, err = proc.communicate(timeout=timeout_s)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc.returncode, out, err
+
+
+def test_listen_prints_frames_as_json_and_a_summary(tmp_path):
+    from streaming_helpers import free_udp_port
+    port = free_udp_port()
+
+    def send():
+        streamer = Streamer(make_config(f"[{{type: udp, host: 127.0.0.1, port: {port}, format: binary}}]"))
+        streamer.start()
+        for i in range(40):
+            streamer.frame(record(i, t_ns=time.monotonic_ns()))
+            time.sleep(0.03)  # 33 Hz for 1.2 s: the live line appears once
+        streamer.close()
+
+    code, out, err = run_listen(["--udp", str(port), "--json", "--count", "40", "--same-clock"], send)
+    assert code == 0, err
+    lines = [json.loads(line) for line in out.splitlines()]
+    frames = [d for d in lines if d["class"] == "FRAME"]
+    assert lines[0]["class"] == "HELLO" and len(frames) == 40
+    assert frames[0]["objects"]["left_wrist"]["valid"] is True
+    assert "frames/s" in err and "loss 0.00%" in err
+    summary = json.loads(err.split("summary ", 1)[1])
+    assert summary["frames"] == 40 and summary["lost"] == 0 and summary["hello"]["limbs"] == list(LIMBS)
+    assert summary["recv_latency_us"]["n"] == 40
+
+
+def test_listen_with_a_key_drops_untagged_frames(tmp_path):
+    from streaming_helpers import free_udp_port
+    port = free_udp_port()
+    key = tmp_path / "key"
+    key.write_bytes(KEY)
+    key.chmod(0o600)
+
+    def send():
+        plain = Streamer(make_config(f"[{{type: udp, host: 127.0.0.1, port: {port}, format: json}}]"))
+        plain.start()
+        for i in range(5):
+            plain.frame(record(i))
+        plain.close()
+
+    code, out, err = run_listen(["--udp", str(port), "--key-file", str(key), "--timeout", "1"], send)
+    assert code == 0, err
+    assert "FRAME" not in out
+    summary = json.loads(err.split("summary ", 1)[1])
+    assert summary["frames"] == 0 and summary["rejected"]["untagged"] == 7  # HELLO, 5 FRAMEs, STATUS

@@ -33,7 +33,7 @@ class Detection:
 class DetectorOptions:
     refine: str = "edges"  # "edges" (ours) | "subpix" | "contour" | "none" (ArUco's own)
     samples_per_edge: int = 12
-    profile_halfwidth_q: float = 0.5  # profile reaches this far into black and white borders, in q
+    profile_halfwidth_q: float = 0.35  # profile reaches this far into black and white borders, in q
     passes: int = 1
     aruco_defaults: bool = False  # the prototype's detector: OpenCV defaults, no refinement at all
 

@@ -90,35 +90,48 @@ class Optics:
 
 
 class MarkerTextures:
-    """MoViT faces as premultiplied (grey·alpha, alpha) texture pairs, one per marker id and resolution."""
+    """MoViT faces as premultiplied (grey·alpha, alpha) texture pairs, one per marker id and size.
 
-    LEVELS = (1, 2, 4, 8, 16, 32)  # texels per grid pitch q
+    A step edge sampled by a pixel's area is a ramp exactly one pixel wide; bilinear sampling of a
+    texture gives a ramp one texel wide. So a face is warped from the texture whose texels are
+    the size of the face's pixels on screen (a whole number of texels per grid pitch q, so the
+    cell edges stay crisp), which makes cheap bilinear warping nearly area-correct.
+    """
+
+    MASTER_Q = 64  # master texels per grid pitch q
 
     def __init__(self, dictionary: cv2.aruco.Dictionary):
         self.dictionary = dictionary
+        self._masters: dict[int, np.ndarray] = {}
         self._cache: dict[tuple[int, int], np.ndarray] = {}
 
-    def texture(self, marker_id: int, q: int) -> np.ndarray:
-        key = (marker_id, q)
-        tex = self._cache.get(key)
-        if tex is None:
+    def _master(self, marker_id: int) -> np.ndarray:
+        face = self._masters.get(marker_id)
+        if face is None:
+            q = self.MASTER_Q
             code = cv2.aruco.generateImageMarker(self.dictionary, marker_id, 6 * q, borderBits=1)
             face = np.full((8 * q, 8 * q), PAPER_WHITE, np.float32)
             face[q:7 * q, q:7 * q] = np.where(code > 127, PAPER_WHITE, INK_BLACK)
-            tex = np.zeros((2, 8 * q + 2, 8 * q + 2), np.float32)  # one transparent texel all round
-            tex[0, 1:-1, 1:-1] = face  # premultiplied by alpha = 1
+            self._masters[marker_id] = face
+        return face
+
+    def size_for(self, side_px: float) -> int:
+        """The texture side (texels across the 8q square) for a face `side_px` pixels across."""
+        return 8 * int(min(max(round(side_px / 8.0), 1), self.MASTER_Q))
+
+    def texture(self, marker_id: int, n: int) -> np.ndarray:
+        """(2, n + 2, n + 2): grey·alpha and alpha, the 8q square on texels 1..n, transparent outside."""
+        key = (marker_id, n)
+        tex = self._cache.get(key)
+        if tex is None:
+            tex = np.zeros((2, n + 2, n + 2), np.float32)
+            tex[0, 1:-1, 1:-1] = cv2.resize(self._master(marker_id), (n, n), interpolation=cv2.INTER_AREA)
             tex[1, 1:-1, 1:-1] = 1.0
             self._cache[key] = tex
         return tex
 
-    def level_for(self, q_px: float) -> int:
-        for q in self.LEVELS:
-            if q >= q_px:
-                return q
-        return self.LEVELS[-1]
 
-
-def _face_outline(face: Face) -> np.ndarray:
+def face_outline(face: Face) -> np.ndarray:
     """The 8q white-bordered square of a face, in its object's frame (ArUco corner order)."""
     return face.centre + square_corners(face.size * 8.0 / 6.0) @ face.rotation.T
 
@@ -138,10 +151,9 @@ def draw_face(canvas: np.ndarray, origin: tuple[int, int], textures: MarkerTextu
     y1 = min(int(math.ceil(local[:, 1].max())) + 2, canvas.shape[0])
     if x1 <= x0 or y1 <= y0:
         return
-    edge = max(float(np.linalg.norm(local[i] - local[(i + 1) % 4])) for i in range(4))
-    q = textures.level_for(edge / 8.0)
-    tex = textures.texture(marker_id, q)
-    n = 8 * q
+    side = sum(float(np.linalg.norm(local[i] - local[(i + 1) % 4])) for i in range(4)) / 4.0
+    n = textures.size_for(side)
+    tex = textures.texture(marker_id, n)
     # texel centres at integers; the 8q square spans texels 1..n, i.e. edges at 0.5 and n + 0.5
     src = np.array([[0.5, 0.5], [n + 0.5, 0.5], [n + 0.5, n + 0.5], [0.5, n + 0.5]], np.float32)
     dst = (local - [x0, y0]).astype(np.float32)
@@ -272,7 +284,7 @@ class Renderer:
         for f in model.faces:
             if (pose.R @ f.normal) @ -pose.apply(f.centre) <= 0:
                 continue
-            corners = self.optics.pinhole(pose.apply(_face_outline(f)))
+            corners = self.optics.pinhole(pose.apply(face_outline(f)))
             draw_face(canvas, origin, self.textures, f.id, corners)
 
     def _segment(self, canvas: np.ndarray, origin: tuple[int, int], p0: np.ndarray, p1: np.ndarray,
@@ -307,19 +319,19 @@ class Renderer:
                     continue  # turned away from the camera
                 faces.append((float(np.linalg.norm(centre)), f, pose))
         for _, f, pose in sorted(faces, key=lambda x: -x[0]):  # painter's order: far first
-            draw_face(canvas, origin, self.textures, f.id, self.optics.pinhole(pose.apply(_face_outline(f))))
+            draw_face(canvas, origin, self.textures, f.id, self.optics.pinhole(pose.apply(face_outline(f))))
 
     def _distal_box(self, limb: LimbState) -> np.ndarray:
         """Canvas bounding box (x0, y0, x1, y1) of a limb's distal part, bracelets included."""
         pts = [limb.points[1:]]
         for name, pose in limb.bracelets.items():
-            pts.append(pose.apply(np.vstack([_face_outline(f) for f in self._bracelet_models[name].faces])))
+            pts.append(pose.apply(np.vstack([face_outline(f) for f in self._bracelet_models[name].faces])))
         uv = self.optics.pinhole(np.vstack(pts))
         pad = self.optics.fx * float(limb.radii[1]) / float(limb.points[1:, 2].min()) + 2
         return np.array([uv[:, 0].min() - pad, uv[:, 1].min() - pad, uv[:, 0].max() + pad, uv[:, 1].max() + pad])
 
     def _flat_box(self, model: RigidModel, pose: Pose) -> np.ndarray:
-        uv = self.optics.pinhole(pose.apply(np.vstack([_face_outline(f) for f in model.faces])))
+        uv = self.optics.pinhole(pose.apply(np.vstack([face_outline(f) for f in model.faces])))
         return np.array([uv[:, 0].min() - 2, uv[:, 1].min() - 2, uv[:, 0].max() + 2, uv[:, 1].max() + 2])
 
     # --- frames -------------------------------------------------------------------------------
@@ -350,6 +362,8 @@ class Renderer:
         for model, pose, _ in flats:
             self._draw_flat(canvas, model, pose, (0, 0))
         states = [self.scene.state(t) for t in self.instants(t_s, exposure_us, n)] if n > 1 else [mid]
+        half = exposure_us * 0.5e-6
+        start, end = self.scene.state(t_s - half), self.scene.state(t_s + half)
         ch, cw = canvas.shape
         regions: list[_Region] = []
         for i in range(len(mid.limbs)):
@@ -373,14 +387,31 @@ class Renderer:
                 for i in order:
                     self._draw_distal(scratch, origin, st.limbs[i], draw_markers)
                 cv2.add(acc, scratch, dst=acc)
-            cv2.multiply(acc, 1.0 / len(states), dst=base)
+            # what the moving limbs added over the static base, so blurs leave the base sharp
+            cv2.scaleAdd(base, -float(len(states)), acc, dst=acc)
+            # each sample stands for 1/n of the exposure: smear it along its share of the motion
+            steps = [self._image_travel(start.limbs[i], end.limbs[i]) / len(states) for i in reg.limbs]
+            step = max(steps, key=lambda v: float(np.hypot(*v)))
+            kernel = _line_kernel(step)
+            if kernel is not None:
+                cv2.filter2D(acc, -1, kernel, dst=scratch, borderType=cv2.BORDER_REPLICATE)
+                acc, scratch = scratch, acc
             sigma = max(self._limb_sigma(mid.limbs[i]) for i in reg.limbs)
             if sigma > 0.3:
-                cv2.GaussianBlur(base, (0, 0), sigma, dst=base)
+                cv2.GaussianBlur(acc, (0, 0), sigma, dst=scratch, borderType=cv2.BORDER_REPLICATE)
+                acc, scratch = scratch, acc
+            cv2.scaleAdd(acc, 1.0 / len(states), base, dst=base)
             for model, pose, box in flats:
                 if box[0] < reg.x1 and reg.x0 < box[2] and box[1] < reg.y1 and reg.y0 < box[3]:
                     self._draw_flat(base, model, pose, origin)
         return self.optics.distort(canvas, self._distorted), mid
+
+    def _image_travel(self, a: LimbState, b: LimbState) -> np.ndarray:
+        """How far (canvas px, x and y) the limb's first bracelet, or its wrist/ankle, moved from a to b."""
+        pa = next(iter(a.bracelets.values())).t if a.bracelets else a.points[2]
+        pb = next(iter(b.bracelets.values())).t if b.bracelets else b.points[2]
+        uv = self.optics.pinhole(np.vstack([pa, pb]))
+        return uv[1] - uv[0]
 
     def _limb_sigma(self, limb: LimbState) -> float:
         return self.optics.defocus_sigma_px(float(np.linalg.norm(limb.points[2])), self.focus_mm, self.sc.aperture_mm)
@@ -403,6 +434,26 @@ class Renderer:
             for f in models[name].faces:
                 out[f.id] = self.optics.project(pose.apply(f.corners))
         return out
+
+
+def _line_kernel(step: np.ndarray) -> np.ndarray | None:
+    """A normalised anti-aliased line of length |step| px along step: linear motion over one sample."""
+    length = float(np.hypot(step[0], step[1]))
+    if length < 0.5:
+        return None
+    size = 2 * int(math.ceil(length / 2.0 + 1.0)) + 1
+    kernel = np.zeros((size, size), np.float32)
+    c = size // 2
+    n = max(int(math.ceil(length * 4)), 2)
+    for s in np.linspace(-0.5, 0.5, n):
+        x, y = c + s * step[0], c + s * step[1]
+        x0, y0 = int(math.floor(x)), int(math.floor(y))
+        fx, fy = x - x0, y - y0
+        kernel[y0, x0] += (1 - fx) * (1 - fy)
+        kernel[y0, x0 + 1] += fx * (1 - fy)
+        kernel[y0 + 1, x0] += (1 - fx) * fy
+        kernel[y0 + 1, x0 + 1] += fx * fy
+    return kernel / kernel.sum()
 
 
 def _merge(regions: list[_Region]) -> list[_Region]:
@@ -449,7 +500,7 @@ def render_single_marker(calibration: CameraCalibration, dictionary: str | cv2.a
     cw, ch = optics.canvas_size
     canvas = np.full((ch, cw), background, np.float32)
     face = Face(marker_id, 0, np.eye(3), np.zeros(3), size_mm, square_corners(size_mm))
-    draw_face(canvas, (0, 0), MarkerTextures(dictionary), marker_id, optics.pinhole(pose.apply(_face_outline(face))))
+    draw_face(canvas, (0, 0), MarkerTextures(dictionary), marker_id, optics.pinhole(pose.apply(face_outline(face))))
     if defocus_sigma_px > 0.3:
         cv2.GaussianBlur(canvas, (0, 0), defocus_sigma_px, dst=canvas)
     w, h = calibration.size

@@ -64,8 +64,9 @@ class FrameRecord:
             "gain": round(self.gain, 3),
             "reference": _reference_dict(self.reference),
             "limbs": {k: _object_dict(v) for k, v in self.limbs.items()},
-            "singles": {k: _object_dict(v) for k, v in self.singles.items()},
         }
+        if self.singles:  # only configs with single markers carry the key
+            d["singles"] = {k: _object_dict(v) for k, v in self.singles.items()}
         if self.markers is not None:
             d["markers"] = [
                 {"id": m.id, "corners_px": [[round(u, 3), round(v, 3)] for u, v in m.corners_px],
@@ -77,16 +78,16 @@ class FrameRecord:
 def _reference_dict(r: ReferenceState) -> dict:
     d: dict = {"valid": r.valid}
     if r.reproj_px is not None:
-        d["reproj_px"] = round(r.reproj_px, 3)
+        d["reproj_px"] = round(r.reproj_px, 2)
     return d
 
 
 def _object_dict(o: ObjectState) -> dict:
     d: dict = {"valid": o.valid}
     if o.pos_mm is not None:
-        d["pos_mm"] = [round(x, 2) for x in o.pos_mm]
+        d["pos_mm"] = [round(x * 10.0) / 10.0 for x in o.pos_mm]  # 0.1 mm, quantised as the binary encoding is
     if o.faces:
         d["faces"] = list(o.faces)
     if o.reproj_px is not None:
-        d["reproj_px"] = round(o.reproj_px, 3)
+        d["reproj_px"] = round(o.reproj_px, 2)
     return d

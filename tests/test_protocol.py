@@ -126,12 +126,10 @@ def four_tracked_record() -> FrameRecord:
                        t_processed_ns=9_999_999_999_999_999 + 99_999_999)
 
 
-@pytest.mark.xfail(strict=True, reason="needs FrameRecord.to_dict to round pos_mm to 0.1 mm, reproj_px to 0.01 px "
-                   "and omit empty singles (requested from the lead); then remove this mark")
 def test_json_frame_with_all_four_limbs_tracked_fits_in_600_bytes():
     r = four_tracked_record()
     line = p.Encoder(gv.LIMBS).frame_json(r, 99_999_999, r.t_capture_ns + 10**8)
-    assert len(line) <= 600, len(line)  # 628 today; 599 with the to_dict change
+    assert len(line) <= 600, len(line)
 
 
 # --- values at the edges ------------------------------------------------------------------------

@@ -211,19 +211,21 @@ class Sensor:
         self._signal = np.empty((h, w), np.float32)
 
     def expose(self, radiance: np.ndarray, illumination: float, exposure_us: float, gain: float,
-               out: np.ndarray | None = None) -> np.ndarray:
+               out: np.ndarray | None = None, noise: float | None = None) -> np.ndarray:
+        """uint8 image of `radiance` (reflectance, HxW float32); `noise` overrides the sensor's scale."""
         h, w = radiance.shape
+        noise = self.noise if noise is None else noise
         e_per_unit = illumination * exposure_us * ELECTRONS_PER_US
         dn_per_e = gain * DN_PER_ELECTRON
         signal = cv2.multiply(radiance, e_per_unit * dn_per_e, dst=self._signal[:h, :w])
-        if self.noise > 0:
+        if noise > 0:
             # variance in DN: shot (e·g²) = DN·dn_per_e, read (r·dn_per_e)²
             sd = cv2.multiply(signal, dn_per_e, dst=self._sd[:h, :w])
             cv2.add(sd, (READ_NOISE_E * dn_per_e) ** 2, dst=sd)
             cv2.sqrt(sd, dst=sd)
             start = int(self.rng.integers(0, self._spare))
             z = self._bank[start:start + w * h].reshape(h, w)
-            cv2.multiply(sd, z, dst=sd, scale=self.noise)
+            cv2.multiply(sd, z, dst=sd, scale=noise)
             cv2.add(signal, sd, dst=signal)
         if out is None:
             out = np.empty((h, w), np.uint8)
@@ -505,6 +507,5 @@ def render_single_marker(calibration: CameraCalibration, dictionary: str | cv2.a
         cv2.GaussianBlur(canvas, (0, 0), defocus_sigma_px, dst=canvas)
     w, h = calibration.size
     radiance = optics.distort(canvas, np.empty((h, w), np.float32))
-    sensor.noise = noise
-    image = sensor.expose(radiance, illumination, exposure_us, gain)
+    image = sensor.expose(radiance, illumination, exposure_us, gain, noise=noise)
     return MarkerImage(image, optics.project(pose.apply(face.corners)))

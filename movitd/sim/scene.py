@@ -236,7 +236,7 @@ class Scene:
         An OV5647 sees about 0.5 x 0.38 of its distance either side of the axis, so at 450 mm
         one prone 9-11 month infant's hands and feet only just fit: aim between them.
         """
-        tilt = math.radians(10.0)  # from straight down, leaning back towards the feet
+        tilt = math.radians(0.0)  # from straight down; > 0 leans back towards the feet
         target = np.array([0.0, 135.0, -90.0])  # between the hands and the feet on the support
         direction = np.array([0.0, -math.sin(tilt), math.cos(tilt)])
         # the camera sits on the ray target + k·direction where the reference is `distance` away

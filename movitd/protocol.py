@@ -59,6 +59,8 @@ POS_SCALE = 10.0  # binary positions in 0.1 mm units
 REPROJ_SCALE = 20.0  # binary reprojection errors in 1/20 px units
 GAIN_SCALE = 100.0
 U8_MAX, U16_MAX, U32_MAX, I16_MAX = 0xFF, 0xFFFF, 0xFFFFFFFF, 0x7FFF
+NO_REPROJ = 0xFF  # reprojection error not available; measured values saturate at 254 (12.7 px)
+NO_POS = -0x8000  # INT16_MIN in x, y, z of an object that is not tracked: absurd if the flag is ignored
 MAX_MESSAGE = 1400  # stays inside one Ethernet datagram; receivers may reject larger
 
 
@@ -223,7 +225,7 @@ class Encoder:
             _u((record.t_processed_ns - record.t_capture_ns) / 1000, U32_MAX) if record.t_processed_ns else 0,
             _u(record.exposure_us, U32_MAX), _u(record.gain * GAIN_SCALE, U16_MAX),
             OBJ_VALID if ref.valid else 0,
-            _u(ref.reproj_px * REPROJ_SCALE, U8_MAX) if ref.reproj_px is not None else U8_MAX,
+            _u(ref.reproj_px * REPROJ_SCALE, NO_REPROJ - 1) if ref.reproj_px is not None else NO_REPROJ,
             len(self.limbs) + len(self.singles))]
         for names, table in ((self.limbs, record.limbs), (self.singles, record.singles)):
             for name in names:
@@ -292,10 +294,10 @@ def _clamp_pos(v: float) -> tuple[int, bool]:
 
 def _pack_object(o) -> bytes:
     if o is None or not o.valid or o.pos_mm is None:
-        return OBJECT.pack(0, 0, 0, 0, U8_MAX)
+        return OBJECT.pack(0, NO_POS, NO_POS, NO_POS, NO_REPROJ)
     (x, cx), (y, cy), (z, cz) = (_clamp_pos(c) for c in o.pos_mm)
     status = OBJ_VALID | (OBJ_CLAMPED if cx or cy or cz else 0) | (min(len(o.faces), 15) << OBJ_FACES_SHIFT)
-    reproj = _u(o.reproj_px * REPROJ_SCALE, U8_MAX) if o.reproj_px is not None else U8_MAX
+    reproj = _u(o.reproj_px * REPROJ_SCALE, NO_REPROJ - 1) if o.reproj_px is not None else NO_REPROJ
     return OBJECT.pack(status, x, y, z, reproj)
 
 
@@ -362,7 +364,7 @@ def _read_str8(body: bytes, off: int) -> tuple[str, int]:
 
 
 def _unq_reproj(v: int) -> float | None:
-    return None if v == U8_MAX else v / REPROJ_SCALE
+    return None if v == NO_REPROJ else v / REPROJ_SCALE
 
 
 def _frame_binary(body: bytes, msg_seq: int, names: Sequence[str] | None, auth: bool) -> Frame:

@@ -363,6 +363,10 @@ class Renderer:
         flats = [(m, p, self._flat_box(m, p)) for m, p in flats] if draw_markers else []
         for model, pose, _ in flats:
             self._draw_flat(canvas, model, pose, (0, 0))
+        body_sigma = self.optics.defocus_sigma_px(float(np.linalg.norm(mid.reference.t)), self.focus_mm,
+                                                  self.sc.aperture_mm)
+        if body_sigma > 0.3:  # focused away from the back (camera.synthetic.focus_mm)
+            cv2.GaussianBlur(canvas, (0, 0), body_sigma, dst=canvas)
         states = [self.scene.state(t) for t in self.instants(t_s, exposure_us, n)] if n > 1 else [mid]
         half = exposure_us * 0.5e-6
         start, end = self.scene.state(t_s - half), self.scene.state(t_s + half)
@@ -403,9 +407,14 @@ class Renderer:
                 cv2.GaussianBlur(acc, (0, 0), sigma, dst=scratch, borderType=cv2.BORDER_REPLICATE)
                 acc, scratch = scratch, acc
             cv2.scaleAdd(acc, 1.0 / len(states), base, dst=base)
-            for model, pose, box in flats:
+            for model, pose, box in flats:  # a limb under the back's markers
                 if box[0] < reg.x1 and reg.x0 < box[2] and box[1] < reg.y1 and reg.y0 < box[3]:
                     self._draw_flat(base, model, pose, origin)
+                    if body_sigma > 0.3:
+                        x0, y0 = max(int(box[0]) - reg.x0, 0), max(int(box[1]) - reg.y0, 0)
+                        x1, y1 = min(int(box[2]) + 1 - reg.x0, base.shape[1]), min(int(box[3]) + 1 - reg.y0, base.shape[0])
+                        part = base[y0:y1, x0:x1]
+                        cv2.GaussianBlur(part, (0, 0), body_sigma, dst=part)
         return self.optics.distort(canvas, self._distorted), mid
 
     def _image_travel(self, a: LimbState, b: LimbState) -> np.ndarray:

@@ -43,7 +43,7 @@ OBJ_FACES_SHIFT = 4  # bits 4..7: number of faces the pose used (0..15, saturati
 
 # state codes (HEARTBEAT, STATUS); unknown names travel as OTHER with the name in STATUS
 STATES = {"starting": 1, "tracking": 2, "no-reference": 3, "nothing-tracked": 4,
-          "camera-lost": 5, "stopped": 6}
+          "camera-lost": 5, "stopped": 6, "source-ended": 7}
 STATE_NAMES = {v: k for k, v in STATES.items()}
 STATE_OTHER = 255
 

@@ -37,6 +37,18 @@ def test_golden_json_vectors_are_what_the_encoder_produces_today():
     assert GOLDEN_JSON == list(gv.json_vectors().values())
 
 
+def test_the_spec_quotes_every_golden_vector():
+    spec = "".join((Path(__file__).parents[1] / "docs" / "protocol.md").read_text().split())
+    for name, data in GOLDEN.items():
+        assert data.hex() in spec, f"docs/protocol.md lacks the {name} vector"
+    for line in GOLDEN_JSON:
+        assert "".join(line.decode().split()) in spec
+
+
+def test_crc_is_crc32_iso_hdlc_as_specified():
+    assert binascii.crc32(b"123456789") == 0xCBF43926
+
+
 def test_golden_tracked_frame_decodes_to_its_fields():
     f = p.decode(GOLDEN["frame_tracked"], names=gv.LIMBS)
     assert isinstance(f, p.Frame)

@@ -63,6 +63,8 @@ class Score:
 def run(seeds: int, frames: int, speed: float, distance: float, exposure_us: int) -> dict[str, Score]:
     cv2.setNumThreads(1)  # "on one core"
     scores = {"movitd": Score(), "prototype": Score()}
+    seen_distance: list[float] = []
+    seen_speed: list[float] = []
     for seed in range(seeds):
         cfg = config.parse(SCENE.format(seed=seed, distance=distance, speed=speed))
         cal = nominal_ov5647(cfg.camera.mode)
@@ -75,6 +77,8 @@ def run(seeds: int, frames: int, speed: float, distance: float, exposure_us: int
             t_ns = int(t_s * 1e9)
             image, truth = renderer.render(t_s, exposure_us, cfg.camera.gain, t_ns=t_ns)
             ref_visible = truth.face_view_deg["reference"][0] < VISIBLE_DEG
+            seen_distance += [truth.distance_mm[n] for n in truth.limbs_ref_mm]
+            seen_speed += [truth.speed_mm_s[n] for n in truth.limbs_ref_mm]
             for name, tracker in trackers.items():
                 score = scores[name]
                 t0 = time.perf_counter()
@@ -89,6 +93,8 @@ def run(seeds: int, frames: int, speed: float, distance: float, exposure_us: int
                         err = float(np.linalg.norm(np.array(state.pos_mm) - truth.limbs_ref_mm[limb]))
                         score.errors.append(err)
                         score.outliers += err > OUTLIER_MM
+    print(f"bracelets {min(seen_distance):.0f}-{max(seen_distance):.0f} mm from the camera, speed p95 "
+          f"{np.percentile(seen_speed, 95):.0f} mm/s, max {max(seen_speed):.0f} mm/s")
     return scores
 
 

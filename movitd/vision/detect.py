@@ -55,12 +55,14 @@ class MarkerDetector:
                 "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
             }[options.refine]
             params.cornerRefinementWinSize = 3
-            # two adaptive-threshold windows (5 and 25 px) instead of ArUco's three (3, 13, 23): the
-            # white border gives every face a clean step, so this finds as many markers in 2/3 of
-            # the time (bench/bench_detector.py)
+            # two adaptive-threshold windows (5 and 25 px) instead of ArUco's three (3, 13, 23), and
+            # a threshold offset of 10 grey levels instead of 7: the white border gives every face
+            # a strong, clean step, so this finds as many markers in half the time
+            # (bench/bench_detector.py)
             params.adaptiveThreshWinSizeMin = 5
             params.adaptiveThreshWinSizeMax = 25
             params.adaptiveThreshWinSizeStep = 20
+            params.adaptiveThreshConstant = 10
             # small bracelet faces at 600 mm are ~25 px: let ArUco keep quads down to ~12 px
             params.minMarkerPerimeterRate = 0.03
             # the white MoViT border is 1q, so a quad next to an image edge is still usable

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from movitd import config
-from movitd.calibration import CameraCalibration, nominal_ov5647
+from movitd.calibration import nominal_ov5647
 from movitd.camera import CameraError, make_camera
 from movitd.camera.synthetic import SyntheticCamera
 from movitd.sim.render import (INK_BLACK, PAPER_WHITE, MarkerTextures, Optics, Renderer, Sensor, draw_face,

@@ -276,7 +276,7 @@ class Renderer:
 
     def _draw_body(self, canvas: np.ndarray, body: Pose) -> None:
         o = (0, 0)
-        for name, (centre, half, _) in self.scene.body_outline_mm.items():
+        for name, (centre, half) in self.scene.body_outline_mm.items():
             a = np.linspace(0, 2 * math.pi, 48, endpoint=False)
             pts_b = centre + np.stack([half[0] * np.cos(a), half[1] * np.sin(a), np.zeros_like(a)], axis=1)
             value = self.clothing if name == "trunk" else self.skin * 0.9

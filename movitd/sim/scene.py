@@ -134,7 +134,7 @@ class SceneTruth:
     """What the simulated camera really saw, at mid-exposure, for scoring the pipeline."""
 
     t_ns: int  # the frame's t_capture_ns
-    t_s: float  # scene time
+    t_s: float  # seconds since the camera opened (simulated clock)
     reference: Pose  # reference marker -> camera
     objects: dict[str, Pose]  # bracelet / single name -> camera (object frame of geometry.py)
     limbs_ref_mm: dict[str, np.ndarray]  # bracelet origin in the reference frame
@@ -178,15 +178,15 @@ class Scene:
 
     # --- construction ---------------------------------------------------------------------
 
-    def _body_outline(self) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:
+    def _body_outline(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Trunk and head as (centre in B, half-axes x/y) ellipses a little below the back's surface."""
         s = self.sizes
         trunk_len = s["shoulder_rump"] + 80.0
         return {
             "trunk": (np.array([0.0, s["shoulder_rump"] / 2.0 - 10.0, -15.0]),
-                      np.array([s["shoulder_breadth"] / 2.0 + 5.0, trunk_len / 2.0]), 0.0),
+                      np.array([s["shoulder_breadth"] / 2.0 + 5.0, trunk_len / 2.0])),
             "head": (np.array([0.0, s["shoulder_rump"] + 40.0 + s["head_breadth"] / 2.0, 10.0]),
-                     np.array([s["head_breadth"] / 2.0, s["head_breadth"] / 2.0 * 1.15]), 0.0),
+                     np.array([s["head_breadth"] / 2.0, s["head_breadth"] / 2.0 * 1.15])),
         }
 
     def _make_limbs(self, rng: np.random.Generator) -> tuple[Limb, ...]:
@@ -305,9 +305,9 @@ class Scene:
             return Pose(body.R, body.apply(self.single_centres[name]))
         raise KeyError(name)
 
-    def state(self, t_wall: float) -> SceneState:
-        """The scene at `t_wall` seconds since the start (scene time runs `time_scale` times that)."""
-        t = t_wall * self.time_scale
+    def state(self, t_s: float) -> SceneState:
+        """The scene `t_s` seconds after the camera opened (the crawl itself runs `time_scale` times that)."""
+        t = t_s * self.time_scale
         body = self.body_pose(t)
         limbs = []
         for limb in self.limbs:
@@ -320,13 +320,14 @@ class Scene:
             poses = {n: Pose(body.R @ p.R, body.apply(p.t)) for n, p in poses_b.items()}
             limbs.append(LimbState(limb.slot, points, radii, poses))
         singles = {n: Pose(body.R, body.apply(c)) for n, c in self.single_centres.items()}
-        return SceneState(t_wall, body, body, singles, tuple(limbs))
+        return SceneState(t_s, body, body, singles, tuple(limbs))
 
-    def truth(self, t_wall: float, t_ns: int, markers_drawn: bool = True) -> SceneTruth:
-        st = self.state(t_wall)
+    def truth(self, t_s: float, t_ns: int, markers_drawn: bool = True) -> SceneTruth:
+        """The true poses at `t_s` (see `state`), stamped `t_ns` like the frame that shows them."""
+        st = self.state(t_s)
         objects = st.objects()
         eps = 1e-3
-        before, after = self.state(t_wall - eps).objects(), self.state(t_wall + eps).objects()
+        before, after = self.state(t_s - eps).objects(), self.state(t_s + eps).objects()
         speed = {n: float(np.linalg.norm(after[n].t - before[n].t) / (2 * eps)) for n in objects}
         models: dict[str, RigidModel] = {m.name: m for m in self.markers.objects}
         face_view: dict[str, dict[int, float]] = {}
@@ -340,7 +341,7 @@ class Scene:
             face_view[name] = views
         single_names = set(st.singles)
         return SceneTruth(
-            t_ns=t_ns, t_s=t_wall, reference=st.reference, objects=objects,
+            t_ns=t_ns, t_s=t_s, reference=st.reference, objects=objects,
             limbs_ref_mm={n: in_reference_frame(st.reference, p.t) for n, p in objects.items() if n not in single_names},
             singles_ref_mm={n: in_reference_frame(st.reference, p.t) for n, p in objects.items() if n in single_names},
             face_view_deg=face_view, speed_mm_s=speed,

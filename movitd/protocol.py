@@ -408,12 +408,10 @@ def decode_json(data: bytes, key: bytes | None = None) -> Message:
         if marker < 0:
             raise ProtocolError("untagged message while a key is configured")
         hexpart = data[marker + 9:]
-        if len(hexpart) != TAG_LEN * 2 + 2 or not hexpart.endswith(b'"}'):
-            raise ProtocolError("malformed hmac field")
-        try:
-            sent = bytes.fromhex(hexpart[:-2].decode("ascii"))
-        except (ValueError, UnicodeDecodeError):
-            raise ProtocolError("malformed hmac field") from None
+        if (len(hexpart) != TAG_LEN * 2 + 2 or not hexpart.endswith(b'"}')
+                or hexpart[:-2].strip(b"0123456789abcdef")):
+            raise ProtocolError("malformed hmac field (32 lowercase hex digits)")
+        sent = bytes.fromhex(hexpart[:-2].decode("ascii"))
         if not hmac.compare_digest(sent, tag(key, data[:marker] + b"}")):
             raise ProtocolError("HMAC mismatch")
     try:

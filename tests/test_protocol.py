@@ -323,3 +323,15 @@ def test_key_file_must_exist_be_private_and_long_enough(tmp_path):
         key.chmod(0o000)
         with pytest.raises(p.KeyFileError, match="cannot read"):
             p.load_key(key)
+
+
+@settings(max_examples=300)
+@given(st.binary(max_size=600))
+def test_cobs_decoder_and_deframer_reject_garbage_cleanly(data):
+    try:
+        p.cobs_decode(data)
+    except p.ProtocolError:
+        pass
+    d = p.Deframer(max_frame=200)
+    for frame in d.feed(data) + d.feed(data):
+        assert 0 not in frame and 0 < len(frame) <= 200

@@ -229,3 +229,59 @@ def test_socket_errors_other_than_refused_are_counted_not_raised():
     s = streamer.stats()["sinks"][streamer.sinks[0].description]
     streamer.close()
     assert s["sent"] + s["unreachable"] + s["errors"] + s["not_ready"] + s["refused"] == 11
+
+
+def test_broadcast_to_the_loopback_broadcast_address():
+    rx_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx_sock.bind(("0.0.0.0", 0))
+    port = rx_sock.getsockname()[1]
+    streamer = Streamer(make_config(udp_outputs(port, "json", host="127.255.255.255", broadcast="true")))
+    assert "broadcast" in streamer.sinks[0].description
+    streamer.start()
+    streamer.frame(record(3))
+    streamer.close()
+    msgs = [decode(d) for d in drain(rx_sock)]
+    rx_sock.close()
+    assert [m.seq for m in msgs if isinstance(m, Frame)] == [3]
+
+
+def test_send_failures_are_rate_limited_in_the_log(caplog):
+    streamer = Streamer(make_config(udp_outputs(free_udp_port(), "binary")))
+    streamer.start()
+    for i in range(300):
+        streamer.frame(record(i))
+    streamer.close()
+    refused = [r for r in caplog.records if "refused" in r.getMessage()]
+    assert 1 <= len(refused) <= 2  # not 150 lines of the same complaint
+
+
+class BrokenSink:
+    description = "broken"
+    format = "binary"
+
+    def send(self, message: bytes) -> None:
+        raise RuntimeError("a bug in a sink")
+
+    def stats(self) -> dict:
+        return {}
+
+    def close(self) -> None:
+        pass
+
+
+def test_frame_never_raises_on_a_bad_record_or_a_broken_sink():
+    rx_sock = bound_udp()
+    cfg = make_config(udp_outputs(rx_sock.getsockname()[1], "binary"))
+    from movitd.sinks import make_sinks
+    streamer = Streamer(cfg, sinks=[BrokenSink(), *make_sinks(cfg.outputs)])
+    streamer.start()
+    bad = record(1)
+    bad.limbs["left_wrist"] = type(bad.limbs["left_wrist"])(True, (float("nan"), 0.0, 0.0), (1,))
+    streamer.frame(bad)  # cannot be encoded: counted, not raised
+    streamer.frame(record(2))  # the broken sink does not starve the UDP one
+    errors = streamer.stats()["errors"]
+    streamer.close()
+    frames = [m for m in map(decode, drain(rx_sock)) if isinstance(m, Frame)]
+    rx_sock.close()
+    assert [f.seq for f in frames] == [2]
+    assert errors == 3  # the NaN record, and the broken sink raising on the HELLO and on frame 2

@@ -38,11 +38,13 @@ class RateLimitedLog:
 
     def __init__(self, logger: logging.Logger, interval_s: float = 10.0, clock: Callable[[], float] = time.monotonic):
         self.logger, self.interval_s, self.clock = logger, interval_s, clock
-        self._last: dict[str, float] = {}
+        self._last: dict[str, float] = {}  # last report per kind
+        self._seen: dict[str, float] = {}  # last occurrence per kind, reported or not
         self._suppressed: collections.Counter[str] = collections.Counter()
 
     def warning(self, kind: str, message: str) -> None:
         now = self.clock()
+        self._seen[kind] = now
         last = self._last.get(kind)
         if last is not None and now - last < self.interval_s:
             self._suppressed[kind] += 1
@@ -52,9 +54,13 @@ class RateLimitedLog:
         self._last[kind] = now
         self.logger.warning("%s%s", message, suffix)
 
-    def recovered(self, kind: str, message: str) -> None:
-        """Log a recovery once, if the failure had been reported."""
-        if self._last.pop(kind, None) is not None:
+    def recovered(self, kind: str, message: str, quiet_s: float = 0.0) -> None:
+        """Log a recovery once, if the failure had been reported and has not recurred for `quiet_s`.
+
+        `quiet_s` matters where failures alternate with successes (UDP to a closed port: every
+        other send is refused), which is not a recovery."""
+        if kind in self._last and self.clock() - self._seen.get(kind, 0.0) >= quiet_s:
+            del self._last[kind]
             self._suppressed.pop(kind, None)
             self.logger.info("%s", message)
 

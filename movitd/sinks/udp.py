@@ -94,7 +94,7 @@ class UdpSink:
         else:
             self.counters["sent"] += 1
             self.counters["bytes"] += len(message)
-            self._log.recovered("refused", f"{self.description}: receiver back")
+            self._log.recovered("refused", f"{self.description}: receiver back", quiet_s=RETRY_S)
 
     def stats(self) -> dict:
         return dict(self.counters)

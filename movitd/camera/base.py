@@ -29,7 +29,7 @@ class Frame:
     t_capture_ns: int  # CLOCK_MONOTONIC, mid-exposure
     exposure_us: int  # as applied by the sensor (read back), not as requested
     gain: float  # analogue gain as applied
-    truth: Any = None  # simulated camera only: the scene's true poses (camera.synthetic.SceneTruth)
+    truth: Any = None  # simulated camera only: the scene's true poses (movitd.sim.scene.SceneTruth)
     release: Callable[[], None] = field(default=_noop, repr=False)  # give the buffer back; call once
 
 

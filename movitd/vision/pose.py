@@ -23,6 +23,9 @@ from .geometry import Face, Pose, RigidModel, square_corners as _square
 AMBIGUITY_RATIO = 2.0
 # a face whose corners sit this far off the jointly fitted bracelet is a misdetection: drop it
 FACE_OUTLIER_PX = 3.0
+# one face seen more obliquely than this pins nothing down (foreshortened to < 1/3, the two IPPE
+# solutions nearly alike): such a pose is not reported. With a second face in view it is fine.
+MAX_SINGLE_FACE_VIEW_DEG = 70.0
 # beyond this many seconds a previous pose says nothing about the current one
 PRIOR_MAX_AGE_NS = 500_000_000
 
@@ -50,6 +53,14 @@ def _rms(obj: np.ndarray, img: np.ndarray, pose: Pose, k: np.ndarray) -> float:
 def _angle_between(a: np.ndarray, b: np.ndarray) -> float:
     c = (np.trace(a.T @ b) - 1.0) / 2.0
     return float(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def view_angle_deg(face: Face, pose: Pose) -> float:
+    """Angle between a face's outward normal and its line of sight to the camera, for an object pose."""
+    normal = pose.R @ face.normal
+    centre = pose.R @ face.centre + pose.t
+    c = -float(normal @ centre) / float(np.linalg.norm(centre))
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
 def _face_to_object(face: Face, marker_pose: Pose) -> Pose:
@@ -108,7 +119,7 @@ class PoseSolver:
         best_err, best = cands[0]
         if len(cands) > 1 and prior is not None and cands[1][0] < AMBIGUITY_RATIO * max(best_err, 0.05):
             best_err, best = min(cands, key=lambda c: _angle_between(c[1].R, prior.R))
-        if best.t[2] <= 0:
+        if best.t[2] <= 0 or view_angle_deg(model.faces[0], best) > MAX_SINGLE_FACE_VIEW_DEG:
             return None
         return ObjectPose(best, best_err, (det.id,))
 
@@ -138,6 +149,8 @@ class PoseSolver:
                 img = np.concatenate([detections[i].ideal for i in used])
                 pose, err = self._refine(obj, img, pose)
         if pose.t[2] <= 0:
+            return None
+        if len(used) == 1 and view_angle_deg(faces[used[0]], pose) > MAX_SINGLE_FACE_VIEW_DEG:
             return None
         return ObjectPose(pose, err, tuple(detections[i].id for i in used))
 

@@ -326,10 +326,12 @@ def main(args: argparse.Namespace) -> int:
 
 def _listen(source: Iterator[Received], rx: Receiver, args) -> int:
     out = sys.stdout
-    last_line = time.monotonic()
+    last_line: float | None = None  # the live line's clock starts with the first message
     frames_at_line = 0
     for got in source:
         m = got.message
+        if last_line is None:
+            last_line, frames_at_line = time.monotonic(), rx.frames - isinstance(m, Frame)
         if not args.quiet:
             out.write((json.dumps(_as_json(got)) if args.json else _as_text(got)) + "\n")
             out.flush()

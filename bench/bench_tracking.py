@@ -7,9 +7,11 @@ Both methods see the very same frames in the same run:
 - prototype (dissertation): OpenCV default detector parameters, SOLVEPNP_ITERATIVE per marker,
   one face per bracelet (the largest in view), carried to the bracelet origin.
 Position error is measured in the reference frame against the renderer's truth. "tracked" counts
-frames in which the reference and at least one face of the limb turn within 70° of the camera.
+frames in which the reference and at least one face of the limb turn within 70° of the camera and
+lie wholly inside the image. Seeds cycle through reference distances (--distances) so that the
+bracelets range over 300-600 mm.
 
-    python3 bench/bench_tracking.py [--seeds 4] [--frames 150]
+    python3 bench/bench_tracking.py [--seeds 6] [--frames 150] [--speed 304]
 """
 
 from __future__ import annotations
@@ -60,23 +62,35 @@ class Score:
                 f"{1e3 * self.seconds / max(self.frames, 1):8.2f} |")
 
 
-def run(seeds: int, frames: int, speed: float, distance: float, exposure_us: int) -> dict[str, Score]:
+def _in_image(corners: np.ndarray, size: tuple[int, int], margin: float = 2.0) -> bool:
+    return bool(np.all(corners >= margin) and np.all(corners[:, 0] < size[0] - margin)
+                and np.all(corners[:, 1] < size[1] - margin))
+
+
+def run(seeds: int, frames: int, speed: float, distances: list[float], exposure_us: int) -> dict[str, Score]:
     cv2.setNumThreads(1)  # "on one core"
     scores = {"movitd": Score(), "prototype": Score()}
     seen_distance: list[float] = []
     seen_speed: list[float] = []
     for seed in range(seeds):
-        cfg = config.parse(SCENE.format(seed=seed, distance=distance, speed=speed))
+        cfg = config.parse(SCENE.format(seed=seed, distance=distances[seed % len(distances)], speed=speed))
         cal = nominal_ov5647(cfg.camera.mode)
         renderer = Renderer(cfg, cal)
         markers = marker_set(cfg.markers)
+        models = {m.name: m for m in markers.objects}
         trackers = {name: Tracker(markers, cfg.markers.dictionary, cal, TrackerOptions(method=name))
                     for name in ("movitd", "prototype")}
         for i in range(frames):
             t_s = i / cfg.camera.fps
             t_ns = int(t_s * 1e9)
             image, truth = renderer.render(t_s, exposure_us, cfg.camera.gain, t_ns=t_ns)
-            ref_visible = truth.face_view_deg["reference"][0] < VISIBLE_DEG
+            corners = renderer.true_corners(truth)
+
+            def visible(name: str) -> bool:
+                return any(truth.face_view_deg[name][f.id] < VISIBLE_DEG and _in_image(corners[f.id], cal.size)
+                           for f in models[name].faces)
+
+            ref_visible = visible("reference")
             seen_distance += [truth.distance_mm[n] for n in truth.limbs_ref_mm]
             seen_speed += [truth.speed_mm_s[n] for n in truth.limbs_ref_mm]
             for name, tracker in trackers.items():
@@ -86,10 +100,10 @@ def run(seeds: int, frames: int, speed: float, distance: float, exposure_us: int
                 score.seconds += time.perf_counter() - t0
                 score.frames += 1
                 for limb, state in record.limbs.items():
-                    visible = ref_visible and min(truth.face_view_deg[limb].values()) < VISIBLE_DEG
-                    score.eligible += visible
+                    eligible = ref_visible and visible(limb)
+                    score.eligible += eligible
                     if state.valid:
-                        score.tracked += visible
+                        score.tracked += eligible
                         err = float(np.linalg.norm(np.array(state.pos_mm) - truth.limbs_ref_mm[limb]))
                         score.errors.append(err)
                         score.outliers += err > OUTLIER_MM
@@ -100,15 +114,16 @@ def run(seeds: int, frames: int, speed: float, distance: float, exposure_us: int
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument("--seeds", type=int, default=6)
     ap.add_argument("--frames", type=int, default=150, help="per seed, at 40 fps")
     ap.add_argument("--speed", type=float, default=304.0, help="95th-percentile limb speed, mm/s")
-    ap.add_argument("--distance", type=float, default=450.0, help="camera to reference marker, mm")
+    ap.add_argument("--distances", default="300,375,450", help="camera to reference marker, mm, one per seed in turn")
     ap.add_argument("--exposure-us", type=int, default=4000)
     a = ap.parse_args()
-    scores = run(a.seeds, a.frames, a.speed, a.distance, a.exposure_us)
+    distances = [float(d) for d in a.distances.split(",")]
+    scores = run(a.seeds, a.frames, a.speed, distances, a.exposure_us)
     print(f"{a.seeds} seeds x {a.frames} frames, 1296x972, {a.speed:.0f} mm/s, exposure {a.exposure_us} us,"
-          f" reference at {a.distance:.0f} mm")
+          f" reference at {a.distances} mm")
     print("| method     | mean mm |  p95 mm |   max mm | tracked%| outlier% | ms/frame |")
     print("|------------|---------|---------|----------|---------|----------|----------|")
     for name, s in scores.items():

@@ -59,7 +59,7 @@ class Service:
             log.warning("exposure: %s", warning)
         self.tracker = Tracker(self.markers, cfg.markers.dictionary, self.calibration)
         self.streamer = streamer if streamer is not None else Streamer(cfg)
-        self.queue = FrameQueue(depth=2)
+        self.queue = FrameQueue(depth=1)  # always the newest frame: latency over completeness
         self.camera = make_camera(cfg, self.calibration, self.exposure.exposure_us)
         self.capture = Capture(self.camera, self.queue, on_state=self._camera_state)
         self.stats = LoopStats()

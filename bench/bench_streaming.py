@@ -32,7 +32,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from movitd import config  # noqa: E402
-from movitd.client import Receiver  # noqa: E402
+from movitd.client import Receiver, udp_messages  # noqa: E402
 from movitd.protocol import Encoder, Frame  # noqa: E402
 from movitd.records import FrameRecord, ObjectState, ReferenceState  # noqa: E402
 from movitd.stream import Streamer  # noqa: E402
@@ -180,13 +180,8 @@ def end_to_end(n: int) -> dict:
     rx = Receiver(same_clock=True)
     send_to_recv = []
     thread.start()
-    while True:
-        try:
-            data = rx_sock.recv(65535)
-        except socket.timeout:
-            break
-        got = rx.feed(data)
-        if got is not None and isinstance(got.message, Frame):
+    for got in udp_messages(receiver=rx, sock=rx_sock, timeout_s=3.0):
+        if isinstance(got.message, Frame):
             send_to_recv.append((got.t_recv_ns - got.message.t_sent_ns) / 1000)
         if rx.frames >= n:
             break

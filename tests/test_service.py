@@ -132,3 +132,39 @@ def test_run_exits_2_with_the_config_mistake_in_the_log(tmp_path):
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2
     assert "movitd.yaml:3: camera.backend: must be one of" in p.stderr and "did you mean 'picamera2'" in p.stderr
+
+
+def test_the_pi_camera_that_stalls_or_vanishes_is_reopened_by_the_capture_thread(monkeypatch):
+    from fakes import picamera2 as fake
+    from movitd.camera.picam import PiCamera
+    from movitd.config import CameraConfig
+
+    world = fake.install(monkeypatch)
+    cam = PiCamera(CameraConfig(backend="picamera2", timeout_s=0.05), 4780)
+    states = []
+    q = FrameQueue(depth=1)
+    cap = Capture(cam, q, on_state=lambda s, d: states.append(s), backoff_s=(0.02, 0.1))
+    cap.start()
+
+    def frames(n):
+        got = 0
+        end = time.monotonic() + 5
+        while got < n and time.monotonic() < end:
+            f = q.get(0.05)
+            if f is not None:
+                f.release()
+                got += 1
+        return got
+
+    assert frames(3) == 3
+    world.fail_on_open = 2  # unplugged: the next two opens fail too
+    world.stall = True  # "frontend has timed out"
+    end = time.monotonic() + 5
+    while cap.stats.failures < 2 and time.monotonic() < end:
+        time.sleep(0.01)
+    world.stall = False
+    assert frames(3) == 3  # back without anyone restarting the process
+    cap.stop()
+    assert cap.stats.failures >= 3 and cap.stats.reopens >= 3
+    assert states[:2] == ["streaming", "failed"] and "streaming" in states[2:]
+    assert all(not c.is_open for c in world.instances)

@@ -14,11 +14,11 @@ import statistics
 import sys
 import time
 from pathlib import Path
-from typing import IO, Iterator
+from typing import IO, Callable, Iterator
 
 from . import calibration as calib
 from . import config as config_mod
-from .camera.base import EndOfStream
+from .camera.base import CameraError, EndOfStream
 from .camera.images import ImageFolderCamera
 from .config import Config
 from .pipeline import Tracker, TrackerOptions
@@ -35,6 +35,10 @@ class Summary:
     tracked: dict[str, int] = dataclasses.field(default_factory=dict)
     reproj: list[float] = dataclasses.field(default_factory=list)
     seconds: float = 0.0
+    total: int | None = None  # frames in the source, when it says
+
+    def expect(self, total: int | None) -> None:
+        self.total = total
 
     def add(self, r: FrameRecord) -> None:
         self.frames += 1
@@ -55,12 +59,14 @@ class Summary:
         return "\n".join(rows)
 
 
-def track(cfg: Config, source: Path, with_markers: bool = False) -> Iterator[FrameRecord]:
-    """One record per frame of a video file or image folder, in order."""
+def track(cfg: Config, source: Path, with_markers: bool = False,
+          on_open: Callable[[int | None], None] = lambda frames: None) -> Iterator[FrameRecord]:
+    """One record per frame of a video file or image folder, in order; `on_open` learns the length."""
     cam_cfg = dataclasses.replace(cfg.camera, backend="images", path=source, loop=False)
     exposure_us = cfg.camera.exposure_us or 0
     camera = ImageFolderCamera(cam_cfg, exposure_us, realtime=False)
     camera.open()
+    on_open(camera.frame_count)
     try:
         first = camera.read()
     except EndOfStream:
@@ -118,12 +124,12 @@ def main(args: argparse.Namespace) -> int:
     summary = Summary()
     t0 = time.perf_counter()
     try:
-        for record in track(cfg, args.input, with_markers=args.markers):
+        for record in track(cfg, args.input, with_markers=args.markers, on_open=summary.expect):
             out.write(json.dumps(record.to_dict(), separators=(",", ":")) + "\n")
             summary.add(record)
             if show_progress and summary.frames % 10 == 0:
-                _progress(sys.stderr, summary.frames, None, t0)
-    except (calib.CalibrationError, OSError, ValueError) as e:
+                _progress(sys.stderr, summary.frames, summary.total, t0)
+    except (calib.CalibrationError, CameraError, OSError, ValueError) as e:
         log.error("%s", e)
         return 1
     finally:

@@ -57,6 +57,14 @@ class ImageFolderCamera:
         self._seq = 0
         self._t0 = time.monotonic_ns()
 
+    @property
+    def frame_count(self) -> int | None:
+        """Frames in the source once open (None when a video does not say)."""
+        if self._files is not None:
+            return len(self._files)
+        n = int(self._video.get(cv2.CAP_PROP_FRAME_COUNT)) if self._video is not None else 0
+        return n if n > 0 else None
+
     def read(self) -> Frame:
         if self._files is None and self._video is None:
             raise CameraError(f"{self.description}: not open")

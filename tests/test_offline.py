@@ -117,3 +117,11 @@ def test_a_limb_seen_without_the_reference_is_not_valid():
     wrist = r.limbs["left_wrist"]
     assert not wrist.valid and wrist.pos_mm is None
     assert wrist.faces == (3,) and wrist.cam_pos_mm is not None
+
+
+def test_track_an_empty_folder_says_so_without_a_traceback(sheet, tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    p = run_track(empty, "--config", sheet)
+    assert p.returncode == 1
+    assert "empty: no images" in p.stderr and "Traceback" not in p.stderr

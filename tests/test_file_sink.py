@@ -120,3 +120,43 @@ def test_the_log_keeps_every_frame_while_the_network_receiver_is_down(tmp_path):
     frames = [m for m in map(decode, lines_of(sorted(tmp_path.iterdir()))) if isinstance(m, Frame)]
     assert [f.seq for f in frames] == list(range(200))
     assert os.listdir(tmp_path)
+
+
+def test_disk_full_while_reopening_does_not_stop_the_writer(tmp_path, monkeypatch):
+    import builtins
+    import errno
+
+    import movitd.sinks.file as file_module
+
+    sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=64), session=1, retry_s=0.05)
+    part = sink.part_path(0)
+    part.write_bytes(b'{"n":0}\n{"n":1, "cut')  # a line cut short by an earlier failure
+
+    class FullDisk:
+        def __init__(self, f):
+            self.f = f
+
+        def write(self, b):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def fileno(self):
+            return self.f.fileno()
+
+        def close(self):
+            self.f.close()
+
+    real_open = builtins.open
+    monkeypatch.setattr(file_module, "open", lambda path, mode="r", **kw:
+                        FullDisk(real_open(path, mode, **kw)) if "a" in mode else real_open(path, mode, **kw),
+                        raising=False)
+    sink.send(b'{"n":2}\n')  # the reopen's newline hits the full disk
+    time.sleep(0.3)
+    monkeypatch.setattr(file_module, "open", real_open, raising=False)  # space is back
+    for i in range(3, 6):
+        sink.send(b'{"n":%d}\n' % i)
+    deadline = time.monotonic() + 3
+    while sink.stats()["written"] < 3 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    sink.close()
+    assert sink.stats()["written"] == 3 and sink.stats()["lost"] == 1
+    assert part.read_bytes() == b'{"n":0}\n{"n":1, "cut\n{"n":3}\n{"n":4}\n{"n":5}\n'

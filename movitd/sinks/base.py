@@ -13,6 +13,7 @@ import time
 from typing import Callable, Literal, Protocol
 
 Format = Literal["json", "binary"]
+log = logging.getLogger(__name__)
 
 
 class Sink(Protocol):
@@ -117,11 +118,14 @@ class QueuedWriter:
                 if self._closing and not self._queue:
                     return
                 item = self._queue.popleft() if self._queue else None
-            if item is None:
-                if self._idle is not None:
-                    self._idle()
-                continue
-            self._write(item)
+            try:
+                if item is None:
+                    if self._idle is not None:
+                        self._idle()
+                    continue
+                self._write(item)
+            except Exception:  # a sink's bug must not silently stop its writer for the session
+                log.exception("writer thread %s: unexpected error; going on", self._thread.name)
 
     def close(self, timeout_s: float = 2.0) -> None:
         """Let the thread write what is queued (up to `timeout_s`), then stop it."""

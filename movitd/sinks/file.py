@@ -65,15 +65,16 @@ class FileSink:
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
             self._file = open(path, "ab", buffering=0)
+            self._size = path.stat().st_size
+            if self._size and not _ends_with_newline(path):
+                self._file.write(b"\n")  # a line cut short by an earlier failure stays on its own line
+                self._size += 1
         except OSError as e:
+            self._close_file()
             self.counters["errors"] += 1
             self._retry_at = self.clock() + self.retry_s
             self._log.warning("open", f"{self.description}: cannot open {path}: {e}; lines lost until it can (retry every {self.retry_s:g} s)")
             return False
-        self._size = path.stat().st_size
-        if self._size and not _ends_with_newline(path):
-            self._file.write(b"\n")  # a line cut short by an earlier failure stays on its own line
-            self._size += 1
         self.path = path
         if path not in self.files:
             self.files.append(path)

@@ -36,6 +36,12 @@ class FrameQueue:
             self._frames.append(frame)
             self._cond.notify()
 
+    def clear(self) -> None:
+        """Give back every queued frame (their camera is about to close)."""
+        with self._cond:
+            while self._frames:
+                self._frames.popleft().release()
+
     def get(self, timeout: float) -> Frame | None:
         """The oldest queued frame, or None after `timeout` s (or when closed and empty)."""
         with self._cond:
@@ -93,14 +99,18 @@ class Capture:
 
     def _run(self) -> None:
         delay = self._backoff[0]
+        next_seq = 0
         while not self._stop.is_set():
             try:
                 self.camera.open()
                 log.info("camera open: %s", self.camera.description)
                 self._set_state("streaming", self.camera.description)
                 delay = self._backoff[0]
+                base = next_seq  # frame numbers go on across reopens: one session, one sequence
                 while not self._stop.is_set():
                     frame = self.camera.read()
+                    frame.seq += base
+                    next_seq = frame.seq + 1
                     self.stats.frames += 1
                     self.queue.put(frame)
             except EndOfStream:
@@ -114,6 +124,7 @@ class Capture:
                 log.error("camera failed: %s; reopening in %.1f s", e, delay)
                 self._set_state("failed", str(e))
             finally:
+                self.queue.clear()  # queued frames may be views into buffers the camera takes back
                 self._close_quietly()
             if self._stop.wait(delay):
                 break

@@ -172,3 +172,27 @@ def test_too_fast_for_the_mode_is_refused_with_the_alternatives(world):
 def test_unknown_size_is_refused_with_the_alternatives():
     with pytest.raises(ModeError, match=r"no such mode.*1296x972 <= 43.2 fps"):
         camera(mode=(1280, 720))
+
+
+def test_close_waits_for_the_frame_the_tracker_is_still_reading(world, caplog):
+    import threading
+    import time
+
+    cam = camera()
+    cam.open()
+    frame = cam.read()
+    image_before = frame.image.copy()
+    done = []
+
+    def tracker():
+        time.sleep(0.1)  # still detecting markers in the view when the camera fails
+        done.append(bool((frame.image == image_before).all()))
+        frame.release()
+
+    t = threading.Thread(target=tracker)
+    t.start()
+    cam.close()
+    t.join()
+    assert done == [True]
+    assert "still held" not in caplog.text
+    assert world.instances[0].held == []

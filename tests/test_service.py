@@ -84,7 +84,8 @@ class FlakyCamera:
         if self.opened == 1 and self.since_open > self.fail_after:
             raise CameraError("frontend has timed out")
         self.n += 1
-        return Frame(np.zeros((4, 4), np.uint8), self.n, time.monotonic_ns(), 4000, 2.0)
+        # like every backend, it counts its frames from 0 at each open
+        return Frame(np.zeros((4, 4), np.uint8), self.since_open - 1, time.monotonic_ns(), 4000, 2.0)
 
     def set_exposure(self, exposure_us, gain):
         pass
@@ -168,3 +169,43 @@ def test_the_pi_camera_that_stalls_or_vanishes_is_reopened_by_the_capture_thread
     assert cap.stats.failures >= 3 and cap.stats.reopens >= 3
     assert states[:2] == ["streaming", "failed"] and "streaming" in states[2:]
     assert all(not c.is_open for c in world.instances)
+
+
+def test_frame_numbers_go_on_across_a_reopen():
+    cam = FlakyCamera(fail_after=3)
+    q = FrameQueue(depth=10)
+    cap = Capture(cam, q, backoff_s=(0.01, 0.05))
+    cap.start()
+    seqs = []
+    end = time.monotonic() + 5
+    while len(seqs) < 8 and time.monotonic() < end:
+        f = q.get(0.1)
+        if f is not None:
+            seqs.append(f.seq)
+    cap.stop()
+    assert cam.opened >= 2
+    assert seqs == sorted(set(seqs)), seqs  # no number twice in one session
+
+
+def test_a_closing_camera_takes_back_no_frame_still_queued():
+    released = []
+    cam = FlakyCamera(fail_after=0)
+    q = FrameQueue(depth=5)
+    cap = Capture(cam, q, backoff_s=(5.0, 5.0))
+    original_read = cam.read
+
+    def read():
+        f = original_read()
+        f.release = lambda seq=f.seq: released.append(seq)
+        return f
+
+    cam.read = read
+    cam.fail_after = 2
+    cap.start()
+    end = time.monotonic() + 3
+    while cap.stats.failures == 0 and time.monotonic() < end:
+        time.sleep(0.01)
+    assert cap.stats.failures == 1
+    assert q.get(0.01) is None  # the two frames read before the failure went back before close
+    assert sorted(released) == [0, 1]
+    cap.stop()

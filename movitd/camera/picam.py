@@ -53,6 +53,7 @@ class PiCamera:
         self._mapped_array: Any = None
         self._outstanding: dict[int, Any] = {}  # seq -> release function of frames not yet released
         self._seq = 0
+        self.release_wait_s = 0.5  # how long close() waits for a frame being tracked
 
     # --- lifecycle -----------------------------------------------------------------------------
     def open(self) -> None:
@@ -100,8 +101,16 @@ class PiCamera:
         log.info("%s: exposure %d us, gain %.2f, Y stride %d", self.description, self.exposure_us, self.gain, self._stride)
 
     def close(self) -> None:
-        """Give back every frame still checked out, stop and release the camera. Safe to repeat."""
-        for release in list(self._outstanding.values()):
+        """Stop and release the camera, once the frames still checked out are back. Safe to repeat.
+
+        The tracker may be reading a frame right now (a zero-copy view into a camera buffer):
+        give it `release_wait_s` to finish before its buffer is taken back.
+        """
+        deadline = time.monotonic() + self.release_wait_s
+        while self._outstanding and time.monotonic() < deadline:
+            time.sleep(0.002)
+        for seq, release in list(self._outstanding.items()):
+            log.warning("Pi camera closing with frame %d still held; taking its buffer back", seq)
             release()
         cam, self._cam = self._cam, None
         if cam is not None:

@@ -181,18 +181,17 @@ def test_close_waits_for_the_frame_the_tracker_is_still_reading(world, caplog):
     cam = camera()
     cam.open()
     frame = cam.read()
-    image_before = frame.image.copy()
     done = []
 
     def tracker():
         time.sleep(0.1)  # still detecting markers in the view when the camera fails
-        done.append(bool((frame.image == image_before).all()))
+        done.append(len(world.instances[0].held))  # its buffer must still be ours
         frame.release()
 
     t = threading.Thread(target=tracker)
     t.start()
     cam.close()
     t.join()
-    assert done == [True]
+    assert done == [1]
     assert "still held" not in caplog.text
     assert world.instances[0].held == []

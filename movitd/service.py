@@ -49,6 +49,42 @@ class LoopStats:
         self.latency_ms_last = (record.t_processed_ns - record.t_capture_ns) / 1e6
 
 
+def tracking_state(record: FrameRecord) -> str:
+    """The STATUS a frame implies: what the robot can use from it."""
+    if not record.reference.valid:
+        return "no-reference"
+    if not any(o.valid for o in record.limbs.values()):
+        return "nothing-tracked"
+    return "tracking"
+
+
+class StateDebounce:
+    """A tracking state must hold for `frames` frames before it is announced: no STATUS per blink."""
+
+    def __init__(self, frames: int = 5):
+        self.frames = frames
+        self.announced: str | None = None
+        self._candidate: str | None = None
+        self._count = 0
+
+    def update(self, state: str) -> str | None:
+        """The state to announce now, or None."""
+        if state == self.announced:
+            self._candidate, self._count = None, 0
+            return None
+        if state != self._candidate:
+            self._candidate, self._count = state, 0
+        self._count += 1
+        if self._count >= self.frames:
+            self.announced, self._candidate, self._count = state, None, 0
+            return state
+        return None
+
+    def reset(self) -> None:
+        """The camera state took over the STATUS (lost, reopened): start afresh."""
+        self.announced, self._candidate, self._count = None, None, 0
+
+
 class Service:
     def __init__(self, cfg: Config, streamer: Streamer | None = None):
         self.cfg = cfg
@@ -64,6 +100,7 @@ class Service:
         self.capture = Capture(self.camera, self.queue, on_state=self._camera_state)
         self.stats = LoopStats()
         self._stop = threading.Event()
+        self._tracking = StateDebounce()
         self._camera_events: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()
 
     def _camera_state(self, state: str, detail: str) -> None:
@@ -92,6 +129,9 @@ class Service:
                         record = self.tracker.process(frame)
                         self.stats.add(record, (time.perf_counter() - t0) * 1e3)
                         self.streamer.frame(record)
+                        announce = self._tracking.update(tracking_state(record))
+                        if announce is not None:
+                            self.streamer.status(announce, "")
                     except Exception:  # one bad frame must not end a therapy session
                         log.exception("frame %d could not be processed", frame.seq)
                     finally:
@@ -115,8 +155,15 @@ class Service:
     def _report_camera_events(self) -> None:
         while not self._camera_events.empty():
             state, detail = self._camera_events.get()
-            self.streamer.status({"streaming": "tracking", "failed": "camera-lost",
-                                  "ended": "source-ended", "stopped": "stopped"}.get(state, state), detail)
+            if state == "streaming":
+                # frames again: the tracker's memory of the last poses is stale, and the next
+                # frames decide between tracking / no-reference / nothing-tracked
+                self.tracker.reset()
+                self._tracking.reset()
+                continue
+            self._tracking.reset()
+            self.streamer.status({"failed": "camera-lost", "ended": "source-ended",
+                                  "stopped": "stopped"}.get(state, state), detail)
 
     def _status_line(self, now: float, last: tuple[float, int]) -> tuple[float, int]:
         t_last, frames_last = last

@@ -209,3 +209,34 @@ def test_a_closing_camera_takes_back_no_frame_still_queued():
     assert q.get(0.01) is None  # the two frames read before the failure went back before close
     assert sorted(released) == [0, 1]
     cap.stop()
+
+
+def statuses(messages):
+    return [m["state"] for m in messages if m["class"] == "STATUS"]
+
+
+def run_to_end(service, rx):
+    done = threading.Thread(target=service.run)
+    done.start()
+    messages = receive_json(rx, lambda m: not done.is_alive())
+    messages += receive_json(rx, lambda m: False, deadline_s=0.3)
+    done.join(10)
+    return messages
+
+
+def test_status_says_tracking_when_the_limbs_are_seen(testdata):
+    rx = udp_receiver()
+    states = statuses(run_to_end(sheet_service(testdata, rx.getsockname()[1]), rx))
+    assert states[0] == "tracking" and states[-2:] == ["source-ended", "stopped"]
+
+
+def test_status_says_no_reference_when_frames_show_no_markers(tmp_path):
+    import cv2
+    for i in range(12):
+        cv2.imwrite(str(tmp_path / f"{i:02d}.png"), np.full((480, 640), 128, np.uint8))
+    rx = udp_receiver()
+    text = (f"camera: {{backend: images, path: {tmp_path}, mode: [640, 480], fps: 100, exposure_us: 4000}}\n"
+            "markers:\n  reference: {id: 0, size_mm: 60}\n"
+            f"outputs:\n  - {{type: udp, host: 127.0.0.1, port: {rx.getsockname()[1]}, format: json}}\n")
+    messages = run_to_end(Service(config.parse(text)), rx)
+    assert statuses(messages) == ["no-reference", "source-ended", "stopped"]

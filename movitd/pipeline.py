@@ -17,6 +17,10 @@ from .vision.geometry import MarkerSet, in_reference_frame
 from .vision.pose import ObjectPose, PoseSolver, _rvec
 
 
+class FrameSizeError(ValueError):
+    """Frames of another size than the calibration: a set-up mistake, not a bad frame."""
+
+
 @dataclass(frozen=True)
 class TrackerOptions:
     method: str = "movit"  # "movit" | "prototype" (the dissertation's: defaults, ITERATIVE, one face)
@@ -43,8 +47,11 @@ class Tracker:
 
     def process(self, frame: Frame) -> FrameRecord:
         if frame.image.shape[1::-1] != tuple(self.calibration.size):
-            raise ValueError(f"frame is {frame.image.shape[1]}x{frame.image.shape[0]}, calibration is "
-                             f"{self.calibration.size[0]}x{self.calibration.size[1]}")
+            w, h = frame.image.shape[1], frame.image.shape[0]
+            raise FrameSizeError(
+                f"the camera delivers {w}x{h} frames but the calibration is for "
+                f"{self.calibration.size[0]}x{self.calibration.size[1]}: set camera.mode to [{w}, {h}] "
+                f"(a calibration of the same field of view is scaled to it)")
         detections = self.detector.detect(frame.image)
         by_object: dict[str, list[Detection]] = {}
         for det in detections:

@@ -21,7 +21,7 @@ from .camera import make_camera
 from .capture import Capture, FrameQueue
 from .config import Config
 from .exposure import plan_exposure
-from .pipeline import Tracker
+from .pipeline import FrameSizeError, Tracker
 from .records import FrameRecord
 from .stream import Streamer
 from .vision.geometry import marker_set
@@ -117,6 +117,7 @@ class Service:
                  self.exposure.gain, len(self.cfg.outputs))
         self.streamer.start()
         self.capture.start()
+        exit_code = 0
         next_status = time.monotonic() + self.cfg.status.interval_s
         last_interval = (time.monotonic(), 0)
         try:
@@ -132,6 +133,11 @@ class Service:
                         announce = self._tracking.update(tracking_state(record))
                         if announce is not None:
                             self.streamer.status(announce, "")
+                    except FrameSizeError as e:
+                        log.error("%s", e)
+                        self.streamer.status("bad-frame-size", str(e))
+                        exit_code = 2
+                        break
                     except Exception:  # one bad frame must not end a therapy session
                         log.exception("frame %d could not be processed", frame.seq)
                     finally:
@@ -150,7 +156,7 @@ class Service:
             self._report_camera_events()
             self.streamer.close()
             log.info("movitd stopped after %d frames", self.stats.frames)
-        return 0
+        return exit_code
 
     def _report_camera_events(self) -> None:
         while not self._camera_events.empty():

@@ -240,3 +240,16 @@ def test_status_says_no_reference_when_frames_show_no_markers(tmp_path):
             f"outputs:\n  - {{type: udp, host: 127.0.0.1, port: {rx.getsockname()[1]}, format: json}}\n")
     messages = run_to_end(Service(config.parse(text)), rx)
     assert statuses(messages) == ["no-reference", "source-ended", "stopped"]
+
+
+def test_frames_of_the_wrong_size_stop_the_service_once_with_the_fix(testdata, caplog):
+    cal = testdata / "aruco-single" / "intrinsics.yml"
+    video = testdata / "aruco-single" / "video.avi"
+    text = (f"camera: {{backend: images, path: {video}, calibration: {cal}, mode: [1296, 972], fps: 200}}\n"
+            "markers:\n  dictionary: DICT_ARUCO_ORIGINAL\n  reference: {id: 101, size_mm: 50}\n  bracelets: {}\n")
+    service = Service(config.parse(text))
+    assert service.run() == 2
+    errors = [r for r in caplog.records if r.levelname == "ERROR"]
+    assert len(errors) == 1
+    assert "delivers 640x480 frames but the calibration is for 1296x972: set camera.mode to [640, 480]" \
+        in errors[0].getMessage()

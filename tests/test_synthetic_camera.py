@@ -319,7 +319,9 @@ def test_camera_frames_are_stamped_sequenced_and_carry_the_truth(cfg, calibratio
     assert f1.t_capture_ns - f0.t_capture_ns == round(1e9 / cfg.camera.fps)
     assert abs(f0.t_capture_ns - time.monotonic_ns()) < 60e9
     assert (f0.exposure_us, f0.gain) == (2500, cfg.camera.gain)
-    assert f2.exposure_us == int(1e6 / cfg.camera.fps) and f2.gain == 16.0
+    from movitd.exposure import limits_for
+    limits = limits_for(cfg.camera)  # the OV5647's, as the exposure planner sees them
+    assert f2.exposure_us == int(limits.max_us) < 1e6 / cfg.camera.fps and f2.gain == limits.max_gain
     assert f2.image.mean() > f0.image.mean()
     assert f0.truth.t_ns == f0.t_capture_ns and f0.truth.t_s == 0.0
     assert f0.image.shape == (cfg.camera.mode[1], cfg.camera.mode[0])

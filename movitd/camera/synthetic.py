@@ -8,16 +8,14 @@ true poses (`Frame.truth`, a movitd.sim.SceneTruth) so tests and benches can sco
 
 from __future__ import annotations
 
+import math
 import time
 
 from ..calibration import CameraCalibration
 from ..config import Config
+from ..exposure import limits_for
 from ..sim.render import Renderer
 from .base import CameraError, Frame
-
-MIN_EXPOSURE_US = 20  # shorter than a few sensor lines is not an exposure
-GAIN_RANGE = (1.0, 16.0)  # OV5647 analogue gain
-
 
 class SyntheticCamera:
     """A `Camera` (camera/base.py) whose sensor looks at movitd.sim's scene."""
@@ -29,6 +27,7 @@ class SyntheticCamera:
         self.fps = cfg.camera.fps
         self.realtime = cfg.camera.synthetic.realtime
         self._period_ns = int(round(1e9 / self.fps))
+        self._limits = limits_for(cfg.camera)
         self._exposure_us, self._gain = self._clamp(exposure_us, cfg.camera.gain)
         self._renderer: Renderer | None = None
         self._t_open_ns = 0
@@ -39,9 +38,10 @@ class SyntheticCamera:
                             f"(seed {sc.seed}, {sc.age_group} months, {'real time' if self.realtime else 'as fast as read'})")
 
     def _clamp(self, exposure_us: int, gain: float) -> tuple[int, float]:
-        frame_us = int(1e6 / self.fps)
-        exposure = int(min(max(int(round(exposure_us)), MIN_EXPOSURE_US), frame_us))
-        return exposure, float(min(max(gain, GAIN_RANGE[0]), GAIN_RANGE[1]))
+        """The simulated sensor obeys the OV5647's limits, the very ones the exposure planner uses."""
+        lim = self._limits
+        exposure = int(min(max(int(round(exposure_us)), math.ceil(lim.min_us)), int(lim.max_us)))
+        return exposure, float(min(max(gain, lim.min_gain), lim.max_gain))
 
     def open(self) -> None:
         if self._renderer is None:

@@ -45,6 +45,7 @@ def test_track_a_video_writes_one_record_per_frame_and_a_summary(testdata, sheet
     records = [json.loads(line) for line in out.read_text().splitlines()]
     assert len(records) == 145
     assert [r["seq"] for r in records] == list(range(145))
+    assert records[1]["t_capture_ns"] - records[0]["t_capture_ns"] == 25_000_000  # camera.fps 40
     for r in records:
         assert set(r["singles"]) == {"m601", "m701"}
         for s in r["singles"].values():
@@ -53,6 +54,13 @@ def test_track_a_video_writes_one_record_per_frame_and_a_summary(testdata, sheet
     assert sum(r["singles"]["m701"]["valid"] for r in records) > 100
     assert "frames: 145" in p.stderr
     assert "m701: tracked" in p.stderr and "median reprojection error" in p.stderr and "ms/frame" in p.stderr
+
+
+def test_reprocessing_a_recording_gives_identical_records(testdata, sheet, tmp_path):
+    a, b = tmp_path / "a.ndjson", tmp_path / "b.ndjson"
+    for out in (a, b):
+        assert run_track(testdata / "aruco-single" / "video.avi", "--config", sheet, "--output", out).returncode == 0
+    assert a.read_bytes() == b.read_bytes()
 
 
 def test_track_an_image_folder_in_name_order_with_raw_markers(testdata, sheet, tmp_path):

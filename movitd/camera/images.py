@@ -2,7 +2,8 @@
 
 Used for bench work and by `movitd track`. With `realtime` the frames come at camera.fps like a
 live sensor; without it (offline tracking) as fast as they can be decoded. Timestamps are
-frame index / fps on a clock that starts when the source is opened, so a replay is repeatable.
+frame index / fps: on CLOCK_MONOTONIC from the open when paced (so latencies mean something live),
+from 0 when not, so that reprocessing a recording twice gives identical records.
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ class ImageFolderCamera:
             raise CameraError(f"{self.path}: no such folder or file")
         self._index = 0
         self._seq = 0
-        self._t0 = time.monotonic_ns()
+        self._t0 = time.monotonic_ns() if self.realtime else 0
 
     @property
     def frame_count(self) -> int | None:

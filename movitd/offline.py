@@ -73,8 +73,7 @@ def track(cfg: Config, source: Path, with_markers: bool = False,
         camera.close()
         return
     size = (first.image.shape[1], first.image.shape[0])
-    cal = (calib.load(cfg.camera.calibration).scaled(size) if cfg.camera.calibration
-           else calib.nominal_ov5647(size))
+    cal = calib.for_camera(cfg.camera.calibration, size)  # the recording's own size
     tracker = Tracker(marker_set(cfg.markers), cfg.markers.dictionary, cal,
                       TrackerOptions(with_markers=with_markers))
     frame = first

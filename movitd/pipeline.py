@@ -14,7 +14,7 @@ from .camera.base import Frame
 from .records import NOT_SEEN, FrameRecord, MarkerPose, ObjectState, ReferenceState
 from .vision.detect import Detection, DetectorOptions, MarkerDetector
 from .vision.geometry import MarkerSet, in_reference_frame
-from .vision.pose import ObjectPose, PoseSolver, _rvec
+from .vision.pose import ObjectPose, PoseSolver, rvec_of
 
 
 class FrameSizeError(ValueError):
@@ -59,8 +59,7 @@ class Tracker:
         t = frame.t_capture_ns
         ref_model = self.markers.reference
         ref = self.solver.solve(ref_model, by_object.get(ref_model.name, []), t)
-        reference = (ReferenceState(True, ref.reproj_px, tuple(_rvec(ref.pose.R)), tuple(ref.pose.t))
-                     if ref is not None else ReferenceState(False))
+        reference = ReferenceState(True, ref.reproj_px) if ref is not None else ReferenceState(False)
         limbs = {m.name: self._state(m.name, by_object, ref, t) for m in self.markers.bracelets}
         singles = {m.name: self._state(m.name, by_object, ref, t) for m in self.markers.singles}
         return FrameRecord(
@@ -87,5 +86,5 @@ class Tracker:
             _, face = self._owner[det.id]
             pose = self.solver.marker_pose(face.size, det)
             out.append(MarkerPose(det.id, tuple((float(u), float(v)) for u, v in det.image),
-                                  tuple(float(x) for x in _rvec(pose.R)), tuple(float(x) for x in pose.t)))
+                                  tuple(float(x) for x in rvec_of(pose.R)), tuple(float(x) for x in pose.t)))
         return tuple(out)

@@ -26,8 +26,6 @@ class MarkerPose:
 class ReferenceState:
     valid: bool
     reproj_px: float | None = None
-    rvec: tuple[float, float, float] | None = None  # camera frame
-    tvec_mm: tuple[float, float, float] | None = None  # camera frame
 
 
 @dataclass(frozen=True)

@@ -126,7 +126,7 @@ class MarkerDetector:
             image_pts = self._distort(new_ideal)
             ideal_pts = new_ideal
         # a corner that moved more than a third of a grid cell is not a refinement: keep ArUco's
-        q = np.linalg.norm(quads - np.roll(quads, -1, axis=1), axis=2).mean(axis=1) / self._cells
+        q = side / self._cells
         moved = np.linalg.norm(image_pts - quads, axis=2) > q[:, None] / 3.0
         if np.any(moved):
             bad = np.any(moved, axis=1)

@@ -14,6 +14,7 @@ Conventions (README "Geometry" says the same):
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -61,6 +62,13 @@ class RigidModel:
     @property
     def ids(self) -> tuple[int, ...]:
         return tuple(f.id for f in self.faces)
+
+    @functools.cached_property
+    def _by_id(self) -> dict[int, Face]:
+        return {f.id: f for f in self.faces}
+
+    def face(self, marker_id: int) -> Face:
+        return self._by_id[marker_id]
 
     @property
     def q_mm(self) -> float:

@@ -37,7 +37,8 @@ class ObjectPose:
     faces: tuple[int, ...]  # marker ids used
 
 
-def _rvec(R: np.ndarray) -> np.ndarray:
+def rvec_of(R: np.ndarray) -> np.ndarray:
+    """Rodrigues vector of a rotation matrix (OpenCV's rvec)."""
     return cv2.Rodrigues(R)[0].ravel()
 
 
@@ -46,7 +47,7 @@ def _rot(rvec: np.ndarray) -> np.ndarray:
 
 
 def _rms(obj: np.ndarray, img: np.ndarray, pose: Pose, k: np.ndarray) -> float:
-    proj, _ = cv2.projectPoints(obj, _rvec(pose.R), pose.t, k, None)
+    proj, _ = cv2.projectPoints(obj, rvec_of(pose.R), pose.t, k, None)
     return float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
 
 
@@ -61,6 +62,15 @@ def view_angle_deg(face: Face, pose: Pose) -> float:
     centre = pose.R @ face.centre + pose.t
     c = -float(normal @ centre) / float(np.linalg.norm(centre))
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def _disambiguate(scored: list[tuple[float, Pose]], prior: Pose | None) -> tuple[float, Pose]:
+    """Best-reprojecting candidate, unless others nearly as good exist: then the one nearest the prior."""
+    err0, best = scored[0]
+    if prior is None or len(scored) < 2:
+        return err0, best
+    close = [s for s in scored if s[0] < AMBIGUITY_RATIO * max(err0, 0.05)]
+    return min(close, key=lambda s: _angle_between(s[1].R, prior.R))
 
 
 def _face_to_object(face: Face, marker_pose: Pose) -> Pose:
@@ -116,27 +126,22 @@ class PoseSolver:
         cands = self._ippe(model.faces[0].size, det)
         if not cands:
             return None
-        best_err, best = cands[0]
-        if len(cands) > 1 and prior is not None and cands[1][0] < AMBIGUITY_RATIO * max(best_err, 0.05):
-            best_err, best = min(cands, key=lambda c: _angle_between(c[1].R, prior.R))
+        best_err, best = _disambiguate(cands, prior)
         if best.t[2] <= 0 or view_angle_deg(model.faces[0], best) > MAX_SINGLE_FACE_VIEW_DEG:
             return None
         return ObjectPose(best, best_err, (det.id,))
 
     def _bracelet(self, model: RigidModel, detections: list[Detection], prior: Pose | None) -> ObjectPose | None:
-        by_id = {f.id: f for f in model.faces}
-        faces = [by_id[d.id] for d in detections]
+        faces = [model.face(d.id) for d in detections]
         obj = np.concatenate([f.corners for f in faces])
         img = np.concatenate([d.ideal for d in detections])
         # candidates: both IPPE solutions of every face, carried to the bracelet frame, and the prior
         cands: list[Pose] = [] if prior is None else [prior]
         for f, d in zip(faces, detections):
             cands.extend(_face_to_object(f, marker) for _, marker in self._ippe(f.size, d))
-        scored = sorted(((_rms(obj, img, c, self.k), i, c) for i, c in enumerate(cands)), key=lambda s: s[:2])
-        err0, _, pose = scored[0]
-        if len(faces) == 1 and prior is not None and len(scored) > 1:
-            close = [s for s in scored if s[0] < AMBIGUITY_RATIO * max(err0, 0.05)]
-            err0, _, pose = min(close, key=lambda s: _angle_between(s[2].R, prior.R))
+        scored = sorted(((_rms(obj, img, c, self.k), c) for c in cands), key=lambda s: s[0])
+        # with one face the planar ambiguity remains; with two or more the geometry settles it
+        _, pose = _disambiguate(scored, prior if len(faces) == 1 else None)
         pose, err = self._refine(obj, img, pose)
         used = list(range(len(faces)))
         if len(faces) > 1:
@@ -155,20 +160,20 @@ class PoseSolver:
         return ObjectPose(pose, err, tuple(detections[i].id for i in used))
 
     def _refine(self, obj: np.ndarray, img: np.ndarray, pose: Pose) -> tuple[Pose, float]:
-        rvec, tvec = cv2.solvePnPRefineLM(obj, img, self.k, None, _rvec(pose.R).reshape(3, 1),
+        rvec, tvec = cv2.solvePnPRefineLM(obj, img, self.k, None, rvec_of(pose.R).reshape(3, 1),
                                           pose.t.reshape(3, 1).copy())
         refined = Pose(_rot(rvec), tvec.ravel())
         return refined, _rms(obj, img, refined, self.k)
 
     def _per_face_error(self, obj: np.ndarray, img: np.ndarray, pose: Pose) -> np.ndarray:
-        proj, _ = cv2.projectPoints(obj, _rvec(pose.R), pose.t, self.k, None)
+        proj, _ = cv2.projectPoints(obj, rvec_of(pose.R), pose.t, self.k, None)
         d = np.linalg.norm(proj.reshape(-1, 2) - img, axis=1).reshape(-1, 4)
         return d.mean(axis=1)
 
     def _prototype(self, model: RigidModel, detections: list[Detection]) -> ObjectPose | None:
         """The dissertation's method: SOLVEPNP_ITERATIVE on one marker (the largest in view)."""
         det = max(detections, key=lambda d: cv2.contourArea(d.ideal.astype(np.float32)))
-        face = next(f for f in model.faces if f.id == det.id)
+        face = model.face(det.id)
         obj = _square(face.size)
         ok, rvec, tvec = cv2.solvePnP(obj, det.ideal, self.k, None, flags=cv2.SOLVEPNP_ITERATIVE)
         if not ok:

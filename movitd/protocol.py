@@ -193,6 +193,14 @@ def state_code(state: str) -> int:
 
 # --- encoder -----------------------------------------------------------------------------------
 
+def _latencies_us(record: FrameRecord, t_sent_ns: int) -> tuple[int, int | None]:
+    """capture -> send and capture -> pose ready, in µs (the latter None when unknown)."""
+    send = _u((t_sent_ns - record.t_capture_ns) / 1000, U32_MAX)
+    if not record.t_processed_ns:
+        return send, None
+    return send, _u((record.t_processed_ns - record.t_capture_ns) / 1000, U32_MAX)
+
+
 class Encoder:
     """Builds the bytes of each message in one encoding, optionally tagged with an HMAC.
 
@@ -219,10 +227,9 @@ class Encoder:
 
     def frame_binary(self, record: FrameRecord, msg_seq: int, t_sent_ns: int) -> bytes:
         ref = record.reference
+        send_us, proc_us = _latencies_us(record, t_sent_ns)
         parts = [FRAME_FIXED.pack(
-            record.seq & U32_MAX, record.t_capture_ns,
-            _u((t_sent_ns - record.t_capture_ns) / 1000, U32_MAX),
-            _u((record.t_processed_ns - record.t_capture_ns) / 1000, U32_MAX) if record.t_processed_ns else 0,
+            record.seq & U32_MAX, record.t_capture_ns, send_us, proc_us or 0,
             _u(record.exposure_us, U32_MAX), _u(record.gain * GAIN_SCALE, U16_MAX),
             OBJ_VALID if ref.valid else 0,
             _u(ref.reproj_px * REPROJ_SCALE, NO_REPROJ - 1) if ref.reproj_px is not None else NO_REPROJ,
@@ -258,9 +265,10 @@ class Encoder:
     def frame_json(self, record: FrameRecord, msg_seq: int, t_sent_ns: int) -> bytes:
         d = record.to_dict()
         d["msg_seq"] = msg_seq
-        d["latency_us"] = _u((t_sent_ns - record.t_capture_ns) / 1000, U32_MAX)
-        if record.t_processed_ns:
-            d["proc_us"] = _u((record.t_processed_ns - record.t_capture_ns) / 1000, U32_MAX)
+        send_us, proc_us = _latencies_us(record, t_sent_ns)
+        d["latency_us"] = send_us
+        if proc_us is not None:
+            d["proc_us"] = proc_us
         return self._line(d)
 
     def hello_json(self, h: Hello) -> bytes:

@@ -13,6 +13,7 @@ import threading
 from dataclasses import dataclass
 from typing import Callable
 
+from .backoff import Backoff
 from .camera.base import Camera, CameraError, EndOfStream, Frame
 
 log = logging.getLogger(__name__)
@@ -76,7 +77,7 @@ class Capture:
         self.queue = queue
         self.stats = CaptureStats()
         self._on_state = on_state
-        self._backoff = backoff_s
+        self._backoff = Backoff(*backoff_s)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="capture", daemon=True)
 
@@ -98,14 +99,13 @@ class Capture:
             self._on_state(state, detail)
 
     def _run(self) -> None:
-        delay = self._backoff[0]
         next_seq = 0
         while not self._stop.is_set():
             try:
                 self.camera.open()
                 log.info("camera open: %s", self.camera.description)
                 self._set_state("streaming", self.camera.description)
-                delay = self._backoff[0]
+                self._backoff.reset()
                 base = next_seq  # frame numbers go on across reopens: one session, one sequence
                 while not self._stop.is_set():
                     frame = self.camera.read()
@@ -121,14 +121,13 @@ class Capture:
                     log.exception("unexpected camera error")
                 self.stats.failures += 1
                 self.stats.last_error = str(e)
-                log.error("camera failed: %s; reopening in %.1f s", e, delay)
+                log.error("camera failed: %s; reopening in %.1f s", e, self._backoff.delay_s)
                 self._set_state("failed", str(e))
             finally:
                 self.queue.clear()  # queued frames may be views into buffers the camera takes back
                 self._close_quietly()
-            if self._stop.wait(delay):
+            if self._stop.wait(self._backoff.next()):
                 break
-            delay = min(delay * 2.0, self._backoff[1])
             self.stats.reopens += 1
         if self.stats.state != "ended":
             self._set_state("stopped")

@@ -27,6 +27,7 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Iterator
 
+from .backoff import Backoff
 from .protocol import (Deframer, Frame, Heartbeat, Hello, Message, ProtocolError, Status, Unknown, cobs_decode,
                        decode, load_key)
 
@@ -245,7 +246,7 @@ def serial_messages(device: str, baud: int = 115200, receiver: Receiver | None =
     import serial  # only the serial path needs pyserial
 
     rx = receiver or Receiver()
-    backoff = 0.1
+    backoff = Backoff(0.1, 5.0)
     silent_since = time.monotonic()
     while True:
         try:
@@ -253,11 +254,11 @@ def serial_messages(device: str, baud: int = 115200, receiver: Receiver | None =
         except (serial.SerialException, OSError) as e:
             if not reopen or timeout_s is not None and time.monotonic() - silent_since > timeout_s:
                 raise
-            log.warning("%s: cannot open: %s; retrying in %.1f s", device, e, backoff)
-            time.sleep(backoff)
-            backoff = min(backoff * 2, 5.0)
+            delay = backoff.next()
+            log.warning("%s: cannot open: %s; retrying in %.1f s", device, e, delay)
+            time.sleep(delay)
             continue
-        backoff = 0.1
+        backoff.reset()
         deframer = Deframer()
         try:
             while True:

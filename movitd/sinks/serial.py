@@ -14,6 +14,7 @@ import time
 
 import serial
 
+from ..backoff import Backoff
 from ..config import SerialOutput
 from ..protocol import serial_frame
 from .base import QueuedWriter, RateLimitedLog
@@ -38,7 +39,7 @@ class SerialSink:
         self._connected = threading.Event()
         self._stop = threading.Event()
         self._resync = False  # a write was cut short: start the next one with a delimiter
-        self._backoff = BACKOFF_START_S
+        self._backoff = Backoff(BACKOFF_START_S, BACKOFF_MAX_S)
         self.counters = {"sent": 0, "bytes": 0, "dropped_disconnected": 0, "write_timeouts": 0, "errors": 0,
                          "reconnects": 0}
         self._writer = QueuedWriter(f"movitd-serial {cfg.port}", cfg.queue, self._write, idle=self._ensure_open,
@@ -67,13 +68,13 @@ class SerialSink:
                                  exclusive=True)
         except (serial.SerialException, OSError, ValueError) as e:
             self.counters["errors"] += 1
-            self._log.warning("open", f"{self.description}: cannot open: {e}; retrying in {self._backoff:.1f} s "
+            delay = self._backoff.next()
+            self._log.warning("open", f"{self.description}: cannot open: {e}; retrying in {delay:.1f} s "
                               f"(back-off up to {BACKOFF_MAX_S:g} s), messages dropped meanwhile")
-            self._stop.wait(self._backoff)
-            self._backoff = min(self._backoff * 2, BACKOFF_MAX_S)
+            self._stop.wait(delay)
             return False
         self._port = port
-        self._backoff = BACKOFF_START_S
+        self._backoff.reset()
         self._resync = True
         if self.counters["errors"] or self.counters["reconnects"]:
             self.counters["reconnects"] += 1

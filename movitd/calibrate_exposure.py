@@ -261,6 +261,10 @@ def main(args: argparse.Namespace) -> int:
         return 1
     print(report(cfg, result, plan))
     if args.write:
-        configedit.write_camera_values(cfg.source, {"exposure_us": plan.exposure_us, "gain": result.gain})
+        try:
+            configedit.write_camera_values(cfg.source, {"exposure_us": plan.exposure_us, "gain": result.gain})
+        except (OSError, config.ConfigError) as e:
+            print(f"movitd calibrate-exposure: {cfg.source} not changed: {e}", file=sys.stderr)
+            return 1
         print(f"wrote camera.exposure_us {plan.exposure_us} and camera.gain {result.gain:g} to {cfg.source}")
     return 0

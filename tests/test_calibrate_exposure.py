@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import cv2
@@ -65,8 +64,6 @@ motion:
 
 @pytest.fixture
 def sim_config(tmp_path):
-    if importlib.util.find_spec("movitd.camera.synthetic") is None:
-        pytest.skip("movitd/camera/synthetic.py not in this checkout yet")
     path = tmp_path / "movitd.yaml"
     path.write_text(SIM_CONFIG)
     return path
@@ -101,15 +98,15 @@ def test_a_dark_scene_ends_at_max_gain_with_advice(sim_config):
     assert any("maximum gain" in w and "add light" in w.lower() for w in result.warnings)
 
 
-def test_crash_while_writing_leaves_the_old_config(sim_config, monkeypatch):
+def test_crash_while_writing_leaves_the_old_config(sim_config, monkeypatch, capsys):
     from movitd import configedit
     before = sim_config.read_text()
 
     def crash(src, dst):
         raise OSError("power cut")
     monkeypatch.setattr(configedit.os, "replace", crash)
-    with pytest.raises(OSError, match="power cut"):
-        cli.main(["calibrate-exposure", "--config", str(sim_config), "--seconds", "0.2", "--write"])
+    assert cli.main(["calibrate-exposure", "--config", str(sim_config), "--seconds", "0.2", "--write"]) == 1
+    assert "movitd.yaml not changed: power cut" in capsys.readouterr().err
     assert sim_config.read_text() == before
     assert [p.name for p in sim_config.parent.iterdir()] == ["movitd.yaml"]
 

@@ -11,7 +11,6 @@ import argparse
 import logging
 import queue
 import signal
-import threading
 import time
 from dataclasses import dataclass, field
 
@@ -31,14 +30,13 @@ log = logging.getLogger("movitd")
 
 @dataclass
 class LoopStats:
-    """What the status line and (later) the health endpoint report."""
+    """Counts since the last status line (the session's frame total is kept apart)."""
 
     frames: int = 0
     tracked: dict[str, int] = field(default_factory=dict)
     reference_seen: int = 0
     process_ms_total: float = 0.0
     latency_ms_last: float = 0.0
-    started_ns: int = field(default_factory=time.monotonic_ns)
 
     def add(self, record: FrameRecord, process_ms: float) -> None:
         self.frames += 1
@@ -47,6 +45,12 @@ class LoopStats:
             self.tracked[name] = self.tracked.get(name, 0) + limb.valid
         self.process_ms_total += process_ms
         self.latency_ms_last = (record.t_processed_ns - record.t_capture_ns) / 1e6
+
+    def line(self, seconds: float) -> str:
+        n = max(self.frames, 1)
+        limbs = " ".join(f"{name}={100.0 * c / n:.0f}%" for name, c in self.tracked.items())
+        return (f"{self.frames / max(seconds, 1e-9):.1f} fps, {self.process_ms_total / n:.1f} ms/frame, "
+                f"latency {self.latency_ms_last:.1f} ms, reference {100.0 * self.reference_seen / n:.0f}%, {limbs}")
 
 
 def tracking_state(record: FrameRecord) -> str:
@@ -98,8 +102,9 @@ class Service:
         self.queue = FrameQueue(depth=1)  # always the newest frame: latency over completeness
         self.camera = make_camera(cfg, self.calibration, self.exposure.exposure_us)
         self.capture = Capture(self.camera, self.queue, on_state=self._camera_state)
-        self.stats = LoopStats()
-        self._stop = threading.Event()
+        self.frames = 0  # processed this session
+        self.interval = LoopStats()  # since the last status line
+        self._stopping = False  # a plain flag: set from signal handlers, which must take no lock
         self._tracking = StateDebounce()
         self._camera_events: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()
 
@@ -108,7 +113,8 @@ class Service:
         self._camera_events.put((state, detail))
 
     def stop(self) -> None:
-        self._stop.set()
+        """Ask the loop to finish (safe from a signal handler; the loop looks at least every 0.1 s)."""
+        self._stopping = True
 
     def run(self, max_frames: int | None = None) -> int:
         """Track until stopped; returns the process exit code."""
@@ -118,17 +124,17 @@ class Service:
         self.streamer.start()
         self.capture.start()
         exit_code = 0
-        next_status = time.monotonic() + self.cfg.status.interval_s
-        last_interval = (time.monotonic(), 0)
+        last_status = time.monotonic()
         try:
-            while not self._stop.is_set():
+            while not self._stopping:
                 self._report_camera_events()
                 frame = self.queue.get(timeout=0.1)
                 if frame is not None:
                     try:
                         t0 = time.perf_counter()
                         record = self.tracker.process(frame)
-                        self.stats.add(record, (time.perf_counter() - t0) * 1e3)
+                        self.frames += 1
+                        self.interval.add(record, (time.perf_counter() - t0) * 1e3)
                         self.streamer.frame(record)
                         announce = self._tracking.update(tracking_state(record))
                         if announce is not None:
@@ -142,20 +148,20 @@ class Service:
                         log.exception("frame %d could not be processed", frame.seq)
                     finally:
                         frame.release()
-                    if max_frames is not None and self.stats.frames >= max_frames:
+                    if max_frames is not None and self.frames >= max_frames:
                         break
                 elif not self.capture.running:
                     break  # the recording ended (or the camera thread stopped)
                 self.streamer.tick()
                 now = time.monotonic()
-                if now >= next_status:
-                    last_interval = self._status_line(now, last_interval)
-                    next_status = now + self.cfg.status.interval_s
+                if now - last_status >= self.cfg.status.interval_s:
+                    self._status_line(now, last_status)
+                    last_status = now
         finally:
             self.capture.stop()
             self._report_camera_events()
             self.streamer.close()
-            log.info("movitd stopped after %d frames", self.stats.frames)
+            log.info("movitd stopped after %d frames", self.frames)
         return exit_code
 
     def _report_camera_events(self) -> None:
@@ -171,16 +177,10 @@ class Service:
             self.streamer.status({"failed": "camera-lost", "ended": "source-ended",
                                   "stopped": "stopped"}.get(state, state), detail)
 
-    def _status_line(self, now: float, last: tuple[float, int]) -> tuple[float, int]:
-        t_last, frames_last = last
-        s = self.stats
-        rate = (s.frames - frames_last) / max(now - t_last, 1e-9)
-        n = max(s.frames, 1)
-        limbs = " ".join(f"{name}={100.0 * c / n:.0f}%" for name, c in s.tracked.items())
-        log.info("%.1f fps, %.1f ms/frame, latency %.1f ms, reference %.0f%%, %s, dropped %d, camera %s",
-                 rate, s.process_ms_total / n, s.latency_ms_last, 100.0 * s.reference_seen / n, limbs,
-                 self.queue.dropped, self.capture.stats.state)
-        return now, s.frames
+    def _status_line(self, now: float, since: float) -> None:
+        log.info("%s, dropped %d, camera %s", self.interval.line(now - since), self.queue.dropped,
+                 self.capture.stats.state)
+        self.interval = LoopStats()
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

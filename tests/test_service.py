@@ -63,7 +63,7 @@ def test_a_recorded_session_streams_every_frame_over_udp_and_ends(testdata):
     assert seqs == sorted(seqs)
     assert all(set(f["limbs"]) == {"arm"} for f in frames)
     assert sum(f["reference"]["valid"] for f in frames) > 0.7 * len(frames)
-    assert service.stats.frames == len(frames)
+    assert service.frames == len(frames)
 
 
 class FlakyCamera:
@@ -253,3 +253,42 @@ def test_frames_of_the_wrong_size_stop_the_service_once_with_the_fix(testdata, c
     assert len(errors) == 1
     assert "delivers 640x480 frames but the calibration is for 1296x972: set camera.mode to [640, 480]" \
         in errors[0].getMessage()
+
+
+def test_the_status_line_reports_the_last_interval(testdata, caplog):
+    import logging
+    caplog.set_level(logging.INFO, logger="movitd")
+    rx = udp_receiver()
+    service = sheet_service(testdata, rx.getsockname()[1])
+    service.run()
+    lines = [r.getMessage() for r in caplog.records if " fps, " in r.getMessage()]
+    assert lines, "a status line every 0.2 s"
+    assert all("reference" in line and "arm=" in line and "camera " in line for line in lines)
+
+
+def test_sigterm_then_more_signals_stop_the_daemon_cleanly(tmp_path):
+    # (Service.stop takes no lock: a handler interrupted by the next signal once deadlocked the
+    # daemon on a lock it held; this run cannot force that timing, it pins the clean stop)
+    import signal
+    import subprocess
+    import sys
+    import cv2
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / f"{i}.png"), np.full((480, 640), 100 + 50 * i, np.uint8))
+    cfg = tmp_path / "movitd.yaml"
+    cfg.write_text(f"camera: {{backend: images, path: {tmp_path}, loop: true, mode: [640, 480], fps: 200}}\n"
+                   "markers:\n  reference: {id: 0, size_mm: 60}\n")
+    p = subprocess.Popen([sys.executable, "-m", "movitd", "run", "--config", str(cfg)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 20
+        line = ""
+        while "camera open" not in line and time.monotonic() < end:
+            line = p.stderr.readline()
+        time.sleep(0.3)
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGTERM):  # systemd, then an impatient operator
+            p.send_signal(sig)
+        assert p.wait(timeout=10) == 0
+    finally:
+        p.kill()
+        p.communicate()

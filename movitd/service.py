@@ -101,6 +101,7 @@ class Service:
         self.streamer = streamer if streamer is not None else Streamer(cfg)
         self.queue = FrameQueue(depth=1)  # always the newest frame: latency over completeness
         self.camera = make_camera(cfg, self.calibration, self.exposure.exposure_us)
+        self.camera.set_exposure(self.exposure.exposure_us, self.exposure.gain)  # the plan's gain, clipped
         self.capture = Capture(self.camera, self.queue, on_state=self._camera_state)
         self.frames = 0  # processed this session
         self.interval = LoopStats()  # since the last status line

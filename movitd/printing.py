@@ -20,7 +20,7 @@ import numpy as np
 
 from . import config
 from .calibrate_camera import BoardSpecError, parse_board
-from .vision.geometry import face_width
+from .vision.geometry import bracelet_model, face_width
 
 MM_PER_INCH = 25.4
 FOLD_GRAY = 160
@@ -107,11 +107,18 @@ def main(args: argparse.Namespace) -> int:
                 face, printed = marker_face(m.dictionary, obj.id, obj.size_mm, args.dpi)
                 _write(args.output / f"{name}-id{obj.id}.png", face, args.dpi)
                 print(f"  black square {printed:.2f} mm (config {obj.size_mm:g})")
+                if abs(printed - obj.size_mm) > 0.001 * obj.size_mm:
+                    print(f"  set its size_mm: {printed:.2f} in the config (or measure the print and set that)")
             for name, b in m.bracelets.items():
                 strip, w_mm, printed = bracelet_strip(m.dictionary, b.ids, b.diameter_mm, b.face_size_mm, args.dpi)
                 _write(args.output / f"bracelet-{name}.png", strip, args.dpi)
                 print(f"  {len(b.ids)} faces {w_mm:.2f} mm wide for a {b.diameter_mm:g} mm limb, "
                       f"black squares {printed:.2f} mm")
+                model = bracelet_model(name, b.ids, b.diameter_mm, b.face_size_mm).faces[0].size
+                if abs(printed - model) > 0.001 * model:
+                    # a 0.5 % larger square reads 0.5 % nearer: tell the tracker what was printed
+                    print(f"  the tracker assumes {model:.2f} mm: set markers.bracelets.{name}.face_size_mm: "
+                          f"{printed:.2f} (or measure the print and set that)")
     except (BoardSpecError, config.ConfigError, OSError, cv2.error) as e:
         print(f"movitd markers: {e}", file=sys.stderr)
         return 2

@@ -96,3 +96,17 @@ def test_printed_bracelet_strip_carries_its_faces_in_order(tmp_path):
     assert order == [1, 2, 3, 4, 5]
     side_px = np.linalg.norm(corners[0][0, 0] - corners[0][0, 1])
     assert side_px / 600 * 25.4 == pytest.approx(black_mm, rel=0.02)
+
+
+def test_printing_a_config_says_which_sizes_to_put_back_when_pixels_round_them(tmp_path, capsys):
+    from pathlib import Path
+
+    from movitd import cli
+    demo = Path(__file__).resolve().parents[1] / "config" / "demo.yaml"
+    assert cli.main(["markers", "--config", str(demo), "--dpi", "600", "-o", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    # 600 dpi cannot draw a 17.44 mm square in whole grid cells: the tool says what it drew instead
+    assert "the tracker assumes 17.44 mm: set markers.bracelets.left_wrist.face_size_mm: 17.53" in out
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "bracelet-left_ankle.png", "bracelet-left_wrist.png", "bracelet-right_ankle.png",
+        "bracelet-right_wrist.png", "reference-id0.png"]

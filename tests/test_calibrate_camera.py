@@ -99,9 +99,6 @@ def test_printed_bracelet_strip_carries_its_faces_in_order(tmp_path):
 
 
 def test_printing_a_config_says_which_sizes_to_put_back_when_pixels_round_them(tmp_path, capsys):
-    from pathlib import Path
-
-    from movitd import cli
     demo = Path(__file__).resolve().parents[1] / "config" / "demo.yaml"
     assert cli.main(["markers", "--config", str(demo), "--dpi", "600", "-o", str(tmp_path)]) == 0
     out = capsys.readouterr().out

@@ -22,6 +22,10 @@ import numpy as np
 from ..calibration import CameraCalibration
 
 
+REFINE_MAX_MOVE_Q = 1.0 / 3.0  # grid cells a refined corner may move from the (grown) ArUco corner
+MARKER_PLATEAU_MIN_Q_PX = 4.0  # grid cell size from which a marker's edges share one dark/bright level
+
+
 @dataclass(frozen=True)
 class Detection:
     id: int
@@ -119,15 +123,16 @@ class MarkerDetector:
         # edge: start from the quad grown by that much, so one pass is usually enough
         side = np.linalg.norm(quads - np.roll(quads, -1, axis=1), axis=2).mean(axis=1)
         centre = quads.mean(axis=1, keepdims=True)
-        image_pts = centre + (quads - centre) * ((side + 1.0) / side)[:, None, None]
+        grown = centre + (quads - centre) * ((side + 1.0) / side)[:, None, None]
+        image_pts = grown
         ideal_pts = self._undistort(image_pts)
         for _ in range(self.options.passes):
             new_ideal = self._edge_pass(gray, image_pts, ideal_pts)
             image_pts = self._distort(new_ideal)
             ideal_pts = new_ideal
-        # a corner that moved more than a third of a grid cell is not a refinement: keep ArUco's
+        # a corner that moved more than REFINE_MAX_MOVE_Q grid cells is not a refinement: keep ArUco's
         q = side / self._cells
-        moved = np.linalg.norm(image_pts - quads, axis=2) > q[:, None] / 3.0
+        moved = np.linalg.norm(image_pts - grown, axis=2) > REFINE_MAX_MOVE_Q * q[:, None]
         if np.any(moved):
             bad = np.any(moved, axis=1)
             image_pts[bad] = quads[bad]
@@ -146,7 +151,8 @@ class MarkerDetector:
         mid = (a + b) / 2.0
         flip = np.sum((mid - centre) * normal, axis=2, keepdims=True) < 0
         normal = np.where(flip, -normal, normal)  # outward: toward the white border
-        q = length / self._cells
+        # the border cells across edge k are as wide as the neighbouring edges are long / cells
+        q = (np.roll(length, 1, axis=1) + np.roll(length, -1, axis=1)) / (2.0 * self._cells)
         half = np.clip(self.options.profile_halfwidth_q * q, 1.5, 12.0)  # (n, 4, 1) px
         # sample points: (n, 4, m, p, 2)
         t = self._t[None, None, :, None, None]
@@ -161,6 +167,15 @@ class MarkerDetector:
         k = max(2, p // 6)
         dark = prof[:, :k].mean(axis=1)
         bright = prof[:, -k:].mean(axis=1)
+        # Where grid cells are big enough for the profile ends to sit on the plateaus, take the
+        # whole marker's median levels: a white code cell or a dark sleeve next to one profile then
+        # cannot shift its edge. On tiny markers the ends lie in the blur, and each profile's own
+        # (equally compressed) ends are the better reference.
+        q_min = q[:, :, 0].min(axis=1)
+        big = np.repeat(q_min >= MARKER_PLATEAU_MIN_Q_PX, 4 * m)
+        if np.any(big):
+            dark = np.where(big, np.repeat(np.median(dark.reshape(n, -1), axis=1), 4 * m), dark)
+            bright = np.where(big, np.repeat(np.median(bright.reshape(n, -1), axis=1), 4 * m), bright)
         contrast = bright - dark
         frac = (prof - dark[:, None]) / np.where(contrast > 1e-6, contrast, 1.0)[:, None]
         frac = np.clip(frac, 0.0, 1.0)

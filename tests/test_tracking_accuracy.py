@@ -56,9 +56,9 @@ def test_edge_fitted_corners_are_unbiased_where_arucos_shrink_the_marker(optics,
             assert len(found) == 1
             scale[name].append(perimeter(found[0].image) / perimeter(img.corners_px) - 1)
             error[name].append(np.linalg.norm(found[0].image - img.corners_px, axis=1).mean())
-    assert abs(np.mean(scale["ours"])) < 0.004  # measured 0.0-0.2 %
-    assert np.mean(scale["stock"]) < -0.005  # ArUco's subpix shrinks these by 0.6-2 %
-    assert np.mean(error["ours"]) < 0.25  # px; measured 0.05-0.18
+    assert abs(np.mean(scale["ours"])) < 0.004  # measured 0.02-0.15 %
+    assert np.mean(scale["stock"]) < -0.005  # ArUco's subpix shrinks these by 0.6-2.3 %
+    assert np.mean(error["ours"]) < 0.25  # px; measured 0.03-0.07
     assert np.mean(error["ours"]) < 0.6 * np.mean(error["stock"])
 
 
@@ -90,7 +90,7 @@ def test_limb_positions_meet_the_accuracy_bars_on_rendered_crawling():
         tracked.append(t)
     e = np.concatenate(errors)
     # bars: mean <= 5 mm, p95 <= 12 mm, outliers (> 37.3 mm) <= 1 %, tracked >= 95 %
-    # (bench/bench_tracking.py measured mean 2.0, p95 5.3, no outliers, 100 % tracked)
+    # (these two seeds measured mean 0.6, p95 1.6; bench/bench_tracking.py has the full table)
     assert e.mean() <= 5.0
     assert np.percentile(e, 95) <= 12.0
     assert np.mean(e > 37.3) <= 0.01

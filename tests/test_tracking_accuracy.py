@@ -58,8 +58,8 @@ def test_edge_fitted_corners_are_unbiased_where_arucos_shrink_the_marker(optics,
             error[name].append(np.linalg.norm(found[0].image - img.corners_px, axis=1).mean())
     assert abs(np.mean(scale["ours"])) < 0.004  # measured 0.02-0.15 %
     assert np.mean(scale["stock"]) < -0.005  # ArUco's subpix shrinks these by 0.6-2.3 %
-    assert np.mean(error["ours"]) < 0.25  # px; measured 0.03-0.07
-    assert np.mean(error["ours"]) < 0.6 * np.mean(error["stock"])
+    assert np.mean(error["ours"]) < 0.15  # px; measured 0.03-0.07
+    assert np.mean(error["ours"]) < 0.3 * np.mean(error["stock"])  # measured 0.11-0.13
 
 
 def score(seed, frames=60):

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from movitd import protocol as p
-from movitd.records import NOT_SEEN, FrameRecord, ObjectState, ReferenceState
+from movitd.records import FrameRecord, ObjectState, ReferenceState
 
 sys.path.insert(0, str(Path(__file__).parent / "golden"))
 import vectors as gv  # noqa: E402

@@ -6,7 +6,6 @@ import threading
 import time
 
 import numpy as np
-import pytest
 
 from movitd import config
 from movitd.camera.base import CameraError, Frame

@@ -130,11 +130,21 @@ class SingleConfig:
     size_mm: float = field(metadata=check(_positive))
 
 
+def default_bracelets() -> dict[str, BraceletConfig]:
+    """The four limbs of the dissertation's suit, used when `markers.bracelets` is absent."""
+    return {
+        "left_wrist": BraceletConfig(ids=(1, 2, 3, 4, 5), diameter_mm=32.0),
+        "right_wrist": BraceletConfig(ids=(6, 7, 8, 9, 10), diameter_mm=32.0),
+        "left_ankle": BraceletConfig(ids=(11, 12, 13, 14, 15), diameter_mm=37.0),
+        "right_ankle": BraceletConfig(ids=(16, 17, 18, 19, 20), diameter_mm=37.0),
+    }
+
+
 @dataclass(frozen=True)
 class MarkersConfig:
     reference: ReferenceConfig
     dictionary: str = field(default="DICT_4X4_50", metadata=check(_dictionary))
-    bracelets: dict[str, BraceletConfig] = field(default_factory=dict)
+    bracelets: dict[str, BraceletConfig] = field(default_factory=default_bracelets)  # absent key: four limbs
     singles: dict[str, SingleConfig] = field(default_factory=dict)
 
 
@@ -195,16 +205,6 @@ class Config:
 
 
 _NOT_KEYS = {"source"}
-
-
-def default_bracelets() -> dict[str, BraceletConfig]:
-    """The four limbs of the dissertation's suit, used when `markers.bracelets` is absent."""
-    return {
-        "left_wrist": BraceletConfig(ids=(1, 2, 3, 4, 5), diameter_mm=32.0),
-        "right_wrist": BraceletConfig(ids=(6, 7, 8, 9, 10), diameter_mm=32.0),
-        "left_ankle": BraceletConfig(ids=(11, 12, 13, 14, 15), diameter_mm=37.0),
-        "right_ankle": BraceletConfig(ids=(16, 17, 18, 19, 20), diameter_mm=37.0),
-    }
 
 
 # --- YAML with line numbers --------------------------------------------------------------------
@@ -360,11 +360,10 @@ def _find(node: yaml.Node, *keys: str | int) -> yaml.Node | None:
     return node
 
 
-def _cross_checks(cfg: Config, root: yaml.Node, b: _Builder) -> Config:
+def _cross_checks(cfg: Config, root: yaml.Node, b: _Builder) -> None:
     """Rules that span fields: every marker id is used once, bracelets have enough faces."""
     m = cfg.markers
-    bracelets = m.bracelets if _find(root, "markers", "bracelets") is not None else default_bracelets()
-    owner: dict[int, str] = {m.reference.id: "markers.reference.id"}
+    owner: dict[int, str] = {}
     dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, m.dictionary))
     n_ids = dictionary.bytesList.shape[0]
 
@@ -375,11 +374,8 @@ def _cross_checks(cfg: Config, root: yaml.Node, b: _Builder) -> Config:
             b.fail(node, path, f"id {marker_id} is already used by {owner[marker_id]}")
         owner[marker_id] = path
 
-    claim_ref = m.reference.id
-    if claim_ref >= n_ids:
-        b.fail(_find(root, "markers", "reference", "id"), "markers.reference.id",
-               f"id {claim_ref} is not in {m.dictionary} (ids 0..{n_ids - 1})")
-    for name, br in bracelets.items():
+    claim(m.reference.id, "markers.reference.id", _find(root, "markers", "reference", "id"))
+    for name, br in m.bracelets.items():
         path = f"markers.bracelets.{name}.ids"
         if len(br.ids) < 3:
             b.fail(_find(root, "markers", "bracelets", name, "ids"), path,
@@ -388,14 +384,12 @@ def _cross_checks(cfg: Config, root: yaml.Node, b: _Builder) -> Config:
             claim(marker_id, f"{path}[{i}]", _find(root, "markers", "bracelets", name, "ids", i))
     for name, single in m.singles.items():
         path = f"markers.singles.{name}.id"
-        if name in bracelets:
+        if name in m.bracelets:
             b.fail(_find(root, "markers", "singles", name), f"markers.singles.{name}",
                    "name already used by a bracelet")
         claim(single.id, path, _find(root, "markers", "singles", name, "id"))
     if cfg.camera.backend == "images" and cfg.camera.path is None:
         b.fail(_find(root, "camera"), "camera.path", "the images backend needs a folder or video file")
-    markers = dataclasses.replace(m, bracelets=bracelets)
-    return dataclasses.replace(cfg, markers=markers)
 
 
 def parse(text: str, source: str = "<config>", base_dir: Path | None = None) -> Config:
@@ -411,7 +405,8 @@ def parse(text: str, source: str = "<config>", base_dir: Path | None = None) -> 
     if root is None:
         raise ConfigError(source, None, "", "empty file; at least 'markers' is required")
     cfg = b.dataclass(Config, root, "")
-    return _cross_checks(cfg, root, b)
+    _cross_checks(cfg, root, b)
+    return cfg
 
 
 def load(path: str | Path) -> Config:

@@ -10,7 +10,6 @@ import argparse
 import dataclasses
 import json
 import logging
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -22,7 +21,7 @@ from .camera.base import CameraError, EndOfStream
 from .camera.images import ImageFolderCamera
 from .config import Config
 from .pipeline import Tracker, TrackerOptions
-from .records import FrameRecord
+from .records import FrameRecord, Tally
 from .vision.geometry import marker_set
 
 log = logging.getLogger(__name__)
@@ -30,32 +29,19 @@ log = logging.getLogger(__name__)
 
 @dataclasses.dataclass
 class Summary:
-    frames: int = 0
-    reference: int = 0
-    tracked: dict[str, int] = dataclasses.field(default_factory=dict)
-    reproj: list[float] = dataclasses.field(default_factory=list)
+    tally: Tally = dataclasses.field(default_factory=Tally)
     seconds: float = 0.0
     total: int | None = None  # frames in the source, when it says
 
     def expect(self, total: int | None) -> None:
         self.total = total
 
-    def add(self, r: FrameRecord) -> None:
-        self.frames += 1
-        self.reference += r.reference.valid
-        for name, o in {**r.limbs, **r.singles}.items():
-            self.tracked[name] = self.tracked.get(name, 0) + o.valid
-            if o.valid and o.reproj_px is not None:
-                self.reproj.append(o.reproj_px)
-
     def text(self) -> str:
-        n = max(self.frames, 1)
-        rows = [f"frames: {self.frames}",
-                f"reference seen: {100.0 * self.reference / n:.1f}%"]
-        rows += [f"{name}: tracked {100.0 * c / n:.1f}%" for name, c in self.tracked.items()]
-        med = statistics.median(self.reproj) if self.reproj else float("nan")
-        rows += [f"median reprojection error: {med:.3f} px",
-                 f"time: {1e3 * self.seconds / n:.2f} ms/frame"]
+        t = self.tally
+        rows = [f"frames: {t.frames}", f"reference seen: {t.percent(t.reference):.1f}%"]
+        rows += [f"{name}: tracked {t.percent(c):.1f}%" for name, c in t.tracked.items()]
+        rows += [f"median reprojection error: {t.median_reproj_px:.3f} px",
+                 f"time: {1e3 * self.seconds / max(t.frames, 1):.2f} ms/frame"]
         return "\n".join(rows)
 
 
@@ -66,27 +52,21 @@ def track(cfg: Config, source: Path, with_markers: bool = False,
     exposure_us = cfg.camera.exposure_us or 0
     camera = ImageFolderCamera(cam_cfg, exposure_us, realtime=False)
     camera.open()
-    on_open(camera.frame_count)
     try:
-        first = camera.read()
-    except EndOfStream:
-        camera.close()
-        return
-    size = (first.image.shape[1], first.image.shape[0])
-    cal = calib.for_camera(cfg.camera.calibration, size)  # the recording's own size
-    tracker = Tracker(marker_set(cfg.markers), cfg.markers.dictionary, cal,
-                      TrackerOptions(with_markers=with_markers))
-    frame = first
-    try:
+        on_open(camera.frame_count)
+        frame = camera.read()
+        size = (frame.image.shape[1], frame.image.shape[0])
+        cal = calib.for_camera(cfg.camera.calibration, size)  # the recording's own size
+        tracker = Tracker(marker_set(cfg.markers), cfg.markers.dictionary, cal,
+                          TrackerOptions(with_markers=with_markers))
         while True:
             try:
                 yield tracker.process(frame)
             finally:
                 frame.release()
-            try:
-                frame = camera.read()
-            except EndOfStream:
-                return
+            frame = camera.read()
+    except EndOfStream:
+        return
     finally:
         camera.close()
 
@@ -125,9 +105,9 @@ def main(args: argparse.Namespace) -> int:
     try:
         for record in track(cfg, args.input, with_markers=args.markers, on_open=summary.expect):
             out.write(json.dumps(record.to_dict(), separators=(",", ":")) + "\n")
-            summary.add(record)
-            if show_progress and summary.frames % 10 == 0:
-                _progress(sys.stderr, summary.frames, summary.total, t0)
+            summary.tally.add(record)
+            if show_progress and summary.tally.frames % 10 == 0:
+                _progress(sys.stderr, summary.tally.frames, summary.total, t0)
     except (calib.CalibrationError, CameraError, OSError, ValueError) as e:
         log.error("%s", e)
         return 1

@@ -13,7 +13,7 @@ from .calibration import CameraCalibration
 from .camera.base import Frame
 from .records import NOT_SEEN, FrameRecord, MarkerPose, ObjectState, ReferenceState
 from .vision.detect import Detection, DetectorOptions, MarkerDetector
-from .vision.geometry import MarkerSet, in_reference_frame
+from .vision.geometry import MarkerSet, RigidModel, in_reference_frame
 from .vision.pose import ObjectPose, PoseSolver, rvec_of
 
 
@@ -37,9 +37,7 @@ class Tracker:
         owner = markers.owner()
         self.detector = MarkerDetector(dictionary, set(owner), calibration, detector_options)
         self.solver = PoseSolver(calibration.camera_matrix, method=options.method)
-        self._owner = owner
-        self._owner_name = {marker_id: obj.name for marker_id, (obj, _) in owner.items()}
-        self._models = {m.name: m for m in markers.objects}
+        self._owner = owner  # marker id -> (object, face)
 
     def reset(self) -> None:
         """Forget the previous frame's poses (a new session, or a camera that was reopened)."""
@@ -55,22 +53,22 @@ class Tracker:
         detections = self.detector.detect(frame.image)
         by_object: dict[str, list[Detection]] = {}
         for det in detections:
-            by_object.setdefault(self._owner_name[det.id], []).append(det)
+            by_object.setdefault(self._owner[det.id][0].name, []).append(det)
         t = frame.t_capture_ns
         ref_model = self.markers.reference
         ref = self.solver.solve(ref_model, by_object.get(ref_model.name, []), t)
         reference = ReferenceState(True, ref.reproj_px) if ref is not None else ReferenceState(False)
-        limbs = {m.name: self._state(m.name, by_object, ref, t) for m in self.markers.bracelets}
-        singles = {m.name: self._state(m.name, by_object, ref, t) for m in self.markers.singles}
+        limbs = {m.name: self._state(m, by_object, ref, t) for m in self.markers.bracelets}
+        singles = {m.name: self._state(m, by_object, ref, t) for m in self.markers.singles}
         return FrameRecord(
             seq=frame.seq, t_capture_ns=t, exposure_us=frame.exposure_us, gain=frame.gain,
             reference=reference, limbs=limbs, singles=singles,
             markers=self._marker_poses(detections) if self.options.with_markers else None,
             t_processed_ns=time.monotonic_ns())
 
-    def _state(self, name: str, by_object: dict[str, list[Detection]], ref: ObjectPose | None,
+    def _state(self, model: RigidModel, by_object: dict[str, list[Detection]], ref: ObjectPose | None,
                t: int) -> ObjectState:
-        found = self.solver.solve(self._models[name], by_object.get(name, []), t)
+        found = self.solver.solve(model, by_object.get(model.name, []), t)
         if found is None:
             return NOT_SEEN
         cam = tuple(float(x) for x in found.pose.t)

@@ -30,7 +30,6 @@ CLOCK = "CLOCK_MONOTONIC"
 # message types (binary `type` byte; JSON `class`)
 HELLO, FRAME, HEARTBEAT, STATUS = 1, 2, 3, 4
 CLASS_NAMES = {HELLO: "HELLO", FRAME: "FRAME", HEARTBEAT: "HEARTBEAT", STATUS: "STATUS"}
-CLASS_CODES = {v: k for k, v in CLASS_NAMES.items()}
 
 FLAG_TAG = 0x01  # an HMAC tag precedes the CRC
 TAG_LEN = 16  # bytes of HMAC-SHA256 kept
@@ -58,7 +57,7 @@ CRC = struct.Struct("<I")
 POS_SCALE = 10.0  # binary positions in 0.1 mm units
 REPROJ_SCALE = 20.0  # binary reprojection errors in 1/20 px units
 GAIN_SCALE = 100.0
-U8_MAX, U16_MAX, U32_MAX, I16_MAX = 0xFF, 0xFFFF, 0xFFFFFFFF, 0x7FFF
+U16_MAX, U32_MAX, I16_MAX = 0xFFFF, 0xFFFFFFFF, 0x7FFF
 NO_REPROJ = 0xFF  # reprojection error not available; measured values saturate at 254 (12.7 px)
 NO_POS = -0x8000  # INT16_MIN in x, y, z of an object that is not tracked: absurd if the flag is ignored
 MAX_MESSAGE = 1400  # stays inside one Ethernet datagram; receivers may reject larger

@@ -7,6 +7,7 @@ marker's frame (x right, y up on the printed marker, z out of it), in millimetre
 
 from __future__ import annotations
 
+import statistics
 from dataclasses import dataclass, field
 
 PROTOCOL_VERSION = 1  # the "v" of FRAME messages; see docs/protocol.md
@@ -89,3 +90,29 @@ def _object_dict(o: ObjectState) -> dict:
     if o.reproj_px is not None:
         d["reproj_px"] = round(o.reproj_px, 2)
     return d
+
+
+@dataclass
+class Tally:
+    """What a run of records saw: `movitd run`'s status line and `movitd track`'s summary both say it."""
+
+    frames: int = 0
+    reference: int = 0
+    tracked: dict[str, int] = field(default_factory=dict)  # limbs and singles, by name
+    reproj_px: list[float] = field(default_factory=list)  # of every valid object
+
+    def add(self, r: FrameRecord) -> None:
+        self.frames += 1
+        self.reference += r.reference.valid
+        for objects in (r.limbs, r.singles):
+            for name, o in objects.items():
+                self.tracked[name] = self.tracked.get(name, 0) + o.valid
+                if o.valid and o.reproj_px is not None:
+                    self.reproj_px.append(o.reproj_px)
+
+    def percent(self, count: int) -> float:
+        return 100.0 * count / max(self.frames, 1)
+
+    @property
+    def median_reproj_px(self) -> float:
+        return statistics.median(self.reproj_px) if self.reproj_px else float("nan")

@@ -2,7 +2,8 @@
 
 Data flows one way. The loop owns nothing but wiring and the status line; every part it calls
 reports its own failures and recovers, so the only ways out are a signal, the end of a recorded
-source, or a configuration that cannot work at all (exit code 2, before anything starts).
+source, or a set-up that cannot work at all (exit code 2: a config mistake before anything
+starts, or frames of another size than the calibration).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from .capture import Capture, FrameQueue
 from .config import Config
 from .exposure import plan_exposure
 from .pipeline import FrameSizeError, Tracker
-from .records import FrameRecord
+from .records import FrameRecord, Tally
 from .stream import Streamer
 from .vision.geometry import marker_set
 
@@ -32,25 +33,20 @@ log = logging.getLogger("movitd")
 class LoopStats:
     """Counts since the last status line (the session's frame total is kept apart)."""
 
-    frames: int = 0
-    tracked: dict[str, int] = field(default_factory=dict)
-    reference_seen: int = 0
+    tally: Tally = field(default_factory=Tally)
     process_ms_total: float = 0.0
     latency_ms_last: float = 0.0
 
     def add(self, record: FrameRecord, process_ms: float) -> None:
-        self.frames += 1
-        self.reference_seen += record.reference.valid
-        for name, limb in record.limbs.items():
-            self.tracked[name] = self.tracked.get(name, 0) + limb.valid
+        self.tally.add(record)
         self.process_ms_total += process_ms
         self.latency_ms_last = (record.t_processed_ns - record.t_capture_ns) / 1e6
 
     def line(self, seconds: float) -> str:
-        n = max(self.frames, 1)
-        limbs = " ".join(f"{name}={100.0 * c / n:.0f}%" for name, c in self.tracked.items())
-        return (f"{self.frames / max(seconds, 1e-9):.1f} fps, {self.process_ms_total / n:.1f} ms/frame, "
-                f"latency {self.latency_ms_last:.1f} ms, reference {100.0 * self.reference_seen / n:.0f}%, {limbs}")
+        t = self.tally
+        tracked = " ".join(f"{name}={t.percent(c):.0f}%" for name, c in t.tracked.items())
+        return (f"{t.frames / max(seconds, 1e-9):.1f} fps, {self.process_ms_total / max(t.frames, 1):.1f} ms/frame, "
+                f"latency {self.latency_ms_last:.1f} ms, reference {t.percent(t.reference):.0f}%, {tracked}")
 
 
 def tracking_state(record: FrameRecord) -> str:

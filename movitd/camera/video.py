@@ -19,7 +19,7 @@ from .base import CameraError, Frame
 
 log = logging.getLogger(__name__)
 
-V4L2_MANUAL, V4L2_AUTO = 1, 3  # V4L2_EXPOSURE_MANUAL / APERTURE_PRIORITY as OpenCV's V4L2 backend passes them
+V4L2_MANUAL = 1  # V4L2_EXPOSURE_MANUAL as OpenCV's V4L2 backend passes it
 V4L2_EXPOSURE_UNIT_US = 100  # V4L2_CID_EXPOSURE_ABSOLUTE is in 100 µs
 
 

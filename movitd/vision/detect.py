@@ -49,7 +49,6 @@ class MarkerDetector:
                  options: DetectorOptions = DetectorOptions()):
         self.ids = frozenset(ids)
         self.options = options
-        self.calibration = calibration
         params = cv2.aruco.DetectorParameters()
         if not options.aruco_defaults:
             params.cornerRefinementMethod = {
@@ -67,15 +66,12 @@ class MarkerDetector:
             params.adaptiveThreshWinSizeMax = 25
             params.adaptiveThreshWinSizeStep = 20
             params.adaptiveThreshConstant = 10
-            # small bracelet faces at 600 mm are ~25 px: let ArUco keep quads down to ~12 px
-            params.minMarkerPerimeterRate = 0.03
             # the white MoViT border is 1q, so a quad next to an image edge is still usable
             params.minDistanceToBorder = 2
         aruco_dict = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
         self._aruco = cv2.aruco.ArucoDetector(aruco_dict, params)
         self._cells = aruco_dict.markerSize + 2  # grid cells across the black square (6 for MoViT)
-        k = calibration.camera_matrix
-        self._k = k
+        self._k = calibration.camera_matrix
         self._dist = calibration.dist_coeffs
         self._undistort_needed = bool(np.any(self._dist != 0))
         m, p = options.samples_per_edge, 17

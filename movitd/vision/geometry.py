@@ -139,9 +139,6 @@ class Pose:
     def apply(self, points: np.ndarray) -> np.ndarray:
         return points @ self.R.T + self.t
 
-    def inverse(self) -> Pose:
-        return Pose(self.R.T, -self.R.T @ self.t)
-
 
 def in_reference_frame(ref: Pose, point_cam: np.ndarray) -> np.ndarray:
     """Eqs 3.1-3.3: T = R_ref^T (T_m - T_ref), a camera-frame point in the reference marker's frame."""

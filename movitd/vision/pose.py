@@ -46,9 +46,14 @@ def _rot(rvec: np.ndarray) -> np.ndarray:
     return cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0]
 
 
-def _rms(obj: np.ndarray, img: np.ndarray, pose: Pose, k: np.ndarray) -> float:
+def _residuals(obj: np.ndarray, img: np.ndarray, pose: Pose, k: np.ndarray) -> np.ndarray:
+    """Pixel distance of every corner from where `pose` puts it."""
     proj, _ = cv2.projectPoints(obj, rvec_of(pose.R), pose.t, k, None)
-    return float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
+    return np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)
+
+
+def _rms(obj: np.ndarray, img: np.ndarray, pose: Pose, k: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(_residuals(obj, img, pose, k) ** 2)))
 
 
 def _angle_between(a: np.ndarray, b: np.ndarray) -> float:
@@ -142,33 +147,30 @@ class PoseSolver:
         scored = sorted(((_rms(obj, img, c, self.k), c) for c in cands), key=lambda s: s[0])
         # with one face the planar ambiguity remains; with two or more the geometry settles it
         _, pose = _disambiguate(scored, prior if len(faces) == 1 else None)
-        pose, err = self._refine(obj, img, pose)
+        pose, residuals = self._refine(obj, img, pose)
         used = list(range(len(faces)))
         if len(faces) > 1:
             # drop a face that disagrees with the others, then refit
-            per_face = self._per_face_error(obj, img, pose)
+            per_face = residuals.reshape(-1, 4).mean(axis=1)
             worst = int(np.argmax(per_face))
             if per_face[worst] > FACE_OUTLIER_PX:
                 used = [i for i in used if i != worst]
                 obj = np.concatenate([faces[i].corners for i in used])
                 img = np.concatenate([detections[i].ideal for i in used])
-                pose, err = self._refine(obj, img, pose)
+                pose, residuals = self._refine(obj, img, pose)
+        err = float(np.sqrt(np.mean(residuals ** 2)))
         if pose.t[2] <= 0:
             return None
         if len(used) == 1 and view_angle_deg(faces[used[0]], pose) > MAX_SINGLE_FACE_VIEW_DEG:
             return None
         return ObjectPose(pose, err, tuple(detections[i].id for i in used))
 
-    def _refine(self, obj: np.ndarray, img: np.ndarray, pose: Pose) -> tuple[Pose, float]:
+    def _refine(self, obj: np.ndarray, img: np.ndarray, pose: Pose) -> tuple[Pose, np.ndarray]:
+        """Levenberg-Marquardt from `pose`; the refined pose and its per-corner residuals."""
         rvec, tvec = cv2.solvePnPRefineLM(obj, img, self.k, None, rvec_of(pose.R).reshape(3, 1),
                                           pose.t.reshape(3, 1).copy())
         refined = Pose(_rot(rvec), tvec.ravel())
-        return refined, _rms(obj, img, refined, self.k)
-
-    def _per_face_error(self, obj: np.ndarray, img: np.ndarray, pose: Pose) -> np.ndarray:
-        proj, _ = cv2.projectPoints(obj, rvec_of(pose.R), pose.t, self.k, None)
-        d = np.linalg.norm(proj.reshape(-1, 2) - img, axis=1).reshape(-1, 4)
-        return d.mean(axis=1)
+        return refined, _residuals(obj, img, refined, self.k)
 
     def _prototype(self, model: RigidModel, detections: list[Detection]) -> ObjectPose | None:
         """The dissertation's method: SOLVEPNP_ITERATIVE on one marker (the largest in view)."""

@@ -48,7 +48,16 @@ class FrameQueue:
         with self._cond:
             if not self._frames and not self.closed:
                 self._cond.wait(timeout)
-            return self._frames.popleft() if self._frames else None
+            if not self._frames:
+                return None
+            frame = self._frames.popleft()
+            self._cond.notify_all()  # wait_empty() may be waiting for this
+            return frame
+
+    def wait_empty(self, timeout: float) -> bool:
+        """Block until the consumer has taken every queued frame (or `timeout` s); True if it has."""
+        with self._cond:
+            return self._cond.wait_for(lambda: not self._frames or self.closed, timeout)
 
     def close(self) -> None:
         with self._cond:
@@ -79,6 +88,7 @@ class Capture:
         self._on_state = on_state
         self._backoff = Backoff(*backoff_s)
         self._stop = threading.Event()
+        self.drain_timeout_s = 2.0  # at the end of a recording, how long the last frames wait for the tracker
         self._thread = threading.Thread(target=self._run, name="capture", daemon=True)
 
     def start(self) -> None:
@@ -100,6 +110,7 @@ class Capture:
 
     def _run(self) -> None:
         next_seq = 0
+        ended = False
         while not self._stop.is_set():
             try:
                 self.camera.open()
@@ -114,7 +125,7 @@ class Capture:
                     self.stats.frames += 1
                     self.queue.put(frame)
             except EndOfStream:
-                self._set_state("ended", "end of recording")
+                ended = True
                 break
             except Exception as e:  # CameraError, OSError, or a driver's own: all mean "reopen"
                 if not isinstance(e, (CameraError, OSError)):
@@ -124,12 +135,17 @@ class Capture:
                 log.error("camera failed: %s; reopening in %.1f s", e, self._backoff.delay_s)
                 self._set_state("failed", str(e))
             finally:
-                self.queue.clear()  # queued frames may be views into buffers the camera takes back
+                # queued frames may be views into buffers the camera takes back: at the end of a
+                # recording let the tracker have them first, after a failure they are stale anyway
+                if not (ended and self.queue.wait_empty(self.drain_timeout_s)):
+                    self.queue.clear()
                 self._close_quietly()
             if self._stop.wait(self._backoff.next()):
                 break
             self.stats.reopens += 1
-        if self.stats.state != "ended":
+        if ended:
+            self._set_state("ended", "end of recording")
+        else:
             self._set_state("stopped")
         self.queue.close()
 

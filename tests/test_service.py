@@ -291,3 +291,35 @@ def test_sigterm_then_more_signals_stop_the_daemon_cleanly(tmp_path):
     finally:
         p.kill()
         p.communicate()
+
+
+class ShortRecording:
+    """Three frames, then the end, delivered faster than anyone tracks them."""
+
+    description = "three-frame recording"
+
+    def open(self):
+        self.n = 0
+
+    def read(self):
+        if self.n == 3:
+            from movitd.camera.base import EndOfStream
+            raise EndOfStream("end")
+        self.n += 1
+        return Frame(np.zeros((4, 4), np.uint8), self.n - 1, 0, 0, 1.0)
+
+    def set_exposure(self, exposure_us, gain):
+        pass
+
+    def close(self):
+        pass
+
+
+def test_the_last_frame_of_a_recording_still_reaches_the_tracker():
+    q = FrameQueue(depth=1)
+    cap = Capture(ShortRecording(), q)
+    cap.start()
+    time.sleep(0.2)  # the tracker is busy while the recording ends
+    last = q.get(1.0)
+    cap.stop()
+    assert last is not None and last.seq == 2

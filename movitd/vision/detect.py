@@ -60,8 +60,8 @@ class MarkerDetector:
             params.cornerRefinementWinSize = 3
             # two adaptive-threshold windows (5 and 25 px) instead of ArUco's three (3, 13, 23), and
             # a threshold offset of 10 grey levels instead of 7: the white border gives every face
-            # a strong, clean step, so this finds as many markers in half the time
-            # (bench/bench_detector.py)
+            # a strong, clean step, so this finds nearly as many markers (3 fewer of 1200) in
+            # 0.47x the time (bench/bench_detector.py)
             params.adaptiveThreshWinSizeMin = 5
             params.adaptiveThreshWinSizeMax = 25
             params.adaptiveThreshWinSizeStep = 20

@@ -10,18 +10,16 @@ checks the detection rate for a few seconds at that setting, prints a short repo
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
-import sys
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from . import calibration, config, configedit
+from . import calibration, config
 from .camera import make_camera
-from .camera.base import Camera, CameraError, EndOfStream
+from .camera.base import Camera
 from .exposure import max_speed_for, plan_exposure
 from .vision.geometry import marker_set
 
@@ -240,31 +238,3 @@ def report(cfg: config.Config, result: Result, plan) -> str:
                      f"{max_speed_for(result.exposure_us, size / 6, plan.gamma):6.0f} mm/s")
     lines += [f"warning: {w}" for w in result.warnings]
     return "\n".join(lines)
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", default="/etc/movitd/movitd.yaml", help="config file (YAML)")
-    parser.add_argument("--write", action="store_true", help="store camera.exposure_us and camera.gain in the config")
-    parser.add_argument("--seconds", type=float, default=3.0, help="how long to check the detection rate")
-
-
-def main(args: argparse.Namespace) -> int:
-    try:
-        cfg = config.load(args.config)
-    except config.ConfigError as e:
-        print(f"movitd calibrate-exposure: {e}", file=sys.stderr)
-        return 2
-    try:
-        result, plan = run(cfg, args.seconds)
-    except (CameraError, EndOfStream, calibration.CalibrationError, ValueError) as e:
-        print(f"movitd calibrate-exposure: {e}", file=sys.stderr)
-        return 1
-    print(report(cfg, result, plan))
-    if args.write:
-        try:
-            configedit.write_camera_values(cfg.source, {"exposure_us": plan.exposure_us, "gain": result.gain})
-        except (OSError, config.ConfigError) as e:
-            print(f"movitd calibrate-exposure: {cfg.source} not changed: {e}", file=sys.stderr)
-            return 1
-        print(f"wrote camera.exposure_us {plan.exposure_us} and camera.gain {result.gain:g} to {cfg.source}")
-    return 0

@@ -14,12 +14,12 @@ import sys
 from . import __version__
 
 COMMANDS: dict[str, tuple[str, str]] = {
-    "run": ("movitd.service", "run the tracking daemon on the configured camera and outputs"),
-    "track": ("movitd.offline", "track a recorded video or image folder, one record per frame"),
-    "calibrate-exposure": ("movitd.calibrate_exposure", "set exposure from the speed budget and tune gain on live frames"),
-    "calibrate-camera": ("movitd.calibrate_camera", "intrinsic calibration from ChArUco photos"),
-    "markers": ("movitd.printing", "print markers, bracelets and calibration boards"),
-    "listen": ("movitd.client", "receive and print the stream, as the gesture computer would"),
+    "run": ("movitd.commands.run", "run the tracking daemon on the configured camera and outputs"),
+    "track": ("movitd.commands.track", "track a recorded video or image folder, one record per frame"),
+    "calibrate-exposure": ("movitd.commands.calibrate_exposure", "set exposure from the speed budget and tune gain on live frames"),
+    "calibrate-camera": ("movitd.commands.calibrate_camera", "intrinsic calibration from ChArUco photos"),
+    "markers": ("movitd.commands.markers", "print markers, bracelets and calibration boards"),
+    "listen": ("movitd.commands.listen", "receive and print the stream, as the gesture computer would"),
 }
 
 

@@ -16,20 +16,16 @@ computed only when asked (`same_clock=True`, `listen --same-clock`).
 
 from __future__ import annotations
 
-import argparse
 import collections
-import dataclasses
-import json
 import logging
 import socket
-import sys
 import time
 from dataclasses import dataclass
 from typing import Callable, Iterator
 
 from .backoff import Backoff
 from .protocol import (Deframer, Frame, Heartbeat, Hello, Message, ProtocolError, Status, Unknown, cobs_decode,
-                       decode, load_key)
+                       decode)
 
 log = logging.getLogger(__name__)
 
@@ -283,103 +279,3 @@ def serial_messages(device: str, baud: int = 115200, receiver: Receiver | None =
             log.warning("%s: lost: %s; reopening", device, e)
         finally:
             port.close()
-
-
-# --- `movitd listen` ---------------------------------------------------------------------------
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    src = parser.add_mutually_exclusive_group(required=True)
-    src.add_argument("--udp", type=int, metavar="PORT", help="listen on this UDP port")
-    src.add_argument("--serial", metavar="DEV", help="read this serial device")
-    parser.add_argument("--group", metavar="ADDR", help="UDP: join this multicast group")
-    parser.add_argument("--interface", metavar="IP", default="0.0.0.0", help="UDP multicast: local interface IP")
-    parser.add_argument("--baud", type=int, default=115200, help="serial: baud rate (default 115200)")
-    parser.add_argument("--key-file", metavar="F", help="shared HMAC key; untagged or forged messages are dropped")
-    parser.add_argument("--json", action="store_true", help="print each message as one JSON line")
-    parser.add_argument("--quiet", action="store_true", help="only the summary line")
-    parser.add_argument("--same-clock", action="store_true",
-                        help="sender runs on this machine: also report capture->receive latency")
-    parser.add_argument("--count", type=int, metavar="N", help="exit after N frames")
-    parser.add_argument("--timeout", type=float, metavar="S", help="exit after S seconds without a message")
-
-
-def main(args: argparse.Namespace) -> int:
-    key = None
-    if args.key_file:
-        try:
-            key = load_key(args.key_file, private=False)
-        except ValueError as e:
-            print(f"movitd listen: {e}", file=sys.stderr)
-            return 2
-    rx = Receiver(key=key, same_clock=args.same_clock)
-    try:
-        if args.udp is not None:
-            source = udp_messages(args.udp, args.group, args.interface, receiver=rx, timeout_s=args.timeout)
-        else:
-            source = serial_messages(args.serial, args.baud, receiver=rx, timeout_s=args.timeout)
-        return _listen(source, rx, args)
-    except OSError as e:
-        print(f"movitd listen: {e}", file=sys.stderr)
-        return 1
-    finally:
-        print("summary " + json.dumps(rx.summary()), file=sys.stderr)
-
-
-def _listen(source: Iterator[Received], rx: Receiver, args) -> int:
-    out = sys.stdout
-    last_line: float | None = None  # the live line's clock starts with the first message
-    frames_at_line = 0
-    for got in source:
-        m = got.message
-        if last_line is None:
-            last_line, frames_at_line = time.monotonic(), rx.frames - isinstance(m, Frame)
-        if not args.quiet:
-            out.write((json.dumps(_as_json(got)) if args.json else _as_text(got)) + "\n")
-            out.flush()
-        now = time.monotonic()
-        if now - last_line >= 1.0:
-            rate = (rx.frames - frames_at_line) / (now - last_line)
-            print(_live_line(rx, rate), file=sys.stderr, flush=True)
-            last_line, frames_at_line = now, rx.frames
-        if args.count is not None and isinstance(m, Frame) and rx.frames >= args.count:
-            break
-    return 0
-
-
-def _live_line(rx: Receiver, rate: float) -> str:
-    s = rx.seq
-    recent = rx.send_latency_us.recent
-    lat = f"capture->send {sum(recent) / len(recent) / 1000:.1f} ms" if recent else "capture->send -"
-    if rx.same_clock and rx.recv_latency_us.recent:
-        r = rx.recv_latency_us.recent
-        lat += f", capture->receive {sum(r) / len(r) / 1000:.1f} ms"
-    rejected = sum(rx.rejected.values())
-    return (f"{rate:5.1f} frames/s  loss {100 * s.loss_fraction:.2f}% ({s.lost} lost, {s.reordered} reordered, "
-            f"{s.duplicates} dup)  {lat}  rejected {rejected}  state {rx.state or '-'}")
-
-
-def _as_json(got: Received) -> dict:
-    d = dataclasses.asdict(got.message)
-    d = {"class": type(got.message).__name__.upper(), **d, "t_recv_ns": got.t_recv_ns, "late": got.late}
-    if isinstance(got.message, Frame):
-        d["objects"] = {name: dataclasses.asdict(t) for name, t in got.message.by_name().items()}
-        d.pop("names", None)
-    return d
-
-
-def _as_text(got: Received) -> str:
-    m = got.message
-    if isinstance(m, Frame):
-        parts = [f"FRAME {m.seq} msg {m.msg_seq} {m.send_latency_us / 1000:.1f} ms"
-                 + (" LATE" if got.late else "") + f" ref {'ok' if m.reference.valid else '--'}"]
-        for name, t in m.by_name().items():
-            parts.append(f"{name} " + (" ".join(f"{c:.1f}" for c in t.pos_mm) if t.valid and t.pos_mm else "--"))
-        return " | ".join(parts)
-    if isinstance(m, Hello):
-        return (f"HELLO {m.daemon} proto {m.major}.{m.minor} session {m.session:08x} digest {m.digest} "
-                f"fps {m.fps:g} limbs {','.join(m.limbs)} singles {','.join(m.singles) or '-'}")
-    if isinstance(m, Status):
-        return f"STATUS {m.state} {m.detail}"
-    if isinstance(m, Heartbeat):
-        return f"HEARTBEAT state {m.state} frames {m.frames}"
-    return repr(m)

@@ -1,4 +1,4 @@
-"""`movitd track INPUT`: the live pipeline over a recording, as fast as the CPU allows.
+"""The live pipeline over a recording (`movitd track`, commands/track.py), as fast as the CPU allows.
 
 Researchers reprocess sessions with it, and it is how the pipeline is measured: the same Tracker
 as `movitd run`, one NDJSON record per frame, and a summary at the end.
@@ -6,18 +6,13 @@ as `movitd run`, one NDJSON record per frame, and a summary at the end.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import logging
-import sys
-import time
 from pathlib import Path
-from typing import IO, Callable, Iterator
+from typing import Callable, Iterator
 
 from . import calibration as calib
-from . import config as config_mod
-from .camera.base import CameraError, EndOfStream
+from .camera.base import EndOfStream
 from .camera.images import ImageFolderCamera
 from .config import Config
 from .pipeline import Tracker, TrackerOptions
@@ -69,53 +64,3 @@ def track(cfg: Config, source: Path, with_markers: bool = False,
         return
     finally:
         camera.close()
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("input", type=Path, help="a video file or a folder of images (sorted by name)")
-    parser.add_argument("--config", required=True, help="config file (markers, calibration)")
-    parser.add_argument("--output", "-o", type=Path, help="write NDJSON here instead of stdout")
-    parser.add_argument("--markers", action="store_true", help="include raw per-marker poses")
-
-
-def _progress(stream: IO[str], n: int, total: int | None, t0: float) -> None:
-    rate = n / max(time.perf_counter() - t0, 1e-9)
-    if total:
-        width = 30
-        done = int(width * n / total)
-        stream.write(f"\r[{'#' * done}{'.' * (width - done)}] {n}/{total} {rate:.1f} fps")
-    else:
-        stream.write(f"\r{n} frames {rate:.1f} fps")
-    stream.flush()
-
-
-def main(args: argparse.Namespace) -> int:
-    try:
-        cfg = config_mod.load(args.config)
-    except config_mod.ConfigError as e:
-        log.error("%s", e)
-        return 2
-    if not args.input.exists():
-        log.error("%s: no such file or folder", args.input)
-        return 2
-    out = open(args.output, "w", encoding="utf-8") if args.output else sys.stdout
-    show_progress = sys.stderr.isatty()
-    summary = Summary()
-    t0 = time.perf_counter()
-    try:
-        for record in track(cfg, args.input, with_markers=args.markers, on_open=summary.expect):
-            out.write(json.dumps(record.to_dict(), separators=(",", ":")) + "\n")
-            summary.tally.add(record)
-            if show_progress and summary.tally.frames % 10 == 0:
-                _progress(sys.stderr, summary.tally.frames, summary.total, t0)
-    except (calib.CalibrationError, CameraError, OSError, ValueError) as e:
-        log.error("%s", e)
-        return 1
-    finally:
-        if out is not sys.stdout:
-            out.close()
-    summary.seconds = time.perf_counter() - t0
-    if show_progress:
-        sys.stderr.write("\n")
-    print(summary.text(), file=sys.stderr)
-    return 0

@@ -27,6 +27,8 @@ class MarkerPose:
 class ReferenceState:
     valid: bool
     reproj_px: float | None = None
+    held: bool = False  # this frame missed or rejected the reference: an earlier pose is kept (see age_ms)
+    age_ms: float = 0.0  # age of the reference pose in use; 0 when measured on this frame
 
 
 @dataclass(frozen=True)
@@ -38,6 +40,9 @@ class ObjectState:
     faces: tuple[int, ...] = ()  # marker ids the pose was solved from
     reproj_px: float | None = None
     cam_pos_mm: tuple[float, float, float] | None = None  # camera frame; valid even without the reference
+    sigma_mm: float | None = None  # 68 % radius of the position's error (reference frame), from this frame's noise
+    speed_mm_s: float | None = None  # from the limb's motion model
+    too_fast: bool = False  # moving faster than the exposure allows (eq 3.8): expect blur
 
 
 NOT_SEEN = ObjectState(valid=False)

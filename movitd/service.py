@@ -1,4 +1,4 @@
-"""`movitd run`: the live loop. Camera thread -> newest frame -> Tracker -> Streamer -> sinks.
+"""The live loop behind `movitd run` (commands/run.py). Camera thread -> newest frame -> Tracker -> Streamer -> sinks.
 
 Data flows one way. The loop owns nothing but wiring and the status line; every part it calls
 reports its own failures and recovers, so the only ways out are a signal, the end of a recorded
@@ -8,15 +8,12 @@ starts, or frames of another size than the calibration).
 
 from __future__ import annotations
 
-import argparse
 import logging
 import queue
-import signal
 import time
 from dataclasses import dataclass, field
 
 from . import calibration as calib
-from . import config as config_mod
 from .camera import make_camera
 from .capture import Capture, FrameQueue
 from .config import Config
@@ -178,20 +175,3 @@ class Service:
         log.info("%s, dropped %d, camera %s", self.interval.line(now - since), self.queue.dropped,
                  self.capture.stats.state)
         self.interval = LoopStats()
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", default="/etc/movitd/movitd.yaml", help="config file (YAML)")
-    parser.add_argument("--frames", type=int, default=None, help="stop after this many frames")
-
-
-def main(args: argparse.Namespace) -> int:
-    try:
-        cfg = config_mod.load(args.config)
-        service = Service(cfg)
-    except (config_mod.ConfigError, calib.CalibrationError, ValueError) as e:
-        log.error("%s", e)
-        return 2
-    signal.signal(signal.SIGTERM, lambda *_: service.stop())
-    signal.signal(signal.SIGINT, lambda *_: service.stop())
-    return service.run(max_frames=args.frames)

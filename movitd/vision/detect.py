@@ -31,6 +31,7 @@ class Detection:
     id: int
     image: np.ndarray  # (4, 2) corners in the frame, ArUco order (TL, TR, BR, BL of the black square)
     ideal: np.ndarray  # (4, 2) the same corners with lens distortion removed (pixels of `camera_matrix`)
+    sigma_px: float | None = None  # corner noise, 1 sigma per coordinate, from this marker's edge-fit residuals
 
 
 @dataclass(frozen=True)

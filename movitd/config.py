@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import ipaddress
 import math
 import types
 import typing
@@ -193,6 +194,27 @@ class StatusConfig:
     interval_s: float = field(default=5.0, metadata=check(_positive))  # one-line status to the log
 
 
+def _bind_address(v: Any) -> str | None:
+    if v == "localhost":
+        return None
+    try:
+        ipaddress.ip_address(v)
+    except ValueError:
+        return f"must be an IP address (127.0.0.1 = this machine only, 0.0.0.0 = every interface) or localhost, got {v!r}"
+    return None
+
+
+@dataclass(frozen=True)
+class HealthConfig:
+    """The read-only health/status HTTP endpoint (movitd/health/). Localhost unless chosen otherwise."""
+
+    enabled: bool = True
+    bind: str = field(default="127.0.0.1", metadata=check(_bind_address))  # beyond localhost: an explicit choice
+    port: int = field(default=8080, metadata=check(_port))
+    token_file: Path | None = None  # a bearer token every request must carry; readable by the service user only
+    reference_timeout_s: float = field(default=2.0, metadata=check(_positive))  # /healthz: reference seen within this
+
+
 @dataclass(frozen=True)
 class Config:
     markers: MarkersConfig
@@ -201,6 +223,7 @@ class Config:
     outputs: tuple[Output, ...] = ()
     auth: AuthConfig = AuthConfig()
     status: StatusConfig = StatusConfig()
+    health: HealthConfig = HealthConfig()
     source: Path | None = None  # the file this came from (not a YAML key)
 
 

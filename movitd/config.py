@@ -98,6 +98,7 @@ class SyntheticConfig:
 
 @dataclass(frozen=True)
 class CameraConfig:
+    background: Literal["cluttered", "clean"] = "cluttered"  # textured floor, robot frame, toys, light falloff; clean = plain mottled grey (unit tests)
     backend: Literal["picamera2", "opencv", "images", "synthetic"] = "synthetic"
     calibration: Path | None = None  # OpenCV FileStorage YAML; None = nominal OV5647 at `mode`
     fps: float = field(default=40.0, metadata=check(_positive))

@@ -56,6 +56,7 @@ camera:
   gain: 1.0            # deliberately far off
   synthetic:
     realtime: false
+    background: clean
     illumination: 1.0
 motion:
   max_speed_mm_s: 304  # design speed

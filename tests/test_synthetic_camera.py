@@ -21,7 +21,7 @@ from movitd.vision.geometry import Face, Pose, in_reference_frame, marker_set, s
 DEMO = """
 camera:
   backend: synthetic
-  synthetic: {realtime: false}
+  synthetic: {realtime: false, background: clean}
 markers:
   dictionary: DICT_4X4_50
   reference: {id: 0, size_mm: 60}
@@ -358,3 +358,47 @@ def test_same_seed_gives_the_same_frames_and_another_seed_does_not(cfg, calibrat
         assert np.array_equal(x.image, y.image)
     assert not np.array_equal(a[1].image, c[1].image)
     assert not np.allclose(a[1].truth.limbs_ref_mm["left_wrist"], c[1].truth.limbs_ref_mm["left_wrist"])
+
+
+CLUTTERED = DEMO.replace("background: clean", "background: cluttered")
+
+
+def test_the_cluttered_background_is_the_default():
+    assert config.parse(DEMO.replace(", background: clean", "")).camera.synthetic.background == "cluttered"
+
+
+def test_the_cluttered_background_is_fixed_by_the_seed(calibration):
+    a = Renderer(config.parse(CLUTTERED), calibration).background
+    b = Renderer(config.parse(CLUTTERED), calibration).background
+    c = Renderer(with_synthetic(config.parse(CLUTTERED), seed=9), calibration).background
+    assert np.array_equal(a.base, b.base) and np.array_equal(a.shading, b.shading)
+    assert len(a.overlays) == len(b.overlays) and all(
+        np.array_equal(x.alpha, y.alpha) and (x.x0, x.y0) == (y.x0, y.y0) for x, y in zip(a.overlays, b.overlays))
+    assert not np.array_equal(a.base, c.base)
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_clutter_gives_the_detector_many_candidates_and_no_marker(calibration, seed):
+    clean = Renderer(with_synthetic(config.parse(DEMO), seed=seed), calibration)
+    busy = Renderer(with_synthetic(config.parse(CLUTTERED), seed=seed), calibration)
+    candidates = {}
+    for name, r in (("clean", clean), ("cluttered", busy)):
+        found = 0
+        for t in (0.2, 0.9):
+            image, truth = r.render(t, 4000, 6.0, draw_markers=False)
+            corners, ids, rejected = detector(refine=False).detectMarkers(image)
+            assert ids is None or len(ids) == 0, f"{name}: the scene without markers shows ids {ids.ravel().tolist()}"
+            found += len(rejected)
+        candidates[name] = found
+    assert candidates["cluttered"] > 3 * max(candidates["clean"], 2), candidates
+
+
+def test_dim_frames_at_high_gain_are_noisy_like_the_sensor(calibration):
+    # the same brightness from a quarter of the light at four times the gain: shot noise doubles
+    flat = np.full((972, 1296), PAPER_WHITE, np.float32)
+    sensor = Sensor((1296, 972), seed=2, noise=1.0)
+    bright = sensor.expose(flat, 1.0, 4000, 2.0).astype(float)
+    dim = sensor.expose(flat, 0.25, 4000, 8.0).astype(float)
+    assert abs(bright.mean() - dim.mean()) < 1.0
+    assert 1.8 < dim.std() / bright.std() < 2.2
+    assert dim.std() > 6.0, "gain 8 at paper white: several DN of noise"

@@ -27,6 +27,7 @@ import numpy as np
 from ..calibration import CameraCalibration
 from ..config import Config
 from ..vision.geometry import Face, MarkerSet, Pose, RigidModel, marker_set, square_corners
+from . import background as backdrop
 from .scene import LimbState, Scene, SceneState, SceneTruth
 
 # Reflectances (0..1) of what is in the scene.
@@ -211,13 +212,20 @@ class Sensor:
         self._signal = np.empty((h, w), np.float32)
 
     def expose(self, radiance: np.ndarray, illumination: float, exposure_us: float, gain: float,
-               out: np.ndarray | None = None, noise: float | None = None) -> np.ndarray:
-        """uint8 image of `radiance` (reflectance, HxW float32); `noise` overrides the sensor's scale."""
+               out: np.ndarray | None = None, noise: float | None = None,
+               shading: np.ndarray | None = None) -> np.ndarray:
+        """uint8 image of `radiance` (reflectance, HxW float32); `noise` overrides the sensor's scale.
+
+        `shading` (HxW float32) scales the illumination per pixel (the light falling off across the view).
+        """
         h, w = radiance.shape
         noise = self.noise if noise is None else noise
         e_per_unit = illumination * exposure_us * ELECTRONS_PER_US
         dn_per_e = gain * DN_PER_ELECTRON
-        signal = cv2.multiply(radiance, e_per_unit * dn_per_e, dst=self._signal[:h, :w])
+        if shading is None:
+            signal = cv2.multiply(radiance, e_per_unit * dn_per_e, dst=self._signal[:h, :w])
+        else:
+            signal = cv2.multiply(radiance, shading, dst=self._signal[:h, :w], scale=e_per_unit * dn_per_e)
         if noise > 0:
             # variance in DN: shot (e·g²) = DN·dn_per_e, read (r·dn_per_e)²
             sd = cv2.multiply(signal, dn_per_e, dst=self._sd[:h, :w])
@@ -255,22 +263,32 @@ class Renderer:
         self._acc = np.empty((ch, cw), np.float32)
         self._scratch = np.empty((ch, cw), np.float32)
         self._distorted = np.empty((h, w), np.float32)
-        self._background = self._platform(np.random.default_rng(seed + 7919), (cw, ch))
         shade = np.random.default_rng(seed + 104729)
         self.clothing = float(shade.uniform(0.12, 0.4))  # sometimes a dark romper, sometimes light
         self.skin = float(SKIN * shade.uniform(0.85, 1.1))
         self._bracelet_models = {m.name: m for m in self.markers.bracelets}
         self._single_models = {m.name: m for m in self.markers.singles}
+        self.background = self._backdrop(seed, dictionary)
+        self._clothes = None if self.background.print_ is None else (self.clothing * self.background.print_).astype(np.float32)
+        self._mask = np.zeros((ch, cw), np.uint8)
 
-    @staticmethod
-    def _platform(rng: np.random.Generator, size: tuple[int, int]) -> np.ndarray:
-        """The robot's padded support: a soft mottled mid grey, fixed to the camera."""
-        cw, ch = size
-        coarse = rng.uniform(0.35, 0.6, (max(ch // 48, 2), max(cw // 48, 2))).astype(np.float32)
-        bg = cv2.resize(coarse, (cw, ch), interpolation=cv2.INTER_CUBIC)
-        fine = rng.uniform(-0.03, 0.03, (max(ch // 6, 2), max(cw // 6, 2))).astype(np.float32)
-        bg += cv2.resize(fine, (cw, ch), interpolation=cv2.INTER_LINEAR)
-        return np.clip(bg, 0.05, 0.95)
+    def _backdrop(self, seed: int, dictionary: cv2.aruco.Dictionary) -> backdrop.Background:
+        """The camera-fixed surroundings, built once (movitd/sim/background.py)."""
+        size = self.optics.canvas_size
+        if self.sc.background == "clean":
+            return backdrop.clean(np.random.default_rng(seed + 7919), size)
+        st = self.scene.state(0.0)
+        centre, half = self.scene.body_outline_mm["trunk"]
+        a = np.linspace(0, 2 * math.pi, 24, endpoint=False)
+        trunk = self.optics.pinhole(st.body.apply(
+            centre + np.stack([half[0] * np.cos(a), half[1] * np.sin(a), np.zeros_like(a)], axis=1)))
+        infant = np.array([*trunk.min(axis=0), *trunk.max(axis=0)])
+        sway = 30.0  # px: the body sways on the support; overlays keep this far from the back's markers
+        keep = [self._flat_box(self.markers.reference, st.reference) + [-sway, -sway, sway, sway]]
+        keep += [self._flat_box(self._single_models[n], p) + [-sway, -sway, sway, sway] for n, p in st.singles.items()]
+        bg = backdrop.cluttered(np.random.default_rng([seed, 7919]), size, infant_box=infant, keep_clear=keep,
+                                output_size=self.calibration.size, offset=self.optics.offset)
+        return backdrop.scrub_markers(bg, dictionary, self.optics)
 
     # --- drawing -------------------------------------------------------------------------------
 
@@ -279,8 +297,24 @@ class Renderer:
         for name, (centre, half) in self.scene.body_outline_mm.items():
             a = np.linspace(0, 2 * math.pi, 48, endpoint=False)
             pts_b = centre + np.stack([half[0] * np.cos(a), half[1] * np.sin(a), np.zeros_like(a)], axis=1)
-            value = self.clothing if name == "trunk" else self.skin * 0.9
-            _fill(canvas, o, self.optics.pinhole(body.apply(pts_b)), value)
+            outline = self.optics.pinhole(body.apply(pts_b))
+            if name == "trunk" and self._clothes is not None:
+                self._fill_printed(canvas, outline)
+            else:
+                _fill(canvas, o, outline, self.clothing if name == "trunk" else self.skin * 0.9)
+
+    def _fill_printed(self, canvas: np.ndarray, outline: np.ndarray) -> None:
+        """The trunk in the romper's print: copy the precomputed print through the outline's mask."""
+        ch, cw = canvas.shape
+        x0, y0 = max(int(outline[:, 0].min()) - 1, 0), max(int(outline[:, 1].min()) - 1, 0)
+        x1, y1 = min(int(outline[:, 0].max()) + 2, cw), min(int(outline[:, 1].max()) + 2, ch)
+        if x1 <= x0 or y1 <= y0:
+            return
+        mask = self._mask[y0:y1, x0:x1]
+        mask[...] = 0
+        p = np.round((outline - (x0, y0)) * 16).astype(np.int32)
+        cv2.fillConvexPoly(mask, p, (255,), lineType=cv2.LINE_8, shift=4)
+        cv2.copyTo(self._clothes[y0:y1, x0:x1], mask, canvas[y0:y1, x0:x1])
 
     def _draw_flat(self, canvas: np.ndarray, model: RigidModel, pose: Pose, origin: tuple[int, int]) -> None:
         for f in model.faces:
@@ -352,8 +386,9 @@ class Renderer:
         n = self.sc.blur_samples if blur_samples is None else blur_samples
         mid = self.scene.state(t_s)
         canvas = self._canvas
-        np.copyto(canvas, self._background)
+        np.copyto(canvas, self.background.base)
         self._draw_body(canvas, mid.body)
+        self.background.draw_overlays(canvas)
         by_depth = sorted(range(len(mid.limbs)), key=lambda i: -float(np.linalg.norm(mid.limbs[i].points[2])))
         for i in by_depth:
             self._draw_proximal(canvas, mid.limbs[i])
@@ -431,7 +466,8 @@ class Renderer:
                draw_markers: bool = True, t_ns: int = 0, out: np.ndarray | None = None) -> tuple[np.ndarray, SceneTruth]:
         """One sensor frame (uint8 HxW) at scene time `t_s` (mid-exposure) and what it truly shows."""
         radiance, _ = self.render_radiance(t_s, exposure_us, blur_samples=blur_samples, draw_markers=draw_markers)
-        image = self.sensor.expose(radiance, self.sc.illumination, exposure_us, gain, out=out)
+        image = self.sensor.expose(radiance, self.sc.illumination, exposure_us, gain, out=out,
+                                   shading=self.background.shading)
         return image, self.scene.truth(t_s, t_ns, markers_drawn=draw_markers)
 
     def true_corners(self, truth: SceneTruth) -> dict[int, np.ndarray]:

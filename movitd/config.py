@@ -94,11 +94,11 @@ class SyntheticConfig:
     speed_mm_s: float | None = field(default=None, metadata=check(_positive))  # 95th-pct bracelet speed; None = natural pace at cycle_s, capped at 304
     focus_mm: float | None = field(default=None, metadata=check(_positive))  # lens focus distance; None = distance_mm
     aperture_mm: float = field(default=1.24, metadata=check(_non_negative))  # entrance pupil (OV5647: 3.6 mm f/2.9); 0 = no defocus
+    background: Literal["cluttered", "clean"] = "cluttered"  # textured floor, robot frame, toys, light falloff; clean = plain mottled grey (unit tests)
 
 
 @dataclass(frozen=True)
 class CameraConfig:
-    background: Literal["cluttered", "clean"] = "cluttered"  # textured floor, robot frame, toys, light falloff; clean = plain mottled grey (unit tests)
     backend: Literal["picamera2", "opencv", "images", "synthetic"] = "synthetic"
     calibration: Path | None = None  # OpenCV FileStorage YAML; None = nominal OV5647 at `mode`
     fps: float = field(default=40.0, metadata=check(_positive))

@@ -1,6 +1,12 @@
-"""PiCamera against a fake Picamera2 that copies picamera2 0.3.38's API (tests/fakes/picamera2.py)."""
+"""PiCamera against a fake Picamera2 that copies picamera2 0.3.38's behaviour (tests/fakes/picamera2.py)."""
 
 from __future__ import annotations
+
+import gc
+import os
+import sys
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -8,8 +14,11 @@ import pytest
 from fakes import picamera2 as fake
 from movitd.camera.base import CameraError
 from movitd.camera.modes import ModeError, select_mode
-from movitd.camera.picam import PiCamera
+from movitd.camera.picam import LIMITED_RANGE, PiCamera
+from movitd.capture import Capture, FrameQueue
 from movitd.config import CameraConfig
+
+LINE_US = 23.216  # 1296x972 row time
 
 
 @pytest.fixture
@@ -19,6 +28,10 @@ def world(monkeypatch):
 
 def camera(**kw) -> PiCamera:
     return PiCamera(CameraConfig(backend="picamera2", **kw), 4780)
+
+
+def open_fds() -> int:
+    return len(os.listdir("/proc/self/fd"))
 
 
 def test_manual_exposure_is_in_the_configuration_before_start(world):
@@ -38,16 +51,41 @@ def test_manual_exposure_is_in_the_configuration_before_start(world):
     cam.close()
 
 
-def test_grayscale_is_the_y_plane_viewed_through_the_stride(world):
+def test_y_is_full_range_not_the_video_default(world):
+    cam = camera()
+    cam.open()
+    picam2 = world.instances[0]
+    assert picam2.camera_configuration()["colour_space"] == fake.ColorSpace.Sycc()
+    assert picam2.libcamera_config.at(0).color_space.range == fake.ColorSpace.Range.Full
+    frame = cam.read()
+    assert frame.image.max() == 255 and frame.image.min() == 0  # Rec709 would cap Y at 235, floor 16
+    frame.release()
+    cam.close()
+
+
+def test_limited_range_kept_by_libcamera_is_noticed(world, caplog):
+    world.isp_colour_space = fake.ColorSpace.Rec709()
+    cam = camera()
+    cam.open()
+    assert cam.y_range == LIMITED_RANGE and "limited-range Y" in caplog.text
+    frame = cam.read()
+    assert frame.image.max() == 235 and frame.image.min() == 16
+    frame.release()
+    cam.close()
+
+
+def test_grayscale_is_the_y_plane_viewed_in_the_request_buffer(world):
     cam = camera()
     cam.open()
     frame = cam.read()
-    stride = world.instances[0].stream_configuration("main")["stride"]
+    picam2 = world.instances[0]
+    stride = picam2.stream_configuration("main")["stride"]
     assert stride == 1344 != 1296  # padded rows: the case that breaks a naive reshape
     assert frame.image.shape == (972, 1296) and frame.image.dtype == np.uint8
-    assert frame.image.strides == (stride, 1)  # a view into the buffer, not a copy
-    assert not (frame.image == 0xEE).any()  # no padding bytes leaked into the picture
-    expected = (np.arange(1296)[None, :] + np.arange(972)[:, None]) % 200
+    assert frame.image.strides == (stride, 1)
+    assert np.shares_memory(frame.image, picam2.held[0].request.buffers["main"])  # no copy, no conversion
+    k = int(frame.image[0, 0])  # the scene: (x + y + frame) % 256; padding bytes are 0xEE
+    expected = (np.arange(1296)[None, :] + np.arange(972)[:, None] + k) % 256
     np.testing.assert_array_equal(frame.image, expected)
     frame.release()
     cam.close()
@@ -57,9 +95,11 @@ def test_frame_carries_what_the_sensor_applied_not_what_was_asked(world):
     cam = camera(gain=2.03)
     cam.open()
     frame = cam.read()
-    line_us = 23.216
-    assert frame.exposure_us == int(round(4780 / line_us) * line_us) != 4780
-    assert frame.gain == 2.0  # quantised to 1/16
+    applied_exposure = int(4780 / LINE_US) * LINE_US  # whole rows, rounded down
+    assert frame.exposure_us == int(applied_exposure) != 4780
+    assert frame.gain == 2.0  # 1/16 steps, rounded down
+    assert frame.digital_gain == pytest.approx(4780 * 2.03 / (applied_exposure * 2.0))  # the ISP makes up the rest
+    assert frame.digital_gain > 1.01
     # SensorTimestamp is the first row's end of exposure: back half an exposure, on half a readout.
     readout_ns = 972 * 1896 / 81_666_700 * 1e9
     assert frame.t_capture_ns == pytest.approx(10_000_000_000 - frame.exposure_us * 500 + readout_ns / 2, abs=1000)
@@ -67,8 +107,22 @@ def test_frame_carries_what_the_sensor_applied_not_what_was_asked(world):
     cam.close()
 
 
-def test_request_is_held_until_the_frame_is_released(world):
+def test_a_sensor_frame_nobody_read_is_a_gap_in_seq(world):
     cam = camera()
+    cam.open()
+    picam2 = world.instances[0]
+    seqs = []
+    for busy in (0, 0, 2, 0, 5):
+        picam2.elapse(busy)  # the tracker was busy for `busy` frames: picamera2 keeps only the newest
+        frame = cam.read()
+        seqs.append(frame.seq)
+        frame.release()
+    assert seqs == [0, 1, 3, 4, 9]  # 2, 5, 6, 7 and 8 were lost, and show as gaps
+    cam.close()
+
+
+def test_request_is_held_until_the_frame_is_released(world):
+    cam = camera(timeout_s=0.05)
     cam.open()
     picam2 = world.instances[0]
     frame = cam.read()
@@ -76,37 +130,67 @@ def test_request_is_held_until_the_frame_is_released(world):
     frame.release()
     frame.release()  # a second release is harmless
     assert picam2.held == []
-    frames = [cam.read() for _ in range(3)]
-    with pytest.raises(CameraError, match="no frame"):  # all buffers held: the camera starves
+    frames = [cam.read() for _ in range(4)]
+    with pytest.raises(CameraError, match="no frame"):  # all four buffers held: the camera starves
         cam.read()
     for f in frames:
         f.release()
-    cam.read().release()
     cam.close()
+
+
+def test_a_timed_out_capture_leaves_no_buffer_behind(world):
+    cam = camera(timeout_s=0.05)
+    cam.open()
+    picam2 = world.instances[0]
+    world.stall = True
+    with pytest.raises(CameraError, match="no frame"):
+        cam.read()
+    world.stall = False
+    for _ in range(10):  # going on without a reopen, as calibrate-exposure's loop or a retry would
+        cam.read().release()
+    assert picam2.held == []  # picamera2 left the timed-out job queued: it would have kept a frame
+    cam.close()
+    assert not picam2.is_open
+
+
+def test_close_after_a_stall_does_not_wait_behind_the_timed_out_capture(world):
+    cam = camera(timeout_s=0.05)
+    cam.open()
+    world.stall = True
+    with pytest.raises(CameraError, match="no frame"):
+        cam.read()
+    cam.close()  # the fake raises if stop() would wait forever for a frame
+    assert not world.instances[0].is_open
 
 
 def test_every_capture_waits_with_the_configured_timeout(world):
     cam = camera(timeout_s=0.5)
     cam.open()
     cam.read().release()
-    assert world.timeouts == [0.5]
+    assert 0.5 in world.timeouts and not any(w is None or w is True for w in world.timeouts)  # never forever
     cam.close()
 
 
-def test_set_exposure_sends_controls_while_running(world):
+def test_exposure_changes_reach_the_sensor_a_few_frames_later(world):
     cam = camera()
     cam.open()
+    cam.read().release()
     cam.set_exposure(3000, 4.0)
     log = world.instances[0].log
     assert log[-1] == ("set_controls", {"AeEnable": False, "ExposureTime": 3000, "AnalogueGain": 4.0})
-    frame = cam.read()
-    assert frame.gain == 4.0
-    frame.release()
+    gains = []
+    for _ in range(8):
+        frame = cam.read()
+        gains.append(frame.gain)
+        frame.release()
+    assert gains[0] == 2.0  # not on the next frame: the controls ride on the next request given back
+    assert gains[-1] == 4.0 and gains.index(4.0) >= 3
     cam.close()
 
 
 def test_stall_raises_camera_error_and_reopen_works(world):
-    cam = camera()
+    cam = camera(timeout_s=0.05)
+    cam.release_wait_s = 0.0
     cam.open()
     held = cam.read()  # the service may still hold a frame when the camera dies
     world.stall = True
@@ -128,8 +212,25 @@ def test_stall_raises_camera_error_and_reopen_works(world):
     cam.close()
 
 
+def test_a_late_release_after_a_reopen_leaves_the_new_sessions_frame_alone(world):
+    cam = camera()
+    cam.release_wait_s = 0.0
+    cam.open()
+    old = cam.read()
+    cam.close()  # takes old's buffer back: the tracker was too slow
+    cam.open()
+    new = cam.read()
+    assert new.seq == old.seq == 0  # the same number in both sessions
+    second = world.instances[1]
+    old.release()  # the tracker finishes with the stale frame now
+    assert len(second.held) == 1 and second.held[0].mapped == 1  # the new frame is still ours
+    new.release()
+    assert second.held == []  # and its buffer went back when its own release came
+    cam.close()
+
+
 def test_open_failure_is_a_camera_error(world):
-    world.fail_on_open = 1
+    world.fail_on_open = 1  # busy: another program holds the camera
     cam = camera()
     with pytest.raises(CameraError, match="cannot open Pi camera"):
         cam.open()
@@ -137,10 +238,27 @@ def test_open_failure_is_a_camera_error(world):
     cam.close()
 
 
-def test_missing_camera_is_a_camera_error(world):
+def test_missing_camera_is_a_camera_error_and_nothing_is_constructed(world):
     world.cameras = 0
     with pytest.raises(CameraError, match="rpicam-hello --list-cameras"):
         camera().open()
+    assert world.info_calls == 1 and world.constructed == 0
+
+
+@pytest.mark.parametrize("fault", ["absent", "busy"])
+def test_failed_opens_leak_no_file_descriptor(world, fault):
+    cam = camera()
+    gc.collect()
+    before = open_fds()
+    for _ in range(200):  # 10 s back-off: about half an hour of retries
+        if fault == "absent":
+            world.cameras = 0
+        else:
+            world.fail_on_open = 1
+        with pytest.raises(CameraError):
+            cam.open()
+    gc.collect()
+    assert open_fds() == before
 
 
 def test_read_before_open_is_a_camera_error(world):
@@ -149,10 +267,35 @@ def test_read_before_open_is_a_camera_error(world):
 
 
 def test_missing_picamera2_says_how_to_install_it(monkeypatch):
-    import sys
     monkeypatch.setitem(sys.modules, "picamera2", None)
     with pytest.raises(CameraError, match="--system-site-packages"):
         camera().open()
+
+
+def test_picamera2_built_for_another_numpy_names_the_mismatch_and_the_fix(monkeypatch, tmp_path):
+    fake.install_numpy_mismatch(monkeypatch, tmp_path)
+    with pytest.raises(CameraError) as e:
+        camera().open()
+    msg = str(e.value)
+    assert np.__version__ in msg and "numpy.dtype size changed" in msg
+    assert "pip install 'numpy<2'" in msg and "hw/README.md" in msg
+
+
+def test_the_capture_thread_gets_every_buffer_back(world):
+    """The real capture thread over the fake: frames flow, drops release, nothing leaks at stop."""
+    cam = camera(timeout_s=0.5)
+    q = FrameQueue(depth=2)
+    cap = Capture(cam, q, backoff_s=(0.01, 0.05))
+    cap.start()
+    got, end = [], time.monotonic() + 10
+    while len(got) < 30 and time.monotonic() < end:
+        frame = q.get(0.1)
+        if frame is not None:
+            got.append(frame.seq)
+            frame.release()
+    cap.stop()
+    assert len(got) == 30 and got == sorted(set(got))
+    assert world.instances[0].held == [] and not world.instances[0].is_open
 
 
 @pytest.mark.parametrize("size,fps", [((640, 480), 58.9), ((1296, 972), 43.2), ((1920, 1080), 30.6), ((2592, 1944), 15.6)])
@@ -175,9 +318,6 @@ def test_unknown_size_is_refused_with_the_alternatives():
 
 
 def test_close_waits_for_the_frame_the_tracker_is_still_reading(world, caplog):
-    import threading
-    import time
-
     cam = camera()
     cam.open()
     frame = cam.read()

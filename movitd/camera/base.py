@@ -31,6 +31,7 @@ class Frame:
     gain: float  # analogue gain as applied
     truth: Any = None  # simulated camera only: the scene's true poses (movitd.sim.scene.SceneTruth)
     release: Callable[[], None] = field(default=_noop, repr=False)  # give the buffer back; call once
+    digital_gain: float = 1.0  # the ISP's gain on top (Pi: makes up exposure/gain rounding); 1 elsewhere
 
 
 class Camera(Protocol):

@@ -3,8 +3,19 @@
 Exposure, gain and frame duration go into the configuration's controls so the very first frame
 is already at the budgeted exposure (auto exposure never runs). Each frame's image is the Y plane
 of the YUV420 main stream, viewed in place in the camera's buffer (rows are padded to the ISP's
-stride); the request stays checked out until `Frame.release()`, and what the sensor applied
-(exposure, gain, timestamp) is read from that request's metadata.
+stride): no conversion, no copy. The request stays checked out until `Frame.release()`, and what
+the sensor applied (exposure, analogue and digital gain, timestamp) is read from its metadata.
+
+What picamera2 0.3.38 does by itself and movitd has to undo or work around:
+- `create_video_configuration` picks Rec709 (limited range, Y in 16..235) for 1280x720 and up,
+  SMPTE170M (also limited) below; we ask for full-range sYCC and check what libcamera kept.
+- `Picamera2.__init__` opens a pipe before it looks for the camera and leaks it when none is
+  there; we ask `global_camera_info()` first and close the pipe of a construction that failed.
+- `capture_request(wait=...)` that times out leaves its job queued to swallow the next frame,
+  with nobody to release it; we cancel it (`cancel_all_and_flush`) and give back whatever it got.
+- libcamera's request sequence counts requests, not sensor frames (a frame that found no request
+  waiting is dropped by the pipeline unseen), so `Frame.seq` is derived from `SensorTimestamp`
+  and the frame's `FrameDuration`: a skipped sensor frame is a gap.
 
 Timestamps: on the Raspberry Pi, `SensorTimestamp` is the frame-start interrupt, i.e. when the
 first row has finished exposing and starts to be read out (picamera2 itself takes
@@ -17,7 +28,10 @@ the rolling-shutter readout.
 from __future__ import annotations
 
 import logging
+import os
+import threading
 import time
+from concurrent.futures import CancelledError
 from typing import Any
 
 from ..config import CameraConfig
@@ -27,6 +41,8 @@ from .modes import select_mode
 log = logging.getLogger(__name__)
 
 BUFFERS = 4  # one being processed, one completed waiting, two being filled
+FLUSH_WAIT_S = 0.5  # after cancelling a timed-out capture: how long its late result may take to land
+FULL_RANGE, LIMITED_RANGE = (0, 255), (16, 235)
 
 
 def to_monotonic_ns(sensor_ns: int) -> int:
@@ -36,6 +52,26 @@ def to_monotonic_ns(sensor_ns: int) -> int:
     if abs(sensor_ns - boot) < abs(sensor_ns - mono):
         return sensor_ns - (boot - mono)
     return sensor_ns
+
+
+class _Held:
+    """One checked-out request: released once, by whoever comes first (the tracker or close())."""
+
+    __slots__ = ("owner", "request", "mapped", "done")
+
+    def __init__(self, owner: PiCamera, request: Any, mapped: Any) -> None:
+        self.owner, self.request, self.mapped, self.done = owner, request, mapped, False
+
+    def release(self) -> None:
+        with self.owner._lock:
+            if self.done:
+                return  # released already (by close(), or twice): never touch another frame
+            self.done = True
+            self.owner._held.discard(self)
+        try:
+            self.mapped.__exit__(None, None, None)
+        finally:
+            self.request.release()
 
 
 class PiCamera:
@@ -49,28 +85,28 @@ class PiCamera:
         self.gain = float(cam_cfg.gain)
         w, h = self.mode.size
         self.description = f"OV5647 {w}x{h} @ {cam_cfg.fps:g} fps (picamera2)"
+        self.y_range = FULL_RANGE  # the levels Y uses, as libcamera configured them (checked at open)
         self._cam: Any = None
         self._mapped_array: Any = None
-        self._outstanding: dict[int, Any] = {}  # seq -> release function of frames not yet released
+        self._lock = threading.Lock()
+        self._held: set[_Held] = set()  # frames handed out and not yet released
         self._seq = 0
+        self._last_ts: int | None = None
         self.release_wait_s = 0.5  # how long close() waits for a frame being tracked
 
     # --- lifecycle -----------------------------------------------------------------------------
     def open(self) -> None:
         if self._cam is not None:
             return
+        Picamera2, MappedArray, libcamera = _import_picamera2()
         try:
-            from picamera2 import MappedArray, Picamera2
-        except ImportError as e:
-            raise CameraError(
-                f"picamera2 is not importable ({e}); on Raspberry Pi OS install python3-picamera2 with "
-                f"apt and create the venv with --system-site-packages (see hw/README.md)") from None
-        self._mapped_array = MappedArray
-        try:
-            cam = Picamera2(self.camera_num)
+            cameras = Picamera2.global_camera_info()
         except Exception as e:
-            raise CameraError(f"cannot open Pi camera {self.camera_num}: {e} "
-                              f"(check the cable and `rpicam-hello --list-cameras`)") from e
+            raise CameraError(f"cannot list the Pi cameras: {e}") from e
+        if self.camera_num >= len(cameras):
+            raise CameraError(f"no Pi camera {self.camera_num} found ({len(cameras)} connected): check the "
+                              f"ribbon cable and `rpicam-hello --list-cameras`")
+        cam = _construct(Picamera2, self.camera_num)
         try:
             model = cam.camera_properties.get("Model")
             if model != "ov5647":
@@ -78,6 +114,7 @@ class PiCamera:
             w, h = self.mode.size
             config = cam.create_video_configuration(
                 main={"size": (w, h), "format": "YUV420"},
+                colour_space=libcamera.ColorSpace.Sycc(),  # full-range Y; the video default is limited
                 controls=self._controls(self.exposure_us, self.gain) | {"FrameDurationLimits": self._frame_us()},
                 buffer_count=BUFFERS,
                 sensor={"output_size": (w, h), "bit_depth": 10},
@@ -89,6 +126,10 @@ class PiCamera:
             sensor = cam.camera_configuration().get("sensor") or {}
             if sensor.get("output_size") is not None and tuple(sensor["output_size"]) != (w, h):
                 raise CameraError(f"sensor chose mode {sensor['output_size']}, not {w}x{h}")
+            self.y_range = _y_range(cam, libcamera)
+            if self.y_range != FULL_RANGE:
+                log.warning("libcamera configured limited-range Y (%d..%d), not the full range asked for: "
+                            "levels are compressed and calibrate-exposure rescales them", *self.y_range)
             self._stride = int(main["stride"])
             cam.start()
         except Exception as e:
@@ -96,8 +137,9 @@ class PiCamera:
             if isinstance(e, CameraError):
                 raise
             raise CameraError(f"cannot start Pi camera: {e}") from e
+        self._mapped_array = MappedArray
         self._cam = cam
-        self._seq = 0
+        self._seq, self._last_ts = 0, None
         log.info("%s: exposure %d us, gain %.2f, Y stride %d", self.description, self.exposure_us, self.gain, self._stride)
 
     def close(self) -> None:
@@ -107,11 +149,13 @@ class PiCamera:
         give it `release_wait_s` to finish before its buffer is taken back.
         """
         deadline = time.monotonic() + self.release_wait_s
-        while self._outstanding and time.monotonic() < deadline:
+        while self._held and time.monotonic() < deadline:
             time.sleep(0.002)
-        for seq, release in list(self._outstanding.items()):
-            log.warning("Pi camera closing with frame %d still held; taking its buffer back", seq)
-            release()
+        with self._lock:
+            left = list(self._held)
+        for held in left:
+            log.warning("Pi camera closing with a frame still held; taking its buffer back")
+            held.release()
         cam, self._cam = self._cam, None
         if cam is not None:
             _quietly_close(cam)
@@ -122,8 +166,10 @@ class PiCamera:
         if cam is None:
             raise CameraError("Pi camera is not open")
         try:
-            request = cam.capture_request(wait=self.cfg.timeout_s)
+            job = cam.capture_request(wait=False)
+            request = cam.wait(job, self.cfg.timeout_s)
         except TimeoutError:
+            self._flush(cam, job)
             raise CameraError(f"no frame from the Pi camera for {self.cfg.timeout_s:g} s "
                               f"(cable, power, or 'frontend has timed out')") from None
         except Exception as e:
@@ -136,25 +182,18 @@ class PiCamera:
         except Exception as e:
             request.release()
             raise CameraError(f"Pi camera frame unreadable: {e}") from e
-        seq = self._seq
-        self._seq += 1
-
-        def release() -> None:
-            if self._outstanding.pop(seq, None) is None:
-                return  # released already (by close(), or twice)
-            try:
-                mapped.__exit__(None, None, None)
-            finally:
-                request.release()
-
-        self._outstanding[seq] = release
+        held = _Held(self, request, mapped)
+        with self._lock:
+            self._held.add(held)
         exposure_us = int(md["ExposureTime"])
-        t_mid = (to_monotonic_ns(int(md["SensorTimestamp"])) - exposure_us * 500
-                 + int(self.mode.readout_us * 500))
-        return Frame(y_plane, seq, t_mid, exposure_us, float(md["AnalogueGain"]), None, release)
+        sensor_ns = int(md["SensorTimestamp"])
+        t_mid = to_monotonic_ns(sensor_ns) - exposure_us * 500 + int(self.mode.readout_us * 500)
+        return Frame(y_plane, self._sensor_seq(sensor_ns, md.get("FrameDuration")), t_mid, exposure_us,
+                     float(md["AnalogueGain"]), None, held.release,
+                     digital_gain=float(md.get("DigitalGain", 1.0)))
 
     def set_exposure(self, exposure_us: int, gain: float) -> None:
-        """Takes effect a few frames later (libcamera pipelines controls); kept for reopens."""
+        """Sent with the next request given back, applied ~2 frames after that; kept for reopens."""
         self.exposure_us, self.gain = int(exposure_us), float(gain)
         if self._cam is not None:
             try:
@@ -163,6 +202,29 @@ class PiCamera:
                 raise CameraError(f"cannot set exposure: {e}") from e
 
     # --- helpers -------------------------------------------------------------------------------
+    def _sensor_seq(self, sensor_ns: int, frame_duration_us: Any) -> int:
+        """Sensor frames since open: consecutive timestamps one frame duration apart step by one."""
+        if self._last_ts is not None:
+            period_ns = 1000 * (float(frame_duration_us) if frame_duration_us else self._frame_us()[0])
+            self._seq += max(1, round((sensor_ns - self._last_ts) / period_ns))
+        self._last_ts = sensor_ns
+        return self._seq
+
+    def _flush(self, cam: Any, job: Any) -> None:
+        """After a timeout: cancel the queued capture so no frame goes to it, release one that did."""
+        try:
+            cam.cancel_all_and_flush()
+        except Exception as e:
+            log.warning("Pi camera cancel_all_and_flush failed: %s", e)
+        try:
+            late = job.get_result(timeout=FLUSH_WAIT_S)
+        except (CancelledError, TimeoutError):
+            return  # cancelled before any frame reached it
+        except Exception as e:
+            log.warning("the timed-out capture ended with %s", e)
+            return
+        late.release()  # it got a frame just as we gave up: back to the camera
+
     def _frame_us(self) -> tuple[int, int]:
         period = int(round(1e6 / self.cfg.fps))
         return (period, period)
@@ -176,8 +238,64 @@ class PiCamera:
         return {"AeEnable": False, "ExposureTime": exposure, "AnalogueGain": float(gain)}
 
 
+def _import_picamera2() -> tuple[Any, Any, Any]:
+    """picamera2's Picamera2 and MappedArray, and libcamera; the install mistakes said as such."""
+    try:
+        from picamera2 import MappedArray, Picamera2
+        import libcamera
+    except ImportError as e:
+        raise CameraError(
+            f"picamera2 is not importable ({e}); on Raspberry Pi OS install python3-picamera2 with "
+            f"apt and create the venv with --system-site-packages (see hw/README.md)") from None
+    except ValueError as e:
+        if "numpy" not in str(e):
+            raise
+        import numpy
+        raise CameraError(
+            f"picamera2 cannot be imported under numpy {numpy.__version__} ({e}): Raspberry Pi OS builds "
+            f"its picamera2 and simplejpeg against Bookworm's numpy 1.24, and numpy 2 is binary "
+            f"incompatible (picamera2 issues #1088, #1211). A pip in the venv pulled numpy 2 (opencv-python-"
+            f"headless >= 4.12 needs it). Fix: /opt/movitd/venv/bin/pip install 'numpy<2' "
+            f"'opencv-python-headless<4.12' (what movitd's [pi] extra pins; see hw/README.md)") from None
+    return Picamera2, MappedArray, libcamera
+
+
+def _construct(Picamera2: Any, camera_num: int) -> Any:
+    """`Picamera2(camera_num)`, without the notify pipe a failed __init__ leaves open.
+
+    picamera2 opens the pipe first; if the camera is then missing or busy, `is_open` stays False
+    and close() returns early, so nothing ever closes it: one fd per retry. Only in that case
+    (close() will never run its own cleanup) do we close the two ends here.
+    """
+    cam = Picamera2.__new__(Picamera2)
+    try:
+        cam.__init__(camera_num)
+    except Exception as e:
+        if getattr(cam, "is_open", False):
+            _quietly_close(cam)  # got as far as opening: its own close() frees the pipe
+        else:
+            reader, writer = getattr(cam, "notifymeread", None), getattr(cam, "notifyme_w", None)
+            if reader is not None:
+                reader.close()
+            if writer is not None:
+                os.close(writer)
+        raise CameraError(f"cannot open Pi camera {camera_num}: {e} "
+                          f"(busy in another program? check `rpicam-hello --list-cameras`)") from e
+    return cam
+
+
+def _y_range(cam: Any, libcamera: Any) -> tuple[int, int]:
+    """The range libcamera kept for the main stream (picamera2's own copy drops the range)."""
+    try:
+        space = cam.libcamera_config.at(0).color_space
+    except Exception:
+        space = cam.camera_configuration().get("colour_space")
+    full = space is not None and space.range == libcamera.ColorSpace.Range.Full
+    return FULL_RANGE if full else LIMITED_RANGE
+
+
 def _quietly_close(cam: Any) -> None:
-    """Close whatever state the camera is in; after a timeout picamera2 wants its jobs flushed first."""
+    """Close whatever state the camera is in: queued jobs first, or stop() waits behind them."""
     for step in ("cancel_all_and_flush", "stop", "close"):
         try:
             getattr(cam, step)()

@@ -3,7 +3,9 @@
 The exposure is fixed by the motion-blur budget (exposure.py); what is left to tune is the
 analogue gain. This command sets the budgeted exposure, then walks the gain over live frames
 until the markers' white border is bright but not clipped and well above their black square,
-measured on the markers themselves (on scene brightness while none is in view). It then
+measured on the markers themselves (on scene brightness while none is in view). Levels are on
+the full 0..255 scale whatever range the camera's Y uses (a limited-range 16..235 Y is rescaled,
+and its clipping is judged where it clips). It then
 checks the detection rate for a few seconds at that setting, prints a short report, and with
 --write stores camera.exposure_us and camera.gain in the config file (configedit.py).
 """
@@ -24,8 +26,8 @@ from .exposure import max_speed_for, plan_exposure
 from .vision.geometry import marker_set
 
 
-WHITE_LOW, WHITE_HIGH, WHITE_TARGET = 170.0, 235.0, 205.0  # 8-bit level of the white border
-CLIPPED_LEVEL, CLIPPED_MAX = 250, 0.01  # at most 1 % of white samples at or above 250
+WHITE_LOW, WHITE_HIGH, WHITE_TARGET = 170.0, 235.0, 205.0  # 8-bit full-range level of the white border
+CLIPPED_LEVEL, CLIPPED_MAX = 250, 0.01  # at most 1 % of white samples at or above 250 (full range)
 MIN_CONTRAST = 0.35  # (white - black) / 255 below this is poor
 MAX_STEPS = 10
 GAMMA_Y = 2.2  # Y is gamma-encoded: brightness ~ gain^(1/2.2)
@@ -68,12 +70,22 @@ _UNIT = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], np.float32)  # ArUco corn
 
 
 class LevelMeter:
-    """Black/white levels on the configured markers, using the config's ArUco dictionary."""
+    """Black/white levels on the configured markers, using the config's ArUco dictionary.
 
-    def __init__(self, cfg: config.Config):
+    `y_range` is the camera's (black, white) code values: (0, 255) for full-range Y, (16, 235)
+    for the limited range of video colour spaces. Levels come out on the full 0..255 scale.
+    """
+
+    def __init__(self, cfg: config.Config, y_range: tuple[int, int] = (0, 255)):
         self.ids = set(marker_set(cfg.markers).owner())
         dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, cfg.markers.dictionary))
         self.detector = cv2.aruco.ArucoDetector(dictionary, cv2.aruco.DetectorParameters())
+        self.y_lo, y_hi = y_range
+        self.y_scale = 255.0 / (y_hi - self.y_lo)
+        self.clip_code = self.y_lo + CLIPPED_LEVEL / self.y_scale  # where CLIPPED_LEVEL falls in camera codes
+
+    def _full(self, code: float) -> float:
+        return (code - self.y_lo) * self.y_scale
 
     def detect(self, image: np.ndarray) -> list[np.ndarray]:
         corners, ids, _ = self.detector.detectMarkers(image)
@@ -95,11 +107,11 @@ class LevelMeter:
         if found and sum(len(x) for x in whites):
             white = np.concatenate(whites)
             black = np.concatenate(blacks)
-            return Levels(float(np.median(white)), float(np.median(black)),
-                          float(np.mean(white >= CLIPPED_LEVEL)), True, len(found))
+            return Levels(self._full(np.median(white)), self._full(np.median(black)),
+                          float(np.mean(white >= self.clip_code)), True, len(found))
         sample = image[::4, ::4]
-        return Levels(float(np.percentile(sample, 99)), float(np.percentile(sample, 1)),
-                      float(np.mean(sample >= CLIPPED_LEVEL)), False)
+        return Levels(self._full(np.percentile(sample, 99)), self._full(np.percentile(sample, 1)),
+                      float(np.mean(sample >= self.clip_code)), False)
 
 
 @dataclass
@@ -107,6 +119,7 @@ class Result:
     exposure_us: int  # as the sensor applied it
     gain: float
     levels: Levels
+    digital_gain: float  # what the ISP added on the last frame measured (Pi: exposure/gain rounding)
     detection_rate: float
     frames: int
     warnings: list[str]
@@ -121,14 +134,15 @@ def _frames(camera: Camera, n: int):
             frame.release()
 
 
-def _measure_at(camera: Camera, meter: LevelMeter, exposure_us: int, gain: float) -> tuple[Levels, int, float]:
+def _measure_at(camera: Camera, meter: LevelMeter, exposure_us: int,
+                gain: float) -> tuple[Levels, int, float, float]:
     """Set the gain, wait for the sensor to apply it (read back), average a few frames."""
     camera.set_exposure(exposure_us, gain)
     seen: list[Levels] = []
     skipped = 0
-    applied = (exposure_us, gain)
+    applied = (exposure_us, gain, 1.0)
     for frame in _frames(camera, SETTLE_FRAMES + MEASURE_FRAMES):
-        applied = (frame.exposure_us, frame.gain)
+        applied = (frame.exposure_us, frame.gain, frame.digital_gain)
         settled = abs(frame.gain - gain) <= max(0.04 * gain, 1 / 16)
         if not (settled or seen) and skipped < SETTLE_FRAMES:  # sources that cannot change gain go on after the wait
             skipped += 1
@@ -140,17 +154,17 @@ def _measure_at(camera: Camera, meter: LevelMeter, exposure_us: int, gain: float
     levels = Levels(float(np.mean([s.white for s in on])), float(np.mean([s.black for s in on])),
                     float(np.mean([s.clipped for s in on])), on[0].on_markers,
                     int(round(np.mean([s.markers for s in on]))))
-    return levels, applied[0], applied[1]
+    return levels, applied[0], applied[1], applied[2]
 
 
 def tune_gain(camera: Camera, meter: LevelMeter, exposure_us: int, start_gain: float,
-              min_gain: float, max_gain: float) -> tuple[float, Levels, int, list[str]]:
+              min_gain: float, max_gain: float) -> tuple[float, Levels, int, float, list[str]]:
     """Walk the gain until the white border sits in [WHITE_LOW, WHITE_HIGH] without clipping."""
     gain = min(max(start_gain, min_gain), max_gain)
     lo, hi = min_gain, max_gain  # bracket: too dark at lo, too bright at hi (once seen)
     dark_seen = bright_seen = False
     warnings: list[str] = []
-    levels, applied_exposure, _ = _measure_at(camera, meter, exposure_us, gain)
+    levels, applied_exposure, _, digital = _measure_at(camera, meter, exposure_us, gain)
     for _ in range(MAX_STEPS):
         too_bright = levels.white > WHITE_HIGH or levels.clipped > CLIPPED_MAX
         too_dark = levels.white < WHITE_LOW
@@ -180,10 +194,10 @@ def tune_gain(camera: Camera, meter: LevelMeter, exposure_us: int, start_gain: f
             if too_bright and levels.white >= CLIPPED_LEVEL:
                 new = gain / 2  # clipped: the level says nothing about how far over it is
         gain = float(min(max(new, min_gain), max_gain))
-        levels, applied_exposure, _ = _measure_at(camera, meter, exposure_us, gain)
+        levels, applied_exposure, _, digital = _measure_at(camera, meter, exposure_us, gain)
     else:
         warnings.append(f"gain did not settle in {MAX_STEPS} steps (white {levels.white:.0f}); lighting may be changing")
-    return gain, levels, applied_exposure, warnings
+    return gain, levels, applied_exposure, digital, warnings
 
 
 def detection_rate(camera: Camera, meter: LevelMeter, n_frames: int) -> float:
@@ -201,10 +215,11 @@ def run(cfg: config.Config, seconds: float) -> tuple[Result, object]:
     cal = (calibration.load(cfg.camera.calibration) if cfg.camera.calibration is not None
            else calibration.nominal_ov5647(cfg.camera.mode))
     camera = make_camera(cfg, cal, plan.exposure_us)
-    meter = LevelMeter(cfg)
     camera.open()
     try:
-        gain, levels, applied_exposure, warnings = tune_gain(
+        y_range = getattr(camera, "y_range", (0, 255))  # the Pi camera knows it once open
+        meter = LevelMeter(cfg, y_range)
+        gain, levels, applied_exposure, digital, warnings = tune_gain(
             camera, meter, plan.exposure_us, plan.gain, plan.limits.min_gain, plan.limits.max_gain)
         n = max(1, int(round(seconds * cfg.camera.fps)))
         rate = detection_rate(camera, meter, n)
@@ -217,7 +232,10 @@ def run(cfg: config.Config, seconds: float) -> tuple[Result, object]:
     elif levels.contrast < MIN_CONTRAST:
         warnings.append(f"marker contrast {levels.contrast:.2f} is low (want >= {MIN_CONTRAST}): "
                         f"more even light, matte print, or check focus")
-    return Result(applied_exposure, round(gain, 3), levels, rate, n, warnings), plan
+    if y_range != (0, 255):
+        warnings.append(f"the camera delivers limited-range Y ({y_range[0]}..{y_range[1]}); levels above are "
+                        f"rescaled to 0..255, and detection sees less contrast than it could")
+    return Result(applied_exposure, round(gain, 3), levels, digital, rate, n, warnings), plan
 
 
 def report(cfg: config.Config, result: Result, plan) -> str:
@@ -225,7 +243,8 @@ def report(cfg: config.Config, result: Result, plan) -> str:
     lines = [
         f"exposure   {result.exposure_us} us applied (budget {plan.budget_us:.0f} us: gamma {plan.gamma:g} x "
         f"q {plan.q_min_mm:.2f} mm / {plan.max_speed_mm_s:g} mm/s)",
-        f"gain       {result.gain:.2f}",
+        f"gain       {result.gain:.2f} analogue x {result.digital_gain:.3f} digital (the ISP making up the "
+        f"sensor's rounding of exposure and gain) = {result.gain * result.digital_gain:.2f}",
         (f"levels     white border {lv.white:.0f}, black square {lv.black:.0f}, contrast {lv.contrast:.2f}, "
          f"clipped {100 * lv.clipped:.1f} % ({lv.markers} markers)") if lv.on_markers else
         f"levels     scene 99th percentile {lv.white:.0f} (no marker in view)",

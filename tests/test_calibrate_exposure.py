@@ -117,3 +117,39 @@ def test_bad_config_is_reported_not_raised(tmp_path, capsys):
     path.write_text("markers: {reference: {id: 0, size_mm: -1}}\n")
     assert cli.main(["calibrate-exposure", "--config", str(path)]) == 2
     assert "size_mm" in capsys.readouterr().err
+
+
+def test_limited_range_y_is_rescaled_and_its_clipping_seen_where_it_clips(sheet):
+    overexposed = cv2.convertScaleAbs(sheet, alpha=2.0)
+    limited = cv2.convertScaleAbs(overexposed, alpha=219 / 255, beta=16)  # what a Rec709 stream delivers
+    assert limited.max() == 235  # the 250 threshold on raw codes could never fire
+    cfg = config.parse(ARUCO_SHEET)
+    levels = LevelMeter(cfg, y_range=(16, 235)).measure(limited)
+    full = LevelMeter(cfg).measure(overexposed)
+    assert levels.on_markers and levels.clipped > 0.5 and levels.white == pytest.approx(255, abs=1)
+    assert levels.black == pytest.approx(full.black, abs=2)  # same scale as a full-range camera's
+
+
+PI_CONFIG = """\
+markers:
+  reference: {id: 0, size_mm: 60}
+camera:
+  backend: picamera2
+  mode: [640, 480]
+  fps: 30
+  gain: 1.0
+"""
+
+
+def test_on_the_pi_camera_the_report_gives_the_digital_gain(monkeypatch, tmp_path):
+    from fakes import picamera2 as fake
+    fake.install(monkeypatch)
+    path = tmp_path / "movitd.yaml"
+    path.write_text(PI_CONFIG)
+    cfg = config.load(path)
+    result, plan = calibrate_exposure.run(cfg, seconds=0.2)
+    # exposure in whole rows and gain in 1/16 steps, both rounded down: the ISP makes up the rest
+    assert result.exposure_us < plan.exposure_us and result.digital_gain > 1.0
+    text = calibrate_exposure.report(cfg, result, plan)
+    assert f"x {result.digital_gain:.3f} digital" in text
+    assert not result.levels.on_markers and WHITE_LOW <= result.levels.white <= WHITE_HIGH

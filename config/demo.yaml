@@ -21,3 +21,5 @@ motion: {max_speed_mm_s: 304, blur_gamma: 0.5}
 outputs:
   - {type: udp, host: 127.0.0.1, port: 5005, format: json}
 status: {interval_s: 5}
+# the status page for setting up (live view, numbers): http://127.0.0.1:8080/  or, over ssh: movitd status
+health: {enabled: true, bind: 127.0.0.1, port: 8080}

@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate-camera": ("movitd.commands.calibrate_camera", "intrinsic calibration from ChArUco photos"),
     "markers": ("movitd.commands.markers", "print markers, bracelets and calibration boards"),
     "listen": ("movitd.commands.listen", "receive and print the stream, as the gesture computer would"),
+    "status": ("movitd.commands.status", "print the running daemon's status from its health endpoint"),
 }
 
 

@@ -13,6 +13,7 @@ valid); only the image hand-over takes a lock, for a pointer swap.
 from __future__ import annotations
 
 import dataclasses
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -106,7 +107,7 @@ class StatusBoard:
         self.camera_detail = ""
         self.camera_since = self.t_start
         self.dropped = 0  # frames the hand-over queue dropped (the loop was busy)
-        self.skipped = 0  # gaps in frame numbers: frames the camera delivered that never reached us
+        self.skipped = 0  # gaps in frame numbers: frames that never reached tracking (the dropped among them)
         self._last_seq: int | None = None
         self._last_view_t = -1e9
         self._view_version = 0
@@ -270,7 +271,7 @@ def _quantile(sorted_values: list[float], q: float) -> float | None:
     """Nearest-rank quantile; None for no data."""
     if not sorted_values:
         return None
-    k = min(len(sorted_values) - 1, max(0, int(round(q * len(sorted_values) + 0.5)) - 1))
+    k = min(len(sorted_values) - 1, max(0, math.ceil(q * len(sorted_values)) - 1))
     return round(sorted_values[k], 2)
 
 

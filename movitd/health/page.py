@@ -29,8 +29,9 @@ def _rows(status: dict) -> str:
         ("health", "reason", status["reason"]),
         ("camera", "camera", f"{cam['backend']} {cam['mode'][0]}x{cam['mode'][1]}, {cam['state']}"),
         ("fps", "fps", f"{_fmt(cam['fps'])} of {_fmt(cam['fps_configured'])}"),
-        ("exposure / gain", "exposure", f"{_fmt(cam['exposure_us'], ' us')} / {_fmt(cam['gain'])}"),
-        ("dropped frames", "dropped", f"{cam['dropped_frames']} (skipped {cam['skipped_frames']})"),
+        ("exposure / gain", "exposure", f"{_fmt(cam['exposure_us'], ' us')} / "
+                                        f"{'–' if cam['gain'] is None else format(cam['gain'], '.2f')}"),
+        ("frames dropped / missed", "dropped", f"{cam['dropped_frames']} / {cam['skipped_frames']}"),
         ("processing ms p50 / p95", "processing", f"{_fmt(pms['p50'])} / {_fmt(pms['p95'])}"),
         ("reference", "reference", f"{'seen' if ref['valid'] else 'NOT SEEN'}, {_fmt(ref['tracked_pct'], ' %')} "
                                    f"of 10 s, last {_fmt(ref['last_seen_s'], ' s')} ago"),
@@ -63,8 +64,8 @@ async function poll() {
     set("state", s.state); set("reason", s.reason);
     set("camera", `${c.backend} ${c.mode[0]}x${c.mode[1]}, ${c.state}`);
     set("fps", `${f1(c.fps)} of ${f1(c.fps_configured)}`);
-    set("exposure", `${f1(c.exposure_us)} us / ${f1(c.gain)}`);
-    set("dropped", `${c.dropped_frames} (skipped ${c.skipped_frames})`);
+    set("exposure", `${f1(c.exposure_us)} us / ${c.gain === null ? "–" : c.gain.toFixed(2)}`);
+    set("dropped", `${c.dropped_frames} / ${c.skipped_frames}`);
     set("processing", `${f1(p.p50)} / ${f1(p.p95)}`);
     set("reference", `${ref.valid ? "seen" : "NOT SEEN"}, ${f1(ref.tracked_pct)} % of 10 s, last ${f1(ref.last_seen_s)} s ago`);
     for (const [n, o] of Object.entries({...s.limbs, ...s.singles}))
@@ -88,13 +89,15 @@ setTimeout(poll, 1000);
 
 _STYLE = """
 body { font: 14px system-ui, sans-serif; margin: 12px; background: #111; color: #ddd; }
-main { display: flex; flex-wrap: wrap; gap: 16px; align-items: flex-start; }
-img { max-width: min(100%, 800px); border: 1px solid #444; background: #000; }
+main { display: grid; grid-template-columns: minmax(0, 800px) minmax(300px, 1fr); gap: 16px; align-items: start; }
+@media (max-width: 900px) { main { grid-template-columns: 1fr; } }
+img { width: 100%; height: auto; border: 1px solid #444; background: #000; }
 table { border-collapse: collapse; }
 th { text-align: left; padding: 2px 12px 2px 0; color: #999; font-weight: normal; }
 td { padding: 2px 0; font-variant-numeric: tabular-nums; }
 body[data-state="tracking"] h1 span { color: #5d5; }
 h1 span { color: #fb3; }
+a { color: #8cf; }
 """
 
 
@@ -107,7 +110,7 @@ def render(status: dict, token: str | None = None) -> str:
 <body data-state="{html.escape(status['state'])}">
 <h1>movitd <span>{html.escape(status['state'])}</span></h1>
 <main>
-<img id="view" src="/view.jpg{suffix}" alt="live camera view (no frame yet)" width="800">
+<img id="view" src="/view.jpg{suffix}" alt="live camera view (no frame yet)">
 <div><table id="numbers">
 {_rows(status)}
 </table><p>updated <span id="updated">at page load</span> · <a href="/status{suffix}">/status</a> ·

@@ -3,10 +3,13 @@
 Why not http.server: its ThreadingHTTPServer starts a thread per connection with no bound, and
 its handlers block on a slow client. A Pi 3 has four cores and ~900 MB; the tracking loop needs
 them. Here a single thread serves everything: at most `max_clients` connections are open (more
-are answered 503 and closed at once), a request head larger than MAX_HEAD_BYTES is refused, a
+wait in the kernel's listen backlog until one closes), a request head larger than MAX_HEAD_BYTES is refused, a
 client gets `request_timeout_s` to send its request and `write_timeout_s` to take the answer,
 and every answer closes the connection. A client that connects and never sends, or never reads,
 costs one socket and its pending bytes until its deadline, and never blocks anyone else.
+The thread also keeps to a CPU budget (`cpu_share` of one core, measured with the thread's own
+CPU clock): a flood of requests waits in the kernel's backlog instead of taking the interpreter
+from the tracking loop, so it slows the answers, never the tracking.
 No third-party dependency: the stdlib is on every Pi already, and these are four GET routes.
 
 Read-only: GET and HEAD only; nothing a request carries changes the daemon's state.
@@ -90,10 +93,27 @@ def _text(status: int, text: str, headers: tuple[tuple[str, str], ...] = ()) -> 
     return Response(status, (text.rstrip("\n") + "\n").encode(), headers=headers)
 
 
+class _CpuBudget:
+    """A token bucket of CPU seconds for one thread: refilled at `share` per wall second, up to 50 ms."""
+
+    def __init__(self, share: float, burst_s: float = 0.05):
+        self.share, self.burst_s = share, burst_s
+        self.tokens = burst_s
+        self._wall = time.monotonic()
+        self._cpu = time.thread_time()
+
+    def pause_s(self) -> float:
+        """Account the CPU used since the last call; how long to sleep to get back within budget."""
+        wall, cpu = time.monotonic(), time.thread_time()
+        self.tokens = min(self.burst_s, self.tokens + (wall - self._wall) * self.share - (cpu - self._cpu))
+        self._wall, self._cpu = wall, cpu
+        return 0.0 if self.tokens >= 0 else -self.tokens / self.share
+
+
 class HealthServer:
     def __init__(self, cfg: HealthConfig, board: StatusBoard, streamer: Any | None = None, *,
                  max_clients: int = 64, request_timeout_s: float = 5.0, write_timeout_s: float = 10.0,
-                 pi: PiSensors | None = None, view_fps: float = 4.0):
+                 pi: PiSensors | None = None, view_fps: float = 4.0, cpu_share: float = 0.25):
         self.cfg = cfg
         self.board = board
         self.streamer = streamer  # anything with stats() -> {"sinks": {...}, ...}; optional
@@ -102,15 +122,17 @@ class HealthServer:
         self.write_timeout_s = write_timeout_s
         self.pi = pi if pi is not None else PiSensors()
         self.view = LiveView(board, max_fps=view_fps)
+        self.cpu_share = cpu_share
         self.token: str | None = None
-        self.counters = {"requests": 0, "rejected_busy": 0, "bad_requests": 0, "unauthorized": 0,
-                         "timeouts": 0, "errors": 0}
+        self.counters = {"requests": 0, "bad_requests": 0, "unauthorized": 0,
+                         "timeouts": 0, "errors": 0, "throttled_s": 0.0}
         self._sel: selectors.DefaultSelector | None = None
         self._listener: socket.socket | None = None
         self._wake_r: socket.socket | None = None
         self._wake_w: socket.socket | None = None
         self._conns: dict[int, _Conn] = {}
         self._stop = False
+        self._accepting = False
         self._thread: threading.Thread | None = None
         self.address: tuple[str, int] | None = None
 
@@ -138,6 +160,7 @@ class HealthServer:
         self._wake_r.setblocking(False)
         self._sel = selectors.DefaultSelector()
         self._sel.register(sock, selectors.EVENT_READ, "listen")
+        self._accepting = True
         self._sel.register(self._wake_r, selectors.EVENT_READ, "wake")
         self._stop = False
         if not is_loopback(host):
@@ -173,8 +196,14 @@ class HealthServer:
     def _run(self) -> None:
         sel = self._sel
         assert sel is not None
+        budget = _CpuBudget(self.cpu_share)
         try:
             while not self._stop:
+                pause = budget.pause_s()
+                if pause > 0:  # over budget: let the backlog wait, not the tracking loop
+                    self.counters["throttled_s"] += pause
+                    time.sleep(pause)
+                self._gate()
                 now = time.monotonic()
                 timeout = min((c.deadline for c in self._conns.values()), default=now + 1.0) - now
                 for key, events in sel.select(max(0.0, min(timeout, 1.0))):
@@ -201,9 +230,19 @@ class HealthServer:
                     s.close()
             sel.close()
 
+    def _gate(self) -> None:
+        """Listen for new connections only while there is room for them."""
+        assert self._listener is not None and self._sel is not None
+        room = len(self._conns) < self.max_clients
+        if room and not self._accepting:
+            self._sel.register(self._listener, selectors.EVENT_READ, "listen")
+        elif not room and self._accepting:
+            self._sel.unregister(self._listener)
+        self._accepting = room
+
     def _accept(self) -> None:
         assert self._listener is not None and self._sel is not None
-        for _ in range(64):  # a burst of connections, without starving the rest
+        while len(self._conns) < self.max_clients:
             try:
                 sock, peer = self._listener.accept()
             except (BlockingIOError, InterruptedError):
@@ -213,14 +252,6 @@ class HealthServer:
                 log.warning("health endpoint: accept failed: %s", e)
                 return
             sock.setblocking(False)
-            if len(self._conns) >= self.max_clients:
-                self.counters["rejected_busy"] += 1
-                try:
-                    sock.send(self._encode(_text(503, "busy: too many clients"), head_only=False))
-                except OSError:
-                    pass
-                sock.close()
-                continue
             conn = _Conn(sock, peer, time.monotonic() + self.request_timeout_s)
             self._conns[sock.fileno()] = conn
             self._sel.register(sock, selectors.EVENT_READ, "conn")
@@ -361,7 +392,8 @@ class HealthServer:
                 stats = {"stats_error": repr(e)}
         doc = self.board.summary(stats)
         doc["pi"] = self.pi.read()
-        doc["http"] = {**self.counters, "clients": len(self._conns), "view_renders": self.view.renders,
+        doc["http"] = {**self.counters, "throttled_s": round(self.counters["throttled_s"], 3),
+                       "clients": len(self._conns), "view_renders": self.view.renders,
                        "view_render_ms_last": None if self.view.render_ms_last is None
                        else round(self.view.render_ms_last, 2)}
         return doc

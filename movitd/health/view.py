@@ -96,8 +96,10 @@ class Overlay:
                     p = self._project(np.asarray(o.cam_pos_mm, dtype=np.float64), zero, zero, scale)[0]
                     at = (int(round(p[0])), int(round(p[1])))
                     cv2.drawMarker(img, at, colour, cv2.MARKER_CROSS, 14, 2, cv2.LINE_AA)
-                    cv2.putText(img, name, (at[0] + 8, at[1] - 8), font, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
-                    cv2.putText(img, name, (at[0] + 8, at[1] - 8), font, 0.5, colour, lw, cv2.LINE_AA)
+                    (tw, _), _ = cv2.getTextSize(name, font, 0.5, lw)
+                    x = at[0] + 8 if at[0] + 8 + tw < img.shape[1] else at[0] - 8 - tw  # keep it in the picture
+                    cv2.putText(img, name, (x, at[1] - 8), font, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
+                    cv2.putText(img, name, (x, at[1] - 8), font, 0.5, colour, lw, cv2.LINE_AA)
                 if o.valid and o.pos_mm is not None:
                     x, y, z = o.pos_mm
                     legend.append((f"{name}: {x:.0f} {y:.0f} {z:.0f} mm", _GOOD))

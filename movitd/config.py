@@ -68,6 +68,10 @@ def _marker_ids(v: Any) -> str | None:
     return None
 
 
+def _fold(v: Any) -> str | None:
+    return None if 60.0 <= v <= 150.0 else f"must be 60..150 degrees (90-120 recommended), got {_fmt(v)}"
+
+
 def _size_pair(v: Any) -> str | None:
     return None if len(v) == 2 and all(x > 0 for x in v) else f"must be [width, height] > 0, got {list(v)}"
 
@@ -114,8 +118,19 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class ReferenceConfig:
-    id: int = field(metadata=check(_non_negative))
-    size_mm: float = field(metadata=check(_positive))  # side of the black square (6q)
+    """One flat marker (`id`), or a rigid reference body (`ids` + `layout`, see vision/geometry.py)."""
+
+    size_mm: float = field(metadata=check(_positive))  # side of the black square (6q), every face
+    id: int | None = field(default=None, metadata=check(_non_negative))  # a single flat marker
+    ids: tuple[int, ...] | None = field(default=None, metadata=check(_marker_ids))  # a body's faces
+    layout: Literal["tent", "board"] | None = None  # tent: two faces folded along a ridge; board: flat grid
+    fold_deg: float = field(default=110.0, metadata=check(_fold))  # tent: inside angle between its faces
+    columns: int | None = field(default=None, metadata=check(_positive))  # board: faces per row; None = one row
+    spacing_mm: float | None = field(default=None, metadata=check(_positive))  # board: centre pitch; None = 8q
+
+    @property
+    def marker_ids(self) -> tuple[int, ...]:
+        return self.ids if self.ids is not None else (self.id,)
 
 
 @dataclass(frozen=True)
@@ -384,7 +399,43 @@ def _find(node: yaml.Node, *keys: str | int) -> yaml.Node | None:
     return node
 
 
-def _cross_checks(cfg: Config, root: yaml.Node, b: _Builder) -> None:
+def _reference_checks(r: ReferenceConfig, node: yaml.Node | None, b: _Builder) -> None:
+    """A flat reference has `id`; a reference body has `ids` and a `layout` its faces fit."""
+    path = "markers.reference"
+    if (r.id is None) == (r.ids is None):
+        b.fail(node, path, "give either id (one flat marker) or ids and layout (a rigid body), not "
+                           + ("both" if r.id is not None else "neither"))
+    body_keys = ("layout", "fold_deg", "columns", "spacing_mm")
+    if r.id is not None:
+        for key in body_keys:
+            if _find(node, key) is not None:
+                b.fail(_find(node, key), f"{path}.{key}", "only a reference body (ids: [...]) has a layout")
+        return
+    if r.layout is None:
+        b.fail(node, f"{path}.layout", "missing (required with ids): tent or board")
+    ids_node = _find(node, "ids")
+    if r.layout == "tent":
+        if len(r.ids) != 2:
+            b.fail(ids_node, f"{path}.ids", f"a tent has 2 faces, got {len(r.ids)}")
+        for key in ("columns", "spacing_mm"):
+            if _find(node, key) is not None:
+                b.fail(_find(node, key), f"{path}.{key}", "a board key; a tent has fold_deg")
+    if r.layout == "board":
+        if len(r.ids) < 2:
+            b.fail(ids_node, f"{path}.ids", f"a board needs at least 2 faces, got {len(r.ids)}")
+        if _find(node, "fold_deg") is not None:
+            b.fail(_find(node, "fold_deg"), f"{path}.fold_deg", "a tent key; a board is flat")
+        cols = r.columns if r.columns is not None else len(r.ids)
+        if len(r.ids) % cols:
+            b.fail(_find(node, "columns"), f"{path}.columns",
+                   f"{len(r.ids)} faces do not fill rows of {cols}")
+        if r.spacing_mm is not None and r.spacing_mm < r.size_mm * 8.0 / 6.0:
+            b.fail(_find(node, "spacing_mm"), f"{path}.spacing_mm",
+                   f"faces would overlap: the pitch must be >= the printed face (8q = "
+                   f"{r.size_mm * 8.0 / 6.0:.2f} mm), got {r.spacing_mm:g}")
+
+
+def _cross_checks(cfg: Config, root: yaml.Node, b: _Builder, live_camera: bool = True) -> None:
     """Rules that span fields: every marker id is used once, bracelets have enough faces."""
     m = cfg.markers
     owner: dict[int, str] = {}
@@ -398,7 +449,11 @@ def _cross_checks(cfg: Config, root: yaml.Node, b: _Builder) -> None:
             b.fail(node, path, f"id {marker_id} is already used by {owner[marker_id]}")
         owner[marker_id] = path
 
-    claim(m.reference.id, "markers.reference.id", _find(root, "markers", "reference", "id"))
+    _reference_checks(m.reference, _find(root, "markers", "reference"), b)
+    if m.reference.id is not None:
+        claim(m.reference.id, "markers.reference.id", _find(root, "markers", "reference", "id"))
+    for i, marker_id in enumerate(m.reference.ids or ()):
+        claim(marker_id, f"markers.reference.ids[{i}]", _find(root, "markers", "reference", "ids", i))
     for name, br in m.bracelets.items():
         path = f"markers.bracelets.{name}.ids"
         if len(br.ids) < 3:

@@ -10,6 +10,17 @@ Conventions (README "Geometry" says the same):
 - Bracelet frame: origin on the limb axis at the faces' mid-height, z along the limb pointing
   distally. Face k has outward normal (cos 2πk/n, sin 2πk/n, 0), its centre at D/2 + thickness
   along it; the marker's +y is the bracelet's +z and its +x is z × normal.
+- Reference frame: a flat reference is its own marker frame. A reference body (`markers.reference`
+  with `ids` and `layout`) has a frame that plays the same part, x to the infant's right, y towards
+  the head, z out of the back:
+  - tent (2 faces, inside angle `fold_deg` between them): origin at the middle of the ridge, y
+    along the ridge, z up the bisector of the two faces. Face 0 slopes down to -x, face 1 to +x,
+    each tilted (180° − fold_deg)/2 from the xy plane; both are printed upright (+y along the
+    ridge) and their black squares stop 1q short of the ridge, so on the flat net they are 2q apart
+    with the fold line between.
+  - board (a flat grid): origin at the grid's centre, axes as a flat marker's; `ids` fill rows of
+    `columns` from the top left (−x, +y) in reading order, centres `spacing_mm` apart (default 8q:
+    white borders touching), every face upright.
 """
 
 from __future__ import annotations
@@ -20,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import MarkersConfig
+from ..config import MarkersConfig, ReferenceConfig
 
 
 def face_width(diameter_mm: float, n_faces: int) -> float:
@@ -121,8 +132,79 @@ class MarkerSet:
         return min(obj.q_mm for obj in self.objects)
 
 
+def _face(marker_id: int, index: int, rot: np.ndarray, centre: np.ndarray, size: float) -> Face:
+    return Face(marker_id, index, rot, centre, size, centre + square_corners(size) @ rot.T)
+
+
+def tent_model(name: str, ids: tuple[int, int], size: float, fold_deg: float) -> RigidModel:
+    """Two faces folded along a ridge (module doc): no planar ambiguity, two views of the back's turn."""
+    tilt = math.radians((180.0 - fold_deg) / 2.0)
+    c, s = math.cos(tilt), math.sin(tilt)
+    d = size / 6.0 + size / 2.0  # ridge to black-square centre along the slope: 1q border + half the square
+    y = np.array([0.0, 1.0, 0.0])
+    faces = []
+    for k, (marker_id, side) in enumerate(zip(ids, (-1.0, 1.0))):
+        down = np.array([side * c, 0.0, -s])  # down the slope, away from the ridge
+        normal = np.array([side * s, 0.0, c])
+        x = down if side > 0 else -down  # marker +x points to the body's +x on both faces
+        faces.append(_face(marker_id, k, np.column_stack([x, y, normal]), d * down, size))
+    return RigidModel(name, "reference", tuple(faces))
+
+
+def board_model(name: str, ids: tuple[int, ...], size: float, columns: int | None = None,
+                spacing_mm: float | None = None) -> RigidModel:
+    """A flat grid of faces in one frame (module doc): more corners, a longer lever for the orientation."""
+    cols = columns if columns is not None else len(ids)
+    rows = len(ids) // cols
+    pitch = spacing_mm if spacing_mm is not None else size * 8.0 / 6.0
+    faces = []
+    for k, marker_id in enumerate(ids):
+        r, col = divmod(k, cols)
+        centre = np.array([(col - (cols - 1) / 2.0) * pitch, ((rows - 1) / 2.0 - r) * pitch, 0.0])
+        faces.append(_face(marker_id, k, np.eye(3), centre, size))
+    return RigidModel(name, "reference", tuple(faces))
+
+
+def reference_model(cfg: ReferenceConfig) -> RigidModel:
+    if cfg.ids is None:
+        return single_model("reference", "reference", cfg.id, cfg.size_mm)
+    if cfg.layout == "tent":
+        return tent_model("reference", cfg.ids, cfg.size_mm, cfg.fold_deg)
+    return board_model("reference", cfg.ids, cfg.size_mm, cfg.columns, cfg.spacing_mm)
+
+
+@dataclass(frozen=True)
+class NetFace:
+    """One face of the reference as printed on its flat sheet (before any folding)."""
+
+    id: int
+    size_mm: float  # black square
+    centre_mm: tuple[float, float]  # on the sheet, x right, y up, origin at the sheet's middle
+    rotation_deg: float  # counter-clockwise turn of the printed marker (0 = upright)
+
+
+@dataclass(frozen=True)
+class ReferenceNet:
+    """The reference body unfolded: where each face is printed and where to fold (for `movitd markers`)."""
+
+    faces: tuple[NetFace, ...]
+    folds_x_mm: tuple[float, ...]  # vertical fold lines on the sheet (a tent has one, at x = 0)
+    fold_deg: float | None  # inside angle to fold to
+
+
+def reference_net(cfg: ReferenceConfig) -> ReferenceNet:
+    """The flat net of the reference: a tent's faces lie 2q apart either side of its fold line."""
+    model = reference_model(cfg)
+    if cfg.layout == "tent":
+        d = cfg.size_mm * (1.0 / 6.0 + 0.5)
+        faces = tuple(NetFace(f.id, f.size, (side * d, 0.0), 0.0) for f, side in zip(model.faces, (-1.0, 1.0)))
+        return ReferenceNet(faces, (0.0,), cfg.fold_deg)
+    faces = tuple(NetFace(f.id, f.size, (float(f.centre[0]), float(f.centre[1])), 0.0) for f in model.faces)
+    return ReferenceNet(faces, (), None)
+
+
 def marker_set(cfg: MarkersConfig) -> MarkerSet:
-    ref = single_model("reference", "reference", cfg.reference.id, cfg.reference.size_mm)
+    ref = reference_model(cfg.reference)
     bracelets = tuple(bracelet_model(name, b.ids, b.diameter_mm, b.face_size_mm, b.thickness_mm)
                       for name, b in cfg.bracelets.items())
     singles = tuple(single_model(name, "single", s.id, s.size_mm) for name, s in cfg.singles.items())

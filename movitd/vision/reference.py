@@ -1,0 +1,280 @@
+"""The reference pose over time: every limb position is measured against it, so it must not jump.
+
+A flat marker has two poses that explain its four corners almost equally well when it is small or
+seen head-on (the planar ambiguity). Choosing by the previous frame alone keeps a wrong choice once
+it is made (on a real 18-marker video 8 of 101 frames moved every position 42-58 mm that way). So:
+
+- Flip test over a longer history: the two solutions are followed as two hypotheses, each frame's
+  pair assigned to them by nearest rotation, and each hypothesis keeps an exponentially forgotten
+  sum of its reprojection chi-square (time constant `evidence_s`). The one with the smaller sum is
+  the reference. One frame in which the wrong pose happens to fit better no longer wins.
+- Checks on every new pose: a fit that leaves more than `max_reproj_px` (4 points of one marker, or
+  one face of a body) means a corner is off; a pose that turned further from the last accepted one
+  than the back can turn plus its noise is inconsistent. Either way the frame's reference is
+  rejected.
+- Hold: a missed or rejected reference is replaced by the last accepted pose for at most `hold_ms`
+  (reported held, with its age); its covariance grows with the age. Beyond that the reference is
+  invalid; a measurement that keeps failing the consistency check for that long is taken as the
+  new truth (the history is what was wrong).
+- A reference body (tent, board) is solved jointly over its visible faces, which settles the
+  ambiguity by construction; with one face in view it is a flat marker again.
+
+The covariance uses vision/uncertainty.py's perturbation model (object-frame rotation, then shift).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .detect import Detection
+from .geometry import Pose, RigidModel, square_corners
+from .uncertainty import DEFAULT_SIGMA_PX, pose_covariance, residual_sigma_px
+
+FORGET_S = 1.0  # a gap this long in the reference ends the flip test's history
+RATE_WINDOW_S = 0.15  # the reference's turn rate and speed are measured over this span
+
+
+@dataclass(frozen=True)
+class ReferenceOptions:
+    hold_ms: float = 250.0  # longest a missed or rejected reference is held (10 frames at 40 fps)
+    hold_turn_deg: float = 2.0  # ... and only while it turns less than this in the time held
+    hold_shift_mm: float = 5.0  # ... and moves less than this (at its last measured speed)
+    max_reproj_px: float = 0.8  # RMS over one face's 4 corners; normal < 0.25, a corner 3+ px off > 0.8
+    reproj_ratio: float = 3.0  # ... or over this many times the recent typical RMS (soft or compressed video)
+    max_rate_deg_s: float = 180.0  # fastest the reference turns against the camera (beyond its measured rate)
+    gate_min_deg: float = 3.0  # consistency slack beyond the rate and the noise
+    evidence_s: float = 0.5  # time constant of the flip test's memory
+    sigma_px: float = DEFAULT_SIGMA_PX  # corner noise floor; Detection.sigma_px is used when larger
+    max_view_deg: float = 75.0  # a face seen more obliquely pins nothing down
+
+
+@dataclass(frozen=True)
+class ReferenceEstimate:
+    pose: Pose  # reference -> camera
+    cov: np.ndarray  # 6x6 over (w, dt), uncertainty.py's model
+    reproj_px: float  # RMS of the fit (of the pose's own frame when held)
+    faces: tuple[int, ...]
+    held: bool = False
+    age_ms: float = 0.0
+
+
+@dataclass
+class _Hypothesis:
+    pose: Pose
+    score: float = 0.0  # forgotten chi-square sum
+
+
+@dataclass
+class _Fit:
+    pose: Pose
+    ssr: float  # sum of squared residuals, px²
+    n: int  # corners
+    faces: tuple[int, ...]
+    worst_face_px: float  # largest per-face RMS
+
+    @property
+    def rms(self) -> float:
+        return math.sqrt(self.ssr / max(self.n, 1))
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    c = (np.trace(a.T @ b) - 1.0) / 2.0
+    return math.degrees(math.acos(min(max(c, -1.0), 1.0)))
+
+
+def _rot(rvec: np.ndarray) -> np.ndarray:
+    return cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0]
+
+
+class ReferenceTracker:
+    """Per-frame reference pose with a flip test over a history, consistency checks and a hold."""
+
+    def __init__(self, model: RigidModel, camera_matrix: np.ndarray, options: ReferenceOptions = ReferenceOptions()):
+        self.model = model
+        self.camera_matrix = np.asarray(camera_matrix, dtype=np.float64)
+        self.options = options
+        self._hyp: list[_Hypothesis] = []
+        self._accepted: ReferenceEstimate | None = None
+        self._t_accepted = 0
+        self._t_last: int | None = None
+        self._tentative: tuple[_Fit, int] | None = None  # a pose not yet confirmed by the next frame
+        self._recent: list[tuple[int, Pose, float]] = []  # accepted (t, pose, rms) of the last second
+        self._rate = (0.0, 0.0)  # measured turn (deg/s) and speed (mm/s) of the reference
+        self.last: ReferenceEstimate | None = None  # what the latest update returned
+
+    def reset(self) -> None:
+        self._hyp.clear()
+        self._recent.clear()
+        self._accepted, self._t_last, self._tentative = None, None, None
+        self._rate = (0.0, 0.0)
+
+    # -- the per-frame step ------------------------------------------------------------------
+
+    def update(self, detections: list[Detection], t_ns: int) -> ReferenceEstimate | None:
+        """This frame's reference (measured or held), or None when there is none to trust."""
+        self.last = self._update(detections, t_ns)
+        return self.last
+
+    def _update(self, detections: list[Detection], t_ns: int) -> ReferenceEstimate | None:
+        o = self.options
+        dt = 0.0 if self._t_last is None else max((t_ns - self._t_last) * 1e-9, 0.0)
+        self._t_last = t_ns
+        if dt > FORGET_S:
+            self._hyp.clear()  # after so long the hypotheses say nothing
+        fits = self._candidates(detections)
+        sigma = max([o.sigma_px] + [d.sigma_px for d in detections if d.sigma_px is not None])
+        chosen = self._flip_test(fits, dt, sigma) if fits else None
+        if chosen is None or chosen.worst_face_px > self._reproj_limit():
+            return self._held(t_ns)  # missed, or a corner is off and the pose is bent by it
+        a = self._accepted
+        if a is not None and (t_ns - self._t_accepted) * 1e-6 <= o.hold_ms:
+            if self._consistent(chosen, a.pose, a.cov, t_ns - self._t_accepted):
+                return self._accept(chosen, t_ns, sigma)
+            self._tentative = (chosen, t_ns)
+            return self._held(t_ns)
+        # nothing recent to judge it by: a new start must be confirmed by the next frame
+        tent = self._tentative
+        self._tentative = (chosen, t_ns)
+        if tent is not None and (t_ns - tent[1]) * 1e-6 <= o.hold_ms:
+            obj = np.concatenate([self.model.face(i).corners for i in tent[0].faces])
+            cov = pose_covariance(obj, tent[0].pose, self.camera_matrix, sigma)
+            if self._consistent(chosen, tent[0].pose, cov, t_ns - tent[1]):
+                return self._accept(chosen, t_ns, sigma)
+        return self._held(t_ns)
+
+    def _accept(self, fit: _Fit, t_ns: int, sigma: float) -> ReferenceEstimate:
+        obj = np.concatenate([self.model.face(i).corners for i in fit.faces])
+        noise = max(sigma, residual_sigma_px(fit.rms, fit.n))
+        est = ReferenceEstimate(fit.pose, pose_covariance(obj, fit.pose, self.camera_matrix, noise),
+                                fit.rms, fit.faces)
+        self._accepted, self._t_accepted, self._tentative = est, t_ns, None
+        self._recent = [r for r in self._recent if t_ns - r[0] < FORGET_S * 1e9] + [(t_ns, fit.pose, fit.rms)]
+        self._rate = self._measured_rate()
+        return est
+
+    def _measured_rate(self) -> tuple[float, float]:
+        """Turn rate and speed from the oldest accepted pose within RATE_WINDOW_S to the newest."""
+        t1, p1, _ = self._recent[-1]
+        old = [r for r in self._recent if t1 - r[0] <= RATE_WINDOW_S * 1e9 and r[0] < t1]
+        if not old:
+            return 0.0, 0.0
+        t0, p0, _ = old[0]
+        dt = (t1 - t0) * 1e-9
+        return angle_deg(p1.R, p0.R) / dt, float(np.linalg.norm(p1.t - p0.t)) / dt
+
+    def _reproj_limit(self) -> float:
+        o = self.options
+        if not self._recent:
+            return o.max_reproj_px
+        return max(o.max_reproj_px, o.reproj_ratio * float(np.median([r[2] for r in self._recent])))
+
+    def _held(self, t_ns: int) -> ReferenceEstimate | None:
+        a = self._accepted
+        if a is None:
+            return None
+        age_ms = (t_ns - self._t_accepted) * 1e-6
+        o = self.options
+        turn, speed = self._rate
+        if age_ms > o.hold_ms or turn * age_ms * 1e-3 > o.hold_turn_deg or speed * age_ms * 1e-3 > o.hold_shift_mm:
+            return None  # too old, or moving too fast for the old pose to stand for the new one
+        # the back may have turned and moved since: grow the covariance with the age (a turn at a
+        # tenth of the gate's rate, 20 mm/s, both as 1 sigma)
+        s = age_ms * 1e-3
+        grow = np.diag([math.radians(0.1 * self.options.max_rate_deg_s) * s] * 3 + [20.0 * s] * 3) ** 2
+        return ReferenceEstimate(a.pose, a.cov + grow, a.reproj_px, a.faces, held=True, age_ms=age_ms)
+
+    # -- checks --------------------------------------------------------------------------------
+
+    def _consistent(self, fit: _Fit, pose: Pose, cov: np.ndarray, dt_ns: int) -> bool:
+        """Has the reference turned from `pose` no more than it can in dt, plus the noise of both?"""
+        o = self.options
+        noise_deg = 3.0 * math.degrees(math.sqrt(2.0 * max(np.trace(cov[:3, :3]), 0.0)))
+        rate = o.max_rate_deg_s + self._rate[0]
+        return angle_deg(fit.pose.R, pose.R) <= o.gate_min_deg + rate * dt_ns * 1e-9 + noise_deg
+
+    def _flip_test(self, fits: list[_Fit], dt: float, sigma: float) -> _Fit:
+        """The candidate of the hypothesis with the least forgotten reprojection chi-square."""
+        if len(fits) == 1 or not self._hyp:
+            if len(fits) == 1:
+                self._hyp = [_Hypothesis(fits[0].pose)]
+                return fits[0]
+            self._hyp = [_Hypothesis(f.pose) for f in fits[:2]]
+        h = self._hyp
+        if len(h) == 1:  # the ambiguity is back (a body down to one face): split the hypothesis
+            h.append(_Hypothesis(h[0].pose, h[0].score))
+        a, b = fits[0], fits[1]
+        straight = angle_deg(a.pose.R, h[0].pose.R) + angle_deg(b.pose.R, h[1].pose.R)
+        crossed = angle_deg(a.pose.R, h[1].pose.R) + angle_deg(b.pose.R, h[0].pose.R)
+        pair = (a, b) if straight <= crossed else (b, a)
+        keep = math.exp(-dt / self.options.evidence_s) if dt > 0 else 1.0
+        for hyp, fit in zip(h, pair):
+            hyp.pose = fit.pose
+            hyp.score = keep * hyp.score + fit.ssr / (sigma * sigma)
+        best = 0 if h[0].score <= h[1].score else 1
+        return pair[best]
+
+    # -- candidates ----------------------------------------------------------------------------
+
+    def _candidates(self, detections: list[Detection]) -> list[_Fit]:
+        """Pose candidates from this frame's faces, best fit first: two for one flat face, one for a body in view."""
+        dets = [d for d in detections if d.id in self.model.ids]
+        if not dets:
+            return []
+        k = self.camera_matrix
+        seeds: list[Pose] = []
+        for d in dets:
+            face = self.model.face(d.id)
+            n, rvecs, tvecs, _ = cv2.solvePnPGeneric(square_corners(face.size), d.ideal, k, None,
+                                                     flags=cv2.SOLVEPNP_IPPE_SQUARE)
+            for r, t in zip(rvecs, tvecs):
+                marker = Pose(_rot(r), np.asarray(t, dtype=np.float64).ravel())
+                R = marker.R @ face.rotation.T
+                seeds.append(Pose(R, marker.t - R @ face.centre))
+        fits = [self._fit(s, dets) for s in seeds]
+        fits = [f for f in fits if f is not None]
+        fits.sort(key=lambda f: f.ssr)
+        distinct: list[_Fit] = []
+        for f in fits:
+            if all(angle_deg(f.pose.R, g.pose.R) > 1.0 for g in distinct):
+                distinct.append(f)
+        if len(dets) > 1 and len(distinct) > 1 and distinct[1].ssr > 4.0 * max(distinct[0].ssr, 0.01 * len(dets)):
+            distinct = distinct[:1]  # several faces settle it
+        return distinct[:2]
+
+    def _fit(self, seed: Pose, dets: list[Detection]) -> _Fit | None:
+        """Joint LM refinement over the faces that face the camera under `seed`; a bad face is dropped."""
+        used = [d for d in dets if self._view_deg(seed, d.id) < self.options.max_view_deg]
+        if not used:
+            return None
+        pose, res = self._refine(seed, used)
+        if len(used) > 1:
+            per_face = np.sqrt((res.reshape(-1, 4) ** 2).mean(axis=1))
+            worst = int(np.argmax(per_face))
+            if per_face[worst] > self.options.max_reproj_px:
+                used = [d for i, d in enumerate(used) if i != worst]
+                pose, res = self._refine(pose, used)
+        if pose.t[2] <= 0:
+            return None
+        per_face = np.sqrt((res.reshape(-1, 4) ** 2).mean(axis=1))
+        return _Fit(pose, float(np.sum(res ** 2)), len(res), tuple(d.id for d in used), float(per_face.max()))
+
+    def _view_deg(self, pose: Pose, marker_id: int) -> float:
+        f = self.model.face(marker_id)
+        normal = pose.R @ f.normal
+        centre = pose.R @ f.centre + pose.t
+        c = -float(normal @ centre) / float(np.linalg.norm(centre))
+        return math.degrees(math.acos(min(max(c, -1.0), 1.0)))
+
+    def _refine(self, pose: Pose, dets: list[Detection]) -> tuple[Pose, np.ndarray]:
+        obj = np.concatenate([self.model.face(d.id).corners for d in dets])
+        img = np.concatenate([d.ideal for d in dets])
+        rvec = cv2.Rodrigues(pose.R)[0]
+        tvec = pose.t.reshape(3, 1).copy()
+        rvec, tvec = cv2.solvePnPRefineLM(obj, img, self.camera_matrix, None, rvec, tvec)
+        pose = Pose(_rot(rvec), tvec.ravel())
+        proj, _ = cv2.projectPoints(obj, rvec, tvec, self.camera_matrix, None)
+        return pose, np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)

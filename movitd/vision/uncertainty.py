@@ -1,0 +1,111 @@
+"""How far off a position may be: corner noise propagated through the pose and the reference transform.
+
+Perturbation model (used by the reference filter too): an object pose R, t (object -> camera) is
+off by a small rotation w in the *object's* frame and a shift dt, R = R0·exp([w]×), t = t0 + dt.
+A corner X of the object projects to u(w, dt); with every corner coordinate off by independent
+noise of sigma_px, the Gauss-Newton covariance of (w, dt) is sigma_px²·(JᵀJ)⁻¹ (J the 2N×6
+projection Jacobian). An object's reported point is its frame origin, which in the camera is t:
+its covariance is the dt block.
+
+In the reference frame p_ref = R_refᵀ (p_cam − t_ref); to first order
+    d p_ref = R_refᵀ d p_cam − R_refᵀ d t_ref + [p_ref]× w_ref,
+so the reference's orientation error w_ref enters times the lever arm |p_ref|.
+
+sigma_mm is the radius of the sphere that holds the true position with 68 % probability under that
+3-D Gaussian (not a per-axis sigma: for an isotropic error it is 1.88 per-axis sigmas).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .geometry import Pose
+
+P68_Z = 0.46770  # standard normal quantile of 0.68
+DEFAULT_SIGMA_PX = 0.15  # corner noise floor, 1 sigma per coordinate (calibrated on bench/bench_accuracy.py)
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """[v]×: skew(v) @ x == cross(v, x)."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def projection_jacobian(obj: np.ndarray, pose: Pose, k: np.ndarray) -> np.ndarray:
+    """d(pixels)/d(w, dt), (2N, 6), for the object-frame rotation perturbation of the module doc."""
+    obj = np.asarray(obj, dtype=np.float64)
+    p = obj @ pose.R.T + pose.t  # (N, 3) camera frame
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    fx, fy = k[0, 0], k[1, 1]
+    n = len(obj)
+    du_dp = np.zeros((n, 2, 3))
+    du_dp[:, 0, 0] = fx / z
+    du_dp[:, 0, 2] = -fx * x / z ** 2
+    du_dp[:, 1, 1] = fy / z
+    du_dp[:, 1, 2] = -fy * y / z ** 2
+    # dp/dw = -R0 [X]x, computed as R0 @ skew(X)ᵀ for all X at once
+    sk = np.zeros((n, 3, 3))
+    sk[:, 0, 1], sk[:, 0, 2] = -obj[:, 2], obj[:, 1]
+    sk[:, 1, 0], sk[:, 1, 2] = obj[:, 2], -obj[:, 0]
+    sk[:, 2, 0], sk[:, 2, 1] = -obj[:, 1], obj[:, 0]
+    dp_dw = -pose.R[None] @ sk
+    j = np.concatenate([du_dp @ dp_dw, du_dp], axis=2)  # (N, 2, 6)
+    return j.reshape(2 * n, 6)
+
+
+def pose_covariance(obj: np.ndarray, pose: Pose, k: np.ndarray, sigma_px: float) -> np.ndarray:
+    """6x6 covariance of (w, dt) for corners `obj` with independent pixel noise sigma_px."""
+    j = projection_jacobian(obj, pose, k)
+    info = j.T @ j
+    return sigma_px ** 2 * np.linalg.pinv(info, rcond=1e-12)
+
+
+def in_reference_covariance(ref: Pose, ref_cov: np.ndarray, point_cam: np.ndarray,
+                            point_cov_cam: np.ndarray) -> np.ndarray:
+    """3x3 covariance of a camera-frame point expressed in the reference frame (module doc)."""
+    p_ref = ref.R.T @ (np.asarray(point_cam, dtype=np.float64) - ref.t)
+    a = np.hstack([skew(p_ref), -ref.R.T])  # d p_ref / d (w_ref, dt_ref)
+    return ref.R.T @ point_cov_cam @ ref.R + a @ ref_cov @ a.T
+
+
+def radius68(cov: np.ndarray) -> float:
+    """Radius of the sphere holding 68 % of a zero-mean Gaussian with covariance `cov`.
+
+    |e|² = Σ λ_i z_i², a weighted chi-square; it is matched to a scaled chi-square (same mean and
+    variance, Satterthwaite) whose quantile comes from Wilson-Hilferty. Within 2 % of Monte Carlo
+    from isotropic to one-axis-dominant errors (tests/test_uncertainty.py).
+    """
+    lam = np.clip(np.linalg.eigvalsh(0.5 * (cov + cov.T)), 0.0, None)
+    s1, s2 = float(lam.sum()), float((lam ** 2).sum())
+    if s1 <= 0.0:
+        return 0.0
+    scale, dof = s2 / s1, s1 * s1 / s2
+    h = 2.0 / (9.0 * dof)
+    q = dof * (1.0 - h + P68_Z * math.sqrt(h)) ** 3
+    return math.sqrt(scale * max(q, 0.0))
+
+
+def residual_sigma_px(rms_px: float, n_corners: int) -> float:
+    """Corner noise implied by a pose fit's own RMS residual: RMS scaled for the 6 fitted parameters."""
+    dof = 2 * n_corners - 6
+    return rms_px * math.sqrt(2 * n_corners / dof) if dof > 0 else 0.0
+
+
+def corner_sigma_px(detector_sigmas: list[float | None], rms_px: float | None, n_corners: int) -> float:
+    """Corner noise for one object's fit: the detector's edge-fit figure where it gives one, else the
+    fit's own residual, never below DEFAULT_SIGMA_PX (which also stands for what no residual shows:
+    blur and the edge model's bias)."""
+    measured = [s for s in detector_sigmas if s is not None]
+    if measured:
+        own = float(np.sqrt(np.mean(np.square(measured))))
+    else:
+        own = residual_sigma_px(rms_px or 0.0, n_corners)
+    return max(DEFAULT_SIGMA_PX, own)
+
+
+def object_sigma_mm(corners: np.ndarray, pose: Pose, sigma_px: float, ref: Pose, ref_cov: np.ndarray,
+                    k: np.ndarray) -> float:
+    """sigma_mm of an object's origin in the reference frame: its own pose noise plus the reference's."""
+    cov_cam = pose_covariance(corners, pose, k, sigma_px)[3:, 3:]
+    return radius68(in_reference_covariance(ref, ref_cov, pose.t, cov_cam))

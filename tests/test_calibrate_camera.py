@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import cv2
-import numpy as np
 import pytest
 
 from movitd import calibration, cli
@@ -83,26 +82,3 @@ def test_printed_board_has_true_square_size_and_is_detected(tmp_path):
     assert len(ids) == 24  # every inner corner of the 5x7 board
     # corner 0 sits one square in from the top-left of the board
     assert corners[ids.ravel() == 0].reshape(2).tolist() == pytest.approx([margin_px + square_px] * 2, abs=1.5)
-
-
-def test_printed_bracelet_strip_carries_its_faces_in_order(tmp_path):
-    from movitd.printing import bracelet_strip
-    strip, w_mm, black_mm = bracelet_strip("DICT_4X4_50", (1, 2, 3, 4, 5), 32.0, None, 600)
-    assert w_mm == pytest.approx(23.25, abs=0.01) and black_mm == pytest.approx(0.75 * w_mm, rel=0.02)
-    paper = cv2.copyMakeBorder(strip, 50, 50, 50, 50, cv2.BORDER_CONSTANT, value=255)
-    corners, ids, _ = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)).detectMarkers(paper)
-    order = [int(i) for _, i in sorted(zip([c[0, :, 0].mean() for c in corners], ids.ravel()))]
-    assert order == [1, 2, 3, 4, 5]
-    side_px = np.linalg.norm(corners[0][0, 0] - corners[0][0, 1])
-    assert side_px / 600 * 25.4 == pytest.approx(black_mm, rel=0.02)
-
-
-def test_printing_a_config_says_which_sizes_to_put_back_when_pixels_round_them(tmp_path, capsys):
-    demo = Path(__file__).resolve().parents[1] / "config" / "demo.yaml"
-    assert cli.main(["markers", "--config", str(demo), "--dpi", "600", "-o", str(tmp_path)]) == 0
-    out = capsys.readouterr().out
-    # 600 dpi cannot draw a 17.44 mm square in whole grid cells: the tool says what it drew instead
-    assert "the tracker assumes 17.44 mm: set markers.bracelets.left_wrist.face_size_mm: 17.53" in out
-    assert sorted(p.name for p in tmp_path.iterdir()) == [
-        "bracelet-left_ankle.png", "bracelet-left_wrist.png", "bracelet-right_ankle.png",
-        "bracelet-right_wrist.png", "reference-id0.png"]

@@ -1,4 +1,4 @@
-"""Print-ready PNGs (`movitd markers`, commands/markers.py) of the calibration board, marker faces and bracelet strips.
+"""Print-ready PNGs of the calibration board, marker faces and bracelet strips (`movitd markers --format png`).
 
 Sizes are exact at the given DPI only if every code cell is a whole number of pixels, so cells
 are rounded to whole pixels and the size that will actually print is reported next to the
@@ -15,8 +15,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .calibrate_camera import parse_board
-from .vision.geometry import face_width
+from ..calibrate_camera import parse_board
+from ..vision.geometry import face_width
 
 MM_PER_INCH = 25.4
 FOLD_GRAY = 160

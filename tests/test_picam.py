@@ -163,6 +163,55 @@ def test_close_after_a_stall_does_not_wait_behind_the_timed_out_capture(world):
     assert not world.instances[0].is_open
 
 
+def test_the_fake_keeps_a_timed_out_capture_queued_as_picamera2_does(world):
+    """picamera2 0.3.38: the job outlives its wait, swallows the next frame, and stop() queues behind it."""
+    picam2 = fake.Picamera2(0)
+    picam2.configure(picam2.create_video_configuration(main={"size": (640, 480), "format": "YUV420"},
+                                                       buffer_count=4))
+    picam2.start()
+    world.stall = True
+    with pytest.raises(TimeoutError):
+        picam2.capture_request(wait=0.05)
+    world.stall = False
+    request = picam2.capture_request(wait=0.1)  # the stale job takes the first frame, we the second
+    assert len(picam2.held) == 2
+    request.release()
+    assert len(picam2.held) == 1  # the stale job's frame: nobody will ever release it
+    world.stall = True
+    with pytest.raises(TimeoutError):
+        picam2.capture_request(wait=0.05)
+    with pytest.raises(AssertionError, match="stop"):
+        picam2.stop()  # waits for a frame that will not come: the real one blocks forever
+    picam2.cancel_all_and_flush()
+    picam2.stop()  # with the queue flushed it goes through
+    picam2.close()
+
+
+def test_the_fake_delivers_controls_with_the_next_requeued_request(world):
+    picam2 = fake.Picamera2(0)
+    picam2.configure(picam2.create_video_configuration(main={"size": (640, 480), "format": "YUV420"},
+                                                       buffer_count=4, controls={"AnalogueGain": 2.0}))
+    picam2.start()
+    first = picam2.capture_request(wait=1)
+    picam2.set_controls({"AnalogueGain": 4.0})
+    gains = []
+    for _ in range(3):  # held frames carry no controls back: nothing changes however long we wait
+        request = picam2.capture_request(wait=1)
+        gains.append(request.get_metadata()["AnalogueGain"])
+        if len(gains) < 3:
+            request.release()
+    assert gains == [2.0, 2.0, 2.0]
+    first.release()  # now the controls ride on this request: queued behind two, then 2 frames of delay
+    later = []
+    for _ in range(6):
+        r = picam2.capture_request(wait=1)
+        later.append(r.get_metadata()["AnalogueGain"])
+        r.release()
+    assert later[0] == 2.0 and later[-1] == 4.0
+    request.release()
+    picam2.close()
+
+
 def test_every_capture_waits_with_the_configured_timeout(world):
     cam = camera(timeout_s=0.5)
     cam.open()

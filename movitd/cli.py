@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate-exposure": ("movitd.commands.calibrate_exposure", "set exposure from the speed budget and tune gain on live frames"),
     "calibrate-camera": ("movitd.commands.calibrate_camera", "intrinsic calibration from ChArUco photos"),
     "markers": ("movitd.commands.markers", "print markers, bracelets and calibration boards"),
+    "predict": ("movitd.commands.predict", "the performance model: errors, exposure limits, the requirements check"),
     "listen": ("movitd.commands.listen", "receive and print the stream, as the gesture computer would"),
     "status": ("movitd.commands.status", "print the running daemon's status from its health endpoint"),
 }

@@ -89,16 +89,19 @@ class SyntheticConfig:
 
     seed: int = 0
     age_group: Literal["3-5", "6-8", "9-11"] = "9-11"
-    distance_mm: float = field(default=450.0, metadata=check(_positive))  # camera to reference marker
+    distance_mm: float | None = field(default=None, metadata=check(_positive))  # camera to reference marker; None = the scenario's (450, dim-fast-small 1000)
     cycle_s: float = field(default=1.6, metadata=check(_positive))  # one crawling cycle
-    illumination: float = field(default=1.0, metadata=check(_positive))  # scene brightness, 1 = office light
+    illumination: float | None = field(default=None, metadata=check(_positive))  # scene brightness, 1 = office light; None = the scenario's (1, dim-fast-small 0.35)
     noise: float = field(default=1.0, metadata=check(_non_negative))  # sensor noise scale
     blur_samples: int = field(default=6, metadata=check(_positive))  # sub-exposure renders
     realtime: bool = True  # pace frames at camera.fps like a real sensor
-    speed_mm_s: float | None = field(default=None, metadata=check(_positive))  # 95th-pct bracelet speed; None = natural pace at cycle_s, capped at 304
+    speed_mm_s: float | None = field(default=None, metadata=check(_positive))  # 95th-pct bracelet speed; None = the scenario's (natural pace at cycle_s capped at 304, dim-fast-small 400)
     focus_mm: float | None = field(default=None, metadata=check(_positive))  # lens focus distance; None = distance_mm
     aperture_mm: float = field(default=1.24, metadata=check(_non_negative))  # entrance pupil (OV5647: 3.6 mm f/2.9); 0 = no defocus
     background: Literal["cluttered", "clean"] = "cluttered"  # textured floor, robot frame, toys, light falloff; clean = plain mottled grey (unit tests)
+    scenario: Literal["normal", "clutter-touching", "dim-fast-small", "reference-occluded"] = "normal"  # hard material for benches (movitd/sim/scenarios.py)
+    hide_markers_s: tuple[float, float] | None = field(default=None, metadata=check(
+        lambda v: None if 0 <= v[0] < v[1] else f"must be [start_s, end_s] with 0 <= start < end, got {list(v)}"))  # every marker covered in this window of scene time
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from movitd.camera import CameraError, make_camera
 from movitd.camera.synthetic import SyntheticCamera
 from movitd.sim.render import (INK_BLACK, PAPER_WHITE, MarkerTextures, Optics, Renderer, Sensor, draw_face,
                                face_outline, render_single_marker)
+from movitd.sim.scenarios import resolve
 from movitd.sim.scene import DESIGN_SPEED_MM_S, Scene, rot_x, rot_y
 from movitd.vision.geometry import Face, Pose, in_reference_frame, marker_set, square_corners
 
@@ -135,7 +136,7 @@ def test_truth_positions_are_the_poses_seen_in_the_reference_frame(cfg):
         assert 80 < np.linalg.norm(pos) < 600
     for name, d in truth.distance_mm.items():
         assert 300 < d < 700, (name, d)
-    assert abs(truth.distance_mm["reference"] - cfg.camera.synthetic.distance_mm) < 15
+    assert abs(truth.distance_mm["reference"] - resolve(cfg.camera.synthetic).distance_mm) < 15
 
 
 def test_singles_ride_on_the_back(calibration):
@@ -402,3 +403,87 @@ def test_dim_frames_at_high_gain_are_noisy_like_the_sensor(calibration):
     assert abs(bright.mean() - dim.mean()) < 1.0
     assert 1.8 < dim.std() / bright.std() < 2.2
     assert dim.std() > 6.0, "gain 8 at paper white: several DN of noise"
+
+
+def scenario_cfg(name: str, extra: str = "") -> config.Config:
+    return config.parse(DEMO.replace("background: clean}", f"scenario: {name}{extra}}}"))
+
+
+def test_unset_scene_keys_take_the_scenario_and_set_keys_win():
+    sc = resolve(scenario_cfg("dim-fast-small").camera.synthetic)
+    assert (sc.distance_mm, sc.illumination, sc.speed_mm_s) == (1000.0, 0.35, 400.0)
+    sc = resolve(scenario_cfg("dim-fast-small", ", distance_mm: 800").camera.synthetic)
+    assert sc.distance_mm == 800.0
+    assert resolve(config.parse(DEMO).camera.synthetic).distance_mm == 450.0
+    from movitd.sim.scenarios import camera_settings
+    cam = camera_settings(scenario_cfg("dim-fast-small")).camera
+    assert (cam.exposure_us, cam.gain) == (2500, 8.0)
+
+
+def test_dim_fast_small_faces_are_18_to_26_px_and_fast(calibration):
+    cfg = scenario_cfg("dim-fast-small")
+    r = Renderer(cfg, calibration)
+    sides, fastest = [], 0.0
+    for t in np.arange(0.0, 3.2, 0.2):
+        truth = r.scene.truth(t, 0)
+        fastest = max(fastest, max(truth.speed_mm_s.values()))
+        for name in cfg.markers.bracelets:
+            views = truth.face_view_deg[name]
+            best = min(views, key=views.get)
+            if views[best] < 30:
+                uv = r.true_corners(truth)[best]
+                sides.append(max(np.linalg.norm(uv - np.roll(uv, 1, axis=0), axis=1)))
+    assert len(sides) > 10 and 17 < np.median(sides) < 27 and max(sides) < 30, sides
+    assert fastest > 380, fastest
+
+
+def test_clutter_touches_the_reference_border_and_the_truth_stays_whole(calibration):
+    cfg = scenario_cfg("clutter-touching")
+    r = Renderer(cfg, calibration)
+    image, truth = r.render(0.3, 4000, 2.0)
+    assert truth.covered == {} and truth.hidden_ids == frozenset()
+    # just outside the reference's outline the grey drops to the strap's on at least one side
+    corners = r.true_corners(truth)[0]
+    c = corners.mean(axis=0)
+    outline = c + (corners - c) * (8.0 / 6.0) * 1.04  # 4 % beyond the white border
+    dark_sides = 0
+    for i in range(4):
+        mid = (outline[i] + outline[(i + 1) % 4]) / 2
+        dark_sides += image[int(mid[1]), int(mid[0])] < 40
+    assert dark_sides >= 1
+    assert 0 in detect(image)
+
+
+def test_reference_occlusion_is_in_the_truth_and_in_the_image(calibration):
+    r = Renderer(scenario_cfg("reference-occluded"), calibration)
+    shares = {}
+    for t in (0.5, 1.4, 1.8, 2.2):
+        image, truth = r.render(t, 4000, 2.0)
+        shares[t] = truth.covered.get(0, 0.0)
+        seen = 0 in detect(image)
+        if 0 in truth.hidden_ids:
+            assert not seen, f"t={t}: a wholly covered reference was detected"
+        if t == 0.5:
+            assert seen and shares[t] == 0.0
+    assert shares[1.8] == 1.0 and 0 < shares[1.4] < 0.2 and 0.1 < shares[2.2] < 0.3, shares
+
+
+def test_markers_vanish_inside_the_hide_window(calibration):
+    cfg = config.parse(DEMO.replace("background: clean}", "background: clean, hide_markers_s: [1.0, 2.0]}"))
+    r = Renderer(cfg, calibration)
+    inside_img, inside = r.render(1.5, 4000, 2.0)
+    outside_img, outside = r.render(2.1, 4000, 2.0)
+    assert not inside.markers_drawn and 0 in inside.hidden_ids and 17 in inside.hidden_ids
+    assert detect(inside_img) == {}
+    assert outside.markers_drawn and not outside.hidden_ids and 0 in detect(outside_img)
+
+
+@pytest.mark.parametrize("n", [1, 6, 21])
+def test_many_singles_lie_in_view_on_the_back(calibration, n):
+    singles = "".join(f"    s{i}: {{id: {21 + i}, size_mm: 25}}\n" for i in range(n))
+    cfg = config.parse(DEMO + "  singles:\n" + singles)
+    r = Renderer(cfg, calibration)
+    image, truth = r.render(0.4, 4000, 2.0)
+    found = detect(image)
+    assert set(range(21, 21 + n)) <= set(found), sorted(set(range(21, 21 + n)) - set(found))
+    assert 0 in found

@@ -28,6 +28,7 @@ from ..calibration import CameraCalibration
 from ..config import Config
 from ..vision.geometry import Face, MarkerSet, Pose, RigidModel, marker_set, square_corners
 from . import background as backdrop
+from .scenarios import resolve
 from .scene import LimbState, Scene, SceneState, SceneTruth
 
 # Reflectances (0..1) of what is in the scene.
@@ -247,7 +248,7 @@ class Renderer:
     def __init__(self, cfg: Config, calibration: CameraCalibration, *, scene: Scene | None = None,
                  seed: int | None = None):
         self.cfg = cfg
-        self.sc = cfg.camera.synthetic
+        self.sc = resolve(cfg.camera.synthetic)
         self.calibration = calibration
         self.markers: MarkerSet = marker_set(cfg.markers)
         self.scene = scene if scene is not None else Scene(self.sc, self.markers)
@@ -345,6 +346,13 @@ class Renderer:
         p, r = limb.points, limb.radii
         self._segment(canvas, origin, p[1], p[2], r[1], r[2], self.skin)
         self._segment(canvas, origin, p[2], p[3], r[2], r[3], self.skin * 1.05)  # hand / foot
+        if self.scene.scenario.touching:  # a dark cuff against each bracelet's faces, on the body side
+            for name, pose in limb.bracelets.items():
+                model = self._bracelet_models[name]
+                h = model.faces[0].size * 8.0 / 6.0 / 2.0
+                radius = float(np.linalg.norm(model.faces[0].centre[:2]))
+                a, b = pose.apply(np.array([[0.0, 0.0, -h + 0.5], [0.0, 0.0, -h - 14.0]]))
+                self._segment(canvas, origin, a, b, radius, radius, 0.07)
         if not draw_markers:
             return
         faces = []
@@ -389,6 +397,8 @@ class Renderer:
         np.copyto(canvas, self.background.base)
         self._draw_body(canvas, mid.body)
         self.background.draw_overlays(canvas)
+        for patch in self.scene.props():  # clutter-touching: against the reference's border, under it
+            _fill(canvas, (0, 0), self.optics.pinhole(mid.body.apply(self.scene.patch_points(patch))), patch.value)
         by_depth = sorted(range(len(mid.limbs)), key=lambda i: -float(np.linalg.norm(mid.limbs[i].points[2])))
         for i in by_depth:
             self._draw_proximal(canvas, mid.limbs[i])
@@ -398,6 +408,10 @@ class Renderer:
         flats = [(m, p, self._flat_box(m, p)) for m, p in flats] if draw_markers else []
         for model, pose, _ in flats:
             self._draw_flat(canvas, model, pose, (0, 0))
+        covers = [(self.optics.pinhole(mid.body.apply(self.scene.patch_points(p, 1.0))), p.value)
+                  for p in self.scene.occluders(t_s)] if draw_markers else []
+        for pts, value in covers:  # reference-occluded: on top of the back's markers
+            _fill(canvas, (0, 0), pts, value)
         body_sigma = self.optics.defocus_sigma_px(float(np.linalg.norm(mid.reference.t)), self.focus_mm,
                                                   self.sc.aperture_mm)
         if body_sigma > 0.3:  # focused away from the back (camera.synthetic.focus_mm)
@@ -450,6 +464,9 @@ class Renderer:
                         x1, y1 = min(int(box[2]) + 1 - reg.x0, base.shape[1]), min(int(box[3]) + 1 - reg.y0, base.shape[0])
                         part = base[y0:y1, x0:x1]
                         cv2.GaussianBlur(part, (0, 0), body_sigma, dst=part)
+            for pts, value in covers:  # what covers the back's markers covers the limbs under them too
+                if pts[:, 0].min() < reg.x1 and reg.x0 < pts[:, 0].max() and pts[:, 1].min() < reg.y1 and reg.y0 < pts[:, 1].max():
+                    _fill(base, origin, pts, value)
         return self.optics.distort(canvas, self._distorted), mid
 
     def _image_travel(self, a: LimbState, b: LimbState) -> np.ndarray:
@@ -465,6 +482,7 @@ class Renderer:
     def render(self, t_s: float, exposure_us: float, gain: float, *, blur_samples: int | None = None,
                draw_markers: bool = True, t_ns: int = 0, out: np.ndarray | None = None) -> tuple[np.ndarray, SceneTruth]:
         """One sensor frame (uint8 HxW) at scene time `t_s` (mid-exposure) and what it truly shows."""
+        draw_markers = draw_markers and not self.scene.markers_hidden(t_s)
         radiance, _ = self.render_radiance(t_s, exposure_us, blur_samples=blur_samples, draw_markers=draw_markers)
         image = self.sensor.expose(radiance, self.sc.illumination, exposure_us, gain, out=out,
                                    shading=self.background.shading)

@@ -19,12 +19,14 @@ section 2.4.5), or exactly `speed_mm_s` when that is set.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from ..config import SyntheticConfig
 from ..vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
+from .scenarios import SCENARIOS, resolve
 
 DESIGN_SPEED_MM_S = 304.0  # 95th-percentile wrist speed of infants on the SIPPC robot (section 2.4)
 
@@ -129,6 +131,32 @@ class SceneState:
         return out
 
 
+@dataclass(frozen=True)
+class Patch:
+    """A flat convex shape lying on a face of the reference (scenarios.py): a strap, a block, a hand.
+
+    `local` is (N, 2) mm in that face's marker frame (x right, y up, origin at its centre).
+    """
+
+    face: int  # index of the reference face it lies on
+    local: np.ndarray
+    value: float  # reflectance
+
+
+def _disc(centre, r: float, n: int = 24) -> np.ndarray:
+    a = np.linspace(0, 2 * math.pi, n, endpoint=False)
+    return np.stack([centre[0] + r * np.cos(a), centre[1] + r * np.sin(a)], axis=1)
+
+
+def _rect(x0: float, x1: float, y0: float, y1: float) -> np.ndarray:
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
+
+
+OCCLUSION_PERIOD_S = 3.0
+# (start, end) within each period, what covers the reference's first face
+OCCLUSION_PHASES = (("corner", 1.2, 1.6), ("all", 1.6, 2.0), ("side", 2.0, 2.4))
+
+
 @dataclass
 class SceneTruth:
     """What the simulated camera really saw, at mid-exposure, for scoring the pipeline."""
@@ -143,6 +171,8 @@ class SceneTruth:
     speed_mm_s: dict[str, float]  # bracelet / single speed relative to the camera
     distance_mm: dict[str, float]  # camera to bracelet origin / marker centre (reference included)
     markers_drawn: bool = True  # False when rendered with markers hidden
+    hidden_ids: frozenset[int] = frozenset()  # markers not in the image at all: not drawn, or wholly covered
+    covered: dict[int, float] = field(default_factory=dict)  # marker id -> share of its 8q outline covered (> 0 only)
 
 
 def _limb_slot(name: str, index: int) -> str:
@@ -159,24 +189,94 @@ class Scene:
     """The crawling infant. Pure function of time: `state(t)` and `truth(t, t_ns)` recompute poses."""
 
     def __init__(self, sc: SyntheticConfig, markers: MarkerSet):
-        self.sc = sc
+        self.sc = sc = resolve(sc)
         self.markers = markers
         self.sizes = INFANT_SIZES[sc.age_group]
         rng = np.random.default_rng(sc.seed)
         s = self.sizes
         self.body_outline_mm = self._body_outline()
         self.limbs = self._make_limbs(rng)
-        # singles lie flat across the upper back, spaced out along x
-        n_single = len(markers.singles)
-        self.single_centres = {
-            m.name: np.array([(i - (n_single - 1) / 2.0) * 1.3 * m.faces[0].size * 8 / 6, 0.55 * s["shoulder_rump"], 0.0])
-            for i, m in enumerate(markers.singles)}
+        self.single_centres = self._single_layout()
         self.sway = [(rng.uniform(0.5, 1.0) * a, rng.uniform(0, 2 * math.pi)) for a in (3.0, 4.0, 2.0, 0.03, 0.03, 0.02)]
         self.camera_from_body = self._camera_mount(sc.distance_mm)
+        self.scenario = SCENARIOS[sc.scenario]
+        self.skin_hint = 0.5  # grey of a hand covering a marker
         self.time_scale = 1.0  # scene seconds per wall second
         self.time_scale = self._speed_time_scale()
 
     # --- construction ---------------------------------------------------------------------
+
+    def _single_layout(self) -> dict[str, np.ndarray]:
+        """Singles lie flat across the upper back spaced out along x, in rows of up to 7 towards the head.
+
+        Many singles (a bench counting markers in view: 6, 21) make a grid over the back.
+        """
+        singles = self.markers.singles
+        if not singles:
+            return {}
+        rows = max(1, math.ceil(len(singles) / 7))
+        cols = math.ceil(len(singles) / rows)
+        pitch = 1.3 * max(m.faces[0].size for m in singles) * 8 / 6
+        y0 = 0.55 * self.sizes["shoulder_rump"] - (rows - 1) * pitch / 2
+        out = {}
+        for i, m in enumerate(singles):
+            r, c = divmod(i, cols)
+            n_row = min(cols, len(singles) - r * cols)
+            out[m.name] = np.array([(c - (n_row - 1) / 2.0) * pitch, y0 + r * pitch, 0.0])
+        return out
+
+    def _reference_half(self, face: int = 0) -> float:
+        """Half the side of a reference face's 8q outline (white border included), mm."""
+        return self.markers.reference.faces[face].size * 8.0 / 6.0 / 2.0
+
+    def props(self) -> tuple[Patch, ...]:
+        """clutter-touching: dark things against the reference's white border, drawn under it."""
+        if not self.scenario.touching:
+            return ()
+        h = self._reference_half()
+        q = h / 4.0
+        return (Patch(0, _rect(h - 0.3, h + 20.0, -1.6 * h, 1.6 * h), 0.06),  # a strap along the right side
+                Patch(0, _rect(-h - 16.0, -h + 1.5 * q, -h - 16.0, -h + 0.3), 0.08),  # a block at a corner
+                Patch(0, _rect(-2.0 * h, 1.6 * h, h + 1.0, h + 3.0), 0.05))  # a cable 1 mm off the top side
+
+    def occluders(self, t_s: float) -> tuple[Patch, ...]:
+        """reference-occluded: what covers the reference at `t_s`, drawn over it."""
+        if not self.scenario.occluding:
+            return ()
+        h = self._reference_half()
+        q = h / 4.0
+        phase = t_s % OCCLUSION_PERIOD_S
+        for kind, start, end in OCCLUSION_PHASES:
+            if start <= phase < end:
+                if kind == "corner":  # a hand over the top-left corner: white and black border, a code cell
+                    return (Patch(0, _disc((-h, h), 2.0 * q), self.skin_hint),)
+                if kind == "all":  # a fold of the blanket over the whole marker
+                    return (Patch(0, _rect(-h - 15.0, h + 15.0, -h - 15.0, h + 15.0), 0.35),)
+                # a strap over the right side's white border and half its black border
+                return (Patch(0, _rect(h - 1.5 * q, h + 12.0, -1.5 * h, 1.5 * h), 0.1),)
+        return ()
+
+    def markers_hidden(self, t_s: float) -> bool:
+        """Inside camera.synthetic.hide_markers_s: every marker covered (re-acquisition benches)."""
+        w = self.sc.hide_markers_s
+        return w is not None and w[0] <= t_s < w[1]
+
+    def patch_points(self, patch: Patch, lift_mm: float = 0.0) -> np.ndarray:
+        """A patch's outline in B (lifted `lift_mm` towards the camera, out of the face)."""
+        f = self.markers.reference.faces[patch.face]
+        local = np.hstack([patch.local, np.full((len(patch.local), 1), lift_mm)])
+        return f.centre + local @ f.rotation.T
+
+    def _covered(self, t_s: float) -> dict[int, float]:
+        out: dict[int, float] = {}
+        for p in self.occluders(t_s):
+            f = self.markers.reference.faces[p.face]
+            h = self._reference_half(p.face)
+            outline = _rect(-h, h, -h, h).astype(np.float32)
+            area, _ = cv2.intersectConvexConvex(outline, p.local.astype(np.float32))
+            if area > 0:
+                out[f.id] = min(out.get(f.id, 0.0) + float(area) / (4.0 * h * h), 1.0)
+        return out
 
     def _body_outline(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Trunk and head as (centre in B, half-axes x/y) ellipses a little below the back's surface."""
@@ -340,6 +440,11 @@ class Scene:
                 views[f.id] = math.degrees(math.acos(float(np.clip(normal @ to_cam, -1.0, 1.0))))
             face_view[name] = views
         single_names = set(st.singles)
+        covered = self._covered(t_s) if markers_drawn else {}
+        if markers_drawn:
+            hidden = frozenset(i for i, share in covered.items() if share >= 0.999)
+        else:
+            hidden = frozenset(f.id for m in self.markers.objects for f in m.faces)
         return SceneTruth(
             t_ns=t_ns, t_s=t_s, reference=st.reference, objects=objects,
             limbs_ref_mm={n: in_reference_frame(st.reference, p.t) for n, p in objects.items() if n not in single_names},
@@ -347,4 +452,4 @@ class Scene:
             face_view_deg=face_view, speed_mm_s=speed,
             distance_mm={"reference": float(np.linalg.norm(st.reference.t)),
                          **{n: float(np.linalg.norm(p.t)) for n, p in objects.items()}},
-            markers_drawn=markers_drawn)
+            markers_drawn=markers_drawn, hidden_ids=hidden, covered=covered)

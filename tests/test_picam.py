@@ -368,6 +368,7 @@ def test_unknown_size_is_refused_with_the_alternatives():
 
 def test_close_waits_for_the_frame_the_tracker_is_still_reading(world, caplog):
     cam = camera()
+    cam.release_wait_s = 10.0  # returns as soon as the frame is back; generous for a loaded machine
     cam.open()
     frame = cam.read()
     done = []

@@ -165,11 +165,13 @@ class PiCamera:
         cam = self._cam
         if cam is None:
             raise CameraError("Pi camera is not open")
+        job = None
         try:
-            job = cam.capture_request(wait=False)
+            job = cam.capture_request(wait=False)  # the job, so that a timeout can cancel it
             request = cam.wait(job, self.cfg.timeout_s)
         except TimeoutError:
-            self._flush(cam, job)
+            if job is not None:
+                self._flush(cam, job)
             raise CameraError(f"no frame from the Pi camera for {self.cfg.timeout_s:g} s "
                               f"(cable, power, or 'frontend has timed out')") from None
         except Exception as e:

@@ -57,8 +57,9 @@ class SeqTracker:
         self.highest = None
         self._seen = 0
 
-    def update(self, seq: int) -> str:
-        """"new", "late", "duplicate" or "restart"."""
+    def update(self, seq: int, restart_allowed: bool = True) -> str:
+        """"new", "late", "duplicate", "restart" — or "replay" for a number far behind when restarts
+        are not allowed (a receiver with a key), which leaves the books untouched."""
         if self.highest is None:
             self.highest, self._seen = seq, 1
             self.received += 1
@@ -83,6 +84,8 @@ class SeqTracker:
             self.reordered += 1
             self.received += 1
             return "late"
+        if not restart_allowed:
+            return "replay"
         self.restarts += 1
         self.highest, self._seen = seq, 1
         self.received += 1
@@ -130,12 +133,12 @@ class Receiver:
             elif msg.digest != self.hello.digest:
                 self.digest_changes += 1
             self.hello = msg
-        order = self.seq.update(msg.msg_seq)
+        # with a key, a number far behind is a replay until a HELLO announces a new session: it must
+        # not move the window, or the genuine messages after it would count as a burst of loss
+        order = self.seq.update(msg.msg_seq, restart_allowed=self.key is None)
         if order == "duplicate":
             return None
-        if order == "restart" and self.key is not None:
-            # with a key, an old number is a replay until a HELLO announces a new session
-            self.seq.restarts -= 1
+        if order == "replay":
             self.rejected["replay"] += 1
             return None
         if isinstance(msg, Unknown):

@@ -16,6 +16,7 @@ import binascii
 import hashlib
 import hmac
 import json
+import math
 import struct
 from dataclasses import dataclass
 from typing import Iterable, Sequence, Union
@@ -23,7 +24,7 @@ from typing import Iterable, Sequence, Union
 from .records import PROTOCOL_VERSION, FrameRecord
 
 MAJOR = PROTOCOL_VERSION  # incompatible change => bump
-MINOR = 0  # appended fields => bump
+MINOR = 1  # appended fields => bump (1.1: sigma, speed, too_fast per object; held, age of the reference)
 MAGIC = b"MV"
 CLOCK = "CLOCK_MONOTONIC"
 
@@ -39,6 +40,8 @@ CRC_LEN = 4
 OBJ_VALID = 0x01
 OBJ_CLAMPED = 0x02  # a coordinate was beyond ±3276.7 mm and was clamped
 OBJ_FACES_SHIFT = 4  # bits 4..7: number of faces the pose used (0..15, saturating)
+EXT_TOO_FAST = 0x01  # object extension flags (1.1): moving faster than the exposure allows
+EXT_HELD = 0x01  # reference extension flags (1.1): an earlier reference pose is kept
 
 # state codes (HEARTBEAT, STATUS); unknown names travel as OTHER with the name in STATUS
 STATES = {"starting": 1, "tracking": 2, "no-reference": 3, "nothing-tracked": 4,
@@ -49,6 +52,10 @@ STATE_OTHER = 255
 HEADER = struct.Struct("<2sBBBBHI")  # magic, major, minor, type, flags, body length, msg_seq
 FRAME_FIXED = struct.Struct("<IQIIIHBBB")  # seq, t_capture_ns, send_us, proc_us, exposure_us, gain_cB, ref status, ref reproj, n objects
 OBJECT = struct.Struct("<BhhhB")  # status, x, y, z (0.1 mm), reproj (1/20 px)
+# 1.1, after the objects: u8 size R, reference extension (R bytes), u8 size S, n object extensions (S bytes each);
+# later minors may only lengthen them, receivers read what they know and skip the rest
+REF_EXT = struct.Struct("<BH")  # flags (bit 0 held), age of the reference pose (ms)
+OBJ_EXT = struct.Struct("<BHH")  # flags (bit 0 too_fast), sigma (0.1 mm), speed (mm/s)
 HEARTBEAT_BODY = struct.Struct("<QBI")  # t_sent_ns, state code, frames sent
 HELLO_FIXED = struct.Struct("<IQ8sHB")  # session, t_sent_ns, digest, fps (1/100 Hz), clock id
 STATUS_FIXED = struct.Struct("<QB")  # t_sent_ns, state code
@@ -59,6 +66,8 @@ REPROJ_SCALE = 20.0  # binary reprojection errors in 1/20 px units
 GAIN_SCALE = 100.0
 U16_MAX, U32_MAX, I16_MAX = 0xFFFF, 0xFFFFFFFF, 0x7FFF
 NO_REPROJ = 0xFF  # reprojection error not available; measured values saturate at 254 (12.7 px)
+NO_U16 = 0xFFFF  # sigma, speed, age not available; measured values saturate at 0xFFFE
+SIGMA_SCALE = 10.0  # binary sigma in 0.1 mm units (JSON rounds to the same steps)
 NO_POS = -0x8000  # INT16_MIN in x, y, z of an object that is not tracked: absurd if the flag is ignored
 MAX_MESSAGE = 1400  # stays inside one Ethernet datagram; receivers may reject larger
 
@@ -78,6 +87,11 @@ class Tracked:
     n_faces: int = 0
     reproj_px: float | None = None
     clamped: bool = False
+    sigma_mm: float | None = None  # 68 % radius of the position error (1.1; None from a 1.0 sender)
+    speed_mm_s: float | None = None  # from the limb's motion model (1.1)
+    too_fast: bool = False  # faster than the exposure allows: expect blur (1.1)
+    held: bool = False  # reference only: an earlier pose kept because this frame missed or rejected it (1.1)
+    age_ms: float | None = None  # reference only: age of the pose in use, 0 when measured on this frame (1.1)
 
 
 @dataclass(frozen=True)
@@ -233,9 +247,11 @@ class Encoder:
             OBJ_VALID if ref.valid else 0,
             _u(ref.reproj_px * REPROJ_SCALE, NO_REPROJ - 1) if ref.reproj_px is not None else NO_REPROJ,
             len(self.limbs) + len(self.singles))]
-        for names, table in ((self.limbs, record.limbs), (self.singles, record.singles)):
-            for name in names:
-                parts.append(_pack_object(table.get(name)))
+        objects = [table.get(name) for names, table in ((self.limbs, record.limbs), (self.singles, record.singles))
+                   for name in names]
+        parts += [_pack_object(o) for o in objects]
+        parts.append(_REF_EXT_HEAD + _pack_ref_ext(ref) + _OBJ_EXT_HEAD)
+        parts += [_pack_object_ext(o) for o in objects]
         return self._pack(FRAME, msg_seq, b"".join(parts))
 
     def hello_binary(self, h: Hello) -> bytes:
@@ -299,13 +315,43 @@ def _clamp_pos(v: float) -> tuple[int, bool]:
     return q, False
 
 
+def _tracked(o) -> bool:
+    return o is not None and o.valid and o.pos_mm is not None
+
+
 def _pack_object(o) -> bytes:
-    if o is None or not o.valid or o.pos_mm is None:
-        return OBJECT.pack(0, NO_POS, NO_POS, NO_POS, NO_REPROJ)
+    if not _tracked(o):
+        return _UNTRACKED
     (x, cx), (y, cy), (z, cz) = (_clamp_pos(c) for c in o.pos_mm)
     status = OBJ_VALID | (OBJ_CLAMPED if cx or cy or cz else 0) | (min(len(o.faces), 15) << OBJ_FACES_SHIFT)
     reproj = _u(o.reproj_px * REPROJ_SCALE, NO_REPROJ - 1) if o.reproj_px is not None else NO_REPROJ
     return OBJECT.pack(status, x, y, z, reproj)
+
+
+def _u16_or_none(value: float | None, scale: float) -> int:
+    """A 1.1 quantity in its u16 steps, saturating at 0xFFFE; 0xFFFF when unknown (None, NaN, ±inf)."""
+    if value is None or not math.isfinite(value):
+        return NO_U16
+    return _u(value * scale, NO_U16 - 1)
+
+
+def _pack_object_ext(o) -> bytes:
+    if not _tracked(o):
+        return _UNTRACKED_EXT
+    return OBJ_EXT.pack(EXT_TOO_FAST if o.too_fast else 0, _u16_or_none(o.sigma_mm, SIGMA_SCALE),
+                        _u16_or_none(o.speed_mm_s, 1.0))
+
+
+def _pack_ref_ext(ref) -> bytes:
+    if not ref.valid:
+        return REF_EXT.pack(0, NO_U16)
+    return REF_EXT.pack(EXT_HELD if ref.held else 0, _u16_or_none(ref.age_ms, 1.0))
+
+
+_UNTRACKED = OBJECT.pack(0, NO_POS, NO_POS, NO_POS, NO_REPROJ)
+_UNTRACKED_EXT = OBJ_EXT.pack(0, NO_U16, NO_U16)
+_REF_EXT_HEAD = bytes([REF_EXT.size])
+_OBJ_EXT_HEAD = bytes([OBJ_EXT.size])
 
 
 # --- decoders ----------------------------------------------------------------------------------
@@ -374,19 +420,46 @@ def _unq_reproj(v: int) -> float | None:
     return None if v == NO_REPROJ else v / REPROJ_SCALE
 
 
+def _unq_u16(v: int, scale: float = 1.0) -> float | None:
+    return None if v == NO_U16 else v / scale
+
+
+def _frame_extensions(body: bytes, off: int, n: int) -> tuple[tuple[int, int], list[tuple[int, int, int]] | None]:
+    """The 1.1 fields after the objects: (ref flags, age), [(flags, sigma, speed)] — or none from a 1.0 sender."""
+    if off == len(body):
+        return (0, NO_U16), None
+    ref_size = body[off]
+    if ref_size < REF_EXT.size:
+        raise ProtocolError(f"FRAME reference extension of {ref_size} bytes, 1.1 needs {REF_EXT.size}")
+    ref_ext = REF_EXT.unpack_from(body, off + 1)
+    off += 1 + ref_size
+    obj_size = body[off]
+    off += 1
+    if obj_size < OBJ_EXT.size or off + n * obj_size > len(body):
+        raise ProtocolError(f"FRAME object extensions of {obj_size} bytes do not fit the body")
+    return ref_ext, [OBJ_EXT.unpack_from(body, off + i * obj_size) for i in range(n)]
+
+
 def _frame_binary(body: bytes, msg_seq: int, names: Sequence[str] | None, auth: bool) -> Frame:
     seq, t_cap, send_us, proc_us, exposure, gain_c, ref_status, ref_reproj, n = FRAME_FIXED.unpack_from(body)
-    if len(body) < FRAME_FIXED.size + n * OBJECT.size:
+    end = FRAME_FIXED.size + n * OBJECT.size
+    if len(body) < end:
         raise ProtocolError(f"FRAME body too short for {n} objects")
+    (ref_flags, age), exts = _frame_extensions(body, end, n)
     objects = []
     for i in range(n):
         status, x, y, z, reproj = OBJECT.unpack_from(body, FRAME_FIXED.size + i * OBJECT.size)
         valid = bool(status & OBJ_VALID)
+        if not valid:
+            objects.append(Tracked(False, None, status >> OBJ_FACES_SHIFT, None, bool(status & OBJ_CLAMPED)))
+            continue
+        flags, sigma, speed = exts[i] if exts is not None else (0, NO_U16, NO_U16)
         objects.append(Tracked(
-            valid, (x / POS_SCALE, y / POS_SCALE, z / POS_SCALE) if valid else None,
-            status >> OBJ_FACES_SHIFT, _unq_reproj(reproj) if valid else None, bool(status & OBJ_CLAMPED)))
+            True, (x / POS_SCALE, y / POS_SCALE, z / POS_SCALE), status >> OBJ_FACES_SHIFT, _unq_reproj(reproj),
+            bool(status & OBJ_CLAMPED), _unq_u16(sigma, SIGMA_SCALE), _unq_u16(speed), bool(flags & EXT_TOO_FAST)))
     ref_valid = bool(ref_status & OBJ_VALID)
-    reference = Tracked(ref_valid, None, 0, _unq_reproj(ref_reproj))
+    reference = Tracked(ref_valid, None, 0, _unq_reproj(ref_reproj), held=ref_valid and bool(ref_flags & EXT_HELD),
+                        age_ms=_unq_u16(age) if ref_valid else None)
     known = tuple(names) if names is not None and len(names) == n else None
     return Frame(msg_seq, seq, t_cap, send_us, proc_us, exposure, gain_c / GAIN_SCALE, reference,
                  tuple(objects), known, auth)
@@ -474,8 +547,25 @@ def _tracked_json(o: dict) -> Tracked:
     faces = o.get("faces", [])
     if not isinstance(faces, list):
         raise TypeError(f"faces must be a list, got {faces!r}")
-    reproj = o.get("reproj_px")
-    return Tracked(valid, pos if valid else None, len(faces), float(reproj) if reproj is not None else None)
+    if not valid:
+        return Tracked(False)
+    return Tracked(True, pos, len(faces), _number(o.get("reproj_px")), False, _number(o.get("sigma_mm")),
+                   _number(o.get("speed_mm_s")), _bool(o.get("too_fast", False)), _bool(o.get("held", False)),
+                   _number(o.get("age_ms")))
+
+
+def _number(v) -> float | None:
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise TypeError(f"expected a number, got {v!r}")
+    return float(v)
+
+
+def _bool(v) -> bool:
+    if not isinstance(v, bool):
+        raise TypeError(f"expected true/false, got {v!r}")
+    return v
 
 
 def _frame_json(d: dict, msg_seq: int, auth: bool) -> Frame:

@@ -7,6 +7,7 @@ marker's frame (x right, y up on the printed marker, z out of it), in millimetre
 
 from __future__ import annotations
 
+import math
 import statistics
 from dataclasses import dataclass, field
 
@@ -80,21 +81,38 @@ class FrameRecord:
 
 
 def _reference_dict(r: ReferenceState) -> dict:
-    d: dict = {"valid": r.valid}
+    if not r.valid:
+        return {"valid": False}
+    d: dict = {"valid": True}
     if r.reproj_px is not None:
         d["reproj_px"] = round(r.reproj_px, 2)
+    d["held"] = r.held
+    if _finite(r.age_ms):
+        d["age_ms"] = round(r.age_ms)  # whole ms, as the binary encoding carries it
     return d
 
 
 def _object_dict(o: ObjectState) -> dict:
-    d: dict = {"valid": o.valid}
-    if o.pos_mm is not None:
-        d["pos_mm"] = [round(x * 10.0) / 10.0 for x in o.pos_mm]  # 0.1 mm, quantised as the binary encoding is
+    """An untracked object is exactly {"valid": false}: faces seen without a reference are not a reading."""
+    if not o.valid or o.pos_mm is None:
+        return {"valid": False}
+    d: dict = {"valid": True, "pos_mm": [round(x * 10.0) / 10.0 for x in o.pos_mm]}  # 0.1 mm, as the binary
     if o.faces:
         d["faces"] = list(o.faces)
     if o.reproj_px is not None:
         d["reproj_px"] = round(o.reproj_px, 2)
+    if _finite(o.sigma_mm):
+        d["sigma_mm"] = round(o.sigma_mm * 10.0) / 10.0  # 0.1 mm, as the binary
+    if _finite(o.speed_mm_s):
+        d["speed_mm_s"] = round(o.speed_mm_s)  # whole mm/s, as the binary
+    if o.too_fast or _finite(o.speed_mm_s):
+        d["too_fast"] = o.too_fast
     return d
+
+
+def _finite(v: float | None) -> bool:
+    """Known and a real number: NaN or infinity from a degenerate fit is sent as "not available"."""
+    return v is not None and math.isfinite(v)
 
 
 @dataclass

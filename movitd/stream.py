@@ -2,20 +2,22 @@
 
 One Streamer per daemon session. It numbers every message (`msg_seq`), encodes each once per
 encoding in use, hands the bytes to the sinks and keeps the periodic messages going (HELLO every
-5 s for receivers that start late, HEARTBEAT at 1 Hz while nothing is tracked). None of its
-per-frame methods raise or block: a broken output is a counter, not a stopped tracker.
+5 s for receivers that start late, HEARTBEAT at 1 Hz while no limb or single has been tracked for a
+second, whether frames flow or not: that is when the robot has no positions and must still hear why).
+Every message reads the clock as it is encoded, so `t_sent_ns` and FRAME latencies say when that
+message left, not when the batch it belongs to began. None of its per-frame methods raise or
+block: a broken output is a counter, not a stopped tracker.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import os
 import time
 from typing import Callable
 
 from . import __version__
-from .config import Config
+from .config import Config, MarkersConfig
 from .protocol import Encoder, Heartbeat, Hello, Status, config_digest, load_key
 from .records import FrameRecord
 from .sinks import make_sinks
@@ -37,7 +39,7 @@ class Streamer:
         self.clock = clock
         self.limbs = tuple(cfg.markers.bracelets)
         self.singles = tuple(cfg.markers.singles)
-        self.digest = config_digest(dataclasses.asdict(cfg.markers))
+        self.digest = config_digest(digest_source(cfg.markers))
         self.fps = cfg.camera.fps
         self.authenticated = key is not None
         self.encoder = Encoder(self.limbs, self.singles, key)
@@ -46,7 +48,7 @@ class Streamer:
         self._msg_seq = 0
         self._frames = 0
         self._errors = 0
-        self._state = "starting"
+        self._state: str | None = None  # the last STATUS sent; HEARTBEATs say "starting" before the first
         self._started = False
         self._closed = False
         self._last_hello = self._last_heartbeat = self._last_tracked = 0
@@ -59,6 +61,8 @@ class Streamer:
         now = self.clock()
         self._last_tracked = now  # the first HEARTBEAT comes a second after start if nothing is tracked
         self._hello(now)
+        self._state = "starting"  # the camera is being opened (issue 12: documented, was never sent)
+        self._send(Status(self._next_seq(), now, self._state, ""))
         log.info("streaming session %08x to %s (digest %s%s)", self.session,
                  ", ".join(s.description for s in self.sinks) or "no outputs", self.digest,
                  ", HMAC-tagged" if self.authenticated else "")
@@ -72,7 +76,7 @@ class Streamer:
             encoded = {fmt: (enc.frame_binary if fmt == "binary" else enc.frame_json)(record, seq, now)
                        for fmt in self._formats}
             self._frames += 1
-            if record.reference.valid or any(o.valid for o in record.limbs.values()):
+            if _tracks_anything(record):
                 self._last_tracked = now
         except Exception as e:  # a record the encoder cannot handle is a bug to report, not a crash
             self._errors += 1
@@ -88,15 +92,16 @@ class Streamer:
             now = self.clock()
             if now - self._last_hello >= HELLO_INTERVAL_NS:
                 self._hello(now)
+                now = self.clock()  # the HEARTBEAT that may follow is encoded after the HELLO went out
             if now - self._last_tracked >= HEARTBEAT_INTERVAL_NS and now - self._last_heartbeat >= HEARTBEAT_INTERVAL_NS:
                 self._last_heartbeat = now
-                self._send(Heartbeat(self._next_seq(), now, self._state, self._frames))
+                self._send(Heartbeat(self._next_seq(), now, self._state or "starting", self._frames))
         except Exception as e:
             self._errors += 1
             self._log.warning("tick", f"periodic message failed: {e!r}")
 
     def status(self, state: str, detail: str = "") -> None:
-        """Report a state change ("tracking", "no-reference", "camera-lost", ...); repeats are not resent."""
+        """Report a state change ("starting", "tracking", "camera-lost", ...); repeats are not resent."""
         if state == self._state:
             return
         self._state = state
@@ -117,7 +122,7 @@ class Streamer:
                 sinks[name] = s.stats()
             except Exception as e:
                 sinks[name] = {"stats_error": repr(e)}
-        return {"session": f"{self.session:08x}", "state": self._state, "messages": self._msg_seq,
+        return {"session": f"{self.session:08x}", "state": self._state or "starting", "messages": self._msg_seq,
                 "frames": self._frames, "errors": self._errors, "sinks": sinks}
 
     def close(self) -> None:
@@ -151,6 +156,7 @@ class Streamer:
         self._send(hello)
 
     def _send(self, message: Hello | Heartbeat | Status) -> None:
+        """Fan one message out; the caller read the clock for its `t_sent_ns` just before."""
         self._fan_out({fmt: self.encoder.encode(message, fmt) for fmt in self._formats})
 
     def _fan_out(self, encoded: dict[str, bytes]) -> None:
@@ -160,3 +166,32 @@ class Streamer:
             except Exception as e:  # sinks promise not to raise; a bug in one must not starve the others
                 self._errors += 1
                 self._log.warning(f"sink {s.description}", f"{s.description}: send raised {e!r}")
+
+
+def _tracks_anything(record: FrameRecord) -> bool:
+    """A position the robot can use: a valid limb or single (which implies a valid reference)."""
+    return any(o.valid for objects in (record.limbs, record.singles) for o in objects.values())
+
+
+def digest_source(markers: MarkersConfig) -> dict:
+    """The marker configuration exactly as docs/protocol.md §2.6 spells it for the HELLO digest.
+
+    Built field by field rather than with dataclasses.asdict so that a new config key changes the
+    digest only when the recipe in the document says so (tests/test_protocol.py checks both).
+    """
+    r = markers.reference
+    if r.ids is None:  # one flat marker: the form of 1.0, so a commissioned digest stays valid
+        reference: dict = {"id": r.id, "size_mm": float(r.size_mm)}
+    else:  # a rigid body: every key of its layout, defaults filled in, null where unset
+        reference = {"ids": list(r.ids), "layout": r.layout, "size_mm": float(r.size_mm),
+                     "fold_deg": float(r.fold_deg), "columns": r.columns,
+                     "spacing_mm": None if r.spacing_mm is None else float(r.spacing_mm)}
+    return {
+        "dictionary": markers.dictionary,
+        "reference": reference,
+        "bracelets": {name: {"ids": list(b.ids), "diameter_mm": float(b.diameter_mm),
+                             "face_size_mm": None if b.face_size_mm is None else float(b.face_size_mm),
+                             "thickness_mm": float(b.thickness_mm)}
+                      for name, b in markers.bracelets.items()},
+        "singles": {name: {"id": m.id, "size_mm": float(m.size_mm)} for name, m in markers.singles.items()},
+    }

@@ -15,12 +15,37 @@ def make_config(outputs_yaml: str = "[]", key_file: str | None = None):
     return config.parse(f"markers: {{reference: {{id: 0, size_mm: 40}}}}\noutputs: {outputs_yaml}\n{auth}")
 
 
-def record(seq: int, t_ns: int = 1_000_000_000, tracked: bool = True) -> FrameRecord:
-    limbs = {n: ObjectState(True, (10.0 * i + seq % 100, -20.5 + i, 300.25), (i + 1, i + 2), 0.5) if tracked else NOT_SEEN
+def record(seq: int, t_ns: int = 1_000_000_000, tracked: bool = True, reference: bool | None = None) -> FrameRecord:
+    """All four limbs tracked, or none; the reference follows `tracked` unless given."""
+    ref = tracked if reference is None else reference
+    limbs = {n: ObjectState(True, (10.0 * i + seq % 100, -20.5 + i, 300.25), (i + 1, i + 2), 0.5,
+                            sigma_mm=1.5 + i, speed_mm_s=100.0 * i, too_fast=i == 3) if tracked else NOT_SEEN
              for i, n in enumerate(LIMBS)}
     return FrameRecord(seq=seq, t_capture_ns=t_ns, exposure_us=2000, gain=2.0,
-                       reference=ReferenceState(tracked, 0.3 if tracked else None), limbs=limbs,
+                       reference=ReferenceState(ref, 0.3 if ref else None), limbs=limbs,
                        t_processed_ns=t_ns + 5_000_000)
+
+
+class Recording:
+    """A sink that keeps the exact bytes the Streamer handed to it; `on_send` runs inside each send."""
+
+    description = "recording"
+
+    def __init__(self, fmt: str = "binary", on_send=None):
+        self.format = fmt
+        self.messages: list[bytes] = []
+        self.on_send = on_send
+
+    def send(self, message: bytes) -> None:
+        self.messages.append(message)
+        if self.on_send is not None:
+            self.on_send()
+
+    def stats(self) -> dict:
+        return {"sent": len(self.messages)}
+
+    def close(self) -> None:
+        pass
 
 
 class FakeClock:

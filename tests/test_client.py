@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import socket
 import subprocess
@@ -12,6 +13,7 @@ import pytest
 
 from movitd.client import Receiver, SeqTracker, udp_messages
 from movitd.protocol import Encoder, Frame, Hello
+from movitd.records import ReferenceState
 from movitd.stream import Streamer
 
 from streaming_helpers import LIMBS, bound_udp, drain, make_config, record
@@ -126,6 +128,29 @@ def test_with_a_key_an_old_message_outside_the_window_is_a_replay_not_a_restart(
     assert rx.feed(old) is None and rx.rejected["replay"] == 1 and rx.seq.restarts == 0
 
 
+def test_with_a_key_a_replayed_old_message_leaves_the_loss_count_alone():
+    enc = Encoder(LIMBS, key=KEY)
+    rx = Receiver(key=KEY)
+    rx.feed(enc.hello_binary(hello(9)))
+    old = enc.frame_binary(record(1), 1, 0)
+    for i in range(1, 200):
+        rx.feed(enc.frame_binary(record(i), i, 0))
+    assert rx.feed(old) is None
+    for i in range(200, 210):  # the genuine stream goes on
+        assert rx.feed(enc.frame_binary(record(i), i, 0)) is not None
+    assert rx.seq.lost == 0 and rx.seq.received == 210 and rx.rejected["replay"] == 1
+
+
+def test_without_a_key_a_message_far_behind_resets_the_window_and_is_delivered():
+    rx = Receiver()
+    enc = Encoder(LIMBS)
+    for i in range(100, 200):
+        rx.feed(enc.frame_binary(record(i), i, 0))
+    got = rx.feed(enc.frame_binary(record(0), 0, 0))  # the daemon restarted; its HELLO was lost
+    assert got is not None and not got.late and rx.seq.restarts == 1 and rx.seq.highest == 0
+    assert rx.feed(enc.frame_binary(record(1), 1, 0)) is not None and rx.seq.lost == 0
+
+
 def test_the_streamer_refuses_a_key_file_others_can_read(tmp_path):
     key = tmp_path / "key"
     key.write_bytes(KEY)
@@ -159,11 +184,20 @@ def test_udp_messages_iterates_until_silence():
 
 # --- movitd listen ------------------------------------------------------------------------------
 
-def run_listen(args: list[str], send, timeout_s: float = 20):
+def udp_port_bound(port: int) -> bool:
+    """Whether some socket on this machine is bound to UDP `port` (Linux /proc/net/udp)."""
+    with open("/proc/net/udp") as f:
+        return any(int(line.split()[1].rsplit(":", 1)[1], 16) == port for line in list(f)[1:])
+
+
+def run_listen(args: list[str], send, port: int, timeout_s: float = 60):
     proc = subprocess.Popen([sys.executable, "-m", "movitd", "listen", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(0.8)  # let it bind
+        deadline = time.monotonic() + timeout_s  # a loaded machine may take seconds to start python
+        while not udp_port_bound(port):
+            assert proc.poll() is None and time.monotonic() < deadline, "movitd listen did not bind its port"
+            time.sleep(0.02)
         send()
         out, err = proc.communicate(timeout=timeout_s)
     finally:
@@ -185,7 +219,7 @@ def test_listen_prints_frames_as_json_and_a_summary(tmp_path):
             time.sleep(0.03)  # 33 Hz for 1.2 s: the live line appears once
         streamer.close()
 
-    code, out, err = run_listen(["--udp", str(port), "--json", "--count", "40", "--same-clock"], send)
+    code, out, err = run_listen(["--udp", str(port), "--json", "--count", "40", "--same-clock"], send, port)
     assert code == 0, err
     lines = [json.loads(line) for line in out.splitlines()]
     frames = [d for d in lines if d["class"] == "FRAME"]
@@ -211,8 +245,29 @@ def test_listen_with_a_key_drops_untagged_frames(tmp_path):
             plain.frame(record(i))
         plain.close()
 
-    code, out, err = run_listen(["--udp", str(port), "--key-file", str(key), "--timeout", "1"], send)
+    code, out, err = run_listen(["--udp", str(port), "--key-file", str(key), "--timeout", "1"], send, port)
     assert code == 0, err
     assert "FRAME" not in out
     summary = json.loads(err.split("summary ", 1)[1])
-    assert summary["frames"] == 0 and summary["rejected"]["untagged"] == 7  # HELLO, 5 FRAMEs, STATUS
+    assert summary["frames"] == 0 and summary["rejected"]["untagged"] == 8  # HELLO, 2 STATUS, 5 FRAMEs
+
+
+def test_listen_shows_uncertainty_speed_blur_and_a_held_reference():
+    from streaming_helpers import free_udp_port
+    port = free_udp_port()
+
+    def send():
+        streamer = Streamer(make_config(f"[{{type: udp, host: 127.0.0.1, port: {port}, format: binary}}]"))
+        streamer.start()
+        held = record(1)
+        held = dataclasses.replace(held, reference=ReferenceState(True, 0.4, held=True, age_ms=75.0))
+        streamer.frame(held)
+        streamer.close()
+
+    code, out, err = run_listen(["--udp", str(port), "--count", "1"], send, port)
+    assert code == 0, err
+    frame = next(line for line in out.splitlines() if line.startswith("FRAME"))
+    parts = frame.split(" | ")
+    assert parts[0].endswith("ref held 75 ms")
+    assert parts[1] == "left_wrist 1.0 -20.5 300.2 ±1.5 0 mm/s"
+    assert parts[4] == "right_ankle 31.0 -17.5 300.2 ±4.5 300 mm/s FAST"

@@ -18,7 +18,8 @@ def lines_of(paths) -> list[bytes]:
     return [line for p in paths for line in p.read_bytes().splitlines(keepends=True)]
 
 
-def wait_for(predicate, timeout_s: float = 5.0) -> bool:
+def wait_for(predicate, timeout_s: float = 20.0) -> bool:
+    """Until `predicate` holds; a loaded machine may take long, so the bound is generous."""
     deadline = time.monotonic() + timeout_s
     while not predicate():
         if time.monotonic() > deadline:
@@ -150,13 +151,12 @@ def test_disk_full_while_reopening_does_not_stop_the_writer(tmp_path, monkeypatc
                         FullDisk(real_open(path, mode, **kw)) if "a" in mode else real_open(path, mode, **kw),
                         raising=False)
     sink.send(b'{"n":2}\n')  # the reopen's newline hits the full disk
-    time.sleep(0.3)
+    assert wait_for(lambda: sink.stats()["lost"] == 1)
     monkeypatch.setattr(file_module, "open", real_open, raising=False)  # space is back
+    time.sleep(0.1)  # longer than retry_s: the next line may try again
     for i in range(3, 6):
         sink.send(b'{"n":%d}\n' % i)
-    deadline = time.monotonic() + 3
-    while sink.stats()["written"] < 3 and time.monotonic() < deadline:
-        time.sleep(0.02)
+    assert wait_for(lambda: sink.stats()["written"] == 3)
     sink.close()
     assert sink.stats()["written"] == 3 and sink.stats()["lost"] == 1
     assert part.read_bytes() == b'{"n":0}\n{"n":1, "cut\n{"n":3}\n{"n":4}\n{"n":5}\n'

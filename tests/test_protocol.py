@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import binascii
+import json
+import math
 import os
+import re
 import struct
 import sys
 from pathlib import Path
@@ -12,13 +15,14 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from movitd import protocol as p
-from movitd.records import FrameRecord, ObjectState, ReferenceState
+from movitd.records import NOT_SEEN, FrameRecord, ObjectState, ReferenceState
 
 sys.path.insert(0, str(Path(__file__).parent / "golden"))
 import vectors as gv  # noqa: E402
 
 GOLDEN = dict(p.iter_hex_vectors((gv.HERE / "binary.hex").read_text()))
 GOLDEN_JSON = (gv.HERE / "json.ndjson").read_bytes().splitlines(keepends=True)
+SPEC = (Path(__file__).parents[1] / "docs" / "protocol.md").read_text()
 
 
 def recrc(msg: bytes) -> bytes:
@@ -62,6 +66,29 @@ def test_golden_tracked_frame_decodes_to_its_fields():
     assert by["left_wrist"].n_faces == 2 and by["right_wrist"].n_faces == 3
     assert by["right_ankle"].pos_mm == pytest.approx((130.0, -210.4, 20.2), abs=0.051)
     assert by["left_ankle"] == p.Tracked(valid=False)  # not tracked: a flag and no position, never zeros
+    # 1.1: uncertainty, speed and blur per object; the reference measured on this very frame
+    assert [(o.sigma_mm, o.speed_mm_s, o.too_fast) for o in f.objects] == [
+        (1.8, 213.0, False), (1.2, 432.0, True), (None, None, False), (6.0, None, False)]
+    assert not f.reference.held and f.reference.age_ms == 0.0
+
+
+def test_golden_held_reference_frame_says_how_old_the_reference_is():
+    for f in (p.decode(GOLDEN["frame_reference_held"], names=gv.LIMBS), p.decode(GOLDEN_JSON[4])):
+        assert f.reference.valid and f.reference.held and f.reference.age_ms == 75.0
+        wrist = f.by_name()["left_wrist"]
+        assert (wrist.sigma_mm, wrist.speed_mm_s, wrist.too_fast, wrist.n_faces) == (3.5, 95.0, False, 1)
+
+
+def test_the_spec_states_every_golden_frame_field():
+    """Issue 12.12: the text gives each frame vector's times and latencies, so a reader can check them."""
+    spec = SPEC.split("## 8. Golden vectors", 1)[1]
+    for name in ("frame_tracked", "frame_nothing_tracked", "frame_reference_held"):
+        bullet = " ".join(re.search(rf"\* \*\*{name}\*\*(.*?)(?=\n\* \*\*)", spec, re.S).group(1).split())
+        f = p.decode(GOLDEN[name], names=gv.LIMBS)
+        said = {k: int(v) for k, v in re.findall(r"`(msg_seq|seq|t_capture_ns)` (\d+)", bullet)}
+        assert said == {"msg_seq": f.msg_seq, "seq": f.seq, "t_capture_ns": f.t_capture_ns}, name
+        assert f"send latency {f.send_latency_us} µs" in bullet and f"processing {f.proc_latency_us} µs" in bullet
+        assert f"exposure {f.exposure_us} µs" in bullet and f"gain {f.gain:.2f}" in bullet
 
 
 def test_golden_nothing_tracked_frame_says_so_with_flags():
@@ -73,7 +100,7 @@ def test_golden_nothing_tracked_frame_says_so_with_flags():
 def test_golden_hello_heartbeat_status_decode():
     h = p.decode(GOLDEN["hello"])
     assert (h.session, h.digest, h.fps, h.daemon) == (0x1A2B3C4D, "0123456789abcdef", 40.0, "movitd 0.1.0")
-    assert h.limbs == gv.LIMBS and h.singles == () and (h.major, h.minor) == (1, 0)
+    assert h.limbs == gv.LIMBS and h.singles == () and (h.major, h.minor) == (1, 1)
     assert p.decode(GOLDEN["heartbeat"]) == gv.HEARTBEAT
     assert p.decode(GOLDEN["status"]) == gv.STATUS
 
@@ -84,8 +111,10 @@ def test_golden_json_frame_decodes_like_the_binary_one_within_quantisation():
     assert j.names == gv.LIMBS and (j.seq, j.msg_seq, j.t_capture_ns, j.send_latency_us) == (b.seq, b.msg_seq, b.t_capture_ns, b.send_latency_us)
     for oj, ob in zip(j.objects, b.objects):
         assert oj.valid == ob.valid and oj.n_faces == ob.n_faces
+        assert (oj.sigma_mm, oj.speed_mm_s, oj.too_fast) == (ob.sigma_mm, ob.speed_mm_s, ob.too_fast)
         if oj.valid:
             assert ob.pos_mm == pytest.approx(oj.pos_mm, abs=0.051)
+    assert (j.reference.held, j.reference.age_ms) == (b.reference.held, b.reference.age_ms)
 
 
 def test_golden_hmac_vectors_verify_with_the_key_and_fail_with_another():
@@ -119,29 +148,34 @@ def busiest_record() -> FrameRecord:
                        t_processed_ns=9_999_999_999_999_999 + 99_999_999)
 
 
-def test_binary_frame_for_four_limbs_and_reference_fits_in_100_bytes_with_and_without_hmac():
+def test_binary_frame_for_four_limbs_and_reference_is_102_bytes_118_with_hmac():
     r = busiest_record()
-    assert len(p.Encoder(gv.LIMBS).frame_binary(r, 1, r.t_capture_ns + 10**8)) == 77
-    assert len(p.Encoder(gv.LIMBS, key=gv.KEY).frame_binary(r, 1, r.t_capture_ns + 10**8)) == 93
-    assert len(p.serial_frame(GOLDEN["frame_tracked_hmac"])) <= 95  # COBS + delimiter
+    assert len(p.Encoder(gv.LIMBS).frame_binary(r, 1, r.t_capture_ns + 10**8)) == 102
+    assert len(p.Encoder(gv.LIMBS, key=gv.KEY).frame_binary(r, 1, r.t_capture_ns + 10**8)) == 118
+    assert len(p.serial_frame(GOLDEN["frame_tracked_hmac"])) <= 120  # COBS + delimiter
 
 
-def test_json_frame_with_three_of_four_limbs_tracked_fits_in_600_bytes():
-    assert len(GOLDEN_JSON[0]) <= 600 and len(GOLDEN_JSON[1]) <= 600  # with the HMAC field too
+def test_json_frame_with_three_of_four_limbs_tracked_is_the_size_the_spec_says():
+    assert len(GOLDEN_JSON[0]) == 625 and "625 bytes in the golden vector" in SPEC
+    assert len(GOLDEN_JSON[1]) == 625 + 42  # the HMAC field
 
 
 def four_tracked_record() -> FrameRecord:
-    """All four bracelets tracked from three faces (the most a camera sees of a five-sided bracelet)."""
-    o = ObjectState(True, (-987.65, -987.65, -987.65), (45, 46, 47), 1.234)
+    """All four bracelets tracked from three faces (the most a camera sees of a five-sided bracelet),
+    every 1.1 field at its longest."""
+    o = ObjectState(True, (-987.65, -987.65, -987.65), (45, 46, 47), 1.234, sigma_mm=6553.4, speed_mm_s=65534,
+                    too_fast=True)
     return FrameRecord(seq=9_999_999, t_capture_ns=9_999_999_999_999_999, exposure_us=33333, gain=16.0,
-                       reference=ReferenceState(True, 1.234), limbs={n: o for n in gv.LIMBS},
+                       reference=ReferenceState(True, 1.234, held=True, age_ms=65534), limbs={n: o for n in gv.LIMBS},
                        t_processed_ns=9_999_999_999_999_999 + 99_999_999)
 
 
-def test_json_frame_with_all_four_limbs_tracked_fits_in_600_bytes():
+def test_json_frame_with_all_four_limbs_tracked_fits_in_900_bytes():
     r = four_tracked_record()
     line = p.Encoder(gv.LIMBS).frame_json(r, 99_999_999, r.t_capture_ns + 10**8)
-    assert len(line) <= 600, len(line)
+    assert len(line) == 837 and "it is 837 bytes" in SPEC
+    tagged = p.Encoder(gv.LIMBS, key=gv.KEY).frame_json(r, 99_999_999, r.t_capture_ns + 10**8)
+    assert len(tagged) == 837 + 42 <= p.MAX_MESSAGE
 
 
 # --- values at the edges ------------------------------------------------------------------------
@@ -210,8 +244,21 @@ def test_cobs_round_trips_and_never_emits_the_delimiter(data):
 
 
 def test_cobs_of_the_golden_frame():
-    # 77 bytes with zeros in them: COBS adds exactly one byte (no run of 254 non-zero bytes)
-    assert len(p.cobs_encode(GOLDEN["frame_tracked"])) == 78
+    # 102 bytes with zeros in them: COBS adds exactly one byte (no run of 254 non-zero bytes)
+    assert len(p.cobs_encode(GOLDEN["frame_tracked"])) == 103
+
+
+def test_cobs_runs_of_254_and_more_as_the_spec_spells_them():
+    assert p.cobs_encode(b"\x01" * 254) == b"\xff" + b"\x01" * 254 + b"\x01"  # the final 0x01
+    assert p.cobs_encode(b"\x01" * 300) == b"\xff" + b"\x01" * 254 + b"\x2f" + b"\x01" * 46
+    assert p.cobs_encode(b"\x01" * 254 + b"\x00" + b"\x02") == b"\xff" + b"\x01" * 254 + b"\x01\x02\x02"
+    # other encoders end a 254-byte last run without the 0x01: both decode to the same message
+    assert p.cobs_decode(b"\xff" + b"\x01" * 254) == p.cobs_decode(b"\xff" + b"\x01" * 254 + b"\x01") == b"\x01" * 254
+
+
+def test_the_spec_shows_the_heartbeat_as_it_goes_on_the_wire():
+    wire = re.search(r"on wire\s+([0-9a-f]+)", SPEC).group(1)
+    assert bytes.fromhex(wire) == p.serial_frame(GOLDEN["heartbeat"])
 
 
 def test_deframer_started_mid_frame_loses_only_the_partial_frame():
@@ -335,3 +382,281 @@ def test_cobs_decoder_and_deframer_reject_garbage_cleanly(data):
     d = p.Deframer(max_frame=200)
     for frame in d.feed(data) + d.feed(data):
         assert 0 not in frame and 0 < len(frame) <= 200
+
+
+# --- 1.1 fields: compatible both ways ----------------------------------------------------------
+
+# frame_tracked as protocol 1.0 encoded it (docs/protocol.md version 1.0): no extensions
+FRAME_1_0 = bytes.fromhex(
+    "4d56010002003d000700000092100000c0ba8a3cd56204002c4c000050460000"
+    "c4090000c800010804212efbc9017b000b31dd059201c9ff0c00008000800080"
+    "ff111405c8f7ca001814791f22")
+
+
+def test_a_1_0_frame_decodes_with_the_1_1_fields_not_available():
+    f = p.decode(FRAME_1_0, names=gv.LIMBS)
+    new = p.decode(GOLDEN["frame_tracked"], names=gv.LIMBS)
+    assert [o.pos_mm for o in f.objects] == [o.pos_mm for o in new.objects]
+    assert all(o.sigma_mm is None and o.speed_mm_s is None and not o.too_fast for o in f.objects)
+    assert f.reference.valid and not f.reference.held and f.reference.age_ms is None
+
+
+def receiver_written_from_the_1_0_document(data: bytes) -> dict:
+    """What a stranger wrote from docs/protocol.md 1.0 alone: strict sizes, CRC, major, trailing bytes ignored."""
+    magic, major, minor, mtype, flags, length, msg_seq = struct.unpack_from("<2sBBBBHI", data)
+    assert magic == b"MV" and major == 1 and mtype == 2
+    assert len(data) == 12 + length + (16 if flags & 1 else 0) + 4
+    assert binascii.crc32(data[:-4]) == struct.unpack_from("<I", data, len(data) - 4)[0]
+    n = data[40]
+    objects = []
+    for i in range(n):  # the 1.0 text: 8 bytes per object at 41 + 8 i; whatever follows is ignored
+        status, x, y, z, reproj = struct.unpack_from("<BhhhB", data, 41 + 8 * i)
+        objects.append((x / 10, y / 10, z / 10) if status & 1 else None)
+    return {"seq": struct.unpack_from("<I", data, 12)[0], "reference": bool(data[38] & 1), "objects": objects}
+
+
+def test_a_receiver_written_to_the_1_0_document_reads_1_1_frames_unchanged():
+    for name in ("frame_tracked", "frame_nothing_tracked", "frame_reference_held", "frame_tracked_hmac"):
+        old = receiver_written_from_the_1_0_document(GOLDEN[name])
+        new = p.decode(GOLDEN[name], names=gv.LIMBS)
+        assert old == {"seq": new.seq, "reference": new.reference.valid, "objects": [o.pos_mm for o in new.objects]}
+    assert receiver_written_from_the_1_0_document(FRAME_1_0) == receiver_written_from_the_1_0_document(
+        GOLDEN["frame_tracked"])
+
+
+def test_json_1_0_receivers_see_only_new_keys_which_they_ignore():
+    old_keys = {"valid", "pos_mm", "faces", "reproj_px"}
+    d = json.loads(GOLDEN_JSON[0])
+    for o in d["limbs"].values():
+        assert set(o) - old_keys <= {"sigma_mm", "speed_mm_s", "too_fast"}
+    assert set(d["reference"]) - old_keys == {"held", "age_ms"}
+
+
+def test_extensions_shorter_than_1_1_defines_are_malformed_and_longer_ones_are_read_in_part():
+    body = GOLDEN["frame_tracked"][12:-4]
+    objects_end = 29 + 8 * 4
+    short = body[:objects_end] + b"\x02" + body[objects_end + 1:]  # R = 2: a reference extension cut short
+    with pytest.raises(p.ProtocolError, match="extension"):
+        p.decode(recrc(GOLDEN["frame_tracked"][:12] + short + b"\0\0\0\0"))
+    # a later minor grows every object extension by 2 bytes: a 1.1 receiver reads its 5 and skips the rest
+    ref_ext, objs = body[objects_end:objects_end + 4], body[objects_end + 5:]
+    grown = body[:objects_end] + ref_ext + b"\x07" + b"".join(objs[i:i + 5] + b"\xaa\xbb" for i in range(0, 20, 5))
+    head = p.HEADER.pack(b"MV", 1, 2, p.FRAME, 0, len(grown), 7)
+    later = p.decode(recrc(head + grown + b"\0\0\0\0"), names=gv.LIMBS)
+    assert later.objects == p.decode(GOLDEN["frame_tracked"], names=gv.LIMBS).objects
+
+
+def obj(**fields) -> ObjectState:
+    return ObjectState(True, fields.pop("pos", (1.0, 2.0, 3.0)), (1,), 0.5, **fields)
+
+
+def both_ways(o: ObjectState, ref: ReferenceState = ReferenceState(True, 0.3)) -> tuple[p.Tracked, p.Tracked, dict]:
+    r = FrameRecord(1, 0, 1, 1.0, ref, {"a": o})
+    enc = p.Encoder(["a"])
+    b = p.decode(enc.frame_binary(r, 0, 0), names=["a"])
+    line = enc.frame_json(r, 0, 0)
+    return b.objects[0], p.decode(line).objects[0], json.loads(line)
+
+
+def test_sigma_or_speed_that_is_not_a_number_is_sent_as_not_available():
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        b, j, d = both_ways(obj(sigma_mm=bad, speed_mm_s=bad))
+        assert b.sigma_mm is b.speed_mm_s is j.sigma_mm is j.speed_mm_s is None
+        assert "sigma_mm" not in d["limbs"]["a"] and b.valid and j.valid
+
+
+@settings(max_examples=200)
+@given(st.floats(0, 6000), st.floats(0, 60000), st.booleans(), st.floats(0, 60000), st.booleans())
+def test_json_and_binary_carry_the_same_1_1_values(sigma, speed, too_fast, age, held):
+    b, j, _ = both_ways(obj(sigma_mm=sigma, speed_mm_s=speed, too_fast=too_fast))
+    assert (b.sigma_mm, b.speed_mm_s, b.too_fast) == (j.sigma_mm, j.speed_mm_s, j.too_fast)
+    assert b.sigma_mm == pytest.approx(sigma, abs=0.0501) and b.speed_mm_s == pytest.approx(speed, abs=0.501)
+    r = FrameRecord(1, 0, 1, 1.0, ReferenceState(True, 0.3, held, age), {})
+    enc = p.Encoder([])
+    rb, rj = p.decode(enc.frame_binary(r, 0, 0)).reference, p.decode(enc.frame_json(r, 0, 0)).reference
+    assert (rb.held, rb.age_ms) == (rj.held, rj.age_ms) == (held, float(round(age)))
+
+
+def test_a_reference_that_is_not_valid_has_no_age_and_is_never_held():
+    r = FrameRecord(1, 0, 1, 1.0, ReferenceState(False), {})
+    enc = p.Encoder([])
+    for ref in (p.decode(enc.frame_binary(r, 0, 0)).reference, p.decode(enc.frame_json(r, 0, 0)).reference):
+        assert ref == p.Tracked(False)
+    assert json.loads(enc.frame_json(r, 0, 0))["reference"] == {"valid": False}
+
+
+def test_an_object_seen_without_the_reference_is_exactly_not_valid_in_json():
+    seen = ObjectState(False, None, (3, 4), 0.4, cam_pos_mm=(1.0, 2.0, 400.0), sigma_mm=2.0)
+    r = FrameRecord(1, 0, 1, 1.0, ReferenceState(False), {"a": seen})
+    assert json.loads(p.Encoder(["a"]).frame_json(r, 0, 0))["limbs"]["a"] == {"valid": False}
+
+
+# --- rounding, saturation and clamping: the table in docs/protocol.md §2.3 ----------------------
+
+def spec_table(after_heading: str, first_column: str) -> list[list[str]]:
+    section = SPEC.split(after_heading, 1)[1]
+    rows = [[c.strip() for c in line.strip().strip("|").split("|")]
+            for line in section.splitlines() if line.startswith("|")]
+    start = next(i for i, r in enumerate(rows) if r[0] == first_column)
+    out = []
+    for r in rows[start + 2:]:
+        if len(r) != len(rows[start]):
+            break
+        out.append(r)
+    return out
+
+
+def encoded(field: str, value: float) -> tuple[int, object]:
+    """(integer the binary stores, value JSON writes, or 'absent') for one row of the table."""
+    o, ref, gain = obj(sigma_mm=1.0, speed_mm_s=1.0), ReferenceState(True, 0.3), 1.0
+    if field == "position":
+        o = obj(pos=(value, 0.0, 0.0))
+    elif field == "reprojection":
+        o = ObjectState(True, (1.0, 2.0, 3.0), (1,), value)
+    elif field in ("sigma_mm", "speed_mm_s"):
+        o = obj(**{field: value})
+    elif field == "age_ms":
+        ref = ReferenceState(True, 0.3, True, value)
+    elif field == "gain":
+        gain = value
+    r = FrameRecord(1, 0, 1, gain, ref, {"a": o})
+    enc = p.Encoder(["a"])
+    body = enc.frame_binary(r, 0, 0)[12:-4]
+    d = json.loads(enc.frame_json(r, 0, 0))
+    o_at, ext = 29, 29 + 8 + 1 + 3 + 1
+    status, x, _, _, reproj = p.OBJECT.unpack_from(body, o_at)
+    flags, sigma, speed = p.OBJ_EXT.unpack_from(body, ext)
+    stored = {"position": x, "reprojection": reproj, "sigma_mm": sigma, "speed_mm_s": speed,
+              "age_ms": p.REF_EXT.unpack_from(body, 29 + 8 + 1)[1], "gain": p.FRAME_FIXED.unpack_from(body)[5]}[field]
+    limb = d["limbs"]["a"]
+    written = {"position": limb["pos_mm"][0], "reprojection": limb.get("reproj_px", "absent"),
+               "sigma_mm": limb.get("sigma_mm", "absent"), "speed_mm_s": limb.get("speed_mm_s", "absent"),
+               "age_ms": d["reference"].get("age_ms", "absent"), "gain": d["gain"]}[field]
+    clamped = bool(status & p.OBJ_CLAMPED)
+    return stored, written, clamped
+
+
+def test_every_rounding_example_in_the_spec_is_what_both_encoders_produce():
+    rows = spec_table("### 2.3 Rounding", "field")
+    assert len(rows) >= 12
+    for field, value, binary, json_text in rows:
+        stored, written, clamped = encoded(field, float(value))
+        assert stored == int(re.match(r"-?\d+", binary).group()), (field, value, binary)
+        assert clamped == ("clamped" in binary), (field, value, binary)
+        assert written == ("absent" if json_text == "absent" else json.loads(json_text)), (field, value, json_text)
+
+
+# --- order of checks (docs/protocol.md §2.1) ----------------------------------------------------
+
+def test_checks_come_in_the_order_the_spec_gives():
+    good = GOLDEN["frame_tracked_hmac"]
+    other_major = with_body(GOLDEN["frame_tracked"], b"", major=2)  # a good CRC, another major, and untagged
+    corrupted_major = bytearray(other_major)
+    corrupted_major[20] ^= 1  # and a bad CRC as well
+    cases = [(good[:15], "truncated"), (b"XY" + good[2:], "magic"), (good + b"\0", "length"),
+             (bytes(corrupted_major), "CRC"), (other_major, "major")]
+    for data, reason in cases:
+        with pytest.raises(p.ProtocolError, match=reason):
+            p.decode(data, key=gv.KEY, names=gv.LIMBS)
+    with pytest.raises(p.ProtocolError, match="HMAC"):  # the tag is checked after the version
+        p.decode(recrc(good[:30] + bytes([good[30] ^ 1]) + good[31:]), key=gv.KEY)
+
+
+def test_json_without_proc_us_decodes_as_unknown_which_binary_sends_as_0():
+    r = FrameRecord(1, 5_000, 1, 1.0, ReferenceState(True), {})  # no t_processed_ns: processing time unknown
+    enc = p.Encoder([])
+    assert "proc_us" not in json.loads(enc.frame_json(r, 0, 10_000))
+    assert p.decode(enc.frame_binary(r, 0, 10_000)).proc_latency_us == 0
+
+
+# --- the configuration digest: the worked example of docs/protocol.md §2.8 ----------------------
+
+def worked_digest_example() -> tuple[str, str, str, str]:
+    section = SPEC.split("## 2.8 Configuration digest", 1)[1].split("\n## ", 1)[0]
+    yaml_text = re.search(r"```yaml\n(.*?)```", section, re.S).group(1)
+    canonical = re.search(r"```json\n(.*?)\n```", section, re.S).group(1)
+    sha = re.search(r"SHA-256 is\s+`([0-9a-f]{64})`", section).group(1)
+    digest = re.search(r"digest \*\*`([0-9a-f]{16})`\*\*", section).group(1)
+    return yaml_text, canonical, sha, digest
+
+
+def canonical_from_the_recipe(markers: dict) -> str:
+    """§2.8 followed word by word on the YAML's own mapping, without movitd's config code."""
+    bracelets = markers.get("bracelets") or {}
+
+    def mm(v):
+        return None if v is None else float(v)
+
+    doc = {
+        "dictionary": markers.get("dictionary", "DICT_4X4_50"),
+        "reference": {"id": int(markers["reference"]["id"]), "size_mm": mm(markers["reference"]["size_mm"])},
+        "bracelets": {name: {"diameter_mm": mm(b["diameter_mm"]), "face_size_mm": mm(b.get("face_size_mm")),
+                             "ids": [int(i) for i in b["ids"]], "thickness_mm": mm(b.get("thickness_mm", 0.0))}
+                      for name, b in bracelets.items()},
+        "singles": {name: {"id": int(m["id"]), "size_mm": mm(m["size_mm"])}
+                    for name, m in (markers.get("singles") or {}).items()},
+    }
+    return json.dumps(doc, sort_keys=True, separators=(",", ":"))
+
+
+def test_the_worked_digest_example_recomputes_from_the_recipe_in_the_spec():
+    import hashlib
+
+    import yaml
+
+    yaml_text, canonical, sha, digest = worked_digest_example()
+    assert canonical_from_the_recipe(yaml.safe_load(yaml_text)["markers"]) == canonical
+    assert f"one line, {len(canonical.encode())} bytes" in SPEC
+    assert hashlib.sha256(canonical.encode()).hexdigest() == sha and sha[:16] == digest
+    assert p.config_digest(json.loads(canonical)) == digest
+
+
+def test_the_daemon_announces_the_worked_example_digest_for_that_config():
+    from movitd import config
+    from movitd.stream import Streamer
+
+    yaml_text, _, _, digest = worked_digest_example()
+    assert Streamer(config.parse(yaml_text)).digest == digest
+    assert Streamer(config.parse("markers: {reference: {id: 0, size_mm: 40}}\n")).digest == "a1e870ab96296367"
+    assert "give `a1e870ab96296367`" in SPEC
+
+
+def test_the_digest_recipe_names_every_key_of_the_marker_config():
+    """A new markers key must be added to the recipe (docs/protocol.md §2.8, stream.digest_source) on purpose."""
+    import dataclasses
+
+    from movitd import config
+    from movitd.stream import digest_source
+
+    flat = config.parse("markers: {reference: {id: 0, size_mm: 40}, singles: {crib: {id: 30, size_mm: 50}}}\n")
+    tent = config.parse("markers: {reference: {ids: [40, 41], layout: tent, size_mm: 30}}\n")
+    seen: set[str] = set()
+    for cfg in (flat, tent):
+        d = digest_source(cfg.markers)
+        seen |= set(d) | set(d["reference"]) | set(next(iter(d["bracelets"].values()))) | {
+            k for m in d["singles"].values() for k in m}
+    section = SPEC.split("## 2.8 Configuration digest", 1)[1].split("\n## ", 1)[0]
+    for cls in (config.MarkersConfig, config.ReferenceConfig, config.BraceletConfig, config.SingleConfig):
+        for f in dataclasses.fields(cls):
+            assert f.name in seen, f"{cls.__name__}.{f.name} is not in the HELLO digest recipe"
+            assert f"`{f.name}`" in section or f'"{f.name}"' in section, f"§2.8 does not name {f.name}"
+
+
+def test_the_key_is_the_file_text_with_ascii_whitespace_trimmed_not_decoded_hex(tmp_path):
+    key = tmp_path / "key"
+    hex_text = "3f9a" * 16
+    key.write_bytes(b" \t\x0b\x0c\r\n" + hex_text.encode() + b"\r\n\n")
+    key.chmod(0o600)
+    assert p.load_key(key) == hex_text.encode()  # 64 ASCII bytes, not the 32 bytes they spell
+    key.write_bytes(b"two words of a pass phrase\n")
+    assert p.load_key(key) == b"two words of a pass phrase"  # whitespace inside is kept
+
+
+def test_the_readme_frame_record_example_has_the_keys_the_encoder_writes():
+    readme = (Path(__file__).parents[1] / "README.md").read_text().split("## Frame records", 1)[1]
+    example = json.loads(re.search(r"```json\n(.*?)```", readme, re.S).group(1))
+    full = ObjectState(True, (1.0, 2.0, 3.0), (3, 4), 0.3, sigma_mm=2.4, speed_mm_s=180.0)
+    d = FrameRecord(17, 123, 4000, 2.0, ReferenceState(True, 0.21), {"left_wrist": full, "right_wrist": NOT_SEEN}).to_dict()
+    assert set(example) == set(d) and set(example["reference"]) == set(d["reference"])
+    assert set(example["limbs"]["left_wrist"]) == set(d["limbs"]["left_wrist"])
+    assert example["limbs"]["right_wrist"] == d["limbs"]["right_wrist"] == {"valid": False}

@@ -14,10 +14,10 @@ import pytest
 import serial
 
 from movitd.client import Receiver, serial_messages
-from movitd.protocol import Deframer, Frame, Hello, ProtocolError, cobs_decode, decode
+from movitd.protocol import Deframer, Frame, Hello, ProtocolError, Status, cobs_decode, decode
 from movitd.stream import Streamer
 
-from streaming_helpers import LIMBS, make_config, record
+from streaming_helpers import LIMBS, FakeClock, Recording, make_config, record
 
 pytestmark = pytest.mark.skipif(shutil.which("socat") is None, reason="socat not installed (apt install socat)")
 
@@ -51,6 +51,15 @@ class PtyPair:
             time.sleep(0.01)
 
 
+def wait_for(predicate, timeout_s: float = 20.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
 @pytest.fixture
 def pty(tmp_path):
     pair = PtyPair(tmp_path).start()
@@ -79,40 +88,30 @@ class Reader(threading.Thread):
             except serial.SerialException:  # the other end went away (socat stopped)
                 return
 
+    def messages(self) -> int:
+        """Complete COBS frames read so far (empty ones, a resync delimiter, not counted)."""
+        return sum(1 for f in bytes(self.data).split(b"\x00")[:-1] if f)
+
+    def wait_messages(self, n: int, timeout_s: float = 20.0) -> None:
+        """Until n messages have come through: a loaded machine may be slow, never wrong."""
+        self.go.set()
+        assert wait_for(lambda: self.messages() >= n, timeout_s), f"{self.messages()} of {n} messages arrived"
+
     def stop(self) -> bytes:
         self.go.set()
-        time.sleep(0.2)
         self.halt.set()
         self.join(2)
         self.port.close()
         return bytes(self.data)
 
 
-class Recording:
-    """A sink that keeps the exact bytes the Streamer handed to the sinks."""
-
-    description = "recording"
-    format = "binary"
-
-    def __init__(self):
-        self.messages: list[bytes] = []
-
-    def send(self, message: bytes) -> None:
-        self.messages.append(message)
-
-    def stats(self) -> dict:
-        return {"sent": len(self.messages)}
-
-    def close(self) -> None:
-        pass
-
-
-def serial_streamer(port: str, queue: int = 8, recording: Recording | None = None) -> Streamer:
+def serial_streamer(port: str, queue: int = 8, recording: Recording | None = None,
+                    write_timeout_s: float | None = None) -> Streamer:
     from movitd.sinks.serial import SerialSink
 
     cfg = make_config(f"[{{type: serial, port: {port}, baud: 115200, queue: {queue}}}]")
-    sink = SerialSink(cfg.outputs[0])
-    assert sink.wait_open(3), sink.stats()
+    sink = SerialSink(cfg.outputs[0], write_timeout_s=write_timeout_s)
+    assert sink.wait_open(10), sink.stats()
     return Streamer(cfg, sinks=[sink] + ([recording] if recording else []))
 
 
@@ -134,15 +133,16 @@ def test_frames_arrive_byte_exact_through_the_pty_pair(pty):
     streamer.start()
     for i in range(100):
         streamer.frame(record(i))
-    time.sleep(0.3)
+    reader.wait_messages(102)
     stats = streamer.stats()["sinks"]
     streamer.close()
     wire = reader.stop()
+    assert wire[:1] == b"\x00"  # every serial session starts with one delimiter (docs/protocol.md §5)
     got = split(wire)
-    assert got == rec.messages[:len(got)] and len(got) >= 101  # HELLO + 100 FRAMEs (+ STATUS stopped)
+    assert got == rec.messages[:len(got)] and len(got) >= 102  # HELLO, STATUS starting, 100 FRAMEs (, stopped)
     assert stats[streamer.sinks[0].description]["dropped_queue"] == 0
     assert isinstance(decode(got[0]), Hello)
-    assert [decode(m, names=LIMBS).seq for m in got[1:101]] == list(range(100))
+    assert [decode(m, names=LIMBS).seq for m in got[2:102]] == list(range(100))
 
 
 def test_receiver_attached_mid_frame_resyncs_on_the_next_delimiter(pty):
@@ -151,7 +151,7 @@ def test_receiver_attached_mid_frame_resyncs_on_the_next_delimiter(pty):
     rec = Recording()
     probe = serial_streamer(pty.a, recording=rec)
     probe.frame(record(999))
-    time.sleep(0.2)
+    reader.wait_messages(1)
     probe.close()
     reader.stop()
     tail = bytes(reader.data)[37:]  # from the middle of that frame's COBS bytes
@@ -164,7 +164,7 @@ def test_receiver_attached_mid_frame_resyncs_on_the_next_delimiter(pty):
     streamer.start()
     for i in range(20):
         streamer.frame(record(i))
-    time.sleep(0.3)
+    reader.wait_messages(1 + 22)  # the partial frame, HELLO, STATUS starting, 20 FRAMEs
     streamer.close()
     wire = reader.stop()
     rx = Receiver()
@@ -176,25 +176,37 @@ def test_receiver_attached_mid_frame_resyncs_on_the_next_delimiter(pty):
 
 
 def test_client_reads_the_pty_with_serial_messages(pty):
-    streamer = serial_streamer(pty.a, queue=64)
+    clock = FakeClock()
+    from movitd.sinks.serial import SerialSink
+
+    cfg = make_config(f"[{{type: serial, port: {pty.a}, baud: 115200, queue: 64}}]")
+    sink = SerialSink(cfg.outputs[0])
+    assert sink.wait_open(10), sink.stats()
+    streamer = Streamer(cfg, sinks=[sink], clock=clock)
     rx = Receiver()
     received = []
 
     def listen():
-        for got in serial_messages(pty.b, receiver=rx, timeout_s=1.0, reopen=False):
+        for got in serial_messages(pty.b, receiver=rx, timeout_s=2.0, reopen=False):
             received.append(got.message)
 
     t = threading.Thread(target=listen, daemon=True)
     t.start()
-    time.sleep(0.3)
     streamer.start()
+    def hello_heard() -> bool:
+        # opening a port flushes what was waiting in it: repeat the HELLO until the listener has one
+        clock.advance(5.0)
+        streamer.tick()
+        time.sleep(0.05)
+        return rx.hello is not None
+
+    assert wait_for(hello_heard)
     for i in range(30):
         streamer.frame(record(i))
-        time.sleep(0.002)
     streamer.close()
-    t.join(5)
+    t.join(30)
     assert [m.seq for m in received if isinstance(m, Frame)] == list(range(30))
-    assert rx.hello is not None and rx.seq.lost == 0
+    assert rx.seq.lost == 0 and isinstance(received[-1], Status) and received[-1].state == "stopped"
 
 
 def test_pty_closed_and_recreated_while_sending_reconnects(pty):
@@ -204,13 +216,12 @@ def test_pty_closed_and_recreated_while_sending_reconnects(pty):
     streamer.start()
     for i in range(20):
         streamer.frame(record(i))
-        time.sleep(0.002)
-    time.sleep(0.2)
+    reader.wait_messages(22)
     before = reader.stop()
     pty.stop()  # the USB adapter is pulled
 
     i = 20
-    deadline = time.monotonic() + 3
+    deadline = time.monotonic() + 20
     while sink.stats()["connected"] and time.monotonic() < deadline:
         streamer.frame(record(i))  # the daemon keeps going; the writer finds the port gone
         i += 1
@@ -219,7 +230,7 @@ def test_pty_closed_and_recreated_while_sending_reconnects(pty):
     for _ in range(50):
         streamer.frame(record(i))  # dropped and counted, never raised
         i += 1
-        time.sleep(0.01)  # half a second unplugged: the writer retries and backs off
+    assert wait_for(lambda: sink.stats()["errors"] >= 2)  # the EIO, then a failed reopen: it retries
     dropped = sink.stats()["dropped_disconnected"]
     assert dropped >= 50
 
@@ -230,13 +241,13 @@ def test_pty_closed_and_recreated_while_sending_reconnects(pty):
     for _ in range(20):
         streamer.frame(record(i))
         i += 1
-        time.sleep(0.002)
-    time.sleep(0.3)
+    reader.wait_messages(20)
     stats = sink.stats()
     streamer.close()
     after = reader.stop()
     assert stats["reconnects"] == 1 and stats["errors"] >= 2  # the EIO, then at least one failed reopen
-    seqs_before = [decode(m, names=LIMBS).seq for m in split(before)[1:] if m is not None]
+    seqs_before = [f.seq for f in (decode(m, names=LIMBS) for m in split(before) if m is not None)
+                   if isinstance(f, Frame)]
     seqs_after = [f.seq for f in (decode(m, names=LIMBS) for m in split(after) if m is not None) if isinstance(f, Frame)]
     assert seqs_before == list(range(20))
     assert seqs_after == list(range(first_after, first_after + 20))
@@ -244,12 +255,14 @@ def test_pty_closed_and_recreated_while_sending_reconnects(pty):
 
 def test_slow_reader_costs_bounded_drops_and_never_stalls_the_sender(pty):
     reader = Reader(pty.b, paused=True)  # the robot side is open but not reading: the pty buffers fill
-    streamer = serial_streamer(pty.a, queue=8)
+    # a long write timeout: a frame() that waited for the line would take 0.5 s, far beyond any
+    # preemption a loaded machine inflicts on one call
+    streamer = serial_streamer(pty.a, queue=8, write_timeout_s=0.5)
     sink = streamer.sinks[0]
     streamer.start()
     worst = 0.0
     i = 0
-    deadline = time.monotonic() + 4
+    deadline = time.monotonic() + 30
     while sink.stats()["write_timeouts"] < 3 and time.monotonic() < deadline:  # until the line has stalled
         t0 = time.perf_counter()
         streamer.frame(record(i))
@@ -258,11 +271,12 @@ def test_slow_reader_costs_bounded_drops_and_never_stalls_the_sender(pty):
         i += 1
         time.sleep(0.0005)
     stats = sink.stats()
-    wire = reader.stop()  # now it reads what got through
+    reader.wait_messages(3)  # now it reads what got through
+    wire = reader.stop()
     streamer.close()
     assert stats["write_timeouts"] >= 3, stats  # the line really stalled
     assert stats["dropped_queue"] > 0  # and the queue shed the oldest frames meanwhile
-    assert worst < 0.05  # yet no frame() call waited for the line
+    assert worst < 0.25  # yet no frame() call waited for the line
     rx = Receiver()
     good = [g for g in (rx.feed(m) for m in split(wire) if m is not None) if g is not None]
     frames = [g.message.seq for g in good if isinstance(g.message, Frame)]
@@ -279,16 +293,15 @@ def test_port_missing_at_start_is_reported_and_opened_when_it_appears(tmp_path, 
     streamer = Streamer(cfg, sinks=[sink])
     streamer.start()
     streamer.frame(record(0))
-    time.sleep(0.4)
+    assert wait_for(lambda: "cannot open" in caplog.text)  # counted, then logged, by the writer thread
     assert not sink.stats()["connected"] and sink.stats()["errors"] >= 1
-    assert sink.stats()["dropped_disconnected"] == 2
-    assert "cannot open" in caplog.text
+    assert sink.stats()["dropped_disconnected"] == 3  # HELLO, STATUS starting, FRAME
     pair.start()
     try:
         reader = Reader(pair.b)
-        assert sink.wait_open(6), sink.stats()
+        assert sink.wait_open(20), sink.stats()
         streamer.frame(record(1))
-        time.sleep(0.2)
+        reader.wait_messages(1)
         streamer.close()
         got = [decode(m, names=LIMBS) for m in split(reader.stop()) if m is not None]
         assert [m.seq for m in got if isinstance(m, Frame)] == [1]

@@ -11,7 +11,10 @@ from movitd.client import Receiver, udp_socket
 from movitd.protocol import Frame, Heartbeat, Hello, Status, decode
 from movitd.stream import Streamer
 
-from streaming_helpers import LIMBS, FakeClock, bound_udp, drain, free_udp_port, make_config, record
+from movitd import config
+from movitd.records import NOT_SEEN, FrameRecord, ObjectState, ReferenceState
+
+from streaming_helpers import LIMBS, FakeClock, Recording, bound_udp, drain, free_udp_port, make_config, record
 
 
 def udp_outputs(port: int, fmt: str, host: str = "127.0.0.1", **extra) -> str:
@@ -40,7 +43,7 @@ def test_unicast_receiver_gets_hello_then_every_frame_in_order(fmt):
     assert isinstance(got[-1].message, Status) and got[-1].message.state == "stopped"
     assert rx.seq.lost == 0 and rx.seq.reordered == 0
     s = streamer.stats()["sinks"]
-    assert list(s.values())[0]["sent"] == 52  # HELLO + 50 FRAMEs + STATUS
+    assert list(s.values())[0]["sent"] == 53  # HELLO, STATUS starting, 50 FRAMEs, STATUS stopped
 
 
 def test_json_datagrams_are_one_newline_terminated_object_each():
@@ -98,15 +101,17 @@ def test_absent_receiver_is_counted_and_the_sender_keeps_going():
     port = free_udp_port()  # nobody listens: loopback answers with ICMP port unreachable
     streamer = Streamer(make_config(udp_outputs(port, "binary")))
     streamer.start()
-    t0 = time.perf_counter()
+    calls = []
     for i in range(300):
+        t0 = time.perf_counter()
         streamer.frame(record(i))
-    elapsed = time.perf_counter() - t0
+        calls.append(time.perf_counter() - t0)
     stats = streamer.stats()["sinks"][streamer.sinks[0].description]
     streamer.close()
     assert stats["refused"] > 0  # the kernel told us, we counted it
-    assert stats["sent"] + stats["refused"] == 301
-    assert elapsed < 1.0  # 300 frames with no receiver: no retries, no blocking
+    assert stats["sent"] + stats["refused"] == 302  # HELLO, STATUS starting, 300 FRAMEs
+    # no retries, no blocking: the typical call is tens of µs (the median shrugs off a preempted call)
+    assert sorted(calls)[150] < 0.01
 
 
 def test_receiver_starting_late_learns_the_limb_names_from_the_periodic_hello():
@@ -118,7 +123,9 @@ def test_receiver_starting_late_learns_the_limb_names_from_the_periodic_hello():
         streamer.frame(record(i))
     rx_sock = bound_udp(port)  # the gesture computer boots
     rx = Receiver()
+    # two frames: an ICMP "port unreachable" pending from before may cost the first one
     streamer.frame(record(5))
+    streamer.frame(record(6))
     early = [rx.feed(d) for d in drain(rx_sock, 0.2)]
     assert early and all(isinstance(g.message, Frame) and g.message.names is None for g in early)
     clock.advance(5.0)
@@ -158,17 +165,74 @@ def test_heartbeat_at_one_hertz_only_while_nothing_is_tracked():
     assert beats[0].frames == 60 and beats[-1].frames == 80  # counts FRAMEs sent, tracked or not
 
 
+def test_heartbeat_flows_while_the_reference_is_seen_but_no_limb_is():
+    # issue 12.1: 15 s of nothing-tracked (reference seen, no limb) brought no HEARTBEAT
+    rx_sock = bound_udp()
+    clock = FakeClock()
+    streamer = Streamer(make_config(udp_outputs(rx_sock.getsockname()[1], "binary")), clock=clock)
+    streamer.start()
+    for i in range(20):  # 1 s tracked
+        clock.advance(0.05)
+        streamer.frame(record(i, clock.t))
+        streamer.tick()
+    streamer.status("nothing-tracked", "no bracelet in view")
+    for i in range(50):  # 2.5 s: the reference in every frame, no limb
+        clock.advance(0.05)
+        streamer.frame(record(20 + i, clock.t, tracked=False, reference=True))
+        streamer.tick()
+    msgs = [decode(d) for d in drain(rx_sock)]
+    rx_sock.close()
+    streamer.close()
+    beats = [m for m in msgs if isinstance(m, Heartbeat)]
+    assert [(b.state, b.frames) for b in beats] == [("nothing-tracked", 40), ("nothing-tracked", 60)]
+
+
+def test_a_single_marker_alone_counts_as_tracked_for_the_heartbeat():
+    clock = FakeClock()
+    cfg = config.parse("markers: {reference: {id: 0, size_mm: 40}, bracelets: {left_wrist: {ids: [1, 2, 3], diameter_mm: 32}},"
+                       " singles: {crib: {id: 30, size_mm: 40}}}\n")
+    sink = Recording()
+    streamer = Streamer(cfg, sinks=[sink], clock=clock)
+    streamer.start()
+    single = FrameRecord(0, 0, 2000, 2.0, ReferenceState(True, 0.3), {"left_wrist": NOT_SEEN},
+                         {"crib": ObjectState(True, (1.0, 2.0, 3.0), (30,), 0.2)})
+    for _ in range(40):
+        clock.advance(0.05)
+        streamer.frame(single)
+        streamer.tick()
+    streamer.close()
+    assert not any(isinstance(decode(m), Heartbeat) for m in sink.messages)
+
+
+def test_every_message_carries_the_time_it_was_encoded_not_the_time_its_batch_began():
+    # issue 12.4: a HELLO and a HEARTBEAT of the same tick had identical t_sent_ns
+    clock = FakeClock()
+    sink = Recording(on_send=lambda: clock.advance(0.002))  # each send takes 2 ms of the sender's clock
+    streamer = Streamer(make_config(), sinks=[sink], clock=clock)
+    streamer.start()
+    clock.advance(5.0)  # no frames: HELLO due and HEARTBEAT due in the same tick
+    streamer.tick()
+    streamer.status("camera-lost", "no frame for 2.0 s")
+    streamer.frame(record(1, t_ns=clock.t - 30_000_000))
+    msgs = [decode(m) for m in sink.messages]
+    hello, beat, status, frame = msgs[-4:]
+    assert isinstance(hello, Hello) and isinstance(beat, Heartbeat) and isinstance(status, Status)
+    assert beat.t_sent_ns - hello.t_sent_ns == 2_000_000
+    assert status.t_sent_ns - beat.t_sent_ns == 2_000_000
+    assert frame.send_latency_us == 30_000  # capture -> the moment this FRAME was encoded, before its sends
+
+
 def test_status_is_sent_on_state_changes_only():
     rx_sock = bound_udp()
     streamer = Streamer(make_config(udp_outputs(rx_sock.getsockname()[1], "json")))
     streamer.start()
-    for state in ("tracking", "tracking", "no-reference", "no-reference", "camera-lost", "tracking"):
+    for state in ("starting", "tracking", "tracking", "no-reference", "no-reference", "camera-lost", "tracking"):
         streamer.status(state, f"now {state}")
     streamer.close()
     msgs = [decode(d) for d in drain(rx_sock)]
     rx_sock.close()
     assert [(m.state, m.detail) for m in msgs if isinstance(m, Status)] == [
-        ("tracking", "now tracking"), ("no-reference", "now no-reference"), ("camera-lost", "now camera-lost"),
+        ("starting", ""), ("tracking", "now tracking"), ("no-reference", "now no-reference"), ("camera-lost", "now camera-lost"),
         ("tracking", "now tracking"), ("stopped", "")]
 
 
@@ -204,7 +268,7 @@ def test_client_counts_loss_and_reordering_induced_by_a_relay():
     relay = Relay(rx_sock.getsockname()[1])
     streamer = Streamer(make_config(udp_outputs(relay.port, "binary")))
     streamer.start()
-    for i in range(100):  # datagram 0 is the HELLO, datagram k is frame k-1
+    for i in range(100):  # datagrams 0 and 1 are the HELLO and STATUS starting, datagram k is frame k-2
         streamer.frame(record(i))
     relay.forward(drop={10, 11, 12, 50, 99}, swap={20, 30, 70})
     rx = Receiver()
@@ -213,10 +277,10 @@ def test_client_counts_loss_and_reordering_induced_by_a_relay():
     streamer.close()
     assert rx.seq.lost == 5
     assert rx.seq.reordered == 3
-    assert rx.seq.received == 96
-    assert rx.seq.loss_fraction == pytest.approx(5 / 101)
+    assert rx.seq.received == 97
+    assert rx.seq.loss_fraction == pytest.approx(5 / 102)
     late = [g.message.seq for g in got if g.late]
-    assert late == [19, 29, 69]  # the frame that arrived after its successor is flagged stale
+    assert late == [18, 28, 68]  # the frame that arrived after its successor is flagged stale
 
 
 def test_socket_errors_other_than_refused_are_counted_not_raised():
@@ -227,7 +291,7 @@ def test_socket_errors_other_than_refused_are_counted_not_raised():
         streamer.frame(record(i))
     s = streamer.stats()["sinks"][streamer.sinks[0].description]
     streamer.close()
-    assert s["sent"] + s["unreachable"] + s["errors"] + s["not_ready"] + s["refused"] == 11
+    assert s["sent"] + s["unreachable"] + s["errors"] + s["not_ready"] + s["refused"] == 12
 
 
 def test_broadcast_to_the_loopback_broadcast_address():
@@ -283,4 +347,4 @@ def test_frame_never_raises_on_a_bad_record_or_a_broken_sink():
     frames = [m for m in map(decode, drain(rx_sock)) if isinstance(m, Frame)]
     rx_sock.close()
     assert [f.seq for f in frames] == [2]
-    assert errors == 3  # the NaN record, and the broken sink raising on the HELLO and on frame 2
+    assert errors == 4  # the NaN record, and the broken sink raising on the HELLO, STATUS starting and frame 2

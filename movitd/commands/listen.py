@@ -10,7 +10,7 @@ import time
 from typing import Iterator
 
 from ..client import Received, Receiver, serial_messages, udp_messages
-from ..protocol import Frame, Heartbeat, Hello, Status, load_key
+from ..protocol import Frame, Heartbeat, Hello, Status, Tracked, load_key
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -97,9 +97,8 @@ def _as_text(got: Received) -> str:
     m = got.message
     if isinstance(m, Frame):
         parts = [f"FRAME {m.seq} msg {m.msg_seq} {m.send_latency_us / 1000:.1f} ms"
-                 + (" LATE" if got.late else "") + f" ref {'ok' if m.reference.valid else '--'}"]
-        for name, t in m.by_name().items():
-            parts.append(f"{name} " + (" ".join(f"{c:.1f}" for c in t.pos_mm) if t.valid and t.pos_mm else "--"))
+                 + (" LATE" if got.late else "") + f" ref {_reference_text(m.reference)}"]
+        parts += [f"{name} {_object_text(t)}" for name, t in m.by_name().items()]
         return " | ".join(parts)
     if isinstance(m, Hello):
         return (f"HELLO {m.daemon} proto {m.major}.{m.minor} session {m.session:08x} digest {m.digest} "
@@ -109,3 +108,23 @@ def _as_text(got: Received) -> str:
     if isinstance(m, Heartbeat):
         return f"HEARTBEAT state {m.state} frames {m.frames}"
     return repr(m)
+
+
+def _reference_text(ref: Tracked) -> str:
+    if not ref.valid:
+        return "--"
+    if ref.held:
+        return "held" + (f" {ref.age_ms:.0f} ms" if ref.age_ms is not None else "")
+    return "ok"
+
+
+def _object_text(t: Tracked) -> str:
+    """`x y z` mm, then what 1.1 senders add: `±sigma`, speed, FAST when blurred by motion."""
+    if not t.valid or t.pos_mm is None:
+        return "--"
+    text = " ".join(f"{c:.1f}" for c in t.pos_mm)
+    if t.sigma_mm is not None:
+        text += f" ±{t.sigma_mm:.1f}"
+    if t.speed_mm_s is not None:
+        text += f" {t.speed_mm_s:.0f} mm/s"
+    return text + (" FAST" if t.too_fast else "")

@@ -2,7 +2,8 @@
 
 1. Per-frame cost on the calling (tracking) thread, µs (median and p99), against a baseline measured in the same
    run: a bare `socket.send` of a fixed 77-byte bytes object on a connected loopback UDP socket.
-   Rows: encoding only (binary, JSON), then `Streamer.frame()` with one sink each (UDP binary,
+   Rows: encoding only (binary, JSON; each also with the protocol 1.1 fields unknown, the 1.0
+   content, to show what sigma/speed/too_fast/held cost), then `Streamer.frame()` with one sink each (UDP binary,
    UDP JSON, serial over a socat pty pair, file) and with all of them at once.
 2. End to end over loopback UDP with the simulated camera: `movitd.service.Service` (synthetic
    camera at its real frame rate -> Tracker -> Streamer -> UDP binary) and a `movitd.client`
@@ -42,13 +43,17 @@ LIMBS = ("left_wrist", "right_wrist", "left_ankle", "right_ankle")
 MARKERS = "markers: {reference: {id: 0, size_mm: 60}}\n"
 
 
-def records(n: int) -> list[FrameRecord]:
-    """Distinct records with all four limbs tracked from two faces (the common case)."""
+def records(n: int, v1_1: bool = True) -> list[FrameRecord]:
+    """Distinct records with all four limbs tracked from two faces (the common case); with `v1_1`
+    every protocol 1.1 field is known (sigma, speed, too_fast, reference age), as the tracker fills them."""
     t0 = time.monotonic_ns()
+    extra = lambda i, k: dict(sigma_mm=1.5 + k + i % 5 * 0.1, speed_mm_s=120.0 + 40 * k + i % 9,  # noqa: E731
+                              too_fast=k == 3) if v1_1 else {}
     return [FrameRecord(seq=i, t_capture_ns=t0 + i * 25_000_000, exposure_us=4000, gain=4.0,
-                        reference=ReferenceState(True, 0.31),
+                        reference=ReferenceState(True, 0.31, held=v1_1 and i % 10 == 0, age_ms=25.0 * (i % 10 == 0)),
                         limbs={name: ObjectState(True, (-120.5 + k * 80 + i % 7, 45.25 - k, 12.0 + i % 3),
-                                                 (1 + 5 * k, 2 + 5 * k), 0.42) for k, name in enumerate(LIMBS)},
+                                                 (1 + 5 * k, 2 + 5 * k), 0.42, **extra(i, k))
+                               for k, name in enumerate(LIMBS)},
                         t_processed_ns=t0 + i * 25_000_000 + 15_000_000) for i in range(n)]
 
 
@@ -114,10 +119,13 @@ def cost_table(n: int) -> list[tuple]:
     tx.close()
 
     enc = Encoder(LIMBS)
-    size_b = len(enc.frame_binary(recs[0], 0, recs[0].t_capture_ns))
-    size_j = len(enc.frame_json(recs[0], 0, recs[0].t_capture_ns))
-    rows.append(("encode binary", *both(lambda r: enc.frame_binary(r, 1, r.t_capture_ns), recs), f"{size_b} B"))
-    rows.append(("encode json", *both(lambda r: enc.frame_json(r, 1, r.t_capture_ns), recs), f"{size_j} B"))
+    bare = records(n, v1_1=False)  # the 1.0 content: what the 1.1 fields cost shows against it
+    for label, rs in (("encode binary, 1.1 fields unknown", bare), ("encode binary", recs)):
+        rows.append((label, *both(lambda r: enc.frame_binary(r, 1, r.t_capture_ns), rs),
+                     f"{len(enc.frame_binary(rs[0], 0, 0))} B"))
+    for label, rs in (("encode json, 1.1 fields unknown", bare), ("encode json", recs)):
+        rows.append((label, *both(lambda r: enc.frame_json(r, 1, r.t_capture_ns), rs),
+                     f"{len(enc.frame_json(rs[0], 0, rs[0].t_capture_ns))} B"))
     enck = Encoder(LIMBS, key=b"k" * 32)
     rows.append(("encode binary + HMAC", *both(lambda r: enck.frame_binary(r, 1, r.t_capture_ns), recs),
                  f"{len(enck.frame_binary(recs[0], 0, 0))} B"))

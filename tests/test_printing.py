@@ -207,3 +207,18 @@ def test_printing_a_config_as_png_says_which_sizes_to_put_back_when_pixels_round
     assert sorted(p.name for p in tmp_path.iterdir()) == [
         "bracelet-left_ankle.png", "bracelet-left_wrist.png", "bracelet-right_ankle.png",
         "bracelet-right_wrist.png", "reference-id0.png"]
+
+
+def test_a_tent_reference_prints_as_its_net_faces_2q_apart_with_the_fold_between(tmp_path, capsys):
+    cfg = tmp_path / "tent.yaml"
+    cfg.write_text("markers:\n  reference: {ids: [0, 21], size_mm: 40, layout: tent, fold_deg: 110}\n")
+    assert cli.main(["markers", "--config", str(cfg), "--out", str(tmp_path / "out")]) == 0
+    assert "fold to 110 deg inside" in capsys.readouterr().out
+    svg = tmp_path / "out" / "markers.svg"
+    left, right = sorted(rects(svg, "black"), key=lambda r: r["x"])
+    assert left["width"] == pytest.approx(40.0, abs=0.05) and right["width"] == pytest.approx(40.0, abs=0.05)
+    gap = right["x"] - (left["x"] + left["width"])
+    assert gap == pytest.approx(2 * 40 / 6, abs=0.05)  # each face's white border meets at the ridge
+    folds = [ln for ln in ET.parse(svg).getroot().iter(f"{SVG_NS}line") if ln.get("class") == "fold"]
+    assert len(folds) == 2  # above and below the net, at the ridge
+    assert all(float(ln.get("x1")) == pytest.approx(left["x"] + left["width"] + gap / 2, abs=0.05) for ln in folds)

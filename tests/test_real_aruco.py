@@ -134,3 +134,40 @@ def test_positions_in_the_reference_frame_stay_constant_through_the_video(aruco)
         assert np.all(p.std(axis=0)[:2] < 6.0), (name, p.std(axis=0))
         assert p.std(axis=0)[2] < 11.0, (name, p.std(axis=0))
         assert abs(np.median(p[:, 2])) < 10.0  # the sheet is flat: z ≈ 0 in the reference frame
+
+
+def sheet_positions(folder, cal, reference_id, method):
+    """Every single's position in the reference frame, per frame (NaN when not reported)."""
+    tracker = Tracker(marker_set(sheet_config(reference_id).markers), "DICT_ARUCO_ORIGINAL", cal,
+                      TrackerOptions(method=method))
+    cap = cv2.VideoCapture(str(folder / "video.avi"))
+    rows, sigmas, seq = [], [], 0
+    try:
+        while True:
+            ok, bgr = cap.read()
+            if not ok:
+                break
+            r = tracker.process(Frame(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), seq, seq * 33_333_333, 0, 1.0))
+            rows.append([s.pos_mm if s.valid else (math.nan,) * 3 for s in r.singles.values()])
+            sigmas.append([s.sigma_mm if s.valid else math.nan for s in r.singles.values()])
+            seq += 1
+    finally:
+        cap.release()
+    return np.array(rows, dtype=float), np.array(sigmas, dtype=float)
+
+
+@pytest.mark.parametrize("reference_id", [101, 701])
+def test_no_frame_moves_every_position_at_once_and_p95_beats_the_prototype(aruco, reference_id):
+    """The sheet is rigid: a wrong or stale reference pose shows as every single moving together."""
+    folder, cal, _ = aruco
+    ours, sigma = sheet_positions(folder, cal, reference_id, "movit")
+    proto, _ = sheet_positions(folder, cal, reference_id, "prototype")
+    dev = {name: np.linalg.norm(p - np.nanmedian(p, axis=0), axis=2) for name, p in (("ours", ours), ("proto", proto))}
+    seen = ~np.isnan(dev["ours"])
+    together = (seen.sum(axis=1) >= 2) & np.all(np.where(seen, dev["ours"] > 20.0, True), axis=1)
+    assert not np.any(together), np.flatnonzero(together)
+    both = seen & ~np.isnan(dev["proto"])
+    # measured p95 16.2 vs 36.1 mm (reference 101), 11.8 vs 13.0 mm (701)
+    assert np.percentile(dev["ours"][both], 95) <= np.percentile(dev["proto"][both], 95)
+    # every valid single carries a sigma_mm
+    assert np.all(np.isfinite(sigma[seen])) and np.all(sigma[seen] > 0)

@@ -36,6 +36,7 @@ from .uncertainty import DEFAULT_SIGMA_PX, pose_covariance, residual_sigma_px
 
 FORGET_S = 1.0  # a gap this long in the reference ends the flip test's history
 RATE_WINDOW_S = 0.15  # the reference's turn rate and speed are measured over this span
+RESIDUAL_WEIGHT = 1.0
 
 
 @dataclass(frozen=True)
@@ -47,7 +48,7 @@ class ReferenceOptions:
     reproj_ratio: float = 3.0  # ... or over this many times the recent typical RMS (soft or compressed video)
     max_rate_deg_s: float = 180.0  # fastest the reference turns against the camera (beyond its measured rate)
     gate_min_deg: float = 3.0  # consistency slack beyond the rate and the noise
-    evidence_s: float = 0.5  # time constant of the flip test's memory
+    evidence_s: float = 1.0  # time constant of the flip test's memory
     sigma_px: float = DEFAULT_SIGMA_PX  # corner noise floor; Detection.sigma_px is used when larger
     max_view_deg: float = 75.0  # a face seen more obliquely pins nothing down
 
@@ -148,7 +149,7 @@ class ReferenceTracker:
 
     def _accept(self, fit: _Fit, t_ns: int, sigma: float) -> ReferenceEstimate:
         obj = np.concatenate([self.model.face(i).corners for i in fit.faces])
-        noise = max(sigma, residual_sigma_px(fit.rms, fit.n))
+        noise = max(sigma, RESIDUAL_WEIGHT * residual_sigma_px(fit.rms, fit.n))
         est = ReferenceEstimate(fit.pose, pose_covariance(obj, fit.pose, self.camera_matrix, noise),
                                 fit.rms, fit.faces)
         self._accepted, self._t_accepted, self._tentative = est, t_ns, None
@@ -228,9 +229,13 @@ class ReferenceTracker:
         seeds: list[Pose] = []
         for d in dets:
             face = self.model.face(d.id)
-            n, rvecs, tvecs, _ = cv2.solvePnPGeneric(square_corners(face.size), d.ideal, k, None,
-                                                     flags=cv2.SOLVEPNP_IPPE_SQUARE)
-            for r, t in zip(rvecs, tvecs):
+            for flags in (cv2.SOLVEPNP_IPPE_SQUARE, cv2.SOLVEPNP_IPPE):
+                # IPPE_SQUARE returns NaN on some exact squares (seen on noise-free projections)
+                _, rvecs, tvecs, _ = cv2.solvePnPGeneric(square_corners(face.size), d.ideal, k, None, flags=flags)
+                sols = [(r, t) for r, t in zip(rvecs, tvecs) if np.all(np.isfinite(r)) and np.all(np.isfinite(t))]
+                if sols:
+                    break
+            for r, t in sols:
                 marker = Pose(_rot(r), np.asarray(t, dtype=np.float64).ravel())
                 R = marker.R @ face.rotation.T
                 seeds.append(Pose(R, marker.t - R @ face.centre))

@@ -73,7 +73,7 @@ def radius68(cov: np.ndarray) -> float:
     """Radius of the sphere holding 68 % of a zero-mean Gaussian with covariance `cov`.
 
     |e|² = Σ λ_i z_i², a weighted chi-square; it is matched to a scaled chi-square (same mean and
-    variance, Satterthwaite) whose quantile comes from Wilson-Hilferty. Within 2 % of Monte Carlo
+    variance, Satterthwaite) whose quantile comes from Wilson-Hilferty. Holds 68-70 % in Monte Carlo
     from isotropic to one-axis-dominant errors (tests/test_uncertainty.py).
     """
     lam = np.clip(np.linalg.eigvalsh(0.5 * (cov + cov.T)), 0.0, None)
@@ -87,21 +87,17 @@ def radius68(cov: np.ndarray) -> float:
 
 
 def residual_sigma_px(rms_px: float, n_corners: int) -> float:
-    """Corner noise implied by a pose fit's own RMS residual: RMS scaled for the 6 fitted parameters."""
+    """Per-coordinate corner noise implied by a pose fit's RMS corner distance (2N coordinates, 6 fitted)."""
     dof = 2 * n_corners - 6
-    return rms_px * math.sqrt(2 * n_corners / dof) if dof > 0 else 0.0
+    return rms_px * math.sqrt(n_corners / dof) if dof > 0 else 0.0
 
 
 def corner_sigma_px(detector_sigmas: list[float | None], rms_px: float | None, n_corners: int) -> float:
-    """Corner noise for one object's fit: the detector's edge-fit figure where it gives one, else the
-    fit's own residual, never below DEFAULT_SIGMA_PX (which also stands for what no residual shows:
-    blur and the edge model's bias)."""
+    """Corner noise for one object's fit: the larger of the detector's edge-fit figure and what the
+    fit's own residual implies, never below DEFAULT_SIGMA_PX (what no residual shows: blur, bias)."""
     measured = [s for s in detector_sigmas if s is not None]
-    if measured:
-        own = float(np.sqrt(np.mean(np.square(measured))))
-    else:
-        own = residual_sigma_px(rms_px or 0.0, n_corners)
-    return max(DEFAULT_SIGMA_PX, own)
+    edges = float(np.sqrt(np.mean(np.square(measured)))) if measured else 0.0
+    return max(DEFAULT_SIGMA_PX, edges, residual_sigma_px(rms_px or 0.0, n_corners))
 
 
 def object_sigma_mm(corners: np.ndarray, pose: Pose, sigma_px: float, ref: Pose, ref_cov: np.ndarray,

@@ -1,0 +1,221 @@
+"""The reference over time: flip test against a history, checks, hold and expiry, reference bodies."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from movitd import config
+from movitd.calibration import nominal_ov5647
+from movitd.vision.detect import Detection
+from movitd.vision.geometry import Pose, reference_model, reference_net, single_model, tent_model
+from movitd.vision.pose import PoseSolver
+from movitd.vision.reference import ReferenceOptions, ReferenceTracker, angle_deg
+
+K = nominal_ov5647((1296, 972)).camera_matrix
+FACING = np.diag([1.0, -1.0, -1.0])  # marker z towards the camera
+FRAME_NS = 25_000_000  # 40 fps
+
+
+def detections(model, pose, noise=0.0, rng=None, skip=()):
+    out = []
+    for f in model.faces:
+        if f.id in skip or (pose.R @ f.normal) @ -(pose.R @ f.centre + pose.t) <= 0:
+            continue
+        uv = cv2.projectPoints(f.corners, cv2.Rodrigues(pose.R)[0], pose.t, K, None)[0].reshape(-1, 2)
+        if noise:
+            uv = uv + rng.normal(0, noise, uv.shape)
+        out.append(Detection(f.id, uv, uv))
+    return out
+
+
+def tilted(tilt_deg, t_s, distance=700.0):
+    """A flat marker nearly head-on whose tilt circles slowly: the planar ambiguity at its worst."""
+    a = math.radians(tilt_deg)
+    R = cv2.Rodrigues(np.array([a * math.cos(0.5 * t_s), a * math.sin(0.5 * t_s), 0.0]))[0] @ FACING
+    return Pose(R, np.array([20.0, -10.0, distance]))
+
+
+def test_flip_test_over_a_history_keeps_the_true_pose_where_one_frame_of_memory_flips():
+    model = single_model("reference", "reference", 0, 20.0)  # 37 px at 700 mm, 15° off head-on
+    rng = np.random.default_rng(0)
+    solver, tracker = PoseSolver(K), ReferenceTracker(model, K)
+    wrong = {"one frame": 0, "history": 0}
+    for i in range(300):
+        truth = tilted(15, i / 40)
+        dets = detections(model, truth, 0.3, rng)
+        one = solver.solve(model, dets, i * FRAME_NS)
+        ours = tracker.update(dets, i * FRAME_NS)
+        # the other solution lies about 2 x 15° away: more than 15° off is the wrong one
+        wrong["one frame"] += one is not None and angle_deg(one.pose.R, truth.R) > 15
+        wrong["history"] += ours is not None and angle_deg(ours.pose.R, truth.R) > 15
+    assert wrong["one frame"] > 60  # measured 144 of 300
+    assert wrong["history"] <= 3, wrong  # measured 0
+
+
+def test_a_new_start_waits_for_the_next_frame_to_agree():
+    model = single_model("reference", "reference", 0, 60.0)
+    tracker = ReferenceTracker(model, K)
+    pose = tilted(30, 0.0, 450)
+    assert tracker.update(detections(model, pose), 0) is None
+    est = tracker.update(detections(model, pose), FRAME_NS)
+    assert est is not None and not est.held and est.age_ms == 0.0
+    assert angle_deg(est.pose.R, pose.R) < 0.01
+
+
+def test_a_missed_reference_is_held_with_its_age_then_expires():
+    model = single_model("reference", "reference", 0, 60.0)
+    tracker = ReferenceTracker(model, K, ReferenceOptions(hold_ms=250.0))
+    pose = tilted(30, 0.0, 450)
+    for i in range(3):
+        last = tracker.update(detections(model, pose), i * FRAME_NS)
+    held = []
+    for i in range(3, 20):
+        est = tracker.update([], i * FRAME_NS)
+        if est is None:
+            break
+        held.append(est)
+    assert len(held) == 10  # 25 ms frames up to 250 ms
+    assert all(h.held and np.array_equal(h.pose.R, last.pose.R) for h in held)
+    assert [h.age_ms for h in held] == pytest.approx([25.0 * k for k in range(1, 11)])
+    # its uncertainty grows with the age
+    assert np.trace(held[-1].cov) > np.trace(held[0].cov) > np.trace(last.cov)
+    # back in view: measured again at once (the hold was recent enough to judge it by)
+    est = tracker.update(detections(model, pose), 12 * FRAME_NS)
+    assert est is not None and not est.held
+
+
+def test_a_reference_turning_fast_is_not_held_for_long():
+    model = single_model("reference", "reference", 0, 60.0)
+    tracker = ReferenceTracker(model, K)
+    for i in range(6):  # turning at 40°/s
+        R = cv2.Rodrigues(np.array([0.0, 0.0, math.radians(40.0 * i / 40)]))[0] @ tilted(30, 0.0, 450).R
+        tracker.update(detections(model, Pose(R, np.array([0.0, 0.0, 450.0]))), i * FRAME_NS)
+    ages = []
+    for i in range(6, 20):
+        est = tracker.update([], i * FRAME_NS)
+        if est is None:
+            break
+        ages.append(est.age_ms)
+    assert ages == pytest.approx([25.0, 50.0])  # 2° of turn at most: 50 ms at 40°/s
+
+
+def test_a_bad_corner_rejects_that_frames_reference():
+    model = single_model("reference", "reference", 0, 60.0)  # about 170 px at 450 mm
+    tracker = ReferenceTracker(model, K)
+    pose = tilted(30, 0.0, 450)
+    rng = np.random.default_rng(1)
+    for i in range(4):
+        good = tracker.update(detections(model, pose, 0.1, rng), i * FRAME_NS)
+    bad = detections(model, pose, 0.1, rng)[0]
+    img = bad.ideal.copy()
+    img[2] += [8.0, -5.0]  # one corner 9 px off, as a dark stripe along the border does
+    est = tracker.update([Detection(0, img, img)], 4 * FRAME_NS)
+    assert est.held and est.age_ms == pytest.approx(25.0)
+    assert np.array_equal(est.pose.R, good.pose.R)
+
+
+def test_a_turn_faster_than_the_back_can_turn_is_rejected():
+    model = single_model("reference", "reference", 0, 60.0)
+    tracker = ReferenceTracker(model, K)
+    pose = tilted(30, 0.0, 450)
+    for i in range(4):
+        tracker.update(detections(model, pose), i * FRAME_NS)
+    jumped = Pose(cv2.Rodrigues(np.array([0.0, math.radians(20.0), 0.0]))[0] @ pose.R, pose.t)
+    est = tracker.update(detections(model, jumped), 4 * FRAME_NS)  # 20° in 25 ms
+    assert est.held
+    # and the same pose seen again and again becomes the reference once the hold is over
+    for i in range(5, 30):
+        est = tracker.update(detections(model, jumped), i * FRAME_NS)
+        if est is not None and not est.held:
+            break
+    assert not est.held and angle_deg(est.pose.R, jumped.R) < 0.01
+    assert (i - 4) * 25 <= 250 + 2 * 25
+
+
+# --- reference bodies --------------------------------------------------------------------
+
+def parse(reference: str):
+    return config.parse(f"markers:\n  dictionary: DICT_4X4_50\n  reference: {reference}\n", source="movitd.yaml")
+
+
+def test_a_tent_is_solved_in_one_go_without_the_ambiguity():
+    cfg = parse("{ids: [0, 21], size_mm: 40, layout: tent, fold_deg: 110}")
+    model = reference_model(cfg.markers.reference)
+    tracker = ReferenceTracker(model, K)
+    rng = np.random.default_rng(2)
+    errors = []
+    for i in range(40):
+        truth = tilted(10, i / 40, 450)
+        dets = detections(model, truth, 0.2, rng)
+        assert len(dets) == 2
+        assert len(tracker._candidates(dets)) == 1  # both faces: one pose explains them
+        est = tracker.update(dets, i * FRAME_NS)
+        if est is not None:
+            errors.append(angle_deg(est.pose.R, truth.R))
+    assert len(errors) == 39
+    flat = ReferenceTracker(single_model("reference", "reference", 0, 40.0), K)
+    flat_err = []
+    for i in range(40):
+        truth = tilted(10, i / 40, 450)
+        est = flat.update(detections(flat.model, truth, 0.2, rng), i * FRAME_NS)
+        if est is not None:
+            flat_err.append(angle_deg(est.pose.R, truth.R))
+    # two faces at 35° to the view pin the orientation down far better than one face head-on
+    assert np.median(errors) < 0.5 * np.median(flat_err)
+
+
+def test_tent_geometry_follows_the_documented_frame():
+    m = tent_model("reference", (0, 21), 40.0, 90.0)
+    left, right = m.faces
+    np.testing.assert_allclose(left.normal, [-math.sqrt(0.5), 0, math.sqrt(0.5)], atol=1e-12)
+    np.testing.assert_allclose(right.normal, [math.sqrt(0.5), 0, math.sqrt(0.5)], atol=1e-12)
+    for f in m.faces:
+        assert np.linalg.det(f.rotation) == pytest.approx(1.0)
+        np.testing.assert_allclose(f.rotation[:, 1], [0, 1, 0])  # printed upright along the ridge
+        # the black square stops 1q (size/6) short of the ridge, measured along the slope
+        near = min(np.linalg.norm(c[[0, 2]]) for c in f.corners)
+        assert near == pytest.approx(40.0 / 6.0)
+    net = reference_net(parse("{ids: [0, 21], size_mm: 40, layout: tent, fold_deg: 90}").markers.reference)
+    assert net.folds_x_mm == (0.0,) and net.fold_deg == 90.0
+    assert [f.id for f in net.faces] == [0, 21]
+    np.testing.assert_allclose([f.centre_mm for f in net.faces], [(-40.0 * 2 / 3, 0.0), (40.0 * 2 / 3, 0.0)])
+
+
+def test_a_board_has_its_faces_in_reading_order_around_its_centre():
+    ref = parse("{ids: [0, 21, 22, 23], size_mm: 30, layout: board, columns: 2, spacing_mm: 50}").markers.reference
+    m = reference_model(ref)
+    np.testing.assert_allclose([f.centre for f in m.faces], [[-25, 25, 0], [25, 25, 0], [-25, -25, 0], [25, -25, 0]])
+    assert [f.centre_mm for f in reference_net(ref).faces] == [(-25, 25), (25, 25), (-25, -25), (25, -25)]
+
+
+@pytest.mark.parametrize("reference, message", [
+    ("{id: 0, ids: [21, 22], size_mm: 40, layout: tent}",
+     "movitd.yaml:3: markers.reference: give either id (one flat marker) or ids and layout (a rigid body), not both"),
+    ("{size_mm: 40}", "movitd.yaml:3: markers.reference: give either id"),
+    ("{ids: [0, 21], size_mm: 40}", "movitd.yaml:3: markers.reference.layout: missing (required with ids): tent or board"),
+    ("{ids: [0, 21, 22], size_mm: 40, layout: tent}", "movitd.yaml:3: markers.reference.ids: a tent has 2 faces, got 3"),
+    ("{ids: [0, 21], size_mm: 40, layout: tent, fold_deg: 200}",
+     "movitd.yaml:3: markers.reference.fold_deg: must be 60..150 degrees"),
+    ("{ids: [0, 21], size_mm: 40, layout: tnet}", "markers.reference.layout: must be one of tent, board; got 'tnet'"),
+    ("{ids: [0, 21, 22], size_mm: 40, layout: board, columns: 2}",
+     "markers.reference.columns: 3 faces do not fill rows of 2"),
+    ("{ids: [0, 21], size_mm: 40, layout: board, spacing_mm: 45}", "markers.reference.spacing_mm: faces would overlap"),
+    ("{ids: [0, 21], size_mm: 40, layout: board, fold_deg: 100}", "markers.reference.fold_deg: a tent key"),
+    ("{id: 0, size_mm: 40, layout: tent}", "markers.reference.layout: only a reference body"),
+    ("{ids: [0, 3], size_mm: 40, layout: tent}", "markers.bracelets.left_wrist.ids[2]: id 3 is already used by "
+                                                 "markers.reference.ids[1]"),
+    ("{ids: [0, 0], size_mm: 40, layout: tent}", "markers.reference.ids: an id appears twice"),
+])
+def test_reference_body_config_errors_name_the_line_and_key(reference, message):
+    with pytest.raises(config.ConfigError) as e:
+        parse(reference)
+    assert message in str(e.value)
+
+
+def test_reference_body_config_errors_point_at_the_offending_line(tmp_path):
+    p = tmp_path / "movitd.yaml"
+    p.write_text("markers:\n  reference:\n    ids: [0, 21, 22]\n    size_mm: 40\n    layout: tent\n")
+    with pytest.raises(config.ConfigError, match=r"movitd.yaml:3: markers.reference.ids: a tent has 2 faces"):
+        config.load(p)

@@ -78,10 +78,23 @@ def _disambiguate(scored: list[tuple[float, Pose]], prior: Pose | None) -> tuple
     return min(close, key=lambda s: _angle_between(s[1].R, prior.R))
 
 
-def _face_to_object(face: Face, marker_pose: Pose) -> Pose:
+def face_to_object(face: Face, marker_pose: Pose) -> Pose:
     """Marker pose in the camera -> pose of the object that carries it."""
     R = marker_pose.R @ face.rotation.T
     return Pose(R, marker_pose.t - R @ face.centre)
+
+
+def ippe_candidates(size: float, ideal: np.ndarray, k: np.ndarray) -> list[tuple[float, Pose]]:
+    """Both IPPE solutions for one square face (marker -> camera), best reprojection first."""
+    for flags in (cv2.SOLVEPNP_IPPE_SQUARE, cv2.SOLVEPNP_IPPE):
+        # IPPE_SQUARE returns NaN on some exact squares (seen on noise-free projections)
+        _, rvecs, tvecs, errs = cv2.solvePnPGeneric(_square(size), ideal, k, None, flags=flags)
+        cands = [(float(e), Pose(_rot(r), np.asarray(t, dtype=np.float64).ravel()))
+                 for r, t, e in zip(rvecs, tvecs, np.asarray(errs).ravel())
+                 if np.all(np.isfinite(r)) and np.all(np.isfinite(t))]
+        if cands:
+            return sorted(cands, key=lambda c: c[0])
+    return []
 
 
 class PoseSolver:
@@ -116,12 +129,7 @@ class PoseSolver:
         return result
 
     def _ippe(self, size: float, det: Detection) -> list[tuple[float, Pose]]:
-        """Both IPPE_SQUARE solutions for one face (marker -> camera), best reprojection first."""
-        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(_square(size), det.ideal, self.k, None,
-                                                    flags=cv2.SOLVEPNP_IPPE_SQUARE)
-        cands = [(float(e), Pose(_rot(r), np.asarray(t, dtype=np.float64).ravel()))
-                 for r, t, e in zip(rvecs, tvecs, np.asarray(errs).ravel())]
-        return sorted(cands, key=lambda c: c[0])
+        return ippe_candidates(size, det.ideal, self.k)
 
     def marker_pose(self, size: float, det: Detection) -> Pose:
         """One marker's own pose, for the raw per-marker list (no disambiguation by history)."""
@@ -143,7 +151,7 @@ class PoseSolver:
         # candidates: both IPPE solutions of every face, carried to the bracelet frame, and the prior
         cands: list[Pose] = [] if prior is None else [prior]
         for f, d in zip(faces, detections):
-            cands.extend(_face_to_object(f, marker) for _, marker in self._ippe(f.size, d))
+            cands.extend(face_to_object(f, marker) for _, marker in self._ippe(f.size, d))
         scored = sorted(((_rms(obj, img, c, self.k), c) for c in cands), key=lambda s: s[0])
         # with one face the planar ambiguity remains; with two or more the geometry settles it
         _, pose = _disambiguate(scored, prior if len(faces) == 1 else None)
@@ -181,6 +189,6 @@ class PoseSolver:
         if not ok:
             return None
         marker = Pose(_rot(rvec), tvec.ravel())
-        pose = _face_to_object(face, marker)
+        pose = face_to_object(face, marker)
         return ObjectPose(pose, _rms(face.corners, det.ideal, pose, self.k), (det.id,))
 

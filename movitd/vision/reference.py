@@ -31,7 +31,8 @@ import cv2
 import numpy as np
 
 from .detect import Detection
-from .geometry import Pose, RigidModel, square_corners
+from .geometry import Pose, RigidModel
+from .pose import face_to_object, ippe_candidates
 from .uncertainty import DEFAULT_SIGMA_PX, pose_covariance, residual_sigma_px
 
 FORGET_S = 1.0  # a gap this long in the reference ends the flip test's history
@@ -229,16 +230,7 @@ class ReferenceTracker:
         seeds: list[Pose] = []
         for d in dets:
             face = self.model.face(d.id)
-            for flags in (cv2.SOLVEPNP_IPPE_SQUARE, cv2.SOLVEPNP_IPPE):
-                # IPPE_SQUARE returns NaN on some exact squares (seen on noise-free projections)
-                _, rvecs, tvecs, _ = cv2.solvePnPGeneric(square_corners(face.size), d.ideal, k, None, flags=flags)
-                sols = [(r, t) for r, t in zip(rvecs, tvecs) if np.all(np.isfinite(r)) and np.all(np.isfinite(t))]
-                if sols:
-                    break
-            for r, t in sols:
-                marker = Pose(_rot(r), np.asarray(t, dtype=np.float64).ravel())
-                R = marker.R @ face.rotation.T
-                seeds.append(Pose(R, marker.t - R @ face.centre))
+            seeds.extend(face_to_object(face, marker) for _, marker in ippe_candidates(face.size, d.ideal, k))
         fits = [self._fit(s, dets) for s in seeds]
         fits = [f for f in fits if f is not None]
         fits.sort(key=lambda f: f.ssr)

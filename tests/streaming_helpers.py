@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import socket
+import time
 
 from movitd import config
 from movitd.records import NOT_SEEN, FrameRecord, ObjectState, ReferenceState
@@ -59,6 +60,16 @@ class FakeClock:
 
     def advance(self, seconds: float) -> None:
         self.t += int(seconds * 1e9)
+
+
+def wait_for(predicate, timeout_s: float = 20.0) -> bool:
+    """Until `predicate` holds; a loaded machine may be slow, never wrong, so the bound is generous."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 def free_udp_port() -> int:

@@ -11,21 +11,12 @@ from movitd.protocol import Frame, Hello, decode
 from movitd.sinks.file import FileSink
 from movitd.stream import Streamer
 
-from streaming_helpers import free_udp_port, make_config, record
+from streaming_helpers import free_udp_port, make_config, record, wait_for
 
 
 def lines_of(paths) -> list[bytes]:
     return [line for p in paths for line in p.read_bytes().splitlines(keepends=True)]
 
-
-def wait_for(predicate, timeout_s: float = 20.0) -> bool:
-    """Until `predicate` holds; a loaded machine may take long, so the bound is generous."""
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 def test_a_session_is_one_ndjson_file_named_by_start_time_and_session(tmp_path):

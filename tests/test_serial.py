@@ -17,7 +17,7 @@ from movitd.client import Receiver, serial_messages
 from movitd.protocol import Deframer, Frame, Hello, ProtocolError, Status, cobs_decode, decode
 from movitd.stream import Streamer
 
-from streaming_helpers import LIMBS, FakeClock, Recording, make_config, record
+from streaming_helpers import LIMBS, FakeClock, Recording, make_config, record, wait_for
 
 pytestmark = pytest.mark.skipif(shutil.which("socat") is None, reason="socat not installed (apt install socat)")
 
@@ -50,14 +50,6 @@ class PtyPair:
         while os.path.lexists(self.a) and time.monotonic() < deadline:  # socat unlinks them on exit
             time.sleep(0.01)
 
-
-def wait_for(predicate, timeout_s: float = 20.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 @pytest.fixture

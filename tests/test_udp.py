@@ -7,12 +7,11 @@ import time
 
 import pytest
 
+from movitd import config
 from movitd.client import Receiver, udp_socket
 from movitd.protocol import Frame, Heartbeat, Hello, Status, decode
-from movitd.stream import Streamer
-
-from movitd import config
 from movitd.records import NOT_SEEN, FrameRecord, ObjectState, ReferenceState
+from movitd.stream import Streamer
 
 from streaming_helpers import LIMBS, FakeClock, Recording, bound_udp, drain, free_udp_port, make_config, record
 

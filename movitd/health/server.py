@@ -7,9 +7,12 @@ wait in the kernel's listen backlog until one closes), a request head larger tha
 client gets `request_timeout_s` to send its request and `write_timeout_s` to take the answer,
 and every answer closes the connection. A client that connects and never sends, or never reads,
 costs one socket and its pending bytes until its deadline, and never blocks anyone else.
-The thread also keeps to a CPU budget (`cpu_share` of one core, measured with the thread's own
-CPU clock): a flood of requests waits in the kernel's backlog instead of taking the interpreter
-from the tracking loop, so it slows the answers, never the tracking.
+The tracking loop shares the interpreter with this thread, and every moment this thread runs
+Python is a moment the loop may wait for the GIL when it comes back from an OpenCV call. So the
+work per request is kept small (the status document is built at most every STATUS_MAX_AGE_S and
+its JSON, Prometheus and HTML forms are cached with it), and the thread keeps to a CPU budget
+(`cpu_share` of one core, by its own CPU clock): a flood of requests waits in the kernel's
+backlog, which slows the answers, not the tracking.
 No third-party dependency: the stdlib is on every Pi already, and these are four GET routes.
 
 Read-only: GET and HEAD only; nothing a request carries changes the daemon's state.
@@ -19,7 +22,6 @@ from __future__ import annotations
 
 import email.utils
 import hmac
-import io
 import ipaddress
 import json
 import logging
@@ -29,9 +31,8 @@ import threading
 import time
 import urllib.parse
 from dataclasses import dataclass, field
-from http.client import parse_headers
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from ..config import HealthConfig
 from ..status import StatusBoard
@@ -42,6 +43,7 @@ from .view import LiveView
 log = logging.getLogger(__name__)
 
 MAX_HEAD_BYTES = 8192
+STATUS_MAX_AGE_S = 0.2  # /status, /metrics and / show numbers at most this old
 REASONS = {200: "OK", 400: "Bad Request", 401: "Unauthorized", 404: "Not Found", 405: "Method Not Allowed",
            408: "Request Timeout", 414: "URI Too Long", 431: "Request Header Fields Too Large",
            503: "Service Unavailable", 505: "HTTP Version Not Supported"}
@@ -100,7 +102,7 @@ class _CpuBudget:
         self.share, self.burst_s = share, burst_s
         self.tokens = burst_s
         self._wall = time.monotonic()
-        self._cpu = time.thread_time()
+        self._cpu = self.cpu_start = time.thread_time()
 
     def pause_s(self) -> float:
         """Account the CPU used since the last call; how long to sleep to get back within budget."""
@@ -113,7 +115,7 @@ class _CpuBudget:
 class HealthServer:
     def __init__(self, cfg: HealthConfig, board: StatusBoard, streamer: Any | None = None, *,
                  max_clients: int = 64, request_timeout_s: float = 5.0, write_timeout_s: float = 10.0,
-                 pi: PiSensors | None = None, view_fps: float = 4.0, cpu_share: float = 0.25):
+                 pi: PiSensors | None = None, view_fps: float = 4.0, cpu_share: float = 0.1):
         self.cfg = cfg
         self.board = board
         self.streamer = streamer  # anything with stats() -> {"sinks": {...}, ...}; optional
@@ -123,9 +125,13 @@ class HealthServer:
         self.pi = pi if pi is not None else PiSensors()
         self.view = LiveView(board, max_fps=view_fps)
         self.cpu_share = cpu_share
+        self._doc: dict | None = None
+        self._doc_t = -1e9
+        self._bodies: dict[str, bytes] = {}  # the cached document's renderings
+        self._date: tuple[int, str] = (0, "")  # the Date header, formatted once a second
         self.token: str | None = None
         self.counters = {"requests": 0, "bad_requests": 0, "unauthorized": 0,
-                         "timeouts": 0, "errors": 0, "throttled_s": 0.0}
+                         "timeouts": 0, "errors": 0, "throttled_s": 0.0, "cpu_s": 0.0}
         self._sel: selectors.DefaultSelector | None = None
         self._listener: socket.socket | None = None
         self._wake_r: socket.socket | None = None
@@ -200,6 +206,7 @@ class HealthServer:
         try:
             while not self._stop:
                 pause = budget.pause_s()
+                self.counters["cpu_s"] = time.thread_time() - budget.cpu_start
                 if pause > 0:  # over budget: let the backlog wait, not the tracking loop
                     self.counters["throttled_s"] += pause
                     time.sleep(pause)
@@ -326,10 +333,14 @@ class HealthServer:
                 pass
         conn.sock.close()
 
-    @staticmethod
-    def _encode(r: Response, head_only: bool) -> bytes:
-        head = [f"HTTP/1.1 {r.status} {REASONS.get(r.status, '')}",
-                f"Date: {email.utils.formatdate(usegmt=True)}",
+    def _http_date(self) -> str:
+        now = int(time.time())
+        if now != self._date[0]:
+            self._date = (now, email.utils.formatdate(now, usegmt=True))
+        return self._date[1]
+
+    def _encode(self, r: Response, head_only: bool) -> bytes:
+        head = [f"HTTP/1.1 {r.status} {REASONS.get(r.status, '')}", f"Date: {self._http_date()}",
                 "Server: movitd", f"Content-Type: {r.content_type}", f"Content-Length: {len(r.body)}",
                 "Cache-Control: no-store", "X-Content-Type-Options: nosniff", "Connection: close",
                 *(f"{k}: {v}" for k, v in r.headers)]
@@ -356,14 +367,17 @@ class HealthServer:
         if not target.startswith("/"):
             self.counters["bad_requests"] += 1
             return _text(400, "the target must be a path"), head_only
-        try:
-            headers = parse_headers(io.BytesIO(rest + b"\r\n\r\n"))
-        except Exception:
-            self.counters["bad_requests"] += 1
-            return _text(400, "malformed headers"), head_only
+        authorization = None
+        for header in rest.split(b"\r\n") if rest else ():
+            name, colon, value = header.partition(b":")
+            if not colon or not name or name != name.strip():  # no colon, or obsolete line folding
+                self.counters["bad_requests"] += 1
+                return _text(400, "malformed header line"), head_only
+            if name.lower() == b"authorization":
+                authorization = value.strip().decode("latin-1")
         url = urllib.parse.urlsplit(target)
         query = urllib.parse.parse_qs(url.query)
-        if self.token is not None and not self._authorized(headers.get("Authorization"), query.get("token")):
+        if self.token is not None and not self._authorized(authorization, query.get("token")):
             self.counters["unauthorized"] += 1
             return _text(401, "a bearer token is required", (("WWW-Authenticate", 'Bearer realm="movitd"'),)), head_only
         try:
@@ -393,22 +407,35 @@ class HealthServer:
         doc = self.board.summary(stats)
         doc["pi"] = self.pi.read()
         doc["http"] = {**self.counters, "throttled_s": round(self.counters["throttled_s"], 3),
+                       "cpu_s": round(self.counters["cpu_s"], 3),
                        "clients": len(self._conns), "view_renders": self.view.renders,
                        "view_render_ms_last": None if self.view.render_ms_last is None
                        else round(self.view.render_ms_last, 2)}
         return doc
+
+    def _rendered(self, key: str, render: Callable[[dict], str]) -> bytes:
+        """One rendering of the status document, built at most every STATUS_MAX_AGE_S."""
+        now = time.monotonic()
+        if self._doc is None or now - self._doc_t >= STATUS_MAX_AGE_S:
+            self._doc, self._doc_t = self.status(), now
+            self._bodies.clear()
+        body = self._bodies.get(key)
+        if body is None:
+            body = self._bodies[key] = render(self._doc).encode()
+        return body
 
     def _route(self, path: str, query: dict[str, list[str]]) -> Response:
         if path == "/healthz":
             ok, reason = self.board.health()
             return _text(200 if ok else 503, reason if ok else f"unhealthy: {reason}")
         if path == "/status":
-            return Response(200, json.dumps(self.status(), indent=1).encode(), "application/json")
+            return Response(200, self._rendered("json", lambda d: json.dumps(d, indent=1)), "application/json")
         if path == "/metrics":
-            return Response(200, metrics.render(self.status()).encode(), metrics.CONTENT_TYPE)
+            return Response(200, self._rendered("metrics", metrics.render), metrics.CONTENT_TYPE)
         if path in ("/", "/index.html"):
-            token = query.get("token", [None])[0] if self.token is not None else None
-            return Response(200, page.render(self.status(), token).encode(), "text/html; charset=utf-8")
+            token = query.get("token", [None])[0] if self.token is not None else None  # authorized already
+            return Response(200, self._rendered(f"page {token}", lambda d: page.render(d, token)),
+                            "text/html; charset=utf-8")
         if path == "/view.jpg":
             jpeg = self.view.jpeg()
             if jpeg is None:

@@ -6,9 +6,13 @@ camera:
   # no calibration file: the nominal OV5647 (Pi camera v1) at the sensor mode below
   mode: [1296, 972]
   fps: 30
+  gain: 6.0            # a dim room: the short exposure the speed budget asks for needs gain
   synthetic:
     seed: 1
     realtime: true
+    illumination: 0.35   # with gain 6 at the budget's 4.8 ms, paper white reads ~200 of 255
+    background: cluttered
+    cache_mb: 48         # one crawl cycle rendered once and replayed: the status line shows tracking cost
 markers:
   dictionary: DICT_4X4_50
   reference: {id: 0, size_mm: 60}

@@ -12,7 +12,7 @@ import pytest
 from movitd import config
 from movitd.calibration import nominal_ov5647
 from movitd.camera import CameraError, make_camera
-from movitd.camera.synthetic import SyntheticCamera
+from movitd.camera.synthetic import FrameCache, SyntheticCamera
 from movitd.sim.render import (INK_BLACK, PAPER_WHITE, MarkerTextures, Optics, Renderer, Sensor, draw_face,
                                face_outline, render_single_marker)
 from movitd.sim.scenarios import resolve
@@ -487,3 +487,89 @@ def test_many_singles_lie_in_view_on_the_back(calibration, n):
     found = detect(image)
     assert set(range(21, 21 + n)) <= set(found), sorted(set(range(21, 21 + n)) - set(found))
     assert 0 in found
+
+
+def realtime_cfg(fps: float = 20.0, cache_mb: float = 0.0, mode=(640, 480)) -> config.Config:
+    cfg = with_synthetic(config.parse(DEMO), realtime=True, blur_samples=1, cache_mb=cache_mb)
+    return dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, fps=fps, mode=mode))
+
+
+def test_seq_counts_sensor_frames_so_a_slow_reader_sees_a_gap(calibration):
+    camera = SyntheticCamera(realtime_cfg(fps=20.0), calibration, 2000)
+    camera.open()
+    try:
+        first = camera.read()
+        time.sleep(4 * 0.05)  # the reader falls four frame periods behind
+        late = camera.read()
+        after = camera.read()
+    finally:
+        camera.close()
+    assert late.seq >= first.seq + 4, (first.seq, late.seq)
+    assert after.seq == late.seq + 1
+    for f in (first, late, after):
+        assert f.t_capture_ns - camera._t_open_ns == f.seq * round(1e9 / 20.0)
+        assert f.truth.t_s == pytest.approx(f.seq / 20.0)
+
+
+def test_the_frame_cache_is_bounded_by_cache_mb(calibration):
+    frame = 640 * 480
+    for mb, slots in ((1.2, int(1.2 * 2 ** 20 // frame)), (0.5, 0)):  # 0.5 MB holds one frame: no loop
+        camera = SyntheticCamera(realtime_cfg(cache_mb=mb), calibration, 2000)
+        camera.open()
+        try:
+            cache = camera.cache
+            assert (cache.slots if cache else 0) == slots
+            if cache:
+                assert cache.nbytes == slots * frame <= mb * 2 ** 20
+        finally:
+            camera.close()
+    assert FrameCache(5, (640, 480)).nbytes == 5 * frame
+
+
+def test_the_loop_goes_forward_and_back_through_the_cached_cycle():
+    cache = FrameCache(4, (8, 6))
+    assert [cache.slot(i) for i in range(10)] == [0, 1, 2, 3, 2, 1, 0, 1, 2, 3]
+
+
+def test_looped_frames_replay_the_cache_with_their_own_truth(cfg, calibration):
+    camera = SyntheticCamera(realtime_cfg(cache_mb=1.2), calibration, 2000)
+    camera.open()
+    try:
+        frames = [camera.read() for _ in range(14)]
+        cache = camera.cache
+        n = cache.slots
+        assert n == 4 and cache.filled == n
+        by_slot = {}
+        for f in frames:
+            j = cache.slot(f.seq)
+            assert f.truth.t_s == pytest.approx(j / 20.0) and f.truth.t_ns == f.t_capture_ns
+            assert np.array_equal(f.image, cache.images[j]) and not f.image.flags.writeable
+            by_slot.setdefault(j, []).append(f)
+        repeated = [fs for fs in by_slot.values() if len(fs) > 1]
+        assert repeated, "14 frames over a 6-frame loop must show a slot twice"
+        for fs in repeated:
+            assert all(np.array_equal(fs[0].image, g.image) for g in fs[1:])
+            for name, pos in fs[0].truth.limbs_ref_mm.items():
+                np.testing.assert_allclose(pos, fs[-1].truth.limbs_ref_mm[name])
+        # the replayed image shows what its truth says: the reference where its pose projects
+        f = frames[-1]
+        uv = projected_true_corners(cfg, camera.calibration, f.truth)[0][0]
+        assert np.abs(detect(f.image)[0] - uv).max() < 1.0
+    finally:
+        camera.close()
+
+
+def test_an_exposure_change_renders_the_cycle_again_at_the_new_setting(calibration):
+    camera = SyntheticCamera(realtime_cfg(cache_mb=1.2), calibration, 2000)
+    camera.open()
+    try:
+        before = camera.read()
+        old_images = camera.cache.images
+        camera.set_exposure(6000, 4.0)
+        after = camera.read()
+        assert (after.exposure_us, after.gain) == (6000, 4.0) and camera.cache.setting == (6000, 4.0)
+        assert after.image.mean() > before.image.mean() + 20
+        assert camera.cache.images is not old_images, "frames handed out keep their pixels"
+        assert before.image.mean() == pytest.approx(old_images[camera.cache.slot(before.seq)].mean())
+    finally:
+        camera.close()

@@ -2,20 +2,79 @@
 
 Behaves like the sensor it stands in for: frames at `camera.fps` (paced in real time unless
 `camera.synthetic.realtime` is false), stamped mid-exposure on CLOCK_MONOTONIC, exposure and
-gain clamped to what an OV5647 accepts and reported as applied. Every frame carries the scene's
-true poses (`Frame.truth`, a movitd.sim.SceneTruth) so tests and benches can score the pipeline.
+gain clamped to what an OV5647 accepts and reported as applied. `Frame.seq` is the sensor's frame
+index since open: a reader that falls behind gets the newest frame and sees the skipped ones as
+a gap in seq, as on the Pi. Every frame carries the scene's true poses (`Frame.truth`, a
+movitd.sim.SceneTruth) so tests and benches can score the pipeline.
+
+Rendering a cluttered 1296x972 frame with motion blur costs about as much as tracking it, and on
+a 2-core machine the two share the cores: a live-rendered demo shows rendering cost, not
+tracking cost. So in real time the camera renders one motion cycle once into a frame cache bounded by
+`camera.synthetic.cache_mb` (a thread renders ahead of the reader from open; a frame the reader
+reaches first it renders itself) and replays it forward and back (a ping-pong loop: no jump at
+the turn, only the motion reversing). The truth of a replayed frame is the truth of the scene
+instant it shows. A change of exposure or gain makes the cached frames wrong: they are dropped
+and the cycle is rendered again at the new setting the same way. `cache_mb: 0`, or
+`realtime: false` (benches, tests: every frame distinct), renders every frame live.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import threading
 import time
+
+import numpy as np
 
 from ..calibration import CameraCalibration
 from ..config import Config
 from ..exposure import limits_for
-from ..sim.render import Renderer
+from ..sim.render import Renderer, release_freed_memory
+from ..sim.scene import SceneTruth
 from .base import CameraError, Frame
+
+
+class FrameCache:
+    """Rendered sensor frames of one exposure/gain setting, slot j showing scene time j / fps."""
+
+    def __init__(self, slots: int, size: tuple[int, int]):
+        self.size = size
+        self.setting: tuple[int, float] | None = None
+        self.generation = 0
+        self._allocate(slots)
+
+    def _allocate(self, slots: int) -> None:
+        w, h = self.size
+        self.images = np.zeros((slots, h, w), np.uint8)  # zeroed = touched: the RSS is paid up front
+        self.truths: list[SceneTruth | None] = [None] * slots
+
+    @property
+    def slots(self) -> int:
+        return len(self.truths)
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.images.nbytes)
+
+    @property
+    def filled(self) -> int:
+        return sum(t is not None for t in self.truths)
+
+    def slot(self, index: int) -> int:
+        """Sensor frame index -> slot of the ping-pong loop 0, 1, …, n−1, n−2, …, 1, 0, 1, …"""
+        n = self.slots
+        if n == 1:
+            return 0
+        j = index % (2 * n - 2)
+        return j if j < n else 2 * n - 2 - j
+
+    def invalidate(self, setting: tuple[int, float]) -> None:
+        """Frames of another setting are wrong. Fresh buffers: frames already handed out stay intact."""
+        self.setting = setting
+        self.generation += 1
+        self._allocate(self.slots)
+
 
 class SyntheticCamera:
     """A `Camera` (camera/base.py) whose sensor looks at movitd.sim's scene."""
@@ -30,12 +89,17 @@ class SyntheticCamera:
         self._limits = limits_for(cfg.camera)
         self._exposure_us, self._gain = self._clamp(exposure_us, cfg.camera.gain)
         self._renderer: Renderer | None = None
+        self.cache: FrameCache | None = None
+        self.cache_filled_s: float | None = None  # how long the last fill took (from open or invalidation)
+        self._lock = threading.Lock()  # the renderer's buffers and the cache serve one thread at a time
+        self._filler: threading.Thread | None = None
+        self._closing = threading.Event()
         self._t_open_ns = 0
-        self._seq = 0
         self._index = -1  # sensor frame index of the last frame delivered
         sc = cfg.camera.synthetic
         self.description = (f"synthetic {size[0]}x{size[1]} @ {self.fps:g} fps "
-                            f"(seed {sc.seed}, {sc.age_group} months, {'real time' if self.realtime else 'as fast as read'})")
+                            f"(seed {sc.seed}, {sc.age_group} months, {sc.scenario}, {sc.background}, "
+                            f"{'real time' if self.realtime else 'as fast as read'})")
 
     def _clamp(self, exposure_us: int, gain: float) -> tuple[int, float]:
         """The simulated sensor obeys the OV5647's limits, the very ones the exposure planner uses."""
@@ -43,11 +107,27 @@ class SyntheticCamera:
         exposure = int(min(max(int(round(exposure_us)), math.ceil(lim.min_us)), int(lim.max_us)))
         return exposure, float(min(max(gain, lim.min_gain), lim.max_gain))
 
+    def cache_slots(self, renderer: Renderer) -> int:
+        """Frames to cache: one motion cycle at the frame rate, within cache_mb; < 2 = no cache."""
+        sc = self.cfg.camera.synthetic
+        if not self.realtime or sc.cache_mb <= 0:
+            return 0
+        w, h = self.calibration.size
+        budget = int(sc.cache_mb * 2 ** 20 // (w * h))
+        cycle_s = renderer.scene.sc.cycle_s / renderer.scene.time_scale  # one crawl, in camera seconds
+        n = min(budget, max(int(math.ceil(cycle_s * self.fps)), 2))
+        return n if n >= 2 else 0
+
     def open(self) -> None:
+        self._closing.clear()
         if self._renderer is None:
             self._renderer = Renderer(self.cfg, self.calibration)
+            slots = self.cache_slots(self._renderer)
+            self.cache = FrameCache(slots, self.calibration.size) if slots else None
+            release_freed_memory()  # the renderer's build temporaries
+        if self.cache is not None and self.cache.setting != (self._exposure_us, self._gain):
+            self._refill((self._exposure_us, self._gain))
         self._t_open_ns = time.monotonic_ns()
-        self._seq = 0
         self._index = -1
 
     @property
@@ -55,6 +135,32 @@ class SyntheticCamera:
         if self._renderer is None:
             raise CameraError("synthetic camera read before open()")
         return self._renderer
+
+    def _refill(self, setting: tuple[int, float]) -> None:
+        """Drop the cache's frames and render them again at `setting`, ahead of the reader, in a thread."""
+        self.cache.invalidate(setting)
+        self._filler = threading.Thread(target=self._fill_ahead, args=(self.cache, self.cache.generation),
+                                        name="synthetic-cache", daemon=True)
+        self._filler.start()
+
+    def _fill_ahead(self, cache: FrameCache, generation: int) -> None:
+        t0 = time.perf_counter()
+        for j in range(cache.slots):
+            with self._lock:
+                if self._closing.is_set() or cache.generation != generation:
+                    return
+                if cache.truths[j] is None:
+                    self._fill(cache, j)
+            time.sleep(0.001)  # a lock is not fair: let a waiting reader in between two renders
+        self.cache_filled_s = time.perf_counter() - t0
+        release_freed_memory()  # the renders' temporaries
+
+    def _fill(self, cache: FrameCache, j: int) -> SceneTruth:
+        """Render cache slot j at the cache's setting (the caller holds the lock)."""
+        exposure_us, gain = cache.setting
+        _, truth = self.renderer.render(j * self._period_ns / 1e9, exposure_us, gain, out=cache.images[j])
+        cache.truths[j] = truth
+        return truth
 
     def read(self) -> Frame:
         renderer = self.renderer
@@ -70,17 +176,31 @@ class SyntheticCamera:
             if delay > 0:
                 time.sleep(delay)
         t_capture_ns = self._t_open_ns + index * self._period_ns
-        t_s = index * self._period_ns / 1e9
-        image, truth = renderer.render(t_s, exposure_us, gain, t_ns=t_capture_ns)
+        cache = self.cache
+        if cache is not None:
+            if cache.setting != (exposure_us, gain):
+                self._refill((exposure_us, gain))  # rendered at another setting: not these frames
+            j = cache.slot(index)
+            with self._lock:
+                truth = cache.truths[j] or self._fill(cache, j)
+                image = cache.images[j]
+            image.flags.writeable = False  # a view into the cache: a consumer must not draw on it
+            truth = dataclasses.replace(truth, t_ns=t_capture_ns)
+        else:
+            with self._lock:
+                image, truth = renderer.render(index * self._period_ns / 1e9, exposure_us, gain, t_ns=t_capture_ns)
         self._index = index
-        frame = Frame(image=image, seq=self._seq, t_capture_ns=t_capture_ns, exposure_us=exposure_us,
-                      gain=gain, truth=truth)
-        self._seq += 1
-        return frame
+        return Frame(image=image, seq=index, t_capture_ns=t_capture_ns, exposure_us=exposure_us, gain=gain,
+                     truth=truth)
 
     def set_exposure(self, exposure_us: int, gain: float) -> None:
         """Applies from the next frame, clamped to the sensor's range (Frame reports what was used)."""
         self._exposure_us, self._gain = self._clamp(exposure_us, gain)
 
     def close(self) -> None:
+        self._closing.set()
+        if self._filler is not None:
+            self._filler.join(timeout=5.0)  # it stops after the frame it is rendering
+            self._filler = None
         self._renderer = None
+        self.cache = None

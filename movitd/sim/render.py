@@ -18,6 +18,8 @@ an alpha channel so their outline is anti-aliased too.
 
 from __future__ import annotations
 
+import ctypes
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -41,6 +43,18 @@ SKIN = 0.55
 ELECTRONS_PER_US = 2500.0 / (PAPER_WHITE * 5000.0)  # per unit reflectance·illumination
 DN_PER_ELECTRON = 200.0 / (2500.0 * 2.0)  # per unit analogue gain
 READ_NOISE_E = 3.0
+
+
+def release_freed_memory() -> None:
+    """Give the heap's freed pages back to the OS (glibc keeps a build's large temporaries otherwise).
+
+    Building a renderer makes ~100 MB of full-frame temporaries; glibc's raised mmap threshold
+    leaves them in the heap, so RSS would stay ~90 MB above what the renderer holds. No-op elsewhere.
+    """
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 class Optics:
@@ -271,6 +285,7 @@ class Renderer:
         self._single_models = {m.name: m for m in self.markers.singles}
         self.background = self._backdrop(seed, dictionary)
         self._clothes = None if self.background.print_ is None else (self.clothing * self.background.print_).astype(np.float32)
+        self.background = dataclasses.replace(self.background, print_=None)  # folded into _clothes
         self._mask = np.zeros((ch, cw), np.uint8)
 
     def _backdrop(self, seed: int, dictionary: cv2.aruco.Dictionary) -> backdrop.Background:

@@ -209,3 +209,18 @@ def test_hw_bracelets_document_carries_the_generated_table():
     doc = (ROOT / "hw" / "bracelets.md").read_text()
     assert bracelets.markdown() in doc and bracelets.band_markdown() in doc
     assert all(abs(g.bulkiness - 0.236) < 0.0005 for g in bracelets.table())
+
+
+@pytest.mark.parametrize("case", [
+    ["sizes", "--sizes-mm", "53.3", "--distances-mm", "300,500"],
+    ["map", "--config", str(DEMO), "--x=-50:50:50", "--y=0:50:50"],
+    ["trajectory", "JOINTS"],
+])
+def test_plots_are_written_when_matplotlib_is_there(case, tmp_path):
+    pytest.importorskip("matplotlib")
+    joints = tmp_path / "j.csv"
+    joints.write_text("t_s,theta1_deg,theta4_deg\n0,0,-10\n0.05,5,-10\n0.1,10,-10\n")
+    png = tmp_path / "plot.png"
+    args = [str(joints) if a == "JOINTS" else a for a in case]
+    assert cli.main(["predict", *args, "--n", "10", "--plot", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

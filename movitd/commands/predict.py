@@ -31,7 +31,9 @@ from ..predict.montecarlo import ErrorStats, NoiseModel
 from ..predict.usecases import (DISSERTATION_SIZES_8Q_MM, axis_sizes, limb_to_camera, look_at, trajectory,
                                 workspace_map)
 
-DEFAULT_NOISE_PX = 0.1  # movitd's edge-fitted corners: 0.03-0.07 px mean error on rendered faces
+# RMS corner error (detected - true) of movitd's detector on rendered crawling, measured at
+# 0.16-0.24 px (tests/test_predict.py): the median is ~0.045 px, the RMS is set by the tails
+DEFAULT_NOISE_PX = 0.2
 
 
 def _floats(text: str, count: int | None = None) -> tuple[float, ...]:
@@ -249,9 +251,10 @@ def _trajectory(args, cfg, cam, noise) -> int:
         plt = _pyplot()
         fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
         t = [r.t_s for r in rows]
-        axes[0].errorbar(t, [r.stats.mean_mm for r in rows], yerr=[r.stats.p68_mm - r.stats.mean_mm for r in rows],
-                         fmt=".", capsize=2)
+        axes[0].errorbar(t, [r.stats.mean_mm for r in rows],
+                         yerr=[max(r.stats.p68_mm - r.stats.mean_mm, 0.0) for r in rows], fmt=".", capsize=2)
         axes[0].set_ylabel("error (mm)")
+        axes[0].set_title(f"{model.name}: mean error, bars to the 68th percentile")
         axes[1].plot(t, [r.speed_mm_s for r in rows])
         axes[1].set_ylabel("speed (mm/s)")
         axes[2].plot(t, [min(r.t_exp_max_ms, 50.0) for r in rows])

@@ -24,12 +24,12 @@ import numpy as np
 
 from ..config import Config
 from ..exposure import max_speed_for, plan_exposure
-from ..sim.scene import INFANT_SIZES, rot_z
+from ..sim.scene import INFANT_SIZES
 from ..vision.geometry import MarkerSet, Pose, RigidModel
 from .camera import ModelCamera
 from .kinematics import MOTIONS, displacement_mm, smallest_motion_mm
 from .montecarlo import ErrorStats, NoiseModel, simulate_relative
-from .usecases import look_at
+from .usecases import look_at, placed_on_plane
 
 MIN_SPEED_MM_S = 42.7  # section 2.4.3: the ankle's threshold speed for a deliberate motion
 MAX_SPEED_MM_S = 304.0  # section 2.4.3: 95th-percentile wrist speed on the SIPPC-3
@@ -76,12 +76,6 @@ def _displacement_p95(errors: np.ndarray) -> float:
     return float(np.percentile(np.linalg.norm(errors[:half] - errors[half:2 * half], axis=1), 95))
 
 
-def _bracelet_in_back(roll_deg: float, at: np.ndarray) -> Pose:
-    """Bracelet z (distal) forward (+y), face 0 up (+z), turned `roll_deg` about its axis."""
-    R = np.column_stack([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]) @ rot_z(math.radians(roll_deg))
-    return Pose(R, at)
-
-
 def check(cfg: Config, markers: MarkerSet, camera: ModelCamera, noise: NoiseModel, *, height_mm: float = 450.0,
           n: int = 1000, max_error_fraction: float = 0.1, speed_window_s: float = 0.25) -> Report:
     target: RigidModel = min(markers.bracelets or markers.singles, key=lambda m: m.q_mm)
@@ -91,8 +85,8 @@ def check(cfg: Config, markers: MarkerSet, camera: ModelCamera, noise: NoiseMode
     hand = hand_in_back_mm()
     worst: tuple[float, ErrorStats, np.ndarray] | None = None
     for roll in (0.0, 36.0) if len(target.faces) > 1 else (0.0,):
-        p = _bracelet_in_back(roll, hand) if len(target.faces) > 1 else Pose(np.eye(3), hand)
-        pose = Pose(body_to_cam.R @ p.R, body_to_cam.apply(p.t))
+        p = placed_on_plane(target, hand[0], hand[1], roll)  # forearm forward, face 0 up
+        pose = Pose(body_to_cam.R @ p.R, body_to_cam.apply(p.t + [0.0, 0.0, hand[2]]))
         stats, e = simulate_relative(markers.reference, ref_pose, target, pose, camera, noise, n)
         d95 = _displacement_p95(e) if stats.n else math.inf
         if worst is None or d95 > worst[0]:

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..sim.scene import rot_y
+from ..sim.scene import rot_y, rot_z
 from ..vision.geometry import Pose, RigidModel, single_model
 from .camera import ModelCamera
 from .closedform import per_pixel
@@ -80,14 +80,16 @@ class MapRow:
     stats: ErrorStats
 
 
-def placed_on_plane(model: RigidModel, x: float, y: float) -> Pose:
+# a bracelet lying along +y with face 0 up: bracelet x (face 0's normal) -> z, y -> x, z (distal) -> y
+BRACELET_ALONG_Y = np.column_stack([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def placed_on_plane(model: RigidModel, x: float, y: float, roll_deg: float = 0.0) -> Pose:
     """The object lying on the workspace plane z = 0 at (x, y), facing up (+z): a flat marker flat on
-    it, a bracelet with its axis along +y and face 0 up."""
+    it, a bracelet with its axis along +y, face 0 up, then turned `roll_deg` about its axis."""
     if len(model.faces) == 1:
         return Pose(np.eye(3), np.array([x, y, 0.0]))
-    # bracelet z -> world y, face 0's normal (bracelet x) -> world z
-    R = np.column_stack([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    return Pose(R, np.array([x, y, 0.0]))
+    return Pose(BRACELET_ALONG_Y @ rot_z(math.radians(roll_deg)), np.array([x, y, 0.0]))
 
 
 def workspace_map(model: RigidModel, world_to_camera: Pose, camera: ModelCamera, noise: NoiseModel,

@@ -129,6 +129,17 @@ def _stats_cols(s: ErrorStats) -> dict[str, float]:
             "bias_z_mm": s.bias_mm[2], "lost": s.lost}
 
 
+def _write_csv(rows: list[dict], path: Path | None) -> None:
+    if path is None or not rows:
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    print(f"wrote {path}")
+
+
 def _emit(rows: list[dict], args: argparse.Namespace, title: str) -> None:
     """Table on stdout (and CSV if asked)."""
     print(title)
@@ -146,13 +157,7 @@ def _emit(rows: list[dict], args: argparse.Namespace, title: str) -> None:
     print("  ".join(k.rjust(w) for k, w in zip(keys, widths)))
     for c in cells:
         print("  ".join(v.rjust(w) for v, w in zip(c, widths)))
-    if args.csv:
-        args.csv.parent.mkdir(parents=True, exist_ok=True)
-        with args.csv.open("w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=keys)
-            w.writeheader()
-            w.writerows(rows)
-        print(f"wrote {args.csv}")
+    _write_csv(rows, args.csv)
 
 
 def _pyplot():
@@ -282,8 +287,7 @@ def _requirements(args, cfg, cam, noise) -> int:
               f"margin x{r['margin']:.2f}")
     for w in rep.warnings:
         print(f"  warning: {w}")
-    if args.csv:
-        _emit(rows, args, "")
+    _write_csv(rows, args.csv)
     print("the set-up meets chapter 2's requirements" if rep.ok else "the set-up does NOT meet chapter 2's requirements")
     return 0 if rep.ok else 1
 

@@ -423,6 +423,30 @@ def test_a_receiver_written_to_the_1_0_document_reads_1_1_frames_unchanged():
         GOLDEN["frame_tracked"])
 
 
+def extensions_as_the_1_1_document_lays_them_out(data: bytes) -> tuple[tuple, list[tuple]]:
+    """§2.2.1 read with offsets from the start of the message: E = 41 + 8 n, R, reference, S, objects."""
+    n = data[40]
+    e = 41 + 8 * n
+    r = data[e]
+    ref = struct.unpack_from("<BH", data, e + 1)
+    s = data[e + 1 + r]
+    objs = [struct.unpack_from("<BHH", data, e + 2 + r + s * i) for i in range(n)]
+    return ref, objs
+
+
+def test_a_receiver_written_to_the_1_1_document_reads_the_extensions_as_the_reference_decoder():
+    for name in ("frame_tracked", "frame_nothing_tracked", "frame_reference_held", "frame_tracked_hmac"):
+        (ref_flags, age), objs = extensions_as_the_1_1_document_lays_them_out(GOLDEN[name])
+        f = p.decode(GOLDEN[name], names=gv.LIMBS)
+        assert (bool(ref_flags & 1), None if age == 0xFFFF else float(age)) == (f.reference.held, f.reference.age_ms)
+        for (flags, sigma, speed), o in zip(objs, f.objects):
+            if o.valid:
+                assert (bool(flags & 1), None if sigma == 0xFFFF else sigma / 10,
+                        None if speed == 0xFFFF else float(speed)) == (o.too_fast, o.sigma_mm, o.speed_mm_s)
+            else:
+                assert (flags, sigma, speed) == (0, 0xFFFF, 0xFFFF)  # "00 FF FF FF FF"
+
+
 def test_json_1_0_receivers_see_only_new_keys_which_they_ignore():
     old_keys = {"valid", "pos_mm", "faces", "reproj_px"}
     d = json.loads(GOLDEN_JSON[0])

@@ -27,7 +27,7 @@ from ..exposure import max_speed_for, plan_exposure
 from ..sim.scene import INFANT_SIZES
 from ..vision.geometry import MarkerSet, Pose, RigidModel
 from .camera import ModelCamera
-from .kinematics import MOTIONS, displacement_mm, smallest_motion_mm
+from .kinematics import MOTIONS, ModelInputError, displacement_mm, smallest_motion_mm
 from .montecarlo import ErrorStats, NoiseModel, simulate_relative
 from .usecases import look_at, placed_on_plane
 
@@ -78,7 +78,10 @@ def _displacement_p95(errors: np.ndarray) -> float:
 
 def check(cfg: Config, markers: MarkerSet, camera: ModelCamera, noise: NoiseModel, *, height_mm: float = 450.0,
           n: int = 1000, max_error_fraction: float = 0.1, speed_window_s: float = 0.25) -> Report:
-    target: RigidModel = min(markers.bracelets or markers.singles, key=lambda m: m.q_mm)
+    tracked = markers.bracelets or markers.singles
+    if not tracked:
+        raise ModelInputError("the config tracks no bracelet or single marker: nothing to check")
+    target: RigidModel = min(tracked, key=lambda m: m.q_mm)
     aim = AIM_IN_BACK_MM
     body_to_cam = look_at(aim + np.array([0.0, 0.0, height_mm - aim[2]]), aim)
     ref_pose = Pose(body_to_cam.R, body_to_cam.t)  # the reference's frame is the body frame
@@ -97,7 +100,8 @@ def check(cfg: Config, markers: MarkerSet, camera: ModelCamera, noise: NoiseMode
     allowed = max_error_fraction * smallest
     checks.append(Check(f"smallest motion {smallest:.1f} mm ({motion.name}, 3-5 months)",
                         f"p95 displacement error <= {allowed:.1f} mm ({max_error_fraction:.0%})",
-                        f"{d95:.2f} mm ({target.name} in the reference frame, {stats.lost} of {n} fixes lost)",
+                        f"{d95:.2f} mm ({target.name} in the reference frame, {stats.lost} of {n} fixes lost)"
+                        if stats.n else f"no fix: {target.name} or the reference out of view or unsolvable",
                         allowed / d95 if d95 > 0 else math.inf, d95 <= allowed and stats.lost < 0.05 * n))
     plan = plan_exposure(cfg, markers)
     supported = max_speed_for(plan.exposure_us, plan.q_min_mm, plan.gamma)

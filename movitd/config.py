@@ -471,12 +471,15 @@ def _cross_checks(cfg: Config, root: yaml.Node, b: _Builder, live_camera: bool =
             b.fail(_find(root, "markers", "singles", name), f"markers.singles.{name}",
                    "name already used by a bracelet")
         claim(single.id, path, _find(root, "markers", "singles", name, "id"))
-    if cfg.camera.backend == "images" and cfg.camera.path is None:
+    if live_camera and cfg.camera.backend == "images" and cfg.camera.path is None:
         b.fail(_find(root, "camera"), "camera.path", "the images backend needs a folder or video file")
 
 
-def parse(text: str, source: str = "<config>", base_dir: Path | None = None) -> Config:
-    """A Config from YAML text; `source` names the file in error messages."""
+def parse(text: str, source: str = "<config>", base_dir: Path | None = None, live_camera: bool = True) -> Config:
+    """A Config from YAML text; `source` names the file in error messages.
+
+    `live_camera=False` for commands that take their frames elsewhere (`movitd track REC`): keys only
+    the configured camera needs (the images backend's path) are not required then."""
     base = base_dir if base_dir is not None else Path.cwd()
     b = _Builder(source, base)
     try:
@@ -488,16 +491,17 @@ def parse(text: str, source: str = "<config>", base_dir: Path | None = None) -> 
     if root is None:
         raise ConfigError(source, None, "", "empty file; at least 'markers' is required")
     cfg = b.dataclass(Config, root, "")
-    _cross_checks(cfg, root, b)
+    _cross_checks(cfg, root, b, live_camera)
     return cfg
 
 
-def load(path: str | Path) -> Config:
-    """Load and validate a config file; raises ConfigError naming file, line and key."""
+def load(path: str | Path, live_camera: bool = True) -> Config:
+    """Load and validate a config file; raises ConfigError naming file, line and key (see parse)."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as e:
         raise ConfigError(str(p), None, "", f"cannot read: {e.strerror}") from None
-    cfg = parse(text, source=p.name if p.parent == Path(".") else str(p), base_dir=p.resolve().parent)
+    cfg = parse(text, source=p.name if p.parent == Path(".") else str(p), base_dir=p.resolve().parent,
+                live_camera=live_camera)
     return dataclasses.replace(cfg, source=p.resolve())

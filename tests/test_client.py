@@ -225,7 +225,7 @@ def test_listen_prints_frames_as_json_and_a_summary(tmp_path):
     frames = [d for d in lines if d["class"] == "FRAME"]
     assert lines[0]["class"] == "HELLO" and len(frames) == 40
     assert frames[0]["objects"]["left_wrist"]["valid"] is True
-    assert "frames/s" in err and "loss 0.00%" in err
+    assert "frames/s" in err and "loss 0.00%" in err and "dropped by the daemon 0" in err
     summary = json.loads(err.split("summary ", 1)[1])
     assert summary["frames"] == 40 and summary["lost"] == 0 and summary["hello"]["limbs"] == list(LIMBS)
     assert summary["recv_latency_us"]["n"] == 40
@@ -262,10 +262,12 @@ def test_listen_shows_uncertainty_speed_blur_and_a_held_reference():
         held = record(1)
         held = dataclasses.replace(held, reference=ReferenceState(True, 0.4, held=True, age_ms=75.0))
         streamer.frame(held)
+        streamer.frame(record(4))  # sensor frames 2 and 3 were never tracked
         streamer.close()
 
-    code, out, err = run_listen(["--udp", str(port), "--count", "1"], send, port)
+    code, out, err = run_listen(["--udp", str(port), "--count", "2"], send, port)
     assert code == 0, err
+    assert json.loads(err.split("summary ", 1)[1])["frames_skipped_by_daemon"] == 2
     frame = next(line for line in out.splitlines() if line.startswith("FRAME"))
     parts = frame.split(" | ")
     assert parts[0].endswith("ref held 75 ms")

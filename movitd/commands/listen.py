@@ -81,7 +81,8 @@ def _live_line(rx: Receiver, rate: float) -> str:
         lat += f", capture->receive {sum(r) / len(r) / 1000:.1f} ms"
     rejected = sum(rx.rejected.values())
     return (f"{rate:5.1f} frames/s  loss {100 * s.loss_fraction:.2f}% ({s.lost} lost, {s.reordered} reordered, "
-            f"{s.duplicates} dup)  {lat}  rejected {rejected}  state {rx.state or '-'}")
+            f"{s.duplicates} dup)  dropped by the daemon {rx.frame_gaps}  {lat}  rejected {rejected}  "
+            f"state {rx.state or '-'}")
 
 
 def _as_json(got: Received) -> dict:

@@ -8,10 +8,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import logging
 import sys
 
-from . import __version__
+from . import __version__, logs
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("movitd.commands.run", "run the tracking daemon on the configured camera and outputs"),
@@ -22,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "predict": ("movitd.commands.predict", "the performance model: errors, exposure limits, the requirements check"),
     "listen": ("movitd.commands.listen", "receive and print the stream, as the gesture computer would"),
     "status": ("movitd.commands.status", "print the running daemon's status from its health endpoint"),
+    "install-service": ("movitd.commands.install_service", "install (or --uninstall) the systemd unit, the service user and /etc/movitd/"),
 }
 
 
@@ -39,8 +39,7 @@ def main(argv: list[str] | None = None) -> int:
             module = importlib.import_module(module_name)
             module.configure(p)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    logs.setup(verbose=args.verbose)
     try:
         return int(module.main(args) or 0)
     except KeyboardInterrupt:

@@ -1,9 +1,12 @@
 """The live loop behind `movitd run` (commands/run.py). Camera thread -> newest frame -> Tracker -> Streamer -> sinks.
 
-Data flows one way. The loop owns nothing but wiring and the status line; every part it calls
-reports its own failures and recovers, so the only ways out are a signal, the end of a recorded
-source, or a set-up that cannot work at all (exit code 2: a config mistake before anything
-starts, or frames of another size than the calibration).
+Data flows one way. The loop owns nothing but wiring, the status line and what it tells systemd
+(movitd/notify.py); every part it calls reports its own failures and recovers, so the only ways
+out are a signal, the end of a recorded source, or a set-up that cannot work at all (exit code 2:
+a config mistake before anything starts, or frames of another size than the calibration).
+
+A `Daemon` runs one `Service` (one config, one streaming session) after another: SIGHUP asks the
+running session to check the config file again, and only a config that passes every check ends it.
 """
 
 from __future__ import annotations
@@ -14,14 +17,19 @@ import time
 from dataclasses import dataclass, field
 
 from . import calibration as calib
+from . import config as config_mod
 from .camera import make_camera
 from .capture import Capture, FrameQueue
 from .config import Config
-from .exposure import plan_exposure
+from .exposure import ExposurePlan, plan_exposure
+from .health import HealthServer, HealthServerError
+from .notify import Notifier
 from .pipeline import FrameSizeError, Tracker
+from .protocol import load_key
 from .records import FrameRecord, Tally
+from .status import StatusBoard
 from .stream import Streamer
-from .vision.geometry import marker_set
+from .vision.geometry import MarkerSet, marker_set
 
 log = logging.getLogger("movitd")
 
@@ -33,6 +41,7 @@ class LoopStats:
     tally: Tally = field(default_factory=Tally)
     process_ms_total: float = 0.0
     latency_ms_last: float = 0.0
+    dropped: int = 0  # sensor frames never tracked: gaps in seq (skipped by the camera or the queue)
 
     def add(self, record: FrameRecord, process_ms: float) -> None:
         self.tally.add(record)
@@ -43,7 +52,19 @@ class LoopStats:
         t = self.tally
         tracked = " ".join(f"{name}={t.percent(c):.0f}%" for name, c in t.tracked.items())
         return (f"{t.frames / max(seconds, 1e-9):.1f} fps, {self.process_ms_total / max(t.frames, 1):.1f} ms/frame, "
-                f"latency {self.latency_ms_last:.1f} ms, reference {t.percent(t.reference):.0f}%, {tracked}")
+                f"latency {self.latency_ms_last:.1f} ms, reference {t.percent(t.reference):.0f}%, {tracked}, "
+                f"dropped {self.dropped}")
+
+    def summary(self, state: str, seconds: float) -> str:
+        """systemd's STATUS=, for a person at `systemctl status`: `tracking 40.0 fps, 4/4 limbs, ref ok`.
+
+        A limb counts as tracked, and the reference as ok, when seen in at least half the frames."""
+        t = self.tally
+        half = max(t.frames, 1) / 2
+        limbs = sum(c >= half for c in t.tracked.values())
+        text = (f"{state} {t.frames / max(seconds, 1e-9):.1f} fps, {limbs}/{len(t.tracked)} limbs, "
+                f"ref {'ok' if t.frames and t.reference >= half else 'lost'}")
+        return f"{text}, {self.dropped} dropped" if self.dropped else text
 
 
 def tracking_state(record: FrameRecord) -> str:
@@ -82,81 +103,192 @@ class StateDebounce:
         self.announced, self._candidate, self._count = None, None, 0
 
 
+SETUP_ERRORS = (config_mod.ConfigError, ValueError, OSError)  # a config that cannot run (CalibrationError, KeyFileError are ValueErrors)
+
+
+@dataclass(frozen=True)
+class Setup:
+    """Everything a config implies that can be wrong before anything opens.
+
+    Built at start and for every SIGHUP, so a config that would fail is refused while the running
+    session goes on."""
+
+    cfg: Config
+    calibration: calib.CameraCalibration
+    markers: MarkerSet
+    exposure: ExposurePlan
+
+    @classmethod
+    def of(cls, cfg: Config) -> "Setup":
+        """Raises one of SETUP_ERRORS with a message that names the mistake."""
+        calibration = calib.for_camera(cfg.camera.calibration, cfg.camera.mode)
+        markers = marker_set(cfg.markers)
+        exposure = plan_exposure(cfg, markers)
+        if cfg.auth.key_file is not None:
+            load_key(cfg.auth.key_file)
+        return cls(cfg, calibration, markers, exposure)
+
+    @classmethod
+    def load(cls, path) -> "Setup":
+        return cls.of(config_mod.load(path))
+
+
 class Service:
-    def __init__(self, cfg: Config, streamer: Streamer | None = None):
-        self.cfg = cfg
-        self.calibration = calib.for_camera(cfg.camera.calibration, cfg.camera.mode)
-        self.markers = marker_set(cfg.markers)
-        self.exposure = plan_exposure(cfg, self.markers)
+    """One config, one streaming session: camera -> tracker -> streamer until stopped, ended or reloaded."""
+
+    def __init__(self, cfg: Config, streamer: Streamer | None = None, notifier: Notifier | None = None,
+                 setup: Setup | None = None):
+        setup = setup if setup is not None else Setup.of(cfg)
+        self.cfg = cfg = setup.cfg
+        self.calibration = setup.calibration
+        self.markers = setup.markers
+        self.exposure = setup.exposure
         for warning in self.exposure.warnings:
             log.warning("exposure: %s", warning)
+        self.notifier = notifier if notifier is not None else Notifier(None, None)
         self.tracker = Tracker(self.markers, cfg.markers.dictionary, self.calibration)
-        self.streamer = streamer if streamer is not None else Streamer(cfg)
-        self.queue = FrameQueue(depth=1)  # always the newest frame: latency over completeness
         self.camera = make_camera(cfg, self.calibration, self.exposure.exposure_us)
         self.camera.set_exposure(self.exposure.exposure_us, self.exposure.gain)  # the plan's gain, clipped
+        self.streamer = streamer if streamer is not None else Streamer(cfg)  # last: nothing opened before can fail
+        self.queue = FrameQueue(depth=1)  # always the newest frame: latency over completeness
+        self.board = StatusBoard(cfg, self.calibration)  # what the health endpoint reads
+        self.health = HealthServer(cfg.health, self.board, self.streamer) if cfg.health.enabled else None
         self.capture = Capture(self.camera, self.queue, on_state=self._camera_state)
         self.frames = 0  # processed this session
         self.interval = LoopStats()  # since the last status line
-        self._stopping = False  # a plain flag: set from signal handlers, which must take no lock
+        self.next_setup: Setup | None = None  # a reloaded config the Daemon runs next
+        self._stopping = False  # plain flags: set from signal handlers, which must take no lock
+        self._reload_requested = False
         self._tracking = StateDebounce()
         self._camera_events: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()
+        self._skipped_before = 0  # the board's seq-gap count when the status interval began
+        self._camera_lost = False
+        self._camera_error = ""  # the capture thread's last failure since the last frame
+        self._state = "starting"
 
     def _camera_state(self, state: str, detail: str) -> None:
-        # called from the capture thread: only record it, the loop reports it
+        # called from the capture thread: only record it, the loop reports it (the board's fields are plain stores)
+        self.board.on_camera(state, detail)
         self._camera_events.put((state, detail))
 
     def stop(self) -> None:
         """Ask the loop to finish (safe from a signal handler; the loop looks at least every 0.1 s)."""
         self._stopping = True
 
+    def request_reload(self) -> None:
+        """SIGHUP: the loop (not the handler) reads the config file again at its next turn."""
+        self._reload_requested = True
+
     def run(self, max_frames: int | None = None) -> int:
         """Track until stopped; returns the process exit code."""
         log.info("movitd starting: camera %s, exposure %d us (budget %.0f us), gain %.2f, %d outputs",
                  self.camera.description, self.exposure.exposure_us, self.exposure.budget_us,
                  self.exposure.gain, len(self.cfg.outputs))
+        self.notifier.status(f"starting: opening {self.camera.description}")
         self.streamer.start()
+        self._start_health()
         self.capture.start()
         exit_code = 0
-        last_status = time.monotonic()
+        last_status = last_frame = time.monotonic()
         try:
             while not self._stopping:
-                self._report_camera_events()
+                if self._reload_requested and self._reload():
+                    break
                 frame = self.queue.get(timeout=0.1)
+                # after get: the capture thread reports "streaming" before it queues that open's first frame
+                self._report_camera_events()
+                now = time.monotonic()
                 if frame is not None:
+                    last_frame = now
                     try:
                         t0 = time.perf_counter()
                         record = self.tracker.process(frame)
                         self.frames += 1
-                        self.interval.add(record, (time.perf_counter() - t0) * 1e3)
+                        process_ms = (time.perf_counter() - t0) * 1e3
+                        self.interval.add(record, process_ms)
                         self.streamer.frame(record)
+                        self.board.on_frame(frame, record, process_ms)  # counts the seq gaps: frames never tracked
+                        self.board.on_dropped(self.queue.dropped)
+                        self.interval.dropped = self.board.skipped - self._skipped_before
+                        self._camera_lost, self._camera_error = False, ""
                         announce = self._tracking.update(tracking_state(record))
                         if announce is not None:
-                            self.streamer.status(announce, "")
+                            self._announce(announce, "", now - last_status)
                     except FrameSizeError as e:
                         log.error("%s", e)
                         self.streamer.status("bad-frame-size", str(e))
                         exit_code = 2
                         break
                     except Exception:  # one bad frame must not end a therapy session
-                        log.exception("frame %d could not be processed", frame.seq)
+                        log.exception("frame %d could not be processed", frame.seq, extra={"FRAME": frame.seq})
                     finally:
                         frame.release()
+                    if not self.notifier.is_ready:  # the camera delivers and the sinks are open
+                        self.notifier.ready(f"first frames from {self.camera.description}")
+                    self.notifier.watchdog()  # only a loop that tracks frames keeps systemd's watchdog fed
                     if max_frames is not None and self.frames >= max_frames:
                         break
                 elif not self.capture.running:
                     break  # the recording ended (or the camera thread stopped)
+                elif not self._camera_lost and now - last_frame >= self.cfg.camera.timeout_s:
+                    self._lost(now - last_frame)
                 self.streamer.tick()
-                now = time.monotonic()
                 if now - last_status >= self.cfg.status.interval_s:
-                    self._status_line(now, last_status)
+                    self._status_line(now - last_status)
                     last_status = now
         finally:
+            if self.next_setup is None:
+                self.notifier.stopping()
             self.capture.stop()
             self._report_camera_events()
+            if self.interval.tally.frames:  # the last, partial interval is logged too
+                self._status_line(time.monotonic() - last_status, to_systemd=False)
+            if self.health is not None:
+                self.health.stop()
             self.streamer.close()
-            log.info("movitd stopped after %d frames", self.frames)
+            log.info("movitd %s after %d frames (%d dropped)",
+                     "reloading" if self.next_setup is not None else "stopped", self.frames, self.dropped)
         return exit_code
+
+    def _start_health(self) -> None:
+        """The endpoint is for people; a port in use must not keep the robot from being fed."""
+        if self.health is None:
+            return
+        try:
+            self.health.start()
+        except HealthServerError as e:
+            log.warning("%s; tracking without it", e)
+            self.health = None
+
+    def _announce(self, state: str, detail: str = "", seconds: float | None = None) -> None:
+        """A STATUS to the receivers and to systemd: with the interval's numbers for a tracking state."""
+        self._state = state
+        self.streamer.status(state, detail)
+        self.notifier.status(self.interval.summary(state, seconds) if seconds is not None
+                             else f"{state}: {detail}" if detail else state)
+
+    def _lost(self, silent_s: float) -> None:
+        """No frame for camera.timeout_s: the camera stopped (the capture thread is reopening it)."""
+        self._camera_lost = True
+        self._tracking.reset()
+        detail = self._camera_error or f"no frame for {silent_s:.1f} s"
+        log.warning("camera lost: %s; reopening", detail)
+        self._announce("camera-lost", detail)
+
+    def _reload(self) -> bool:
+        """Check the config file again; True when it passed and this session should make way for it."""
+        self._reload_requested = False
+        source = self.cfg.source
+        if source is None:
+            log.warning("SIGHUP: this config was not read from a file; nothing to reload")
+            return False
+        try:
+            self.next_setup = Setup.load(source)
+        except SETUP_ERRORS as e:
+            log.error("SIGHUP: %s; keeping the running config", e)
+            return False
+        log.info("SIGHUP: %s checked; restarting the session with it", source)
+        return True
 
     def _report_camera_events(self) -> None:
         while not self._camera_events.empty():
@@ -166,12 +298,66 @@ class Service:
                 # frames decide between tracking / no-reference / nothing-tracked
                 self.tracker.reset()
                 self._tracking.reset()
-                continue
-            self._tracking.reset()
-            self.streamer.status({"failed": "camera-lost", "ended": "source-ended",
-                                  "stopped": "stopped"}.get(state, state), detail)
+            elif state in ("ended", "stopped"):
+                self._tracking.reset()
+                self._announce("source-ended" if state == "ended" else "stopped", detail)
+            elif state == "failed":  # said only after camera.timeout_s without a frame (_lost)
+                self._camera_error = detail
 
-    def _status_line(self, now: float, since: float) -> None:
-        log.info("%s, dropped %d, camera %s", self.interval.line(now - since), self.queue.dropped,
-                 self.capture.stats.state)
+    def _status_line(self, seconds: float, to_systemd: bool = True) -> None:
+        log.info("%s, camera %s", self.interval.line(seconds), self.capture.stats.state)
+        if to_systemd and self.interval.tally.frames and not self._camera_lost:
+            self.notifier.status(self.interval.summary(self._state, seconds))
         self.interval = LoopStats()
+        self._skipped_before = self.board.skipped
+
+    @property
+    def dropped(self) -> int:
+        """Sensor frames this session never tracked: gaps in seq (the camera or the queue skipped them)."""
+        return self.board.skipped
+
+
+class Daemon:
+    """`movitd run`: sessions one after another, for as long as SIGHUPs bring configs that pass."""
+
+    def __init__(self, setup: Setup, notifier: Notifier):
+        self.setup = setup
+        self.notifier = notifier
+        self.service: Service | None = None
+        self._stopping = False
+
+    def stop(self) -> None:
+        """SIGTERM/SIGINT (signal-safe: flags only)."""
+        self._stopping = True
+        service = self.service
+        if service is not None:
+            service.stop()
+
+    def reload(self) -> None:
+        """SIGHUP (signal-safe)."""
+        service = self.service
+        if service is not None:
+            service.request_reload()
+
+    def run(self, max_frames: int | None = None) -> int:
+        setup, previous = self.setup, None
+        while True:
+            try:
+                service = Service(setup.cfg, notifier=self.notifier, setup=setup)
+            except SETUP_ERRORS as e:  # e.g. a camera backend that cannot be built
+                if previous is None:
+                    raise
+                log.error("reload: %s; going back to the previous config", e)
+                setup, previous = previous, None
+                continue
+            self.service = service
+            if self._stopping:  # a signal came while the session was being built
+                service.stop()
+            code = service.run(max_frames)
+            if service.next_setup is None:
+                return code
+            if self._stopping:  # SIGTERM while the reload was under way
+                self.notifier.stopping()
+                return code
+            self.notifier.reloading()
+            previous, setup = setup, service.next_setup

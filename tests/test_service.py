@@ -15,9 +15,18 @@ from movitd.service import Service
 
 def udp_receiver():
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    # room for a whole recording's datagrams: a receiver starved of CPU must not lose any
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, getattr(socket, "SO_RCVBUFFORCE", 33), 8 << 20)  # Linux: 33
+    except PermissionError:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
     sock.bind(("127.0.0.1", 0))
     sock.settimeout(0.2)
     return sock
+
+
+def _decode(data):
+    return [json.loads(line) for line in data.decode().splitlines() if line]
 
 
 def receive_json(sock, until, deadline_s=20.0):
@@ -29,8 +38,33 @@ def receive_json(sock, until, deadline_s=20.0):
             data = sock.recv(65536)
         except socket.timeout:
             continue
-        messages.extend(json.loads(line) for line in data.decode().splitlines() if line)
+        messages.extend(_decode(data))
     return messages
+
+
+def drain_json(sock):
+    """Everything already queued on the socket: a loopback sendto has delivered before it returns,
+    so once the sender has finished nothing is in flight and no waiting is needed."""
+    messages = []
+    sock.setblocking(False)
+    try:
+        while True:
+            messages.extend(_decode(sock.recv(65536)))
+    except BlockingIOError:
+        return messages
+    finally:
+        sock.settimeout(0.2)
+
+
+def run_to_end(service, rx):
+    """Run `service` in a thread until its source ends; every message it sent."""
+    done = threading.Thread(target=service.run)
+    done.start()
+    # the deadline only guards against a hang: under load the run may take long, and that is fine
+    messages = receive_json(rx, lambda m: not done.is_alive(), deadline_s=300)
+    done.join(10)
+    assert not done.is_alive(), "the loop ends with the recording"
+    return messages + drain_json(rx)
 
 
 def sheet_service(testdata, port, **camera):
@@ -46,20 +80,19 @@ def sheet_service(testdata, port, **camera):
 
 
 def test_a_recorded_session_streams_every_frame_over_udp_and_ends(testdata):
+    # (it once asserted ">= 100 of 145 frames" and waited 0.3 s for "datagrams in flight": a loaded
+    # machine tracked fewer, or woke late; now every frame is accounted for, sent or counted dropped)
     rx = udp_receiver()
     service = sheet_service(testdata, rx.getsockname()[1])
-    done = threading.Thread(target=service.run)
-    done.start()
-    messages = receive_json(rx, lambda m: not done.is_alive())
-    messages += receive_json(rx, lambda m: False, deadline_s=0.3)  # the last datagrams in flight
-    done.join(10)
-    assert not done.is_alive(), "the loop ends with the recording"
+    messages = run_to_end(service, rx)
     frames = [m for m in messages if m["class"] == "FRAME"]
     assert any(m["class"] == "HELLO" for m in messages)
-    # the queue drops the oldest frame rather than falling behind, so a few may be skipped
-    assert len(frames) >= 100
+    assert messages[-1]["class"] == "STATUS" and messages[-1]["state"] == "stopped"
+    # the queue drops the oldest frame rather than falling behind: each one skipped is a seq gap
+    # and is counted; none is lost silently
     seqs = [f["seq"] for f in frames]
-    assert seqs == sorted(seqs)
+    assert seqs == sorted(set(seqs)) and frames
+    assert len(frames) + service.dropped == seqs[-1] + 1
     assert all(set(f["limbs"]) == {"arm"} for f in frames)
     assert sum(f["reference"]["valid"] for f in frames) > 0.7 * len(frames)
     assert service.frames == len(frames)
@@ -214,19 +247,10 @@ def statuses(messages):
     return [m["state"] for m in messages if m["class"] == "STATUS"]
 
 
-def run_to_end(service, rx):
-    done = threading.Thread(target=service.run)
-    done.start()
-    messages = receive_json(rx, lambda m: not done.is_alive())
-    messages += receive_json(rx, lambda m: False, deadline_s=0.3)
-    done.join(10)
-    return messages
-
-
 def test_status_says_tracking_when_the_limbs_are_seen(testdata):
     rx = udp_receiver()
     states = statuses(run_to_end(sheet_service(testdata, rx.getsockname()[1]), rx))
-    assert states[0] == "tracking" and states[-2:] == ["source-ended", "stopped"]
+    assert states[:2] == ["starting", "tracking"] and states[-2:] == ["source-ended", "stopped"]
 
 
 def test_status_says_no_reference_when_frames_show_no_markers(tmp_path):
@@ -238,7 +262,7 @@ def test_status_says_no_reference_when_frames_show_no_markers(tmp_path):
             "markers:\n  reference: {id: 0, size_mm: 60}\n"
             f"outputs:\n  - {{type: udp, host: 127.0.0.1, port: {rx.getsockname()[1]}, format: json}}\n")
     messages = run_to_end(Service(config.parse(text)), rx)
-    assert statuses(messages) == ["no-reference", "source-ended", "stopped"]
+    assert statuses(messages) == ["starting", "no-reference", "source-ended", "stopped"]
 
 
 def test_frames_of_the_wrong_size_stop_the_service_once_with_the_fix(testdata, caplog):
@@ -323,3 +347,151 @@ def test_the_last_frame_of_a_recording_still_reaches_the_tracker():
     last = q.get(1.0)
     cap.stop()
     assert last is not None and last.seq == 2
+
+
+# --- issue 12: what a receiver sees of skipped frames and of the state announcements ---
+
+class GreyCamera:
+    """Plain grey frames (no marker: "no-reference"), `seq` as given, after a slow open."""
+
+    description = "grey test camera"
+
+    def __init__(self, seqs, open_s=0.0):
+        self.seqs, self.open_s = list(seqs), open_s
+
+    def open(self):
+        time.sleep(self.open_s)  # the loop is already waiting for frames, as with a real camera
+        self.left = list(self.seqs)
+
+    def read(self):
+        from movitd.camera.base import EndOfStream
+        if not self.left:
+            raise EndOfStream("end")
+        if len(self.left) < len(self.seqs):
+            time.sleep(0.01)  # the first frame comes at once after the open, as a sensor's does
+        return Frame(np.full((480, 640), 128, np.uint8), self.left.pop(0), time.monotonic_ns(), 4000, 2.0)
+
+    def set_exposure(self, exposure_us, gain):
+        pass
+
+    def close(self):
+        pass
+
+
+class Recording:
+    """A sink (movitd/sinks/base.py) that keeps what it is sent, decoded."""
+
+    description, format = "recording", "json"
+
+    def __init__(self):
+        self.messages = []
+
+    def send(self, message):
+        self.messages.append(json.loads(message))
+
+    def stats(self):
+        return {"sent": len(self.messages)}
+
+    def close(self):
+        pass
+
+
+def grey_service(camera, *sinks, **camera_keys):
+    from movitd.stream import Streamer
+    keys = "".join(f", {k}: {v}" for k, v in camera_keys.items())
+    cfg = config.parse("camera: {backend: synthetic, mode: [640, 480], fps: 100%s}\n"
+                       "markers:\n  reference: {id: 0, size_mm: 60}\nstatus: {interval_s: 0.05}\n" % keys)
+    service = Service(cfg, streamer=Streamer(cfg, sinks=list(sinks) or [Recording()]))
+    service.capture.camera = camera
+    return service
+
+
+def test_frames_the_sensor_made_but_nobody_tracked_are_seq_gaps_and_counted_dropped(caplog):
+    import logging
+    caplog.set_level(logging.INFO, logger="movitd")
+    sink = Recording()
+    service = grey_service(GreyCamera([0, 1, 2, 5, 6, 7, 9]), sink)
+    service.run()
+    assert [m["seq"] for m in sink.messages if m["class"] == "FRAME"] == [0, 1, 2, 5, 6, 7, 9]
+    assert "(3 dropped)" in caplog.records[-1].getMessage()
+    lines = [r.getMessage() for r in caplog.records if " fps, " in r.getMessage()]
+    assert sum(int(line.split("dropped ")[1].split(",")[0]) for line in lines) == 3, lines
+
+
+def test_dropped_frames_are_in_systemds_status_line():
+    from movitd.service import LoopStats
+    stats = LoopStats()
+    assert stats.summary("tracking", 1.0) == "tracking 0.0 fps, 0/0 limbs, ref lost"
+    stats.dropped = 4
+    assert stats.summary("no-reference", 1.0).endswith(", 4 dropped")
+
+
+def test_a_state_is_announced_on_exactly_its_fifth_frame():
+    sink = Recording()
+    grey_service(GreyCamera(range(12), open_s=0.3), sink).run()
+    kinds = [m["class"] if m["class"] != "STATUS" else m["state"] for m in sink.messages]
+    assert kinds[kinds.index("FRAME"):kinds.index("no-reference")] == ["FRAME"] * 5
+
+
+def test_starting_is_announced_before_the_first_frame():
+    sink = Recording()
+    grey_service(GreyCamera(range(3)), sink).run()
+    assert [m["class"] for m in sink.messages][:2] == ["HELLO", "STATUS"]
+    assert sink.messages[1]["state"] == "starting"
+
+
+class NoCamera:
+    """A camera that cannot be opened at all (not connected)."""
+
+    description = "absent camera"
+
+    def open(self):
+        raise CameraError("no cameras available")
+
+    def read(self):
+        raise AssertionError("never opened")
+
+    def set_exposure(self, exposure_us, gain):
+        pass
+
+    def close(self):
+        pass
+
+
+def test_camera_lost_comes_after_camera_timeout_s_for_a_camera_that_cannot_open():
+    sink = Recording()
+    service = grey_service(NoCamera(), sink, timeout_s=0.6)
+    service.capture._backoff.delay_s = 0.05
+    runner = threading.Thread(target=service.run)
+    runner.start()
+    end = time.monotonic() + 30
+    while time.monotonic() < end and not any(m.get("state") == "camera-lost" for m in sink.messages):
+        time.sleep(0.02)
+    service.stop()
+    runner.join(10)
+    status = {m["state"]: m for m in sink.messages if m["class"] == "STATUS"}
+    assert status["camera-lost"]["detail"] == "no cameras available"
+    hello = next(m for m in sink.messages if m["class"] == "HELLO")
+    waited_s = (status["camera-lost"]["t_sent_ns"] - hello["t_sent_ns"]) / 1e9
+    assert waited_s >= 0.6, waited_s
+
+
+def test_a_source_that_ends_says_source_ended_then_stopped_as_its_last_message():
+    sink = Recording()
+    grey_service(GreyCamera(range(8)), sink).run()
+    last = [(m["class"], m.get("state")) for m in sink.messages][-2:]
+    assert last == [("STATUS", "source-ended"), ("STATUS", "stopped")]
+
+
+def test_a_sink_that_raises_is_counted_and_the_loop_goes_on():
+    class Broken(Recording):
+        description = "broken"
+
+        def send(self, message):
+            raise RuntimeError("bug in a sink")
+
+    good = Recording()
+    service = grey_service(GreyCamera(range(20)), Broken(), good)
+    assert service.run() == 0
+    assert service.frames == 20 and sum(m["class"] == "FRAME" for m in good.messages) == 20
+    assert service.streamer.stats()["errors"] == len(good.messages)

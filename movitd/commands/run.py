@@ -1,4 +1,8 @@
-"""`movitd run`: the daemon's front door. Loads the config, builds the Service, wires the signals."""
+"""`movitd run`: the daemon's front door. Loads the config, wires the signals, runs the Daemon.
+
+SIGTERM/SIGINT stop it (camera closed, sinks flushed, files synced; a second signal changes
+nothing, the first one's shutdown just goes on), SIGHUP reloads the config file.
+"""
 
 from __future__ import annotations
 
@@ -6,9 +10,8 @@ import argparse
 import logging
 import signal
 
-from .. import calibration as calib
-from .. import config as config_mod
-from ..service import Service
+from ..notify import Notifier
+from ..service import SETUP_ERRORS, Daemon, Setup
 
 log = logging.getLogger("movitd")
 
@@ -19,12 +22,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    notifier = Notifier.from_environment()
     try:
-        cfg = config_mod.load(args.config)
-        service = Service(cfg)
-    except (config_mod.ConfigError, calib.CalibrationError, ValueError) as e:
+        daemon = Daemon(Setup.load(args.config), notifier)
+    except SETUP_ERRORS as e:
         log.error("%s", e)
+        notifier.status(f"config error: {e}")
         return 2
-    signal.signal(signal.SIGTERM, lambda *_: service.stop())
-    signal.signal(signal.SIGINT, lambda *_: service.stop())
-    return service.run(max_frames=args.frames)
+    # the handlers only set flags: one that took a lock could deadlock against the code it interrupted
+    signal.signal(signal.SIGTERM, lambda *_: daemon.stop())
+    signal.signal(signal.SIGINT, lambda *_: daemon.stop())
+    signal.signal(signal.SIGHUP, lambda *_: daemon.reload())
+    try:
+        return daemon.run(max_frames=args.frames)
+    except SETUP_ERRORS as e:  # the camera backend could not be built
+        log.error("%s", e)
+        notifier.status(f"error: {e}")
+        return 2

@@ -38,7 +38,7 @@ def _progress(stream: IO[str], n: int, total: int | None, t0: float) -> None:
 
 def main(args: argparse.Namespace) -> int:
     try:
-        cfg = config_mod.load(args.config)
+        cfg = config_mod.load(args.config, live_camera=False)  # frames come from INPUT, not the camera
     except config_mod.ConfigError as e:
         log.error("%s", e)
         return 2

@@ -114,7 +114,8 @@ def bracelet_items(name: str, dictionary: str, ids: tuple[int, ...], diameter_mm
     per_part = int((max_width_mm - TAB_MM) // w)
     if per_part < 1:
         raise LayoutError(f"{name}: one {w:.1f} mm face and its glue tab do not fit a {max_width_mm:.0f} mm wide sheet")
-    parts = [ids[i:i + per_part] for i in range(0, n, per_part)]
+    size = math.ceil(n / math.ceil(n / per_part))  # as few parts as fit, as even as can be
+    parts = [ids[i:i + size] for i in range(0, n, size)]
     head = (f"{name}: ids {' '.join(map(str, ids))} in order round the limb, D {diameter_mm:g} mm, "
             f"faces {w:.2f} mm, black {black:.2f} mm, q {black / 6:.2f} mm")
     top = LABEL_MM * 2 + FOLD_TICK_MM + 1.5  # room for the labels and the fold ticks above
@@ -139,9 +140,10 @@ def bracelet_items(name: str, dictionary: str, ids: tuple[int, ...], diameter_mm
         shapes += _glue_tab(end, top, w)
         note = ""
         if len(parts) > 1:
-            nxt = f"glue part {p + 1}'s first face (id {parts[p][0]}) onto this tab" if p < len(parts) else \
+            nxt = f"glue this tab under part {p + 1}'s first face (id {parts[p][0]})" if p < len(parts) else \
                 f"glue this tab under part 1's first face (id {parts[0][0]})"
-            note = f"{name} is split into {len(parts)} parts to fit the sheet: part {p} has faces {k0 + 1}-{k0 + len(part)}; {nxt}"
+            faces = f"face {k0 + 1}" if len(part) == 1 else f"faces {k0 + 1}-{k0 + len(part)}"
+            note = f"{name} is split into {len(parts)} parts to fit the sheet: part {p} has {faces}; {nxt}"
             shapes.append(Text(0, top + w + FOLD_TICK_MM + 2 * LABEL_MM + 2.0, note, LABEL_MM * 0.8, grey=0.3, cls="label"))
         height = top + w + FOLD_TICK_MM + 2 * LABEL_MM + (4.0 if len(parts) > 1 else 1.5)
         items.append(Item(f"{name}" + (f" part {p}" if len(parts) > 1 else ""), end + TAB_MM, height, shapes, note))

@@ -1,7 +1,7 @@
 """Streaming cost and latency: what a frame costs the tracking loop per sink, and capture->receive time.
 
 1. Per-frame cost on the calling (tracking) thread, µs (median and p99), against a baseline measured in the same
-   run: a bare `socket.send` of a fixed 77-byte bytes object on a connected loopback UDP socket.
+   run: a bare `socket.send` of a fixed 102-byte bytes object (a four-limb binary FRAME's size) on a connected loopback UDP socket.
    Rows: encoding only (binary, JSON; each also with the protocol 1.1 fields unknown, the 1.0
    content, to show what sigma/speed/too_fast/held cost), then `Streamer.frame()` with one sink each (UDP binary,
    UDP JSON, serial over a socat pty pair, file) and with all of them at once.
@@ -114,8 +114,8 @@ def cost_table(n: int) -> list[tuple]:
 
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     tx.connect(("127.0.0.1", port))
-    payload = bytes(77)
-    rows.append(("baseline: socket.send(77 bytes), loopback", *both(lambda _: tx.send(payload), recs), ""))
+    payload = bytes(102)
+    rows.append(("baseline: socket.send(102 bytes), loopback", *both(lambda _: tx.send(payload), recs), ""))
     tx.close()
 
     enc = Encoder(LIMBS)

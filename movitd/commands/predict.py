@@ -59,7 +59,7 @@ def _range(text: str) -> tuple[float, ...]:
     return tuple(float(x) for x in np.arange(a, b + step / 2, step))
 
 
-def _common(p: argparse.ArgumentParser, config_required: bool = False) -> None:
+def _common(p: argparse.ArgumentParser, config_required: bool = False, plot: bool = True) -> None:
     p.add_argument("--config", required=config_required, help="movitd config (markers, camera, motion)")
     p.add_argument("--camera", help="a calibration file, or c920 for the dissertation's Table 4.1 camera "
                                     "(default: the config's camera.calibration, else the nominal OV5647)")
@@ -70,7 +70,8 @@ def _common(p: argparse.ArgumentParser, config_required: bool = False) -> None:
     p.add_argument("--n", type=int, default=1000, help="Monte Carlo trials per pose (default 1000)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--csv", type=Path, help="write the rows as CSV here")
-    p.add_argument("--plot", type=Path, help="write a PNG plot here (needs matplotlib)")
+    if plot:
+        p.add_argument("--plot", type=Path, help="write a PNG plot here (needs matplotlib)")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -99,7 +100,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--yaw-deg", type=float, default=45.0, help="the motion plane's angle to the image plane")
     p.add_argument("--gamma", type=float, help="blur allowed in grid cells (default motion.blur_gamma, 0.5)")
     p = sub.add_parser("requirements", help="chapter 2's requirements against the configured set-up")
-    _common(p, config_required=True)
+    _common(p, config_required=True, plot=False)
     p.add_argument("--height-mm", type=float, default=450.0, help="camera above the infant's back (SIPPC-3: <= 470)")
     p.add_argument("--max-error-fraction", type=float, default=0.1,
                    help="allowed p95 error of the smallest motion, as a fraction of it (default 0.1)")
@@ -298,7 +299,7 @@ def main(args: argparse.Namespace) -> int:
         return 0
     try:
         cfg, cam, noise = _load(args)
-        if args.plot:
+        if getattr(args, "plot", None):
             _pyplot()  # fail before the long run, not after it
         return {"sizes": _sizes, "map": _map, "trajectory": _trajectory, "requirements": _requirements}[args.case](
             args, cfg, cam, noise)

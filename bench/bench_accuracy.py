@@ -2,7 +2,7 @@
 
 Synthetic part (rendered scenes with known poses, movitd.sim): per scenario, mean / p95 of the limb
 position error in the reference frame, tracked % (frames in which the reference and a face of the
-limb turn within 70° of the camera and lie in the image), outliers beyond 37.3 mm, and the
+limb turn within 70° of the camera and lie in the image uncovered), outliers beyond 37.3 mm, and the
 calibration of sigma_mm (share of errors within 1, 2, 3 sigma; the bar is 60-80 % and >= 93 %).
 Both methods see the very same frames in the same run. Scenarios are the simulator's
 (movitd/sim/scenarios.py: normal, clutter-touching, dim-fast-small, reference-occluded), each at
@@ -46,6 +46,7 @@ from movitd.vision.reference import angle_deg  # noqa: E402
 OUTLIER_MM = 37.3  # half the smallest meaningful crawling motion (74.6 mm)
 VISIBLE_DEG = 70.0
 JUMP_MM = 20.0
+COVERED_MAX = 0.02  # share of a face's outline covered beyond which it does not count as visible
 METHODS = ("movitd", "prototype")
 REFERENCES = {
     "flat": "{id: 0, size_mm: 60}",
@@ -124,11 +125,11 @@ def run_scenario(scenario: str, layout: str, seeds: int, frames: int, search: st
             t_ns = int(t_s * 1e9)
             image, truth = renderer.render(t_s, exposure_us, gain, t_ns=t_ns)
             corners = renderer.true_corners(truth)
-            hidden = set(getattr(truth, "hidden_ids", ()))
+            covered = truth.covered  # a face partly covered cannot be decoded by any ArUco detector
 
             def visible(name: str) -> bool:
                 return any(truth.face_view_deg[name][f.id] < VISIBLE_DEG and _in_image(corners[f.id], cal.size)
-                           and f.id not in hidden for f in models[name].faces)
+                           and covered.get(f.id, 0.0) < COVERED_MAX for f in models[name].faces)
 
             ref_visible = visible("reference")
             for name, tracker in trackers.items():

@@ -37,7 +37,6 @@ from .uncertainty import DEFAULT_SIGMA_PX, pose_covariance, residual_sigma_px
 
 FORGET_S = 1.0  # a gap this long in the reference ends the flip test's history
 RATE_WINDOW_S = 0.15  # the reference's turn rate and speed are measured over this span
-RESIDUAL_WEIGHT = 1.0
 
 
 @dataclass(frozen=True)
@@ -52,6 +51,9 @@ class ReferenceOptions:
     evidence_s: float = 1.0  # time constant of the flip test's memory
     sigma_px: float = DEFAULT_SIGMA_PX  # corner noise floor; Detection.sigma_px is used when larger
     max_view_deg: float = 75.0  # a face seen more obliquely pins nothing down
+    smooth: bool = True  # filter the pose over time (constant velocity); False = each frame's own fit
+    turn_accel_deg_s2: float = 400.0  # 1 sigma angular acceleration of the reference against the camera
+    accel_mm_s2: float = 2000.0  # 1 sigma acceleration
 
 
 @dataclass(frozen=True)
@@ -62,6 +64,23 @@ class ReferenceEstimate:
     faces: tuple[int, ...]
     held: bool = False
     age_ms: float = 0.0
+
+
+@dataclass(frozen=True)
+class _Motion:
+    R: np.ndarray
+    t: np.ndarray
+    omega: np.ndarray  # rad/s, camera frame
+    v: np.ndarray  # mm/s
+    t_ns: int
+
+
+def _alpha_beta(index: float) -> tuple[float, float]:
+    """Steady-state gains of a constant-velocity Kalman filter for Kalata's tracking index
+    (process acceleration x dt² / measurement noise)."""
+    r = (4.0 + index - math.sqrt(8.0 * index + index * index)) / 4.0
+    alpha = 1.0 - r * r
+    return alpha, 2.0 * (2.0 - alpha) - 4.0 * math.sqrt(1.0 - alpha)
 
 
 @dataclass
@@ -107,12 +126,14 @@ class ReferenceTracker:
         self._recent: list[tuple[int, Pose, float]] = []  # accepted (t, pose, rms) of the last second
         self._rate = (0.0, 0.0)  # measured turn (deg/s) and speed (mm/s) of the reference
         self.last: ReferenceEstimate | None = None  # what the latest update returned
+        self._motion: _Motion | None = None
 
     def reset(self) -> None:
         self._hyp.clear()
         self._recent.clear()
         self._accepted, self._t_last, self._tentative = None, None, None
         self._rate = (0.0, 0.0)
+        self._motion = None
 
     # -- the per-frame step ------------------------------------------------------------------
 
@@ -150,13 +171,38 @@ class ReferenceTracker:
 
     def _accept(self, fit: _Fit, t_ns: int, sigma: float) -> ReferenceEstimate:
         obj = np.concatenate([self.model.face(i).corners for i in fit.faces])
-        noise = max(sigma, RESIDUAL_WEIGHT * residual_sigma_px(fit.rms, fit.n))
-        est = ReferenceEstimate(fit.pose, pose_covariance(obj, fit.pose, self.camera_matrix, noise),
-                                fit.rms, fit.faces)
+        noise = max(sigma, residual_sigma_px(fit.rms, fit.n))
+        pose, cov = self._smooth(fit.pose, pose_covariance(obj, fit.pose, self.camera_matrix, noise), t_ns)
+        est = ReferenceEstimate(pose, cov, fit.rms, fit.faces)
         self._accepted, self._t_accepted, self._tentative = est, t_ns, None
         self._recent = [r for r in self._recent if t_ns - r[0] < FORGET_S * 1e9] + [(t_ns, fit.pose, fit.rms)]
         self._rate = self._measured_rate()
         return est
+
+    def _smooth(self, pose: Pose, cov: np.ndarray, t_ns: int) -> tuple[Pose, np.ndarray]:
+        """Constant-velocity filter on rotation and translation (steady-state Kalman gains from the
+        measurement's own noise and the accelerations the back can have); first frame: the measurement."""
+        o = self.options
+        m = self._motion
+        if m is None or not o.smooth or (t_ns - m.t_ns) * 1e-6 > o.hold_ms:
+            self._motion = _Motion(pose.R, pose.t, np.zeros(3), np.zeros(3), t_ns)
+            return pose, cov
+        dt = (t_ns - m.t_ns) * 1e-9
+        if dt <= 0:
+            return pose, cov
+        r_pred = _rot(m.omega * dt) @ m.R
+        t_pred = m.t + m.v * dt
+        turn = cv2.Rodrigues(pose.R @ r_pred.T)[0].ravel()  # camera frame
+        shift = pose.t - t_pred
+        sd_w = math.sqrt(max(np.trace(cov[:3, :3]) / 3.0, 1e-12))
+        sd_t = math.sqrt(max(np.trace(cov[3:, 3:]) / 3.0, 1e-12))
+        a_w, b_w = _alpha_beta(math.radians(o.turn_accel_deg_s2) * dt * dt / sd_w)
+        a_t, b_t = _alpha_beta(o.accel_mm_s2 * dt * dt / sd_t)
+        R = _rot(a_w * turn) @ r_pred
+        t = t_pred + a_t * shift
+        self._motion = _Motion(R, t, m.omega + b_w * turn / dt, m.v + b_t * shift / dt, t_ns)
+        d = np.diag([math.sqrt(a_w)] * 3 + [math.sqrt(a_t)] * 3)  # steady-state posterior = alpha x measured
+        return Pose(R, t), d @ cov @ d
 
     def _measured_rate(self) -> tuple[float, float]:
         """Turn rate and speed from the oldest accepted pose within RATE_WINDOW_S to the newest."""

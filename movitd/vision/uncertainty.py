@@ -24,7 +24,7 @@ import numpy as np
 from .geometry import Pose
 
 P68_Z = 0.46770  # standard normal quantile of 0.68
-DEFAULT_SIGMA_PX = 0.15  # corner noise floor, 1 sigma per coordinate (calibrated on bench/bench_accuracy.py)
+DEFAULT_SIGMA_PX = 0.05  # corner noise floor, 1 sigma per coordinate (bench/bench_accuracy.py: 60-80 % within 1 sigma)
 
 
 def skew(v: np.ndarray) -> np.ndarray:

@@ -245,7 +245,8 @@ def test_listen_with_a_key_drops_untagged_frames(tmp_path):
             plain.frame(record(i))
         plain.close()
 
-    code, out, err = run_listen(["--udp", str(port), "--key-file", str(key), "--timeout", "1"], send, port)
+    # listen ends after 5 s of silence: ample for this process to send once the port is bound
+    code, out, err = run_listen(["--udp", str(port), "--key-file", str(key), "--timeout", "5"], send, port)
     assert code == 0, err
     assert "FRAME" not in out
     summary = json.loads(err.split("summary ", 1)[1])

@@ -24,6 +24,14 @@ from ..calibration import CameraCalibration
 
 REFINE_MAX_MOVE_Q = 1.0 / 3.0  # grid cells a refined corner may move from the (grown) ArUco corner
 MARKER_PLATEAU_MIN_Q_PX = 4.0  # grid cell size from which a marker's edges share one dark/bright level
+# A marker's four corners must be a perspective view of a square: the IPPE fit through them leaves
+# < 0.25 px on good markers (~0.1 px typical); a corner 6 px off on a 100 px marker leaves > 1 px.
+FIT_LIMIT_MIN_PX = 0.5
+FIT_LIMIT_REL = 0.006  # of the marker's side
+FIT_REJECT_FACTOR = 2.0  # no alternative fits within this many limits: drop the marker
+EDGE_SCATTER_PX = 0.5  # an edge's points scatter this much (RMS) about its line: check its corners
+EDGE_MISS_PX = 3.0  # edge_support_px's distance for a profile that found no edge
+SIGMA_FLOOR_PX = 0.01
 
 
 @dataclass(frozen=True)
@@ -43,6 +51,31 @@ class DetectorOptions:
     aruco_defaults: bool = False  # the prototype's detector: OpenCV defaults, no refinement at all
 
 
+
+def _detector_parameters(options: DetectorOptions) -> cv2.aruco.DetectorParameters:
+    params = cv2.aruco.DetectorParameters()
+    if options.aruco_defaults:
+        return params
+    params.cornerRefinementMethod = {
+        "edges": cv2.aruco.CORNER_REFINE_NONE,
+        "none": cv2.aruco.CORNER_REFINE_NONE,
+        "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
+        "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
+    }[options.refine]
+    params.cornerRefinementWinSize = 3
+    # two adaptive-threshold windows (5 and 25 px) instead of ArUco's three (3, 13, 23), and
+    # a threshold offset of 10 grey levels instead of 7: the white border gives every face
+    # a strong, clean step, so this finds nearly as many markers (3 fewer of 1200) in
+    # 0.47x the time (bench/bench_detector.py)
+    params.adaptiveThreshWinSizeMin = 5
+    params.adaptiveThreshWinSizeMax = 25
+    params.adaptiveThreshWinSizeStep = 20
+    params.adaptiveThreshConstant = 10
+    # the white MoViT border is 1q, so a quad next to an image edge is still usable
+    params.minDistanceToBorder = 2
+    return params
+
+
 class MarkerDetector:
     """ArUco detection restricted to configured ids, with edge-based corner refinement."""
 
@@ -50,27 +83,10 @@ class MarkerDetector:
                  options: DetectorOptions = DetectorOptions()):
         self.ids = frozenset(ids)
         self.options = options
-        params = cv2.aruco.DetectorParameters()
-        if not options.aruco_defaults:
-            params.cornerRefinementMethod = {
-                "edges": cv2.aruco.CORNER_REFINE_NONE,
-                "none": cv2.aruco.CORNER_REFINE_NONE,
-                "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
-                "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
-            }[options.refine]
-            params.cornerRefinementWinSize = 3
-            # two adaptive-threshold windows (5 and 25 px) instead of ArUco's three (3, 13, 23), and
-            # a threshold offset of 10 grey levels instead of 7: the white border gives every face
-            # a strong, clean step, so this finds nearly as many markers (3 fewer of 1200) in
-            # 0.47x the time (bench/bench_detector.py)
-            params.adaptiveThreshWinSizeMin = 5
-            params.adaptiveThreshWinSizeMax = 25
-            params.adaptiveThreshWinSizeStep = 20
-            params.adaptiveThreshConstant = 10
-            # the white MoViT border is 1q, so a quad next to an image edge is still usable
-            params.minDistanceToBorder = 2
+        self._params = _detector_parameters(options)
+        self._scratch = _detector_parameters(options)  # per-window limits are set on this copy
         aruco_dict = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
-        self._aruco = cv2.aruco.ArucoDetector(aruco_dict, params)
+        self._aruco = cv2.aruco.ArucoDetector(aruco_dict, self._params)
         self._cells = aruco_dict.markerSize + 2  # grid cells across the black square (6 for MoViT)
         self._k = calibration.camera_matrix
         self._dist = calibration.dist_coeffs
@@ -78,21 +94,74 @@ class MarkerDetector:
         m, p = options.samples_per_edge, 17
         self._t = np.linspace(0.15, 0.85, m)  # along each edge, clear of the corners
         self._s = np.linspace(-1.0, 1.0, p)  # across each edge, in units of the half-width
+        # a line fitted to points spread over t has its offset at the corner (t = 0 or 1) known
+        # this many times worse (in variance) than at the points' centroid
+        self._corner_gain = float(1.0 + 0.25 / np.var(self._t))
 
     def detect(self, gray: np.ndarray) -> list[Detection]:
-        corners, ids, _ = self._aruco.detectMarkers(gray)
+        """Every configured marker in the whole frame (the full search: slow on cluttered frames)."""
+        quads, marker_ids = self.quads(gray)
+        return self.refine(gray, quads, marker_ids)
+
+    def quads(self, image: np.ndarray, perimeter_px: tuple[float, float] | None = None,
+              thresholds: str = "tuned") -> tuple[np.ndarray, list[int]]:
+        """ArUco's quads (n, 4, 2) and ids of the configured markers in `image` (a frame or a window).
+
+        `perimeter_px` (min, max) limits the candidates to markers of the expected size: in a search
+        window most contours are texture, and the perimeter limits drop them before the costly
+        steps. `thresholds`: "tuned" (two adaptive-threshold passes, 5 and 25 px), "window" (the
+        25 px pass alone: in search windows, whose faces are scaled to ~40 px, it finds 857 of the
+        861 faces the two passes find at 0.56x the cost, bench/bench_speed.py), "stock" (ArUco's
+        own three passes and offset, for a second look at a window that should hold a marker).
+        """
+        tuned = perimeter_px is not None or thresholds != "tuned"
+        if tuned:
+            self._aruco.setDetectorParameters(self._params_for(image.shape, perimeter_px, thresholds))
+        try:
+            corners, ids, _ = self._aruco.detectMarkers(image)
+        finally:
+            if tuned:
+                self._aruco.setDetectorParameters(self._params)
         if ids is None:
-            return []
-        keep = [i for i, marker_id in enumerate(ids.ravel()) if int(marker_id) in self.ids]
+            return _NO_QUADS, []
+        flat = ids.ravel()
+        keep = [i for i in range(len(flat)) if int(flat[i]) in self.ids]
         if not keep:
-            return []
-        quads = np.array([corners[i].reshape(4, 2) for i in keep], dtype=np.float64)
-        marker_ids = [int(ids.ravel()[i]) for i in keep]
-        if self.options.refine == "edges" and not self.options.aruco_defaults:
-            image_pts, ideal_pts = self._refine_edges(gray, quads)
+            return _NO_QUADS, []
+        return (np.array([corners[i].reshape(4, 2) for i in keep], dtype=np.float64),
+                [int(flat[i]) for i in keep])
+
+    def _params_for(self, shape: tuple[int, ...], perimeter_px: tuple[float, float] | None,
+                    thresholds: str) -> cv2.aruco.DetectorParameters:
+        p, base = self._scratch, (_STOCK if thresholds == "stock" else self._params)
+        side = float(max(shape[0], shape[1]))
+        if perimeter_px is not None:
+            p.minMarkerPerimeterRate = max(perimeter_px[0] / side, 1e-3)
+            p.maxMarkerPerimeterRate = max(perimeter_px[1] / side, p.minMarkerPerimeterRate * 1.01)
         else:
-            image_pts, ideal_pts = quads, self._undistort(quads)
-        return [Detection(marker_ids[i], image_pts[i], ideal_pts[i]) for i in range(len(marker_ids))]
+            p.minMarkerPerimeterRate = base.minMarkerPerimeterRate
+            p.maxMarkerPerimeterRate = base.maxMarkerPerimeterRate
+        p.adaptiveThreshWinSizeMin = base.adaptiveThreshWinSizeMin
+        p.adaptiveThreshWinSizeMax = base.adaptiveThreshWinSizeMax
+        p.adaptiveThreshWinSizeStep = base.adaptiveThreshWinSizeStep
+        p.adaptiveThreshConstant = base.adaptiveThreshConstant
+        if thresholds == "window":
+            p.adaptiveThreshWinSizeMin = base.adaptiveThreshWinSizeMax
+        return p
+
+    def refine(self, gray: np.ndarray, quads: np.ndarray, marker_ids: list[int],
+               found_at: np.ndarray | None = None) -> list[Detection]:
+        """Detections from ArUco quads in full-frame pixels: corners re-measured on `gray` at full resolution.
+
+        `found_at` is, per quad, how many full-resolution pixels one pixel of the image ArUco
+        ran on spans (1 for the frame itself, 2 for a frame decimated by 2).
+        """
+        if not marker_ids:
+            return []
+        if self.options.refine == "edges" and not self.options.aruco_defaults:
+            return self._refine_edges(gray, quads, marker_ids, found_at)
+        ideal = self._undistort(quads)
+        return [Detection(marker_ids[i], quads[i], ideal[i]) for i in range(len(marker_ids))]
 
     # -- corner refinement from edges ---------------------------------------------------------
 
@@ -115,28 +184,97 @@ class MarkerDetector:
         img, _ = cv2.projectPoints(norm, np.zeros(3), np.zeros(3), k, self._dist)
         return img.reshape(shape)
 
-    def _refine_edges(self, gray: np.ndarray, quads: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        # ArUco's quads trace the centres of the dark boundary pixels, half a pixel inside the true
-        # edge: start from the quad grown by that much, so one pass is usually enough
+    def _refine_edges(self, gray: np.ndarray, quads: np.ndarray, marker_ids: list[int],
+                      found_at: np.ndarray | None) -> list[Detection]:
+        # ArUco's quads trace the centres of the dark boundary pixels, half a pixel (of the image it
+        # ran on) inside the true edge: start from the quad grown by that much, so one pass is
+        # usually enough
         side = np.linalg.norm(quads - np.roll(quads, -1, axis=1), axis=2).mean(axis=1)
         centre = quads.mean(axis=1, keepdims=True)
-        grown = centre + (quads - centre) * ((side + 1.0) / side)[:, None, None]
-        image_pts = grown
-        ideal_pts = self._undistort(image_pts)
-        for _ in range(self.options.passes):
-            new_ideal = self._edge_pass(gray, image_pts, ideal_pts)
-            image_pts = self._distort(new_ideal)
-            ideal_pts = new_ideal
-        # a corner that moved more than REFINE_MAX_MOVE_Q grid cells is not a refinement: keep ArUco's
+        grow = 1.0 if found_at is None else found_at
+        grown = centre + (quads - centre) * ((side + grow) / side)[:, None, None]
+        grown_ideal = self._undistort(grown)
+        image_pts, ideal_pts = grown, grown_ideal
+        # quads found on a decimated image start a few pixels off: one more pass brings them in
+        passes = self.options.passes + (1 if found_at is not None and np.any(found_at > 1.5) else 0)
+        for _ in range(passes):
+            edge_pts, good = self._edge_pass(gray, image_pts)
+            fit = _EdgeFit(edge_pts, good)
+            ideal_pts = fit.corners(ideal_pts)
+            image_pts = self._distort(ideal_pts)
+        sigma = fit.corner_sigma_px(self._corner_gain)
+        # Corner checks. A refined corner that moved more than REFINE_MAX_MOVE_Q grid cells, an edge
+        # whose points scatter about their line, or a quad that is no perspective view of a square
+        # (its own 4-point fit leaves more than fit_limit) has a bad corner: a dark stripe along the
+        # white border pulls one edge, or ArUco's polygon cut a corner. Then the alternatives compete
+        # on how well the image's edges lie along their sides (see _mend).
         q = side / self._cells
-        moved = np.linalg.norm(image_pts - grown, axis=2) > REFINE_MAX_MOVE_Q * q[:, None]
-        if np.any(moved):
-            bad = np.any(moved, axis=1)
-            image_pts[bad] = quads[bad]
-            ideal_pts[bad] = self._undistort(quads[bad])
-        return image_pts, ideal_pts
+        moved = np.any(np.linalg.norm(image_pts - grown, axis=2) > REFINE_MAX_MOVE_Q * q[:, None], axis=1)
+        scattered = fit.edge_rms_px().max(axis=1) > EDGE_SCATTER_PX
+        limit = np.maximum(FIT_LIMIT_MIN_PX, FIT_LIMIT_REL * side)
+        out = []
+        for i, marker_id in enumerate(marker_ids):
+            ideal, s = ideal_pts[i], float(sigma[i])
+            err = self.square_fit_px(ideal)
+            if moved[i] or scattered[i] or err > limit[i]:
+                choice = self._mend(gray, fit, i, ideal, grown_ideal[i], float(limit[i]))
+                if choice is None:
+                    continue  # no consistent set of corners: a missing marker beats a wrong one
+                ideal, err = choice
+            image = image_pts[i] if ideal is ideal_pts[i] else self._distort(ideal)
+            out.append(Detection(marker_id, image, ideal, s))
+        return out
 
-    def _edge_pass(self, gray: np.ndarray, image_pts: np.ndarray, ideal_pts: np.ndarray) -> np.ndarray:
+    def square_fit_px(self, ideal: np.ndarray) -> float:
+        """RMS residual of the best perspective view of a square through four undistorted corners.
+
+        Weak against one bad corner (a pose change absorbs most of it: 7 px off on a 105 px marker
+        leaves 0.44 px), strong against two.
+        """
+        try:
+            _, _, _, errs = cv2.solvePnPGeneric(_UNIT_SQUARE, ideal, self._k, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        except cv2.error:
+            return float("inf")
+        return float(np.min(errs)) if errs is not None and len(errs) else float("inf")
+
+    def edge_support_px(self, gray: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """How far, per candidate quad (k, 4, 2 undistorted), the image's edges lie from its sides (median, px).
+
+        A quad with one corner off has two sides that leave the marker's edges towards that corner;
+        the median ignores the few profiles a stripe or a neighbour spoils.
+        """
+        edge_pts, good = self._edge_pass(gray, self._distort(candidates))
+        a = candidates[:, :, None, :]
+        d = np.roll(candidates, -1, axis=1) - candidates
+        d = d / np.linalg.norm(d, axis=2, keepdims=True)
+        nrm = np.stack([-d[..., 1], d[..., 0]], axis=-1)[:, :, None, :]
+        dist = np.abs(np.sum((edge_pts - a) * nrm, axis=-1))  # (k, 4, m)
+        # profiles with no edge in reach count as far off (the window's half-width)
+        dist = np.where(good, dist, EDGE_MISS_PX)
+        return np.median(dist.reshape(len(candidates), -1), axis=1)
+
+    def _mend(self, gray: np.ndarray, fit: "_EdgeFit", i: int, refined: np.ndarray, aruco: np.ndarray,
+              limit: float) -> tuple[np.ndarray, float] | None:
+        """The alternative corner set that best fits both the image's edges and a square, or None when none is a square's view."""
+        cands = [refined, aruco, *fit.mended_corners(i, refined)]
+        for k in range(4):  # refined corners with one of ArUco's, and the reverse
+            c = refined.copy()
+            c[k] = aruco[k]
+            cands.append(c)
+            c = aruco.copy()
+            c[k] = refined[k]
+            cands.append(c)
+        # both judges in pixels: the edges' support alone follows a stripe that biased the edges
+        # themselves, the square's fit alone barely sees one bad corner (square_fit_px)
+        fits = np.array([self.square_fit_px(c) for c in cands])
+        score = self.edge_support_px(gray, np.array(cands)) + fits
+        best = int(np.argmin(score))
+        if fits[best] > FIT_REJECT_FACTOR * limit:
+            return None
+        return cands[best], float(fits[best])
+
+    def _edge_pass(self, gray: np.ndarray, image_pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Edge points (n, 4, m, 2) in undistorted pixels along each quad edge, and which are usable."""
         n = len(image_pts)
         a = image_pts  # (n, 4, 2): edge k runs from corner k to corner k+1
         b = np.roll(image_pts, -1, axis=1)
@@ -186,8 +324,12 @@ class MarkerDetector:
         # plausible samples: real contrast, a monotone-ish step inside the window
         good = (contrast > 20.0) & (np.abs(offset) < 0.8)
         ideal_edge = self._undistort(edge_pts.reshape(-1, 1, 2)).reshape(n, 4, m, 2)
-        good = good.reshape(n, 4, m)
-        return _intersect_edges(ideal_edge, good, ideal_pts)
+        return ideal_edge, good.reshape(n, 4, m)
+
+
+_UNIT_SQUARE = np.array([[-0.5, 0.5, 0.0], [0.5, 0.5, 0.0], [0.5, -0.5, 0.0], [-0.5, -0.5, 0.0]])
+_NO_QUADS = np.zeros((0, 4, 2))
+_STOCK = cv2.aruco.DetectorParameters()  # OpenCV's defaults
 
 
 def _fit_lines(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -201,23 +343,72 @@ def _fit_lines(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.
     return c, vecs[..., :, 1]
 
 
-def _intersect_edges(edge_pts: np.ndarray, good: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    """Corner k = intersection of edge k-1 (into it) and edge k (out of it)."""
-    w = good.astype(np.float64)
-    c, d = _fit_lines(edge_pts, w)
-    # one round of outlier rejection: drop points more than 3x the median distance off their line
-    nrm = np.stack([-d[..., 1], d[..., 0]], axis=-1)
-    r = np.abs(np.einsum("...mi,...i->...m", edge_pts - c[..., None, :], nrm))
-    med = np.median(np.where(good, r, np.nan), axis=-1, keepdims=True)
-    med = np.nan_to_num(med, nan=0.0)
-    w = w * (r <= np.maximum(3.0 * med, 0.05))
-    c, d = _fit_lines(edge_pts, w)
-    enough = w.sum(axis=-1) >= 4  # (n, 4)
-    c_prev, d_prev = np.roll(c, 1, axis=1), np.roll(d, 1, axis=1)
-    # solve c_prev + u d_prev = c + v d
+def _intersect(c_prev: np.ndarray, d_prev: np.ndarray, c: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Intersection of line (c_prev, d_prev) with line (c, d), and whether they are far from parallel."""
     det = d_prev[..., 0] * (-d[..., 1]) - d_prev[..., 1] * (-d[..., 0])
     rhs = c - c_prev
     u = (rhs[..., 0] * (-d[..., 1]) - rhs[..., 1] * (-d[..., 0])) / np.where(np.abs(det) > 1e-9, det, 1.0)
-    corners = c_prev + u[..., None] * d_prev
-    ok = enough & np.roll(enough, 1, axis=1) & (np.abs(det) > 0.1)
-    return np.where(ok[..., None], corners, fallback)
+    return c_prev + u[..., None] * d_prev, np.abs(det) > 0.1
+
+
+class _EdgeFit:
+    """Straight lines through the edge points of n markers' four edges, with one round of outlier rejection.
+
+    Corner k is the intersection of edge k-1 (into it) and edge k (out of it). The residuals of
+    the kept points give the corner noise (Detection.sigma_px).
+    """
+
+    def __init__(self, edge_pts: np.ndarray, good: np.ndarray):
+        self.pts = edge_pts
+        w = good.astype(np.float64)
+        c, d = _fit_lines(edge_pts, w)
+        # drop points more than 3x the median distance off their line
+        r = self._distance(c, d)
+        med = np.median(np.where(good, r, np.nan), axis=-1, keepdims=True)
+        med = np.nan_to_num(med, nan=0.0)
+        self.w = w * (r <= np.maximum(3.0 * med, 0.05))
+        self.c, self.d = _fit_lines(edge_pts, self.w)
+        self.r = self._distance(self.c, self.d)
+
+    def _distance(self, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+        nrm = np.stack([-d[..., 1], d[..., 0]], axis=-1)
+        return np.abs(np.einsum("...mi,...i->...m", self.pts - c[..., None, :], nrm))
+
+    def corners(self, fallback: np.ndarray) -> np.ndarray:
+        enough = self.w.sum(axis=-1) >= 4  # (n, 4)
+        corners, apart = _intersect(np.roll(self.c, 1, axis=1), np.roll(self.d, 1, axis=1), self.c, self.d)
+        ok = enough & np.roll(enough, 1, axis=1) & apart
+        return np.where(ok[..., None], corners, fallback)
+
+    def corner_sigma_px(self, gain: float) -> np.ndarray:
+        """Per marker: 1-sigma corner noise per coordinate, from the scatter of the edge points about their lines."""
+        kept = self.w.sum(axis=(1, 2))
+        dof = np.maximum(kept - 8.0, 1.0)  # 4 lines, 2 parameters each
+        scatter = np.sqrt((self.w * self.r ** 2).sum(axis=(1, 2)) / dof)
+        per_edge = np.maximum(kept / 4.0, 2.0)
+        return np.maximum(scatter * np.sqrt(gain / per_edge), SIGMA_FLOOR_PX)
+
+    def edge_rms_px(self) -> np.ndarray:
+        """(n, 4) RMS distance of each edge's kept points from its line."""
+        return np.sqrt((self.w * self.r ** 2).sum(axis=-1) / np.maximum(self.w.sum(axis=-1), 1.0))
+
+    def mended_corners(self, i: int, refined: np.ndarray) -> list[np.ndarray]:
+        """Marker i's corners with corner k re-measured, for each k, from the halves of its two edges away from it."""
+        m = self.pts.shape[2]
+        near_start = np.arange(m) < m // 2
+        out = []
+        for k in range(4):
+            j = (k - 1) % 4  # edge j runs into corner k, edge k out of it
+            wj = self.w[i, j] * near_start
+            wk = self.w[i, k] * ~near_start
+            if wj.sum() < 3 or wk.sum() < 3:
+                continue
+            cj, dj = _fit_lines(self.pts[i, j], wj)
+            ck, dk = _fit_lines(self.pts[i, k], wk)
+            corner, apart = _intersect(cj, dj, ck, dk)
+            if not apart:
+                continue
+            c = refined.copy()
+            c[k] = corner
+            out.append(c)
+        return out

@@ -1,0 +1,155 @@
+"""Where an object is going: a constant-velocity Kalman filter on its position in the camera frame.
+
+The filter drives the search windows (tracking by prediction, pipeline.py) and gives each limb
+its speed. A constant-velocity model has no steady-state lag under constant velocity, and at
+40 fps a crawling hand (<= 304 mm/s, turning over in ~1 s) departs from constant velocity by
+well under a millimetre per frame, so the prediction is good to a pixel or two. The filter is
+per axis with a shared 2x2 covariance (the noise model is isotropic), in plain floats: it runs
+for every object on every frame, and on the Pi a numpy call costs more than the arithmetic.
+
+The blur limit is eq 3.8 turned round: an exposure t_exp blurs a marker moving at v by v·t_exp,
+and the code stays readable while that is at most γ grid cells q, so v > γ·q / t_exp is too fast.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+# white-noise acceleration (mm/s^2 per sqrt(Hz)): a crawling wrist reaches ~2 m/s^2
+ACCEL_NOISE_MM_S2 = 3000.0
+POSITION_NOISE_MM = 1.0  # a measured position's 1-sigma noise
+
+
+def blur_speed_limit_mm_s(gamma: float, q_mm: float, exposure_us: float) -> float:
+    """The fastest a face of grid cell q can move while the exposure blurs it by at most γ·q (eq 3.8)."""
+    return gamma * q_mm / max(exposure_us * 1e-6, 1e-9)
+
+
+@dataclass
+class ConstantVelocity:
+    """Position and velocity (mm, mm/s) of one object, updated from its measured positions."""
+
+    accel_noise: float = ACCEL_NOISE_MM_S2
+    position_noise: float = POSITION_NOISE_MM
+
+    def __post_init__(self) -> None:
+        self.t_ns: int | None = None
+        self.x = [0.0, 0.0, 0.0]
+        self.v = [0.0, 0.0, 0.0]
+        # covariance of (position, velocity) along any one axis
+        self.pxx = self.pxv = self.pvv = 0.0
+        self.updates = 0
+
+    @property
+    def started(self) -> bool:
+        return self.t_ns is not None
+
+    def reset(self) -> None:
+        self.__post_init__()
+
+    def predict(self, t_ns: int) -> tuple[float, float, float]:
+        """Where the object is expected at t (without changing the state)."""
+        if self.t_ns is None:
+            raise ValueError("the filter has no measurement yet")
+        dt = (t_ns - self.t_ns) * 1e-9
+        return (self.x[0] + self.v[0] * dt, self.x[1] + self.v[1] * dt, self.x[2] + self.v[2] * dt)
+
+    def position_sigma(self, t_ns: int) -> float:
+        """1-sigma uncertainty (mm, per axis) of predict(t)."""
+        dt = (t_ns - self.t_ns) * 1e-9 if self.t_ns is not None else 0.0
+        q = self.accel_noise ** 2
+        var = self.pxx + 2.0 * dt * self.pxv + dt * dt * self.pvv + q * dt ** 3 / 3.0
+        return math.sqrt(max(var, 0.0))
+
+    @property
+    def speed_mm_s(self) -> float | None:
+        """Speed once two measurements have set the velocity; None before."""
+        if self.updates < 2:
+            return None
+        return math.sqrt(self.v[0] ** 2 + self.v[1] ** 2 + self.v[2] ** 2)
+
+    def update(self, t_ns: int, position: tuple[float, float, float] | list[float]) -> None:
+        r = self.position_noise ** 2
+        if self.t_ns is None:
+            self.t_ns = t_ns
+            self.x = [float(p) for p in position]
+            self.v = [0.0, 0.0, 0.0]
+            # velocity unknown: as wide as the speed budget's order of magnitude
+            self.pxx, self.pxv, self.pvv = r, 0.0, 500.0 ** 2
+            self.updates = 1
+            return
+        dt = (t_ns - self.t_ns) * 1e-9
+        if dt <= 0.0:
+            return  # the same instant again (or out of order): nothing new
+        # predict: F = [[1, dt], [0, 1]], Q from white-noise acceleration
+        q = self.accel_noise ** 2
+        pxx = self.pxx + 2.0 * dt * self.pxv + dt * dt * self.pvv + q * dt ** 3 / 3.0
+        pxv = self.pxv + dt * self.pvv + q * dt ** 2 / 2.0
+        pvv = self.pvv + q * dt
+        s = pxx + r
+        kx, kv = pxx / s, pxv / s
+        for i in range(3):
+            xp = self.x[i] + self.v[i] * dt
+            innovation = float(position[i]) - xp
+            self.x[i] = xp + kx * innovation
+            self.v[i] = self.v[i] + kv * innovation
+        self.pxx, self.pxv, self.pvv = (1.0 - kx) * pxx, (1.0 - kx) * pxv, pvv - kv * pxv
+        self.t_ns = t_ns
+        self.updates += 1
+
+
+COAST_NS = 250_000_000  # an object unseen this long is searched for by acquisition only
+PAD_MIN_MM = 3.0
+FIRST_SPEED_MM_S = 500.0  # velocity unknown after one sighting: cover this speed
+INNOVATION_MEMORY = 0.1  # weight of the newest prediction error in its running mean square
+
+
+class Track:
+    """One object's motion: its position filter, the last measured orientation, and how well it predicts.
+
+    The prediction keeps the last rotation (bracelets turn a few degrees per frame; the window
+    covers the whole model and half a face on top, see vision/search.py). The window's margin is
+    three times the RMS prediction error seen so far (the filter's own covariance assumes the
+    worst acceleration at every frame and would make windows twice as wide), growing with the
+    square of the time since the last sighting.
+    """
+
+    def __init__(self) -> None:
+        self.filter = ConstantVelocity()
+        self.R = None
+        self.found_last = False
+        self._msq = 0.0  # running mean square of the prediction error, mm^2
+        self._dt_ns = 0  # the usual time between sightings
+
+    def reset(self) -> None:
+        self.__init__()
+
+    def seen(self, t_ns: int, R, t) -> None:
+        f = self.filter
+        if f.updates >= 2 and t_ns > f.t_ns:
+            p = f.predict(t_ns)
+            e2 = (t[0] - p[0]) ** 2 + (t[1] - p[1]) ** 2 + (t[2] - p[2]) ** 2
+            self._msq = e2 if f.updates == 2 else (1.0 - INNOVATION_MEMORY) * self._msq + INNOVATION_MEMORY * e2
+        if f.t_ns is not None and t_ns > f.t_ns:
+            self._dt_ns = t_ns - f.t_ns if self._dt_ns == 0 else min(self._dt_ns, t_ns - f.t_ns)
+        f.update(t_ns, t)
+        self.R = R
+        self.found_last = True
+
+    def missed(self) -> None:
+        self.found_last = False
+
+    def alive(self, t_ns: int) -> bool:
+        return self.filter.t_ns is not None and t_ns - self.filter.t_ns <= COAST_NS
+
+    def prediction(self, t_ns: int) -> tuple[object, tuple[float, float, float], float] | None:
+        """(R, position, pad_mm): where to look for the object at t and how far around it, or None."""
+        if not self.alive(t_ns):
+            return None
+        f = self.filter
+        dt = max(t_ns - f.t_ns, 0)
+        if f.updates < 3:
+            return self.R, f.predict(t_ns), PAD_MIN_MM + FIRST_SPEED_MM_S * dt * 1e-9
+        steps = max(dt / max(self._dt_ns, 1), 1.0)
+        return self.R, f.predict(t_ns), PAD_MIN_MM + 3.0 * math.sqrt(self._msq) * steps * steps

@@ -1,0 +1,226 @@
+"""Tracking by prediction: look for each object only where its motion model puts it.
+
+On a cluttered floor an ArUco pass over the whole 1296x972 frame costs tens of milliseconds,
+nearly all of it on texture contours that are no marker. An object found in the last frames is
+searched in a window around its predicted image (its whole model projected at the predicted
+pose, so a bracelet face turning into view is inside too), with ArUco's perimeter limits set
+from the predicted face size so that texture contours are dropped early, and with the window
+scaled down where faces are large (ArUco only needs a face ~WINDOW_FACE_PX wide to find and
+identify it; the corners are then re-measured at full resolution by the edge refinement).
+
+Objects not being tracked are (re)acquired by a reduced full-frame search: the frame decimated
+by `decimate`, cut into `bands` overlapping horizontal bands, one band per frame in turn, so that
+no single frame pays for a whole search and a marker that comes back is found within `bands`
+frames. Nothing of this runs while every configured object is tracked.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .detect import Detection, MarkerDetector
+from .geometry import RigidModel
+
+WINDOW_FACE_PX = 40.0  # windows are scaled down so that their largest face is about this wide
+MIN_SCALED_FACE_PX = 22.0  # ... but never below this for their smallest
+PERIMETER_RANGE = (0.3, 1.5)  # candidate perimeters accepted, relative to 4x the predicted face side
+ACQUIRE_MIN_FACE_PX = 14.0  # smallest face (full-resolution px) the acquisition looks for
+ACQUIRE_MAX_FACE_PX = 400.0
+
+
+@dataclass(frozen=True)
+class Window:
+    """A rectangle of the frame (x0, y0 inclusive; x1, y1 exclusive) and the face sizes expected in it."""
+
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+    face_min_px: float
+    face_max_px: float
+
+    @property
+    def area(self) -> int:
+        return (self.x1 - self.x0) * (self.y1 - self.y0)
+
+    def overlaps(self, o: "Window") -> bool:
+        return self.x0 < o.x1 and o.x0 < self.x1 and self.y0 < o.y1 and o.y0 < self.y1
+
+    def union(self, o: "Window") -> "Window":
+        return Window(min(self.x0, o.x0), min(self.y0, o.y0), max(self.x1, o.x1), max(self.y1, o.y1),
+                      min(self.face_min_px, o.face_min_px), max(self.face_max_px, o.face_max_px))
+
+
+@dataclass(frozen=True)
+class Outline:
+    """A model's face corners (4n, 3), face centres (n, 3) and black-square sizes (n,), stacked once."""
+
+    corners: np.ndarray
+    centres: np.ndarray
+    sizes: np.ndarray
+
+    @classmethod
+    def of(cls, model: RigidModel) -> "Outline":
+        return cls(np.concatenate([f.corners for f in model.faces]), np.array([f.centre for f in model.faces]),
+                   np.array([f.size for f in model.faces]))
+
+
+def object_window(outline: Outline, R: np.ndarray, t: np.ndarray, camera_matrix: np.ndarray,
+                  dist_coeffs: np.ndarray, pad_mm: float, image_size: tuple[int, int]) -> Window | None:
+    """The window around an object at pose (R, t), grown by pad_mm (at its depth) and by half a face
+    on a bracelet (a face turning into view) or a quarter on a flat marker (its white border and some)."""
+    corners, centres, sizes = outline.corners, outline.centres, outline.sizes
+    cam = corners @ R.T + t
+    depth = centres @ R.T + t
+    z = depth[:, 2]
+    if np.any(cam[:, 2] <= 1.0):
+        return None
+    uv, _ = cv2.projectPoints(cam, _ZERO3, _ZERO3, camera_matrix, dist_coeffs)
+    uv = uv.reshape(-1, 2)
+    fx = float(camera_matrix[0, 0])
+    faces = fx * sizes / z
+    zmin = float(z.min())
+    pad = fx * pad_mm / zmin + (0.5 if len(sizes) > 1 else 0.25) * float(faces.max())
+    w, h = image_size
+    x0 = max(int(uv[:, 0].min() - pad), 0)
+    y0 = max(int(uv[:, 1].min() - pad), 0)
+    x1 = min(int(uv[:, 0].max() + pad) + 1, w)
+    y1 = min(int(uv[:, 1].max() + pad) + 1, h)
+    if x1 - x0 < 8 or y1 - y0 < 8:
+        return None  # outside the frame
+    return Window(x0, y0, x1, y1, float(faces.min()), float(faces.max()))
+
+
+def detection_window(detections: list[Detection], pad_faces: float, image_size: tuple[int, int]) -> Window:
+    """A window around markers seen without a usable pose (yet), from their corners: pad_faces face sides around."""
+    pts = np.concatenate([d.image for d in detections])
+    sides = [float(np.linalg.norm(d.image[0] - d.image[2])) / 1.4142 for d in detections]
+    pad = pad_faces * max(sides)
+    w, h = image_size
+    return Window(max(int(pts[:, 0].min() - pad), 0), max(int(pts[:, 1].min() - pad), 0),
+                  min(int(pts[:, 0].max() + pad) + 1, w), min(int(pts[:, 1].max() + pad) + 1, h),
+                  min(sides), max(sides))
+
+
+def merge_windows(windows: list[Window]) -> list[Window]:
+    """Windows that overlap so much that their union is smaller than the two become that union.
+
+    Windows that merely touch stay apart: their union would add the empty corners, and a marker
+    found in both is kept once (Search.find).
+    """
+    out = list(windows)
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(out)):
+            for j in range(i + 1, len(out)):
+                if out[i].overlaps(out[j]) and out[i].union(out[j]).area < out[i].area + out[j].area:
+                    out[i] = out[i].union(out.pop(j))
+                    merged = True
+                    break
+            if merged:
+                break
+    return out
+
+
+class Search:
+    """Finds the configured markers in windows and in the acquisition band of this frame."""
+
+    def __init__(self, detector: MarkerDetector, image_size: tuple[int, int], decimate: int = 2, bands: int = 3):
+        self.detector = detector
+        self.size = image_size
+        self.decimate = decimate
+        self.bands = bands
+        self._band = 0
+        w, h = image_size
+        overlap = int(ACQUIRE_MAX_FACE_PX * 0.5)  # a face up to twice this tall lies wholly in some band
+        step = (h + (bands - 1) * overlap) / bands
+        self._band_rows = [(max(int(round(i * (step - overlap))), 0), min(int(round(i * (step - overlap) + step)), h))
+                           for i in range(bands)]
+
+    def reset(self) -> None:
+        self._band = 0
+
+    def find(self, gray: np.ndarray, windows: list[Window], acquire: bool, whole: bool = False) -> list[Detection]:
+        """Markers in the windows, plus one acquisition band when `acquire` (the whole decimated frame
+        when `whole`: nothing is tracked, so there is no window to pay for)."""
+        quads: list[np.ndarray] = []
+        ids: list[int] = []
+        grow: list[float] = []
+        for w in merge_windows(windows):
+            q, i, g = self._in_window(gray, w)
+            quads.append(q)
+            ids += i
+            grow += [g] * len(i)
+        if acquire:
+            q, i, g = self._acquire(gray, whole)
+            seen = set(ids)
+            keep = [k for k, marker_id in enumerate(i) if marker_id not in seen]
+            quads.append(q[keep])
+            ids += [i[k] for k in keep]
+            grow += [g] * len(keep)
+        if not ids:
+            return []
+        # one id found twice (two windows that touch without overlapping): the first is kept
+        first: dict[int, int] = {}
+        for k, marker_id in enumerate(ids):
+            first.setdefault(marker_id, k)
+        all_quads = np.concatenate(quads)
+        if len(first) < len(ids):
+            order = sorted(first.values())
+            all_quads, ids, grow = all_quads[order], [ids[k] for k in order], [grow[k] for k in order]
+        return self.detector.refine(gray, all_quads, ids, np.array(grow))
+
+    def find_again(self, gray: np.ndarray, window: Window) -> list[Detection]:
+        """A second, thorough look at one window (ArUco's three threshold passes): the reference's recall."""
+        q, ids, g = self._in_window(gray, window, "stock")
+        return self.detector.refine(gray, q, ids, np.full(len(ids), g)) if ids else []
+
+    def _in_window(self, gray: np.ndarray, w: Window, thresholds: str = "window") -> tuple[np.ndarray, list[int], float]:
+        crop = gray[w.y0:w.y1, w.x0:w.x1]
+        # an integer decimation (INTER_AREA's fast path: a box filter) down to WINDOW_FACE_PX faces,
+        # keeping the smallest face at MIN_SCALED_FACE_PX or more
+        d = int(min(w.face_max_px / WINDOW_FACE_PX, max(w.face_min_px, 1.0) / MIN_SCALED_FACE_PX))
+        scale = 1.0
+        if d >= 2:
+            scale = 1.0 / d
+            crop = cv2.resize(crop, (crop.shape[1] // d, crop.shape[0] // d), interpolation=cv2.INTER_AREA)
+        perimeter = (PERIMETER_RANGE[0] * 4.0 * w.face_min_px * scale,
+                     PERIMETER_RANGE[1] * 4.0 * w.face_max_px * scale)
+        q, ids = self.detector.quads(crop, perimeter, thresholds)
+        if ids:
+            q = _to_frame(q, scale, w.x0, w.y0)
+        return q, ids, 1.0 / scale
+
+    def _acquire(self, gray: np.ndarray, whole: bool) -> tuple[np.ndarray, list[int], float]:
+        """One band of the decimated frame (the next call takes the next band), or all of it."""
+        if whole:
+            y0, y1 = 0, gray.shape[0]
+        else:
+            y0, y1 = self._band_rows[self._band]
+            self._band = (self._band + 1) % self.bands
+        d = self.decimate
+        crop = gray[y0:y1]
+        if d > 1:
+            crop = cv2.resize(crop, (crop.shape[1] // d, crop.shape[0] // d), interpolation=cv2.INTER_AREA)
+        perimeter = (4.0 * ACQUIRE_MIN_FACE_PX / d, 4.0 * ACQUIRE_MAX_FACE_PX / d)
+        # halved, the faces are ~20-30 px: the single 25 px threshold pass of the windows finds
+        # them (all 9 of a cluttered frame's, at 0.57x the two passes' cost)
+        q, ids = self.detector.quads(crop, perimeter, "window")
+        if ids:
+            q = _to_frame(q, 1.0 / d, 0, y0)
+        return q, ids, float(d)
+
+
+_ZERO3 = np.zeros(3)
+
+
+def _to_frame(quads: np.ndarray, scale: float, x0: int, y0: int) -> np.ndarray:
+    """Quads found in a window scaled by `scale` -> full-frame pixels (pixel centres map as INTER_AREA does)."""
+    out = (quads + 0.5) / scale - 0.5
+    out[..., 0] += x0
+    out[..., 1] += y0
+    return out

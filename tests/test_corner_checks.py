@@ -1,0 +1,82 @@
+"""Corner checks: one bad corner is caught and mended, and every detection carries its corner noise."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from movitd.calibration import nominal_ov5647
+from movitd.sim.render import Optics, Sensor, render_single_marker
+from movitd.vision.detect import MarkerDetector
+from movitd.vision.geometry import Pose
+
+CAL = nominal_ov5647((1296, 972))
+
+
+@pytest.fixture(scope="module")
+def marker():
+    """A 60 mm reference-sized marker ~105 px across, turned 20° away."""
+    R = cv2.Rodrigues(np.array([0.3, -0.2, 0.0]))[0] @ np.diag([1.0, -1.0, -1.0])
+    img = render_single_marker(CAL, "DICT_4X4_50", 0, 50.0, Pose(R, np.array([30.0, -20.0, 600.0])),
+                               optics=Optics(CAL), sensor=Sensor(CAL.size, 0, 1.0))
+    return img, MarkerDetector("DICT_4X4_50", {0}, CAL)
+
+
+def corner_errors(found, truth):
+    assert len(found) == 1
+    return np.linalg.norm(found[0].image - truth, axis=1)
+
+
+@pytest.mark.parametrize("shift_px", [4.0, 7.0, 12.0])
+def test_a_corner_that_arucos_polygon_put_off_is_mended(marker, shift_px):
+    img, det = marker
+    quads, ids = det.quads(img.image)
+    bad = quads.copy()
+    bad[0, 2] += shift_px / math.sqrt(2.0)  # diagonally outward-ish: 0.25-0.7 grid cells
+    err = corner_errors(det.refine(img.image, bad, ids), img.corners_px)
+    # (the earlier rule reverted a refinement that moved > q/3 to ArUco's corner, keeping the 7 px error)
+    assert err.max() < 0.3
+
+
+def test_a_dark_stripe_along_the_white_border_does_not_drag_a_corner(marker):
+    img, det = marker
+    c = img.corners_px
+    side = float(np.linalg.norm(c[2] - c[1]))
+    q = side / 6.0
+    d = (c[2] - c[1]) / side
+    n = np.array([d[1], -d[0]])
+    if np.dot((c[1] + c[2]) / 2.0 - c.mean(axis=0), n) < 0:
+        n = -n
+    # the robot frame's bar running over the half of edge 1-2 nearest corner 2, on the white border
+    p0 = c[1] + d * side * 0.5 + n * q * 0.6
+    p1 = c[2] + d * q * 1.5 + n * q * 0.6
+    image = img.image.copy()
+    cv2.line(image, tuple(int(v) for v in np.round(p0)), tuple(int(v) for v in np.round(p1)), 25, int(q * 0.8))
+    err = corner_errors(det.detect(image), c)
+    assert err.max() < 1.0  # the edge fit alone put corner 2 4.4 px off
+
+
+def test_a_quad_that_is_no_view_of_a_square_is_dropped(marker):
+    img, det = marker
+    quads, ids = det.quads(img.image)
+    bad = quads.copy()
+    bad[0, 0] += (-9.0, 6.0)  # two corners off in different directions: nothing to mend from
+    bad[0, 2] += (8.0, 8.0)
+    image = img.image.copy()
+    # and the image agrees with the bad quad: no marker edge anywhere near it
+    found = det.refine(np.full_like(image, 128), bad, ids)
+    assert found == []
+
+
+def test_sigma_px_comes_from_the_edge_residuals(marker):
+    img, det = marker
+    clean = det.detect(img.image)[0].sigma_px
+    rng = np.random.default_rng(0)
+    noisy_image = np.clip(img.image + rng.normal(0, 12, img.image.shape), 0, 255).astype(np.uint8)
+    noisy = det.detect(noisy_image)[0]
+    assert 0.0 < clean < 0.2
+    assert noisy.sigma_px > 2 * clean
+    # and it is the right size: the corners are off by about sigma_px per coordinate
+    err = np.abs(noisy.image - img.corners_px).ravel()
+    assert 0.3 * noisy.sigma_px < np.sqrt(np.mean(err ** 2)) < 3.0 * noisy.sigma_px

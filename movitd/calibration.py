@@ -59,15 +59,24 @@ def nominal_ov5647(size: tuple[int, int] = (1296, 972)) -> CameraCalibration:
     return CameraCalibration(k, dist, (int(w), int(h)), None, f"nominal OV5647 {w}x{h}")
 
 
+def _first_line(e: BaseException) -> str:
+    """OpenCV's own words, without its source path: 'bad.yml(2): Missing , between the elements'."""
+    cause = e.__cause__ or e.__context__ or e
+    text = str(cause).strip().splitlines()[0] if str(cause).strip() else type(cause).__name__
+    return text.split(" in function ", 1)[-1].strip("'") if " in function " in text else text
+
+
 def load(path: str | Path) -> CameraCalibration:
     """Read `camera_matrix`, `distortion_coefficients`, `image_width`, `image_height`."""
     p = Path(path)
     if not p.is_file():
         raise CalibrationError(f"{p}: calibration file not found")
+    # OpenCV reports a file it cannot parse as cv2.error, or (5.x, from the constructor) as a
+    # SystemError wrapping it; a node of the wrong type fails only when it is read
     try:
         fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
-    except cv2.error as e:
-        raise CalibrationError(f"{p}: not an OpenCV FileStorage file ({e.err})") from None
+    except (cv2.error, SystemError) as e:
+        raise CalibrationError(f"{p}: not an OpenCV FileStorage file ({_first_line(e)})") from None
     try:
         if not fs.isOpened():
             raise CalibrationError(f"{p}: not an OpenCV FileStorage file")
@@ -78,6 +87,8 @@ def load(path: str | Path) -> CameraCalibration:
         rms = fs.getNode("rms").real() if not fs.getNode("rms").empty() else None
         if rms is None and not fs.getNode("avg_reprojection_error").empty():
             rms = fs.getNode("avg_reprojection_error").real()
+    except (cv2.error, SystemError) as e:
+        raise CalibrationError(f"{p}: unreadable calibration ({_first_line(e)})") from None
     finally:
         fs.release()
     if k is None or k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:

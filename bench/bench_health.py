@@ -11,7 +11,7 @@ the median frame rate of the "on" slices with that of the "off" slices of the sa
 server's own CPU time (its thread's clock) is printed too: the part of one core it took.
 Scenarios: one client asking /healthz, /status, /metrics, /, /view.jpg in turn, back to back;
 50 clients asking all at once every 100 ms. Also printed: on_frame's own cost per call.
-Run: python3 bench/bench_health.py [--seconds 16]
+Run: python3 bench/bench_health.py [--seconds 16]  (four scenarios of that many seconds)
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ import os
 import shutil
 import subprocess
 import sys
-import textwrap
 import threading
 import time
 from pathlib import Path
@@ -49,48 +48,7 @@ markers: {reference: {id: 0, size_mm: 60}}
 health: {port: 8080}
 """
 
-CLIENT = textwrap.dedent("""
-    import json, sys, threading, time, urllib.request, urllib.error
-    url, seconds, n = sys.argv[1], float(sys.argv[2]), int(sys.argv[3])
-    paths = ["/healthz", "/status", "/metrics", "/", "/view.jpg"]
-    ms = {p: [] for p in paths}
-    bad = []
-    lock = threading.Lock()
-    end = time.time() + seconds
-    barrier = threading.Barrier(n, timeout=30) if n > 1 else None
-    def client(i):
-        k = i
-        while time.time() < end:
-            if int(time.time() * 2) % 2 == 0:  # off in even half-seconds
-                time.sleep(0.01)
-                continue
-            if barrier is not None:
-                barrier.wait()
-                time.sleep(max(0.0, 0.1 - (time.time() % 0.1)))
-            path = paths[k % len(paths)]; k += 1
-            t0 = time.perf_counter()
-            try:
-                with urllib.request.urlopen(url + path, timeout=10) as r:
-                    r.read(); code = r.status
-            except urllib.error.HTTPError as e:
-                code = e.code
-            dt = (time.perf_counter() - t0) * 1e3
-            with lock:
-                ms[path].append(dt)
-                if code != 200:
-                    bad.append(code)
-        if barrier is not None:
-            barrier.abort()
-    def run(i):
-        try:
-            client(i)
-        except threading.BrokenBarrierError:
-            pass
-    threads = [threading.Thread(target=run, args=(i,)) for i in range(n)]
-    for t in threads: t.start()
-    for t in threads: t.join()
-    print(json.dumps({"ms": ms, "bad": bad}))
-""")
+CLIENTS = Path(__file__).resolve().parent / "http_clients.py"
 
 
 def frames(cfg: config.Config, cal, exposure_us: int, n: int) -> list[Frame]:
@@ -140,8 +98,8 @@ class Loop:
         return off, on
 
 
-def clients(url: str, seconds: float, n: int, core: int | None) -> dict:
-    cmd = [sys.executable, "-c", CLIENT, url, str(seconds), str(n)]
+def clients(url: str, seconds: float, n: int, core: int | None, nice: int) -> dict:
+    cmd = [sys.executable, str(CLIENTS), url, str(seconds), str(n), "--abab", "--nice", str(nice)]
     if core is not None:
         cmd = ["taskset", "-c", str(core), *cmd]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 60)
@@ -190,24 +148,30 @@ def main() -> None:
           f"{(bare * fps + copying * 4) / (process_ms * 1e3 * fps) * 100:.2f} % of the tracking time")
 
     rows = []
-    for name, n in (("1 client", 1), ("50 clients", 50)):
+    # each scenario twice: clients niced to 19 for the rate (on a shared machine a busy client core
+    # pushes everybody else's work onto the tracking core, and the rate would show that, not the
+    # server), and at normal priority for the answer times (a niced client waits for its own CPU)
+    for name, n, nice in (("1 client", 1, 19), ("50 clients", 50, 19), ("1 client", 1, 0), ("50 clients", 50, 0)):
         board = StatusBoard(cfg, cal)
         server = HealthServer(cfg.health, board)
         server.start()
         with Loop(Tracker(markers, cfg.markers.dictionary, cal), pre, board) as loop:
             time.sleep(1.0)
             start = time.time()
-            result = clients(server.url, args.seconds, n, client_core)
+            result = clients(server.url, args.seconds, n, client_core, nice)
             off, on = loop.slices(start, time.time())
         server.stop()
         time.sleep(0.2)  # the server thread's last counters
-        rows.append((name, off, on, result, dict(server.counters)))
-    print(f"\n{'scenario':<12} {'fps off':>8} {'fps on':>8} {'ratio':>6}  (median of {len(rows[0][1])} 0.5-s slices each)")
-    for name, off, on, _, _ in rows:
-        print(f"{name:<12} {np.median(off):8.1f} {np.median(on):8.1f} {np.median(on) / np.median(off):6.3f}")
+        rows.append((f"{name}, nice {nice}", off, on, result, {**server.counters, **server.answer_quantiles()}))
+    print(f"\n{'scenario':<22} {'fps off':>8} {'fps on':>8} {'ratio':>6} {'server CPU':>11} {'server answer ms p50/p95/max':>29}"
+          f"  (median of {len(rows[0][1])} 0.5-s slices each)")
+    for name, off, on, _, k in rows:
+        print(f"{name:<22} {np.median(off):8.1f} {np.median(on):8.1f} {np.median(on) / np.median(off):6.3f} "
+              f"{k['cpu_s'] / args.seconds * 100:9.1f} % {k['answer_ms_p50']:9.2f} {k['answer_ms_p95']:8.2f} {k['answer_ms_max']:8.2f}")
     for name, _, _, c, counters in rows:
-        print(f"\n{name}: answer ms p50 / p95 / max (n); non-200: {len(c['bad'])}; server CPU "
-              f"{counters['cpu_s'] / args.seconds * 100:.1f} % of a core, throttled {counters['throttled_s']:.2f} s")
+        bad = sum(v for k, v in c["codes"].items() if k != "200")
+        print(f"\n{name}: answer ms at the client p50 / p95 / max (n); non-200: {bad}; "
+              f"server throttled {counters['throttled_s']:.2f} s")
         for path, ms in c["ms"].items():
             if ms:
                 print(f"  {path:<10} {np.percentile(ms, 50):7.1f} {np.percentile(ms, 95):7.1f} {max(ms):7.1f}  ({len(ms)})")

@@ -32,6 +32,8 @@ def _from_config(args: argparse.Namespace) -> tuple[str, str | None]:
     path = args.config or (DEFAULT_CONFIG if Path(DEFAULT_CONFIG).exists() else None)
     if path is not None and (url is None or token is None):
         health = config_mod.load(path).health
+        if url is None and not health.enabled:
+            raise config_mod.ConfigError(str(path), None, "health.enabled", "false: the daemon serves no status")
         if url is None:
             host = "127.0.0.1" if health.bind in ("0.0.0.0", "localhost") else "::1" if health.bind == "::" else health.bind
             url = f"http://{f'[{host}]' if ':' in host else host}:{health.port}"

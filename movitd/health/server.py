@@ -20,6 +20,7 @@ Read-only: GET and HEAD only; nothing a request carries changes the daemon's sta
 
 from __future__ import annotations
 
+import collections
 import email.utils
 import hmac
 import ipaddress
@@ -128,6 +129,7 @@ class HealthServer:
         self._doc: dict | None = None
         self._doc_t = -1e9
         self._bodies: dict[str, bytes] = {}  # the cached document's renderings
+        self.answer_ms: collections.deque[float] = collections.deque(maxlen=512)  # request read -> answer sent
         self._date: tuple[int, str] = (0, "")  # the Date header, formatted once a second
         self.token: str | None = None
         self.counters = {"requests": 0, "bad_requests": 0, "unauthorized": 0,
@@ -279,7 +281,9 @@ class HealthServer:
                         self.counters["bad_requests"] += 1
                         self._answer(conn, _text(431, "request head too large"), head_only=False)
                     elif end >= 0:
+                        t0 = time.perf_counter()
                         self._answer(conn, *self._handle(bytes(conn.inbuf[:end])))
+                        self.answer_ms.append((time.perf_counter() - t0) * 1e3)
             if events & selectors.EVENT_WRITE and conn.out is not None:
                 self._write(conn)
         except (BlockingIOError, InterruptedError):
@@ -407,11 +411,19 @@ class HealthServer:
         doc = self.board.summary(stats)
         doc["pi"] = self.pi.read()
         doc["http"] = {**self.counters, "throttled_s": round(self.counters["throttled_s"], 3),
-                       "cpu_s": round(self.counters["cpu_s"], 3),
+                       "cpu_s": round(self.counters["cpu_s"], 3), **self.answer_quantiles(),
                        "clients": len(self._conns), "view_renders": self.view.renders,
                        "view_render_ms_last": None if self.view.render_ms_last is None
                        else round(self.view.render_ms_last, 2)}
         return doc
+
+    def answer_quantiles(self) -> dict:
+        """The server's own time per answer (head read -> answer handed to the kernel), last 512."""
+        ms = sorted(self.answer_ms)
+        if not ms:
+            return {"answer_ms_p50": None, "answer_ms_p95": None, "answer_ms_max": None}
+        return {"answer_ms_p50": round(ms[len(ms) // 2], 3), "answer_ms_p95": round(ms[int(len(ms) * 0.95)], 3),
+                "answer_ms_max": round(ms[-1], 3)}
 
     def _rendered(self, key: str, render: Callable[[dict], str]) -> bytes:
         """One rendering of the status document, built at most every STATUS_MAX_AGE_S."""

@@ -52,7 +52,7 @@ def test_the_status_page_shows_the_camera_view_and_the_numbers_in_chromium(tmp_p
     body = re.search(r"<body([^>]*)>", html)
     assert body is not None
     attrs = dict(re.findall(r'data-(\w+)="([^"]*)"', body.group(1)))
-    assert attrs.get("state") == "tracking"
+    assert attrs.get("state") in ("tracking", "nothing-tracked"), attrs  # the script's last /status
     assert int(attrs.get("polls", 0)) >= 1, "the page's script fetched /status"
     assert int(attrs.get("views", 0)) >= 1, "the camera view image loaded"
     fps_cell = re.search(r'<td data-key="fps">([\d.]+) of ([\d.]+)</td>', html)

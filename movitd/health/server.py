@@ -147,8 +147,13 @@ class HealthServer:
     # --- lifecycle ---
 
     def start(self) -> None:
-        """Listen and serve in a daemon thread; raises HealthServerError if that cannot be done."""
+        """Listen and serve in a daemon thread; raises HealthServerError if that cannot be done.
+
+        With `health.enabled: false` it only says so: the caller need not check."""
         cfg = self.cfg
+        if not cfg.enabled:
+            log.info("health endpoint off (health.enabled: false)")
+            return
         if cfg.token_file is not None:
             self.token = read_token(cfg.token_file)
         host = "127.0.0.1" if cfg.bind == "localhost" else cfg.bind
@@ -289,6 +294,10 @@ class HealthServer:
         except (BlockingIOError, InterruptedError):
             pass
         except OSError:  # reset by the peer, and the like: that client is gone
+            self._close(conn)
+        except Exception:  # a bug met by one request: drop that client, serve the others
+            self.counters["errors"] += 1
+            log.exception("health endpoint: request from %s failed", conn.peer)
             self._close(conn)
 
     def _answer(self, conn: _Conn, response: Response, head_only: bool) -> None:

@@ -54,11 +54,31 @@ class Score:
     seconds: float = 0.0
     frames: int = 0
 
+    def add(self, record, truth, eligible: dict[str, bool], seconds: float) -> None:
+        """One frame's limbs against the truth; `eligible` from visible_objects."""
+        self.seconds += seconds
+        self.frames += 1
+        for limb, state in record.limbs.items():
+            ok = eligible["reference"] and eligible[limb]
+            self.eligible += ok
+            if state.valid:
+                self.tracked += ok
+                err = float(np.linalg.norm(np.array(state.pos_mm) - truth.limbs_ref_mm[limb]))
+                self.errors.append(err)
+                self.outliers += err > OUTLIER_MM
+
+    @property
+    def tracked_pct(self) -> float:
+        return 100.0 * self.tracked / max(self.eligible, 1)
+
+    @property
+    def outlier_pct(self) -> float:
+        return 100.0 * self.outliers / max(len(self.errors), 1)
+
     def row(self, name: str) -> str:
         e = np.array(self.errors) if self.errors else np.array([np.nan])
         return (f"| {name:<10} | {np.mean(e):7.2f} | {np.percentile(e, 95):7.2f} | {np.max(e):8.1f} | "
-                f"{100.0 * self.tracked / max(self.eligible, 1):7.1f} | "
-                f"{100.0 * self.outliers / max(len(self.errors), 1):8.2f} | "
+                f"{self.tracked_pct:7.1f} | {self.outlier_pct:8.2f} | "
                 f"{1e3 * self.seconds / max(self.frames, 1):8.2f} |")
 
 
@@ -67,7 +87,18 @@ def _in_image(corners: np.ndarray, size: tuple[int, int], margin: float = 2.0) -
                 and np.all(corners[:, 1] < size[1] - margin))
 
 
-def run(seeds: int, frames: int, speed: float, distances: list[float], exposure_us: int) -> dict[str, Score]:
+def visible_objects(renderer: Renderer, markers, truth, size: tuple[int, int]) -> dict[str, bool]:
+    """Per object: is at least one face turned within 70° of the camera and wholly inside the image."""
+    if not truth.markers_drawn:
+        return {m.name: False for m in markers.objects}
+    corners = renderer.true_corners(truth)
+    return {m.name: any(truth.face_view_deg[m.name][f.id] < VISIBLE_DEG and _in_image(corners[f.id], size)
+                        for f in m.faces)
+            for m in markers.objects}
+
+
+def run(seeds: int, frames: int, speed: float, distances: list[float], exposure_us: int,
+        search: str = "predict") -> dict[str, Score]:
     cv2.setNumThreads(1)  # "on one core"
     scores = {"movitd": Score(), "prototype": Score()}
     seen_distance: list[float] = []
@@ -77,36 +108,19 @@ def run(seeds: int, frames: int, speed: float, distances: list[float], exposure_
         cal = nominal_ov5647(cfg.camera.mode)
         renderer = Renderer(cfg, cal)
         markers = marker_set(cfg.markers)
-        models = {m.name: m for m in markers.objects}
-        trackers = {name: Tracker(markers, cfg.markers.dictionary, cal, TrackerOptions(method=name))
+        trackers = {name: Tracker(markers, cfg.markers.dictionary, cal, TrackerOptions(method=name, search=search))
                     for name in ("movitd", "prototype")}
         for i in range(frames):
             t_s = i / cfg.camera.fps
             t_ns = int(t_s * 1e9)
             image, truth = renderer.render(t_s, exposure_us, cfg.camera.gain, t_ns=t_ns)
-            corners = renderer.true_corners(truth)
-
-            def visible(name: str) -> bool:
-                return any(truth.face_view_deg[name][f.id] < VISIBLE_DEG and _in_image(corners[f.id], cal.size)
-                           for f in models[name].faces)
-
-            ref_visible = visible("reference")
+            eligible = visible_objects(renderer, markers, truth, cal.size)
             seen_distance += [truth.distance_mm[n] for n in truth.limbs_ref_mm]
             seen_speed += [truth.speed_mm_s[n] for n in truth.limbs_ref_mm]
             for name, tracker in trackers.items():
-                score = scores[name]
                 t0 = time.perf_counter()
                 record = tracker.process(Frame(image, i, t_ns, exposure_us, cfg.camera.gain))
-                score.seconds += time.perf_counter() - t0
-                score.frames += 1
-                for limb, state in record.limbs.items():
-                    eligible = ref_visible and visible(limb)
-                    score.eligible += eligible
-                    if state.valid:
-                        score.tracked += eligible
-                        err = float(np.linalg.norm(np.array(state.pos_mm) - truth.limbs_ref_mm[limb]))
-                        score.errors.append(err)
-                        score.outliers += err > OUTLIER_MM
+                scores[name].add(record, truth, eligible, time.perf_counter() - t0)
     print(f"bracelets {min(seen_distance):.0f}-{max(seen_distance):.0f} mm from the camera, speed p95 "
           f"{np.percentile(seen_speed, 95):.0f} mm/s, max {max(seen_speed):.0f} mm/s")
     return scores
@@ -119,9 +133,11 @@ def main() -> None:
     ap.add_argument("--speed", type=float, default=304.0, help="95th-percentile limb speed, mm/s")
     ap.add_argument("--distances", default="300,375,450", help="camera to reference marker, mm, one per seed in turn")
     ap.add_argument("--exposure-us", type=int, default=4000)
+    ap.add_argument("--search", choices=("predict", "full"), default="predict",
+                    help="movitd's search: windows from the motion model, or the whole frame every frame")
     a = ap.parse_args()
     distances = [float(d) for d in a.distances.split(",")]
-    scores = run(a.seeds, a.frames, a.speed, distances, a.exposure_us)
+    scores = run(a.seeds, a.frames, a.speed, distances, a.exposure_us, a.search)
     print(f"{a.seeds} seeds x {a.frames} frames, 1296x972, {a.speed:.0f} mm/s, exposure {a.exposure_us} us,"
           f" reference at {a.distances} mm")
     print("| method     | mean mm |  p95 mm |   max mm | tracked%| outlier% | ms/frame |")

@@ -9,12 +9,22 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 from .calibration import CameraCalibration
 from .camera.base import Frame
 from .records import NOT_SEEN, FrameRecord, MarkerPose, ObjectState, ReferenceState
 from .vision.detect import Detection, DetectorOptions, MarkerDetector
-from .vision.geometry import MarkerSet, RigidModel, in_reference_frame
-from .vision.pose import ObjectPose, PoseSolver, rvec_of
+from .vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
+from .vision.motion import Track, blur_speed_limit_mm_s
+from .vision.pose import PoseSolver, rvec_of
+from .vision.reference import ReferenceEstimate, ReferenceTracker
+from .vision.search import Outline, Search, Window, detection_window, object_window
+from .vision.uncertainty import corner_sigma_px, object_sigma_mm, pose_covariance
+
+
+UNPOSED_MAX_NS = 60_000_000  # an unposed sighting guides the next frame or two (40 fps)
+UNPOSED_PAD_FACES = 1.5
 
 
 class FrameSizeError(ValueError):
@@ -25,6 +35,10 @@ class FrameSizeError(ValueError):
 class TrackerOptions:
     method: str = "movit"  # "movit" | "prototype" (the dissertation's: defaults, ITERATIVE, one face)
     with_markers: bool = False  # add raw per-marker camera-frame poses to each record
+    search: str = "predict"  # "predict" (windows from each object's motion, vision/search.py) | "full" (every frame)
+    blur_gamma: float = 0.5  # motion.blur_gamma: blur allowed in one exposure, in grid cells (too_fast)
+    acquire_bands: int = 3  # a lost object is searched for over this many frames (one band each)
+    acquire_decimate: int = 2
 
 
 class Tracker:
@@ -37,11 +51,20 @@ class Tracker:
         owner = markers.owner()
         self.detector = MarkerDetector(dictionary, set(owner), calibration, detector_options)
         self.solver = PoseSolver(calibration.camera_matrix, method=options.method)
+        self.reference = ReferenceTracker(markers.reference, calibration.camera_matrix)
         self._owner = owner  # marker id -> (object, face)
+        self._tracks = {m.name: Track() for m in markers.objects}
+        self._outlines = {m.name: Outline.of(m) for m in markers.objects}
+        self._unposed: dict[str, tuple[int, list[Detection]]] = {}  # seen last frame, but with no pose to predict from
+        self.search = Search(self.detector, calibration.size, options.acquire_decimate, options.acquire_bands)
 
     def reset(self) -> None:
         """Forget the previous frame's poses (a new session, or a camera that was reopened)."""
         self.solver.reset()
+        self.reference.reset()
+        for track in self._tracks.values():
+            track.reset()
+        self.search.reset()
 
     def process(self, frame: Frame) -> FrameRecord:
         if frame.image.shape[1::-1] != tuple(self.calibration.size):
@@ -50,33 +73,101 @@ class Tracker:
                 f"the camera delivers {w}x{h} frames but the calibration is for "
                 f"{self.calibration.size[0]}x{self.calibration.size[1]}: set camera.mode to [{w}, {h}] "
                 f"(a calibration of the same field of view is scaled to it)")
-        detections = self.detector.detect(frame.image)
+        detections = self._detect(frame.image, frame.t_capture_ns)
         by_object: dict[str, list[Detection]] = {}
         for det in detections:
             by_object.setdefault(self._owner[det.id][0].name, []).append(det)
         t = frame.t_capture_ns
+        self._unposed = {name: (t, dets) for name, dets in by_object.items()}
         ref_model = self.markers.reference
-        ref = self.solver.solve(ref_model, by_object.get(ref_model.name, []), t)
-        reference = ReferenceState(True, ref.reproj_px) if ref is not None else ReferenceState(False)
-        limbs = {m.name: self._state(m, by_object, ref, t) for m in self.markers.bracelets}
-        singles = {m.name: self._state(m, by_object, ref, t) for m in self.markers.singles}
+        ref = self._reference(ref_model, by_object.get(ref_model.name, []), t)
+        self._moved(ref_model, ref.pose if ref is not None and not ref.held else None, t)
+        reference = (ReferenceState(True, ref.reproj_px, ref.held, ref.age_ms) if ref is not None
+                     else ReferenceState(False))
+        limbs = {m.name: self._state(m, by_object, ref, t, frame.exposure_us) for m in self.markers.bracelets}
+        singles = {m.name: self._state(m, by_object, ref, t, frame.exposure_us) for m in self.markers.singles}
         return FrameRecord(
             seq=frame.seq, t_capture_ns=t, exposure_us=frame.exposure_us, gain=frame.gain,
             reference=reference, limbs=limbs, singles=singles,
             markers=self._marker_poses(detections) if self.options.with_markers else None,
             t_processed_ns=time.monotonic_ns())
 
-    def _state(self, model: RigidModel, by_object: dict[str, list[Detection]], ref: ObjectPose | None,
-               t: int) -> ObjectState:
-        found = self.solver.solve(model, by_object.get(model.name, []), t)
+    def _reference(self, model: RigidModel, dets: list[Detection], t: int) -> ReferenceEstimate | None:
+        """movitd: the reference over time (vision/reference.py); the prototype: this frame's fit alone."""
+        if self.options.method != "prototype":
+            return self.reference.update(dets, t)
+        found = self.solver.solve(model, dets, t)
+        if found is None:
+            return None
+        corners = np.concatenate([model.face(i).corners for i in found.faces])
+        cov = pose_covariance(corners, found.pose, self.solver.k, corner_sigma_px([], found.reproj_px, len(corners)))
+        return ReferenceEstimate(found.pose, cov, found.reproj_px, found.faces)
+
+    def _detect(self, image, t: int) -> list[Detection]:
+        """Tracking by prediction (vision/search.py): windows where the tracked objects will be,
+        one acquisition band while any object is lost, a second look when the reference is not
+        where it should be."""
+        if self.options.method == "prototype" or self.options.search == "full":
+            return self.detector.detect(image)
+        windows: dict[str, Window] = {}
+        acquire = False
+        k, dist = self.calibration.camera_matrix, self.calibration.dist_coeffs
+        for model in self.markers.objects:
+            track = self._tracks[model.name]
+            predicted = track.prediction(t)
+            w = None if predicted is None else object_window(self._outlines[model.name], predicted[0], predicted[1], k, dist,
+                                                             predicted[2], self.calibration.size)
+            unposed = self._unposed.get(model.name)
+            if w is None and unposed is not None and t - unposed[0] <= UNPOSED_MAX_NS:
+                # seen last frame without a pose (a reference not yet accepted, a face too oblique):
+                # look around where its faces were
+                w = detection_window(unposed[1], UNPOSED_PAD_FACES, self.calibration.size)
+                acquire = True
+            if w is None:
+                acquire = True
+            else:
+                windows[model.name] = w
+                acquire = acquire or not track.found_last
+        found = self.search.find(image, list(windows.values()), acquire, whole=not windows)
+        ref = self.markers.reference
+        ref_window = windows.get(ref.name)
+        if ref_window is not None and not any(d.id in ref.ids for d in found):
+            found += self.search.find_again(image, ref_window)
+        return found
+
+    def _moved(self, model: RigidModel, pose: Pose | None, t: int) -> None:
+        track = self._tracks[model.name]
+        if pose is None:
+            track.missed()
+        else:
+            track.seen(t, pose.R, pose.t)
+            self._unposed.pop(model.name, None)
+
+    def _motion(self, model: RigidModel, exposure_us: int) -> tuple[float | None, bool]:
+        """Speed (camera frame, what blurs the image) and whether it exceeds the exposure's limit (eq 3.8)."""
+        speed = self._tracks[model.name].filter.speed_mm_s
+        if speed is None:
+            return None, False
+        return speed, speed > blur_speed_limit_mm_s(self.options.blur_gamma, model.q_mm, exposure_us)
+
+    def _state(self, model: RigidModel, by_object: dict[str, list[Detection]], ref: ReferenceEstimate | None,
+               t: int, exposure_us: int) -> ObjectState:
+        dets = by_object.get(model.name, [])
+        found = self.solver.solve(model, dets, t)
+        self._moved(model, found.pose if found is not None else None, t)
         if found is None:
             return NOT_SEEN
         cam = tuple(float(x) for x in found.pose.t)
+        speed, too_fast = self._motion(model, exposure_us)
         if ref is None:
             # seen, but with no reference there is no position the robot can use
-            return ObjectState(False, None, found.faces, found.reproj_px, cam)
+            return ObjectState(False, None, found.faces, found.reproj_px, cam, speed_mm_s=speed, too_fast=too_fast)
         pos = tuple(float(x) for x in in_reference_frame(ref.pose, found.pose.t))
-        return ObjectState(True, pos, found.faces, found.reproj_px, cam)
+        corners = np.concatenate([model.face(i).corners for i in found.faces])
+        sigma_px = corner_sigma_px([d.sigma_px for d in dets if d.id in found.faces], found.reproj_px, len(corners))
+        sigma = object_sigma_mm(corners, found.pose, sigma_px, ref.pose, ref.cov, self.solver.k)
+        return ObjectState(True, pos, found.faces, found.reproj_px, cam, sigma_mm=sigma, speed_mm_s=speed,
+                           too_fast=too_fast)
 
     def _marker_poses(self, detections: list[Detection]) -> tuple[MarkerPose, ...]:
         out = []

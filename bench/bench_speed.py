@@ -1,0 +1,212 @@
+"""Per-frame cost on one core, movitd (tracking by prediction) vs the prototype's method, same frames.
+
+Frames: the simulated camera's cluttered scene (textured bedding and floor, robot-frame bars,
+toys, highlights, light falloff) at gain `--gain` and exposure `--exposure-us`, four bracelets and
+the reference in view, at 1296x972 and 640x480. Both methods see the very same frames in the same
+run, and are scored against the renderer's truth as bench/bench_tracking.py scores them.
+
+It prints, per resolution: ms/frame p50/p95 of both methods and their ratio; accuracy (mean, p95,
+tracked %, outliers > 37.3 mm); Python-level calls per frame (cProfile's primitive call count
+over the same frames, a separate pass: the Pi's per-call overhead grows more than OpenCV's inner
+loops). Then re-acquisition after every marker vanishes for 1 s (frames from their return until
+the reference and every eligible limb are valid again), and cost against the markers in view.
+The Pi 3 projection divides by a per-core factor: a Pi 3 core (Cortex-A53, 1.2 GHz) is taken as
+10-20x slower than this machine's core for OpenCV work, the estimate given in issue #7 (not
+measured here: there is no Pi on this machine).
+
+    taskset -c 0 python3 bench/bench_speed.py [--seeds 2] [--frames 120] [--gain 6] [--exposure-us 2500]
+
+The script also pins itself to one core (sched_setaffinity) and sets cv2.setNumThreads(1).
+Cost is the tracking thread's CPU time (time.thread_time): on a machine shared with other work,
+wall time also counts the time the core spent on someone else.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import os
+import pstats
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_tracking import OUTLIER_MM, Score, visible_objects  # noqa: E402
+from movitd import config  # noqa: E402
+from movitd.calibration import nominal_ov5647  # noqa: E402
+from movitd.camera.base import Frame  # noqa: E402
+from movitd.pipeline import Tracker, TrackerOptions  # noqa: E402
+from movitd.sim.render import Renderer  # noqa: E402
+from movitd.vision.geometry import marker_set  # noqa: E402
+
+SCENE = """\
+camera: {{backend: synthetic, mode: [{w}, {h}], fps: 40, exposure_us: {exposure}, gain: {gain},
+          synthetic: {{seed: {seed}, distance_mm: {distance}, speed_mm_s: 304}}}}
+markers:
+  dictionary: DICT_4X4_50
+  reference: {{id: 0, size_mm: 60}}
+{singles}"""
+METHODS = ("movitd", "prototype")
+PI3_FACTORS = (10.0, 20.0)  # issue #7: a Pi 3 core is ~10-20x slower than a current x86 core for this work
+FPS = 40.0
+
+
+def scene(seed: int, size: tuple[int, int], gain: float, exposure_us: int, distance: float, singles: str = ""):
+    cfg = config.parse(SCENE.format(w=size[0], h=size[1], exposure=exposure_us, gain=gain, seed=seed,
+                                    distance=distance, singles=singles))
+    cal = nominal_ov5647(cfg.camera.mode)
+    markers = marker_set(cfg.markers)
+    trackers = {m: Tracker(markers, cfg.markers.dictionary, cal, TrackerOptions(method=m)) for m in METHODS}
+    return cfg, cal, Renderer(cfg, cal), markers, trackers
+
+
+def frames(renderer: Renderer, n: int, exposure_us: int, gain: float, hidden: tuple[float, float] | None = None):
+    """(Frame, truth) at 40 fps; markers not drawn between hidden[0] and hidden[1] seconds."""
+    for i in range(n):
+        t_s = i / FPS
+        t_ns = int(t_s * 1e9)
+        draw = hidden is None or not (hidden[0] <= t_s < hidden[1])
+        image, truth = renderer.render(t_s, exposure_us, gain, t_ns=t_ns, draw_markers=draw)
+        yield Frame(image, i, t_ns, exposure_us, gain, truth=truth), truth
+
+
+def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, exposure_us: int,
+                      distances: list[float]) -> tuple[dict[str, Score], dict[str, list[float]], dict[str, float]]:
+    scores = {m: Score() for m in METHODS}
+    ms = {m: [] for m in METHODS}
+    calls = {m: 0.0 for m in METHODS}
+    for seed in range(seeds):
+        cfg, cal, renderer, markers, trackers = scene(seed, size, gain, exposure_us, distances[seed % len(distances)])
+        recorded = []
+        for frame, truth in frames(renderer, n, exposure_us, gain):
+            recorded.append(frame)
+            eligible = visible_objects(renderer, markers, truth, cal.size)
+            for m, tracker in trackers.items():
+                t0 = time.thread_time()
+                record = tracker.process(frame)
+                dt = time.thread_time() - t0
+                ms[m].append(1e3 * dt)
+                scores[m].add(record, truth, eligible, dt)
+        # Python-level calls per frame: a second pass over the same frames under cProfile
+        for m in METHODS:
+            tracker = scene(seed, size, gain, exposure_us, distances[seed % len(distances)])[4][m]
+            prof = cProfile.Profile()
+            prof.enable()
+            for frame in recorded:
+                tracker.process(frame)
+            prof.disable()
+            calls[m] += pstats.Stats(prof).prim_calls / len(recorded) / seeds
+    return scores, ms, calls
+
+
+def reacquisition(seed: int, size: tuple[int, int], gain: float, exposure_us: int, distance: float) -> dict[str, str]:
+    """Frames, after every marker comes back from a 1 s absence, until the reference and all eligible limbs are valid."""
+    hidden = (1.0, 2.0)
+    cfg, cal, renderer, markers, trackers = scene(seed, size, gain, exposure_us, distance)
+    back: dict[str, int | None] = {m: None for m in METHODS}
+    ref_back: dict[str, int | None] = {m: None for m in METHODS}
+    k = -1
+    for frame, truth in frames(renderer, int(3.0 * FPS), exposure_us, gain, hidden):
+        t_s = frame.seq / FPS
+        eligible = visible_objects(renderer, markers, truth, cal.size)
+        for m, tracker in trackers.items():
+            record = tracker.process(frame)
+            if t_s < hidden[1]:
+                continue
+            k = int(round((t_s - hidden[1]) * FPS))
+            if ref_back[m] is None and record.reference.valid and not record.reference.held:
+                ref_back[m] = k + 1
+            limbs_ok = all(s.valid for n, s in record.limbs.items() if eligible.get(n))
+            if back[m] is None and record.reference.valid and not record.reference.held and limbs_ok:
+                back[m] = k + 1
+    return {m: f"reference {ref_back[m] or 'never'}, all {back[m] or 'never'}" for m in METHODS}
+
+
+def cost_by_markers(size: tuple[int, int], gain: float, exposure_us: int, n: int) -> list[tuple[int, dict[str, float]]]:
+    """ms/frame p50 against the markers drawn: 0 (markers hidden), the scene's own, and extra single markers."""
+    out = []
+    for extra in (None, 0, 6, 16):
+        singles = ""
+        if extra:
+            # small flat markers across the upper back, 21+ ids
+            singles = "  singles:\n" + "".join(f"    s{i}: {{id: {21 + i}, size_mm: 12}}\n" for i in range(extra))
+        cfg, cal, renderer, markers, trackers = scene(0, size, gain, exposure_us, 450.0, singles)
+        times = {m: [] for m in METHODS}
+        drawn = []
+        hidden = (0.0, 1e9) if extra is None else None
+        for frame, truth in frames(renderer, n, exposure_us, gain, hidden):
+            corners = renderer.true_corners(truth) if truth.markers_drawn else {}
+            drawn.append(sum(1 for name, faces in truth.face_view_deg.items() for mid, deg in faces.items()
+                             if deg < 90 and mid in corners and _inside(corners[mid], cal.size)))
+            for m, tracker in trackers.items():
+                t0 = time.thread_time()
+                tracker.process(frame)
+                times[m].append(1e3 * (time.thread_time() - t0))
+        out.append((int(np.median(drawn)), {m: float(np.median(v[5:])) for m, v in times.items()}))
+    return out
+
+
+def _inside(c: np.ndarray, size: tuple[int, int]) -> bool:
+    return bool(np.all(c >= 0) and np.all(c[:, 0] < size[0]) and np.all(c[:, 1] < size[1]))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--frames", type=int, default=120, help="per seed, at 40 fps")
+    ap.add_argument("--gain", type=float, default=6.0)
+    ap.add_argument("--exposure-us", type=int, default=2500)
+    ap.add_argument("--distances", default="375,450")
+    a = ap.parse_args()
+    try:
+        os.sched_setaffinity(0, {0})
+    except (AttributeError, OSError):
+        pass
+    cv2.setNumThreads(1)
+    distances = [float(d) for d in a.distances.split(",")]
+    print(f"one core (cv2 threads {cv2.getNumThreads()}, affinity {sorted(os.sched_getaffinity(0))}), "
+          f"cluttered scene, gain {a.gain}, exposure {a.exposure_us} us, {a.seeds} seeds x {a.frames} frames, "
+          f"reference at {a.distances} mm")
+    print("| size     | method    | p50 ms | p95 ms | mean mm | p95 mm | tracked % | outliers % | calls/frame |")
+    print("|----------|-----------|--------|--------|---------|--------|-----------|------------|-------------|")
+    p95 = {}
+    for size in ((1296, 972), (640, 480)):
+        scores, ms, calls = accuracy_and_cost(a.seeds, a.frames, size, a.gain, a.exposure_us, distances)
+        for m in METHODS:
+            s, t = scores[m], np.array(ms[m])
+            e = np.array(s.errors) if s.errors else np.array([np.nan])
+            print(f"| {size[0]}x{size[1]:<4} | {m:<9} | {np.median(t):6.2f} | {np.percentile(t, 95):6.2f} | "
+                  f"{np.mean(e):7.2f} | {np.percentile(e, 95):6.2f} | {s.tracked_pct:9.1f} | "
+                  f"{s.outlier_pct:10.2f} | {calls[m]:11.0f} |")
+            p95[(size, m)] = float(np.percentile(t, 95))
+        r50 = np.median(ms["prototype"]) / np.median(ms["movitd"])
+        r95 = np.percentile(ms["prototype"], 95) / np.percentile(ms["movitd"], 95)
+        print(f"| {size[0]}x{size[1]:<4} | ratio     | prototype/movitd: p50 {r50:.1f}x, p95 {r95:.1f}x |")
+    print()
+    for size in ((1296, 972), (640, 480)):
+        fps = ", ".join(f"{1e3 / (p95[(size, 'movitd')] * f):.1f} fps at {f:.0f}x" for f in PI3_FACTORS)
+        proto = ", ".join(f"{1e3 / (p95[(size, 'prototype')] * f):.1f}" for f in PI3_FACTORS)
+        print(f"projected Pi 3, {size[0]}x{size[1]}, from p95: movitd {fps}; prototype {proto} "
+              f"(per-core factor: issue #7's estimate, not measured)")
+    print()
+    print("re-acquisition after every marker vanishes for 1 s (frames after their return until valid):")
+    for size in ((1296, 972), (640, 480)):
+        r = reacquisition(0, size, a.gain, a.exposure_us, distances[0])
+        print(f"  {size[0]}x{size[1]}: " + "; ".join(f"{m}: {v}" for m, v in r.items()))
+    print()
+    print("cost against the markers in view (1296x972, p50 ms/frame):")
+    print("| markers in view | movitd | prototype |")
+    print("|-----------------|--------|-----------|")
+    for count, t in cost_by_markers((1296, 972), a.gain, a.exposure_us, 40):
+        print(f"| {count:15d} | {t['movitd']:6.2f} | {t['prototype']:9.2f} |")
+    print(f"outliers: position error > {OUTLIER_MM} mm")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,112 @@
+"""The motion model: no lag at constant velocity, the speed it reports, the blur limit of eq 3.8."""
+
+import math
+
+import numpy as np
+import pytest
+
+from movitd import config
+from movitd.calibration import nominal_ov5647
+from movitd.camera.base import Frame
+from movitd.pipeline import Tracker, TrackerOptions
+from movitd.sim.render import Renderer
+from movitd.vision.geometry import marker_set
+from movitd.vision.motion import ConstantVelocity, Track, blur_speed_limit_mm_s
+
+FRAME_NS = 25_000_000  # 40 fps
+
+
+def test_constant_velocity_is_predicted_without_lag():
+    f = ConstantVelocity()
+    v = np.array([304.0, -120.0, 40.0])  # mm/s, the design speed and more
+    x0 = np.array([10.0, 20.0, 400.0])
+    for i in range(12):
+        f.update(i * FRAME_NS, x0 + v * i * FRAME_NS * 1e-9)
+    t_next = 12 * FRAME_NS
+    truth = x0 + v * t_next * 1e-9
+    assert np.linalg.norm(np.array(f.predict(t_next)) - truth) < 0.05  # mm; a 1-frame lag would be 8.4 mm
+    assert f.speed_mm_s == pytest.approx(float(np.linalg.norm(v)), rel=0.01)
+
+
+def test_speed_follows_a_crawling_hand_within_a_few_frames():
+    f = ConstantVelocity()
+    rng = np.random.default_rng(1)
+    errors = []
+    for i in range(200):
+        t = i * FRAME_NS * 1e-9
+        # 80 mm swing at 1.6 s per cycle: peak speed 314 mm/s; 0.3 mm measurement noise
+        x = np.array([80.0 * math.sin(2 * math.pi * t / 1.6), 0.0, 450.0]) + rng.normal(0, 0.3, 3)
+        f.update(i * FRAME_NS, x)
+        true_speed = abs(80.0 * 2 * math.pi / 1.6 * math.cos(2 * math.pi * t / 1.6))
+        if i > 20:
+            errors.append(f.speed_mm_s - true_speed)
+    assert abs(np.mean(errors)) < 10.0  # mm/s
+    assert np.sqrt(np.mean(np.square(errors))) < 30.0
+
+
+def test_no_speed_before_two_measurements_and_none_after_reset():
+    f = ConstantVelocity()
+    assert f.speed_mm_s is None
+    f.update(0, (0.0, 0.0, 400.0))
+    assert f.speed_mm_s is None
+    f.update(FRAME_NS, (5.0, 0.0, 400.0))
+    assert f.speed_mm_s == pytest.approx(200.0, rel=0.2)
+    f.reset()
+    assert f.speed_mm_s is None and not f.started
+
+
+def test_a_track_predicts_for_a_quarter_second_then_gives_up():
+    track = Track()
+    assert track.prediction(0) is None
+    track.seen(0, np.eye(3), (0.0, 0.0, 400.0))
+    track.seen(FRAME_NS, np.eye(3), (7.6, 0.0, 400.0))
+    R, pos, pad = track.prediction(2 * FRAME_NS)
+    assert pos[0] == pytest.approx(15.2, abs=1.5)
+    _, _, pad_later = track.prediction(6 * FRAME_NS)
+    assert pad_later > pad  # missed frames widen the window
+    assert track.prediction(FRAME_NS + 300_000_000) is None
+
+
+def test_blur_limit_is_eq_3_8_turned_round():
+    # gamma 0.5 cells of a wrist face (17.4 mm black square, q = 2.9 mm) in 4 ms: 362 mm/s
+    assert blur_speed_limit_mm_s(0.5, 17.4 / 6, 4000) == pytest.approx(362.5, rel=1e-3)
+    assert blur_speed_limit_mm_s(0.5, 17.4 / 6, 8000) == pytest.approx(181.25, rel=1e-3)
+
+
+SCENE = """\
+camera: {backend: synthetic, mode: [1296, 972], fps: 40, exposure_us: 4000,
+         synthetic: {seed: 3, speed_mm_s: 304, background: clean}}
+markers:
+  reference: {id: 0, size_mm: 60}
+"""
+
+
+def test_records_carry_the_speed_and_too_fast_from_the_exposure():
+    cfg = config.parse(SCENE)
+    cal = nominal_ov5647((1296, 972))
+    renderer = Renderer(cfg, cal)
+    markers = marker_set(cfg.markers)
+    # the same frames, once stamped 4 ms (the design exposure) and once 30 ms
+    short = Tracker(markers, "DICT_4X4_50", cal, TrackerOptions(blur_gamma=0.5))
+    long = Tracker(markers, "DICT_4X4_50", cal, TrackerOptions(blur_gamma=0.5))
+    q_mm = {m.name: m.q_mm for m in markers.bracelets}
+    ratios, fast_short, fast_long, moving = [], 0, 0, 0
+    for i in range(40):
+        t_ns = i * FRAME_NS
+        image, truth = renderer.render(i / 40, 4000, 2.0, t_ns=t_ns)
+        a = short.process(Frame(image, i, t_ns, 4000, 2.0))
+        b = long.process(Frame(image, i, t_ns, 30000, 2.0))
+        for name, s in a.limbs.items():
+            if not s.valid or s.speed_mm_s is None or i < 5:
+                continue
+            limit_long = blur_speed_limit_mm_s(0.5, q_mm[name], 30000)  # 48-56 mm/s
+            true = truth.speed_mm_s[name]
+            ratios.append(s.speed_mm_s / max(true, 1.0))
+            fast_short += s.too_fast
+            if true > 1.5 * limit_long:
+                moving += 1
+                fast_long += b.limbs[name].too_fast
+    assert ratios, "no limb was tracked"
+    assert 0.8 < float(np.median(ratios)) < 1.25
+    assert fast_short == 0  # <= 304 mm/s against a 4 ms limit of >= 362 mm/s
+    assert moving > 0 and fast_long >= 0.9 * moving

@@ -1,0 +1,125 @@
+"""Tracking by prediction: the windows hold the markers, and lost markers are found again quickly."""
+
+import numpy as np
+import pytest
+
+from movitd import config
+from movitd.calibration import nominal_ov5647
+from movitd.camera.base import Frame
+from movitd.pipeline import Tracker, TrackerOptions
+from movitd.sim.render import Renderer
+from movitd.vision.geometry import marker_set
+from movitd.vision.search import Outline, Window, merge_windows, object_window
+from movitd.vision.pose import view_angle_deg
+
+CAL = nominal_ov5647((1296, 972))
+FRAME_NS = 25_000_000
+SCENE = """\
+camera: {{backend: synthetic, mode: [1296, 972], fps: 40, exposure_us: 4000,
+         synthetic: {{seed: {seed}, speed_mm_s: 304, background: {background}}}}}
+markers:
+  reference: {{id: 0, size_mm: 60}}
+"""
+
+
+def scene(seed=0, background="clean"):
+    cfg = config.parse(SCENE.format(seed=seed, background=background))
+    return Renderer(cfg, CAL), marker_set(cfg.markers)
+
+
+def inside(w: Window, corners: np.ndarray) -> bool:
+    return bool(np.all(corners[:, 0] >= w.x0) and np.all(corners[:, 0] < w.x1)
+                and np.all(corners[:, 1] >= w.y0) and np.all(corners[:, 1] < w.y1))
+
+
+def test_predicted_windows_hold_every_face_in_the_next_frame():
+    renderer, markers = scene(seed=1)
+    tracker = Tracker(markers, "DICT_4X4_50", CAL)
+    outlines = {m.name: Outline.of(m) for m in markers.objects}
+    checked = missed = 0
+    for i in range(40):
+        t_ns = i * FRAME_NS
+        image, truth = renderer.render(i / 40, 4000, 2.0, t_ns=t_ns)
+        corners = renderer.true_corners(truth)
+        if i >= 3:  # the windows the tracker would search, from what it knew before this frame
+            for m in markers.objects:
+                predicted = tracker._tracks[m.name].prediction(t_ns)
+                if predicted is None:
+                    continue
+                w = object_window(outlines[m.name], *predicted[:2], CAL.camera_matrix, CAL.dist_coeffs,
+                                  predicted[2], CAL.size)
+                for f in m.faces:
+                    c = corners[f.id]
+                    if truth.face_view_deg[m.name][f.id] < 70 and np.all(c >= 0) and np.all(c < CAL.size):
+                        checked += 1
+                        missed += w is None or not inside(w, c)
+        tracker.process(Frame(image, i, t_ns, 4000, 2.0))
+    assert checked > 200
+    assert missed == 0
+
+
+def test_windows_are_a_fraction_of_the_frame():
+    renderer, markers = scene(seed=1)
+    tracker = Tracker(markers, "DICT_4X4_50", CAL)
+    areas = []
+    calls = []
+    find = tracker.search.find
+
+    def spy(gray, windows, acquire, whole=False):
+        areas.append(sum(w.area for w in merge_windows(windows)))
+        calls.append((acquire, whole))
+        return find(gray, windows, acquire, whole)
+
+    tracker.search.find = spy
+    for i in range(20):
+        image, _ = renderer.render(i / 40, 4000, 2.0, t_ns=i * FRAME_NS)
+        tracker.process(Frame(image, i, i * FRAME_NS, 4000, 2.0))
+    assert calls[0] == (True, True)  # nothing tracked yet: the whole (decimated) frame
+    assert np.median(areas[5:]) < 0.35 * CAL.size[0] * CAL.size[1]
+
+
+def test_windows_find_what_the_full_search_finds_as_accurately():
+    renderer, markers = scene(seed=0, background="cluttered")
+    trackers = {s: Tracker(markers, "DICT_4X4_50", CAL, TrackerOptions(search=s)) for s in ("predict", "full")}
+    err = {s: [] for s in trackers}
+    valid = {s: 0 for s in trackers}
+    for i in range(40):
+        image, truth = renderer.render(i / 40, 4000, 2.0, t_ns=i * FRAME_NS)
+        for s, tracker in trackers.items():
+            for name, limb in tracker.process(Frame(image, i, i * FRAME_NS, 4000, 2.0)).limbs.items():
+                if limb.valid:
+                    valid[s] += 1
+                    err[s].append(np.linalg.norm(np.array(limb.pos_mm) - truth.limbs_ref_mm[name]))
+    assert valid["predict"] >= valid["full"] - 2
+    assert np.mean(err["predict"]) < np.mean(err["full"]) + 0.5  # mm (measured 2.2 against 2.1)
+
+
+def test_markers_are_found_again_within_three_frames_after_vanishing_for_a_second():
+    renderer, markers = scene(seed=2)
+    tracker = Tracker(markers, "DICT_4X4_50", CAL)
+    back = None
+    for i in range(100):
+        t_ns = i * FRAME_NS
+        hidden = 30 <= i < 70  # 1 s without a single marker
+        image, truth = renderer.render(i / 40, 4000, 2.0, t_ns=t_ns, draw_markers=not hidden)
+        record = tracker.process(Frame(image, i, t_ns, 4000, 2.0))
+        if hidden:
+            assert not any(s.valid for s in record.limbs.values())
+        elif i >= 70 and back is None:
+            corners = renderer.true_corners(truth)
+            seen = [n for n in record.limbs
+                    if min(truth.face_view_deg[n].values()) < 60
+                    and any(np.all(corners[f.id] >= 0) and np.all(corners[f.id] < CAL.size) for f in
+                            next(m for m in markers.bracelets if m.name == n).faces)]
+            if record.reference.valid and not record.reference.held and all(record.limbs[n].valid for n in seen):
+                back = i - 70 + 1
+    assert back is not None and back <= 3
+
+
+def test_merging_keeps_windows_that_only_touch_apart():
+    a = Window(0, 0, 100, 100, 30, 30)
+    b = Window(90, 90, 200, 200, 30, 30)  # a corner in common: the union would be mostly empty
+    c = Window(10, 10, 110, 110, 30, 40)  # nearly the same as a
+    out = merge_windows([a, b, c])
+    assert len(out) == 2
+    assert Window(0, 0, 110, 110, 30, 40) in out

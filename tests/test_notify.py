@@ -68,7 +68,7 @@ def notify_socket(tmp_path, monkeypatch):
     listener.close()
 
 
-SIM = ("camera: {backend: synthetic, mode: [640, 480], fps: 30, timeout_s: 1.0, synthetic: {seed: 1}}\n"
+SIM = ("camera: {backend: synthetic, mode: [640, 480], fps: 30, timeout_s: 1.0, synthetic: {seed: 1, background: clean, cache_mb: 0}}\n"
        "markers:\n  reference: {id: 0, size_mm: 60}\n"
        "status: {interval_s: 0.5}\n")
 

@@ -260,14 +260,17 @@ def _foreground(rng: np.random.Generator, kind: str, infant_box: np.ndarray) -> 
 def _shading(rng: np.random.Generator, size: tuple[int, int]) -> np.ndarray:
     """Light falling off across the view: a lamp off to one side and the lens's vignetting."""
     w, h = size
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    step = 8  # smooth by nature: computed on a coarse grid, interpolated up
+    yy, xx = (np.mgrid[0:h // step + 2, 0:w // step + 2] * step).astype(np.float32)
     lamp = np.array([rng.uniform(-0.5, 1.5) * w, rng.uniform(-0.5, 1.5) * h])
     d2 = ((xx - lamp[0]) ** 2 + (yy - lamp[1]) ** 2) / float(w * w)
     lamp_term = 1.0 / (1.0 + rng.uniform(0.3, 0.8) * d2)
     r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / float((w / 2) ** 2 + (h / 2) ** 2)
     vignette = 1.0 - 0.25 * r2
     s = lamp_term * vignette
-    return (s / s.max() * rng.uniform(0.95, 1.0)).astype(np.float32)
+    s = cv2.resize((s / s.max() * rng.uniform(0.95, 1.0)).astype(np.float32),
+                   ((w // step + 2) * step, (h // step + 2) * step), interpolation=cv2.INTER_LINEAR)
+    return np.ascontiguousarray(s[:h, :w])
 
 
 def scrub_markers(bg: Background, dictionary: cv2.aruco.Dictionary, optics, radiance_scale: float = 200.0) -> Background:

@@ -360,7 +360,7 @@ class Scene:
         names = [b.name for b in self.markers.bracelets]
         if not names:
             return 1.0
-        pos = np.array([[self._object_pose(t, name).t for name in names] for t in ts])
+        pos = np.array([self._bracelet_origins(t, names) for t in ts])
         speed = np.linalg.norm(np.diff(pos, axis=0), axis=2) / dt
         v95 = float(np.max(np.percentile(speed, 95, axis=0)))
         target = self.sc.speed_mm_s if self.sc.speed_mm_s is not None else min(v95, DESIGN_SPEED_MM_S)
@@ -393,6 +393,16 @@ class Scene:
         rb = r_distal @ _FLIP_X @ rot_z(theta5)
         poses = {name: Pose(rb, pts[1] + r_distal @ np.array([0.0, 0.0, -off])) for name, off in limb.bracelets}
         return pts, poses
+
+    def _bracelet_origins(self, t: float, names: list[str]) -> list[np.ndarray]:
+        """The named bracelets' origins in the camera frame at scene time t (one body pose, one chain per limb)."""
+        body = self.body_pose(t)
+        found: dict[str, np.ndarray] = {}
+        for limb in self.limbs:
+            if limb.bracelets:
+                for bname, pose in self._limb_bracelets_B(limb, t)[1].items():
+                    found[bname] = body.apply(pose.t)
+        return [found[n] for n in names]
 
     def _object_pose(self, t: float, name: str) -> Pose:
         body = self.body_pose(t)

@@ -442,6 +442,7 @@ def test_clutter_touches_the_reference_border_and_the_truth_stays_whole(calibrat
     r = Renderer(cfg, calibration)
     image, truth = r.render(0.3, 4000, 2.0)
     assert truth.covered == {} and truth.hidden_ids == frozenset()
+    assert set(detect(image)) <= set(marker_set(cfg.markers).owner()), "the props must not read as markers"
     # just outside the reference's outline the grey drops to the strap's on at least one side
     corners = r.true_corners(truth)[0]
     c = corners.mean(axis=0)
@@ -524,6 +525,15 @@ def test_the_frame_cache_is_bounded_by_cache_mb(calibration):
         finally:
             camera.close()
     assert FrameCache(5, (640, 480)).nbytes == 5 * frame
+    # events in time would never come round in a loop over the first cycle: such a scene renders live
+    for extra in ({"hide_markers_s": (1.0, 2.0)}, {"scenario": "reference-occluded"}):
+        cfg = realtime_cfg(cache_mb=1.2)
+        camera = SyntheticCamera(with_synthetic(cfg, **extra), calibration, 2000)
+        camera.open()
+        try:
+            assert camera.cache is None, extra
+        finally:
+            camera.close()
 
 
 def test_the_loop_goes_forward_and_back_through_the_cached_cycle():

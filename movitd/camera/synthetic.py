@@ -14,8 +14,9 @@ tracking cost. So in real time the camera renders one motion cycle once into a f
 reaches first it renders itself) and replays it forward and back (a ping-pong loop: no jump at
 the turn, only the motion reversing). The truth of a replayed frame is the truth of the scene
 instant it shows. A change of exposure or gain makes the cached frames wrong: they are dropped
-and the cycle is rendered again at the new setting the same way. `cache_mb: 0`, or
-`realtime: false` (benches, tests: every frame distinct), renders every frame live.
+and the cycle is rendered again at the new setting the same way. `cache_mb: 0`,
+`realtime: false` (benches, tests: every frame distinct), or a scene with events in time
+(`hide_markers_s`, `scenario: reference-occluded`) renders every frame live.
 """
 
 from __future__ import annotations
@@ -108,9 +109,15 @@ class SyntheticCamera:
         return exposure, float(min(max(gain, lim.min_gain), lim.max_gain))
 
     def cache_slots(self, renderer: Renderer) -> int:
-        """Frames to cache: one motion cycle at the frame rate, within cache_mb; < 2 = no cache."""
+        """Frames to cache: one motion cycle at the frame rate, within cache_mb; < 2 = no cache.
+
+        A scene with events in time (hide_markers_s, the reference-occluded cycle) renders live: a
+        loop over the first second or two would never reach them.
+        """
         sc = self.cfg.camera.synthetic
         if not self.realtime or sc.cache_mb <= 0:
+            return 0
+        if sc.hide_markers_s is not None or renderer.scene.scenario.occluding:
             return 0
         w, h = self.calibration.size
         budget = int(sc.cache_mb * 2 ** 20 // (w * h))

@@ -411,6 +411,28 @@ def test_fifty_concurrent_clients_and_pests_leave_the_tracking_rate_within_five_
     assert loaded >= 0.95 * baseline, "tracking slowed by more than 5 %: " + "; ".join(attempts)
 
 
+def test_a_flood_of_requests_gets_no_more_than_the_servers_cpu_share():
+    cfg = live_config()
+    board = StatusBoard(cfg, calib.for_camera(None, cfg.camera.mode))
+    server = HealthServer(cfg.health, board, cpu_share=0.02)
+    server.start()
+    try:
+        t0 = time.monotonic()
+        codes = []
+        while server.counters["throttled_s"] == 0 and time.monotonic() - t0 < 30:  # the 50 ms burst used up
+            codes.append(get(server.url + "/metrics")[0])
+        codes += [get(server.url + "/metrics")[0] for _ in range(100)]  # and on, held back
+        time.sleep(0.3)  # the server thread's last accounting
+        wall = time.monotonic() - t0
+        cpu_s, held_s = server.counters["cpu_s"], server.counters["throttled_s"]
+    finally:
+        server.stop()
+    assert set(codes) == {200}
+    print(f"\n{len(codes)} requests in {wall:.1f} s: server CPU {cpu_s:.3f} s, held back {held_s:.2f} s")
+    assert held_s > 0
+    assert cpu_s <= 0.05 + 0.02 * wall + 0.02  # the bucket's 50 ms, then 2 % of the wall time
+
+
 def test_one_request_at_a_time_answers_fast_while_tracking(live):
     loop, server = live
     times = {}

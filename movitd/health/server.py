@@ -97,7 +97,11 @@ def _text(status: int, text: str, headers: tuple[tuple[str, str], ...] = ()) -> 
 
 
 class _CpuBudget:
-    """A token bucket of CPU seconds for one thread: refilled at `share` per wall second, up to 50 ms."""
+    """A token bucket of CPU seconds for one thread: refilled at `share` per wall second, up to 50 ms.
+
+    What the bucket guards is the interpreter lock, so CPU time spent inside OpenCV with the lock
+    released (the live view's drawing and JPEG encoding, on another core of the Pi) is given back
+    as `exempt_s`."""
 
     def __init__(self, share: float, burst_s: float = 0.05):
         self.share, self.burst_s = share, burst_s
@@ -105,10 +109,11 @@ class _CpuBudget:
         self._wall = time.monotonic()
         self._cpu = self.cpu_start = time.thread_time()
 
-    def pause_s(self) -> float:
-        """Account the CPU used since the last call; how long to sleep to get back within budget."""
+    def pause_s(self, exempt_s: float = 0.0) -> float:
+        """Account the CPU used since the last call (less `exempt_s`); how long to sleep to get back within budget."""
         wall, cpu = time.monotonic(), time.thread_time()
-        self.tokens = min(self.burst_s, self.tokens + (wall - self._wall) * self.share - (cpu - self._cpu))
+        used = max(0.0, cpu - self._cpu - exempt_s)
+        self.tokens = min(self.burst_s, self.tokens + (wall - self._wall) * self.share - used)
         self._wall, self._cpu = wall, cpu
         return 0.0 if self.tokens >= 0 else -self.tokens / self.share
 
@@ -116,7 +121,7 @@ class _CpuBudget:
 class HealthServer:
     def __init__(self, cfg: HealthConfig, board: StatusBoard, streamer: Any | None = None, *,
                  max_clients: int = 64, request_timeout_s: float = 5.0, write_timeout_s: float = 10.0,
-                 pi: PiSensors | None = None, view_fps: float = 4.0, cpu_share: float = 0.1):
+                 pi: PiSensors | None = None, view_fps: float = 4.0, cpu_share: float = 0.05):
         self.cfg = cfg
         self.board = board
         self.streamer = streamer  # anything with stats() -> {"sinks": {...}, ...}; optional
@@ -210,9 +215,12 @@ class HealthServer:
         sel = self._sel
         assert sel is not None
         budget = _CpuBudget(self.cpu_share)
+        view_cpu = self.view.render_cpu_s
         try:
             while not self._stop:
-                pause = budget.pause_s()
+                rendered = self.view.render_cpu_s
+                pause = budget.pause_s(rendered - view_cpu)
+                view_cpu = rendered
                 self.counters["cpu_s"] = time.thread_time() - budget.cpu_start
                 if pause > 0:  # over budget: let the backlog wait, not the tracking loop
                     self.counters["throttled_s"] += pause

@@ -129,6 +129,7 @@ class LiveView:
         self._rendered_t = -1e9
         self.renders = 0
         self.render_ms_last: float | None = None
+        self.render_cpu_s = 0.0  # this thread's CPU in OpenCV drawing and encoding, the lock released
 
     def jpeg(self) -> bytes | None:
         """The newest view as JPEG bytes, or None before the first frame."""
@@ -139,9 +140,10 @@ class LiveView:
             live = self.board.live_view()
             if live is None or live.version == self._version:
                 return self._jpeg
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             ok, buf = cv2.imencode(".jpg", self.overlay.draw(live), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
             self.render_ms_last = (time.perf_counter() - t0) * 1e3
+            self.render_cpu_s += time.thread_time() - c0
             if ok:
                 self._jpeg, self._version, self._rendered_t = buf.tobytes(), live.version, now
                 self.renders += 1

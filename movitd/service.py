@@ -50,6 +50,8 @@ class LoopStats:
 
     def line(self, seconds: float) -> str:
         t = self.tally
+        if not t.frames:
+            return f"no frame in {seconds:.1f} s"
         tracked = " ".join(f"{name}={t.percent(c):.0f}%" for name, c in t.tracked.items())
         return (f"{t.frames / max(seconds, 1e-9):.1f} fps, {self.process_ms_total / max(t.frames, 1):.1f} ms/frame, "
                 f"latency {self.latency_ms_last:.1f} ms, reference {t.percent(t.reference):.0f}%, {tracked}, "
@@ -230,7 +232,7 @@ class Service:
                         break
                 elif not self.capture.running:
                     break  # the recording ended (or the camera thread stopped)
-                elif not self._camera_lost and now - last_frame >= self.cfg.camera.timeout_s:
+                elif not self._camera_lost and now - last_frame >= self.cfg.camera.timeout_s and self._camera_stuck():
                     self._lost(now - last_frame)
                 self.streamer.tick()
                 if now - last_status >= self.cfg.status.interval_s:
@@ -266,6 +268,10 @@ class Service:
         self.streamer.status(state, detail)
         self.notifier.status(self.interval.summary(state, seconds) if seconds is not None
                              else f"{state}: {detail}" if detail else state)
+
+    def _camera_stuck(self) -> bool:
+        """Not a camera still opening for the first time (a simulator builds its scene, libcamera probes)."""
+        return self.capture.stats.state != "starting"
 
     def _lost(self, silent_s: float) -> None:
         """No frame for camera.timeout_s: the camera stopped (the capture thread is reopening it)."""

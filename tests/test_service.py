@@ -80,22 +80,32 @@ def sheet_service(testdata, port, **camera):
 
 
 def test_a_recorded_session_streams_every_frame_over_udp_and_ends(testdata):
-    # (it once asserted ">= 100 of 145 frames" and waited 0.3 s for "datagrams in flight": a loaded
-    # machine tracked fewer, or woke late; now every frame is accounted for, sent or counted dropped)
+    # It once asserted ">= 100 of 145 frames" and waited 0.3 s for "datagrams in flight": a loaded
+    # machine tracked fewer (the live queue drops the oldest frame when tracking falls behind) or
+    # woke late. Now the loop is given a queue that holds the whole recording, so it gets every
+    # frame however slow it is, and what is already on the socket is read without waiting.
+    import cv2
+    n = int(cv2.VideoCapture(str(testdata / "aruco-single" / "video.avi")).get(cv2.CAP_PROP_FRAME_COUNT))
     rx = udp_receiver()
     service = sheet_service(testdata, rx.getsockname()[1])
+    service.queue = service.capture.queue = FrameQueue(depth=n + 1)
+    service.capture.drain_timeout_s = 300.0
     messages = run_to_end(service, rx)
     frames = [m for m in messages if m["class"] == "FRAME"]
     assert any(m["class"] == "HELLO" for m in messages)
     assert messages[-1]["class"] == "STATUS" and messages[-1]["state"] == "stopped"
-    # the queue drops the oldest frame rather than falling behind: each one skipped is a seq gap
-    # and is counted; none is lost silently
-    seqs = [f["seq"] for f in frames]
-    assert seqs == sorted(set(seqs)) and frames
-    assert len(frames) + service.dropped == seqs[-1] + 1
+    assert [f["seq"] for f in frames] == list(range(n)) and service.dropped == 0
     assert all(set(f["limbs"]) == {"arm"} for f in frames)
-    assert sum(f["reference"]["valid"] for f in frames) > 0.7 * len(frames)
     assert service.frames == len(frames)
+    # and it is what `movitd track` makes of the same recording, frame by frame
+    from movitd.offline import track
+    offline = list(track(service.cfg, testdata / "aruco-single" / "video.avi"))
+    assert [f["reference"]["valid"] for f in frames] == [r.reference.valid for r in offline]
+    assert any(f["reference"]["valid"] for f in frames)
+    for f, r in zip(frames, offline):
+        assert f["limbs"]["arm"]["valid"] == r.limbs["arm"].valid
+        if r.limbs["arm"].valid:
+            assert np.allclose(f["limbs"]["arm"]["pos_mm"], r.limbs["arm"].pos_mm, atol=0.051)
 
 
 class FlakyCamera:
@@ -474,6 +484,12 @@ def test_camera_lost_comes_after_camera_timeout_s_for_a_camera_that_cannot_open(
     hello = next(m for m in sink.messages if m["class"] == "HELLO")
     waited_s = (status["camera-lost"]["t_sent_ns"] - hello["t_sent_ns"]) / 1e9
     assert waited_s >= 0.6, waited_s
+
+
+def test_a_camera_slow_to_open_the_first_time_is_starting_not_lost():
+    sink = Recording()
+    grey_service(GreyCamera(range(8), open_s=1.0), sink, timeout_s=0.3).run()
+    assert statuses(sink.messages) == ["starting", "no-reference", "source-ended", "stopped"]
 
 
 def test_a_source_that_ends_says_source_ended_then_stopped_as_its_last_message():

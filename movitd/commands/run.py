@@ -39,3 +39,8 @@ def main(args: argparse.Namespace) -> int:
         log.error("%s", e)
         notifier.status(f"error: {e}")
         return 2
+    finally:
+        # all is closed and synced: a signal now must not kill the exiting interpreter (Python puts
+        # back the default action of a signal it handled when it finalizes, but leaves SIG_IGN alone)
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+            signal.signal(sig, signal.SIG_IGN)

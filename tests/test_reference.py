@@ -54,14 +54,23 @@ def test_flip_test_over_a_history_keeps_the_true_pose_where_one_frame_of_memory_
     assert wrong["history"] <= 3, wrong  # measured 0
 
 
-def test_a_new_start_waits_for_the_next_frame_to_agree():
+def test_a_clear_new_start_is_taken_at_once():
     model = single_model("reference", "reference", 0, 60.0)
     tracker = ReferenceTracker(model, K)
-    pose = tilted(30, 0.0, 450)
-    assert tracker.update(detections(model, pose), 0) is None
-    est = tracker.update(detections(model, pose), FRAME_NS)
+    pose = tilted(30, 0.0, 450)  # 30° off head-on: the other solution fits far worse
+    est = tracker.update(detections(model, pose), 0)
     assert est is not None and not est.held and est.age_ms == 0.0
     assert angle_deg(est.pose.R, pose.R) < 0.01
+
+
+def test_an_ambiguous_new_start_waits_for_the_next_frame_to_agree():
+    model = single_model("reference", "reference", 0, 20.0)
+    tracker = ReferenceTracker(model, K)
+    rng = np.random.default_rng(0)
+    pose = tilted(5, 0.0)  # 37 px, 5° off head-on: both solutions fit about as well
+    assert tracker.update(detections(model, pose, 0.3, rng), 0) is None
+    est = tracker.update(detections(model, pose, 0.3, rng), FRAME_NS)
+    assert est is not None and not est.held
 
 
 def test_a_missed_reference_is_held_with_its_age_then_expires():
@@ -89,16 +98,17 @@ def test_a_missed_reference_is_held_with_its_age_then_expires():
 def test_a_reference_turning_fast_is_not_held_for_long():
     model = single_model("reference", "reference", 0, 60.0)
     tracker = ReferenceTracker(model, K)
-    for i in range(6):  # turning at 40°/s
-        R = cv2.Rodrigues(np.array([0.0, 0.0, math.radians(40.0 * i / 40)]))[0] @ tilted(30, 0.0, 450).R
-        tracker.update(detections(model, Pose(R, np.array([0.0, 0.0, 450.0]))), i * FRAME_NS)
+    rng = np.random.default_rng(4)
+    for i in range(6):  # turning at 30°/s
+        R = cv2.Rodrigues(np.array([0.0, 0.0, math.radians(30.0 * i / 40)]))[0] @ tilted(30, 0.0, 450).R
+        assert tracker.update(detections(model, Pose(R, np.array([0.0, 0.0, 450.0])), 0.05, rng), i * FRAME_NS)
     ages = []
     for i in range(6, 20):
         est = tracker.update([], i * FRAME_NS)
         if est is None:
             break
         ages.append(est.age_ms)
-    assert ages == pytest.approx([25.0, 50.0])  # 2° of turn at most: 50 ms at 40°/s
+    assert ages == pytest.approx([25.0, 50.0])  # 2° of turn at most: 67 ms at 30°/s
 
 
 def test_a_bad_corner_rejects_that_frames_reference():
@@ -154,7 +164,7 @@ def test_a_tent_is_solved_in_one_go_without_the_ambiguity():
         est = tracker.update(dets, i * FRAME_NS)
         if est is not None:
             errors.append(angle_deg(est.pose.R, truth.R))
-    assert len(errors) == 39
+    assert len(errors) == 40
     flat = ReferenceTracker(single_model("reference", "reference", 0, 40.0), K)
     flat_err = []
     for i in range(40):

@@ -86,8 +86,9 @@ def face_to_object(face: Face, marker_pose: Pose) -> Pose:
 
 def ippe_candidates(size: float, ideal: np.ndarray, k: np.ndarray) -> list[tuple[float, Pose]]:
     """Both IPPE solutions for one square face (marker -> camera), best reprojection first."""
-    for flags in (cv2.SOLVEPNP_IPPE_SQUARE, cv2.SOLVEPNP_IPPE):
-        # IPPE_SQUARE returns NaN on some exact squares (seen on noise-free projections)
+    for flags in (cv2.SOLVEPNP_IPPE_SQUARE, cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP):
+        # both IPPEs return NaN on some exact squares (a noise-free square centred on the principal
+        # point); SQPNP then gives the one solution
         _, rvecs, tvecs, errs = cv2.solvePnPGeneric(_square(size), ideal, k, None, flags=flags)
         cands = [(float(e), Pose(_rot(r), np.asarray(t, dtype=np.float64).ravel()))
                  for r, t, e in zip(rvecs, tvecs, np.asarray(errs).ravel())

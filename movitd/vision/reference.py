@@ -16,6 +16,8 @@ it is made (on a real 18-marker video 8 of 101 frames moved every position 42-58
   (reported held, with its age); its covariance grows with the age. Beyond that the reference is
   invalid; a measurement that keeps failing the consistency check for that long is taken as the
   new truth (the history is what was wrong).
+- A new start (nothing accepted within the hold) is taken at once when its other solution fits
+  `NEW_START_RATIO` times worse; an ambiguous one waits for the next frame to agree with it.
 - A reference body (tent, board) is solved jointly over its visible faces, which settles the
   ambiguity by construction; with one face in view it is a flat marker again.
 
@@ -36,6 +38,7 @@ from .pose import face_to_object, ippe_candidates
 from .uncertainty import DEFAULT_SIGMA_PX, pose_covariance, residual_sigma_px
 
 FORGET_S = 1.0  # a gap this long in the reference ends the flip test's history
+NEW_START_RATIO = 4.0  # a new start is taken at once when the other solution fits this much worse
 RATE_WINDOW_S = 0.15  # the reference's turn rate and speed are measured over this span
 
 
@@ -151,6 +154,7 @@ class ReferenceTracker:
         fits = self._candidates(detections)
         sigma = max([o.sigma_px] + [d.sigma_px for d in detections if d.sigma_px is not None])
         chosen = self._flip_test(fits, dt, sigma) if fits else None
+        decisive = len(fits) == 1 or (bool(fits) and fits[1].ssr > NEW_START_RATIO * max(fits[0].ssr, fits[0].n * sigma ** 2))
         if chosen is None or chosen.worst_face_px > self._reproj_limit():
             return self._held(t_ns)  # missed, or a corner is off and the pose is bent by it
         a = self._accepted
@@ -159,7 +163,9 @@ class ReferenceTracker:
                 return self._accept(chosen, t_ns, sigma)
             self._tentative = (chosen, t_ns)
             return self._held(t_ns)
-        # nothing recent to judge it by: a new start must be confirmed by the next frame
+        # nothing recent to judge it by: an ambiguous new start must be confirmed by the next frame
+        if decisive and chosen is fits[0]:
+            return self._accept(chosen, t_ns, sigma)
         tent = self._tentative
         self._tentative = (chosen, t_ns)
         if tent is not None and (t_ns - tent[1]) * 1e-6 <= o.hold_ms:

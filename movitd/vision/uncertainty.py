@@ -24,6 +24,7 @@ import numpy as np
 from .geometry import Pose
 
 P68_Z = 0.46770  # standard normal quantile of 0.68
+BLUR_SIGMA_SHARE = 0.15  # corner sigma per pixel of motion blur (bench/bench_accuracy.py, dim-fast-small)
 DEFAULT_SIGMA_PX = 0.05  # corner noise floor, 1 sigma per coordinate (bench/bench_accuracy.py: 60-80 % within 1 sigma)
 
 
@@ -92,12 +93,22 @@ def residual_sigma_px(rms_px: float, n_corners: int) -> float:
     return rms_px * math.sqrt(n_corners / dof) if dof > 0 else 0.0
 
 
-def corner_sigma_px(detector_sigmas: list[float | None], rms_px: float | None, n_corners: int) -> float:
+def corner_sigma_px(detector_sigmas: list[float | None], rms_px: float | None, n_corners: int,
+                    blur_px: float = 0.0) -> float:
     """Corner noise for one object's fit: the larger of the detector's edge-fit figure and what the
-    fit's own residual implies, never below DEFAULT_SIGMA_PX (what no residual shows: blur, bias)."""
+    fit's own residual implies, never below DEFAULT_SIGMA_PX; plus, in quadrature, a share of the
+    motion blur (an edge smeared over blur_px moves with how the smear is read, which no residual shows)."""
     measured = [s for s in detector_sigmas if s is not None]
     edges = float(np.sqrt(np.mean(np.square(measured)))) if measured else 0.0
-    return max(DEFAULT_SIGMA_PX, edges, residual_sigma_px(rms_px or 0.0, n_corners))
+    noise = max(DEFAULT_SIGMA_PX, edges, residual_sigma_px(rms_px or 0.0, n_corners))
+    return math.hypot(noise, BLUR_SIGMA_SHARE * blur_px)
+
+
+def blur_px(speed_mm_s: float | None, exposure_us: float, depth_mm: float, k: np.ndarray) -> float:
+    """How far an object moving at speed_mm_s smears in the image during one exposure (upper bound)."""
+    if not speed_mm_s or depth_mm <= 0:
+        return 0.0
+    return speed_mm_s * exposure_us * 1e-6 * float(k[0, 0]) / depth_mm
 
 
 def object_sigma_mm(corners: np.ndarray, pose: Pose, sigma_px: float, ref: Pose, ref_cov: np.ndarray,

@@ -25,7 +25,7 @@ def _noop() -> None:
 @dataclass
 class Frame:
     image: Any  # HxW uint8 numpy array, grayscale; may be a view into a camera buffer
-    seq: int  # counts frames delivered by this camera since it was opened
+    seq: int  # the sensor's frame index since open: a frame the reader missed is a gap (docs/protocol.md)
     t_capture_ns: int  # CLOCK_MONOTONIC, mid-exposure
     exposure_us: int  # as applied by the sensor (read back), not as requested
     gain: float  # analogue gain as applied

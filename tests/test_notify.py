@@ -13,6 +13,7 @@ from movitd import config
 from movitd.camera.base import CameraError
 from movitd.notify import Notifier
 from movitd.service import Service
+from service_helpers import Recording, wait_for
 
 pytest.importorskip("systemd.daemon", reason="systemd-python is not installed (.ci/run builds it)")
 
@@ -77,13 +78,6 @@ def run_in_thread(service):
     t = threading.Thread(target=service.run)
     t.start()
     return t
-
-
-def wait_for(condition, seconds=30.0):
-    end = time.monotonic() + seconds
-    while not condition() and time.monotonic() < end:
-        time.sleep(0.02)
-    return condition()
 
 
 def test_ready_status_watchdog_and_stopping_reach_the_notify_socket(notify_socket):
@@ -194,24 +188,6 @@ class Unplugged:
 
 def test_a_camera_out_for_3_s_is_reported_reopened_and_tracking_resumes_without_a_second_ready(notify_socket):
     from movitd.stream import Streamer
-
-    class Recording:
-        """A sink (movitd/sinks/base.py) that keeps what it is sent."""
-
-        description, format = "recording", "json"
-
-        def __init__(self):
-            self.messages = []
-
-        def send(self, message):
-            import json
-            self.messages.append(json.loads(message))
-
-        def stats(self):
-            return {}
-
-        def close(self):
-            pass
 
     cfg = config.parse(SIM)
     sink = Recording()

@@ -11,6 +11,7 @@ from movitd import config
 from movitd.camera.base import CameraError, Frame
 from movitd.capture import Capture, FrameQueue
 from movitd.service import Service
+from service_helpers import Recording
 
 
 def udp_receiver():
@@ -383,24 +384,6 @@ class GreyCamera:
 
     def set_exposure(self, exposure_us, gain):
         pass
-
-    def close(self):
-        pass
-
-
-class Recording:
-    """A sink (movitd/sinks/base.py) that keeps what it is sent, decoded."""
-
-    description, format = "recording", "json"
-
-    def __init__(self):
-        self.messages = []
-
-    def send(self, message):
-        self.messages.append(json.loads(message))
-
-    def stats(self):
-        return {"sent": len(self.messages)}
 
     def close(self):
         pass

@@ -9,6 +9,8 @@ import time
 
 import pytest
 
+from service_helpers import wait_for
+
 
 def config_text(sessions, interval_s=0.5, fps=30):
     return ("camera: {backend: synthetic, mode: [640, 480], fps: %g, synthetic: {seed: 2}}\n"
@@ -68,19 +70,19 @@ def frames_in(folder):
     return sum(m["class"] == "FRAME" for m in session_lines(folder)[1]) if folder.exists() else 0
 
 
-def wait_until(condition, seconds=60.0):
-    end = time.monotonic() + seconds
-    while not condition() and time.monotonic() < end:
-        time.sleep(0.05)
-    return condition()
-
-
-def test_sigterm_exits_0_within_2_s_with_the_session_file_complete(tmp_path, daemon_factory):
+@pytest.fixture
+def tracking(tmp_path, daemon_factory):
+    """A daemon writing its session to tmp_path/sessions, once it has tracked 30 frames."""
     sessions = tmp_path / "sessions"
     cfg = tmp_path / "movitd.yaml"
     cfg.write_text(config_text(sessions))
     d = daemon_factory(cfg)
-    assert wait_until(lambda: frames_in(sessions) >= 30), "\n".join(d.lines)
+    assert wait_for(lambda: frames_in(sessions) >= 30), "\n".join(d.lines)
+    return d, sessions, cfg
+
+
+def test_sigterm_exits_0_within_2_s_with_the_session_file_complete(tracking):
+    d, sessions, _ = tracking
     t0 = time.monotonic()
     d.p.send_signal(signal.SIGTERM)
     code = d.p.wait(timeout=30)
@@ -99,12 +101,8 @@ def test_sigterm_exits_0_within_2_s_with_the_session_file_complete(tmp_path, dae
     assert [m["msg_seq"] for m in messages] == list(range(len(messages))), "no message lost"
 
 
-def test_a_second_sigterm_during_shutdown_does_not_hang_it(tmp_path, daemon_factory):
-    sessions = tmp_path / "sessions"
-    cfg = tmp_path / "movitd.yaml"
-    cfg.write_text(config_text(sessions))
-    d = daemon_factory(cfg)
-    assert wait_until(lambda: frames_in(sessions) >= 10), "\n".join(d.lines)
+def test_a_second_sigterm_during_shutdown_does_not_hang_it(tracking):
+    d, sessions, _ = tracking
     d.p.send_signal(signal.SIGTERM)
     time.sleep(0.02)
     d.p.send_signal(signal.SIGTERM)
@@ -113,12 +111,8 @@ def test_a_second_sigterm_during_shutdown_does_not_hang_it(tmp_path, daemon_fact
     assert session_lines(sessions)[1][-1]["state"] == "stopped"
 
 
-def test_sighup_with_a_broken_config_keeps_the_running_one_and_a_good_one_replaces_it(tmp_path, daemon_factory):
-    sessions = tmp_path / "sessions"
-    cfg = tmp_path / "movitd.yaml"
-    cfg.write_text(config_text(sessions))
-    d = daemon_factory(cfg)
-    assert wait_until(lambda: frames_in(sessions) >= 10), "\n".join(d.lines)
+def test_sighup_with_a_broken_config_keeps_the_running_one_and_a_good_one_replaces_it(tracking):
+    d, sessions, cfg = tracking
 
     good = cfg.read_text()
     cfg.write_text(good.replace("size_mm: 60", "size_mm: -60"))  # a mistake made while editing
@@ -128,14 +122,14 @@ def test_sighup_with_a_broken_config_keeps_the_running_one_and_a_good_one_replac
     rejected = next(line for line in d.lines[mark:] if "keeping the running config" in line)
     assert f"SIGHUP: {cfg}:3: markers.reference.size_mm: must be > 0, got -60" in rejected
     before = frames_in(sessions)
-    assert wait_until(lambda: frames_in(sessions) >= before + 10), "tracking goes on with the old config"
+    assert wait_for(lambda: frames_in(sessions) >= before + 10), "tracking goes on with the old config"
     assert len(session_lines(sessions)[0]) == 1, "the same session: nothing was restarted"
 
     cfg.write_text(good.replace("fps: 30", "fps: 25"))  # fixed, and a real change
     mark = len(d.lines)
     d.p.send_signal(signal.SIGHUP)
     assert d.wait_for("restarting the session with it", after=mark), "\n".join(d.lines)
-    assert wait_until(lambda: len(session_lines(sessions)[0]) == 2 and
+    assert wait_for(lambda: len(session_lines(sessions)[0]) == 2 and
                       any(m["class"] == "FRAME" for m in json_lines(session_lines(sessions)[0][1])))
     hello = json_lines(session_lines(sessions)[0][1])[0]
     assert hello["class"] == "HELLO" and hello["fps"] == 25

@@ -23,6 +23,7 @@ from .capture import Capture, FrameQueue
 from .config import Config
 from .exposure import ExposurePlan, plan_exposure
 from .health import HealthServer, HealthServerError
+from .health.server import read_token
 from .notify import Notifier
 from .pipeline import FrameSizeError, Tracker
 from .protocol import load_key
@@ -105,7 +106,8 @@ class StateDebounce:
         self.announced, self._candidate, self._count = None, None, 0
 
 
-SETUP_ERRORS = (config_mod.ConfigError, ValueError, OSError)  # a config that cannot run (CalibrationError, KeyFileError are ValueErrors)
+# a config that cannot run (CalibrationError and KeyFileError are ValueErrors)
+SETUP_ERRORS = (config_mod.ConfigError, ValueError, OSError, HealthServerError)
 
 
 @dataclass(frozen=True)
@@ -128,6 +130,8 @@ class Setup:
         exposure = plan_exposure(cfg, markers)
         if cfg.auth.key_file is not None:
             load_key(cfg.auth.key_file)
+        if cfg.health.enabled and cfg.health.token_file is not None:
+            read_token(cfg.health.token_file)
         return cls(cfg, calibration, markers, exposure)
 
     @classmethod
@@ -241,6 +245,8 @@ class Service:
         finally:
             if self.next_setup is None:
                 self.notifier.stopping()
+            else:  # systemd waits for READY=1 from the next session
+                self.notifier.reloading()
             self.capture.stop()
             self._report_camera_events()
             if self.interval.tally.frames:  # the last, partial interval is logged too
@@ -365,5 +371,4 @@ class Daemon:
             if self._stopping:  # SIGTERM while the reload was under way
                 self.notifier.stopping()
                 return code
-            self.notifier.reloading()
             previous, setup = setup, service.next_setup

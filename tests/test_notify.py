@@ -215,3 +215,30 @@ def test_a_camera_out_for_3_s_is_reported_reopened_and_tracking_resumes_without_
     assert any(v.startswith("camera-lost: frontend has timed out") for v in status)
     back = next(i for i, v in enumerate(status) if v.startswith("camera-lost"))
     assert any(" fps, " in v for v in status[back + 1:]), "STATUS says tracking again"
+
+
+def test_sighup_reload_says_reloading_then_ready_again_and_a_failing_one_says_nothing(notify_socket, tmp_path):
+    from movitd.service import Daemon, Setup
+    path = tmp_path / "movitd.yaml"
+    path.write_text(SIM)
+    daemon = Daemon(Setup.load(path), Notifier.from_environment())
+    runner = threading.Thread(target=daemon.run)
+    runner.start()
+    try:
+        assert wait_for(lambda: notify_socket.values("READY") == ["1"])
+        path.write_text(SIM.replace("fps: 30", "fps: -30"))  # fails its check
+        first = daemon.service
+        daemon.reload()
+        assert wait_for(lambda: first._reload_requested is False)
+        path.write_text(SIM.replace("fps: 30", "fps: 25"))
+        daemon.reload()
+        assert wait_for(lambda: len(notify_socket.values("READY")) == 2)
+    finally:
+        daemon.stop()
+        runner.join(10)
+    msgs = [m for _, m in notify_socket.messages]
+    reloading = [i for i, m in enumerate(msgs) if "RELOADING" in m]
+    ready = [i for i, m in enumerate(msgs) if "READY" in m]
+    assert len(reloading) == 1 and ready[0] < reloading[0] < ready[1]
+    assert "MONOTONIC_USEC" in msgs[reloading[0]]
+    assert daemon.service is not first and daemon.service.cfg.camera.fps == 25

@@ -98,8 +98,7 @@ class Overlay:
                     cv2.drawMarker(img, at, colour, cv2.MARKER_CROSS, 14, 2, cv2.LINE_AA)
                     (tw, _), _ = cv2.getTextSize(name, font, 0.5, lw)
                     x = at[0] + 8 if at[0] + 8 + tw < img.shape[1] else at[0] - 8 - tw  # keep it in the picture
-                    cv2.putText(img, name, (x, at[1] - 8), font, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
-                    cv2.putText(img, name, (x, at[1] - 8), font, 0.5, colour, lw, cv2.LINE_AA)
+                    _label(img, name, (x, at[1] - 8), colour)
                 if o.valid and o.pos_mm is not None:
                     x, y, z = o.pos_mm
                     legend.append((f"{name}: {x:.0f} {y:.0f} {z:.0f} mm", _GOOD))
@@ -109,10 +108,19 @@ class Overlay:
                     legend.append((f"{name}: not seen", _OTHER))
         y = 18
         for text, colour in legend:
-            cv2.putText(img, text, (8, y), font, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
-            cv2.putText(img, text, (8, y), font, 0.5, colour, lw, cv2.LINE_AA)
+            _label(img, text, (8, y), colour)
             y += 18
         return img
+
+
+def _label(img: np.ndarray, text: str, at: tuple[int, int], colour: tuple[int, int, int]) -> None:
+    """Text on a dark box, readable on any floor (an outline drawn thicker would be wider: Hershey
+    glyphs advance with the thickness)."""
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    (w, h), base = cv2.getTextSize(text, font, 0.5, 1)
+    x, y = at
+    cv2.rectangle(img, (x - 2, y - h - 3), (x + w + 2, y + base), (0, 0, 0), -1)
+    cv2.putText(img, text, (x, y), font, 0.5, colour, 1, cv2.LINE_AA)
 
 
 class LiveView:

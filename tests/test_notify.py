@@ -189,17 +189,32 @@ class Unplugged:
 def test_a_camera_out_for_3_s_is_reported_reopened_and_tracking_resumes_without_a_second_ready(notify_socket):
     from movitd.stream import Streamer
 
+    import dataclasses
+    import urllib.error
+    import urllib.request
+
     cfg = config.parse(SIM)
+    cfg = dataclasses.replace(cfg, health=dataclasses.replace(cfg.health, port=0))  # any free port
     sink = Recording()
     service = Service(cfg, streamer=Streamer(cfg, sinks=[sink]), notifier=Notifier.from_environment())
     camera = Unplugged(service.camera, after=20, outage_s=3.0)
     service.capture.camera = camera
+
+    def healthz():
+        try:
+            return urllib.request.urlopen(f"{service.health.url}/healthz", timeout=10).status
+        except urllib.error.HTTPError as e:
+            return e.code
+
     runner = run_in_thread(service)
     try:
+        assert wait_for(lambda: service.frames > 0 and healthz() == 200)
         assert wait_for(lambda: camera.out_until is not None)
+        assert wait_for(lambda: healthz() == 503), "the endpoint says so while the camera is out"
         assert wait_for(lambda: time.monotonic() > camera.out_until and service.capture.stats.reopens >= 1)
         frames_after = service.frames
         assert wait_for(lambda: service.frames >= frames_after + 20), "tracking resumes"
+        assert wait_for(lambda: healthz() == 200)
     finally:
         service.stop()
         runner.join(10)

@@ -8,12 +8,18 @@ it is made (on a real 18-marker video 8 of 101 frames moved every position 42-58
   pair assigned to them by nearest rotation, and each hypothesis keeps an exponentially forgotten
   sum of its reprojection chi-square (time constant `evidence_s`). The one with the smaller sum is
   the reference. One frame in which the wrong pose happens to fit better no longer wins.
-- Checks on every new pose: a fit that leaves more than `max_reproj_px` (4 points of one marker, or
-  one face of a body) means a corner is off; a pose that turned further from the last accepted one
-  than the back can turn plus its noise is inconsistent. Either way the frame's reference is
-  rejected.
-- Hold: a missed or rejected reference is replaced by the last accepted pose for at most `hold_ms`
-  (reported held, with its age); its covariance grows with the age. Beyond that the reference is
+- Checks on every new pose: a fit that leaves more than `max_reproj_px` or `reproj_ratio` times the
+  recent typical RMS (4 points of one marker, or one face of a body) means a corner is off; a pose
+  that turned further from the last accepted one than `max_rate_deg_s` plus its measured turn rate
+  plus the noise allows is inconsistent. Either way the frame's reference is rejected.
+- Filter: accepted poses go through a constant-velocity filter on rotation and translation whose
+  steady-state gains come from each fit's own noise and the accelerations the back can have
+  (`turn_accel_deg_s2`, `accel_mm_s2`); on the rendered scenes it changes little, because the
+  flat reference's orientation error there is mostly a bias, not noise.
+- Hold: a missed or rejected reference is replaced by the last accepted pose for at most `hold_ms`,
+  and only while it would have moved less than `hold_turn_deg` / `hold_shift_mm` at its measured
+  rate (a handheld camera moves the reference fast: the old pose then stands for nothing); it is
+  reported held, with its age, and its covariance grows with the age. Beyond that the reference is
   invalid; a measurement that keeps failing the consistency check for that long is taken as the
   new truth (the history is what was wrong).
 - A new start (nothing accepted within the hold) is taken at once when its other solution fits

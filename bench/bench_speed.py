@@ -81,6 +81,7 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
     scores = {m: Score() for m in METHODS}
     ms = {m: [] for m in METHODS}
     calls = {m: 0.0 for m in METHODS}
+    stages: dict[str, float] = {}
     for seed in range(seeds):
         cfg, cal, renderer, markers, trackers = scene(seed, size, gain, exposure_us, distances[seed % len(distances)])
         recorded = []
@@ -101,8 +102,32 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
             for frame in recorded:
                 tracker.process(frame)
             prof.disable()
-            calls[m] += pstats.Stats(prof).prim_calls / len(recorded) / seeds
-    return scores, ms, calls
+            st = pstats.Stats(prof)
+            calls[m] += st.prim_calls / len(recorded) / seeds
+            if m == "movitd":
+                for stage, share in stage_shares(st).items():
+                    stages[stage] = stages.get(stage, 0.0) + share / seeds
+    return scores, ms, calls, stages
+
+
+STAGES = {  # (file name, function) -> where movitd's per-frame time goes
+    "search: ArUco in windows and acquisition bands": ("detect.py", "quads"),
+    "search: corner refinement and checks": ("detect.py", "refine"),
+    "search: acquisition bands (ArUco included)": ("search.py", "_acquire"),
+    "pose: bracelets and singles (pose.py)": ("pose.py", "solve"),
+    "reference over time (reference.py)": ("reference.py", "update"),
+    "sigma_mm (uncertainty.py)": ("uncertainty.py", "object_sigma_mm"),
+}
+
+
+def stage_shares(st: pstats.Stats) -> dict[str, float]:
+    """Share of Tracker.process's cumulative time in each stage (cProfile, so relative, not absolute)."""
+    total = sum(v[3] for k, v in st.stats.items() if k[0].endswith("pipeline.py") and k[2] == "process")
+    out = {}
+    for stage, (file, func) in STAGES.items():
+        ct = sum(v[3] for k, v in st.stats.items() if k[0].endswith(file) and k[2] == func)
+        out[stage] = ct / max(total, 1e-12)
+    return out
 
 
 def reacquisition(seed: int, size: tuple[int, int], gain: float, exposure_us: int, distance: float) -> dict[str, str]:
@@ -128,27 +153,29 @@ def reacquisition(seed: int, size: tuple[int, int], gain: float, exposure_us: in
     return {m: f"reference {ref_back[m] or 'never'}, all {back[m] or 'never'}" for m in METHODS}
 
 
-def cost_by_markers(size: tuple[int, int], gain: float, exposure_us: int, n: int) -> list[tuple[int, dict[str, float]]]:
-    """ms/frame p50 against the markers drawn: 0 (markers hidden), the scene's own, and extra single markers."""
+def cost_by_markers(size: tuple[int, int], gain: float, exposure_us: int, n: int) -> list[tuple[str, int, dict[str, float]]]:
+    """ms/frame p50 against the markers in view: none (all hidden), the reference alone, the reference
+    with 5 and with 20 single markers (no bracelets), and the bench's own scene (reference + 4 bracelets)."""
     out = []
-    for extra in (None, 0, 6, 16):
-        singles = ""
-        if extra:
-            # small flat markers across the upper back, 21+ ids
-            singles = "  singles:\n" + "".join(f"    s{i}: {{id: {21 + i}, size_mm: 12}}\n" for i in range(extra))
-        cfg, cal, renderer, markers, trackers = scene(0, size, gain, exposure_us, 450.0, singles)
+    for label, singles in (("hidden", None), ("reference", 0), ("ref + 5 singles", 5), ("ref + 20 singles", 20),
+                           ("ref + 4 bracelets", -1)):
+        text = ""
+        if singles is not None and singles >= 0:
+            text = "  bracelets: {}\n" + ("  singles:\n" if singles else "") + "".join(
+                f"    s{i}: {{id: {21 + i}, size_mm: 15}}\n" for i in range(singles))
+        cfg, cal, renderer, markers, trackers = scene(0, size, gain, exposure_us, 450.0, text)
         times = {m: [] for m in METHODS}
         drawn = []
-        hidden = (0.0, 1e9) if extra is None else None
+        hidden = (0.0, 1e9) if singles is None else None
         for frame, truth in frames(renderer, n, exposure_us, gain, hidden):
             corners = renderer.true_corners(truth) if truth.markers_drawn else {}
-            drawn.append(sum(1 for name, faces in truth.face_view_deg.items() for mid, deg in faces.items()
+            drawn.append(sum(1 for faces in truth.face_view_deg.values() for mid, deg in faces.items()
                              if deg < 90 and mid in corners and _inside(corners[mid], cal.size)))
             for m, tracker in trackers.items():
                 t0 = time.thread_time()
                 tracker.process(frame)
                 times[m].append(1e3 * (time.thread_time() - t0))
-        out.append((int(np.median(drawn)), {m: float(np.median(v[5:])) for m, v in times.items()}))
+        out.append((label, int(np.median(drawn)), {m: float(np.median(v[5:])) for m, v in times.items()}))
     return out
 
 
@@ -176,8 +203,10 @@ def main() -> None:
     print("| size     | method    | p50 ms | p95 ms | mean mm | p95 mm | tracked % | outliers % | calls/frame |")
     print("|----------|-----------|--------|--------|---------|--------|-----------|------------|-------------|")
     p95 = {}
+    shares: dict = {}
     for size in ((1296, 972), (640, 480)):
-        scores, ms, calls = accuracy_and_cost(a.seeds, a.frames, size, a.gain, a.exposure_us, distances)
+        scores, ms, calls, stages = accuracy_and_cost(a.seeds, a.frames, size, a.gain, a.exposure_us, distances)
+        shares[size] = stages
         for m in METHODS:
             s, t = scores[m], np.array(ms[m])
             e = np.array(s.errors) if s.errors else np.array([np.nan])
@@ -188,6 +217,10 @@ def main() -> None:
         r50 = np.median(ms["prototype"]) / np.median(ms["movitd"])
         r95 = np.percentile(ms["prototype"], 95) / np.percentile(ms["movitd"], 95)
         print(f"| {size[0]}x{size[1]:<4} | ratio     | prototype/movitd: p50 {r50:.1f}x, p95 {r95:.1f}x |")
+    print()
+    print("where movitd's time goes (share of Tracker.process under cProfile; the rest is the pipeline's own glue):")
+    for stage in STAGES:
+        print(f"  {stage:<50} " + "  ".join(f"{s[0]}x{s[1]}: {100 * shares[s][stage]:4.1f} %" for s in shares))
     print()
     for size in ((1296, 972), (640, 480)):
         fps = ", ".join(f"{1e3 / (p95[(size, 'movitd')] * f):.1f} fps at {f:.0f}x" for f in PI3_FACTORS)
@@ -201,10 +234,10 @@ def main() -> None:
         print(f"  {size[0]}x{size[1]}: " + "; ".join(f"{m}: {v}" for m, v in r.items()))
     print()
     print("cost against the markers in view (1296x972, p50 ms/frame):")
-    print("| markers in view | movitd | prototype |")
-    print("|-----------------|--------|-----------|")
-    for count, t in cost_by_markers((1296, 972), a.gain, a.exposure_us, 40):
-        print(f"| {count:15d} | {t['movitd']:6.2f} | {t['prototype']:9.2f} |")
+    print("| scene             | markers in view | movitd | prototype |")
+    print("|-------------------|-----------------|--------|-----------|")
+    for label, count, t in cost_by_markers((1296, 972), a.gain, a.exposure_us, 40):
+        print(f"| {label:<17} | {count:15d} | {t['movitd']:6.2f} | {t['prototype']:9.2f} |")
     print(f"outliers: position error > {OUTLIER_MM} mm")
 
 

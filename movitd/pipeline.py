@@ -20,11 +20,12 @@ from .vision.motion import Track, blur_speed_limit_mm_s
 from .vision.pose import PoseSolver, rvec_of
 from .vision.reference import ReferenceEstimate, ReferenceTracker
 from .vision.search import Outline, Search, Window, detection_window, object_window
-from .vision.uncertainty import corner_sigma_px, object_sigma_mm, pose_covariance
+from .vision.uncertainty import blur_px, corner_sigma_px, object_sigma_mm, pose_covariance
 
 
 UNPOSED_MAX_NS = 60_000_000  # an unposed sighting guides the next frame or two (40 fps)
 UNPOSED_PAD_FACES = 1.5
+WINDOW_REFRESH_FRAMES = 4  # a bracelet re-found face by face still gets its window every 4th frame
 
 
 class FrameSizeError(ValueError):
@@ -39,6 +40,10 @@ class TrackerOptions:
     blur_gamma: float = 0.5  # motion.blur_gamma: blur allowed in one exposure, in grid cells (too_fast)
     acquire_bands: int = 3  # a lost object is searched for over this many frames (one band each)
     acquire_decimate: int = 2
+    # re-find last frame's faces from their predicted corners (edge fit + code check, no ArUco) before
+    # any window search: measured slower on one core (p50 10.0 against 9.1 ms, p95 20 against 14 ms,
+    # cluttered 1296x972 at gain 6), since its edge passes cost what the window's ArUco call saves
+    refind: bool = False
 
 
 class Tracker:
@@ -57,6 +62,9 @@ class Tracker:
         self._outlines = {m.name: Outline.of(m) for m in markers.objects}
         self._unposed: dict[str, tuple[int, list[Detection]]] = {}  # seen last frame, but with no pose to predict from
         self.search = Search(self.detector, calibration.size, options.acquire_decimate, options.acquire_bands)
+        self._corners: dict[int, tuple] = {}  # marker id -> (t, corners, t before, corners before)
+        self._last_t: int | None = None
+        self._frames = 0
 
     def reset(self) -> None:
         """Forget the previous frame's poses (a new session, or a camera that was reopened)."""
@@ -65,6 +73,8 @@ class Tracker:
         for track in self._tracks.values():
             track.reset()
         self.search.reset()
+        self._corners.clear()
+        self._last_t = None
 
     def process(self, frame: Frame) -> FrameRecord:
         if frame.image.shape[1::-1] != tuple(self.calibration.size):
@@ -104,19 +114,29 @@ class Tracker:
         return ReferenceEstimate(found.pose, cov, found.reproj_px, found.faces)
 
     def _detect(self, image, t: int) -> list[Detection]:
-        """Tracking by prediction (vision/search.py): windows where the tracked objects will be,
-        one acquisition band while any object is lost, a second look when the reference is not
-        where it should be."""
+        """Tracking by prediction (vision/search.py): faces seen last frame re-found from their
+        predicted corners; a window where an object will be when that fails (and every few frames
+        for a bracelet, whose other faces turn into view); one acquisition band while any object
+        is lost; a second look when the reference is not where it should be."""
         if self.options.method == "prototype" or self.options.search == "full":
             return self.detector.detect(image)
+        self._frames += 1
+        ids, predicted = self._predicted_corners(t) if self.options.refind else ([], None)
+        direct = self.detector.track(image, predicted, ids) if ids else []
+        got = {d.id for d in direct}
         windows: dict[str, Window] = {}
         acquire = False
         k, dist = self.calibration.camera_matrix, self.calibration.dist_coeffs
-        for model in self.markers.objects:
+        for index, model in enumerate(self.markers.objects):
             track = self._tracks[model.name]
-            predicted = track.prediction(t)
-            w = None if predicted is None else object_window(self._outlines[model.name], predicted[0], predicted[1], k, dist,
-                                                             predicted[2], self.calibration.size)
+            expected = [f.id for f in model.faces if f.id in ids]
+            refresh = len(model.faces) > 1 and (self._frames + index) % WINDOW_REFRESH_FRAMES == 0
+            if expected and all(i in got for i in expected) and not refresh:
+                continue  # every face it showed last frame is found again: no window
+            predicted_pose = track.prediction(t)
+            w = None if predicted_pose is None else object_window(
+                self._outlines[model.name], predicted_pose[0], predicted_pose[1], k, dist, predicted_pose[2],
+                self.calibration.size)
             unposed = self._unposed.get(model.name)
             if w is None and unposed is not None and t - unposed[0] <= UNPOSED_MAX_NS:
                 # seen last frame without a pose (a reference not yet accepted, a face too oblique):
@@ -128,12 +148,40 @@ class Tracker:
             else:
                 windows[model.name] = w
                 acquire = acquire or not track.found_last
-        found = self.search.find(image, list(windows.values()), acquire, whole=not windows)
+        by_id = {d.id: d for d in direct}
+        if windows or acquire:
+            for d in self.search.find(image, list(windows.values()), acquire, whole=not windows and not direct):
+                by_id[d.id] = d
         ref = self.markers.reference
         ref_window = windows.get(ref.name)
-        if ref_window is not None and not any(d.id in ref.ids for d in found):
-            found += self.search.find_again(image, ref_window)
+        if ref_window is not None and not any(i in by_id for i in ref.ids):
+            for d in self.search.find_again(image, ref_window):
+                by_id[d.id] = d
+        found = list(by_id.values())
+        self._remember_corners(found, t)
         return found
+
+    def _predicted_corners(self, t: int) -> tuple[list[int], np.ndarray]:
+        """Faces seen in the last frame and where their corners will be now (constant image velocity)."""
+        ids, out = [], []
+        for marker_id, (t1, c1, t0, c0) in self._corners.items():
+            if t1 != self._last_t or t <= t1:
+                continue
+            if t0 is not None and 0 < t1 - t0 <= 2 * (t - t1):
+                out.append(c1 + (c1 - c0) * ((t - t1) / (t1 - t0)))
+            else:
+                out.append(c1)
+            ids.append(marker_id)
+        return ids, (np.array(out) if out else np.zeros((0, 4, 2)))
+
+    def _remember_corners(self, found: list[Detection], t: int) -> None:
+        last = self._corners
+        self._corners = {}
+        for d in found:
+            prev = last.get(d.id)
+            self._corners[d.id] = (t, d.image, None, None) if prev is None or prev[0] != self._last_t else \
+                (t, d.image, prev[0], prev[1])
+        self._last_t = t
 
     def _moved(self, model: RigidModel, pose: Pose | None, t: int) -> None:
         track = self._tracks[model.name]
@@ -164,7 +212,8 @@ class Tracker:
             return ObjectState(False, None, found.faces, found.reproj_px, cam, speed_mm_s=speed, too_fast=too_fast)
         pos = tuple(float(x) for x in in_reference_frame(ref.pose, found.pose.t))
         corners = np.concatenate([model.face(i).corners for i in found.faces])
-        sigma_px = corner_sigma_px([d.sigma_px for d in dets if d.id in found.faces], found.reproj_px, len(corners))
+        sigma_px = corner_sigma_px([d.sigma_px for d in dets if d.id in found.faces], found.reproj_px, len(corners),
+                                   blur_px(speed, exposure_us, float(found.pose.t[2]), self.solver.k))
         sigma = object_sigma_mm(corners, found.pose, sigma_px, ref.pose, ref.cov, self.solver.k)
         return ObjectState(True, pos, found.faces, found.reproj_px, cam, sigma_mm=sigma, speed_mm_s=speed,
                            too_fast=too_fast)

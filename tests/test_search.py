@@ -123,3 +123,44 @@ def test_merging_keeps_windows_that_only_touch_apart():
     out = merge_windows([a, b, c])
     assert len(out) == 2
     assert Window(0, 0, 110, 110, 30, 40) in out
+
+
+@pytest.fixture(scope="module")
+def small_face():
+    import cv2
+    from movitd.sim.render import Optics, Sensor, render_single_marker
+    from movitd.vision.detect import MarkerDetector
+    from movitd.vision.geometry import Pose
+    R = cv2.Rodrigues(np.array([0.3, -0.2, 0.0]))[0] @ np.diag([1.0, -1.0, -1.0])
+    img = render_single_marker(CAL, "DICT_4X4_50", 3, 20.0, Pose(R, np.array([30.0, -20.0, 500.0])),
+                               optics=Optics(CAL), sensor=Sensor(CAL.size, 0, 1.0))
+    return img, MarkerDetector("DICT_4X4_50", {3, 4}, CAL)
+
+
+@pytest.mark.parametrize("shift_px", [0.0, 2.5, 5.0])
+def test_a_face_is_re_found_from_predicted_corners_up_to_half_a_cell_off(small_face, shift_px):
+    img, det = small_face  # 50 px across, q = 8.4 px
+    predicted = img.corners_px + np.array([0.8, -0.6]) * shift_px
+    found = det.track(img.image, predicted[None], [3])
+    assert len(found) == 1 and found[0].id == 3
+    assert np.linalg.norm(found[0].image - img.corners_px, axis=1).max() < 0.15
+
+
+def test_re_finding_checks_the_code_under_the_corners(small_face):
+    img, det = small_face
+    assert det.track(img.image, img.corners_px[None], [4]) == []  # another id's code
+    assert det.track(img.image, np.roll(img.corners_px, 1, axis=0)[None], [3]) == []  # turned a quarter
+
+
+def test_tracking_with_re_finding_stays_as_accurate():
+    renderer, markers = scene(seed=0)
+    trackers = {r: Tracker(markers, "DICT_4X4_50", CAL, TrackerOptions(refind=r)) for r in (True, False)}
+    err = {r: [] for r in trackers}
+    for i in range(30):
+        image, truth = renderer.render(i / 40, 4000, 2.0, t_ns=i * FRAME_NS)
+        for r, tracker in trackers.items():
+            for name, limb in tracker.process(Frame(image, i, i * FRAME_NS, 4000, 2.0)).limbs.items():
+                if limb.valid:
+                    err[r].append(np.linalg.norm(np.array(limb.pos_mm) - truth.limbs_ref_mm[name]))
+    assert len(err[True]) >= len(err[False]) - 2
+    assert np.mean(err[True]) < np.mean(err[False]) + 0.3

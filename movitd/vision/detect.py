@@ -31,6 +31,9 @@ FIT_LIMIT_REL = 0.006  # of the marker's side
 FIT_REJECT_FACTOR = 2.0  # no alternative fits within this many limits: drop the marker
 EDGE_SCATTER_PX = 0.5  # an edge's points scatter this much (RMS) about its line: check its corners
 EDGE_MISS_PX = 3.0  # edge_support_px's distance for a profile that found no edge
+PREDICTED_HALFWIDTH_Q = 0.6  # track(): profiles reach this far into the borders (q), catching ±0.5q
+CODE_MIN_CONTRAST = 25.0  # grey levels between the code's white and black cells
+CODE_MAX_WRONG_CELLS = 1  # of 36 (the border and the 4x4 code)
 SIGMA_FLOOR_PX = 0.01
 
 
@@ -88,6 +91,13 @@ class MarkerDetector:
         aruco_dict = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
         self._aruco = cv2.aruco.ArucoDetector(aruco_dict, self._params)
         self._cells = aruco_dict.markerSize + 2  # grid cells across the black square (6 for MoViT)
+        self._bits = {i: _expected_cells(aruco_dict, i) for i in self.ids if i < len(aruco_dict.bytesList)}
+        c = self._cells
+        u = (np.arange(c) + 0.5) / c
+        # 4 samples per cell, a quarter cell either side of its centre, on the unit square
+        off = np.array([[-0.25, -0.25], [0.25, -0.25], [-0.25, 0.25], [0.25, 0.25]]) / c
+        centres = np.stack(np.meshgrid(u, u), axis=-1).reshape(-1, 2)  # row-major: (x, y)
+        self._cell_samples = (centres[:, None, :] + off[None]).reshape(-1, 2)
         self._k = calibration.camera_matrix
         self._dist = calibration.dist_coeffs
         self._undistort_needed = bool(np.any(self._dist != 0))
@@ -163,6 +173,53 @@ class MarkerDetector:
         ideal = self._undistort(quads)
         return [Detection(marker_ids[i], quads[i], ideal[i]) for i in range(len(marker_ids))]
 
+    def track(self, gray: np.ndarray, predicted: np.ndarray, marker_ids: list[int]) -> list[Detection]:
+        """Markers re-found from their predicted corners (n, 4, 2 image pixels) without ArUco.
+
+        A wide edge pass (profiles reaching PREDICTED_HALFWIDTH_Q into each border, so a corner
+        predicted within ~q/2 is caught) brings the corners in, the usual refinement and its checks
+        follow, and the id is confirmed by reading the code cells under the new corners. A marker
+        that fails any of this is not returned (the caller searches its window).
+        """
+        if not marker_ids:
+            return []
+        edge_pts, good = self._edge_pass(gray, predicted, PREDICTED_HALFWIDTH_Q)
+        fit = _EdgeFit(edge_pts, good)
+        ideal = fit.corners(self._undistort(predicted))
+        ok = fit.w.sum(axis=-1).min(axis=-1) >= 4
+        if not np.any(ok):
+            return []
+        idx = np.flatnonzero(ok)
+        image = self._distort(ideal[idx])
+        found = self._refine_edges(gray, image, [marker_ids[i] for i in idx], np.zeros(len(idx)))
+        if not found:
+            return []
+        code_ok = self.code_matches(gray, np.array([d.image for d in found]), [d.id for d in found])
+        return [d for d, keep in zip(found, code_ok) if keep]
+
+    def code_matches(self, gray: np.ndarray, quads: np.ndarray, marker_ids: list[int]) -> np.ndarray:
+        """Per quad: do the cells under it read as marker `id` in this orientation (black border, code bits)?"""
+        n = len(marker_ids)
+        unit = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], np.float32)
+        pts = np.empty((n, len(self._cell_samples), 2), np.float32)
+        for i in range(n):
+            h = cv2.getPerspectiveTransform(unit, quads[i].astype(np.float32))
+            pts[i] = cv2.perspectiveTransform(self._cell_samples[None].astype(np.float32), h)[0]
+        vals = cv2.remap(gray, pts[..., 0], pts[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        cells = vals.astype(np.float64).reshape(n, -1, 4).mean(axis=2)  # (n, 36)
+        out = np.zeros(n, bool)
+        for i, marker_id in enumerate(marker_ids):
+            expect = self._bits.get(marker_id)
+            if expect is None:
+                continue
+            white, black = cells[i][expect], cells[i][~expect]
+            if white.size == 0 or white.mean() - black.mean() < CODE_MIN_CONTRAST:
+                continue
+            mid = 0.5 * (white.mean() + black.mean())
+            wrong = int(np.sum(white < mid) + np.sum(black > mid))
+            out[i] = wrong <= CODE_MAX_WRONG_CELLS
+        return out
+
     # -- corner refinement from edges ---------------------------------------------------------
 
     def _undistort(self, pts: np.ndarray) -> np.ndarray:
@@ -217,7 +274,10 @@ class MarkerDetector:
             ideal, s = ideal_pts[i], float(sigma[i])
             err = self.square_fit_px(ideal)
             if moved[i] or scattered[i] or err > limit[i]:
-                choice = self._mend(gray, fit, i, ideal, grown_ideal[i], float(limit[i]))
+                # a refinement that moved but fits a square and has straight edges only has ArUco's
+                # corners to compete with; the full set of alternatives is for a corner in doubt
+                only_aruco = not scattered[i] and err <= limit[i]
+                choice = self._mend(gray, fit, i, ideal, grown_ideal[i], float(limit[i]), err, only_aruco)
                 if choice is None:
                     continue  # no consistent set of corners: a missing marker beats a wrong one
                 ideal, err = choice
@@ -254,26 +314,29 @@ class MarkerDetector:
         return np.median(dist.reshape(len(candidates), -1), axis=1)
 
     def _mend(self, gray: np.ndarray, fit: "_EdgeFit", i: int, refined: np.ndarray, aruco: np.ndarray,
-              limit: float) -> tuple[np.ndarray, float] | None:
+              limit: float, refined_err: float, only_aruco: bool) -> tuple[np.ndarray, float] | None:
         """The alternative corner set that best fits both the image's edges and a square, or None when none is a square's view."""
-        cands = [refined, aruco, *fit.mended_corners(i, refined)]
-        for k in range(4):  # refined corners with one of ArUco's, and the reverse
-            c = refined.copy()
-            c[k] = aruco[k]
-            cands.append(c)
-            c = aruco.copy()
-            c[k] = refined[k]
-            cands.append(c)
+        cands = [refined, aruco]
+        if not only_aruco:
+            cands += fit.mended_corners(i, refined)
+            for k in range(4):  # refined corners with one of ArUco's, and the reverse
+                c = refined.copy()
+                c[k] = aruco[k]
+                cands.append(c)
+                c = aruco.copy()
+                c[k] = refined[k]
+                cands.append(c)
         # both judges in pixels: the edges' support alone follows a stripe that biased the edges
         # themselves, the square's fit alone barely sees one bad corner (square_fit_px)
-        fits = np.array([self.square_fit_px(c) for c in cands])
+        fits = np.array([refined_err] + [self.square_fit_px(c) for c in cands[1:]])
         score = self.edge_support_px(gray, np.array(cands)) + fits
         best = int(np.argmin(score))
         if fits[best] > FIT_REJECT_FACTOR * limit:
             return None
         return cands[best], float(fits[best])
 
-    def _edge_pass(self, gray: np.ndarray, image_pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _edge_pass(self, gray: np.ndarray, image_pts: np.ndarray,
+                   halfwidth_q: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Edge points (n, 4, m, 2) in undistorted pixels along each quad edge, and which are usable."""
         n = len(image_pts)
         a = image_pts  # (n, 4, 2): edge k runs from corner k to corner k+1
@@ -288,7 +351,8 @@ class MarkerDetector:
         normal = np.where(flip, -normal, normal)  # outward: toward the white border
         # the border cells across edge k are as wide as the neighbouring edges are long / cells
         q = (np.roll(length, 1, axis=1) + np.roll(length, -1, axis=1)) / (2.0 * self._cells)
-        half = np.clip(self.options.profile_halfwidth_q * q, 1.5, 12.0)  # (n, 4, 1) px
+        hq = self.options.profile_halfwidth_q if halfwidth_q is None else halfwidth_q
+        half = np.clip(hq * q, 1.5, 12.0 * hq / self.options.profile_halfwidth_q)  # (n, 4, 1) px
         # sample points: (n, 4, m, p, 2)
         t = self._t[None, None, :, None, None]
         s = self._s[None, None, None, :, None]
@@ -325,6 +389,15 @@ class MarkerDetector:
         good = (contrast > 20.0) & (np.abs(offset) < 0.8)
         ideal_edge = self._undistort(edge_pts.reshape(-1, 1, 2)).reshape(n, 4, m, 2)
         return ideal_edge, good.reshape(n, 4, m)
+
+
+def _expected_cells(dictionary: cv2.aruco.Dictionary, marker_id: int) -> np.ndarray:
+    """The 6x6 cells of marker `id` as printed, row-major from its top-left: True = white."""
+    bits = cv2.aruco.Dictionary.getBitsFromByteList(dictionary.bytesList[marker_id:marker_id + 1],
+                                                      dictionary.markerSize)
+    cells = np.zeros((dictionary.markerSize + 2,) * 2, bool)
+    cells[1:-1, 1:-1] = bits.astype(bool)
+    return cells.ravel()
 
 
 _UNIT_SQUARE = np.array([[-0.5, 0.5, 0.0], [0.5, 0.5, 0.0], [0.5, -0.5, 0.0], [-0.5, -0.5, 0.0]])

@@ -25,7 +25,7 @@ from .detect import Detection, MarkerDetector
 from .geometry import RigidModel
 
 WINDOW_FACE_PX = 40.0  # windows are scaled down so that their largest face is about this wide
-MIN_SCALED_FACE_PX = 22.0  # ... but never below this for their smallest
+MIN_SCALED_FACE_PX = 22.0  # ... but never below this for their smallest (24/18 measured no faster, less accurate)
 PERIMETER_RANGE = (0.3, 1.5)  # candidate perimeters accepted, relative to 4x the predicted face side
 ACQUIRE_MIN_FACE_PX = 14.0  # smallest face (full-resolution px) the acquisition looks for
 ACQUIRE_MAX_FACE_PX = 400.0

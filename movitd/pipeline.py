@@ -65,6 +65,7 @@ class Tracker:
         self._corners: dict[int, tuple] = {}  # marker id -> (t, corners, t before, corners before)
         self._last_t: int | None = None
         self._frames = 0
+        self._min_face_mm = min(f.size for m in markers.objects for f in m.faces)
 
     def reset(self) -> None:
         """Forget the previous frame's poses (a new session, or a camera that was reopened)."""
@@ -159,6 +160,11 @@ class Tracker:
                 by_id[d.id] = d
         found = list(by_id.values())
         self._remember_corners(found, t)
+        if found:
+            # the smallest configured face at the scale of the farthest marker found
+            self.search.smallest_face_px = min(
+                float(np.linalg.norm(d.image[0] - d.image[2])) / 1.4142 / self._owner[d.id][1].size
+                for d in found) * self._min_face_mm
         return found
 
     def _predicted_corners(self, t: int) -> tuple[list[int], np.ndarray]:

@@ -164,3 +164,31 @@ def test_tracking_with_re_finding_stays_as_accurate():
                     err[r].append(np.linalg.norm(np.array(limb.pos_mm) - truth.limbs_ref_mm[name]))
     assert len(err[True]) >= len(err[False]) - 2
     assert np.mean(err[True]) < np.mean(err[False]) + 0.3
+
+
+def test_far_small_faces_are_acquired_at_full_resolution():
+    # dim-fast-small: the camera 1000 mm away, 18-25 px faces that a halved frame loses
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from bench_tracking import visible_objects
+
+    cfg = config.parse("""\
+camera: {backend: synthetic, mode: [1296, 972], fps: 40, exposure_us: 2500, gain: 8,
+         synthetic: {seed: 0, scenario: dim-fast-small}}
+markers:
+  reference: {id: 0, size_mm: 60}
+""")
+    renderer, markers = Renderer(cfg, CAL), marker_set(cfg.markers)
+    tracker = Tracker(markers, "DICT_4X4_50", CAL)
+    missed = eligible = 0
+    for i in range(8):
+        image, truth = renderer.render(i / 40, 2500, 8.0, t_ns=i * FRAME_NS)
+        record = tracker.process(Frame(image, i, i * FRAME_NS, 2500, 8.0))
+        seen = visible_objects(renderer, markers, truth, CAL.size)
+        if i >= 3:
+            for name, limb in record.limbs.items():
+                eligible += seen[name] and seen["reference"]
+                missed += seen[name] and seen["reference"] and not limb.valid
+    assert tracker.search.smallest_face_px < 36  # so the acquisition ran undecimated
+    assert eligible > 10 and missed == 0

@@ -26,8 +26,10 @@ from .geometry import RigidModel
 
 WINDOW_FACE_PX = 40.0  # windows are scaled down so that their largest face is about this wide
 MIN_SCALED_FACE_PX = 22.0  # ... but never below this for their smallest (24/18 measured no faster, less accurate)
+SMALL_FACE_PX = 30.0  # windows with faces smaller than this keep both adaptive-threshold passes
 PERIMETER_RANGE = (0.3, 1.5)  # candidate perimeters accepted, relative to 4x the predicted face side
 ACQUIRE_MIN_FACE_PX = 14.0  # smallest face (full-resolution px) the acquisition looks for
+ACQUIRE_DECIMATED_FACE_PX = 18.0  # decimate only while the smallest expected face stays this wide
 ACQUIRE_MAX_FACE_PX = 400.0
 
 
@@ -135,6 +137,9 @@ class Search:
         self.decimate = decimate
         self.bands = bands
         self._band = 0
+        # the smallest face (px) expected in view, from the markers found (Tracker sets it): far,
+        # small faces are lost by a decimated search, so then the acquisition runs at full size
+        self.smallest_face_px: float | None = None
         w, h = image_size
         overlap = int(ACQUIRE_MAX_FACE_PX * 0.5)  # a face up to twice this tall lies wholly in some band
         step = (h + (bands - 1) * overlap) / bands
@@ -143,6 +148,7 @@ class Search:
 
     def reset(self) -> None:
         self._band = 0
+        self.smallest_face_px = None
 
     def find(self, gray: np.ndarray, windows: list[Window], acquire: bool, whole: bool = False) -> list[Detection]:
         """Markers in the windows, plus one acquisition band when `acquire` (the whole decimated frame
@@ -190,6 +196,8 @@ class Search:
             crop = cv2.resize(crop, (crop.shape[1] // d, crop.shape[0] // d), interpolation=cv2.INTER_AREA)
         perimeter = (PERIMETER_RANGE[0] * 4.0 * w.face_min_px * scale,
                      PERIMETER_RANGE[1] * 4.0 * w.face_max_px * scale)
+        if thresholds == "window" and w.face_min_px * scale < SMALL_FACE_PX:
+            thresholds = "tuned"  # small faces in dim light need the 5 px pass too
         q, ids = self.detector.quads(crop, perimeter, thresholds)
         if ids:
             q = _to_frame(q, scale, w.x0, w.y0)
@@ -203,13 +211,15 @@ class Search:
             y0, y1 = self._band_rows[self._band]
             self._band = (self._band + 1) % self.bands
         d = self.decimate
+        if self.smallest_face_px is not None and self.smallest_face_px / d < ACQUIRE_DECIMATED_FACE_PX:
+            d = 1
         crop = gray[y0:y1]
         if d > 1:
             crop = cv2.resize(crop, (crop.shape[1] // d, crop.shape[0] // d), interpolation=cv2.INTER_AREA)
         perimeter = (4.0 * ACQUIRE_MIN_FACE_PX / d, 4.0 * ACQUIRE_MAX_FACE_PX / d)
         # halved, the faces are ~20-30 px: the single 25 px threshold pass of the windows finds
         # them (all 9 of a cluttered frame's, at 0.57x the two passes' cost)
-        q, ids = self.detector.quads(crop, perimeter, "window")
+        q, ids = self.detector.quads(crop, perimeter, "window" if d > 1 else "tuned")
         if ids:
             q = _to_frame(q, 1.0 / d, 0, y0)
         return q, ids, float(d)

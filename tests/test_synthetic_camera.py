@@ -469,6 +469,21 @@ def test_reference_occlusion_is_in_the_truth_and_in_the_image(calibration):
     assert shares[1.8] == 1.0 and 0 < shares[1.4] < 0.2 and 0.1 < shares[2.2] < 0.3, shares
 
 
+def test_an_occluder_covers_every_face_it_crosses_in_the_image(calibration):
+    """The strap over a tent's first face runs over the ridge onto the second: both are in the truth."""
+    cfg = config.parse(DEMO.replace("background: clean}", "scenario: reference-occluded}").replace(
+        "reference: {id: 0, size_mm: 60}", "reference: {ids: [0, 21], size_mm: 40, layout: tent, fold_deg: 110}"))
+    r = Renderer(cfg, calibration)
+    image, truth = r.render(0.5, 4000, 2.0)
+    assert truth.covered == {} and {0, 21} <= set(detect(image))
+    for t in (1.8, 2.2):  # the blanket over the whole body, the strap along the ridge
+        image, truth = r.render(t, 4000, 2.0)
+        assert truth.covered.get(21, 0.0) > 0.1, (t, truth.covered)
+        assert 21 not in detect(image), f"t={t}: face 21 read though its border is covered"
+    # nothing else in the scene lies under the strap: no single or bracelet face is listed
+    assert set(truth.covered) == {0, 21}
+
+
 def test_markers_vanish_inside_the_hide_window(calibration):
     cfg = config.parse(DEMO.replace("background: clean}", "background: clean, hide_markers_s: [1.0, 2.0]}"))
     r = Renderer(cfg, calibration)

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from ..config import SyntheticConfig
-from ..vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
+from ..vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame, square_corners
 from .scenarios import SCENARIOS, resolve
 
 DESIGN_SPEED_MM_S = 304.0  # 95th-percentile wrist speed of infants on the SIPPC robot (section 2.4)
@@ -175,6 +175,11 @@ class SceneTruth:
     covered: dict[int, float] = field(default_factory=dict)  # marker id -> share of its 8q outline covered (> 0 only)
 
 
+def _normalised(points_cam: np.ndarray) -> np.ndarray:
+    """Camera-frame points on the image plane z = 1 (float32 (N, 2), for cv2's polygon routines)."""
+    return (points_cam[:, :2] / points_cam[:, 2:3]).astype(np.float32)
+
+
 def _limb_slot(name: str, index: int) -> str:
     n = name.lower()
     side = "left" if "left" in n or n.startswith("l_") else "right" if "right" in n or n.startswith("r_") else None
@@ -267,15 +272,33 @@ class Scene:
         local = np.hstack([patch.local, np.full((len(patch.local), 1), lift_mm)])
         return f.centre + local @ f.rotation.T
 
-    def _covered(self, t_s: float) -> dict[int, float]:
+    def _covered(self, t_s: float, body: Pose, poses: dict[str, Pose]) -> dict[int, float]:
+        """Marker id -> share of its 8q outline, as the camera sees it, under this instant's occluders.
+
+        The occluders are drawn over everything in the image (the renderer's last layer), so a
+        strap laid over the reference's first face also covers whatever it crosses beyond that
+        face: the other faces of a reference body, a single or a bracelet under it. Shares are
+        taken in the image: the ratio of areas on the normalised image plane (x/z, y/z) equals
+        the ratio in pixels, as the camera matrix is affine there.
+        """
+        covers = [_normalised(body.apply(self.patch_points(p, 1.0))) for p in self.occluders(t_s)]
+        if not covers:
+            return {}
         out: dict[int, float] = {}
-        for p in self.occluders(t_s):
-            f = self.markers.reference.faces[p.face]
-            h = self._reference_half(p.face)
-            outline = _rect(-h, h, -h, h).astype(np.float32)
-            area, _ = cv2.intersectConvexConvex(outline, p.local.astype(np.float32))
-            if area > 0:
-                out[f.id] = min(out.get(f.id, 0.0) + float(area) / (4.0 * h * h), 1.0)
+        models = {m.name: m for m in self.markers.objects}
+        for name, pose in poses.items():
+            for f in models[name].faces:
+                outline = _normalised(pose.apply(f.centre + square_corners(f.size * 8.0 / 6.0) @ f.rotation.T))
+                whole = abs(float(cv2.contourArea(outline)))
+                if whole <= 0.0:
+                    continue
+                share = 0.0
+                for cover in covers:
+                    area, _ = cv2.intersectConvexConvex(outline, cover)
+                    share += max(float(area), 0.0) / whole
+                share = round(min(share, 1.0), 6)  # float area sums: a wholly covered face reads 1.0
+                if share > 0.0:
+                    out[f.id] = share
         return out
 
     def _body_outline(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -450,7 +473,7 @@ class Scene:
                 views[f.id] = math.degrees(math.acos(float(np.clip(normal @ to_cam, -1.0, 1.0))))
             face_view[name] = views
         single_names = set(st.singles)
-        covered = self._covered(t_s) if markers_drawn else {}
+        covered = self._covered(t_s, st.body, {"reference": st.reference, **objects}) if markers_drawn else {}
         if markers_drawn:
             hidden = frozenset(i for i, share in covered.items() if share >= 0.999)
         else:

@@ -161,9 +161,10 @@ class Tracker:
         found = list(by_id.values())
         self._remember_corners(found, t)
         if found:
-            # the smallest configured face at the scale of the farthest marker found
+            # the smallest configured face at the scale of the farthest marker found (its longest
+            # side: a face seen obliquely is foreshortened across, not along, the turn)
             self.search.smallest_face_px = min(
-                float(np.linalg.norm(d.image[0] - d.image[2])) / 1.4142 / self._owner[d.id][1].size
+                float(np.linalg.norm(d.image - np.roll(d.image, 1, axis=0), axis=1).max()) / self._owner[d.id][1].size
                 for d in found) * self._min_face_mm
         return found
 

@@ -55,16 +55,17 @@ def test_no_speed_before_two_measurements_and_none_after_reset():
     assert f.speed_mm_s is None and not f.started
 
 
-def test_a_track_predicts_for_a_quarter_second_then_gives_up():
+def test_a_track_predicts_for_a_tenth_of_a_second_then_gives_up():
     track = Track()
     assert track.prediction(0) is None
     track.seen(0, np.eye(3), (0.0, 0.0, 400.0))
     track.seen(FRAME_NS, np.eye(3), (7.6, 0.0, 400.0))
     R, pos, pad = track.prediction(2 * FRAME_NS)
     assert pos[0] == pytest.approx(15.2, abs=1.5)
-    _, _, pad_later = track.prediction(6 * FRAME_NS)
+    _, _, pad_later = track.prediction(4 * FRAME_NS)
     assert pad_later > pad  # missed frames widen the window
-    assert track.prediction(FRAME_NS + 300_000_000) is None
+    assert pad_later <= 3.0 + 500.0 * 3 * FRAME_NS * 1e-9  # but no further than 500 mm/s would go
+    assert track.prediction(FRAME_NS + 150_000_000) is None
 
 
 def test_blur_limit_is_eq_3_8_turned_round():

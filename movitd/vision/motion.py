@@ -99,7 +99,7 @@ class ConstantVelocity:
         self.updates += 1
 
 
-COAST_NS = 250_000_000  # an object unseen this long is searched for by acquisition only
+COAST_NS = 100_000_000  # an object unseen this long is left to the acquisition (a window would cover the frame)
 PAD_MIN_MM = 3.0
 FIRST_SPEED_MM_S = 500.0  # velocity unknown after one sighting: cover this speed
 INNOVATION_MEMORY = 0.1  # weight of the newest prediction error in its running mean square
@@ -152,4 +152,7 @@ class Track:
         if f.updates < 3:
             return self.R, f.predict(t_ns), PAD_MIN_MM + FIRST_SPEED_MM_S * dt * 1e-9
         steps = max(dt / max(self._dt_ns, 1), 1.0)
-        return self.R, f.predict(t_ns), PAD_MIN_MM + 3.0 * math.sqrt(self._msq) * steps * steps
+        pad = 3.0 * math.sqrt(self._msq) * steps * steps
+        # never wider than the distance covered at FIRST_SPEED_MM_S: an object whose poses jump
+        # (a flipped single face) would otherwise get a window as large as the frame
+        return self.R, f.predict(t_ns), PAD_MIN_MM + min(pad, FIRST_SPEED_MM_S * dt * 1e-9)

@@ -39,6 +39,25 @@ def test_faces_go_round_the_limb_counter_clockwise_at_the_inscribed_radius():
         np.testing.assert_allclose((f.corners - f.centre) @ f.normal, 0, atol=1e-12)
 
 
+def test_a_band_net_closes_round_the_polygon_its_faces_lie_on():
+    """With a band t thick the faces' outline is the n-gon round D + 2t: edges of neighbouring
+    faces meet, and the black square is 0.75 of that wider face."""
+    n, d, t = 5, 32.0, 1.5
+    b = bracelet_model("w", (1, 2, 3, 4, 5), d, thickness_mm=t)
+    w = (d + 2 * t) * math.tan(math.pi / n)
+    assert all(f.size == pytest.approx(0.75 * w) for f in b.faces)
+    # the right edge of face k (centre + w/2 along its marker x) is the left edge of face k + 1
+    for k in range(n):
+        f, g = b.faces[k], b.faces[(k + 1) % n]
+        right = f.centre + f.rotation[:, 0] * w / 2
+        left = g.centre - g.rotation[:, 0] * w / 2
+        np.testing.assert_allclose(right, left, atol=1e-9)
+    # the same model as a net printed for the band's outer diameter with no thickness
+    outer = bracelet_model("w", (1, 2, 3, 4, 5), d + 2 * t)
+    for f, g in zip(b.faces, outer.faces):
+        np.testing.assert_allclose(f.corners, g.corners, atol=1e-9)
+
+
 def test_face_size_override():
     b = bracelet_model("a", (1, 2, 3, 4, 5), 37, face_size_mm=20)
     assert all(f.size == 20 for f in b.faces)

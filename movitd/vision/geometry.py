@@ -6,10 +6,11 @@ Conventions (README "Geometry" says the same):
 - Marker frame = OpenCV's: origin at the centre, x right, y up on the printed marker, z out of
   it; corners in ArUco order top-left, top-right, bottom-right, bottom-left.
 - A bracelet with n faces on a limb of diameter D has face width w = D·tan(π/n) (eq 3.4); its
-  black square is 0.75·w unless `face_size_mm` says otherwise.
+  black square is 0.75·w unless `face_size_mm` says otherwise. On a band of `thickness_mm` t the
+  faces lie on the polygon round D + 2t: w = (D + 2t)·tan(π/n), centres at (D + 2t)/2.
 - Bracelet frame: origin on the limb axis at the faces' mid-height, z along the limb pointing
   distally. Face k has outward normal (cos 2πk/n, sin 2πk/n, 0), its centre at D/2 + thickness
-  along it; the marker's +y is the bracelet's +z and its +x is z × normal.
+  along it (the face width follows that polygon too); the marker's +y is the bracelet's +z and its +x is z × normal.
 - Reference frame: a flat reference is its own marker frame. A reference body (`markers.reference`
   with `ids` and `layout`) has a frame that plays the same part, x to the infant's right, y towards
   the head, z out of the back:
@@ -95,10 +96,17 @@ def single_model(name: str, kind: str, marker_id: int, size: float) -> RigidMode
 
 def bracelet_model(name: str, ids: tuple[int, ...], diameter_mm: float,
                    face_size_mm: float | None = None, thickness_mm: float = 0.0) -> RigidModel:
+    """A bracelet of len(ids) faces on a limb of `diameter_mm`, printed on a band `thickness_mm` thick.
+
+    The faces lie on the band's outer surface, the regular n-gon inscribing a circle of D + 2t:
+    their centres at (D + 2t)/2 and their width (D + 2t)·tan(π/n), so a net printed for that
+    polygon closes (a width from D alone would leave a gap of n·2t·tan(π/n) round the band).
+    """
     n = len(ids)
-    w = face_width(diameter_mm, n)
+    polygon_mm = diameter_mm + 2.0 * thickness_mm
+    w = face_width(polygon_mm, n)
     size = face_size_mm if face_size_mm is not None else 0.75 * w
-    radius = diameter_mm / 2.0 + thickness_mm
+    radius = polygon_mm / 2.0
     z = np.array([0.0, 0.0, 1.0])
     faces = []
     for k, marker_id in enumerate(ids):

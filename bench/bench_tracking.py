@@ -11,7 +11,8 @@ frames in which the reference and at least one face of the limb turn within 70°
 lie wholly inside the image. Seeds cycle through reference distances (--distances) so that the
 bracelets range over 300-600 mm.
 
-    python3 bench/bench_tracking.py [--seeds 6] [--frames 150] [--speed 304]
+    python3 bench/bench_tracking.py [--seeds 6] [--frames 150] [--speed 304] [--scenario NAME]
+        [--exposure-us 4000] [--gain 2] [--search predict|full]
 """
 
 from __future__ import annotations
@@ -35,8 +36,8 @@ from movitd.sim.render import Renderer  # noqa: E402
 from movitd.vision.geometry import marker_set  # noqa: E402
 
 SCENE = """\
-camera: {{backend: synthetic, mode: [1296, 972], fps: 40, exposure_us: 4000, gain: 2.0,
-          synthetic: {{seed: {seed}, distance_mm: {distance}, speed_mm_s: {speed}}}}}
+camera: {{backend: synthetic, mode: [1296, 972], fps: 40, exposure_us: {exposure}, gain: {gain},
+          synthetic: {{seed: {seed}, distance_mm: {distance}, speed_mm_s: {speed}, scenario: {scenario}}}}}
 markers:
   dictionary: DICT_4X4_50
   reference: {{id: 0, size_mm: 60}}
@@ -98,13 +99,14 @@ def visible_objects(renderer: Renderer, markers, truth, size: tuple[int, int]) -
 
 
 def run(seeds: int, frames: int, speed: float, distances: list[float], exposure_us: int,
-        search: str = "predict") -> dict[str, Score]:
+        search: str = "predict", scenario: str = "normal", gain: float = 2.0) -> dict[str, Score]:
     cv2.setNumThreads(1)  # "on one core"
     scores = {"movitd": Score(), "prototype": Score()}
     seen_distance: list[float] = []
     seen_speed: list[float] = []
     for seed in range(seeds):
-        cfg = config.parse(SCENE.format(seed=seed, distance=distances[seed % len(distances)], speed=speed))
+        cfg = config.parse(SCENE.format(seed=seed, distance=distances[seed % len(distances)], speed=speed,
+                                        exposure=exposure_us, gain=gain, scenario=scenario))
         cal = nominal_ov5647(cfg.camera.mode)
         renderer = Renderer(cfg, cal)
         markers = marker_set(cfg.markers)
@@ -133,13 +135,15 @@ def main() -> None:
     ap.add_argument("--speed", type=float, default=304.0, help="95th-percentile limb speed, mm/s")
     ap.add_argument("--distances", default="300,375,450", help="camera to reference marker, mm, one per seed in turn")
     ap.add_argument("--exposure-us", type=int, default=4000)
+    ap.add_argument("--gain", type=float, default=2.0)
+    ap.add_argument("--scenario", default="normal", help="camera.synthetic.scenario (movitd/sim/scenarios.py)")
     ap.add_argument("--search", choices=("predict", "full"), default="predict",
                     help="movitd's search: windows from the motion model, or the whole frame every frame")
     a = ap.parse_args()
     distances = [float(d) for d in a.distances.split(",")]
-    scores = run(a.seeds, a.frames, a.speed, distances, a.exposure_us, a.search)
-    print(f"{a.seeds} seeds x {a.frames} frames, 1296x972, {a.speed:.0f} mm/s, exposure {a.exposure_us} us,"
-          f" reference at {a.distances} mm")
+    scores = run(a.seeds, a.frames, a.speed, distances, a.exposure_us, a.search, a.scenario, a.gain)
+    print(f"{a.seeds} seeds x {a.frames} frames, 1296x972, scenario {a.scenario}, {a.speed:.0f} mm/s, "
+          f"exposure {a.exposure_us} us, gain {a.gain}, reference at {a.distances} mm, search {a.search}")
     print("| method     | mean mm |  p95 mm |   max mm | tracked%| outlier% | ms/frame |")
     print("|------------|---------|---------|----------|---------|----------|----------|")
     for name, s in scores.items():

@@ -151,7 +151,9 @@ class Tracker:
                 acquire = acquire or not track.found_last
         by_id = {d.id: d for d in direct}
         if windows or acquire:
-            for d in self.search.find(image, list(windows.values()), acquire, whole=not windows and not direct):
+            # without the reference no position is valid: while it is lost, search all of the frame
+            ref_lost = self.markers.reference.name not in windows and not self._tracks[self.markers.reference.name].found_last
+            for d in self.search.find(image, list(windows.values()), acquire, whole=ref_lost or not windows and not direct):
                 by_id[d.id] = d
         ref = self.markers.reference
         ref_window = windows.get(ref.name)

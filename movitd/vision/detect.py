@@ -271,7 +271,7 @@ class MarkerDetector:
         limit = np.maximum(FIT_LIMIT_MIN_PX, FIT_LIMIT_REL * side)
         out = []
         for i, marker_id in enumerate(marker_ids):
-            ideal, s = ideal_pts[i], float(sigma[i])
+            ideal, s, image = ideal_pts[i], float(sigma[i]), image_pts[i]
             err = self.square_fit_px(ideal)
             if moved[i] or scattered[i] or err > limit[i]:
                 # a refinement that moved but fits a square and has straight edges only has ArUco's
@@ -280,8 +280,8 @@ class MarkerDetector:
                 choice = self._mend(gray, fit, i, ideal, grown_ideal[i], float(limit[i]), err, only_aruco)
                 if choice is None:
                     continue  # no consistent set of corners: a missing marker beats a wrong one
-                ideal, err = choice
-            image = image_pts[i] if ideal is ideal_pts[i] else self._distort(ideal)
+                if choice[0] is not ideal:
+                    ideal, image = choice[0], self._distort(choice[0])
             out.append(Detection(marker_id, image, ideal, s))
         return out
 

@@ -8,7 +8,10 @@ Depends on the standard library only (pyserial for serial), never on OpenCV or n
         if isinstance(got.message, Frame) and not got.late:
             positions = got.message.by_name()   # name -> Tracked(valid, pos_mm, ...)
 
-Loss and reordering come from `msg_seq` (see docs/protocol.md, "Loss and reordering"). Latency
+Loss and reordering come from `msg_seq` (see docs/protocol.md, "Loss and reordering"). The
+daemon's `msg_seq` runs on across a configuration reload's new session, so one window serves two
+outputs (UDP and serial) even when the slower one still delivers the old session's last messages
+after the new session's HELLO: they are older numbers, duplicates of copies already taken. Latency
 capture→send is measured by the daemon and carried in every FRAME; capture→receive is only
 meaningful when sender and receiver read the same CLOCK_MONOTONIC (same machine), so it is
 computed only when asked (`same_clock=True`, `listen --same-clock`).
@@ -38,6 +41,7 @@ class Received:
     message: Message
     t_recv_ns: int  # receiver's CLOCK_MONOTONIC
     late: bool  # arrived after a newer message (reordered); a position in it is already stale
+    session: int | None = None  # the HELLO session this message belongs to (None before any HELLO)
 
 
 class SeqTracker:
@@ -56,6 +60,10 @@ class SeqTracker:
     def reset(self) -> None:
         self.highest = None
         self._seen = 0
+
+    def is_newer(self, seq: int) -> bool:
+        """Ahead of every number seen so far (or nothing seen yet)."""
+        return self.highest is None or 0 < (seq - self.highest) & 0xFFFFFFFF < HALF
 
     def update(self, seq: int, restart_allowed: bool = True) -> str:
         """"new", "late", "duplicate", "restart" — or "replay" for a number far behind when restarts
@@ -107,6 +115,10 @@ class Receiver:
         self.clock = clock
         self.seq = SeqTracker(window)
         self.hello: Hello | None = None
+        self.sessions = 0  # sessions announced by a HELLO, reloads and restarts alike
+        self._session_start: int | None = None  # msg_seq of the current session's first HELLO seen
+        self._previous: Hello | None = None  # the session a reload replaced: names its late messages
+        self._past_sessions: collections.deque[int] = collections.deque(maxlen=16)
         self.digest_changes = 0
         self.frames = 0
         self.frame_gaps = 0  # camera frames the daemon skipped (FRAME.seq gaps among in-order frames)
@@ -122,17 +134,19 @@ class Receiver:
         t_recv = self.clock() if t_recv_ns is None else t_recv_ns
         try:
             msg = decode(data, self.key, self.hello.names if self.hello else None)
+            straggler = self._is_from_previous_session(msg)  # of the session a reload replaced
+            if straggler and not isinstance(msg, Hello):
+                msg = decode(data, self.key, self._previous.names)  # its objects by its own HELLO's names
         except ProtocolError as e:
             self.rejected[_reason(str(e))] += 1
             log.debug("rejected: %s", e)
             return None
-        if isinstance(msg, Hello):
-            if self.hello is None or msg.session != self.hello.session:
-                self.seq.reset()
-                self._last_frame_seq = None
-            elif msg.digest != self.hello.digest:
-                self.digest_changes += 1
-            self.hello = msg
+        if straggler:
+            session = self._previous.session
+        elif isinstance(msg, Hello):
+            session = self._on_hello(msg)
+        else:
+            session = self.hello.session if self.hello else None
         # with a key, a number far behind is a replay until a HELLO announces a new session: it must
         # not move the window, or the genuine messages after it would count as a burst of loss
         order = self.seq.update(msg.msg_seq, restart_allowed=self.key is None)
@@ -154,13 +168,49 @@ class Receiver:
                 if self._last_frame_seq is not None and msg.seq > self._last_frame_seq + 1:
                     self.frame_gaps += msg.seq - self._last_frame_seq - 1
                 self._last_frame_seq = msg.seq
-        elif isinstance(msg, (Status, Heartbeat)):
+        elif isinstance(msg, (Status, Heartbeat)) and not late:  # a late one's state is already stale
             self.state = msg.state
-        return Received(msg, t_recv, late)
+        return Received(msg, t_recv, late, session)
+
+    def _on_hello(self, msg: Hello) -> int:
+        """A HELLO of the current session, or of a session never seen: a reload's or a restart's.
+
+        A reload's session continues `msg_seq` (its HELLO is newer than everything seen), so the
+        window goes on and the old session's late copies stay duplicates or late messages. Only a
+        HELLO that is not newer -- the daemon process restarted and counts from 0 -- resets it."""
+        if self.hello is not None and msg.session == self.hello.session:
+            if msg.digest != self.hello.digest:
+                self.digest_changes += 1
+            self.hello = msg
+            return msg.session
+        if msg.session in self._past_sessions:  # an old session's HELLO arriving late
+            return msg.session
+        self.sessions += 1
+        if self.seq.is_newer(msg.msg_seq):  # a reload (or the first HELLO heard)
+            self._previous = self.hello
+        else:  # a restart: numbers from 0 again, nothing before it can be told apart
+            self.seq.reset()
+            self._previous = None
+        if self.hello is not None:
+            self._past_sessions.append(self.hello.session)
+        self._last_frame_seq = None
+        self._session_start = msg.msg_seq
+        self.hello = msg
+        return msg.session
+
+    def _is_from_previous_session(self, msg: Message) -> bool:
+        """Numbered before the current session's first HELLO, after a reload: the old session's."""
+        if self._previous is None or self._session_start is None:
+            return False
+        if isinstance(msg, Hello):
+            return msg.session == self._previous.session
+        behind = (self._session_start - msg.msg_seq) & 0xFFFFFFFF
+        return 0 < behind < HALF
 
     def summary(self) -> dict:
         s = self.seq
-        d = {"received": s.received, "frames": self.frames, "lost": s.lost, "reordered": s.reordered,
+        d = {"received": s.received, "frames": self.frames, "sessions": self.sessions, "lost": s.lost,
+             "reordered": s.reordered,
              "duplicates": s.duplicates, "restarts": s.restarts, "loss_pct": round(100 * s.loss_fraction, 3),
              "frames_skipped_by_daemon": self.frame_gaps, "rejected": dict(self.rejected), "unknown": self.unknown,
              "state": self.state, "send_latency_us": self.send_latency_us.as_dict()}

@@ -4,8 +4,8 @@ docs/protocol.md is the specification; this module is its reference implementati
 deliberately stdlib-only (struct, json, binascii, hmac) so that `movitd.client` can
 be imported on the gesture computer without OpenCV or numpy.
 
-Every message, in either encoding, carries `msg_seq`: one counter per daemon session, +1 for
-every message of any type. A receiver finds link loss and reordering from its gaps; the FRAME's
+Every message, in either encoding, carries `msg_seq`: one counter per daemon process, +1 for
+every message of any type, running on across a reload's new session (docs/protocol.md §7.1). A receiver finds link loss and reordering from its gaps; the FRAME's
 own `seq` (the camera frame number) tells frames the daemon skipped apart from frames the link
 lost.
 """

@@ -143,7 +143,7 @@ class Service:
     """One config, one streaming session: camera -> tracker -> streamer until stopped, ended or reloaded."""
 
     def __init__(self, cfg: Config, streamer: Streamer | None = None, notifier: Notifier | None = None,
-                 setup: Setup | None = None):
+                 setup: Setup | None = None, first_msg_seq: int = 0):
         setup = setup if setup is not None else Setup.of(cfg)
         self.cfg = cfg = setup.cfg
         self.calibration = setup.calibration
@@ -155,7 +155,8 @@ class Service:
         self.tracker = Tracker(self.markers, cfg.markers.dictionary, self.calibration)
         self.camera = make_camera(cfg, self.calibration, self.exposure.exposure_us)
         self.camera.set_exposure(self.exposure.exposure_us, self.exposure.gain)  # the plan's gain, clipped
-        self.streamer = streamer if streamer is not None else Streamer(cfg)  # last: nothing opened before can fail
+        # last: nothing opened before can fail; msg_seq goes on from the session a reload replaced
+        self.streamer = streamer if streamer is not None else Streamer(cfg, first_msg_seq=first_msg_seq)
         self.queue = FrameQueue(depth=1)  # always the newest frame: latency over completeness
         self.board = StatusBoard(cfg, self.calibration)  # what the health endpoint reads
         self.health = HealthServer(cfg.health, self.board, self.streamer) if cfg.health.enabled else None
@@ -353,9 +354,10 @@ class Daemon:
 
     def run(self, max_frames: int | None = None) -> int:
         setup, previous = self.setup, None
+        msg_seq = 0  # msg_seq counts the process's messages: each session continues it (protocol.md §7)
         while True:
             try:
-                service = Service(setup.cfg, notifier=self.notifier, setup=setup)
+                service = Service(setup.cfg, notifier=self.notifier, setup=setup, first_msg_seq=msg_seq)
             except SETUP_ERRORS as e:  # e.g. a camera backend that cannot be built
                 if previous is None:
                     raise
@@ -372,3 +374,4 @@ class Daemon:
                 self.notifier.stopping()
                 return code
             previous, setup = setup, service.next_setup
+            msg_seq = service.streamer.next_msg_seq

@@ -1,6 +1,9 @@
 """The Streamer: what the service calls to send frames, state changes and keep-alives to every sink.
 
-One Streamer per daemon session. It numbers every message (`msg_seq`), encodes each once per
+One Streamer per daemon session. It numbers every message (`msg_seq`) and a reload's new Streamer
+continues the number where the old one stopped (`first_msg_seq`): the counter belongs to the
+daemon process, so a receiver fed by two outputs sees the old session's late copies as older
+messages, not as new ones (docs/protocol.md §7). It encodes each message once per
 encoding in use, hands the bytes to the sinks and keeps the periodic messages going (HELLO every
 5 s for receivers that start late, HEARTBEAT at 1 Hz while no limb or single has been tracked for a
 second, whether frames flow or not: that is when the robot has no positions and must still hear why).
@@ -31,7 +34,7 @@ HEARTBEAT_INTERVAL_NS = 1_000_000_000
 
 class Streamer:
     def __init__(self, cfg: Config, sinks: list[Sink] | None = None, clock: Callable[[], int] = time.monotonic_ns,
-                 session: int | None = None):
+                 session: int | None = None, first_msg_seq: int = 0):
         # the key first: refuse to start before any output is opened
         key = load_key(cfg.auth.key_file) if cfg.auth.key_file is not None else None
         self.session = session if session is not None else int.from_bytes(os.urandom(4), "little")
@@ -45,7 +48,7 @@ class Streamer:
         self.encoder = Encoder(self.limbs, self.singles, key)
         self._formats = tuple(sorted({s.format for s in self.sinks}))
         self._log = RateLimitedLog(log)
-        self._msg_seq = 0
+        self._first_msg_seq = self._msg_seq = first_msg_seq  # the process's count: a reload passes it on
         self._frames = 0
         self._errors = 0
         self._state: str | None = None  # the last STATUS sent; HEARTBEATs say "starting" before the first
@@ -62,7 +65,8 @@ class Streamer:
         self._last_tracked = now  # the first HEARTBEAT comes a second after start if nothing is tracked
         self._hello(now)
         self._state = "starting"  # the camera is being opened (issue 12: documented, was never sent)
-        self._send(Status(self._next_seq(), now, self._state, ""))
+        # its own clock read: "after the HELLO" must be visible in t_sent_ns (issue 12)
+        self._send(Status(self._next_seq(), self.clock(), self._state, ""))
         log.info("streaming session %08x to %s (digest %s%s)", self.session,
                  ", ".join(s.description for s in self.sinks) or "no outputs", self.digest,
                  ", HMAC-tagged" if self.authenticated else "")
@@ -122,7 +126,8 @@ class Streamer:
                 sinks[name] = s.stats()
             except Exception as e:
                 sinks[name] = {"stats_error": repr(e)}
-        return {"session": f"{self.session:08x}", "state": self._state or "starting", "messages": self._msg_seq,
+        return {"session": f"{self.session:08x}", "state": self._state or "starting",
+                "messages": self._msg_seq - self._first_msg_seq,
                 "frames": self._frames, "errors": self._errors, "sinks": sinks}
 
     def close(self) -> None:
@@ -137,6 +142,11 @@ class Streamer:
                 s.close()
             except Exception as e:
                 log.warning("%s: close failed: %r", s.description, e)
+
+    @property
+    def next_msg_seq(self) -> int:
+        """The `msg_seq` the next message takes; a reload's new Streamer starts from it."""
+        return self._msg_seq
 
     # --- internals ---
 

@@ -70,6 +70,53 @@ def test_a_new_session_in_hello_restarts_the_books_without_counting_loss():
     assert rx.seq.lost == 0 and rx.seq.restarts == 0 and rx.hello.session == 2
 
 
+def test_a_reload_continues_msg_seq_and_the_old_sessions_late_messages_keep_their_own_names():
+    """A reload's HELLO is newer than the old session's messages: the window goes on, and a
+    message of the old session that the faster output lost arrives late, named by its own HELLO."""
+    renamed = ("a", "b", "c", "d")
+    rx = Receiver()
+    rx.feed(Encoder(LIMBS).hello_binary(hello(1)))
+    for i in range(1, 10):
+        if i != 8:  # msg 8 is lost on the faster output
+            rx.feed(Encoder(LIMBS).frame_binary(record(i), i, 2_000_000_000))
+    rx.feed(Encoder(renamed).hello_binary(Hello(10, 2, 0, "ffffffffffffffff", 40.0, "t", renamed, ())))
+    rx.feed(Encoder(renamed).frame_binary(record(0), 11, 2_000_000_000))
+    late = rx.feed(Encoder(LIMBS).frame_binary(record(8), 8, 2_000_000_000))  # from the slower output
+    assert late is not None and late.late and late.session == 1
+    assert tuple(late.message.by_name()) == LIMBS
+    assert rx.feed(Encoder(LIMBS).frame_binary(record(9), 9, 2_000_000_000)) is None  # a duplicate
+    assert rx.seq.lost == 0 and rx.seq.reordered == 1 and rx.sessions == 2 and rx.hello.session == 2
+    assert rx.state is None or rx.state != "stopped"
+
+
+def test_an_old_sessions_hello_arriving_late_does_not_switch_the_session_back():
+    enc = Encoder(LIMBS)
+    rx = Receiver()
+    rx.feed(enc.hello_binary(hello(1, msg_seq=0)))
+    for i in range(1, 5):
+        rx.feed(enc.frame_binary(record(i), i, 2_000_000_000))  # the periodic HELLO, 5, is lost
+    rx.feed(enc.hello_binary(hello(2, msg_seq=6)))
+    rx.feed(Encoder(LIMBS).frame_binary(record(0), 7, 2_000_000_000))
+    got = rx.feed(enc.hello_binary(hello(1, msg_seq=5)))  # the slower output's copy
+    assert got is not None and got.late and got.session == 1
+    assert rx.hello.session == 2 and rx.sessions == 2
+    got = rx.feed(enc.frame_binary(record(1), 8, 2_000_000_000))
+    assert got is not None and got.session == 2 and not got.late
+
+
+def test_a_restart_after_a_short_run_resets_the_window_even_within_64_messages():
+    """The process restarted: its HELLO is msg_seq 0 again, behind the old run's few messages."""
+    enc = Encoder(LIMBS)
+    rx = Receiver(key=None)
+    rx.feed(enc.hello_binary(hello(1)))
+    for i in range(1, 10):
+        rx.feed(enc.frame_binary(record(i), i, 2_000_000_000))
+    rx.feed(enc.hello_binary(hello(2, msg_seq=0)))
+    got = [rx.feed(enc.frame_binary(record(i), i, 2_000_000_000)) for i in range(1, 5)]
+    assert all(g is not None and not g.late and g.session == 2 for g in got)
+    assert rx.seq.lost == 0 and rx.seq.duplicates == 0 and rx.sessions == 2
+
+
 def test_a_changed_configuration_digest_within_a_session_is_noticed():
     enc = Encoder(LIMBS)
     rx = Receiver()

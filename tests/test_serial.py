@@ -299,3 +299,93 @@ def test_port_missing_at_start_is_reported_and_opened_when_it_appears(tmp_path, 
         assert [m.seq for m in got if isinstance(m, Frame)] == [1]
     finally:
         pair.stop()
+
+
+def test_one_receiver_fed_by_udp_and_the_serial_line_takes_every_frame_once_across_a_reload(pty, tmp_path):
+    """The reviewer's set-up, live: a real Daemon (movitd/service.py) streaming to UDP and to the
+    pty, reloaded as SIGHUP does; one Receiver takes both copies in the order they arrive. The serial
+    copies of the old session's last messages come after the new session's HELLO on UDP."""
+    import queue
+    import socket
+
+    from movitd.notify import Notifier
+    from movitd.service import Daemon, Setup
+
+    from streaming_helpers import bound_udp
+
+    udp = bound_udp()
+    udp.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    udp.settimeout(0.1)
+    cfg = tmp_path / "movitd.yaml"
+    cfg.write_text("camera: {backend: synthetic, mode: [640, 480], fps: 30, synthetic: {seed: 2, background: clean}}\n"
+                   "markers: {reference: {id: 0, size_mm: 60}}\n"
+                   f"outputs: [{{type: udp, host: 127.0.0.1, port: {udp.getsockname()[1]}, format: binary}},\n"
+                   f"          {{type: serial, port: {pty.a}, baud: 115200}}]\n"
+                   "status: {interval_s: 5}\n")
+    arrivals: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+    done = threading.Event()
+
+    def read_udp():
+        while not done.is_set():
+            try:
+                arrivals.put(("udp", udp.recv(65535)))
+            except socket.timeout:
+                pass
+
+    def read_serial():
+        port, deframer = serial.Serial(pty.b, 115200, timeout=0.05), Deframer()
+        while not done.is_set():
+            for frame in deframer.feed(port.read(4096)):
+                arrivals.put(("serial", cobs_decode(frame)))
+        port.close()
+
+    readers = [threading.Thread(target=f, daemon=True) for f in (read_udp, read_serial)]
+    for t in readers:
+        t.start()
+    daemon = Daemon(Setup.load(cfg), Notifier(None, None))
+    runner = threading.Thread(target=daemon.run, daemon=True)
+    runner.start()
+    rx = Receiver()
+    copies: dict[str, list] = {"udp": [], "serial": []}
+    delivered = []
+    sessions: list[int] = []  # in the order UDP announced them
+    new_start = None  # msg_seq of the second session's HELLO
+    frames_in_session = stopped = 0
+    try:
+        while stopped < 2:  # both copies of the second session's last STATUS
+            source, data = arrivals.get(timeout=30)
+            m = decode(data)
+            copies[source].append(m)
+            got = rx.feed(data)
+            if got is not None:
+                delivered.append(got)
+            if source != "udp":
+                stopped += isinstance(m, Status) and m.state == "stopped" and new_start is not None \
+                    and m.msg_seq > new_start
+                continue
+            if isinstance(m, Hello) and m.session not in sessions:
+                sessions.append(m.session)
+                frames_in_session = 0
+                new_start = m.msg_seq if len(sessions) == 2 else None
+            elif isinstance(m, Frame):
+                frames_in_session += 1
+                if frames_in_session == 20:
+                    (daemon.reload if len(sessions) == 1 else daemon.stop)()
+            elif isinstance(m, Status) and m.state == "stopped" and new_start is not None:
+                stopped += 1
+    finally:
+        daemon.stop()
+        runner.join(30)
+        done.set()
+        for t in readers:
+            t.join(5)
+        udp.close()
+    assert len(sessions) == 2
+    sent = {m.msg_seq: m for source in copies for m in copies[source]}
+    assert sorted(sent) == list(range(len(sent))), "one count for the process, across the reload"
+    frames = sorted(g.message.msg_seq for g in delivered if isinstance(g.message, Frame))
+    assert frames == sorted(n for n, m in sent.items() if isinstance(m, Frame)), "every FRAME once"
+    assert rx.seq.restarts == 0 and rx.sessions == 2 and dict(rx.rejected) == {}
+    assert {g.session for g in delivered} == set(sessions) and rx.hello.session == sessions[1]
+    assert all(g.session == sessions[0] for g in delivered if g.message.msg_seq < new_start)
+    assert any(m.msg_seq < new_start for m in copies["serial"]), "the serial line carried the old session too"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import socket
+import threading
 import time
 
 import pytest
@@ -221,6 +222,32 @@ def test_every_message_carries_the_time_it_was_encoded_not_the_time_its_batch_be
     assert frame.send_latency_us == 30_000  # capture -> the moment this FRAME was encoded, before its sends
 
 
+def test_the_first_hello_and_the_starting_status_each_read_the_clock():
+    # issue 12 (review): HELLO and STATUS starting carried the same t_sent_ns
+    clock = FakeClock()
+    sink = Recording(on_send=lambda: clock.advance(0.001))
+    Streamer(make_config(), sinks=[sink], clock=clock).start()
+    hello, starting = (decode(m) for m in sink.messages)
+    assert isinstance(hello, Hello) and isinstance(starting, Status) and starting.state == "starting"
+    assert starting.t_sent_ns - hello.t_sent_ns == 1_000_000
+
+
+def test_send_times_never_decrease_in_msg_seq_order_on_the_real_clock():
+    """What protocol.md §1.1 lets a receiver rely on: equal times are allowed, earlier ones are not."""
+    sink = Recording()
+    streamer = Streamer(make_config(), sinks=[sink])
+    streamer.start()
+    for i in range(200):
+        streamer.frame(record(i, t_ns=time.monotonic_ns() - 20_000_000))
+        streamer.status("tracking" if i % 2 else "no-reference")
+    streamer.close()
+    msgs = [decode(m) for m in sink.messages]
+    assert [m.msg_seq for m in msgs] == list(range(len(msgs)))
+    sent_us = [(m.t_capture_ns // 1000 + m.send_latency_us) if isinstance(m, Frame) else m.t_sent_ns // 1000
+               for m in msgs]
+    assert all(b >= a - 1 for a, b in zip(sent_us, sent_us[1:]))  # FRAMEs round latency to the µs
+
+
 def test_status_is_sent_on_state_changes_only():
     rx_sock = bound_udp()
     streamer = Streamer(make_config(udp_outputs(rx_sock.getsockname()[1], "json")))
@@ -347,3 +374,105 @@ def test_frame_never_raises_on_a_bad_record_or_a_broken_sink():
     rx_sock.close()
     assert [f.seq for f in frames] == [2]
     assert errors == 4  # the NaN record, and the broken sink raising on the HELLO, STATUS starting and frame 2
+
+
+# --- one window for two outputs across a SIGHUP reload (issue 12, reviewer's finding 1) -----------
+
+def _capture_a_reload(tmp_path, key_file=None):
+    """A real Daemon (movitd/service.py) streaming binary over UDP, reloaded as SIGHUP does after
+    20 FRAMEs and stopped 20 FRAMEs into the new session: every datagram, in the order sent."""
+    from movitd.notify import Notifier
+    from movitd.service import Daemon, Setup
+
+    rx = bound_udp()
+    rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    auth = f"auth: {{key_file: {key_file}}}\n" if key_file else ""
+    cfg = tmp_path / "movitd.yaml"
+    cfg.write_text("camera: {backend: synthetic, mode: [640, 480], fps: 30, synthetic: {seed: 2, background: clean}}\n"
+                   "markers: {reference: {id: 0, size_mm: 60}}\n"
+                   f"outputs: [{{type: udp, host: 127.0.0.1, port: {rx.getsockname()[1]}, format: binary}}]\n"
+                   "status: {interval_s: 5}\n" + auth)
+    daemon = Daemon(Setup.load(cfg), Notifier(None, None))
+    runner = threading.Thread(target=daemon.run, daemon=True)
+    got: list[bytes] = []
+    rx.settimeout(30)
+    runner.start()
+    try:
+        sessions: list[int] = []
+        frames_since_hello, reloaded = 0, False
+        while True:
+            data = rx.recv(65535)
+            got.append(data)
+            m = decode(data)
+            hellos = len(sessions)
+            if isinstance(m, Hello) and m.session not in sessions:
+                sessions.append(m.session)
+                hellos, frames_since_hello = hellos + 1, 0
+            elif isinstance(m, Frame):
+                frames_since_hello += 1
+            if frames_since_hello == 20 and hellos == 1 and not reloaded:
+                daemon.reload()
+                reloaded = True
+            if frames_since_hello == 20 and hellos == 2:
+                daemon.stop()
+            if isinstance(m, Status) and m.state == "stopped" and hellos == 2:
+                return got
+    finally:
+        daemon.stop()
+        runner.join(30)
+        rx.close()
+
+
+def _two_outputs(messages: list[bytes], lag: int) -> list[bytes]:
+    """What a receiver fed by UDP and serial gets: every message twice, the second copy `lag`
+    messages behind the first (the serial line drains slower than loopback UDP)."""
+    merged = []
+    for i in range(len(messages) + lag):
+        if i < len(messages):
+            merged.append(messages[i])
+        if i >= lag:
+            merged.append(messages[i - lag])
+    return merged
+
+
+@pytest.mark.parametrize("keyed", [False, True], ids=["unkeyed", "hmac"])
+def test_one_window_for_two_outputs_survives_a_reload(tmp_path, keyed):
+    """The slower output's copies of the old session's last messages arrive after the new
+    session's HELLO. msg_seq runs on across the reload, so they are duplicates of what the faster
+    output delivered: every FRAME of both sessions arrives once, none late, none taken as a replay."""
+    key_file = None
+    if keyed:
+        key_file = tmp_path / "movitd.key"
+        key_file.write_text("movitd-test-key-0123456789abcdef\n")
+        key_file.chmod(0o600)
+    sent = _capture_a_reload(tmp_path, key_file)
+    decoded = [decode(m) for m in sent]
+    sessions = [m.session for m in decoded if isinstance(m, Hello)]
+    assert len(set(sessions)) == 2
+    old, new = sessions[0], sessions[-1]
+    seqs = [m.msg_seq for m in decoded]
+    assert seqs == list(range(len(sent))), "msg_seq counts the process's messages, across the reload"
+    expected = {(s, m.seq) for s, m in _frames_by_session(decoded)}
+
+    for lag in (1, 5, 30):
+        rx = Receiver(key=key_file.read_bytes().strip() if keyed else None)
+        delivered = []
+        for data in _two_outputs(sent, lag):
+            got = rx.feed(data)
+            if got is not None:
+                delivered.append(got)
+        frames = [(g.session, g.message.seq) for g in delivered if isinstance(g.message, Frame)]
+        assert sorted(frames) == sorted(expected), f"lag {lag}: every FRAME once, in its own session"
+        assert not any(g.late for g in delivered), f"lag {lag}"
+        assert rx.seq.lost == 0 and rx.seq.duplicates == len(sent) and rx.seq.restarts == 0
+        assert dict(rx.rejected) == {} and rx.sessions == 2 and rx.hello.session == new
+        assert {g.session for g in delivered} == {old, new}
+
+
+def _frames_by_session(decoded):
+    session = None
+    for m in decoded:
+        if isinstance(m, Hello):
+            session = m.session
+        elif isinstance(m, Frame):
+            yield session, m

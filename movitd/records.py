@@ -98,7 +98,7 @@ def _object_dict(o: ObjectState) -> dict:
         return {"valid": False}
     d: dict = {"valid": True, "pos_mm": [round(x * 10.0) / 10.0 for x in o.pos_mm]}  # 0.1 mm, as the binary
     if o.faces:
-        d["faces"] = list(o.faces)
+        d["faces"] = sorted(o.faces)  # sorted: the same list however the detector ordered them
     if o.reproj_px is not None:
         d["reproj_px"] = round(o.reproj_px, 2)
     if _finite(o.sigma_mm):

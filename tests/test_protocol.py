@@ -592,54 +592,126 @@ def test_json_without_proc_us_decodes_as_unknown_which_binary_sends_as_0():
     assert p.decode(enc.frame_binary(r, 0, 10_000)).proc_latency_us == 0
 
 
+def test_json_faces_are_sorted_as_in_the_golden_vectors_whatever_order_the_detector_gave():
+    limb = ObjectState(True, (1.0, 2.0, 3.0), (8, 6, 7), 0.5)
+    r = FrameRecord(1, 10, 2000, 2.0, ReferenceState(True, 0.3), {"left_wrist": limb})
+    assert json.loads(p.Encoder(["left_wrist"]).frame_json(r, 0, 20))["limbs"]["left_wrist"]["faces"] == [6, 7, 8]
+    assert r.to_dict()["limbs"]["left_wrist"]["faces"] == [6, 7, 8]  # `movitd track` prints the same
+    golden = [json.loads(line) for line in GOLDEN_JSON if line.strip()]
+    faces = [o["faces"] for m in golden if m["class"] == "FRAME" for o in m["limbs"].values() if "faces" in o]
+    assert faces and all(f == sorted(f) for f in faces)
+    assert "ascending" in SPEC.split("## 3. JSON encoding", 1)[1].split("\n## ", 1)[0]
+
+
+def test_the_spec_says_unkeyed_json_has_no_integrity_check_and_what_to_use_instead():
+    json_section = SPEC.split("## 3. JSON encoding", 1)[1].split("\n## ", 1)[0]
+    assert "no integrity check of its own" in json_section and "UDP checksum" in json_section
+    assert "**binary**" in json_section and "`auth.key_file`" in json_section
+
+
+def test_the_spec_points_the_operator_to_the_output_config_keys_the_readme_documents():
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    overview = SPEC.split("## 1. Overview", 1)[1].split("\n## ", 1)[0]
+    assert '"Configuration reference"' in overview and "## Configuration reference" in readme
+    for key in ("`outputs`", "`auth.key_file`", "format: json|binary", "baud (115200)"):
+        assert key in overview
+    from movitd import config
+
+    example = re.search(r"```yaml\n(.*?)```", overview, re.S).group(1)
+    cfg = config.parse("markers: {reference: {id: 0, size_mm: 40}}\n" + "\n".join(
+        line[2:] for line in example.splitlines()))
+    assert [o.type for o in cfg.outputs] == ["udp", "serial"] and cfg.outputs[1].baud == 115200
+
+
 # --- the configuration digest: the worked example of docs/protocol.md §2.8 ----------------------
 
-def worked_digest_example() -> tuple[str, str, str, str]:
-    section = SPEC.split("## 2.8 Configuration digest", 1)[1].split("\n## ", 1)[0]
-    yaml_text = re.search(r"```yaml\n(.*?)```", section, re.S).group(1)
-    canonical = re.search(r"```json\n(.*?)\n```", section, re.S).group(1)
-    sha = re.search(r"SHA-256 is\s+`([0-9a-f]{64})`", section).group(1)
-    digest = re.search(r"digest \*\*`([0-9a-f]{16})`\*\*", section).group(1)
-    return yaml_text, canonical, sha, digest
+def digest_section() -> str:
+    return SPEC.split("## 2.8 Configuration digest", 1)[1].split("\n## ", 1)[0]
+
+
+def worked_digest_examples() -> list[tuple[str, str, str, str]]:
+    """Each worked example of §2.8: the YAML, its canonical text, its SHA-256 and its digest."""
+    section = digest_section()
+    examples = list(zip(re.findall(r"```yaml\n(.*?)```", section, re.S),
+                        re.findall(r"```json\n(.*?)\n```", section, re.S),
+                        re.findall(r"SHA-256 is\s+`([0-9a-f]{64})`", section),
+                        re.findall(r"digest \*\*`([0-9a-f]{16})`\*\*", section)))
+    assert len(examples) == 2, "a flat reference with bracelets, a reference body with the defaults"
+    return examples
+
+
+def default_limbs_from_the_spec() -> dict:
+    """The table of default limbs in §2.8, read as a receiver would."""
+    rows = re.findall(r"^ *\| `(\w+)` \| `(\[[\d,]+\])` \| `([\d.]+)` \| `(null)` \| `([\d.]+)` \|$",
+                      digest_section(), re.M)
+    return {name: {"diameter_mm": float(d), "face_size_mm": None, "ids": json.loads(ids), "thickness_mm": float(t)}
+            for name, ids, d, _, t in rows}
 
 
 def canonical_from_the_recipe(markers: dict) -> str:
     """§2.8 followed word by word on the YAML's own mapping, without movitd's config code."""
-    bracelets = markers.get("bracelets") or {}
-
     def mm(v):
         return None if v is None else float(v)
 
+    ref = markers["reference"]
+    if "ids" in ref:  # a reference body: six keys, unset ones as the recipe says
+        reference = {"columns": ref.get("columns"), "fold_deg": mm(ref.get("fold_deg", 110.0)),
+                     "ids": [int(i) for i in ref["ids"]], "layout": ref["layout"], "size_mm": mm(ref["size_mm"]),
+                     "spacing_mm": mm(ref.get("spacing_mm"))}
+    else:
+        reference = {"id": int(ref["id"]), "size_mm": mm(ref["size_mm"])}
+    if "bracelets" in markers:
+        bracelets = {name: {"diameter_mm": mm(b["diameter_mm"]), "face_size_mm": mm(b.get("face_size_mm")),
+                            "ids": [int(i) for i in b["ids"]], "thickness_mm": mm(b.get("thickness_mm", 0.0))}
+                     for name, b in markers["bracelets"].items()}
+    else:
+        bracelets = default_limbs_from_the_spec()
     doc = {
         "dictionary": markers.get("dictionary", "DICT_4X4_50"),
-        "reference": {"id": int(markers["reference"]["id"]), "size_mm": mm(markers["reference"]["size_mm"])},
-        "bracelets": {name: {"diameter_mm": mm(b["diameter_mm"]), "face_size_mm": mm(b.get("face_size_mm")),
-                             "ids": [int(i) for i in b["ids"]], "thickness_mm": mm(b.get("thickness_mm", 0.0))}
-                      for name, b in bracelets.items()},
+        "reference": reference,
+        "bracelets": bracelets,
         "singles": {name: {"id": int(m["id"]), "size_mm": mm(m["size_mm"])}
                     for name, m in (markers.get("singles") or {}).items()},
     }
     return json.dumps(doc, sort_keys=True, separators=(",", ":"))
 
 
-def test_the_worked_digest_example_recomputes_from_the_recipe_in_the_spec():
+def test_the_worked_digest_examples_recompute_from_the_recipe_in_the_spec():
     import hashlib
 
     import yaml
 
-    yaml_text, canonical, sha, digest = worked_digest_example()
-    assert canonical_from_the_recipe(yaml.safe_load(yaml_text)["markers"]) == canonical
-    assert f"one line, {len(canonical.encode())} bytes" in SPEC
-    assert hashlib.sha256(canonical.encode()).hexdigest() == sha and sha[:16] == digest
-    assert p.config_digest(json.loads(canonical)) == digest
+    for yaml_text, canonical, sha, digest in worked_digest_examples():
+        assert canonical_from_the_recipe(yaml.safe_load(yaml_text)["markers"]) == canonical
+        assert f"one line, {len(canonical.encode())} bytes" in SPEC
+        assert hashlib.sha256(canonical.encode()).hexdigest() == sha and sha[:16] == digest
+        assert p.config_digest(json.loads(canonical)) == digest
 
 
-def test_the_daemon_announces_the_worked_example_digest_for_that_config():
+def test_the_default_limbs_listed_in_the_digest_recipe_are_the_configs_defaults():
+    from movitd import config
+
+    spec = default_limbs_from_the_spec()
+    assert list(spec) == list(config.default_bracelets())
+    for name, b in config.default_bracelets().items():
+        assert spec[name] == {"diameter_mm": b.diameter_mm, "face_size_mm": b.face_size_mm, "ids": list(b.ids),
+                              "thickness_mm": b.thickness_mm}
+
+
+def test_the_digest_escapes_non_ascii_names_as_the_recipe_says():
+    """Lowercase hex, a surrogate pair outside the BMP, keys sorted by code point of the name."""
+    text = json.dumps({"\U0001f9f8": 1, "\ufb01": 2, "b\u00e4r\x7f/": 3}, sort_keys=True, separators=(",", ":"))
+    assert text == '{"b\\u00e4r\\u007f/":3,"\\ufb01":2,"\\ud83e\\uddf8":1}'
+    for escaped in ("\\u00e4", "\\u007f", "\\ud83e\\uddf8"):
+        assert escaped in digest_section()
+
+
+def test_the_daemon_announces_the_worked_example_digests_for_those_configs():
     from movitd import config
     from movitd.stream import Streamer
 
-    yaml_text, _, _, digest = worked_digest_example()
-    assert Streamer(config.parse(yaml_text)).digest == digest
+    for yaml_text, _, _, digest in worked_digest_examples():
+        assert Streamer(config.parse(yaml_text)).digest == digest
     assert Streamer(config.parse("markers: {reference: {id: 0, size_mm: 40}}\n")).digest == "a1e870ab96296367"
     assert "give `a1e870ab96296367`" in SPEC
 
@@ -658,7 +730,7 @@ def test_the_digest_recipe_names_every_key_of_the_marker_config():
         d = digest_source(cfg.markers)
         seen |= set(d) | set(d["reference"]) | set(next(iter(d["bracelets"].values()))) | {
             k for m in d["singles"].values() for k in m}
-    section = SPEC.split("## 2.8 Configuration digest", 1)[1].split("\n## ", 1)[0]
+    section = digest_section()
     for cls in (config.MarkersConfig, config.ReferenceConfig, config.BraceletConfig, config.SingleConfig):
         for f in dataclasses.fields(cls):
             assert f.name in seen, f"{cls.__name__}.{f.name} is not in the HELLO digest recipe"

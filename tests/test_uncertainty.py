@@ -122,3 +122,55 @@ def test_a_flat_markers_origin_is_its_translation():
     m = single_model("s", "single", 7, 40)
     cov = pose_covariance(m.faces[0].corners, POSE, K, 0.2)
     assert np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def flat_fits(sigma_px, n, seed=3):
+    """A 50 mm single seen n times with corner noise sigma_px, through the daemon's own solver."""
+    from movitd.vision.detect import Detection
+    from movitd.vision.pose import PoseSolver
+    m = single_model("s", "single", 7, 50)
+    pose = Pose(rot([1, 0.2, 0], 155), np.array([30.0, -20.0, 450.0]))
+    clean = project(m.faces[0].corners, pose)
+    rng = np.random.default_rng(seed)
+    solver = PoseSolver(K)
+    fits = []
+    for i in range(n):
+        img = clean + rng.normal(0, sigma_px, clean.shape)
+        fits.append(solver.solve(m, [Detection(7, img, img)], i * 25_000_000))
+    return solver, fits, m
+
+
+def test_a_flat_fit_reports_the_rms_corner_distance():
+    _, fits, m = flat_fits(0.4, 1)
+    f = fits[0]
+    # the same measure as a bracelet's fit (cv2's IPPE error is per coordinate, 1/√2 of it)
+    rng = np.random.default_rng(3)
+    clean = project(m.faces[0].corners, Pose(rot([1, 0.2, 0], 155), np.array([30.0, -20.0, 450.0])))
+    noisy = clean + rng.normal(0, 0.4, clean.shape)
+    rms = float(np.sqrt(np.mean(np.sum((project(m.faces[0].corners, f.pose) - noisy) ** 2, axis=1))))
+    assert f.reproj_px == pytest.approx(rms, rel=1e-6)
+
+
+def test_the_pooled_corner_noise_finds_what_one_flat_fit_cannot():
+    solver, fits, _ = flat_fits(0.5, 200)
+    one = [residual_sigma_px(f.reproj_px, 4) for f in fits]
+    # a 4-corner fit leaves 2 dof: its own figure is below half the truth in about a fifth of frames
+    assert 0.1 < np.mean(np.array(one) < 0.25) < 0.35
+    assert solver.noise.sigma_px == pytest.approx(0.5, rel=0.15)
+
+
+def test_corner_sigma_weighs_prior_and_residual_by_their_degrees_of_freedom():
+    from movitd.vision.uncertainty import PRIOR_DOF, CornerNoise, corner_sigma_px
+    # two faces (8 corners, 10 dof) whose residual says 0.06 px: a blur allowance of 0.9 px is mostly overruled
+    rms = 0.06 / residual_sigma_px(1.0, 8)
+    s = corner_sigma_px([0.02, 0.03], rms, 8, blur_px=6.0)
+    assert 0.06 < s < 0.6 * math.hypot(0.05, 0.15 * 6.0)
+    prior_sq = 0.05 ** 2 + (0.15 * 6.0) ** 2
+    assert s == pytest.approx(math.sqrt((PRIOR_DOF * prior_sq + 10 * 0.06 ** 2) / (PRIOR_DOF + 10)))
+    # one face with a lucky small residual leans on the camera's pooled noise
+    noise = CornerNoise()
+    for i in range(50):
+        noise.add(0.5 / residual_sigma_px(1.0, 4), 4, i * 25_000_000)
+    assert noise.sigma_px == pytest.approx(0.5)
+    assert corner_sigma_px([], 0.01, 4, noise=noise) > 0.4
+    assert corner_sigma_px([], 0.01, 4) < 0.05

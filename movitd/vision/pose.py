@@ -18,6 +18,7 @@ import numpy as np
 
 from .detect import Detection
 from .geometry import Face, Pose, RigidModel, square_corners as _square
+from .uncertainty import CornerNoise
 
 # the second IPPE solution must reproject this much worse before we ignore the previous frame
 AMBIGUITY_RATIO = 2.0
@@ -105,9 +106,11 @@ class PoseSolver:
         self.k = np.asarray(camera_matrix, dtype=np.float64)
         self.method = method  # "movit" | "prototype" (SOLVEPNP_ITERATIVE, one face)
         self._prior: dict[str, tuple[Pose, int]] = {}
+        self.noise = CornerNoise()  # the camera's corner noise, pooled over every object's fit
 
     def reset(self) -> None:
         self._prior.clear()
+        self.noise.reset()
 
     def _prior_for(self, name: str, t_ns: int) -> Pose | None:
         p = self._prior.get(name)
@@ -127,6 +130,7 @@ class PoseSolver:
             result = self._bracelet(model, detections, self._prior_for(model.name, t_ns))
         if result is not None:
             self._prior[model.name] = (result.pose, t_ns)
+            self.noise.add(result.reproj_px, 4 * len(result.faces), t_ns)
         return result
 
     def _ippe(self, size: float, det: Detection) -> list[tuple[float, Pose]]:
@@ -140,10 +144,13 @@ class PoseSolver:
         cands = self._ippe(model.faces[0].size, det)
         if not cands:
             return None
-        best_err, best = _disambiguate(cands, prior)
+        _, best = _disambiguate(cands, prior)
         if best.t[2] <= 0 or view_angle_deg(model.faces[0], best) > MAX_SINGLE_FACE_VIEW_DEG:
             return None
-        return ObjectPose(best, best_err, (det.id,))
+        # the RMS corner *distance*, like every other fit's (cv2's IPPE error is per coordinate, √2 less)
+        # No LM after IPPE here: on the real video it let a single cross to the other side of the
+        # ambiguity (one more frame in which every single jumped, reference 701).
+        return ObjectPose(best, _rms(model.faces[0].corners, det.ideal, best, self.k), (det.id,))
 
     def _bracelet(self, model: RigidModel, detections: list[Detection], prior: Pose | None) -> ObjectPose | None:
         faces = [model.face(d.id) for d in detections]

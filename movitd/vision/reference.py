@@ -41,7 +41,7 @@ import numpy as np
 from .detect import Detection
 from .geometry import Pose, RigidModel
 from .pose import face_to_object, ippe_candidates
-from .uncertainty import DEFAULT_SIGMA_PX, pose_covariance, residual_sigma_px
+from .uncertainty import DEFAULT_SIGMA_PX, CornerNoise, corner_sigma_px, pose_covariance
 
 FORGET_S = 1.0  # a gap this long in the reference ends the flip test's history
 NEW_START_RATIO = 4.0  # a new start is taken at once when the other solution fits this much worse
@@ -136,6 +136,7 @@ class ReferenceTracker:
         self._rate = (0.0, 0.0)  # measured turn (deg/s) and speed (mm/s) of the reference
         self.last: ReferenceEstimate | None = None  # what the latest update returned
         self._motion: _Motion | None = None
+        self.noise = CornerNoise()  # the reference's corner noise over its recent fits
 
     def reset(self) -> None:
         self._hyp.clear()
@@ -143,6 +144,7 @@ class ReferenceTracker:
         self._accepted, self._t_last, self._tentative = None, None, None
         self._rate = (0.0, 0.0)
         self._motion = None
+        self.noise.reset()
 
     # -- the per-frame step ------------------------------------------------------------------
 
@@ -166,24 +168,26 @@ class ReferenceTracker:
         a = self._accepted
         if a is not None and (t_ns - self._t_accepted) * 1e-6 <= o.hold_ms:
             if self._consistent(chosen, a.pose, a.cov, t_ns - self._t_accepted):
-                return self._accept(chosen, t_ns, sigma)
+                return self._accept(chosen, t_ns, detections)
             self._tentative = (chosen, t_ns)
             return self._held(t_ns)
         # nothing recent to judge it by: an ambiguous new start must be confirmed by the next frame
         if decisive and chosen is fits[0]:
-            return self._accept(chosen, t_ns, sigma)
+            return self._accept(chosen, t_ns, detections)
         tent = self._tentative
         self._tentative = (chosen, t_ns)
         if tent is not None and (t_ns - tent[1]) * 1e-6 <= o.hold_ms:
             obj = np.concatenate([self.model.face(i).corners for i in tent[0].faces])
             cov = pose_covariance(obj, tent[0].pose, self.camera_matrix, sigma)
             if self._consistent(chosen, tent[0].pose, cov, t_ns - tent[1]):
-                return self._accept(chosen, t_ns, sigma)
+                return self._accept(chosen, t_ns, detections)
         return self._held(t_ns)
 
-    def _accept(self, fit: _Fit, t_ns: int, sigma: float) -> ReferenceEstimate:
+    def _accept(self, fit: _Fit, t_ns: int, detections: list[Detection]) -> ReferenceEstimate:
         obj = np.concatenate([self.model.face(i).corners for i in fit.faces])
-        noise = max(sigma, residual_sigma_px(fit.rms, fit.n))
+        self.noise.add(fit.rms, fit.n, t_ns)
+        noise = corner_sigma_px([d.sigma_px for d in detections if d.id in fit.faces], fit.rms, fit.n,
+                                floor_px=self.options.sigma_px, noise=self.noise)
         pose, cov = self._smooth(fit.pose, pose_covariance(obj, fit.pose, self.camera_matrix, noise), t_ns)
         est = ReferenceEstimate(pose, cov, fit.rms, fit.faces)
         self._accepted, self._t_accepted, self._tentative = est, t_ns, None

@@ -25,6 +25,7 @@ from .geometry import Pose
 
 P68_Z = 0.46770  # standard normal quantile of 0.68
 BLUR_SIGMA_SHARE = 0.15  # corner sigma per pixel of motion blur (bench/bench_accuracy.py, dim-fast-small)
+PRIOR_DOF = 4.0  # degrees of freedom the a-priori corner noise is worth against a fit's residual
 DEFAULT_SIGMA_PX = 0.05  # corner noise floor, 1 sigma per coordinate (bench/bench_accuracy.py: 60-80 % within 1 sigma)
 
 
@@ -93,15 +94,65 @@ def residual_sigma_px(rms_px: float, n_corners: int) -> float:
     return rms_px * math.sqrt(n_corners / dof) if dof > 0 else 0.0
 
 
+class CornerNoise:
+    """The camera's corner noise over the last seconds, pooled from every fit's residual.
+
+    One flat marker's fit leaves 2 degrees of freedom: its residual alone says little (a chi-square
+    with 2 dof is below half its mean a fifth of the time). The noise is a property of the camera,
+    its gain and its compression rather than of one marker, so the sums of squared residuals and of
+    dof of all fits are pooled, forgotten with time constant `memory_s`. On the real test video
+    this is 0.5-0.6 px, ten times the render's floor; Detection.sigma_px does not see it.
+    """
+
+    def __init__(self, memory_s: float = 2.0):
+        self.memory_s = memory_s
+        self.ssr = 0.0  # px², forgotten
+        self.dof = 0.0  # forgotten
+        self._t_ns: int | None = None
+
+    def reset(self) -> None:
+        self.ssr, self.dof, self._t_ns = 0.0, 0.0, None
+
+    def add(self, rms_px: float, n_corners: int, t_ns: int) -> None:
+        """A fit of n_corners (6 pose parameters) that left an RMS corner distance of rms_px."""
+        dof = 2 * n_corners - 6
+        if dof <= 0 or not math.isfinite(rms_px):
+            return
+        if self._t_ns is not None and t_ns > self._t_ns:
+            keep = math.exp(-(t_ns - self._t_ns) * 1e-9 / self.memory_s)
+            self.ssr, self.dof = keep * self.ssr, keep * self.dof
+        self._t_ns = t_ns if self._t_ns is None else max(t_ns, self._t_ns)
+        self.ssr += rms_px * rms_px * n_corners  # sum of squared corner distances
+        self.dof += dof
+
+    @property
+    def sigma_px(self) -> float:
+        """Pooled per-coordinate corner noise, 0 before any fit."""
+        return math.sqrt(self.ssr / self.dof) if self.dof > 0 else 0.0
+
+
 def corner_sigma_px(detector_sigmas: list[float | None], rms_px: float | None, n_corners: int,
-                    blur_px: float = 0.0) -> float:
-    """Corner noise for one object's fit: the larger of the detector's edge-fit figure and what the
-    fit's own residual implies, never below DEFAULT_SIGMA_PX; plus, in quadrature, a share of the
-    motion blur (an edge smeared over blur_px moves with how the smear is read, which no residual shows)."""
+                    blur_px: float = 0.0, floor_px: float = DEFAULT_SIGMA_PX,
+                    noise: CornerNoise | None = None) -> float:
+    """Corner noise for one object's fit, 1 sigma per coordinate: the a-priori figure and the fit's
+    own residual, each weighted by the degrees of freedom behind it.
+
+    A priori: the camera's pooled noise (`noise`), the detector's edge-fit figure or `floor_px`,
+    whichever is largest, with a share of the motion blur in quadrature (an edge smeared over
+    blur_px moves with how the smear is read). That is worth PRIOR_DOF degrees of freedom; the
+    residual of a fit over N corners measures this object's noise with 2N - 6 (the
+    scaled-inverse-chi-square update of the prior). One face (2 dof) leans on the prior; a
+    bracelet seen on two faces (10 dof) mostly on what it measured. Taking the larger of the two
+    instead made multi-face objects about twice too cautious on the rendered scenes (a blur
+    allowance their own residual showed was not there).
+    """
     measured = [s for s in detector_sigmas if s is not None]
     edges = float(np.sqrt(np.mean(np.square(measured)))) if measured else 0.0
-    noise = max(DEFAULT_SIGMA_PX, edges, residual_sigma_px(rms_px or 0.0, n_corners))
-    return math.hypot(noise, BLUR_SIGMA_SHARE * blur_px)
+    pooled = noise.sigma_px if noise is not None else 0.0
+    prior_sq = max(floor_px, edges, pooled) ** 2 + (BLUR_SIGMA_SHARE * blur_px) ** 2
+    dof = max(2 * n_corners - 6, 0)
+    residual = residual_sigma_px(rms_px or 0.0, n_corners)
+    return math.sqrt((PRIOR_DOF * prior_sq + dof * residual * residual) / (PRIOR_DOF + dof))
 
 
 def blur_px(speed_mm_s: float | None, exposure_us: float, depth_mm: float, k: np.ndarray) -> float:

@@ -53,7 +53,7 @@ def track(cfg: Config, source: Path, with_markers: bool = False,
         size = (frame.image.shape[1], frame.image.shape[0])
         cal = calib.for_camera(cfg.camera.calibration, size)  # the recording's own size
         tracker = Tracker(marker_set(cfg.markers), cfg.markers.dictionary, cal,
-                          TrackerOptions(with_markers=with_markers))
+                          TrackerOptions(with_markers=with_markers, blur_gamma=cfg.motion.blur_gamma))
         while True:
             try:
                 yield tracker.process(frame)

@@ -25,7 +25,7 @@ from .exposure import ExposurePlan, plan_exposure
 from .health import HealthServer, HealthServerError
 from .health.server import read_token
 from .notify import Notifier
-from .pipeline import FrameSizeError, Tracker
+from .pipeline import FrameSizeError, Tracker, TrackerOptions
 from .protocol import load_key
 from .records import FrameRecord, Tally
 from .status import StatusBoard
@@ -152,7 +152,8 @@ class Service:
         for warning in self.exposure.warnings:
             log.warning("exposure: %s", warning)
         self.notifier = notifier if notifier is not None else Notifier(None, None)
-        self.tracker = Tracker(self.markers, cfg.markers.dictionary, self.calibration)
+        self.tracker = Tracker(self.markers, cfg.markers.dictionary, self.calibration,
+                               TrackerOptions(blur_gamma=cfg.motion.blur_gamma))
         self.camera = make_camera(cfg, self.calibration, self.exposure.exposure_us)
         self.camera.set_exposure(self.exposure.exposure_us, self.exposure.gain)  # the plan's gain, clipped
         # last: nothing opened before can fail; msg_seq goes on from the session a reload replaced

@@ -7,6 +7,13 @@ once filled, its frame cache). READY minus the baseline's first frame is what th
 start-up; RSS minus the baseline's is the daemon's own memory (tracker, streams, endpoint).
 
     python3 bench/bench_service.py --config config/demo.yaml --seconds 300 --every 30
+
+The robot has no renderer. `--as-robot N` first renders N frames of the config's simulated scene to
+PNG files, then runs the daemon on them through the `images` backend in real time and looping
+(decoded one by one, like frames arriving from a sensor), so the RSS is the daemon's own as it
+runs on the Pi, with no simulator in the process:
+
+    python3 bench/bench_service.py --config config/demo.yaml --as-robot 120 --seconds 300 --every 30
 """
 
 from __future__ import annotations
@@ -20,6 +27,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -46,6 +55,37 @@ print(json.dumps({"first_frame_s": first, "rss_kb": rss, "cache_frames": slots, 
 """
 
 
+RECORD = r"""
+import dataclasses, sys, cv2
+from movitd.camera import make_camera
+from movitd.service import Setup
+setup = Setup.load(sys.argv[1])
+cfg = setup.cfg
+synthetic = dataclasses.replace(cfg.camera.synthetic, realtime=False, cache_mb=0)
+cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, synthetic=synthetic))
+camera = make_camera(cfg, setup.calibration, setup.exposure.exposure_us)
+camera.set_exposure(setup.exposure.exposure_us, setup.exposure.gain)
+camera.open()
+for i in range(int(sys.argv[3])):
+    assert cv2.imwrite(f"{sys.argv[2]}/{i:05d}.png", camera.read().image)
+camera.close()
+"""
+
+
+def as_robot(config: str, frames: int, folder: str, env: dict) -> str:
+    """A recording of the config's simulated scene, and a config that replays it like a sensor."""
+    subprocess.run([sys.executable, "-c", RECORD, config, folder, str(frames)], env=env, check=True)
+    doc = yaml.safe_load(Path(config).read_text())
+    cam = doc.setdefault("camera", {})
+    if cam.get("calibration"):
+        cam["calibration"] = str((Path(config).parent / cam["calibration"]).resolve())
+    cam.update(backend="images", path=folder, loop=True)
+    cam.pop("synthetic", None)
+    out = Path(folder).parent / "robot.yaml"
+    out.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return str(out)
+
+
 def rss_kb(pid: int) -> int:
     with open(f"/proc/{pid}/status") as f:
         return int(f.read().split("VmRSS:")[1].split()[0])
@@ -56,8 +96,18 @@ def main() -> int:
     ap.add_argument("--config", default=str(REPO / "config" / "demo.yaml"))
     ap.add_argument("--seconds", type=float, default=300.0)
     ap.add_argument("--every", type=float, default=30.0)
+    ap.add_argument("--as-robot", type=int, metavar="N", default=0,
+                    help="replay N recorded frames of the scene (images backend) instead of rendering live")
     args = ap.parse_args()
     env = {**os.environ, "PYTHONPATH": str(REPO)}
+    with tempfile.TemporaryDirectory() as recording:
+        if args.as_robot:
+            os.mkdir(os.path.join(recording, "frames"))
+            args.config = as_robot(args.config, args.as_robot, os.path.join(recording, "frames"), env)
+        return measure(args, env)
+
+
+def measure(args: argparse.Namespace, env: dict) -> int:
 
     base = json.loads(subprocess.run([sys.executable, "-c", BASELINE, args.config], env=env, check=True,
                                      capture_output=True, text=True).stdout.splitlines()[-1])

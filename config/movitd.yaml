@@ -32,3 +32,7 @@ outputs:
   - {type: udp, host: 127.0.0.1, port: 5005, format: json}
   - {type: file, path: /var/lib/movitd/sessions, rotate_mb: 64}
 status: {interval_s: 10}
+# The read-only status endpoint: http://127.0.0.1:8080/ is the set-up page (live camera view with
+# what is tracked drawn on it), /healthz, /status (JSON) and /metrics (Prometheus). From a laptop:
+# `ssh -L 8080:127.0.0.1:8080 pi@robot`, or bind 0.0.0.0 with a token_file (an explicit choice).
+health: {enabled: true, bind: 127.0.0.1, port: 8080}

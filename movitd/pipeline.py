@@ -19,13 +19,13 @@ from .vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
 from .vision.motion import Track, blur_speed_limit_mm_s
 from .vision.pose import PoseSolver, rvec_of
 from .vision.reference import ReferenceEstimate, ReferenceTracker
-from .vision.search import Outline, Search, Window, detection_window, object_window
+from .vision.search import Outline, Search, Window, detection_window, facing_faces, object_window
 from .vision.uncertainty import blur_px, corner_sigma_px, object_sigma_mm, pose_covariance
 
 
 UNPOSED_MAX_NS = 60_000_000  # an unposed sighting guides the next frame or two (40 fps)
 UNPOSED_PAD_FACES = 1.5
-WINDOW_REFRESH_FRAMES = 4  # a bracelet re-found face by face still gets its window every 4th frame
+FACING_DEG = 70.0  # a tracked bracelet's faces turned this far toward the camera are re-found from its predicted pose
 
 
 class FrameSizeError(ValueError):
@@ -40,9 +40,11 @@ class TrackerOptions:
     blur_gamma: float = 0.5  # motion.blur_gamma: blur allowed in one exposure, in grid cells (too_fast)
     acquire_bands: int = 3  # a lost object is searched for over this many frames (one band each)
     acquire_decimate: int = 2
-    # re-find last frame's faces from their predicted corners (edge fit + code check, no ArUco) before
-    # any window search: measured slower on one core (p50 10.0 against 9.1 ms, p95 20 against 14 ms,
-    # cluttered 1296x972 at gain 6), since its edge passes cost what the window's ArUco call saves
+    # re-find tracked faces from their predicted corners (two edge passes + code check for all faces of
+    # all objects in one batch, no ArUco) before any window search: 85 % of last frame's faces come
+    # back (the rest move > q/2 off their prediction), as accurate as the windows' (corner error p90
+    # 1.67 against 1.54 px), but measured slower on one core (p50 7.59 against 7.10 ms, cluttered
+    # 1296x972 at gain 6): the batch costs ~1.5 ms of numpy calls, more than the windows it saves
     refind: bool = False
 
 
@@ -66,6 +68,13 @@ class Tracker:
         self._last_t: int | None = None
         self._frames = 0
         self._min_face_mm = min(f.size for m in markers.objects for f in m.faces)
+        # for the live view (markers and reference axes): the last processed frame's detections and
+        # the reference pose its positions were taken in (None: no reference, or the prototype's)
+        self.last_detections: list[Detection] = []
+        self.last_reference_pose: Pose | None = None
+        self._face_mm = np.ones(max(owner) + 1)  # marker id -> black-square size, mm
+        for marker_id, (_, face) in owner.items():
+            self._face_mm[marker_id] = face.size
 
     def reset(self) -> None:
         """Forget the previous frame's poses (a new session, or a camera that was reopened)."""
@@ -76,6 +85,8 @@ class Tracker:
         self.search.reset()
         self._corners.clear()
         self._last_t = None
+        self.last_detections = []
+        self.last_reference_pose = None
 
     def process(self, frame: Frame) -> FrameRecord:
         if frame.image.shape[1::-1] != tuple(self.calibration.size):
@@ -85,6 +96,7 @@ class Tracker:
                 f"{self.calibration.size[0]}x{self.calibration.size[1]}: set camera.mode to [{w}, {h}] "
                 f"(a calibration of the same field of view is scaled to it)")
         detections = self._detect(frame.image, frame.t_capture_ns)
+        self.last_detections = detections
         by_object: dict[str, list[Detection]] = {}
         for det in detections:
             by_object.setdefault(self._owner[det.id][0].name, []).append(det)
@@ -92,6 +104,7 @@ class Tracker:
         self._unposed = {name: (t, dets) for name, dets in by_object.items()}
         ref_model = self.markers.reference
         ref = self._reference(ref_model, by_object.get(ref_model.name, []), t)
+        self.last_reference_pose = ref.pose if ref is not None else None
         self._moved(ref_model, ref.pose if ref is not None and not ref.held else None, t)
         reference = (ReferenceState(True, ref.reproj_px, ref.held, ref.age_ms) if ref is not None
                      else ReferenceState(False))
@@ -115,26 +128,44 @@ class Tracker:
         return ReferenceEstimate(found.pose, cov, found.reproj_px, found.faces)
 
     def _detect(self, image, t: int) -> list[Detection]:
-        """Tracking by prediction (vision/search.py): faces seen last frame re-found from their
-        predicted corners; a window where an object will be when that fails (and every few frames
-        for a bracelet, whose other faces turn into view); one acquisition band while any object
-        is lost; a second look when the reference is not where it should be."""
+        """Tracking by prediction (vision/search.py): every face of a tracked object re-found from its
+        predicted corners in one batch (last frame's faces from their image motion, faces turning
+        into view from the predicted pose); a window where an object will be when one of last
+        frame's faces is not re-found; one acquisition band while any object is lost; a second
+        look when the reference is not where it should be."""
         if self.options.method == "prototype" or self.options.search == "full":
             return self.detector.detect(image)
         self._frames += 1
-        ids, predicted = self._predicted_corners(t) if self.options.refind else ([], None)
-        direct = self.detector.track(image, predicted, ids) if ids else []
+        k, dist = self.calibration.camera_matrix, self.calibration.dist_coeffs
+        seen, predicted, static = self._predicted_corners(t) if self.options.refind else ([], None, set())
+        ids, corners = list(seen), [predicted] if seen else []
+        predictions = {}
+        for model in self.markers.objects:
+            track = self._tracks[model.name]
+            p = track.prediction(t)
+            predictions[model.name] = p
+            if p is None or not self.options.refind:
+                continue
+            moving = track.filter.updates >= 2  # the filter has a velocity: its pose predicts a face better than a still copy
+            if len(model.faces) == 1 and not (moving and model.faces[0].id in static):
+                continue
+            new_ids, new_corners = facing_faces(self._outlines[model.name], p[0], p[1], k, dist, FACING_DEG)
+            for j, i in enumerate(new_ids):
+                if i not in self._corners:  # turning into view
+                    ids.append(i)
+                    corners.append(new_corners[j:j + 1])
+                elif moving and i in static:
+                    corners[0][seen.index(i)] = new_corners[j]
+        direct = self.detector.track(image, np.concatenate(corners), ids) if ids else []
         got = {d.id for d in direct}
         windows: dict[str, Window] = {}
         acquire = False
-        k, dist = self.calibration.camera_matrix, self.calibration.dist_coeffs
-        for index, model in enumerate(self.markers.objects):
+        for model in self.markers.objects:
             track = self._tracks[model.name]
-            expected = [f.id for f in model.faces if f.id in ids]
-            refresh = len(model.faces) > 1 and (self._frames + index) % WINDOW_REFRESH_FRAMES == 0
-            if expected and all(i in got for i in expected) and not refresh:
+            expected = [f.id for f in model.faces if f.id in self._corners and f.id in seen]
+            if expected and all(i in got for i in expected):
                 continue  # every face it showed last frame is found again: no window
-            predicted_pose = track.prediction(t)
+            predicted_pose = predictions[model.name]
             w = None if predicted_pose is None else object_window(
                 self._outlines[model.name], predicted_pose[0], predicted_pose[1], k, dist, predicted_pose[2],
                 self.calibration.size)
@@ -154,7 +185,7 @@ class Tracker:
             # without the reference no position is valid: while it is lost, search all of the frame
             ref_lost = self.markers.reference.name not in windows and not self._tracks[self.markers.reference.name].found_last
             for d in self.search.find(image, list(windows.values()), acquire, whole=ref_lost or not windows and not direct):
-                by_id[d.id] = d
+                by_id.setdefault(d.id, d)
         ref = self.markers.reference
         ref_window = windows.get(ref.name)
         if ref_window is not None and not any(i in by_id for i in ref.ids):
@@ -165,14 +196,15 @@ class Tracker:
         if found:
             # the smallest configured face at the scale of the farthest marker found (its longest
             # side: a face seen obliquely is foreshortened across, not along, the turn)
-            self.search.smallest_face_px = min(
-                float(np.linalg.norm(d.image - np.roll(d.image, 1, axis=0), axis=1).max()) / self._owner[d.id][1].size
-                for d in found) * self._min_face_mm
+            quads = np.array([d.image for d in found])
+            sides = np.sqrt(((quads - np.roll(quads, 1, axis=1)) ** 2).sum(axis=2)).max(axis=1)
+            self.search.smallest_face_px = float((sides / self._face_mm[[d.id for d in found]]).min()) * self._min_face_mm
         return found
 
-    def _predicted_corners(self, t: int) -> tuple[list[int], np.ndarray]:
-        """Faces seen in the last frame and where their corners will be now (constant image velocity)."""
-        ids, out = [], []
+    def _predicted_corners(self, t: int) -> tuple[list[int], np.ndarray, set[int]]:
+        """Faces seen in the last frame and where their corners will be now (constant image velocity),
+        and those of them with no image velocity yet (seen one frame only: their last corners)."""
+        ids, out, static = [], [], set()
         for marker_id, (t1, c1, t0, c0) in self._corners.items():
             if t1 != self._last_t or t <= t1:
                 continue
@@ -180,8 +212,9 @@ class Tracker:
                 out.append(c1 + (c1 - c0) * ((t - t1) / (t1 - t0)))
             else:
                 out.append(c1)
+                static.add(marker_id)
             ids.append(marker_id)
-        return ids, (np.array(out) if out else np.zeros((0, 4, 2)))
+        return ids, (np.array(out) if out else np.zeros((0, 4, 2))), static
 
     def _remember_corners(self, found: list[Detection], t: int) -> None:
         last = self._corners

@@ -192,3 +192,27 @@ markers:
                 missed += seen[name] and seen["reference"] and not limb.valid
     assert tracker.search.smallest_face_px < 36  # so the acquisition ran undecimated
     assert eligible > 10 and missed == 0
+
+
+def test_decimation_takes_whole_cells_only():
+    import cv2
+    from movitd.vision.search import _decimate
+    crop = np.random.default_rng(0).integers(0, 256, (405, 1297), dtype=np.uint8)  # odd: a partial cell each way
+    out = _decimate(crop, 2)
+    assert out.shape == (202, 648)
+    assert np.array_equal(out, cv2.resize(crop[:404, :1296], (648, 202), interpolation=cv2.INTER_AREA))
+    assert int(out[0, 0]) == (int(crop[0, 0]) + int(crop[0, 1]) + int(crop[1, 0]) + int(crop[1, 1]) + 2) // 4
+
+
+def test_the_tracker_keeps_the_last_frames_detections_and_reference_pose_for_the_live_view():
+    renderer, markers = scene(seed=0)
+    tracker = Tracker(markers, "DICT_4X4_50", CAL)
+    assert tracker.last_detections == [] and tracker.last_reference_pose is None
+    for i in range(5):
+        image, truth = renderer.render(i / 40, 4000, 2.0, t_ns=i * FRAME_NS)
+        record = tracker.process(Frame(image, i, i * FRAME_NS, 4000, 2.0))
+    assert {d.id for d in tracker.last_detections} >= {0}
+    assert record.reference.valid and tracker.last_reference_pose is not None
+    assert np.linalg.norm(tracker.last_reference_pose.t - truth.reference.t) < 10.0  # mm, camera frame
+    tracker.reset()
+    assert tracker.last_detections == [] and tracker.last_reference_pose is None

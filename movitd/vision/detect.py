@@ -92,6 +92,7 @@ class MarkerDetector:
         self._aruco = cv2.aruco.ArucoDetector(aruco_dict, self._params)
         self._cells = aruco_dict.markerSize + 2  # grid cells across the black square (6 for MoViT)
         self._bits = {i: _expected_cells(aruco_dict, i) for i in self.ids if i < len(aruco_dict.bytesList)}
+        self._no_bits = np.zeros((aruco_dict.markerSize + 2) ** 2, bool)
         c = self._cells
         u = (np.arange(c) + 0.5) / c
         # 4 samples per cell, a quarter cell either side of its centre, on the unit square
@@ -174,51 +175,61 @@ class MarkerDetector:
         return [Detection(marker_ids[i], quads[i], ideal[i]) for i in range(len(marker_ids))]
 
     def track(self, gray: np.ndarray, predicted: np.ndarray, marker_ids: list[int]) -> list[Detection]:
-        """Markers re-found from their predicted corners (n, 4, 2 image pixels) without ArUco.
+        """Markers re-found from their predicted corners (n, 4, 2 image pixels) without ArUco, all in one batch.
 
         A wide edge pass (profiles reaching PREDICTED_HALFWIDTH_Q into each border, so a corner
-        predicted within ~q/2 is caught) brings the corners in, the usual refinement and its checks
-        follow, and the id is confirmed by reading the code cells under the new corners. A marker
-        that fails any of this is not returned (the caller searches its window).
+        predicted within ~q/2 is caught) brings the corners in, one pass of the usual width
+        measures them, and the id is confirmed by reading the code cells under the new corners
+        (one remap for every face). Each step is one vectorized pass over all faces: per face
+        calls are what made a re-find cost as much as a window's ArUco call. A face whose edges
+        are not straight, whose corners moved more than REFINE_MAX_MOVE_Q cells in the second
+        pass or whose code does not read back is not returned: the caller searches its window,
+        where the full corner checks run.
         """
         if not marker_ids:
             return []
         edge_pts, good = self._edge_pass(gray, predicted, PREDICTED_HALFWIDTH_Q)
         fit = _EdgeFit(edge_pts, good)
-        ideal = fit.corners(self._undistort(predicted))
-        ok = fit.w.sum(axis=-1).min(axis=-1) >= 4
-        if not np.any(ok):
+        ideal0 = fit.corners(self._undistort(predicted))
+        enough = fit.w.sum(axis=-1).min(axis=-1) >= 4
+        image0 = self._distort(ideal0)
+        edge_pts, good = self._edge_pass(gray, image0)
+        fit = _EdgeFit(edge_pts, good)
+        ideal = fit.corners(ideal0)
+        image = self._distort(ideal)
+        side = np.sqrt(((image0 - image0[:, _NEXT]) ** 2).sum(axis=2)).mean(axis=1)
+        move = np.sqrt(((image - image0) ** 2).sum(axis=2)).max(axis=1)
+        ok = (enough & (fit.w.sum(axis=-1).min(axis=-1) >= 4) & (fit.edge_rms_px().max(axis=1) <= EDGE_SCATTER_PX)
+              & (move <= REFINE_MAX_MOVE_Q * side / self._cells) & (side > 4.0))
+        if not ok.any():
             return []
-        idx = np.flatnonzero(ok)
-        image = self._distort(ideal[idx])
-        found = self._refine_edges(gray, image, [marker_ids[i] for i in idx], np.zeros(len(idx)))
-        if not found:
-            return []
-        code_ok = self.code_matches(gray, np.array([d.image for d in found]), [d.id for d in found])
-        return [d for d, keep in zip(found, code_ok) if keep]
+        ok &= self.code_matches(gray, image, marker_ids)
+        sigma = fit.corner_sigma_px(self._corner_gain)
+        return [Detection(marker_ids[i], image[i], ideal[i], float(sigma[i])) for i in np.flatnonzero(ok)]
 
     def code_matches(self, gray: np.ndarray, quads: np.ndarray, marker_ids: list[int]) -> np.ndarray:
-        """Per quad: do the cells under it read as marker `id` in this orientation (black border, code bits)?"""
+        """Per quad: do the cells under it read as marker `id` in this orientation (black border, code bits)?
+
+        All quads at once: their homographies from one batched 8x8 solve, the cell samples in one remap.
+        """
         n = len(marker_ids)
-        unit = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], np.float32)
-        pts = np.empty((n, len(self._cell_samples), 2), np.float32)
-        for i in range(n):
-            h = cv2.getPerspectiveTransform(unit, quads[i].astype(np.float32))
-            pts[i] = cv2.perspectiveTransform(self._cell_samples[None].astype(np.float32), h)[0]
-        vals = cv2.remap(gray, pts[..., 0], pts[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        cells = vals.astype(np.float64).reshape(n, -1, 4).mean(axis=2)  # (n, 36)
-        out = np.zeros(n, bool)
-        for i, marker_id in enumerate(marker_ids):
-            expect = self._bits.get(marker_id)
-            if expect is None:
-                continue
-            white, black = cells[i][expect], cells[i][~expect]
-            if white.size == 0 or white.mean() - black.mean() < CODE_MIN_CONTRAST:
-                continue
-            mid = 0.5 * (white.mean() + black.mean())
-            wrong = int(np.sum(white < mid) + np.sum(black > mid))
-            out[i] = wrong <= CODE_MAX_WRONG_CELLS
-        return out
+        h = _unit_homographies(np.asarray(quads, np.float64))  # (n, 3, 3)
+        s = self._cell_samples
+        w = h[:, 2:3, 0] * s[None, :, 0] + h[:, 2:3, 1] * s[None, :, 1] + h[:, 2:3, 2]
+        x = (h[:, 0:1, 0] * s[None, :, 0] + h[:, 0:1, 1] * s[None, :, 1] + h[:, 0:1, 2]) / w
+        y = (h[:, 1:2, 0] * s[None, :, 0] + h[:, 1:2, 1] * s[None, :, 1] + h[:, 1:2, 2]) / w
+        vals = cv2.remap(gray, x.astype(np.float32), y.astype(np.float32), cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)
+        cells = vals.reshape(n, -1, 4).mean(axis=2)  # (n, 36)
+        known = np.array([i in self._bits for i in marker_ids])
+        expect = np.array([self._bits.get(i, self._no_bits) for i in marker_ids])  # (n, 36) True = white
+        nw = expect.sum(axis=1)
+        nb = expect.shape[1] - nw
+        white = np.where(expect, cells, 0.0).sum(axis=1) / np.maximum(nw, 1)
+        black = np.where(expect, 0.0, cells).sum(axis=1) / np.maximum(nb, 1)
+        mid = 0.5 * (white + black)
+        wrong = (expect & (cells < mid[:, None])).sum(axis=1) + (~expect & (cells > mid[:, None])).sum(axis=1)
+        return known & (nw > 0) & (white - black >= CODE_MIN_CONTRAST) & (wrong <= CODE_MAX_WRONG_CELLS)
 
     # -- corner refinement from edges ---------------------------------------------------------
 
@@ -246,7 +257,7 @@ class MarkerDetector:
         # ArUco's quads trace the centres of the dark boundary pixels, half a pixel (of the image it
         # ran on) inside the true edge: start from the quad grown by that much, so one pass is
         # usually enough
-        side = np.linalg.norm(quads - np.roll(quads, -1, axis=1), axis=2).mean(axis=1)
+        side = np.linalg.norm(quads - quads[:, _NEXT], axis=2).mean(axis=1)
         centre = quads.mean(axis=1, keepdims=True)
         grow = 1.0 if found_at is None else found_at
         grown = centre + (quads - centre) * ((side + grow) / side)[:, None, None]
@@ -305,7 +316,7 @@ class MarkerDetector:
         """
         edge_pts, good = self._edge_pass(gray, self._distort(candidates))
         a = candidates[:, :, None, :]
-        d = np.roll(candidates, -1, axis=1) - candidates
+        d = candidates[:, _NEXT] - candidates
         d = d / np.linalg.norm(d, axis=2, keepdims=True)
         nrm = np.stack([-d[..., 1], d[..., 0]], axis=-1)[:, :, None, :]
         dist = np.abs(np.sum((edge_pts - a) * nrm, axis=-1))  # (k, 4, m)
@@ -340,7 +351,7 @@ class MarkerDetector:
         """Edge points (n, 4, m, 2) in undistorted pixels along each quad edge, and which are usable."""
         n = len(image_pts)
         a = image_pts  # (n, 4, 2): edge k runs from corner k to corner k+1
-        b = np.roll(image_pts, -1, axis=1)
+        b = image_pts[:, _NEXT]
         edge = b - a
         length = np.linalg.norm(edge, axis=2, keepdims=True)
         d = edge / length
@@ -350,7 +361,7 @@ class MarkerDetector:
         flip = np.sum((mid - centre) * normal, axis=2, keepdims=True) < 0
         normal = np.where(flip, -normal, normal)  # outward: toward the white border
         # the border cells across edge k are as wide as the neighbouring edges are long / cells
-        q = (np.roll(length, 1, axis=1) + np.roll(length, -1, axis=1)) / (2.0 * self._cells)
+        q = (length[:, _PREV] + length[:, _NEXT]) / (2.0 * self._cells)
         hq = self.options.profile_halfwidth_q if halfwidth_q is None else halfwidth_q
         half = np.clip(hq * q, 1.5, 12.0 * hq / self.options.profile_halfwidth_q)  # (n, 4, 1) px
         # sample points: (n, 4, m, p, 2)
@@ -400,20 +411,51 @@ def _expected_cells(dictionary: cv2.aruco.Dictionary, marker_id: int) -> np.ndar
     return cells.ravel()
 
 
+_NEXT = np.array([1, 2, 3, 0])  # x[:, _NEXT] is np.roll(x, -1, axis=1) for 4 corners or edges, at a tenth of the cost
+_PREV = np.array([3, 0, 1, 2])
 _UNIT_SQUARE = np.array([[-0.5, 0.5, 0.0], [0.5, 0.5, 0.0], [0.5, -0.5, 0.0], [-0.5, -0.5, 0.0]])
 _NO_QUADS = np.zeros((0, 4, 2))
 _STOCK = cv2.aruco.DetectorParameters()  # OpenCV's defaults
 
 
+def _unit_homographies(quads: np.ndarray) -> np.ndarray:
+    """Homographies (n, 3, 3) taking the unit square's corners (0,0), (1,0), (1,1), (0,1) to each quad (n, 4, 2)."""
+    n = len(quads)
+    u = np.array([0.0, 1.0, 1.0, 0.0])
+    v = np.array([0.0, 0.0, 1.0, 1.0])
+    x, y = quads[..., 0], quads[..., 1]
+    a = np.zeros((n, 8, 8))
+    a[:, 0::2, 0] = u
+    a[:, 0::2, 1] = v
+    a[:, 0::2, 2] = 1.0
+    a[:, 0::2, 6] = -u * x
+    a[:, 0::2, 7] = -v * x
+    a[:, 1::2, 3] = u
+    a[:, 1::2, 4] = v
+    a[:, 1::2, 5] = 1.0
+    a[:, 1::2, 6] = -u * y
+    a[:, 1::2, 7] = -v * y
+    b = quads.reshape(n, 8)
+    try:
+        hv = np.linalg.solve(a, b[..., None])[..., 0]
+    except np.linalg.LinAlgError:  # a degenerate quad: read it as nothing
+        hv = np.zeros((n, 8))
+    return np.concatenate([hv, np.ones((n, 1))], axis=1).reshape(n, 3, 3)
+
+
 def _fit_lines(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Total-least-squares lines through weighted points: (..., m, 2) -> centroid, direction."""
-    w = weights[..., None]
-    wsum = np.maximum(w.sum(axis=-2), 1e-9)
-    c = (points * w).sum(axis=-2) / wsum
-    x = (points - c[..., None, :]) * np.sqrt(w)
-    cov = np.einsum("...mi,...mj->...ij", x, x)
-    _, vecs = np.linalg.eigh(cov)
-    return c, vecs[..., :, 1]
+    wsum = np.maximum(weights.sum(axis=-1), 1e-9)[..., None]
+    c = np.einsum("...mi,...m->...i", points, weights) / wsum
+    x = points[..., 0] - c[..., 0:1]
+    y = points[..., 1] - c[..., 1:2]
+    sxx = (weights * x * x).sum(axis=-1)
+    syy = (weights * y * y).sum(axis=-1)
+    sxy = (weights * x * y).sum(axis=-1)
+    # the major axis of the 2x2 scatter in closed form (numpy's eigh costs ~20x more per call on
+    # these small stacks); the sign of a direction does not matter to any caller
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    return c, np.stack([np.cos(theta), np.sin(theta)], axis=-1)
 
 
 def _intersect(c_prev: np.ndarray, d_prev: np.ndarray, c: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -449,8 +491,8 @@ class _EdgeFit:
 
     def corners(self, fallback: np.ndarray) -> np.ndarray:
         enough = self.w.sum(axis=-1) >= 4  # (n, 4)
-        corners, apart = _intersect(np.roll(self.c, 1, axis=1), np.roll(self.d, 1, axis=1), self.c, self.d)
-        ok = enough & np.roll(enough, 1, axis=1) & apart
+        corners, apart = _intersect(self.c[:, _PREV], self.d[:, _PREV], self.c, self.d)
+        ok = enough & enough[:, _PREV] & apart
         return np.where(ok[..., None], corners, fallback)
 
     def corner_sigma_px(self, gain: float) -> np.ndarray:

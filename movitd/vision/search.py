@@ -58,16 +58,20 @@ class Window:
 
 @dataclass(frozen=True)
 class Outline:
-    """A model's face corners (4n, 3), face centres (n, 3) and black-square sizes (n,), stacked once."""
+    """A model's face corners (4n, 3), face centres (n, 3), black-square sizes (n,), outward normals
+    (n, 3) and ids, stacked once."""
 
     corners: np.ndarray
     centres: np.ndarray
     sizes: np.ndarray
+    normals: np.ndarray
+    ids: tuple[int, ...]
 
     @classmethod
     def of(cls, model: RigidModel) -> "Outline":
         return cls(np.concatenate([f.corners for f in model.faces]), np.array([f.centre for f in model.faces]),
-                   np.array([f.size for f in model.faces]))
+                   np.array([f.size for f in model.faces]), np.array([f.normal for f in model.faces]),
+                   tuple(f.id for f in model.faces))
 
 
 def object_window(outline: Outline, R: np.ndarray, t: np.ndarray, camera_matrix: np.ndarray,
@@ -94,6 +98,21 @@ def object_window(outline: Outline, R: np.ndarray, t: np.ndarray, camera_matrix:
     if x1 - x0 < 8 or y1 - y0 < 8:
         return None  # outside the frame
     return Window(x0, y0, x1, y1, float(faces.min()), float(faces.max()))
+
+
+def facing_faces(outline: Outline, R: np.ndarray, t, camera_matrix: np.ndarray, dist_coeffs: np.ndarray,
+                 max_view_deg: float) -> tuple[list[int], np.ndarray]:
+    """Ids and image corners (m, 4, 2) of the faces turned toward the camera (within max_view_deg) at pose (R, t)."""
+    t = np.asarray(t, dtype=np.float64)
+    centres = outline.centres @ R.T + t
+    normals = outline.normals @ R.T
+    cos = -(normals * centres).sum(axis=1) / np.sqrt((centres * centres).sum(axis=1))
+    facing = np.flatnonzero((cos > np.cos(np.radians(max_view_deg))) & (centres[:, 2] > 1.0))
+    if not len(facing):
+        return [], _NO_CORNERS
+    cam = outline.corners.reshape(-1, 4, 3)[facing].reshape(-1, 3) @ R.T + t
+    uv, _ = cv2.projectPoints(cam, _ZERO3, _ZERO3, camera_matrix, dist_coeffs)
+    return [outline.ids[i] for i in facing], uv.reshape(-1, 4, 2)
 
 
 def detection_window(detections: list[Detection], pad_faces: float, image_size: tuple[int, int]) -> Window:
@@ -193,7 +212,7 @@ class Search:
         scale = 1.0
         if d >= 2:
             scale = 1.0 / d
-            crop = cv2.resize(crop, (crop.shape[1] // d, crop.shape[0] // d), interpolation=cv2.INTER_AREA)
+            crop = _decimate(crop, d)
         perimeter = (PERIMETER_RANGE[0] * 4.0 * w.face_min_px * scale,
                      PERIMETER_RANGE[1] * 4.0 * w.face_max_px * scale)
         if thresholds == "window" and w.face_min_px * scale < SMALL_FACE_PX:
@@ -215,7 +234,7 @@ class Search:
             d = 1
         crop = gray[y0:y1]
         if d > 1:
-            crop = cv2.resize(crop, (crop.shape[1] // d, crop.shape[0] // d), interpolation=cv2.INTER_AREA)
+            crop = _decimate(crop, d)
         perimeter = (4.0 * ACQUIRE_MIN_FACE_PX / d, 4.0 * ACQUIRE_MAX_FACE_PX / d)
         # halved, the faces are ~20-30 px: the single 25 px threshold pass of the windows finds
         # them (all 9 of a cluttered frame's, at 0.57x the two passes' cost)
@@ -226,6 +245,18 @@ class Search:
 
 
 _ZERO3 = np.zeros(3)
+_NO_CORNERS = np.zeros((0, 4, 2))
+
+
+def _decimate(crop: np.ndarray, d: int) -> np.ndarray:
+    """`crop` shrunk by the integer factor d (INTER_AREA: a d x d box filter).
+
+    Cut to whole d x d cells first: with a remainder row or column INTER_AREA leaves its integer
+    fast path for a generic one ~30x slower (0.71 against 0.02 ms on a band, bench/bench_lores.py).
+    The cells keep their places, so _to_frame's mapping is unchanged.
+    """
+    h, w = crop.shape[0] // d, crop.shape[1] // d
+    return cv2.resize(crop[:h * d, :w * d], (w, h), interpolation=cv2.INTER_AREA)
 
 
 def _to_frame(quads: np.ndarray, scale: float, x0: int, y0: int) -> np.ndarray:

@@ -222,3 +222,22 @@ def test_a_tent_reference_prints_as_its_net_faces_2q_apart_with_the_fold_between
     folds = [ln for ln in ET.parse(svg).getroot().iter(f"{SVG_NS}line") if ln.get("class") == "fold"]
     assert len(folds) == 2  # above and below the net, at the ridge
     assert all(float(ln.get("x1")) == pytest.approx(left["x"] + left["width"] + gap / 2, abs=0.05) for ln in folds)
+
+
+def test_a_band_with_thickness_prints_the_faces_the_tracker_models(tmp_path):
+    """Faces on a band t thick lie on the polygon round D + 2t: the net must be as wide as the model."""
+    from movitd import config
+    from movitd.vision.geometry import marker_set
+    cfg = tmp_path / "band.yaml"
+    cfg.write_text("markers:\n  reference: {id: 0, size_mm: 60}\n"
+                   "  bracelets:\n    left_wrist: {ids: [1, 2, 3, 4, 5], diameter_mm: 32, thickness_mm: 2}\n")
+    out = tmp_path / "kit"
+    assert cli.main(["markers", "--config", str(cfg), "--out", str(out)]) == 0
+    model = marker_set(config.load(cfg).markers).bracelets[0]
+    w = (32 + 2 * 2) * np.tan(np.pi / 5)  # 26.16 mm, not the bare limb's 23.25
+    black = model.faces[0].size
+    assert black == pytest.approx(0.75 * w)
+    faces, blacks = rects(out / "bracelets.svg", "face"), rects(out / "bracelets.svg", "black")
+    assert len(faces) == 5
+    assert all(f["width"] == pytest.approx(w, abs=0.05) for f in faces)
+    assert all(b["width"] == pytest.approx(black, abs=0.05) for b in blacks)

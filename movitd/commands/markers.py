@@ -78,10 +78,12 @@ def _config_pngs(m: config.MarkersConfig, out: Path, dpi: float) -> None:
         if abs(printed - obj.size_mm) > 0.001 * obj.size_mm:
             print(f"  set its size_mm: {printed:.2f} in the config (or measure the print and set that)")
     for name, b in m.bracelets.items():
-        strip, w_mm, printed = bracelet_strip(m.dictionary, b.ids, b.diameter_mm, b.face_size_mm, dpi)
+        # the faces lie on the polygon round the band's outside: D + 2t (geometry.bracelet_model)
+        strip, w_mm, printed = bracelet_strip(m.dictionary, b.ids, b.diameter_mm + 2.0 * b.thickness_mm,
+                                              b.face_size_mm, dpi)
         _write_png(out / f"bracelet-{name}.png", strip, dpi)
         print(f"  {len(b.ids)} faces {w_mm:.2f} mm wide for a {b.diameter_mm:g} mm limb, black squares {printed:.2f} mm")
-        model = bracelet_model(name, b.ids, b.diameter_mm, b.face_size_mm).faces[0].size
+        model = bracelet_model(name, b.ids, b.diameter_mm, b.face_size_mm, b.thickness_mm).faces[0].size
         if abs(printed - model) > 0.001 * model:
             # a 0.5 % larger square reads 0.5 % nearer: tell the tracker what was printed
             print(f"  the tracker assumes {model:.2f} mm: set markers.bracelets.{name}.face_size_mm: "
@@ -100,7 +102,8 @@ def _reference_items(m: config.MarkersConfig) -> list[layout.Item]:
 def _config_sheets(m: config.MarkersConfig, board: str, paper: str) -> dict[str, list]:
     _, _, width, _ = layout.content_box(paper)
     nets = [it for name, b in m.bracelets.items()
-            for it in layout.bracelet_items(name, m.dictionary, b.ids, b.diameter_mm, b.face_size_mm, width)]
+            for it in layout.bracelet_items(name, m.dictionary, b.ids, b.diameter_mm + 2.0 * b.thickness_mm,
+                                              b.face_size_mm, width)]
     flats = _reference_items(m) + [layout.flat_marker_item(name, m.dictionary, s.id, s.size_mm)
                                    for name, s in m.singles.items()]
     for it in nets + flats:

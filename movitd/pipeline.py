@@ -19,12 +19,13 @@ from .vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
 from .vision.motion import Track, blur_speed_limit_mm_s
 from .vision.pose import PoseSolver, rvec_of
 from .vision.reference import ReferenceEstimate, ReferenceTracker
-from .vision.search import Outline, Search, Window, detection_window, facing_faces, object_window
+from .vision.search import Outline, Search, Window, corners_window, detection_window, facing_faces, object_window
 from .vision.uncertainty import blur_px, corner_sigma_px, object_sigma_mm, pose_covariance
 
 
 UNPOSED_MAX_NS = 60_000_000  # an unposed sighting guides the next frame or two (40 fps)
 UNPOSED_PAD_FACES = 1.5
+FACE_WINDOW_PAD_FACES = 0.75  # a face not re-found is searched this many face sides around its predicted corners
 FACING_DEG = 70.0  # a tracked bracelet's faces turned this far toward the camera are re-found from its predicted pose
 
 
@@ -40,11 +41,12 @@ class TrackerOptions:
     blur_gamma: float = 0.5  # motion.blur_gamma: blur allowed in one exposure, in grid cells (too_fast)
     acquire_bands: int = 3  # a lost object is searched for over this many frames (one band each)
     acquire_decimate: int = 2
-    # re-find tracked faces from their predicted corners (two edge passes + code check for all faces of
-    # all objects in one batch, no ArUco) before any window search: 85 % of last frame's faces come
-    # back (the rest move > q/2 off their prediction), as accurate as the windows' (corner error p90
-    # 1.67 against 1.54 px), but measured slower on one core (p50 7.59 against 7.10 ms, cluttered
-    # 1296x972 at gain 6): the batch costs ~1.5 ms of numpy calls, more than the windows it saves
+    # re-find the bracelets' faces from their predicted corners (a coarse wide edge pass, two of the
+    # usual width and the code check, for all faces in one batch, no ArUco) before any window search:
+    # 85 % of last frame's faces come back (the rest moved > q/2 off their prediction), but measured
+    # no faster on one core (cluttered 1296x972, gain 6, prototype/movitd p50 3.7x against 3.8x):
+    # the batch costs ~1.5 ms of numpy calls, what the windows it saves cost, and the reference
+    # (which every position hangs on) still needs its window for ArUco's corners and the checks
     refind: bool = False
 
 
@@ -70,6 +72,9 @@ class Tracker:
         self._min_face_mm = min(f.size for m in markers.objects for f in m.faces)
         # for the live view (markers and reference axes): the last processed frame's detections and
         # the reference pose its positions were taken in (None: no reference, or the prototype's)
+        # faces re-found from their predictions: the bracelets' (the reference, which every position
+        # hangs on, keeps ArUco's corners and the full corner checks: clutter touches its border)
+        self._refind_ids = frozenset(f.id for m in markers.bracelets for f in m.faces)
         self.last_detections: list[Detection] = []
         self.last_reference_pose: Pose | None = None
         self._face_mm = np.ones(max(owner) + 1)  # marker id -> black-square size, mm
@@ -137,14 +142,14 @@ class Tracker:
             return self.detector.detect(image)
         self._frames += 1
         k, dist = self.calibration.camera_matrix, self.calibration.dist_coeffs
-        seen, predicted, static = self._predicted_corners(t) if self.options.refind else ([], None, set())
+        seen, predicted, static = self._predicted_corners(t, self._refind_ids) if self.options.refind else ([], None, set())
         ids, corners = list(seen), [predicted] if seen else []
         predictions = {}
         for model in self.markers.objects:
             track = self._tracks[model.name]
             p = track.prediction(t)
             predictions[model.name] = p
-            if p is None or not self.options.refind:
+            if p is None or not self.options.refind or model.faces[0].id not in self._refind_ids:
                 continue
             moving = track.filter.updates >= 2  # the filter has a velocity: its pose predicts a face better than a still copy
             if len(model.faces) == 1 and not (moving and model.faces[0].id in static):
@@ -156,15 +161,23 @@ class Tracker:
                     corners.append(new_corners[j:j + 1])
                 elif moving and i in static:
                     corners[0][seen.index(i)] = new_corners[j]
-        direct = self.detector.track(image, np.concatenate(corners), ids) if ids else []
+        predicted_all = np.concatenate(corners) if ids else None
+        direct = self.detector.track(image, predicted_all, ids) if ids else []
         got = {d.id for d in direct}
         windows: dict[str, Window] = {}
         acquire = False
         for model in self.markers.objects:
             track = self._tracks[model.name]
             expected = [f.id for f in model.faces if f.id in self._corners and f.id in seen]
-            if expected and all(i in got for i in expected):
+            missing = [i for i in expected if i not in got]
+            if expected and not missing:
                 continue  # every face it showed last frame is found again: no window
+            if missing and len(missing) < len(expected):
+                # the pose is held by the faces re-found: look for the others only around their
+                # predicted corners (a small window instead of the whole object's)
+                windows[model.name] = corners_window(predicted_all[[ids.index(i) for i in missing]],
+                                                     FACE_WINDOW_PAD_FACES, self.calibration.size)
+                continue
             predicted_pose = predictions[model.name]
             w = None if predicted_pose is None else object_window(
                 self._outlines[model.name], predicted_pose[0], predicted_pose[1], k, dist, predicted_pose[2],
@@ -184,7 +197,8 @@ class Tracker:
         if windows or acquire:
             # without the reference no position is valid: while it is lost, search all of the frame
             ref_lost = self.markers.reference.name not in windows and not self._tracks[self.markers.reference.name].found_last
-            for d in self.search.find(image, list(windows.values()), acquire, whole=ref_lost or not windows and not direct):
+            for d in self.search.find(image, list(windows.values()), acquire, whole=ref_lost or not windows and not direct,
+                                      known=got):
                 by_id.setdefault(d.id, d)
         ref = self.markers.reference
         ref_window = windows.get(ref.name)
@@ -201,12 +215,12 @@ class Tracker:
             self.search.smallest_face_px = float((sides / self._face_mm[[d.id for d in found]]).min()) * self._min_face_mm
         return found
 
-    def _predicted_corners(self, t: int) -> tuple[list[int], np.ndarray, set[int]]:
+    def _predicted_corners(self, t: int, among: set[int] | frozenset[int]) -> tuple[list[int], np.ndarray, set[int]]:
         """Faces seen in the last frame and where their corners will be now (constant image velocity),
         and those of them with no image velocity yet (seen one frame only: their last corners)."""
         ids, out, static = [], [], set()
         for marker_id, (t1, c1, t0, c0) in self._corners.items():
-            if t1 != self._last_t or t <= t1:
+            if t1 != self._last_t or t <= t1 or marker_id not in among:
                 continue
             if t0 is not None and 0 < t1 - t0 <= 2 * (t - t1):
                 out.append(c1 + (c1 - c0) * ((t - t1) / (t1 - t0)))

@@ -65,10 +65,10 @@ def test_windows_are_a_fraction_of_the_frame():
     calls = []
     find = tracker.search.find
 
-    def spy(gray, windows, acquire, whole=False):
+    def spy(gray, windows, acquire, whole=False, **kw):
         areas.append(sum(w.area for w in merge_windows(windows)))
         calls.append((acquire, whole))
-        return find(gray, windows, acquire, whole)
+        return find(gray, windows, acquire, whole, **kw)
 
     tracker.search.find = spy
     for i in range(20):

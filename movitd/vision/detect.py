@@ -32,6 +32,11 @@ FIT_REJECT_FACTOR = 2.0  # no alternative fits within this many limits: drop the
 EDGE_SCATTER_PX = 0.5  # an edge's points scatter this much (RMS) about its line: check its corners
 EDGE_MISS_PX = 3.0  # edge_support_px's distance for a profile that found no edge
 PREDICTED_HALFWIDTH_Q = 0.6  # track(): profiles reach this far into the borders (q), catching ±0.5q
+# track() leaves smaller faces to the windows: their edge profiles lie in the blur, and from
+# predicted corners they came out less accurate (640x480: mean 4.2 -> 5.0 mm); ArUco is cheap on them
+TRACK_MIN_SIDE_PX = 30.0
+COARSE_SAMPLES_PER_EDGE = 6  # track()'s first, wide pass only brings the corners near: half the profiles
+COARSE_PROFILE_SAMPLES = 13
 CODE_MIN_CONTRAST = 25.0  # grey levels between the code's white and black cells
 CODE_MAX_WRONG_CELLS = 1  # of 36 (the border and the 4x4 code)
 SIGMA_FLOOR_PX = 0.01
@@ -105,6 +110,8 @@ class MarkerDetector:
         m, p = options.samples_per_edge, 17
         self._t = np.linspace(0.15, 0.85, m)  # along each edge, clear of the corners
         self._s = np.linspace(-1.0, 1.0, p)  # across each edge, in units of the half-width
+        self._t_coarse = np.linspace(0.15, 0.85, COARSE_SAMPLES_PER_EDGE)
+        self._s_coarse = np.linspace(-1.0, 1.0, COARSE_PROFILE_SAMPLES)
         # a line fitted to points spread over t has its offset at the corner (t = 0 or 1) known
         # this many times worse (in variance) than at the points' centroid
         self._corner_gain = float(1.0 + 0.25 / np.var(self._t))
@@ -188,19 +195,24 @@ class MarkerDetector:
         """
         if not marker_ids:
             return []
-        edge_pts, good = self._edge_pass(gray, predicted, PREDICTED_HALFWIDTH_Q)
+        edge_pts, good = self._edge_pass(gray, predicted, PREDICTED_HALFWIDTH_Q, coarse=True)
         fit = _EdgeFit(edge_pts, good)
         ideal0 = fit.corners(self._undistort(predicted))
-        enough = fit.w.sum(axis=-1).min(axis=-1) >= 4
+        enough = fit.w.sum(axis=-1).min(axis=-1) >= 3
         image0 = self._distort(ideal0)
-        edge_pts, good = self._edge_pass(gray, image0)
-        fit = _EdgeFit(edge_pts, good)
-        ideal = fit.corners(ideal0)
-        image = self._distort(ideal)
+        # two passes of the usual width: the area under a profile is exact for an edge near its
+        # middle, and the wide pass leaves it up to ~q/10 off (after one pass the reference's
+        # corners were 0.05 px further from the truth than from ArUco's start, after two 0.01)
+        ideal, image = ideal0, image0
+        for _ in range(2):
+            edge_pts, good = self._edge_pass(gray, image)
+            fit = _EdgeFit(edge_pts, good)
+            ideal = fit.corners(ideal)
+            image = self._distort(ideal)
         side = np.sqrt(((image0 - image0[:, _NEXT]) ** 2).sum(axis=2)).mean(axis=1)
         move = np.sqrt(((image - image0) ** 2).sum(axis=2)).max(axis=1)
         ok = (enough & (fit.w.sum(axis=-1).min(axis=-1) >= 4) & (fit.edge_rms_px().max(axis=1) <= EDGE_SCATTER_PX)
-              & (move <= REFINE_MAX_MOVE_Q * side / self._cells) & (side > 4.0))
+              & (move <= REFINE_MAX_MOVE_Q * side / self._cells) & (side >= TRACK_MIN_SIDE_PX))
         if not ok.any():
             return []
         ok &= self.code_matches(gray, image, marker_ids)
@@ -347,8 +359,11 @@ class MarkerDetector:
         return cands[best], float(fits[best])
 
     def _edge_pass(self, gray: np.ndarray, image_pts: np.ndarray,
-                   halfwidth_q: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Edge points (n, 4, m, 2) in undistorted pixels along each quad edge, and which are usable."""
+                   halfwidth_q: float | None = None, coarse: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Edge points (n, 4, m, 2) in undistorted pixels along each quad edge, and which are usable.
+
+        `coarse`: half the profiles, each with fewer samples (COARSE_*), for a first approach only."""
+        along, across = (self._t_coarse, self._s_coarse) if coarse else (self._t, self._s)
         n = len(image_pts)
         a = image_pts  # (n, 4, 2): edge k runs from corner k to corner k+1
         b = image_pts[:, _NEXT]
@@ -365,11 +380,11 @@ class MarkerDetector:
         hq = self.options.profile_halfwidth_q if halfwidth_q is None else halfwidth_q
         half = np.clip(hq * q, 1.5, 12.0 * hq / self.options.profile_halfwidth_q)  # (n, 4, 1) px
         # sample points: (n, 4, m, p, 2)
-        t = self._t[None, None, :, None, None]
-        s = self._s[None, None, None, :, None]
+        t = along[None, None, :, None, None]
+        s = across[None, None, None, :, None]
         base = a[:, :, None, None, :] + edge[:, :, None, None, :] * t
         pts = base + normal[:, :, None, None, :] * (s * half[:, :, None, None, :])
-        m, p = len(self._t), len(self._s)
+        m, p = len(along), len(across)
         mx = np.ascontiguousarray(pts[..., 0].reshape(n * 4 * m, p), dtype=np.float32)
         my = np.ascontiguousarray(pts[..., 1].reshape(n * 4 * m, p), dtype=np.float32)
         prof = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
@@ -389,7 +404,7 @@ class MarkerDetector:
         contrast = bright - dark
         frac = (prof - dark[:, None]) / np.where(contrast > 1e-6, contrast, 1.0)[:, None]
         frac = np.clip(frac, 0.0, 1.0)
-        ds = self._s[1] - self._s[0]
+        ds = across[1] - across[0]
         area = (frac.sum(axis=1) - 0.5 * (frac[:, 0] + frac[:, -1])) * ds  # trapezoid, in s units
         offset = 1.0 - area  # edge position in s units: area = 1 - e for a step at e
         hw = np.broadcast_to(half[:, :, None, 0], (n, 4, m)).reshape(-1)

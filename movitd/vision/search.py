@@ -117,13 +117,18 @@ def facing_faces(outline: Outline, R: np.ndarray, t, camera_matrix: np.ndarray, 
 
 def detection_window(detections: list[Detection], pad_faces: float, image_size: tuple[int, int]) -> Window:
     """A window around markers seen without a usable pose (yet), from their corners: pad_faces face sides around."""
-    pts = np.concatenate([d.image for d in detections])
-    sides = [float(np.linalg.norm(d.image[0] - d.image[2])) / 1.4142 for d in detections]
-    pad = pad_faces * max(sides)
+    return corners_window(np.array([d.image for d in detections]), pad_faces, image_size)
+
+
+def corners_window(quads: np.ndarray, pad_faces: float, image_size: tuple[int, int]) -> Window:
+    """A window around faces' corners (n, 4, 2), pad_faces face sides around them."""
+    pts = quads.reshape(-1, 2)
+    sides = np.sqrt(((quads[:, 0] - quads[:, 2]) ** 2).sum(axis=1)) / 1.4142
+    pad = pad_faces * float(sides.max())
     w, h = image_size
     return Window(max(int(pts[:, 0].min() - pad), 0), max(int(pts[:, 1].min() - pad), 0),
                   min(int(pts[:, 0].max() + pad) + 1, w), min(int(pts[:, 1].max() + pad) + 1, h),
-                  min(sides), max(sides))
+                  float(sides.min()), float(sides.max()))
 
 
 def merge_windows(windows: list[Window]) -> list[Window]:
@@ -169,20 +174,23 @@ class Search:
         self._band = 0
         self.smallest_face_px = None
 
-    def find(self, gray: np.ndarray, windows: list[Window], acquire: bool, whole: bool = False) -> list[Detection]:
+    def find(self, gray: np.ndarray, windows: list[Window], acquire: bool, whole: bool = False,
+             known: set[int] | frozenset[int] = frozenset()) -> list[Detection]:
         """Markers in the windows, plus one acquisition band when `acquire` (the whole decimated frame
-        when `whole`: nothing is tracked, so there is no window to pay for)."""
+        when `whole`: nothing is tracked, so there is no window to pay for). Markers in `known`
+        (found already this frame) are not refined again."""
         quads: list[np.ndarray] = []
         ids: list[int] = []
         grow: list[float] = []
         for w in merge_windows(windows):
             q, i, g = self._in_window(gray, w)
-            quads.append(q)
-            ids += i
-            grow += [g] * len(i)
+            keep = [k for k, marker_id in enumerate(i) if marker_id not in known]
+            quads.append(q[keep])
+            ids += [i[k] for k in keep]
+            grow += [g] * len(keep)
         if acquire:
             q, i, g = self._acquire(gray, whole)
-            seen = set(ids)
+            seen = set(ids) | set(known)
             keep = [k for k, marker_id in enumerate(i) if marker_id not in seen]
             quads.append(q[keep])
             ids += [i[k] for k in keep]

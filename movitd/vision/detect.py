@@ -364,29 +364,25 @@ class MarkerDetector:
 
         `coarse`: half the profiles, each with fewer samples (COARSE_*), for a first approach only."""
         along, across = (self._t_coarse, self._s_coarse) if coarse else (self._t, self._s)
-        n = len(image_pts)
-        a = image_pts  # (n, 4, 2): edge k runs from corner k to corner k+1
-        b = image_pts[:, _NEXT]
-        edge = b - a
-        length = np.linalg.norm(edge, axis=2, keepdims=True)
-        d = edge / length
-        centre = image_pts.mean(axis=1, keepdims=True)
-        normal = np.stack([d[..., 1], -d[..., 0]], axis=-1)
-        mid = (a + b) / 2.0
-        flip = np.sum((mid - centre) * normal, axis=2, keepdims=True) < 0
-        normal = np.where(flip, -normal, normal)  # outward: toward the white border
+        n, m, p = len(image_pts), len(along), len(across)
+        # x and y apart, (n, 4) per edge and (n, 4, m, p) per sample: fewer, smaller temporaries
+        ax, ay = image_pts[..., 0], image_pts[..., 1]  # edge k runs from corner k to corner k+1
+        ex, ey = ax[:, _NEXT] - ax, ay[:, _NEXT] - ay
+        length = np.sqrt(ex * ex + ey * ey)
+        nx, ny = ey / length, -ex / length
+        # outward: toward the white border
+        out = (ax + 0.5 * ex - ax.mean(axis=1, keepdims=True)) * nx + (ay + 0.5 * ey - ay.mean(axis=1, keepdims=True)) * ny
+        sign = np.where(out < 0, -1.0, 1.0)
+        nx, ny = nx * sign, ny * sign
         # the border cells across edge k are as wide as the neighbouring edges are long / cells
         q = (length[:, _PREV] + length[:, _NEXT]) / (2.0 * self._cells)
         hq = self.options.profile_halfwidth_q if halfwidth_q is None else halfwidth_q
-        half = np.clip(hq * q, 1.5, 12.0 * hq / self.options.profile_halfwidth_q)  # (n, 4, 1) px
-        # sample points: (n, 4, m, p, 2)
-        t = along[None, None, :, None, None]
-        s = across[None, None, None, :, None]
-        base = a[:, :, None, None, :] + edge[:, :, None, None, :] * t
-        pts = base + normal[:, :, None, None, :] * (s * half[:, :, None, None, :])
-        m, p = len(along), len(across)
-        mx = np.ascontiguousarray(pts[..., 0].reshape(n * 4 * m, p), dtype=np.float32)
-        my = np.ascontiguousarray(pts[..., 1].reshape(n * 4 * m, p), dtype=np.float32)
+        half = np.clip(hq * q, 1.5, 12.0 * hq / self.options.profile_halfwidth_q)  # (n, 4) px
+        bx = ax[..., None] + ex[..., None] * along  # (n, 4, m): the profiles' feet on the edge
+        by = ay[..., None] + ey[..., None] * along
+        reach = half[..., None] * across  # (n, 4, p)
+        mx = (bx[..., None] + (nx[..., None] * reach)[:, :, None, :]).reshape(n * 4 * m, p).astype(np.float32)
+        my = (by[..., None] + (ny[..., None] * reach)[:, :, None, :]).reshape(n * 4 * m, p).astype(np.float32)
         prof = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
         # dark and bright plateaus from the profile's ends, edge position from the area between them
         k = max(2, p // 6)
@@ -396,7 +392,7 @@ class MarkerDetector:
         # whole marker's median levels: a white code cell or a dark sleeve next to one profile then
         # cannot shift its edge. On tiny markers the ends lie in the blur, and each profile's own
         # (equally compressed) ends are the better reference.
-        q_min = q[:, :, 0].min(axis=1)
+        q_min = q.min(axis=1)
         big = np.repeat(q_min >= MARKER_PLATEAU_MIN_Q_PX, 4 * m)
         if np.any(big):
             dark = np.where(big, np.repeat(np.median(dark.reshape(n, -1), axis=1), 4 * m), dark)
@@ -407,13 +403,11 @@ class MarkerDetector:
         ds = across[1] - across[0]
         area = (frac.sum(axis=1) - 0.5 * (frac[:, 0] + frac[:, -1])) * ds  # trapezoid, in s units
         offset = 1.0 - area  # edge position in s units: area = 1 - e for a step at e
-        hw = np.broadcast_to(half[:, :, None, 0], (n, 4, m)).reshape(-1)
-        base_flat = base[:, :, :, 0, :].reshape(-1, 2)
-        nrm = np.broadcast_to(normal[:, :, None, :], (n, 4, m, 2)).reshape(-1, 2)
-        edge_pts = base_flat + nrm * (offset * hw)[:, None]
+        shift = offset.reshape(n, 4, m) * half[..., None]
+        edge_pts = np.stack([bx + nx[..., None] * shift, by + ny[..., None] * shift], axis=-1)
         # plausible samples: real contrast, a monotone-ish step inside the window
         good = (contrast > 20.0) & (np.abs(offset) < 0.8)
-        ideal_edge = self._undistort(edge_pts.reshape(-1, 1, 2)).reshape(n, 4, m, 2)
+        ideal_edge = self._undistort(edge_pts)
         return ideal_edge, good.reshape(n, 4, m)
 
 
@@ -501,8 +495,7 @@ class _EdgeFit:
         self.r = self._distance(self.c, self.d)
 
     def _distance(self, c: np.ndarray, d: np.ndarray) -> np.ndarray:
-        nrm = np.stack([-d[..., 1], d[..., 0]], axis=-1)
-        return np.abs(np.einsum("...mi,...i->...m", self.pts - c[..., None, :], nrm))
+        return np.abs((self.pts[..., 1] - c[..., 1:2]) * d[..., 0:1] - (self.pts[..., 0] - c[..., 0:1]) * d[..., 1:2])
 
     def corners(self, fallback: np.ndarray) -> np.ndarray:
         enough = self.w.sum(axis=-1) >= 4  # (n, 4)

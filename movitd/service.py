@@ -215,7 +215,9 @@ class Service:
                         process_ms = (time.perf_counter() - t0) * 1e3
                         self.interval.add(record, process_ms)
                         self.streamer.frame(record)
-                        self.board.on_frame(frame, record, process_ms)  # counts the seq gaps: frames never tracked
+                        # counts the seq gaps (frames never tracked); the live view draws what was detected
+                        self.board.on_frame(frame, record, process_ms, self.tracker.last_detections,
+                                            self.tracker.last_reference_pose)
                         self.board.on_dropped(self.queue.dropped)
                         self.interval.dropped = self.board.skipped - self._skipped_before
                         self._camera_lost, self._camera_error = False, ""

@@ -494,3 +494,15 @@ def test_a_sink_that_raises_is_counted_and_the_loop_goes_on():
     assert service.run() == 0
     assert service.frames == 20 and sum(m["class"] == "FRAME" for m in good.messages) == 20
     assert service.streamer.stats()["errors"] == len(good.messages)
+
+
+def test_the_live_view_gets_the_markers_and_the_reference_pose_the_tracker_found(testdata):
+    """The set-up page draws outlines and axes from what the loop hands the board, not from guesses."""
+    rx = udp_receiver()
+    service = sheet_service(testdata, rx.getsockname()[1])
+    run_to_end(service, rx)
+    view = service.board.live_view()
+    assert view is not None and view.reference_pose is not None
+    ids = {d.id for d in view.detections}
+    assert 101 in ids and len(ids) >= 2, ids  # the reference and at least one face of the arm
+    assert all(d.image.shape == (4, 2) for d in view.detections)

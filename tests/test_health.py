@@ -100,7 +100,8 @@ class LiveLoop:
                 t0 = time.perf_counter()
                 record = self.tracker.process(frame)
                 self.streamer.frame(record)
-                self.board.on_frame(frame, record, (time.perf_counter() - t0) * 1e3)
+                self.board.on_frame(frame, record, (time.perf_counter() - t0) * 1e3,
+                                    self.tracker.last_detections, self.tracker.last_reference_pose)
                 self.board.on_dropped(self.queue.dropped)
                 self.times.append(time.monotonic())
             finally:

@@ -395,8 +395,8 @@ class MarkerDetector:
         q_min = q.min(axis=1)
         big = np.repeat(q_min >= MARKER_PLATEAU_MIN_Q_PX, 4 * m)
         if np.any(big):
-            dark = np.where(big, np.repeat(np.median(dark.reshape(n, -1), axis=1), 4 * m), dark)
-            bright = np.where(big, np.repeat(np.median(bright.reshape(n, -1), axis=1), 4 * m), bright)
+            dark = np.where(big, np.repeat(_median(dark.reshape(n, -1)), 4 * m), dark)
+            bright = np.where(big, np.repeat(_median(bright.reshape(n, -1)), 4 * m), bright)
         contrast = bright - dark
         frac = (prof - dark[:, None]) / np.where(contrast > 1e-6, contrast, 1.0)[:, None]
         frac = np.clip(frac, 0.0, 1.0)
@@ -452,6 +452,16 @@ def _unit_homographies(quads: np.ndarray) -> np.ndarray:
     return np.concatenate([hv, np.ones((n, 1))], axis=1).reshape(n, 3, 3)
 
 
+def _median(x: np.ndarray) -> np.ndarray:
+    """np.median along the last axis, without its wrapper's cost (~35 us a call on these small stacks)."""
+    m = x.shape[-1]
+    k = m // 2
+    if m % 2:
+        return np.partition(x, k, axis=-1)[..., k]
+    part = np.partition(x, (k - 1, k), axis=-1)
+    return 0.5 * (part[..., k - 1] + part[..., k])
+
+
 def _fit_lines(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Total-least-squares lines through weighted points: (..., m, 2) -> centroid, direction."""
     wsum = np.maximum(weights.sum(axis=-1), 1e-9)[..., None]
@@ -488,8 +498,9 @@ class _EdgeFit:
         c, d = _fit_lines(edge_pts, w)
         # drop points more than 3x the median distance off their line
         r = self._distance(c, d)
-        med = np.median(np.where(good, r, np.nan), axis=-1, keepdims=True)
-        med = np.nan_to_num(med, nan=0.0)
+        # (an edge with an unusable point keeps only points within 0.05 px: np.median of the
+        # NaN-marked distances was NaN there, and this keeps that; 21 of 3936 edges on a bench run)
+        med = np.where(good.all(axis=-1), _median(r), 0.0)[..., None]
         self.w = w * (r <= np.maximum(3.0 * med, 0.05))
         self.c, self.d = _fit_lines(edge_pts, self.w)
         self.r = self._distance(self.c, self.d)

@@ -27,6 +27,9 @@ FACE_OUTLIER_PX = 3.0
 # one face seen more obliquely than this pins nothing down (foreshortened to < 1/3, the two IPPE
 # solutions nearly alike): such a pose is not reported. With a second face in view it is fine.
 MAX_SINGLE_FACE_VIEW_DEG = 70.0
+# a bracelet refined from its last pose is taken as it is when no face sits further off than this
+# (the full candidate search would end at the same minimum; a face past it may be a misdetection)
+TRACKED_FIT_PX = 1.0
 # beyond this many seconds a previous pose says nothing about the current one
 PRIOR_MAX_AGE_NS = 500_000_000
 
@@ -156,6 +159,12 @@ class PoseSolver:
         faces = [model.face(d.id) for d in detections]
         obj = np.concatenate([f.corners for f in faces])
         img = np.concatenate([d.ideal for d in detections])
+        if prior is not None and len(faces) > 1:
+            # tracked, and two faces settle the ambiguity: the last pose is already in the right basin,
+            # so one LM from it is the answer whenever it fits every face (no IPPE per face, no scoring)
+            pose, residuals = self._refine(obj, img, prior)
+            if pose.t[2] > 0 and residuals.reshape(-1, 4).mean(axis=1).max() <= TRACKED_FIT_PX:
+                return ObjectPose(pose, float(np.sqrt(np.mean(residuals ** 2))), tuple(d.id for d in detections))
         # candidates: both IPPE solutions of every face, carried to the bracelet frame, and the prior
         cands: list[Pose] = [] if prior is None else [prior]
         for f, d in zip(faces, detections):

@@ -80,7 +80,7 @@ def _detector_parameters(options: DetectorOptions) -> cv2.aruco.DetectorParamete
     params.adaptiveThreshWinSizeStep = 20
     params.adaptiveThreshConstant = 10
     # the white MoViT border is 1q, so a quad next to an image edge is still usable
-    params.minDistanceToBorder = 2
+    params.minDistanceToBorder = 0
     return params
 
 

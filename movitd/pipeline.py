@@ -18,13 +18,14 @@ from .vision.detect import Detection, DetectorOptions, MarkerDetector
 from .vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
 from .vision.motion import Track, blur_speed_limit_mm_s
 from .vision.pose import PoseSolver, rvec_of
-from .vision.reference import ReferenceEstimate, ReferenceTracker
+from .vision.reference import ReferenceEstimate, ReferenceTracker, view_moved
 from .vision.search import Outline, Search, Window, corners_window, detection_window, facing_faces, object_window
 from .vision.uncertainty import blur_px, corner_sigma_px, object_sigma_mm, pose_covariance
 
 
 UNPOSED_MAX_NS = 60_000_000  # an unposed sighting guides the next frame or two (40 fps)
 UNPOSED_PAD_FACES = 1.5
+PREV_FRAME_MAX_NS = 100_000_000  # the frame before, for judging a held reference against the view
 FACE_WINDOW_PAD_FACES = 0.75  # a face not re-found is searched this many face sides around its predicted corners
 FACING_DEG = 70.0  # a tracked bracelet's faces turned this far toward the camera are re-found from its predicted pose
 
@@ -69,6 +70,7 @@ class Tracker:
         self._corners: dict[int, tuple] = {}  # marker id -> (t, corners, t before, corners before)
         self._last_t: int | None = None
         self._frames = 0
+        self._cam_prev: tuple[int | None, dict[str, tuple]] = (None, {})  # last frame's camera-frame positions
         self._min_face_mm = min(f.size for m in markers.objects for f in m.faces)
         # for the live view (markers and reference axes): the last processed frame's detections and
         # the reference pose its positions were taken in (None: no reference, or the prototype's)
@@ -90,6 +92,7 @@ class Tracker:
         self.search.reset()
         self._corners.clear()
         self._last_t = None
+        self._cam_prev = (None, {})
         self.last_detections = []
         self.last_reference_pose = None
 
@@ -115,6 +118,14 @@ class Tracker:
                      else ReferenceState(False))
         limbs = {m.name: self._state(m, by_object, ref, t, frame.exposure_us) for m in self.markers.bracelets}
         singles = {m.name: self._state(m, by_object, ref, t, frame.exposure_us) for m in self.markers.singles}
+        cam = {name: o.cam_pos_mm for objs in (limbs, singles) for name, o in objs.items() if o.cam_pos_mm}
+        if (ref is not None and ref.held and self._cam_prev[0] is not None and t - self._cam_prev[0] <= PREV_FRAME_MAX_NS
+                and view_moved(self._cam_prev[1], cam, self.reference.options.hold_shift_mm)):
+            # the held reference would move every position by what the view moved: no positions this frame
+            ref, reference = None, ReferenceState(False)
+            limbs = {k: _unreferenced(o) for k, o in limbs.items()}
+            singles = {k: _unreferenced(o) for k, o in singles.items()}
+        self._cam_prev = (t, cam)
         return FrameRecord(
             seq=frame.seq, t_capture_ns=t, exposure_us=frame.exposure_us, gain=frame.gain,
             reference=reference, limbs=limbs, singles=singles,
@@ -282,3 +293,10 @@ class Tracker:
             out.append(MarkerPose(det.id, tuple((float(u), float(v)) for u, v in det.image),
                                   tuple(float(x) for x in rvec_of(pose.R)), tuple(float(x) for x in pose.t)))
         return tuple(out)
+
+
+def _unreferenced(o: ObjectState) -> ObjectState:
+    """Seen, but with no reference to put it in: what the robot gets is `valid: false`."""
+    if o.pos_mm is None:
+        return o
+    return ObjectState(False, None, o.faces, o.reproj_px, o.cam_pos_mm, speed_mm_s=o.speed_mm_s, too_fast=o.too_fast)

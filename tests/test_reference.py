@@ -229,3 +229,17 @@ def test_reference_body_config_errors_point_at_the_offending_line(tmp_path):
     p.write_text("markers:\n  reference:\n    ids: [0, 21, 22]\n    size_mm: 40\n    layout: tent\n")
     with pytest.raises(config.ConfigError, match=r"movitd.yaml:3: markers.reference.ids: a tent has 2 faces"):
         config.load(p)
+
+
+def test_a_held_reference_does_not_stand_when_the_whole_view_moved():
+    """Every object seen in both frames moved by the same ~20 mm: the camera moved, so the pose held
+    from the frame before would shift every position by that much (real video, frame 90)."""
+    from movitd.vision.reference import view_moved
+    before = {"a": np.array([-59.2, -144.6, 483.2]), "b": np.array([5.4, -23.7, 395.2]), "c": np.array([0, 0, 400.0])}
+    moved = {"a": np.array([-60.4, -167.1, 481.7]), "b": np.array([-1.7, -43.5, 384.5])}
+    assert view_moved(before, moved, 5.0)
+    # limbs crawling their own ways, or still, or a single object: the view did not move
+    apart = {"a": before["a"] + [0, 20, 0], "b": before["b"] + [0, -20, 0]}
+    assert not view_moved(before, apart, 5.0)
+    assert not view_moved(before, {"a": before["a"] + 1.0, "b": before["b"] + 1.0}, 5.0)
+    assert not view_moved(before, {"a": moved["a"]}, 5.0)

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import cv2
 import numpy as np
@@ -337,3 +338,17 @@ class ReferenceTracker:
         pose = Pose(_rot(rvec), tvec.ravel())
         proj, _ = cv2.projectPoints(obj, rvec, tvec, self.camera_matrix, None)
         return pose, np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)
+
+
+def view_moved(before: dict[str, Sequence[float]], after: dict[str, Sequence[float]], min_shift_mm: float) -> bool:
+    """Did everything seen in both frames move together (camera frame, mm)? Then the camera moved
+    against the scene (or the scene as a whole), and a reference pose held from the earlier frame no
+    longer stands for this one. Two objects at least; each moved more than `min_shift_mm`, and all by
+    nearly the same vector (each within half the common shift of it)."""
+    shifts = [np.subtract(after[name], before[name]) for name in after.keys() & before.keys()]
+    if len(shifts) < 2:
+        return False
+    common = np.mean(shifts, axis=0)
+    size = float(np.linalg.norm(common))
+    return (size > min_shift_mm and all(float(np.linalg.norm(d)) > min_shift_mm for d in shifts)
+            and all(float(np.linalg.norm(d - common)) < 0.5 * size for d in shifts))

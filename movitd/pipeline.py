@@ -123,6 +123,7 @@ class Tracker:
                 and view_moved(self._cam_prev[1], cam, self.reference.options.hold_shift_mm)):
             # the held reference would move every position by what the view moved: no positions this frame
             ref, reference = None, ReferenceState(False)
+            self.last_reference_pose = None  # the live view draws no reference axes the positions did not use
             limbs = {k: _unreferenced(o) for k, o in limbs.items()}
             singles = {k: _unreferenced(o) for k, o in singles.items()}
         self._cam_prev = (t, cam)

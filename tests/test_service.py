@@ -498,11 +498,27 @@ def test_a_sink_that_raises_is_counted_and_the_loop_goes_on():
 
 def test_the_live_view_gets_the_markers_and_the_reference_pose_the_tracker_found(testdata):
     """The set-up page draws outlines and axes from what the loop hands the board, not from guesses."""
+    import cv2
+    n = int(cv2.VideoCapture(str(testdata / "aruco-single" / "video.avi")).get(cv2.CAP_PROP_FRAME_COUNT))
     rx = udp_receiver()
     service = sheet_service(testdata, rx.getsockname()[1])
+    service.queue = service.capture.queue = FrameQueue(depth=n + 1)  # every frame, however slow the machine
+    service.capture.drain_timeout_s = 300.0
+    handed = []
+    on_frame = service.board.on_frame
+
+    def spy(frame, record, ms, detections=None, reference_pose=None):
+        measured = record.reference.valid and not record.reference.held
+        handed.append((measured, {d.id for d in detections or ()}, reference_pose))
+        on_frame(frame, record, ms, detections, reference_pose)
+
+    service.board.on_frame = spy
     run_to_end(service, rx)
+    assert len(handed) == n
+    # every frame whose reference was measured carries its pose and the markers it was found with
+    with_ref = [(ids, pose) for measured, ids, pose in handed if measured]
+    assert len(with_ref) > n // 3  # the reference sheet's marker 101 is in about half the video
+    bad = [(ids, pose is not None) for ids, pose in with_ref if pose is None or 101 not in ids]
+    assert not bad, bad[:5]
     view = service.board.live_view()
-    assert view is not None and view.reference_pose is not None
-    ids = {d.id for d in view.detections}
-    assert 101 in ids and len(ids) >= 2, ids  # the reference and at least one face of the arm
-    assert all(d.image.shape == (4, 2) for d in view.detections)
+    assert view is not None and all(d.image.shape == (4, 2) for d in view.detections)

@@ -28,6 +28,7 @@ from .notify import Notifier
 from .pipeline import FrameSizeError, Tracker, TrackerOptions
 from .protocol import load_key
 from .records import FrameRecord, Tally
+from .sinks.base import RateLimitedLog
 from .status import StatusBoard
 from .stream import Streamer
 from .vision.geometry import MarkerSet, marker_set
@@ -168,6 +169,7 @@ class Service:
         self._stopping = False  # plain flags: set from signal handlers, which must take no lock
         self._reload_requested = False
         self._tracking = StateDebounce()
+        self._frame_errors = RateLimitedLog(log)  # a frame that could not be processed
         self._camera_events: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()
         self._skipped_before = 0  # the board's seq-gap count when the status interval began
         self._camera_lost = False
@@ -229,13 +231,21 @@ class Service:
                         self.streamer.status("bad-frame-size", str(e))
                         exit_code = 2
                         break
-                    except Exception:  # one bad frame must not end a therapy session
-                        log.exception("frame %d could not be processed", frame.seq, extra={"FRAME": frame.seq})
+                    except Exception as e:  # one bad frame must not end a therapy session
+                        # the same error on every frame would be 40 tracebacks a second: the first, then a count
+                        self._frame_errors.warning(type(e).__name__, f"frame {frame.seq} could not be processed: {e}",
+                                                   exc_info=True, FRAME=frame.seq)
+                        tracked = False
+                    else:
+                        tracked = True
                     finally:
                         frame.release()
-                    if not self.notifier.is_ready:  # the camera delivers and the sinks are open
-                        self.notifier.ready(f"first frames from {self.camera.description}")
-                    self.notifier.watchdog()  # only a loop that tracks frames keeps systemd's watchdog fed
+                    if tracked:
+                        if not self.notifier.is_ready:  # the camera delivers and the sinks are open
+                            self.notifier.ready(f"first frames from {self.camera.description}")
+                        # only a loop that tracks frames keeps systemd's watchdog fed: one that fails on
+                        # every frame stops feeding it, and systemd restarts the daemon
+                        self.notifier.watchdog()
                     if max_frames is not None and self.frames >= max_frames:
                         break
                 elif not self.capture.running:

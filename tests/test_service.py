@@ -1,5 +1,6 @@
 """The live loop: frames flow camera -> tracker -> UDP; a failing camera is reopened, never fatal."""
 
+import logging
 import json
 import socket
 import threading
@@ -522,3 +523,34 @@ def test_the_live_view_gets_the_markers_and_the_reference_pose_the_tracker_found
     assert not bad, bad[:5]
     view = service.board.live_view()
     assert view is not None and all(d.image.shape == (4, 2) for d in view.detections)
+
+
+def test_a_tracker_failing_on_every_frame_logs_once_and_starves_the_watchdog(caplog):
+    """40 identical tracebacks a second would drown the journal, and a loop that tracks nothing must
+    not tell systemd it is healthy: the first error is logged, then counted; no READY, no WATCHDOG."""
+    service = grey_service(GreyCamera(range(30)), Recording())
+    told = []
+
+    class Spy:
+        is_ready = False
+
+        def ready(self, detail):
+            told.append("READY")
+
+        def watchdog(self):
+            told.append("WATCHDOG")
+
+        def __getattr__(self, name):
+            return lambda *a, **k: None
+
+    service.notifier = Spy()
+
+    def broken(frame):
+        raise RuntimeError("tracker broke")
+
+    service.tracker.process = broken
+    with caplog.at_level(logging.WARNING):
+        assert service.run() == 0  # the recording ends; the loop never died
+    logged = [r for r in caplog.records if "could not be processed" in r.getMessage()]
+    assert len(logged) == 1 and logged[0].exc_info is not None
+    assert told == []

@@ -43,7 +43,8 @@ class RateLimitedLog:
         self._seen: dict[str, float] = {}  # last occurrence per kind, reported or not
         self._suppressed: collections.Counter[str] = collections.Counter()
 
-    def warning(self, kind: str, message: str) -> None:
+    def warning(self, kind: str, message: str, exc_info: bool = False, **extra) -> None:
+        """`exc_info`: the lines that are logged carry the traceback of the exception being handled."""
         now = self.clock()
         self._seen[kind] = now
         last = self._last.get(kind)
@@ -53,7 +54,7 @@ class RateLimitedLog:
         more = self._suppressed.pop(kind, 0)
         suffix = f" ({more} more since the last report)" if more else ""
         self._last[kind] = now
-        self.logger.warning("%s%s", message, suffix)
+        self.logger.warning("%s%s", message, suffix, exc_info=exc_info, extra=extra or None)
 
     def recovered(self, kind: str, message: str, quiet_s: float = 0.0) -> None:
         """Log a recovery once, if the failure had been reported and has not recurred for `quiet_s`.

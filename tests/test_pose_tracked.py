@@ -25,6 +25,10 @@ def _detections(model, pose, ids, noise_px, rng):
     return out
 
 
+def _no_full_search(*args):
+    raise AssertionError("the tracked bracelet went through the full candidate search")
+
+
 def test_the_tracked_refinement_lands_where_the_full_candidate_search_does():
     rng = np.random.default_rng(1)
     model = bracelet_model("left_wrist", (1, 2, 3, 4, 5), 32.0)
@@ -36,6 +40,8 @@ def test_the_tracked_refinement_lands_where_the_full_candidate_search_does():
         assert len(view) >= 2
         dets = _detections(model, pose, view, 0.2, rng)
         a = tracked.solve(model, dets, i * 25_000_000)
+        if i == 0:  # from now on the tracked solver must not need the per-face IPPE candidates at all
+            tracked._ippe = _no_full_search
         fresh.reset()  # no prior: the full IPPE candidate search every time
         b = fresh.solve(model, dets, i * 25_000_000)
         assert a is not None and b is not None

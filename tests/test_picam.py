@@ -153,6 +153,21 @@ def test_a_timed_out_capture_leaves_no_buffer_behind(world):
     assert not picam2.is_open
 
 
+def test_a_frame_without_its_metadata_is_given_back_not_held(world, monkeypatch):
+    cam = camera()
+    cam.open()
+    picam2 = world.instances[0]
+    full = fake.CompletedRequest.get_metadata
+    monkeypatch.setattr(fake.CompletedRequest, "get_metadata",
+                        lambda self: {k: v for k, v in full(self).items() if k != "SensorTimestamp"})
+    with pytest.raises(CameraError, match="unreadable"):
+        cam.read()
+    assert picam2.held == []  # a buffer kept for a frame nobody got would starve the camera
+    monkeypatch.setattr(fake.CompletedRequest, "get_metadata", full)
+    cam.read().release()
+    cam.close()
+
+
 def test_close_after_a_stall_does_not_wait_behind_the_timed_out_capture(world):
     cam = camera(timeout_s=0.05)
     cam.open()

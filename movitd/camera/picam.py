@@ -177,22 +177,23 @@ class PiCamera:
         except Exception as e:
             raise CameraError(f"Pi camera capture failed: {e}") from e
         try:
+            # the metadata first: a frame without them is given back before anything holds its buffer
             md = request.get_metadata()
+            exposure_us = int(md["ExposureTime"])
+            sensor_ns = int(md["SensorTimestamp"])
+            gain = float(md["AnalogueGain"])
             mapped = self._mapped_array(request, "main", reshape=True, write=False)
             w, h = self.mode.size
             y_plane = mapped.__enter__().array[:h, :w]  # a view: rows `stride` bytes apart
         except Exception as e:
             request.release()
-            raise CameraError(f"Pi camera frame unreadable: {e}") from e
+            raise CameraError(f"Pi camera frame unreadable: {e!r}") from e
         held = _Held(self, request, mapped)
         with self._lock:
             self._held.add(held)
-        exposure_us = int(md["ExposureTime"])
-        sensor_ns = int(md["SensorTimestamp"])
         t_mid = to_monotonic_ns(sensor_ns) - exposure_us * 500 + int(self.mode.readout_us * 500)
         return Frame(y_plane, self._sensor_seq(sensor_ns, md.get("FrameDuration")), t_mid, exposure_us,
-                     float(md["AnalogueGain"]), None, held.release,
-                     digital_gain=float(md.get("DigitalGain", 1.0)))
+                     gain, None, held.release, digital_gain=float(md.get("DigitalGain", 1.0)))
 
     def set_exposure(self, exposure_us: int, gain: float) -> None:
         """Sent with the next request given back, applied ~2 frames after that; kept for reopens."""

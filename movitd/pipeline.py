@@ -218,7 +218,8 @@ class Tracker:
             for d in self.search.find_again(image, ref_window):
                 by_id[d.id] = d
         found = list(by_id.values())
-        self._remember_corners(found, t)
+        if self.options.refind:  # only the re-find reads last frames' corners
+            self._remember_corners(found, t)
         if found:
             # the smallest configured face at the scale of the farthest marker found (its longest
             # side: a face seen obliquely is foreshortened across, not along, the turn)

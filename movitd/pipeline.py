@@ -69,7 +69,6 @@ class Tracker:
         self.search = Search(self.detector, calibration.size, options.acquire_decimate, options.acquire_bands)
         self._corners: dict[int, tuple] = {}  # marker id -> (t, corners, t before, corners before)
         self._last_t: int | None = None
-        self._frames = 0
         self._cam_prev: tuple[int | None, dict[str, tuple]] = (None, {})  # last frame's camera-frame positions
         self._min_face_mm = min(f.size for m in markers.objects for f in m.faces)
         # for the live view (markers and reference axes): the last processed frame's detections and
@@ -152,7 +151,6 @@ class Tracker:
         look when the reference is not where it should be."""
         if self.options.method == "prototype" or self.options.search == "full":
             return self.detector.detect(image)
-        self._frames += 1
         k, dist = self.calibration.camera_matrix, self.calibration.dist_coeffs
         seen, predicted, static = self._predicted_corners(t, self._refind_ids) if self.options.refind else ([], None, set())
         ids, corners = list(seen), [predicted] if seen else []

@@ -10,7 +10,6 @@ from movitd.pipeline import Tracker, TrackerOptions
 from movitd.sim.render import Renderer
 from movitd.vision.geometry import marker_set
 from movitd.vision.search import Outline, Window, merge_windows, object_window
-from movitd.vision.pose import view_angle_deg
 
 CAL = nominal_ov5647((1296, 972))
 FRAME_NS = 25_000_000

@@ -198,7 +198,6 @@ class Scene:
         self.markers = markers
         self.sizes = INFANT_SIZES[sc.age_group]
         rng = np.random.default_rng(sc.seed)
-        s = self.sizes
         self.body_outline_mm = self._body_outline()
         self.limbs = self._make_limbs(rng)
         self.single_centres = self._single_layout()
@@ -426,17 +425,6 @@ class Scene:
                 for bname, pose in self._limb_bracelets_B(limb, t)[1].items():
                     found[bname] = body.apply(pose.t)
         return [found[n] for n in names]
-
-    def _object_pose(self, t: float, name: str) -> Pose:
-        body = self.body_pose(t)
-        for limb in self.limbs:
-            for bname, _ in limb.bracelets:
-                if bname == name:
-                    pose_b = self._limb_bracelets_B(limb, t)[1][name]
-                    return Pose(body.R @ pose_b.R, body.apply(pose_b.t))
-        if name in self.single_centres:
-            return Pose(body.R, body.apply(self.single_centres[name]))
-        raise KeyError(name)
 
     def state(self, t_s: float) -> SceneState:
         """The scene `t_s` seconds after the camera opened (the crawl itself runs `time_scale` times that)."""

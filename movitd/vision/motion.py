@@ -55,13 +55,6 @@ class ConstantVelocity:
         dt = (t_ns - self.t_ns) * 1e-9
         return (self.x[0] + self.v[0] * dt, self.x[1] + self.v[1] * dt, self.x[2] + self.v[2] * dt)
 
-    def position_sigma(self, t_ns: int) -> float:
-        """1-sigma uncertainty (mm, per axis) of predict(t)."""
-        dt = (t_ns - self.t_ns) * 1e-9 if self.t_ns is not None else 0.0
-        q = self.accel_noise ** 2
-        var = self.pxx + 2.0 * dt * self.pxv + dt * dt * self.pvv + q * dt ** 3 / 3.0
-        return math.sqrt(max(var, 0.0))
-
     @property
     def speed_mm_s(self) -> float | None:
         """Speed once two measurements have set the velocity; None before."""

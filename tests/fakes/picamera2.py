@@ -52,7 +52,7 @@ import sys
 import threading
 import time
 import types
-from concurrent.futures import CancelledError, Future, TimeoutError
+from concurrent.futures import CancelledError, Future
 from functools import partial
 from typing import Any
 

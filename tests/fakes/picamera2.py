@@ -52,7 +52,7 @@ import sys
 import threading
 import time
 import types
-from concurrent.futures import CancelledError, Future
+from concurrent.futures import CancelledError, Future, TimeoutError  # noqa: F401  (re-exported by install(), as picamera2 does)
 from functools import partial
 from typing import Any
 

@@ -32,7 +32,9 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from bench_tracking import OUTLIER_MM, visible_objects  # noqa: E402
 from movitd import calibration, config  # noqa: E402
 from movitd.calibration import nominal_ov5647  # noqa: E402
 from movitd.camera.base import Frame  # noqa: E402
@@ -42,8 +44,6 @@ from movitd.sim.scenarios import SCENARIOS, camera_settings  # noqa: E402
 from movitd.vision.geometry import marker_set  # noqa: E402
 from movitd.vision.reference import angle_deg  # noqa: E402
 
-OUTLIER_MM = 37.3  # half the smallest meaningful crawling motion (74.6 mm)
-VISIBLE_DEG = 70.0
 JUMP_MM = 20.0
 COVERED_MAX = 0.02  # share of a face's outline covered beyond which it does not count as visible
 METHODS = ("movitd", "prototype")
@@ -87,11 +87,6 @@ HEADER = ("| scenario / method                  | mean mm | p95 mm | max mm | tr
           "ref° p95 | held | within 1/2/3 sigma % | ms/frame |")
 
 
-def _in_image(corners: np.ndarray, size: tuple[int, int], margin: float = 2.0) -> bool:
-    return bool(np.all(corners >= margin) and np.all(corners[:, 0] < size[0] - margin)
-                and np.all(corners[:, 1] < size[1] - margin))
-
-
 def scene_config(scenario: str, seed: int, reference: str) -> config.Config:
     """The simulator's scenario (movitd/sim/scenarios.py) with the exposure and gain it is made for."""
     text = (f"camera: {{backend: synthetic, mode: [1296, 972], fps: 40,\n"
@@ -117,20 +112,14 @@ def run_scenario(scenario: str, layout: str, seeds: int, frames: int, search: st
         cal = nominal_ov5647(cfg.camera.mode)
         renderer = Renderer(cfg, cal)
         markers = marker_set(cfg.markers)
-        models = {m.name: m for m in markers.objects}
         trackers = {m: Tracker(markers, cfg.markers.dictionary, cal, _options(m, search)) for m in METHODS}
         for i in range(frames):
             t_s = i / cfg.camera.fps
             t_ns = int(t_s * 1e9)
             image, truth = renderer.render(t_s, exposure_us, gain, t_ns=t_ns)
-            corners = renderer.true_corners(truth)
-            covered = truth.covered  # a face partly covered cannot be decoded by any ArUco detector
-
-            def visible(name: str) -> bool:
-                return any(truth.face_view_deg[name][f.id] < VISIBLE_DEG and _in_image(corners[f.id], cal.size)
-                           and covered.get(f.id, 0.0) < COVERED_MAX for f in models[name].faces)
-
-            ref_visible = visible("reference")
+            # a face partly covered cannot be decoded by any ArUco detector
+            visible = visible_objects(renderer, markers, truth, cal.size, covered_max=COVERED_MAX)
+            ref_visible = visible["reference"]
             for name, tracker in trackers.items():
                 s = scores[name]
                 t0 = time.perf_counter()
@@ -142,7 +131,7 @@ def run_scenario(scenario: str, layout: str, seeds: int, frames: int, search: st
                 if est is not None:
                     s.ref_deg.append(angle_deg(est.pose.R, truth.reference.R))
                 for limb, state in record.limbs.items():
-                    eligible = ref_visible and visible(limb)
+                    eligible = ref_visible and visible[limb]
                     s.eligible += eligible
                     if state.valid:
                         s.tracked += eligible

@@ -148,7 +148,7 @@ def main() -> None:
     print(f"sensor model + truth per frame: clean {med(sensor['clean']):.1f} ms, cluttered {med(sensor['cluttered']):.1f} ms")
     print(f"renderer build (background included): clean {build_ms['clean']:.0f} ms, cluttered {build_ms['cluttered']:.0f} ms")
 
-    print(f"\ncv2.aruco default ArucoDetector on these frames (the prototype's detector)")
+    print("\ncv2.aruco default ArucoDetector on these frames (the prototype's detector)")
     print(f"{'background':>10} {'light':>15} {'ms/frame':>9} {'rejected':>9} {'vs clean':>9}")
     for (bg, light), v in detect.items():
         ref = med(detect["clean", light])

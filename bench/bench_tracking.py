@@ -88,13 +88,16 @@ def _in_image(corners: np.ndarray, size: tuple[int, int], margin: float = 2.0) -
                 and np.all(corners[:, 1] < size[1] - margin))
 
 
-def visible_objects(renderer: Renderer, markers, truth, size: tuple[int, int]) -> dict[str, bool]:
-    """Per object: is at least one face turned within 70° of the camera and wholly inside the image."""
+def visible_objects(renderer: Renderer, markers, truth, size: tuple[int, int],
+                    covered_max: float = 1.0) -> dict[str, bool]:
+    """Per object: is at least one face turned within 70° of the camera, wholly inside the image and
+    covered (truth.covered: share of its outline) less than `covered_max`."""
     if not truth.markers_drawn:
         return {m.name: False for m in markers.objects}
     corners = renderer.true_corners(truth)
+    covered = truth.covered
     return {m.name: any(truth.face_view_deg[m.name][f.id] < VISIBLE_DEG and _in_image(corners[f.id], size)
-                        for f in m.faces)
+                        and covered.get(f.id, 0.0) < covered_max for f in m.faces)
             for m in markers.objects}
 
 

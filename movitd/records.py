@@ -123,6 +123,7 @@ class Tally:
     reference: int = 0
     tracked: dict[str, int] = field(default_factory=dict)  # limbs and singles, by name
     reproj_px: list[float] = field(default_factory=list)  # of every valid object
+    keep_reproj: bool = True  # the summary's median needs them; the live status line does not
 
     def add(self, r: FrameRecord) -> None:
         self.frames += 1
@@ -130,7 +131,7 @@ class Tally:
         for objects in (r.limbs, r.singles):
             for name, o in objects.items():
                 self.tracked[name] = self.tracked.get(name, 0) + o.valid
-                if o.valid and o.reproj_px is not None:
+                if self.keep_reproj and o.valid and o.reproj_px is not None:
                     self.reproj_px.append(o.reproj_px)
 
     def percent(self, count: int) -> float:

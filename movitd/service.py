@@ -40,7 +40,7 @@ log = logging.getLogger("movitd")
 class LoopStats:
     """Counts since the last status line (the session's frame total is kept apart)."""
 
-    tally: Tally = field(default_factory=Tally)
+    tally: Tally = field(default_factory=lambda: Tally(keep_reproj=False))  # no per-frame list growth
     process_ms_total: float = 0.0
     latency_ms_last: float = 0.0
     dropped: int = 0  # sensor frames never tracked: gaps in seq (skipped by the camera or the queue)

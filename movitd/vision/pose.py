@@ -11,6 +11,7 @@ All PnP runs in undistorted pixel coordinates (Detection.ideal) with the pinhole
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -46,7 +47,8 @@ def rvec_of(R: np.ndarray) -> np.ndarray:
     return cv2.Rodrigues(R)[0].ravel()
 
 
-def _rot(rvec: np.ndarray) -> np.ndarray:
+def rotation_of(rvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a Rodrigues vector."""
     return cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0]
 
 
@@ -60,9 +62,10 @@ def _rms(obj: np.ndarray, img: np.ndarray, pose: Pose, k: np.ndarray) -> float:
     return float(np.sqrt(np.mean(_residuals(obj, img, pose, k) ** 2)))
 
 
-def _angle_between(a: np.ndarray, b: np.ndarray) -> float:
+def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle of the rotation between two rotation matrices, in degrees."""
     c = (np.trace(a.T @ b) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+    return math.degrees(math.acos(min(max(c, -1.0), 1.0)))
 
 
 def view_angle_deg(face: Face, pose: Pose) -> float:
@@ -79,7 +82,14 @@ def _disambiguate(scored: list[tuple[float, Pose]], prior: Pose | None) -> tuple
     if prior is None or len(scored) < 2:
         return err0, best
     close = [s for s in scored if s[0] < AMBIGUITY_RATIO * max(err0, 0.05)]
-    return min(close, key=lambda s: _angle_between(s[1].R, prior.R))
+    return min(close, key=lambda s: angle_deg(s[1].R, prior.R))
+
+
+def refine_lm(obj: np.ndarray, img: np.ndarray, k: np.ndarray, pose: Pose) -> tuple[Pose, np.ndarray]:
+    """Levenberg-Marquardt from `pose`; the refined pose and every corner's pixel distance from it."""
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, k, None, rvec_of(pose.R).reshape(3, 1), pose.t.reshape(3, 1).copy())
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, k, None)
+    return Pose(rotation_of(rvec), tvec.ravel()), np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)
 
 
 def face_to_object(face: Face, marker_pose: Pose) -> Pose:
@@ -94,7 +104,7 @@ def ippe_candidates(size: float, ideal: np.ndarray, k: np.ndarray) -> list[tuple
         # both IPPEs return NaN on some exact squares (a noise-free square centred on the principal
         # point); SQPNP then gives the one solution
         _, rvecs, tvecs, errs = cv2.solvePnPGeneric(_square(size), ideal, k, None, flags=flags)
-        cands = [(float(e), Pose(_rot(r), np.asarray(t, dtype=np.float64).ravel()))
+        cands = [(float(e), Pose(rotation_of(r), np.asarray(t, dtype=np.float64).ravel()))
                  for r, t, e in zip(rvecs, tvecs, np.asarray(errs).ravel())
                  if np.all(np.isfinite(r)) and np.all(np.isfinite(t))]
         if cands:
@@ -191,11 +201,7 @@ class PoseSolver:
         return ObjectPose(pose, err, tuple(detections[i].id for i in used))
 
     def _refine(self, obj: np.ndarray, img: np.ndarray, pose: Pose) -> tuple[Pose, np.ndarray]:
-        """Levenberg-Marquardt from `pose`; the refined pose and its per-corner residuals."""
-        rvec, tvec = cv2.solvePnPRefineLM(obj, img, self.k, None, rvec_of(pose.R).reshape(3, 1),
-                                          pose.t.reshape(3, 1).copy())
-        refined = Pose(_rot(rvec), tvec.ravel())
-        return refined, _residuals(obj, img, refined, self.k)
+        return refine_lm(obj, img, self.k, pose)
 
     def _prototype(self, model: RigidModel, detections: list[Detection]) -> ObjectPose | None:
         """The dissertation's method: SOLVEPNP_ITERATIVE on one marker (the largest in view)."""
@@ -205,7 +211,7 @@ class PoseSolver:
         ok, rvec, tvec = cv2.solvePnP(obj, det.ideal, self.k, None, flags=cv2.SOLVEPNP_ITERATIVE)
         if not ok:
             return None
-        marker = Pose(_rot(rvec), tvec.ravel())
+        marker = Pose(rotation_of(rvec), tvec.ravel())
         pose = face_to_object(face, marker)
         return ObjectPose(pose, _rms(face.corners, det.ideal, pose, self.k), (det.id,))
 

@@ -41,7 +41,7 @@ import numpy as np
 
 from .detect import Detection
 from .geometry import Pose, RigidModel
-from .pose import face_to_object, ippe_candidates
+from .pose import angle_deg, face_to_object, ippe_candidates, refine_lm, rotation_of, view_angle_deg
 from .uncertainty import DEFAULT_SIGMA_PX, CornerNoise, corner_sigma_px, pose_covariance
 
 FORGET_S = 1.0  # a gap this long in the reference ends the flip test's history
@@ -110,15 +110,6 @@ class _Fit:
     @property
     def rms(self) -> float:
         return math.sqrt(self.ssr / max(self.n, 1))
-
-
-def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    c = (np.trace(a.T @ b) - 1.0) / 2.0
-    return math.degrees(math.acos(min(max(c, -1.0), 1.0)))
-
-
-def _rot(rvec: np.ndarray) -> np.ndarray:
-    return cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0]
 
 
 class ReferenceTracker:
@@ -207,7 +198,7 @@ class ReferenceTracker:
         dt = (t_ns - m.t_ns) * 1e-9
         if dt <= 0:
             return pose, cov
-        r_pred = _rot(m.omega * dt) @ m.R
+        r_pred = rotation_of(m.omega * dt) @ m.R
         t_pred = m.t + m.v * dt
         turn = cv2.Rodrigues(pose.R @ r_pred.T)[0].ravel()  # camera frame
         shift = pose.t - t_pred
@@ -215,7 +206,7 @@ class ReferenceTracker:
         sd_t = math.sqrt(max(np.trace(cov[3:, 3:]) / 3.0, 1e-12))
         a_w, b_w = _alpha_beta(math.radians(o.turn_accel_deg_s2) * dt * dt / sd_w)
         a_t, b_t = _alpha_beta(o.accel_mm_s2 * dt * dt / sd_t)
-        R = _rot(a_w * turn) @ r_pred
+        R = rotation_of(a_w * turn) @ r_pred
         t = t_pred + a_t * shift
         self._motion = _Motion(R, t, m.omega + b_w * turn / dt, m.v + b_t * shift / dt, t_ns)
         d = np.diag([math.sqrt(a_w)] * 3 + [math.sqrt(a_t)] * 3)  # steady-state posterior = alpha x measured
@@ -323,21 +314,12 @@ class ReferenceTracker:
         return _Fit(pose, float(np.sum(res ** 2)), len(res), tuple(d.id for d in used), float(per_face.max()))
 
     def _view_deg(self, pose: Pose, marker_id: int) -> float:
-        f = self.model.face(marker_id)
-        normal = pose.R @ f.normal
-        centre = pose.R @ f.centre + pose.t
-        c = -float(normal @ centre) / float(np.linalg.norm(centre))
-        return math.degrees(math.acos(min(max(c, -1.0), 1.0)))
+        return view_angle_deg(self.model.face(marker_id), pose)
 
     def _refine(self, pose: Pose, dets: list[Detection]) -> tuple[Pose, np.ndarray]:
         obj = np.concatenate([self.model.face(d.id).corners for d in dets])
         img = np.concatenate([d.ideal for d in dets])
-        rvec = cv2.Rodrigues(pose.R)[0]
-        tvec = pose.t.reshape(3, 1).copy()
-        rvec, tvec = cv2.solvePnPRefineLM(obj, img, self.camera_matrix, None, rvec, tvec)
-        pose = Pose(_rot(rvec), tvec.ravel())
-        proj, _ = cv2.projectPoints(obj, rvec, tvec, self.camera_matrix, None)
-        return pose, np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)
+        return refine_lm(obj, img, self.camera_matrix, pose)
 
 
 def view_moved(before: dict[str, Sequence[float]], after: dict[str, Sequence[float]], min_shift_mm: float) -> bool:

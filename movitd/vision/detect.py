@@ -20,10 +20,10 @@ import cv2
 import numpy as np
 
 from ..calibration import CameraCalibration
+from .edges import NEXT, PREV, EdgeFit, EdgeProfiles, LensMap
 
 
 REFINE_MAX_MOVE_Q = 1.0 / 3.0  # grid cells a refined corner may move from the (grown) ArUco corner
-MARKER_PLATEAU_MIN_Q_PX = 4.0  # grid cell size from which a marker's edges share one dark/bright level
 # A marker's four corners must be a perspective view of a square: the IPPE fit through them leaves
 # < 0.25 px on good markers (~0.1 px typical); a corner 6 px off on a 100 px marker leaves > 1 px.
 FIT_LIMIT_MIN_PX = 0.5
@@ -39,7 +39,6 @@ COARSE_SAMPLES_PER_EDGE = 6  # track()'s first, wide pass only brings the corner
 COARSE_PROFILE_SAMPLES = 13
 CODE_MIN_CONTRAST = 25.0  # grey levels between the code's white and black cells
 CODE_MAX_WRONG_CELLS = 1  # of 36 (the border and the 4x4 code)
-SIGMA_FLOOR_PX = 0.01
 
 
 @dataclass(frozen=True)
@@ -106,15 +105,16 @@ class MarkerDetector:
         self._cell_samples = (centres[:, None, :] + off[None]).reshape(-1, 2)
         self._k = calibration.camera_matrix
         self._dist = calibration.dist_coeffs
-        self._undistort_needed = bool(np.any(self._dist != 0))
+        self.lens = LensMap(self._k, self._dist, calibration.size)
         m, p = options.samples_per_edge, 17
-        self._t = np.linspace(0.15, 0.85, m)  # along each edge, clear of the corners
-        self._s = np.linspace(-1.0, 1.0, p)  # across each edge, in units of the half-width
-        self._t_coarse = np.linspace(0.15, 0.85, COARSE_SAMPLES_PER_EDGE)
-        self._s_coarse = np.linspace(-1.0, 1.0, COARSE_PROFILE_SAMPLES)
+        along = np.linspace(0.15, 0.85, m)  # along each edge, clear of the corners
+        # across each edge, in units of the half-width
+        self._fine = EdgeProfiles(along, np.linspace(-1.0, 1.0, p), self._cells)
+        self._coarse = EdgeProfiles(np.linspace(0.15, 0.85, COARSE_SAMPLES_PER_EDGE),
+                                    np.linspace(-1.0, 1.0, COARSE_PROFILE_SAMPLES), self._cells)
         # a line fitted to points spread over t has its offset at the corner (t = 0 or 1) known
         # this many times worse (in variance) than at the points' centroid
-        self._corner_gain = float(1.0 + 0.25 / np.var(self._t))
+        self._corner_gain = float(1.0 + 0.25 / np.var(along))
 
     def detect(self, gray: np.ndarray) -> list[Detection]:
         """Every configured marker in the whole frame (the full search: slow on cluttered frames)."""
@@ -196,7 +196,7 @@ class MarkerDetector:
         if not marker_ids:
             return []
         edge_pts, good = self._edge_pass(gray, predicted, PREDICTED_HALFWIDTH_Q, coarse=True)
-        fit = _EdgeFit(edge_pts, good)
+        fit = EdgeFit(edge_pts, good)
         ideal0 = fit.corners(self._undistort(predicted))
         enough = fit.w.sum(axis=-1).min(axis=-1) >= 3
         image0 = self._distort(ideal0)
@@ -206,10 +206,10 @@ class MarkerDetector:
         ideal, image = ideal0, image0
         for _ in range(2):
             edge_pts, good = self._edge_pass(gray, image)
-            fit = _EdgeFit(edge_pts, good)
+            fit = EdgeFit(edge_pts, good)
             ideal = fit.corners(ideal)
             image = self._distort(ideal)
-        side = np.sqrt(((image0 - image0[:, _NEXT]) ** 2).sum(axis=2)).mean(axis=1)
+        side = np.sqrt(((image0 - image0[:, NEXT]) ** 2).sum(axis=2)).mean(axis=1)
         move = np.sqrt(((image - image0) ** 2).sum(axis=2)).max(axis=1)
         ok = (enough & (fit.w.sum(axis=-1).min(axis=-1) >= 4) & (fit.edge_rms_px().max(axis=1) <= EDGE_SCATTER_PX)
               & (move <= REFINE_MAX_MOVE_Q * side / self._cells) & (side >= TRACK_MIN_SIDE_PX))
@@ -246,30 +246,17 @@ class MarkerDetector:
     # -- corner refinement from edges ---------------------------------------------------------
 
     def _undistort(self, pts: np.ndarray) -> np.ndarray:
-        if not self._undistort_needed:
-            return pts.copy()
-        shape = pts.shape
-        out = cv2.undistortPoints(pts.reshape(-1, 1, 2), self._k, self._dist, None, None, self._k,
-                                      (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-6))
-        return out.reshape(shape)
+        return self.lens.undistort(pts)
 
     def _distort(self, ideal: np.ndarray) -> np.ndarray:
-        if not self._undistort_needed:
-            return ideal.copy()
-        shape = ideal.shape
-        pts = ideal.reshape(-1, 2)
-        k = self._k
-        norm = np.column_stack([(pts[:, 0] - k[0, 2]) / k[0, 0], (pts[:, 1] - k[1, 2]) / k[1, 1],
-                                np.ones(len(pts))])
-        img, _ = cv2.projectPoints(norm, np.zeros(3), np.zeros(3), k, self._dist)
-        return img.reshape(shape)
+        return self.lens.distort(ideal)
 
     def _refine_edges(self, gray: np.ndarray, quads: np.ndarray, marker_ids: list[int],
                       found_at: np.ndarray | None) -> list[Detection]:
         # ArUco's quads trace the centres of the dark boundary pixels, half a pixel (of the image it
         # ran on) inside the true edge: start from the quad grown by that much, so one pass is
         # usually enough
-        side = np.linalg.norm(quads - quads[:, _NEXT], axis=2).mean(axis=1)
+        side = np.linalg.norm(quads - quads[:, NEXT], axis=2).mean(axis=1)
         centre = quads.mean(axis=1, keepdims=True)
         grow = 1.0 if found_at is None else found_at
         grown = centre + (quads - centre) * ((side + grow) / side)[:, None, None]
@@ -279,7 +266,7 @@ class MarkerDetector:
         passes = self.options.passes + (1 if found_at is not None and np.any(found_at > 1.5) else 0)
         for _ in range(passes):
             edge_pts, good = self._edge_pass(gray, image_pts)
-            fit = _EdgeFit(edge_pts, good)
+            fit = EdgeFit(edge_pts, good)
             ideal_pts = fit.corners(ideal_pts)
             image_pts = self._distort(ideal_pts)
         sigma = fit.corner_sigma_px(self._corner_gain)
@@ -328,7 +315,7 @@ class MarkerDetector:
         """
         edge_pts, good = self._edge_pass(gray, self._distort(candidates))
         a = candidates[:, :, None, :]
-        d = candidates[:, _NEXT] - candidates
+        d = candidates[:, NEXT] - candidates
         d = d / np.linalg.norm(d, axis=2, keepdims=True)
         nrm = np.stack([-d[..., 1], d[..., 0]], axis=-1)[:, :, None, :]
         dist = np.abs(np.sum((edge_pts - a) * nrm, axis=-1))  # (k, 4, m)
@@ -336,7 +323,7 @@ class MarkerDetector:
         dist = np.where(good, dist, EDGE_MISS_PX)
         return np.median(dist.reshape(len(candidates), -1), axis=1)
 
-    def _mend(self, gray: np.ndarray, fit: "_EdgeFit", i: int, refined: np.ndarray, aruco: np.ndarray,
+    def _mend(self, gray: np.ndarray, fit: "EdgeFit", i: int, refined: np.ndarray, aruco: np.ndarray,
               limit: float, refined_err: float, only_aruco: bool) -> tuple[np.ndarray, float] | None:
         """The alternative corner set that best fits both the image's edges and a square, or None when none is a square's view."""
         cands = [refined, aruco]
@@ -363,52 +350,9 @@ class MarkerDetector:
         """Edge points (n, 4, m, 2) in undistorted pixels along each quad edge, and which are usable.
 
         `coarse`: half the profiles, each with fewer samples (COARSE_*), for a first approach only."""
-        along, across = (self._t_coarse, self._s_coarse) if coarse else (self._t, self._s)
-        n, m, p = len(image_pts), len(along), len(across)
-        # x and y apart, (n, 4) per edge and (n, 4, m, p) per sample: fewer, smaller temporaries
-        ax, ay = image_pts[..., 0], image_pts[..., 1]  # edge k runs from corner k to corner k+1
-        ex, ey = ax[:, _NEXT] - ax, ay[:, _NEXT] - ay
-        length = np.sqrt(ex * ex + ey * ey)
-        nx, ny = ey / length, -ex / length
-        # outward: toward the white border
-        out = (ax + 0.5 * ex - ax.mean(axis=1, keepdims=True)) * nx + (ay + 0.5 * ey - ay.mean(axis=1, keepdims=True)) * ny
-        sign = np.where(out < 0, -1.0, 1.0)
-        nx, ny = nx * sign, ny * sign
-        # the border cells across edge k are as wide as the neighbouring edges are long / cells
-        q = (length[:, _PREV] + length[:, _NEXT]) / (2.0 * self._cells)
         hq = self.options.profile_halfwidth_q if halfwidth_q is None else halfwidth_q
-        half = np.clip(hq * q, 1.5, 12.0 * hq / self.options.profile_halfwidth_q)  # (n, 4) px
-        bx = ax[..., None] + ex[..., None] * along  # (n, 4, m): the profiles' feet on the edge
-        by = ay[..., None] + ey[..., None] * along
-        reach = half[..., None] * across  # (n, 4, p)
-        mx = (bx[..., None] + (nx[..., None] * reach)[:, :, None, :]).reshape(n * 4 * m, p).astype(np.float32)
-        my = (by[..., None] + (ny[..., None] * reach)[:, :, None, :]).reshape(n * 4 * m, p).astype(np.float32)
-        prof = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
-        # dark and bright plateaus from the profile's ends, edge position from the area between them
-        k = max(2, p // 6)
-        dark = prof[:, :k].mean(axis=1)
-        bright = prof[:, -k:].mean(axis=1)
-        # Where grid cells are big enough for the profile ends to sit on the plateaus, take the
-        # whole marker's median levels: a white code cell or a dark sleeve next to one profile then
-        # cannot shift its edge. On tiny markers the ends lie in the blur, and each profile's own
-        # (equally compressed) ends are the better reference.
-        q_min = q.min(axis=1)
-        big = np.repeat(q_min >= MARKER_PLATEAU_MIN_Q_PX, 4 * m)
-        if np.any(big):
-            dark = np.where(big, np.repeat(_median(dark.reshape(n, -1)), 4 * m), dark)
-            bright = np.where(big, np.repeat(_median(bright.reshape(n, -1)), 4 * m), bright)
-        contrast = bright - dark
-        frac = (prof - dark[:, None]) / np.where(contrast > 1e-6, contrast, 1.0)[:, None]
-        frac = np.clip(frac, 0.0, 1.0)
-        ds = across[1] - across[0]
-        area = (frac.sum(axis=1) - 0.5 * (frac[:, 0] + frac[:, -1])) * ds  # trapezoid, in s units
-        offset = 1.0 - area  # edge position in s units: area = 1 - e for a step at e
-        shift = offset.reshape(n, 4, m) * half[..., None]
-        edge_pts = np.stack([bx + nx[..., None] * shift, by + ny[..., None] * shift], axis=-1)
-        # plausible samples: real contrast, a monotone-ish step inside the window
-        good = (contrast > 20.0) & (np.abs(offset) < 0.8)
-        ideal_edge = self._undistort(edge_pts)
-        return ideal_edge, good.reshape(n, 4, m)
+        profiles = self._coarse if coarse else self._fine
+        return profiles.measure(gray, image_pts, hq, 12.0 * hq / self.options.profile_halfwidth_q, self.lens)
 
 
 def _expected_cells(dictionary: cv2.aruco.Dictionary, marker_id: int) -> np.ndarray:
@@ -420,8 +364,6 @@ def _expected_cells(dictionary: cv2.aruco.Dictionary, marker_id: int) -> np.ndar
     return cells.ravel()
 
 
-_NEXT = np.array([1, 2, 3, 0])  # x[:, _NEXT] is np.roll(x, -1, axis=1) for 4 corners or edges, at a tenth of the cost
-_PREV = np.array([3, 0, 1, 2])
 _UNIT_SQUARE = np.array([[-0.5, 0.5, 0.0], [0.5, 0.5, 0.0], [0.5, -0.5, 0.0], [-0.5, -0.5, 0.0]])
 _NO_QUADS = np.zeros((0, 4, 2))
 _STOCK = cv2.aruco.DetectorParameters()  # OpenCV's defaults
@@ -450,99 +392,3 @@ def _unit_homographies(quads: np.ndarray) -> np.ndarray:
     except np.linalg.LinAlgError:  # a degenerate quad: read it as nothing
         hv = np.zeros((n, 8))
     return np.concatenate([hv, np.ones((n, 1))], axis=1).reshape(n, 3, 3)
-
-
-def _median(x: np.ndarray) -> np.ndarray:
-    """np.median along the last axis, without its wrapper's cost (~35 us a call on these small stacks)."""
-    m = x.shape[-1]
-    k = m // 2
-    if m % 2:
-        return np.partition(x, k, axis=-1)[..., k]
-    part = np.partition(x, (k - 1, k), axis=-1)
-    return 0.5 * (part[..., k - 1] + part[..., k])
-
-
-def _fit_lines(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Total-least-squares lines through weighted points: (..., m, 2) -> centroid, direction."""
-    wsum = np.maximum(weights.sum(axis=-1), 1e-9)[..., None]
-    c = np.einsum("...mi,...m->...i", points, weights) / wsum
-    x = points[..., 0] - c[..., 0:1]
-    y = points[..., 1] - c[..., 1:2]
-    sxx = (weights * x * x).sum(axis=-1)
-    syy = (weights * y * y).sum(axis=-1)
-    sxy = (weights * x * y).sum(axis=-1)
-    # the major axis of the 2x2 scatter in closed form (numpy's eigh costs ~20x more per call on
-    # these small stacks); the sign of a direction does not matter to any caller
-    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
-    return c, np.stack([np.cos(theta), np.sin(theta)], axis=-1)
-
-
-def _intersect(c_prev: np.ndarray, d_prev: np.ndarray, c: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Intersection of line (c_prev, d_prev) with line (c, d), and whether they are far from parallel."""
-    det = d_prev[..., 0] * (-d[..., 1]) - d_prev[..., 1] * (-d[..., 0])
-    rhs = c - c_prev
-    u = (rhs[..., 0] * (-d[..., 1]) - rhs[..., 1] * (-d[..., 0])) / np.where(np.abs(det) > 1e-9, det, 1.0)
-    return c_prev + u[..., None] * d_prev, np.abs(det) > 0.1
-
-
-class _EdgeFit:
-    """Straight lines through the edge points of n markers' four edges, with one round of outlier rejection.
-
-    Corner k is the intersection of edge k-1 (into it) and edge k (out of it). The residuals of
-    the kept points give the corner noise (Detection.sigma_px).
-    """
-
-    def __init__(self, edge_pts: np.ndarray, good: np.ndarray):
-        self.pts = edge_pts
-        w = good.astype(np.float64)
-        c, d = _fit_lines(edge_pts, w)
-        # drop points more than 3x the median distance off their line
-        r = self._distance(c, d)
-        # (an edge with an unusable point keeps only points within 0.05 px: np.median of the
-        # NaN-marked distances was NaN there, and this keeps that; 21 of 3936 edges on a bench run)
-        med = np.where(good.all(axis=-1), _median(r), 0.0)[..., None]
-        self.w = w * (r <= np.maximum(3.0 * med, 0.05))
-        self.c, self.d = _fit_lines(edge_pts, self.w)
-        self.r = self._distance(self.c, self.d)
-
-    def _distance(self, c: np.ndarray, d: np.ndarray) -> np.ndarray:
-        return np.abs((self.pts[..., 1] - c[..., 1:2]) * d[..., 0:1] - (self.pts[..., 0] - c[..., 0:1]) * d[..., 1:2])
-
-    def corners(self, fallback: np.ndarray) -> np.ndarray:
-        enough = self.w.sum(axis=-1) >= 4  # (n, 4)
-        corners, apart = _intersect(self.c[:, _PREV], self.d[:, _PREV], self.c, self.d)
-        ok = enough & enough[:, _PREV] & apart
-        return np.where(ok[..., None], corners, fallback)
-
-    def corner_sigma_px(self, gain: float) -> np.ndarray:
-        """Per marker: 1-sigma corner noise per coordinate, from the scatter of the edge points about their lines."""
-        kept = self.w.sum(axis=(1, 2))
-        dof = np.maximum(kept - 8.0, 1.0)  # 4 lines, 2 parameters each
-        scatter = np.sqrt((self.w * self.r ** 2).sum(axis=(1, 2)) / dof)
-        per_edge = np.maximum(kept / 4.0, 2.0)
-        return np.maximum(scatter * np.sqrt(gain / per_edge), SIGMA_FLOOR_PX)
-
-    def edge_rms_px(self) -> np.ndarray:
-        """(n, 4) RMS distance of each edge's kept points from its line."""
-        return np.sqrt((self.w * self.r ** 2).sum(axis=-1) / np.maximum(self.w.sum(axis=-1), 1.0))
-
-    def mended_corners(self, i: int, refined: np.ndarray) -> list[np.ndarray]:
-        """Marker i's corners with corner k re-measured, for each k, from the halves of its two edges away from it."""
-        m = self.pts.shape[2]
-        near_start = np.arange(m) < m // 2
-        out = []
-        for k in range(4):
-            j = (k - 1) % 4  # edge j runs into corner k, edge k out of it
-            wj = self.w[i, j] * near_start
-            wk = self.w[i, k] * ~near_start
-            if wj.sum() < 3 or wk.sum() < 3:
-                continue
-            cj, dj = _fit_lines(self.pts[i, j], wj)
-            ck, dk = _fit_lines(self.pts[i, k], wk)
-            corner, apart = _intersect(cj, dj, ck, dk)
-            if not apart:
-                continue
-            c = refined.copy()
-            c[k] = corner
-            out.append(c)
-        return out

@@ -1,0 +1,234 @@
+"""Sub-pixel edges of a marker's black square, and the lines and corners they give.
+
+Every corner movitd reports comes from here: profiles across each of a quad's four edges are
+sampled in one remap, the edge's place on each profile is read off the area between its dark and
+bright plateaus (unbiased under any symmetric blur), lines are fitted to those edge points in
+undistorted pixels and intersected.
+
+It runs for every face of every frame, so it is written for the per-call overhead of numpy on a
+Cortex-A53 rather than for arithmetic: each step is one array expression over all faces of the
+frame, and the lens model is read from lookup tables (`LensMap`) instead of being iterated.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+MARKER_PLATEAU_MIN_Q_PX = 4.0  # grid cell size from which a marker's edges share one dark/bright level
+MIN_CONTRAST = 20.0  # grey levels between a profile's plateaus for its edge to count
+MAX_OFFSET = 0.8  # an edge further out on its profile (in half-widths) is not measured by it
+SIGMA_FLOOR_PX = 0.01
+LENS_STEP_PX = 2  # lookup-table spacing of LensMap
+
+NEXT = np.array([1, 2, 3, 0])  # x[:, NEXT] is np.roll(x, -1, axis=1) for 4 corners or edges, at a tenth of the cost
+PREV = np.array([3, 0, 1, 2])
+
+
+class LensMap:
+    """Undistortion and distortion of pixel coordinates by table lookup (one remap per call).
+
+    cv2.undistortPoints iterates per point (~35 us for one face's edge points here, and it runs on
+    every pass). The tables hold the *displacement* between distorted and ideal pixels every
+    LENS_STEP_PX, which changes by < 0.1 px per px, so remap's 1/32-cell interpolation grid and the
+    bilinear interpolation each leave < 0.002 px (tests/test_edges.py checks against OpenCV).
+    """
+
+    def __init__(self, camera_matrix: np.ndarray, dist_coeffs: np.ndarray, image_size: tuple[int, int],
+                 step: int = LENS_STEP_PX):
+        self.k = np.asarray(camera_matrix, np.float64)
+        self.dist = np.asarray(dist_coeffs, np.float64).ravel()
+        self.identity = not bool(np.any(self.dist != 0))
+        self.step = step
+        if self.identity:
+            return
+        w, h = image_size
+        # a margin for ideal points outside the frame (barrel lenses) and for edge profiles that reach past it
+        border = np.array([[x, y] for x in (0.0, w / 2, w - 1.0) for y in (0.0, h / 2, h - 1.0)])
+        shift = np.abs(self._undistort_exact(border) - border).max()
+        self.pad = float(np.ceil((shift + 16.0) / step) * step)
+        xs = np.arange(-self.pad, w + self.pad + step, step)
+        ys = np.arange(-self.pad, h + self.pad + step, step)
+        grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+        shape = (len(ys), len(xs), 2)
+        self._to_ideal = (self._undistort_exact(grid) - grid).reshape(shape).astype(np.float32)
+        self._to_image = (self._distort_exact(grid) - grid).reshape(shape).astype(np.float32)
+
+    def _undistort_exact(self, pts: np.ndarray) -> np.ndarray:
+        out = cv2.undistortPoints(pts.reshape(-1, 1, 2), self.k, self.dist, None, None, self.k,
+                                  (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12))
+        return out.reshape(-1, 2)
+
+    def _distort_exact(self, pts: np.ndarray) -> np.ndarray:
+        k = self.k
+        norm = np.column_stack([(pts[:, 0] - k[0, 2]) / k[0, 0], (pts[:, 1] - k[1, 2]) / k[1, 1], np.ones(len(pts))])
+        img, _ = cv2.projectPoints(norm, np.zeros(3), np.zeros(3), k, self.dist)
+        return img.reshape(-1, 2)
+
+    def _lookup(self, table: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        at = ((pts.reshape(-1, 1, 2) + self.pad) * (1.0 / self.step)).astype(np.float32)
+        return pts + cv2.remap(table, at, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(pts.shape)
+
+    def undistort(self, pts: np.ndarray) -> np.ndarray:
+        """Distorted frame pixels (..., 2) -> ideal pixels (pinhole with the same camera matrix)."""
+        return pts.copy() if self.identity else self._lookup(self._to_ideal, pts)
+
+    def distort(self, pts: np.ndarray) -> np.ndarray:
+        """Ideal pixels (..., 2) -> distorted frame pixels."""
+        return pts.copy() if self.identity else self._lookup(self._to_image, pts)
+
+
+class EdgeProfiles:
+    """Sampling pattern of the edge profiles: `along` each edge (0..1, clear of the corners) and
+    `across` it (-1..1 half-widths, black border to white border)."""
+
+    def __init__(self, along: np.ndarray, across: np.ndarray, cells: int):
+        self.along = np.asarray(along, np.float64)
+        self.across = np.asarray(across, np.float64)
+        self.cells = cells
+        p = len(self.across)
+        k = max(2, p // 6)
+        # one matmul gives both plateaus of every profile: the mean of its first and last k samples
+        self._ends = np.zeros((p, 2), np.float32)
+        self._ends[:k, 0] = 1.0 / k
+        self._ends[-k:, 1] = 1.0 / k
+        # trapezoid weights, in half-width units
+        ds = float(self.across[1] - self.across[0])
+        self._trapezoid = np.full(p, ds, np.float32)
+        self._trapezoid[[0, -1]] = 0.5 * ds
+        self._along = self.along[None, None, :, None]
+        self._across = self.across[None, None, None, :, None]
+
+    def measure(self, gray: np.ndarray, image_pts: np.ndarray, halfwidth_q: float, max_half_px: float,
+                lens: LensMap) -> tuple[np.ndarray, np.ndarray]:
+        """Edge points (n, 4, m, 2) in ideal pixels along the edges of quads (n, 4, 2 frame pixels), and
+        which are usable (n, 4, m). Edge k runs from corner k to corner k+1; the quads may wind either way."""
+        n, m = len(image_pts), len(self.along)
+        e = image_pts[:, NEXT] - image_pts  # (n, 4, 2)
+        length = np.sqrt((e * e).sum(axis=2))  # (n, 4)
+        # outward (toward the white border): e turned by -90 degrees, flipped for the other winding
+        d1, d2 = image_pts[:, 2] - image_pts[:, 0], image_pts[:, 3] - image_pts[:, 1]
+        wind = np.where(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0] < 0, -1.0, 1.0)
+        nrm = e[..., ::-1] * (_TURN * (wind[:, None] / length)[..., None])  # (n, 4, 2)
+        # the border cells across edge k are as wide as the neighbouring edges are long / cells
+        q = (length[:, PREV] + length[:, NEXT]) * (0.5 / self.cells)
+        half = np.clip(halfwidth_q * q, 1.5, max_half_px)  # (n, 4) px
+        feet = image_pts[:, :, None, :] + e[:, :, None, :] * self._along  # (n, 4, m, 2)
+        reach = (nrm * half[..., None])[:, :, None, None, :] * self._across  # (n, 4, 1, p, 2)
+        at = (feet[:, :, :, None, :] + reach).reshape(n * 4 * m, -1, 2).astype(np.float32)
+        prof = cv2.remap(gray, at, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+        ends = prof @ self._ends  # (n*4*m, 2): dark, bright
+        # Where grid cells are big enough for the profile ends to sit on the plateaus, take the
+        # whole marker's median levels: a white code cell or a dark sleeve next to one profile then
+        # cannot shift its edge. On tiny markers the ends lie in the blur, and each profile's own
+        # (equally compressed) ends are the better reference.
+        big = q.min(axis=1) >= MARKER_PLATEAU_MIN_Q_PX
+        if big.any():
+            per_face = ends.reshape(n, 4 * m, 2)
+            ends = np.where(big[:, None, None], median(per_face, axis=1)[:, None, :], per_face).reshape(-1, 2)
+        dark, contrast = ends[:, 0], ends[:, 1] - ends[:, 0]
+        frac = (prof - dark[:, None]) * (1.0 / np.where(contrast > 1e-6, contrast, 1.0))[:, None]
+        offset = 1.0 - np.clip(frac, 0.0, 1.0) @ self._trapezoid  # edge position in half-widths: area = 1 - e
+        shift = (offset.reshape(n, 4, m) * half[..., None]).astype(np.float64)
+        pts = feet + nrm[:, :, None, :] * shift[..., None]
+        good = (contrast > MIN_CONTRAST) & (np.abs(offset) < MAX_OFFSET)
+        return lens.undistort(pts), good.reshape(n, 4, m)
+
+
+_TURN = np.array([1.0, -1.0])  # (ey, ex) * _TURN = (ey, -ex): the edge direction turned by -90 degrees
+
+
+def median(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """np.median along `axis`, without its wrapper's cost (~35 us a call on these small stacks)."""
+    m = x.shape[axis]
+    k = m // 2
+    if m % 2:
+        return np.take(np.partition(x, k, axis=axis), k, axis=axis)
+    part = np.partition(x, (k - 1, k), axis=axis)
+    return 0.5 * (np.take(part, k - 1, axis=axis) + np.take(part, k, axis=axis))
+
+
+def fit_lines(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Total-least-squares lines through weighted points: (..., m, 2) -> centroid (..., 2), direction (..., 2)."""
+    wsum = np.maximum(weights.sum(axis=-1), 1e-9)[..., None]
+    c = np.einsum("...mi,...m->...i", points, weights) / wsum
+    d = points - c[..., None, :]
+    wd = d * weights[..., None]
+    # the 2x2 scatter's entries from one contraction: sxx, sxy / syx, syy
+    s = np.einsum("...mi,...mj->...ij", wd, d)
+    # its major axis in closed form (numpy's eigh costs ~20x more per call on these small stacks);
+    # the sign of a direction does not matter to any caller
+    theta = 0.5 * np.arctan2(2.0 * s[..., 0, 1], s[..., 0, 0] - s[..., 1, 1])
+    return c, np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+
+
+def intersect(c_prev: np.ndarray, d_prev: np.ndarray, c: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Intersection of line (c_prev, d_prev) with line (c, d), and whether they are far from parallel."""
+    det = d[..., 0] * d_prev[..., 1] - d_prev[..., 0] * d[..., 1]
+    rhs = c - c_prev
+    u = (d[..., 0] * rhs[..., 1] - rhs[..., 0] * d[..., 1]) / np.where(np.abs(det) > 1e-9, det, 1.0)
+    return c_prev + u[..., None] * d_prev, np.abs(det) > 0.1
+
+
+class EdgeFit:
+    """Straight lines through the edge points of n markers' four edges, with one round of outlier rejection.
+
+    Corner k is the intersection of edge k-1 (into it) and edge k (out of it). The residuals of
+    the kept points give the corner noise (Detection.sigma_px).
+    """
+
+    def __init__(self, edge_pts: np.ndarray, good: np.ndarray):
+        self.pts = edge_pts
+        w = good.astype(np.float64)
+        c, d = fit_lines(edge_pts, w)
+        # drop points more than 3x the median distance off their line
+        r = self._distance(c, d)
+        # (an edge with an unusable point keeps only points within 0.05 px: np.median of the
+        # NaN-marked distances was NaN there, and this keeps that; 21 of 3936 edges on a bench run)
+        med = np.where(good.all(axis=-1), median(r), 0.0)[..., None]
+        self.w = w * (r <= np.maximum(3.0 * med, 0.05))
+        self.c, self.d = fit_lines(edge_pts, self.w)
+        self.r = self._distance(self.c, self.d)
+
+    def _distance(self, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+        rel = self.pts - c[..., None, :]
+        return np.abs(rel[..., 1] * d[..., None, 0] - rel[..., 0] * d[..., None, 1])
+
+    def corners(self, fallback: np.ndarray) -> np.ndarray:
+        enough = self.w.sum(axis=-1) >= 4  # (n, 4)
+        corners, apart = intersect(self.c[:, PREV], self.d[:, PREV], self.c, self.d)
+        ok = enough & enough[:, PREV] & apart
+        return np.where(ok[..., None], corners, fallback)
+
+    def corner_sigma_px(self, gain: float) -> np.ndarray:
+        """Per marker: 1-sigma corner noise per coordinate, from the scatter of the edge points about their lines."""
+        kept = self.w.sum(axis=(1, 2))
+        dof = np.maximum(kept - 8.0, 1.0)  # 4 lines, 2 parameters each
+        scatter = np.sqrt((self.w * self.r ** 2).sum(axis=(1, 2)) / dof)
+        per_edge = np.maximum(kept / 4.0, 2.0)
+        return np.maximum(scatter * np.sqrt(gain / per_edge), SIGMA_FLOOR_PX)
+
+    def edge_rms_px(self) -> np.ndarray:
+        """(n, 4) RMS distance of each edge's kept points from its line."""
+        return np.sqrt((self.w * self.r ** 2).sum(axis=-1) / np.maximum(self.w.sum(axis=-1), 1.0))
+
+    def mended_corners(self, i: int, refined: np.ndarray) -> list[np.ndarray]:
+        """Marker i's corners with corner k re-measured, for each k, from the halves of its two edges away from it."""
+        m = self.pts.shape[2]
+        near_start = np.arange(m) < m // 2
+        out = []
+        for k in range(4):
+            j = (k - 1) % 4  # edge j runs into corner k, edge k out of it
+            wj = self.w[i, j] * near_start
+            wk = self.w[i, k] * ~near_start
+            if wj.sum() < 3 or wk.sum() < 3:
+                continue
+            cj, dj = fit_lines(self.pts[i, j], wj)
+            ck, dk = fit_lines(self.pts[i, k], wk)
+            corner, apart = intersect(cj, dj, ck, dk)
+            if not apart:
+                continue
+            c = refined.copy()
+            c[k] = corner
+            out.append(c)
+        return out

@@ -14,13 +14,13 @@ import numpy as np
 from .calibration import CameraCalibration
 from .camera.base import Frame
 from .records import NOT_SEEN, FrameRecord, MarkerPose, ObjectState, ReferenceState
-from .vision.detect import Detection, DetectorOptions, MarkerDetector
+from .vision.detect import MIN_FORESHORTENING, Detection, DetectorOptions, MarkerDetector, foreshortening
 from .vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
 from .vision.motion import Track, blur_speed_limit_mm_s
 from .vision.pose import PoseSolver, rvec_of
 from .vision.reference import ReferenceEstimate, ReferenceTracker, view_moved
 from .vision.search import Outline, Search, Window, corners_window, detection_window, facing_faces, object_window
-from .vision.uncertainty import blur_px, corner_sigma_px, object_sigma_mm, pose_covariance
+from .vision.uncertainty import blur_px, corner_sigma_px, object_sigmas_mm, pose_covariance
 
 
 UNPOSED_MAX_NS = 60_000_000  # an unposed sighting guides the next frame or two (40 fps)
@@ -42,13 +42,10 @@ class TrackerOptions:
     blur_gamma: float = 0.5  # motion.blur_gamma: blur allowed in one exposure, in grid cells (too_fast)
     acquire_bands: int = 3  # a lost object is searched for over this many frames (one band each)
     acquire_decimate: int = 2
-    # re-find the bracelets' faces from their predicted corners (a coarse wide edge pass, two of the
-    # usual width and the code check, for all faces in one batch, no ArUco) before any window search:
-    # 85 % of last frame's faces come back (the rest moved > q/2 off their prediction), but measured
-    # no faster on one core (cluttered 1296x972, gain 6, prototype/movitd p50 3.7x against 3.8x):
-    # the batch costs ~1.5 ms of numpy calls, what the windows it saves cost, and the reference
-    # (which every position hangs on) still needs its window for ArUco's corners and the checks
-    refind: bool = False
+    # re-find every face seen last frame from its predicted corners (a coarse wide edge pass, two of
+    # the usual width and the code check, for all faces in one batch, no ArUco) before any window
+    # search; False: a window with ArUco around every object (slower, the same accuracy)
+    refind: bool = True
 
 
 class Tracker:
@@ -67,15 +64,17 @@ class Tracker:
         self._outlines = {m.name: Outline.of(m) for m in markers.objects}
         self._unposed: dict[str, tuple[int, list[Detection]]] = {}  # seen last frame, but with no pose to predict from
         self.search = Search(self.detector, calibration.size, options.acquire_decimate, options.acquire_bands)
-        self._corners: dict[int, tuple] = {}  # marker id -> (t, corners, t before, corners before)
+        self._corners: dict[int, list[tuple[int, np.ndarray]]] = {}  # marker id -> its last (t, corners), oldest first
         self._last_t: int | None = None
+        self._turn = 0  # whose faces turning into view are looked for this frame (_detect)
         self._cam_prev: tuple[int | None, dict[str, tuple]] = (None, {})  # last frame's camera-frame positions
         self._min_face_mm = min(f.size for m in markers.objects for f in m.faces)
+        # faces re-found from their predictions: all of them; the reference's, which every position
+        # hangs on, must also pass the square-fit check (clutter touches its border), or its window runs
+        self._refind_ids = frozenset(f.id for m in markers.objects for f in m.faces)
+        self._square_checked = frozenset(markers.reference.ids)
         # for the live view (markers and reference axes): the last processed frame's detections and
         # the reference pose its positions were taken in (None: no reference, or the prototype's)
-        # faces re-found from their predictions: the bracelets' (the reference, which every position
-        # hangs on, keeps ArUco's corners and the full corner checks: clutter touches its border)
-        self._refind_ids = frozenset(f.id for m in markers.bracelets for f in m.faces)
         self.last_detections: list[Detection] = []
         self.last_reference_pose: Pose | None = None
         self._face_mm = np.ones(max(owner) + 1)  # marker id -> black-square size, mm
@@ -90,6 +89,7 @@ class Tracker:
             track.reset()
         self.search.reset()
         self._corners.clear()
+        self._unposed.clear()
         self._last_t = None
         self._cam_prev = (None, {})
         self.last_detections = []
@@ -115,8 +115,7 @@ class Tracker:
         self._moved(ref_model, ref.pose if ref is not None and not ref.held else None, t)
         reference = (ReferenceState(True, ref.reproj_px, ref.held, ref.age_ms) if ref is not None
                      else ReferenceState(False))
-        limbs = {m.name: self._state(m, by_object, ref, t, frame.exposure_us) for m in self.markers.bracelets}
-        singles = {m.name: self._state(m, by_object, ref, t, frame.exposure_us) for m in self.markers.singles}
+        limbs, singles = self._states(by_object, ref, t, frame.exposure_us)
         cam = {name: o.cam_pos_mm for objs in (limbs, singles) for name, o in objs.items() if o.cam_pos_mm}
         if (ref is not None and ref.held and self._cam_prev[0] is not None and t - self._cam_prev[0] <= PREV_FRAME_MAX_NS
                 and view_moved(self._cam_prev[1], cam, self.reference.options.hold_shift_mm)):
@@ -164,6 +163,14 @@ class Tracker:
             moving = track.filter.updates >= 2  # the filter has a velocity: its pose predicts a face better than a still copy
             if len(model.faces) == 1 and not (moving and model.faces[0].id in static):
                 continue
+            if len(model.faces) > 1 and (self._turn % len(self.markers.bracelets)
+                                         != self.markers.bracelets.index(model)):
+                # faces turning into view are looked for on one bracelet a frame in turn (each every
+                # ~100 ms at 40 fps; the projection costs ~30 us a bracelet), and on any that needs it:
+                # one face or none re-found to hold its pose, or a face with no image motion yet
+                shown = [f.id for f in model.faces if f.id in seen]
+                if len(shown) >= 2 and not any(i in static for i in shown):
+                    continue
             new_ids, new_corners = facing_faces(self._outlines[model.name], p[0], p[1], k, dist, FACING_DEG)
             for j, i in enumerate(new_ids):
                 if i not in self._corners:  # turning into view
@@ -171,17 +178,25 @@ class Tracker:
                     corners.append(new_corners[j:j + 1])
                 elif moving and i in static:
                     corners[0][seen.index(i)] = new_corners[j]
+        self._turn += 1
         predicted_all = np.concatenate(corners) if ids else None
-        direct = self.detector.track(image, predicted_all, ids) if ids else []
+        oblique = {ids[i] for i in np.flatnonzero(foreshortening(predicted_all) < MIN_FORESHORTENING)} if ids else set()
+        direct = self.detector.track(image, predicted_all, ids, self._square_checked) if ids else []
         got = {d.id for d in direct}
         windows: dict[str, Window] = {}
         acquire = False
         for model in self.markers.objects:
             track = self._tracks[model.name]
-            expected = [f.id for f in model.faces if f.id in self._corners and f.id in seen]
+            # faces seen last frame and still square enough to be re-found (detect.MIN_FORESHORTENING)
+            expected = [f.id for f in model.faces if f.id in self._corners and f.id in seen
+                        and f.id not in oblique]
             missing = [i for i in expected if i not in got]
             if expected and not missing:
                 continue  # every face it showed last frame is found again: no window
+            if sum(f.id in got for f in model.faces) >= 2:
+                # two faces re-found hold a bracelet's pose; the one not re-found is tried again from
+                # that pose next frame (facing_faces) rather than searched for in a window now
+                continue
             if missing and len(missing) < len(expected):
                 # the pose is held by the faces re-found: look for the others only around their
                 # predicted corners (a small window instead of the whole object's)
@@ -227,27 +242,40 @@ class Tracker:
         return found
 
     def _predicted_corners(self, t: int, among: set[int] | frozenset[int]) -> tuple[list[int], np.ndarray, set[int]]:
-        """Faces seen in the last frame and where their corners will be now (constant image velocity),
-        and those of them with no image velocity yet (seen one frame only: their last corners)."""
+        """Faces seen in the last frame and where their corners will be now, and those of them with no
+        image velocity yet (seen one frame only: their last corners).
+
+        Seen in three frames in a row, a face's corners are extrapolated on the parabola through
+        them (constant image acceleration); in two, on their line. On the cluttered bench scene the
+        parabola leaves a median 0.10 grid cells (0.5 % of faces beyond half a cell, which the
+        re-find cannot catch), the line 0.22 (8 %): a crawling limb turns as it swings."""
         ids, out, static = [], [], set()
-        for marker_id, (t1, c1, t0, c0) in self._corners.items():
-            if t1 != self._last_t or t <= t1 or marker_id not in among:
+        for marker_id, seen in self._corners.items():
+            t_last = seen[-1][0]
+            if t_last != self._last_t or t <= t_last or marker_id not in among:
                 continue
-            if t0 is not None and 0 < t1 - t0 <= 2 * (t - t1):
-                out.append(c1 + (c1 - c0) * ((t - t1) / (t1 - t0)))
+            if len(seen) == 3 and seen[2][0] - seen[0][0] <= 4 * (t - t_last):
+                (ta, a), (tb, b), (tc, c) = seen
+                la = (t - tb) * (t - tc) / ((ta - tb) * (ta - tc))
+                lb = (t - ta) * (t - tc) / ((tb - ta) * (tb - tc))
+                out.append(la * a + lb * b + (1.0 - la - lb) * c)
+            elif len(seen) >= 2 and 0 < t_last - seen[-2][0] <= 2 * (t - t_last):
+                (tb, b), (tc, c) = seen[-2:]
+                out.append(c + (c - b) * ((t - tc) / (tc - tb)))
             else:
-                out.append(c1)
+                out.append(seen[-1][1])
                 static.add(marker_id)
             ids.append(marker_id)
         return ids, (np.array(out) if out else np.zeros((0, 4, 2))), static
 
     def _remember_corners(self, found: list[Detection], t: int) -> None:
+        """Each face's corners in up to three frames in a row (a frame without it starts it again)."""
         last = self._corners
         self._corners = {}
         for d in found:
             prev = last.get(d.id)
-            self._corners[d.id] = (t, d.image, None, None) if prev is None or prev[0] != self._last_t else \
-                (t, d.image, prev[0], prev[1])
+            self._corners[d.id] = [(t, d.image)] if prev is None or prev[-1][0] != self._last_t else \
+                prev[-2:] + [(t, d.image)]
         self._last_t = t
 
     def _moved(self, model: RigidModel, pose: Pose | None, t: int) -> None:
@@ -265,10 +293,33 @@ class Tracker:
             return None, False
         return speed, speed > blur_speed_limit_mm_s(self.options.blur_gamma, model.q_mm, exposure_us)
 
+    def _states(self, by_object: dict[str, list[Detection]], ref: ReferenceEstimate | None, t: int,
+                exposure_us: int) -> tuple[dict[str, ObjectState], dict[str, ObjectState]]:
+        """Every limb's and single's state; their sigma_mm in one batch (uncertainty.object_sigmas_mm)."""
+        states: dict[str, ObjectState | _Positioned] = {}
+        for model in self.markers.bracelets + self.markers.singles:
+            states[model.name] = self._state(model, by_object, ref, t, exposure_us)
+        positioned = [(name, s) for name, s in states.items() if isinstance(s, _Positioned)]
+        if positioned:
+            sigmas = object_sigmas_mm([s.corners for _, s in positioned], [s.pose for _, s in positioned],
+                                      [s.sigma_px for _, s in positioned], ref.pose, ref.cov, self.solver.k)
+            for (name, s), sigma in zip(positioned, sigmas):
+                states[name] = ObjectState(True, s.pos, s.faces, s.reproj_px, s.cam, sigma_mm=float(sigma),
+                                           speed_mm_s=s.speed, too_fast=s.too_fast)
+        return ({m.name: states[m.name] for m in self.markers.bracelets},
+                {m.name: states[m.name] for m in self.markers.singles})
+
     def _state(self, model: RigidModel, by_object: dict[str, list[Detection]], ref: ReferenceEstimate | None,
-               t: int, exposure_us: int) -> ObjectState:
+               t: int, exposure_us: int) -> "ObjectState | _Positioned":
         dets = by_object.get(model.name, [])
-        found = self.solver.solve(model, dets, t)
+        if len(dets) > 1:
+            # a face seen nearly edge-on bends a bracelet's fit more than it adds (detect.MIN_FORESHORTENING)
+            square = foreshortening(np.array([d.image for d in dets])) >= MIN_FORESHORTENING
+            if square.any() and not square.all():
+                dets = [d for d, ok in zip(dets, square) if ok]
+        track = self._tracks[model.name]
+        near = track.filter.predict(t) if track.filter.updates >= 2 and track.alive(t) else None
+        found = self.solver.solve(model, dets, t, near)
         self._moved(model, found.pose if found is not None else None, t)
         if found is None:
             return NOT_SEEN
@@ -281,9 +332,7 @@ class Tracker:
         corners = np.concatenate([model.face(i).corners for i in found.faces])
         sigma_px = corner_sigma_px([d.sigma_px for d in dets if d.id in found.faces], found.reproj_px, len(corners),
                                    blur_px(speed, exposure_us, float(found.pose.t[2]), self.solver.k))
-        sigma = object_sigma_mm(corners, found.pose, sigma_px, ref.pose, ref.cov, self.solver.k)
-        return ObjectState(True, pos, found.faces, found.reproj_px, cam, sigma_mm=sigma, speed_mm_s=speed,
-                           too_fast=too_fast)
+        return _Positioned(pos, found.faces, found.reproj_px, cam, speed, too_fast, found.pose, corners, sigma_px)
 
     def _marker_poses(self, detections: list[Detection]) -> tuple[MarkerPose, ...]:
         out = []
@@ -293,6 +342,21 @@ class Tracker:
             out.append(MarkerPose(det.id, tuple((float(u), float(v)) for u, v in det.image),
                                   tuple(float(x) for x in rvec_of(pose.R)), tuple(float(x) for x in pose.t)))
         return tuple(out)
+
+
+@dataclass(frozen=True)
+class _Positioned:
+    """A valid object's state before its sigma_mm, and what that takes."""
+
+    pos: tuple[float, float, float]
+    faces: tuple[int, ...]
+    reproj_px: float
+    cam: tuple[float, float, float]
+    speed: float | None
+    too_fast: bool
+    pose: Pose
+    corners: np.ndarray
+    sigma_px: float
 
 
 def _unreferenced(o: ObjectState) -> ObjectState:

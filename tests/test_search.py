@@ -65,15 +65,37 @@ def test_windows_are_a_fraction_of_the_frame():
     find = tracker.search.find
 
     def spy(gray, windows, acquire, whole=False, **kw):
-        areas.append(sum(w.area for w in merge_windows(windows)))
+        areas.append((frame, sum(w.area for w in merge_windows(windows))))
         calls.append((acquire, whole))
+        return find(gray, windows, acquire, whole, **kw)
+
+    tracker.search.find = spy
+    for frame in range(20):
+        image, _ = renderer.render(frame / 40, 4000, 2.0, t_ns=frame * FRAME_NS)
+        tracker.process(Frame(image, frame, frame * FRAME_NS, 4000, 2.0))
+    assert calls[0] == (True, True)  # nothing tracked yet: the whole (decimated) frame
+    # once tracked, faces are re-found from their predicted corners: most frames search no window
+    # at all, and the windows that do run cover a fraction of the frame
+    later = [area for frame, area in areas if frame >= 5]
+    assert len(later) <= 5
+    assert all(area < 0.35 * CAL.size[0] * CAL.size[1] for area in later)
+
+
+def test_without_re_finding_windows_are_a_fraction_of_the_frame():
+    renderer, markers = scene(seed=1)
+    tracker = Tracker(markers, "DICT_4X4_50", CAL, TrackerOptions(refind=False))
+    areas = []
+    find = tracker.search.find
+
+    def spy(gray, windows, acquire, whole=False, **kw):
+        areas.append(sum(w.area for w in merge_windows(windows)))
         return find(gray, windows, acquire, whole, **kw)
 
     tracker.search.find = spy
     for i in range(20):
         image, _ = renderer.render(i / 40, 4000, 2.0, t_ns=i * FRAME_NS)
         tracker.process(Frame(image, i, i * FRAME_NS, 4000, 2.0))
-    assert calls[0] == (True, True)  # nothing tracked yet: the whole (decimated) frame
+    assert len(areas) == 20
     assert np.median(areas[5:]) < 0.35 * CAL.size[0] * CAL.size[1]
 
 

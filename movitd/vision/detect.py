@@ -35,6 +35,11 @@ PREDICTED_HALFWIDTH_Q = 0.6  # track(): profiles reach this far into the borders
 # track() leaves smaller faces to the windows: their edge profiles lie in the blur, and from
 # predicted corners they came out less accurate (640x480: mean 4.2 -> 5.0 mm); ArUco is cheap on them
 TRACK_MIN_SIDE_PX = 30.0
+# A face turned further than ~65 degrees from the camera (its shortest side under 0.4 of its
+# longest) is not re-found, and a bracelet seen on other faces too is not fitted over it: its short
+# edges' profiles lie in the blur, its corners came out 1-1.4 px off at 73-81 degrees, and the
+# bracelet fitted over it moved ~8 mm as it turned away (a speed spike, tests/test_motion.py)
+MIN_FORESHORTENING = 0.4
 COARSE_SAMPLES_PER_EDGE = 6  # track()'s first, wide pass only brings the corners near: half the profiles
 COARSE_PROFILE_SAMPLES = 13
 CODE_MIN_CONTRAST = 25.0  # grey levels between the code's white and black cells
@@ -102,7 +107,9 @@ class MarkerDetector:
         # 4 samples per cell, a quarter cell either side of its centre, on the unit square
         off = np.array([[-0.25, -0.25], [0.25, -0.25], [-0.25, 0.25], [0.25, 0.25]]) / c
         centres = np.stack(np.meshgrid(u, u), axis=-1).reshape(-1, 2)  # row-major: (x, y)
-        self._cell_samples = (centres[:, None, :] + off[None]).reshape(-1, 2)
+        cu, cv = (centres[:, None, :] + off[None]).reshape(-1, 2).T
+        # bilinear weights of the corners (TL, TR, BR, BL) at every sample
+        self._cell_weights = np.stack([(1 - cu) * (1 - cv), cu * (1 - cv), cu * cv, (1 - cu) * cv], axis=1)
         self._k = calibration.camera_matrix
         self._dist = calibration.dist_coeffs
         self.lens = LensMap(self._k, self._dist, calibration.size)
@@ -181,7 +188,8 @@ class MarkerDetector:
         ideal = self._undistort(quads)
         return [Detection(marker_ids[i], quads[i], ideal[i]) for i in range(len(marker_ids))]
 
-    def track(self, gray: np.ndarray, predicted: np.ndarray, marker_ids: list[int]) -> list[Detection]:
+    def track(self, gray: np.ndarray, predicted: np.ndarray, marker_ids: list[int],
+              square_checked: frozenset[int] | set[int] = frozenset(), fine_passes: int = 2) -> list[Detection]:
         """Markers re-found from their predicted corners (n, 4, 2 image pixels) without ArUco, all in one batch.
 
         A wide edge pass (profiles reaching PREDICTED_HALFWIDTH_Q into each border, so a corner
@@ -191,10 +199,21 @@ class MarkerDetector:
         calls are what made a re-find cost as much as a window's ArUco call. A face whose edges
         are not straight, whose corners moved more than REFINE_MAX_MOVE_Q cells in the second
         pass or whose code does not read back is not returned: the caller searches its window,
-        where the full corner checks run.
+        where the full corner checks run. Faces in `square_checked` (the reference's, which every
+        position hangs on) must also be a perspective view of a square (square_fit_px), or they too
+        are left to their window.
         """
         if not marker_ids:
             return []
+        # faces predicted too small (far, or turned nearly edge-on) are left to the windows before
+        # any profile is spent on them
+        sides = np.sqrt(((predicted - predicted[:, NEXT]) ** 2).sum(axis=2))
+        big = (sides.mean(axis=1) >= TRACK_MIN_SIDE_PX) & (sides.min(axis=1) >= MIN_FORESHORTENING * sides.max(axis=1))
+        if not big.all():
+            keep = np.flatnonzero(big)
+            predicted, marker_ids = predicted[keep], [marker_ids[i] for i in keep]
+            if not marker_ids:
+                return []
         edge_pts, good = self._edge_pass(gray, predicted, PREDICTED_HALFWIDTH_Q, coarse=True)
         fit = EdgeFit(edge_pts, good)
         ideal0 = fit.corners(self._undistort(predicted))
@@ -204,7 +223,7 @@ class MarkerDetector:
         # middle, and the wide pass leaves it up to ~q/10 off (after one pass the reference's
         # corners were 0.05 px further from the truth than from ArUco's start, after two 0.01)
         ideal, image = ideal0, image0
-        for _ in range(2):
+        for _ in range(fine_passes):
             edge_pts, good = self._edge_pass(gray, image)
             fit = EdgeFit(edge_pts, good)
             ideal = fit.corners(ideal)
@@ -216,23 +235,23 @@ class MarkerDetector:
         if not ok.any():
             return []
         ok &= self.code_matches(gray, image, marker_ids)
+        for i in np.flatnonzero(ok):
+            if marker_ids[i] in square_checked:
+                ok[i] = self.square_fit_px(ideal[i]) <= max(FIT_LIMIT_MIN_PX, FIT_LIMIT_REL * side[i])
         sigma = fit.corner_sigma_px(self._corner_gain)
         return [Detection(marker_ids[i], image[i], ideal[i], float(sigma[i])) for i in np.flatnonzero(ok)]
 
     def code_matches(self, gray: np.ndarray, quads: np.ndarray, marker_ids: list[int]) -> np.ndarray:
         """Per quad: do the cells under it read as marker `id` in this orientation (black border, code bits)?
 
-        All quads at once: their homographies from one batched 8x8 solve, the cell samples in one remap.
+        All quads at once: the cell samples in one remap.
         """
         n = len(marker_ids)
-        h = _unit_homographies(np.asarray(quads, np.float64))  # (n, 3, 3)
-        s = self._cell_samples
-        w = h[:, 2:3, 0] * s[None, :, 0] + h[:, 2:3, 1] * s[None, :, 1] + h[:, 2:3, 2]
-        x = (h[:, 0:1, 0] * s[None, :, 0] + h[:, 0:1, 1] * s[None, :, 1] + h[:, 0:1, 2]) / w
-        y = (h[:, 1:2, 0] * s[None, :, 0] + h[:, 1:2, 1] * s[None, :, 1] + h[:, 1:2, 2]) / w
-        vals = cv2.remap(gray, x.astype(np.float32), y.astype(np.float32), cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE)
-        cells = vals.reshape(n, -1, 4).mean(axis=2)  # (n, 36)
+        # the cells' samples by bilinear interpolation between the corners (one matmul for every
+        # face): on a face turned 60 degrees at 40 px the perspective moves them < 0.5 px of a 7 px cell
+        pts = (self._cell_weights @ np.asarray(quads, np.float64)).astype(np.float32)  # (n, 144, 2)
+        vals = cv2.remap(gray, pts[..., 0], pts[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        cells = vals.reshape(n, -1, 4).astype(np.float32) @ _QUARTERS  # (n, 36)
         known = np.array([i in self._bits for i in marker_ids])
         expect = np.array([self._bits.get(i, self._no_bits) for i in marker_ids])  # (n, 36) True = white
         nw = expect.sum(axis=1)
@@ -355,6 +374,12 @@ class MarkerDetector:
         return profiles.measure(gray, image_pts, hq, 12.0 * hq / self.options.profile_halfwidth_q, self.lens)
 
 
+def foreshortening(quads: np.ndarray) -> np.ndarray:
+    """Per quad (n, 4, 2): its shortest side over its longest (1 for a face seen head-on)."""
+    sides = np.sqrt(((quads - quads[:, NEXT]) ** 2).sum(axis=2))
+    return sides.min(axis=1) / np.maximum(sides.max(axis=1), 1e-9)
+
+
 def _expected_cells(dictionary: cv2.aruco.Dictionary, marker_id: int) -> np.ndarray:
     """The 6x6 cells of marker `id` as printed, row-major from its top-left: True = white."""
     bits = cv2.aruco.Dictionary.getBitsFromByteList(dictionary.bytesList[marker_id:marker_id + 1],
@@ -366,29 +391,5 @@ def _expected_cells(dictionary: cv2.aruco.Dictionary, marker_id: int) -> np.ndar
 
 _UNIT_SQUARE = np.array([[-0.5, 0.5, 0.0], [0.5, 0.5, 0.0], [0.5, -0.5, 0.0], [-0.5, -0.5, 0.0]])
 _NO_QUADS = np.zeros((0, 4, 2))
+_QUARTERS = np.full(4, 0.25, np.float32)
 _STOCK = cv2.aruco.DetectorParameters()  # OpenCV's defaults
-
-
-def _unit_homographies(quads: np.ndarray) -> np.ndarray:
-    """Homographies (n, 3, 3) taking the unit square's corners (0,0), (1,0), (1,1), (0,1) to each quad (n, 4, 2)."""
-    n = len(quads)
-    u = np.array([0.0, 1.0, 1.0, 0.0])
-    v = np.array([0.0, 0.0, 1.0, 1.0])
-    x, y = quads[..., 0], quads[..., 1]
-    a = np.zeros((n, 8, 8))
-    a[:, 0::2, 0] = u
-    a[:, 0::2, 1] = v
-    a[:, 0::2, 2] = 1.0
-    a[:, 0::2, 6] = -u * x
-    a[:, 0::2, 7] = -v * x
-    a[:, 1::2, 3] = u
-    a[:, 1::2, 4] = v
-    a[:, 1::2, 5] = 1.0
-    a[:, 1::2, 6] = -u * y
-    a[:, 1::2, 7] = -v * y
-    b = quads.reshape(n, 8)
-    try:
-        hv = np.linalg.solve(a, b[..., None])[..., 0]
-    except np.linalg.LinAlgError:  # a degenerate quad: read it as nothing
-        hv = np.zeros((n, 8))
-    return np.concatenate([hv, np.ones((n, 1))], axis=1).reshape(n, 3, 3)

@@ -96,41 +96,45 @@ class EdgeProfiles:
         ds = float(self.across[1] - self.across[0])
         self._trapezoid = np.full(p, ds, np.float32)
         self._trapezoid[[0, -1]] = 0.5 * ds
-        self._along = self.along[None, None, :, None]
-        self._across = self.across[None, None, None, :, None]
+        self._across32 = self.across.astype(np.float32)
 
     def measure(self, gray: np.ndarray, image_pts: np.ndarray, halfwidth_q: float, max_half_px: float,
                 lens: LensMap) -> tuple[np.ndarray, np.ndarray]:
         """Edge points (n, 4, m, 2) in ideal pixels along the edges of quads (n, 4, 2 frame pixels), and
         which are usable (n, 4, m). Edge k runs from corner k to corner k+1; the quads may wind either way."""
         n, m = len(image_pts), len(self.along)
-        e = image_pts[:, NEXT] - image_pts  # (n, 4, 2)
-        length = np.sqrt((e * e).sum(axis=2))  # (n, 4)
+        ax, ay = image_pts[..., 0], image_pts[..., 1]  # x and y apart: numpy's inner loops then run along m and p
+        ex, ey = ax[:, NEXT] - ax, ay[:, NEXT] - ay  # (n, 4)
+        length = np.sqrt(ex * ex + ey * ey)
         # outward (toward the white border): e turned by -90 degrees, flipped for the other winding
-        d1, d2 = image_pts[:, 2] - image_pts[:, 0], image_pts[:, 3] - image_pts[:, 1]
-        wind = np.where(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0] < 0, -1.0, 1.0)
-        nrm = e[..., ::-1] * (_TURN * (wind[:, None] / length)[..., None])  # (n, 4, 2)
+        d1x, d1y, d2x, d2y = ax[:, 2] - ax[:, 0], ay[:, 2] - ay[:, 0], ax[:, 3] - ax[:, 1], ay[:, 3] - ay[:, 1]
+        turn = np.where(d1x * d2y - d1y * d2x < 0, -1.0, 1.0)[:, None] / length
+        nx, ny = ey * turn, -ex * turn
         # the border cells across edge k are as wide as the neighbouring edges are long / cells
         q = (length[:, PREV] + length[:, NEXT]) * (0.5 / self.cells)
         half = np.clip(halfwidth_q * q, 1.5, max_half_px)  # (n, 4) px
-        feet = image_pts[:, :, None, :] + e[:, :, None, :] * self._along  # (n, 4, m, 2)
-        reach = (nrm * half[..., None])[:, :, None, None, :] * self._across  # (n, 4, 1, p, 2)
-        at = (feet[:, :, :, None, :] + reach).reshape(n * 4 * m, -1, 2).astype(np.float32)
-        prof = cv2.remap(gray, at, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-        ends = prof @ self._ends  # (n*4*m, 2): dark, bright
+        fx = ax[..., None] + ex[..., None] * self.along  # (n, 4, m): the profiles' feet on the edge
+        fy = ay[..., None] + ey[..., None] * self.along
+        mx = (fx.astype(np.float32)[..., None] + (nx * half).astype(np.float32)[:, :, None, None] * self._across32)
+        my = (fy.astype(np.float32)[..., None] + (ny * half).astype(np.float32)[:, :, None, None] * self._across32)
+        prof = cv2.remap(gray, mx.reshape(n * 4 * m, -1), my.reshape(n * 4 * m, -1), cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+        ends = (prof @ self._ends).T  # (2, n*4*m): dark, bright
         # Where grid cells are big enough for the profile ends to sit on the plateaus, take the
         # whole marker's median levels: a white code cell or a dark sleeve next to one profile then
         # cannot shift its edge. On tiny markers the ends lie in the blur, and each profile's own
         # (equally compressed) ends are the better reference.
         big = q.min(axis=1) >= MARKER_PLATEAU_MIN_Q_PX
         if big.any():
-            per_face = ends.reshape(n, 4 * m, 2)
-            ends = np.where(big[:, None, None], median(per_face, axis=1)[:, None, :], per_face).reshape(-1, 2)
-        dark, contrast = ends[:, 0], ends[:, 1] - ends[:, 0]
+            per_face = ends.reshape(2, n, 4 * m)
+            k = 2 * m  # the upper median: one partition
+            level = np.partition(per_face, k, axis=-1)[..., k:k + 1]
+            ends = np.where(big[:, None], level, per_face).reshape(2, -1)
+        dark, contrast = ends[0], ends[1] - ends[0]
         frac = (prof - dark[:, None]) * (1.0 / np.where(contrast > 1e-6, contrast, 1.0))[:, None]
         offset = 1.0 - np.clip(frac, 0.0, 1.0) @ self._trapezoid  # edge position in half-widths: area = 1 - e
-        shift = (offset.reshape(n, 4, m) * half[..., None]).astype(np.float64)
-        pts = feet + nrm[:, :, None, :] * shift[..., None]
+        shift = offset.reshape(n, 4, m) * half[..., None]
+        pts = np.stack([fx + nx[..., None] * shift, fy + ny[..., None] * shift], axis=-1)
         good = (contrast > MIN_CONTRAST) & (np.abs(offset) < MAX_OFFSET)
         return lens.undistort(pts), good.reshape(n, 4, m)
 
@@ -174,25 +178,46 @@ class EdgeFit:
     """Straight lines through the edge points of n markers' four edges, with one round of outlier rejection.
 
     Corner k is the intersection of edge k-1 (into it) and edge k (out of it). The residuals of
-    the kept points give the corner noise (Detection.sigma_px).
+    the kept points give the corner noise (Detection.sigma_px). Both fits come from the weighted
+    moments of the points (one batched matmul each), taken about each edge's first point so
+    that the squares stay small.
     """
 
     def __init__(self, edge_pts: np.ndarray, good: np.ndarray):
         self.pts = edge_pts
+        n, _, m, _ = edge_pts.shape
+        self._origin = edge_pts[:, :, 0, :]
+        rel = edge_pts - self._origin[:, :, None, :]
+        x, y = rel[..., 0], rel[..., 1]
+        self._x, self._y = x, y
+        self._design = np.stack([np.ones_like(x), x, y, x * x, x * y, y * y], axis=-1).reshape(n * 4, m, 6)
         w = good.astype(np.float64)
-        c, d = fit_lines(edge_pts, w)
+        c, d = self._fit(w)
         # drop points more than 3x the median distance off their line
         r = self._distance(c, d)
         # (an edge with an unusable point keeps only points within 0.05 px: np.median of the
         # NaN-marked distances was NaN there, and this keeps that; 21 of 3936 edges on a bench run)
         med = np.where(good.all(axis=-1), median(r), 0.0)[..., None]
         self.w = w * (r <= np.maximum(3.0 * med, 0.05))
-        self.c, self.d = fit_lines(edge_pts, self.w)
-        self.r = self._distance(self.c, self.d)
+        c, d = self._fit(self.w)
+        self.r = self._distance(c, d)
+        self.c, self.d = c + self._origin, d
+
+    def _fit(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Centroids (n, 4, 2, relative to each edge's origin) and directions of the weighted TLS lines."""
+        mom = (w.reshape(-1, 1, w.shape[-1]) @ self._design).reshape(w.shape[0], 4, 6)
+        s0 = np.maximum(mom[..., 0], 1e-9)
+        c = mom[..., 1:3] / s0[..., None]
+        cx, cy = c[..., 0], c[..., 1]
+        sxx = mom[..., 3] - s0 * cx * cx
+        sxy = mom[..., 4] - s0 * cx * cy
+        syy = mom[..., 5] - s0 * cy * cy
+        # the scatter's major axis in closed form; the sign of a direction does not matter to any caller
+        theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+        return c, np.stack([np.cos(theta), np.sin(theta)], axis=-1)
 
     def _distance(self, c: np.ndarray, d: np.ndarray) -> np.ndarray:
-        rel = self.pts - c[..., None, :]
-        return np.abs(rel[..., 1] * d[..., None, 0] - rel[..., 0] * d[..., None, 1])
+        return np.abs((self._y - c[..., 1:2]) * d[..., 0:1] - (self._x - c[..., 0:1]) * d[..., 1:2])
 
     def corners(self, fallback: np.ndarray) -> np.ndarray:
         enough = self.w.sum(axis=-1) >= 4  # (n, 4)

@@ -85,9 +85,19 @@ def _disambiguate(scored: list[tuple[float, Pose]], prior: Pose | None) -> tuple
     return min(close, key=lambda s: angle_deg(s[1].R, prior.R))
 
 
-def refine_lm(obj: np.ndarray, img: np.ndarray, k: np.ndarray, pose: Pose) -> tuple[Pose, np.ndarray]:
+# LM from a seed within a pixel or two of the answer (IPPE's, or a tracked pose moved to where its
+# motion model puts it) has converged after two iterations; each costs ~23 us in cv2 on one x86
+# core, and OpenCV's default criteria run up to 20
+NEAR_SEED_LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 2, 1e-10)
+IPPE_SEED_LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 1, 1e-10)  # IPPE's pose is closer still
+FULL_LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, float(np.finfo(np.float32).eps))
+
+
+def refine_lm(obj: np.ndarray, img: np.ndarray, k: np.ndarray, pose: Pose,
+              criteria: tuple = FULL_LM) -> tuple[Pose, np.ndarray]:
     """Levenberg-Marquardt from `pose`; the refined pose and every corner's pixel distance from it."""
-    rvec, tvec = cv2.solvePnPRefineLM(obj, img, k, None, rvec_of(pose.R).reshape(3, 1), pose.t.reshape(3, 1).copy())
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, k, None, rvec_of(pose.R).reshape(3, 1), pose.t.reshape(3, 1).copy(),
+                                      criteria)
     proj, _ = cv2.projectPoints(obj, rvec, tvec, k, None)
     return Pose(rotation_of(rvec), tvec.ravel()), np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)
 
@@ -131,8 +141,12 @@ class PoseSolver:
             return None
         return p[0]
 
-    def solve(self, model: RigidModel, detections: list[Detection], t_ns: int) -> ObjectPose | None:
-        """The object's pose from its detected faces, or None when it cannot be trusted."""
+    def solve(self, model: RigidModel, detections: list[Detection], t_ns: int,
+              near: np.ndarray | None = None) -> ObjectPose | None:
+        """The object's pose from its detected faces, or None when it cannot be trusted.
+
+        `near`: where the object's motion model puts it now (camera frame, mm): a tracked bracelet's
+        last pose is moved there before it seeds the fit."""
         if not detections:
             return None
         if self.method == "prototype":
@@ -140,7 +154,7 @@ class PoseSolver:
         elif len(model.faces) == 1:
             result = self._flat(model, detections[0], self._prior_for(model.name, t_ns))
         else:
-            result = self._bracelet(model, detections, self._prior_for(model.name, t_ns))
+            result = self._bracelet(model, detections, self._prior_for(model.name, t_ns), near)
         if result is not None:
             self._prior[model.name] = (result.pose, t_ns)
             self.noise.add(result.reproj_px, 4 * len(result.faces), t_ns)
@@ -165,14 +179,16 @@ class PoseSolver:
         # ambiguity (one more frame in which every single jumped, reference 701).
         return ObjectPose(best, _rms(model.faces[0].corners, det.ideal, best, self.k), (det.id,))
 
-    def _bracelet(self, model: RigidModel, detections: list[Detection], prior: Pose | None) -> ObjectPose | None:
+    def _bracelet(self, model: RigidModel, detections: list[Detection], prior: Pose | None,
+                  near: np.ndarray | None = None) -> ObjectPose | None:
         faces = [model.face(d.id) for d in detections]
         obj = np.concatenate([f.corners for f in faces])
         img = np.concatenate([d.ideal for d in detections])
         if prior is not None and len(faces) > 1:
             # tracked, and two faces settle the ambiguity: the last pose is already in the right basin,
-            # so one LM from it is the answer whenever it fits every face (no IPPE per face, no scoring)
-            pose, residuals = self._refine(obj, img, prior)
+            # so one short LM from it is the answer whenever it fits every face (no IPPE per face, no scoring)
+            seed = prior if near is None else Pose(prior.R, np.asarray(near, np.float64))
+            pose, residuals = refine_lm(obj, img, self.k, seed, NEAR_SEED_LM)
             if pose.t[2] > 0 and residuals.reshape(-1, 4).mean(axis=1).max() <= TRACKED_FIT_PX:
                 return ObjectPose(pose, float(np.sqrt(np.mean(residuals ** 2))), tuple(d.id for d in detections))
         # candidates: both IPPE solutions of every face, carried to the bracelet frame, and the prior

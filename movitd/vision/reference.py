@@ -41,7 +41,7 @@ import numpy as np
 
 from .detect import Detection
 from .geometry import Pose, RigidModel
-from .pose import angle_deg, face_to_object, ippe_candidates, refine_lm, rotation_of, view_angle_deg
+from .pose import FULL_LM, IPPE_SEED_LM, angle_deg, face_to_object, ippe_candidates, refine_lm, rotation_of, view_angle_deg
 from .uncertainty import DEFAULT_SIGMA_PX, CornerNoise, corner_sigma_px, pose_covariance
 
 FORGET_S = 1.0  # a gap this long in the reference ends the flip test's history
@@ -226,7 +226,9 @@ class ReferenceTracker:
         o = self.options
         if not self._recent:
             return o.max_reproj_px
-        return max(o.max_reproj_px, o.reproj_ratio * float(np.median([r[2] for r in self._recent])))
+        rms = sorted(r[2] for r in self._recent)
+        n = len(rms)
+        return max(o.max_reproj_px, o.reproj_ratio * (0.5 * (rms[(n - 1) // 2] + rms[n // 2])))  # their median
 
     def _held(self, t_ns: int) -> ReferenceEstimate | None:
         a = self._accepted
@@ -301,7 +303,7 @@ class ReferenceTracker:
         used = [d for d in dets if self._view_deg(seed, d.id) < self.options.max_view_deg]
         if not used:
             return None
-        pose, res = self._refine(seed, used)
+        pose, res = self._refine(seed, used, IPPE_SEED_LM)  # IPPE's seed is within a fraction of a pixel
         if len(used) > 1:
             per_face = np.sqrt((res.reshape(-1, 4) ** 2).mean(axis=1))
             worst = int(np.argmax(per_face))
@@ -316,10 +318,10 @@ class ReferenceTracker:
     def _view_deg(self, pose: Pose, marker_id: int) -> float:
         return view_angle_deg(self.model.face(marker_id), pose)
 
-    def _refine(self, pose: Pose, dets: list[Detection]) -> tuple[Pose, np.ndarray]:
+    def _refine(self, pose: Pose, dets: list[Detection], criteria: tuple = FULL_LM) -> tuple[Pose, np.ndarray]:
         obj = np.concatenate([self.model.face(d.id).corners for d in dets])
         img = np.concatenate([d.ideal for d in dets])
-        return refine_lm(obj, img, self.camera_matrix, pose)
+        return refine_lm(obj, img, self.camera_matrix, pose, criteria)
 
 
 def view_moved(before: dict[str, Sequence[float]], after: dict[str, Sequence[float]], min_shift_mm: float) -> bool:

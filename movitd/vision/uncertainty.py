@@ -60,7 +60,10 @@ def pose_covariance(obj: np.ndarray, pose: Pose, k: np.ndarray, sigma_px: float)
     """6x6 covariance of (w, dt) for corners `obj` with independent pixel noise sigma_px."""
     j = projection_jacobian(obj, pose, k)
     info = j.T @ j
-    return sigma_px ** 2 * np.linalg.pinv(info, rcond=1e-12)
+    try:
+        return sigma_px ** 2 * np.linalg.inv(info)  # a fifth of pinv's cost; 4+ corners pin all 6 down
+    except np.linalg.LinAlgError:
+        return sigma_px ** 2 * np.linalg.pinv(info, rcond=1e-12)
 
 
 def in_reference_covariance(ref: Pose, ref_cov: np.ndarray, point_cam: np.ndarray,
@@ -165,5 +168,64 @@ def blur_px(speed_mm_s: float | None, exposure_us: float, depth_mm: float, k: np
 def object_sigma_mm(corners: np.ndarray, pose: Pose, sigma_px: float, ref: Pose, ref_cov: np.ndarray,
                     k: np.ndarray) -> float:
     """sigma_mm of an object's origin in the reference frame: its own pose noise plus the reference's."""
-    cov_cam = pose_covariance(corners, pose, k, sigma_px)[3:, 3:]
-    return radius68(in_reference_covariance(ref, ref_cov, pose.t, cov_cam))
+    return float(object_sigmas_mm([corners], [pose], [sigma_px], ref, ref_cov, k)[0])
+
+
+def object_sigmas_mm(corners: list[np.ndarray], poses: list[Pose], sigma_px: list[float], ref: Pose,
+                     ref_cov: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """object_sigma_mm for several objects at once (one frame's limbs and singles).
+
+    The same algebra as pose_covariance, in_reference_covariance and radius68, batched over the
+    objects (their corners padded to the longest with zero weight): a few dozen array calls for the
+    frame instead of as many per object.
+    """
+    n = max(len(c) for c in corners)
+    obj = np.zeros((len(corners), n, 3))
+    mask = np.zeros((len(corners), n))
+    for i, c in enumerate(corners):
+        obj[i, :len(c)] = c
+        mask[i, :len(c)] = 1.0
+    R = np.array([p.R for p in poses])
+    t = np.array([p.t for p in poses], dtype=np.float64)
+    p = obj @ R.transpose(0, 2, 1) + t[:, None, :]  # (m, n, 3) camera frame
+    z = p[..., 2]
+    fx, fy = k[0, 0], k[1, 1]
+    du = np.zeros(p.shape[:2] + (2, 3))  # d(pixels)/d(camera point)
+    du[..., 0, 0] = fx / z
+    du[..., 0, 2] = -fx * p[..., 0] / z ** 2
+    du[..., 1, 1] = fy / z
+    du[..., 1, 2] = -fy * p[..., 1] / z ** 2
+    du *= mask[..., None, None]
+    sk = np.zeros(p.shape[:2] + (3, 3))  # skew(X)ᵀ for every corner
+    sk[..., 0, 1], sk[..., 0, 2] = -obj[..., 2], obj[..., 1]
+    sk[..., 1, 0], sk[..., 1, 2] = obj[..., 2], -obj[..., 0]
+    sk[..., 2, 0], sk[..., 2, 1] = -obj[..., 1], obj[..., 0]
+    j = np.concatenate([du @ (-R[:, None] @ sk), du], axis=-1).reshape(len(corners), -1, 6)
+    info = j.transpose(0, 2, 1) @ j
+    try:
+        cov_t = np.linalg.inv(info)[:, 3:, 3:]
+    except np.linalg.LinAlgError:
+        cov_t = np.linalg.pinv(info, rcond=1e-12)[:, 3:, 3:]
+    cov_t = cov_t * (np.asarray(sigma_px, dtype=np.float64) ** 2)[:, None, None]
+    # into the reference frame (in_reference_covariance)
+    rt = ref.R.T
+    p_ref = (t - ref.t) @ ref.R  # rows: R_refᵀ (t - t_ref)
+    a = np.zeros((len(corners), 3, 6))
+    a[:, 0, 1], a[:, 0, 2] = -p_ref[:, 2], p_ref[:, 1]
+    a[:, 1, 0], a[:, 1, 2] = p_ref[:, 2], -p_ref[:, 0]
+    a[:, 2, 0], a[:, 2, 1] = -p_ref[:, 1], p_ref[:, 0]
+    a[:, :, 3:] = -rt
+    cov = rt @ cov_t @ ref.R + a @ ref_cov @ a.transpose(0, 2, 1)
+    return radii68(cov)
+
+
+def radii68(cov: np.ndarray) -> np.ndarray:
+    """radius68 of each covariance in a stack (m, 3, 3)."""
+    lam = np.clip(np.linalg.eigvalsh(0.5 * (cov + cov.transpose(0, 2, 1))), 0.0, None)
+    s1, s2 = lam.sum(axis=1), (lam ** 2).sum(axis=1)
+    ok = s1 > 0.0
+    s1s, s2s = np.where(ok, s1, 1.0), np.where(ok, s2, 1.0)
+    scale, dof = s2s / s1s, s1s * s1s / s2s
+    h = 2.0 / (9.0 * dof)
+    q = dof * (1.0 - h + P68_Z * np.sqrt(h)) ** 3
+    return np.where(ok, np.sqrt(scale * np.maximum(q, 0.0)), 0.0)

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from ..calibration import CameraCalibration
-from .edges import NEXT, PREV, EdgeFit, EdgeProfiles, LensMap
+from .edges import NEXT, PREV, EdgeFit, EdgeProfiles, LensMap, compiled
 
 
 REFINE_MAX_MOVE_Q = 1.0 / 3.0  # grid cells a refined corner may move from the (grown) ArUco corner
@@ -102,6 +102,8 @@ class MarkerDetector:
         self._cells = aruco_dict.markerSize + 2  # grid cells across the black square (6 for MoViT)
         self._bits = {i: _expected_cells(aruco_dict, i) for i in self.ids if i < len(aruco_dict.bytesList)}
         self._no_bits = np.zeros((aruco_dict.markerSize + 2) ** 2, bool)
+        self._bits_u8 = {i: b.astype(np.uint8) for i, b in self._bits.items()}  # for the compiled check
+        self._no_bits_u8 = self._no_bits.astype(np.uint8)
         c = self._cells
         u = (np.arange(c) + 0.5) / c
         # 4 samples per cell, a quarter cell either side of its centre, on the unit square
@@ -109,7 +111,7 @@ class MarkerDetector:
         centres = np.stack(np.meshgrid(u, u), axis=-1).reshape(-1, 2)  # row-major: (x, y)
         cu, cv = (centres[:, None, :] + off[None]).reshape(-1, 2).T
         # bilinear weights of the corners (TL, TR, BR, BL) at every sample
-        self._cell_weights = np.stack([(1 - cu) * (1 - cv), cu * (1 - cv), cu * cv, (1 - cu) * cv], axis=1)
+        self._cell_weights = np.ascontiguousarray(np.stack([(1 - cu) * (1 - cv), cu * (1 - cv), cu * cv, (1 - cu) * cv], axis=1))
         self._k = calibration.camera_matrix
         self._dist = calibration.dist_coeffs
         self.lens = LensMap(self._k, self._dist, calibration.size)
@@ -247,6 +249,13 @@ class MarkerDetector:
         All quads at once: the cell samples in one remap.
         """
         n = len(marker_ids)
+        if compiled is not None:
+            known = [i in self._bits for i in marker_ids]
+            out = np.zeros(n, np.bool_)
+            expect = np.array([self._bits_u8.get(i, self._no_bits_u8) for i in marker_ids])
+            compiled.code(gray, np.ascontiguousarray(quads, np.float64), self._cell_weights, expect,
+                          CODE_MIN_CONTRAST, CODE_MAX_WRONG_CELLS, out)
+            return out & np.array(known)
         # the cells' samples by bilinear interpolation between the corners (one matmul for every
         # face): on a face turned 60 degrees at 40 px the perspective moves them < 0.5 px of a 7 px cell
         pts = (self._cell_weights @ np.asarray(quads, np.float64)).astype(np.float32)  # (n, 144, 2)

@@ -15,6 +15,11 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+try:  # the same arithmetic compiled (setup.py builds it when a C compiler is there)
+    from . import _edges as compiled
+except ImportError:  # pragma: no cover - exercised where the extension is not built
+    compiled = None
+
 MARKER_PLATEAU_MIN_Q_PX = 4.0  # grid cell size from which a marker's edges share one dark/bright level
 MIN_CONTRAST = 20.0  # grey levels between a profile's plateaus for its edge to count
 MAX_OFFSET = 0.8  # an edge further out on its profile (in half-widths) is not measured by it
@@ -40,6 +45,7 @@ class LensMap:
         self.dist = np.asarray(dist_coeffs, np.float64).ravel()
         self.identity = not bool(np.any(self.dist != 0))
         self.step = step
+        self.pad = 0.0
         if self.identity:
             return
         w, h = image_size
@@ -51,8 +57,8 @@ class LensMap:
         ys = np.arange(-self.pad, h + self.pad + step, step)
         grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
         shape = (len(ys), len(xs), 2)
-        self._to_ideal = (self._undistort_exact(grid) - grid).reshape(shape).astype(np.float32)
-        self._to_image = (self._distort_exact(grid) - grid).reshape(shape).astype(np.float32)
+        self.to_ideal = (self._undistort_exact(grid) - grid).reshape(shape).astype(np.float32)
+        self.to_image = (self._distort_exact(grid) - grid).reshape(shape).astype(np.float32)
 
     def _undistort_exact(self, pts: np.ndarray) -> np.ndarray:
         out = cv2.undistortPoints(pts.reshape(-1, 1, 2), self.k, self.dist, None, None, self.k,
@@ -66,16 +72,20 @@ class LensMap:
         return img.reshape(-1, 2)
 
     def _lookup(self, table: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        if compiled is not None:
+            out = np.array(pts, dtype=np.float64, order="C")
+            compiled.lookup(table, self.pad, float(self.step), out)
+            return out
         at = ((pts.reshape(-1, 1, 2) + self.pad) * (1.0 / self.step)).astype(np.float32)
         return pts + cv2.remap(table, at, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(pts.shape)
 
     def undistort(self, pts: np.ndarray) -> np.ndarray:
         """Distorted frame pixels (..., 2) -> ideal pixels (pinhole with the same camera matrix)."""
-        return pts.copy() if self.identity else self._lookup(self._to_ideal, pts)
+        return pts.copy() if self.identity else self._lookup(self.to_ideal, pts)
 
     def distort(self, pts: np.ndarray) -> np.ndarray:
         """Ideal pixels (..., 2) -> distorted frame pixels."""
-        return pts.copy() if self.identity else self._lookup(self._to_image, pts)
+        return pts.copy() if self.identity else self._lookup(self.to_image, pts)
 
 
 class EdgeProfiles:
@@ -102,6 +112,8 @@ class EdgeProfiles:
                 lens: LensMap) -> tuple[np.ndarray, np.ndarray]:
         """Edge points (n, 4, m, 2) in ideal pixels along the edges of quads (n, 4, 2 frame pixels), and
         which are usable (n, 4, m). Edge k runs from corner k to corner k+1; the quads may wind either way."""
+        if compiled is not None:
+            return self._measure_compiled(gray, image_pts, halfwidth_q, max_half_px, lens)
         n, m = len(image_pts), len(self.along)
         ax, ay = image_pts[..., 0], image_pts[..., 1]  # x and y apart: numpy's inner loops then run along m and p
         ex, ey = ax[:, NEXT] - ax, ay[:, NEXT] - ay  # (n, 4)
@@ -137,6 +149,20 @@ class EdgeProfiles:
         pts = np.stack([fx + nx[..., None] * shift, fy + ny[..., None] * shift], axis=-1)
         good = (contrast > MIN_CONTRAST) & (np.abs(offset) < MAX_OFFSET)
         return lens.undistort(pts), good.reshape(n, 4, m)
+
+
+    def _measure_compiled(self, gray: np.ndarray, image_pts: np.ndarray, halfwidth_q: float, max_half_px: float,
+                          lens: LensMap) -> tuple[np.ndarray, np.ndarray]:
+        n, m = len(image_pts), len(self.along)
+        pts = np.empty((n, 4, m, 2))
+        good = np.empty((n, 4, m), np.bool_)
+        if gray.strides[1] != 1:
+            gray = np.ascontiguousarray(gray)
+        # the lens table is applied to each edge point inside the same call
+        compiled.measure(gray, np.ascontiguousarray(image_pts, np.float64), self.along, self.across,
+                         float(halfwidth_q), float(max_half_px), self.cells, MARKER_PLATEAU_MIN_Q_PX, MIN_CONTRAST,
+                         MAX_OFFSET, None if lens.identity else lens.to_ideal, lens.pad, float(lens.step), pts, good)
+        return pts, good
 
 
 _TURN = np.array([1.0, -1.0])  # (ey, ex) * _TURN = (ey, -ex): the edge direction turned by -90 degrees
@@ -186,6 +212,12 @@ class EdgeFit:
     def __init__(self, edge_pts: np.ndarray, good: np.ndarray):
         self.pts = edge_pts
         n, _, m, _ = edge_pts.shape
+        if compiled is not None:
+            self.c, self.d = np.empty((n, 4, 2)), np.empty((n, 4, 2))
+            self.w, self.r = np.empty((n, 4, m)), np.empty((n, 4, m))
+            compiled.fit(np.ascontiguousarray(edge_pts, np.float64), np.ascontiguousarray(good, np.bool_), m,
+                         self.c, self.d, self.w, self.r)
+            return
         self._origin = edge_pts[:, :, 0, :]
         rel = edge_pts - self._origin[:, :, None, :]
         x, y = rel[..., 0], rel[..., 1]
@@ -220,6 +252,10 @@ class EdgeFit:
         return np.abs((self._y - c[..., 1:2]) * d[..., 0:1] - (self._x - c[..., 0:1]) * d[..., 1:2])
 
     def corners(self, fallback: np.ndarray) -> np.ndarray:
+        if compiled is not None:
+            out = np.empty(fallback.shape)
+            compiled.corners(self.c, self.d, self.w, self.w.shape[-1], np.ascontiguousarray(fallback, np.float64), out)
+            return out
         enough = self.w.sum(axis=-1) >= 4  # (n, 4)
         corners, apart = intersect(self.c[:, PREV], self.d[:, PREV], self.c, self.d)
         ok = enough & enough[:, PREV] & apart

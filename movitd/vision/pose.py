@@ -198,7 +198,9 @@ class PoseSolver:
         scored = sorted(((_rms(obj, img, c, self.k), c) for c in cands), key=lambda s: s[0])
         # with one face the planar ambiguity remains; with two or more the geometry settles it
         _, pose = _disambiguate(scored, prior if len(faces) == 1 else None)
-        pose, residuals = self._refine(obj, img, pose)
+        # one face: its own IPPE pose is within a fraction of a pixel; more: a seed from one face
+        # may leave the others pixels off
+        pose, residuals = refine_lm(obj, img, self.k, pose, NEAR_SEED_LM if len(faces) == 1 else FULL_LM)
         used = list(range(len(faces)))
         if len(faces) > 1:
             # drop a face that disagrees with the others, then refit

@@ -1,0 +1,538 @@
+/* The edge measurement of vision/edges.py, compiled.
+ *
+ * Every face of every frame goes through EdgeProfiles.measure and EdgeFit three times. In numpy
+ * that is ~60 array calls a pass, and on a Cortex-A53 the calls, not the arithmetic, are the cost
+ * (1.3 ms a frame for seven faces on one x86 core). These two functions do the very same
+ * arithmetic in one call each; edges.py falls back to its numpy code when this module was not
+ * built, and tests/test_edges.py holds the two to each other.
+ *
+ * Buffers only (no numpy headers): the caller passes C-contiguous float64 arrays and allocates
+ * the outputs.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+static double sample(const unsigned char *img, Py_ssize_t stride, Py_ssize_t w, Py_ssize_t h, double x, double y)
+{
+    /* bilinear, with the pixel indices clamped to the frame (cv2.BORDER_REPLICATE) */
+    /* floor by conversion: without SSE4.1 (x86-64's baseline) floor() is a library call */
+    Py_ssize_t x0 = (Py_ssize_t)x, y0 = (Py_ssize_t)y;
+    x0 -= x < (double)x0;
+    y0 -= y < (double)y0;
+    double ax = x - (double)x0, ay = y - (double)y0;
+    Py_ssize_t x1 = x0 + 1, y1 = y0 + 1;
+    if (x0 < 0) x0 = 0; else if (x0 >= w) x0 = w - 1;
+    if (x1 < 0) x1 = 0; else if (x1 >= w) x1 = w - 1;
+    if (y0 < 0) y0 = 0; else if (y0 >= h) y0 = h - 1;
+    if (y1 < 0) y1 = 0; else if (y1 >= h) y1 = h - 1;
+    const unsigned char *r0 = img + y0 * stride, *r1 = img + y1 * stride;
+    double top = r0[x0] + ax * (r0[x1] - r0[x0]);
+    double bottom = r1[x0] + ax * (r1[x1] - r1[x0]);
+    return top + ay * (bottom - top);
+}
+
+typedef struct {
+    const float *table;  /* (rows, cols, 2) displacement, NULL: no lens */
+    Py_ssize_t rows, cols;
+    double pad, step;
+} Lens;
+
+static void lens_apply(const Lens *lens, double *x, double *y)
+{
+    /* pts += the table's displacement, bilinear, clamped at the table's border (LensMap._lookup) */
+    double u = (*x + lens->pad) / lens->step, v = (*y + lens->pad) / lens->step;
+    Py_ssize_t u0 = (Py_ssize_t)u, v0 = (Py_ssize_t)v;
+    u0 -= u < (double)u0;
+    v0 -= v < (double)v0;
+    double au = u - (double)u0, av = v - (double)v0;
+    Py_ssize_t u1 = u0 + 1, v1 = v0 + 1;
+    if (u0 < 0) u0 = 0; else if (u0 >= lens->cols) u0 = lens->cols - 1;
+    if (u1 < 0) u1 = 0; else if (u1 >= lens->cols) u1 = lens->cols - 1;
+    if (v0 < 0) v0 = 0; else if (v0 >= lens->rows) v0 = lens->rows - 1;
+    if (v1 < 0) v1 = 0; else if (v1 >= lens->rows) v1 = lens->rows - 1;
+    const float *t = lens->table;
+    for (int c = 0; c < 2; c++) {
+        double a = t[(v0 * lens->cols + u0) * 2 + c], b = t[(v0 * lens->cols + u1) * 2 + c];
+        double d = t[(v1 * lens->cols + u0) * 2 + c], e = t[(v1 * lens->cols + u1) * 2 + c];
+        double top = a + au * (b - a), bottom = d + au * (e - d);
+        if (c == 0) *x += top + av * (bottom - top); else *y += top + av * (bottom - top);
+    }
+}
+
+static int get_lens(PyObject *obj, double pad, double step, Py_buffer *view, Lens *lens)
+{
+    lens->table = NULL;
+    lens->pad = pad;
+    lens->step = step;
+    if (obj == Py_None)
+        return 0;
+    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_ND) < 0)
+        return -1;
+    if (view->ndim != 3 || view->itemsize != 4 || view->shape[2] != 2) {
+        PyBuffer_Release(view);
+        PyErr_SetString(PyExc_ValueError, "lens table: (rows, cols, 2) float32");
+        return -1;
+    }
+    lens->table = (const float *)view->buf;
+    lens->rows = view->shape[0];
+    lens->cols = view->shape[1];
+    return 1;
+}
+
+/* lookup(table, pad, step, pts): pts (..., 2) float64 moved in place by LensMap's table */
+static PyObject *lookup(PyObject *self, PyObject *args)
+{
+    PyObject *o_table, *o_pts;
+    double pad, step;
+    if (!PyArg_ParseTuple(args, "OddO", &o_table, &pad, &step, &o_pts))
+        return NULL;
+    Py_buffer tv, pv;
+    Lens lens;
+    int have = get_lens(o_table, pad, step, &tv, &lens);
+    if (have < 0)
+        return NULL;
+    if (PyObject_GetBuffer(o_pts, &pv, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0 || pv.itemsize != 8) {
+        if (have) PyBuffer_Release(&tv);
+        if (!PyErr_Occurred()) { PyBuffer_Release(&pv); PyErr_SetString(PyExc_ValueError, "pts: float64"); }
+        return NULL;
+    }
+    double *p = (double *)pv.buf;
+    if (lens.table)
+        for (Py_ssize_t i = 0; i < pv.len / 16; i++)
+            lens_apply(&lens, p + 2 * i, p + 2 * i + 1);
+    PyBuffer_Release(&pv);
+    if (have) PyBuffer_Release(&tv);
+    Py_RETURN_NONE;
+}
+
+static int cmp_double(const void *a, const void *b)
+{
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+static double upper_median(double *v, Py_ssize_t n)
+{
+    /* the element np.partition(v, n // 2)[n // 2] gives */
+    qsort(v, (size_t)n, sizeof(double), cmp_double);
+    return v[n / 2];
+}
+
+static double median(double *v, Py_ssize_t n)
+{
+    qsort(v, (size_t)n, sizeof(double), cmp_double);
+    return (n % 2) ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+}
+
+static int get(PyObject *obj, Py_buffer *view, int flags, Py_ssize_t itemsize, Py_ssize_t count, const char *what)
+{
+    if (PyObject_GetBuffer(obj, view, flags) < 0)
+        return -1;
+    if (view->itemsize != itemsize || (count >= 0 && view->len != count * itemsize)) {
+        PyErr_Format(PyExc_ValueError, "%s: wrong size or type", what);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    return 0;
+}
+
+/* measure(gray, quads, along, across, halfwidth_q, max_half_px, cells, plateau_min_q, min_contrast,
+ *         max_offset, out_pts, out_good): see EdgeProfiles.measure (before the lens) */
+static PyObject *measure(PyObject *self, PyObject *args)
+{
+    PyObject *o_gray, *o_quads, *o_along, *o_across, *o_pts, *o_good, *o_table;
+    double halfwidth_q, max_half, plateau_min_q, min_contrast, max_offset, pad, step;
+    int cells;
+    if (!PyArg_ParseTuple(args, "OOOOddidddOddOO", &o_gray, &o_quads, &o_along, &o_across, &halfwidth_q, &max_half,
+                          &cells, &plateau_min_q, &min_contrast, &max_offset, &o_table, &pad, &step, &o_pts, &o_good))
+        return NULL;
+    Py_buffer gray, quads, along, across, pts, good, tv;
+    Lens lens;
+    int have_lens = get_lens(o_table, pad, step, &tv, &lens);
+    if (have_lens < 0)
+        return NULL;
+    if (PyObject_GetBuffer(o_gray, &gray, PyBUF_STRIDED_RO) < 0) {
+        if (have_lens) PyBuffer_Release(&tv);
+        return NULL;
+    }
+    if (have_lens) PyBuffer_Release(&tv);  /* the table outlives the call (LensMap keeps it): read it unheld */
+    if (gray.ndim != 2 || gray.itemsize != 1 || gray.strides[1] != 1) {
+        PyBuffer_Release(&gray);
+        PyErr_SetString(PyExc_ValueError, "gray: a 2-d uint8 image with contiguous rows");
+        return NULL;
+    }
+    if (get(o_quads, &quads, PyBUF_C_CONTIGUOUS, 8, -1, "quads") < 0) {
+        PyBuffer_Release(&gray);
+        return NULL;
+    }
+    Py_ssize_t n = quads.len / (8 * 8);
+    if (get(o_along, &along, PyBUF_C_CONTIGUOUS, 8, -1, "along") < 0) {
+        PyBuffer_Release(&gray); PyBuffer_Release(&quads);
+        return NULL;
+    }
+    Py_ssize_t m = along.len / 8;
+    if (get(o_across, &across, PyBUF_C_CONTIGUOUS, 8, -1, "across") < 0) {
+        PyBuffer_Release(&gray); PyBuffer_Release(&quads); PyBuffer_Release(&along);
+        return NULL;
+    }
+    Py_ssize_t p = across.len / 8;
+    if (get(o_pts, &pts, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, n * 4 * m * 2, "out_pts") < 0) {
+        PyBuffer_Release(&gray); PyBuffer_Release(&quads); PyBuffer_Release(&along); PyBuffer_Release(&across);
+        return NULL;
+    }
+    if (get(o_good, &good, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 1, n * 4 * m, "out_good") < 0) {
+        PyBuffer_Release(&gray); PyBuffer_Release(&quads); PyBuffer_Release(&along); PyBuffer_Release(&across);
+        PyBuffer_Release(&pts);
+        return NULL;
+    }
+    const unsigned char *img = (const unsigned char *)gray.buf;
+    Py_ssize_t h = gray.shape[0], w = gray.shape[1], stride = gray.strides[0];
+    const double *q = (const double *)quads.buf, *t = (const double *)along.buf, *s = (const double *)across.buf;
+    double *out = (double *)pts.buf;
+    unsigned char *ok = (unsigned char *)good.buf;
+    Py_ssize_t kq = p / 6 > 2 ? p / 6 : 2;
+    double ds = p > 1 ? s[1] - s[0] : 1.0;
+    double *prof = (double *)malloc(sizeof(double) * (size_t)(4 * m * (p + 4)));
+    if (!prof) {
+        PyBuffer_Release(&gray); PyBuffer_Release(&quads); PyBuffer_Release(&along); PyBuffer_Release(&across);
+        PyBuffer_Release(&pts); PyBuffer_Release(&good);
+        return PyErr_NoMemory();
+    }
+    double *dark = prof + 4 * m * p, *bright = dark + 4 * m, *sorted = bright + 4 * m;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double *c = q + 8 * i;
+        double ex[4], ey[4], len[4], nx[4], ny[4], half[4];
+        for (int k = 0; k < 4; k++) {
+            int k1 = (k + 1) % 4;
+            ex[k] = c[2 * k1] - c[2 * k];
+            ey[k] = c[2 * k1 + 1] - c[2 * k + 1];
+            len[k] = sqrt(ex[k] * ex[k] + ey[k] * ey[k]);
+        }
+        double d1x = c[4] - c[0], d1y = c[5] - c[1], d2x = c[6] - c[2], d2y = c[7] - c[3];
+        double sign = (d1x * d2y - d1y * d2x < 0) ? -1.0 : 1.0;
+        double qmin = INFINITY;
+        for (int k = 0; k < 4; k++) {
+            double turn = sign / len[k];
+            nx[k] = ey[k] * turn;
+            ny[k] = -ex[k] * turn;
+            double qk = (len[(k + 3) % 4] + len[(k + 1) % 4]) * (0.5 / cells);
+            if (qk < qmin) qmin = qk;
+            double hk = halfwidth_q * qk;
+            half[k] = hk < 1.5 ? 1.5 : (hk > max_half ? max_half : hk);
+        }
+        for (int k = 0; k < 4; k++) {
+            for (Py_ssize_t j = 0; j < m; j++) {
+                double fx = c[2 * k] + ex[k] * t[j], fy = c[2 * k + 1] + ey[k] * t[j];
+                double *v = prof + (k * m + j) * p;
+                for (Py_ssize_t a = 0; a < p; a++)
+                    v[a] = sample(img, stride, w, h, fx + nx[k] * half[k] * s[a], fy + ny[k] * half[k] * s[a]);
+                double dk = 0.0, bk = 0.0;
+                for (Py_ssize_t a = 0; a < kq; a++) {
+                    dk += v[a];
+                    bk += v[p - kq + a];
+                }
+                dark[k * m + j] = dk / kq;
+                bright[k * m + j] = bk / kq;
+            }
+        }
+        if (qmin >= plateau_min_q) {
+            /* the whole marker's levels: a code cell or a sleeve next to one profile cannot shift it */
+            memcpy(sorted, dark, sizeof(double) * 4 * m);
+            double dm = upper_median(sorted, 4 * m);
+            memcpy(sorted, bright, sizeof(double) * 4 * m);
+            double bm = upper_median(sorted, 4 * m);
+            for (Py_ssize_t j = 0; j < 4 * m; j++) {
+                dark[j] = dm;
+                bright[j] = bm;
+            }
+        }
+        for (int k = 0; k < 4; k++) {
+            for (Py_ssize_t j = 0; j < m; j++) {
+                Py_ssize_t e = k * m + j;
+                const double *v = prof + e * p;
+                double contrast = bright[e] - dark[e];
+                double inv = 1.0 / (contrast > 1e-6 ? contrast : 1.0);
+                double area = 0.0;
+                for (Py_ssize_t a = 0; a < p; a++) {
+                    double f = (v[a] - dark[e]) * inv;
+                    f = f < 0.0 ? 0.0 : (f > 1.0 ? 1.0 : f);
+                    area += (a == 0 || a == p - 1) ? 0.5 * f : f;
+                }
+                double offset = 1.0 - area * ds;
+                double shift = offset * half[k];
+                Py_ssize_t o = ((i * 4 + k) * m + j);
+                out[2 * o] = c[2 * k] + ex[k] * t[j] + nx[k] * shift;
+                out[2 * o + 1] = c[2 * k + 1] + ey[k] * t[j] + ny[k] * shift;
+                if (lens.table)
+                    lens_apply(&lens, out + 2 * o, out + 2 * o + 1);
+                ok[o] = (contrast > min_contrast) && (fabs(offset) < max_offset);
+            }
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    free(prof);
+    PyBuffer_Release(&gray); PyBuffer_Release(&quads); PyBuffer_Release(&along); PyBuffer_Release(&across);
+    PyBuffer_Release(&pts); PyBuffer_Release(&good);
+    Py_RETURN_NONE;
+}
+
+static void tls(const double *pts, const double *wt, Py_ssize_t m, double *cx, double *cy, double *dx, double *dy)
+{
+    /* weighted total-least-squares line: centroid and direction (the scatter's major axis) */
+    double s0 = 0.0, sx = 0.0, sy = 0.0;
+    for (Py_ssize_t j = 0; j < m; j++) {
+        s0 += wt[j];
+        sx += wt[j] * pts[2 * j];
+        sy += wt[j] * pts[2 * j + 1];
+    }
+    if (s0 <= 1e-9) {  /* no usable point: the line through the first (as edges.py's moments give) */
+        *cx = pts[0];
+        *cy = pts[1];
+    } else {
+        *cx = sx / s0;
+        *cy = sy / s0;
+    }
+    double sxx = 0.0, sxy = 0.0, syy = 0.0;
+    for (Py_ssize_t j = 0; j < m; j++) {
+        double x = pts[2 * j] - *cx, y = pts[2 * j + 1] - *cy;
+        sxx += wt[j] * x * x;
+        sxy += wt[j] * x * y;
+        syy += wt[j] * y * y;
+    }
+    double theta = 0.5 * atan2(2.0 * sxy, sxx - syy);
+    *dx = cos(theta);
+    *dy = sin(theta);
+}
+
+/* fit(pts, good, out_c, out_d, out_w, out_r): see EdgeFit (lines through (n, 4, m, 2) edge points,
+ * one round of outlier rejection at 3x the median distance, then the kept points' distances) */
+static PyObject *fit(PyObject *self, PyObject *args)
+{
+    PyObject *o_pts, *o_good, *o_c, *o_d, *o_w, *o_r;
+    Py_ssize_t m;
+    if (!PyArg_ParseTuple(args, "OOnOOOO", &o_pts, &o_good, &m, &o_c, &o_d, &o_w, &o_r))
+        return NULL;
+    Py_buffer pts, good, bc, bd, bw, br;
+    if (get(o_pts, &pts, PyBUF_C_CONTIGUOUS, 8, -1, "pts") < 0)
+        return NULL;
+    Py_ssize_t edges = pts.len / (8 * 2 * m);
+    if (get(o_good, &good, PyBUF_C_CONTIGUOUS, 1, edges * m, "good") < 0) {
+        PyBuffer_Release(&pts);
+        return NULL;
+    }
+    int failed = get(o_c, &bc, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, edges * 2, "out_c") < 0;
+    if (!failed && get(o_d, &bd, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, edges * 2, "out_d") < 0) {
+        PyBuffer_Release(&bc);
+        failed = 1;
+    }
+    if (!failed && get(o_w, &bw, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, edges * m, "out_w") < 0) {
+        PyBuffer_Release(&bc); PyBuffer_Release(&bd);
+        failed = 1;
+    }
+    if (!failed && get(o_r, &br, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, edges * m, "out_r") < 0) {
+        PyBuffer_Release(&bc); PyBuffer_Release(&bd); PyBuffer_Release(&bw);
+        failed = 1;
+    }
+    if (failed) {
+        PyBuffer_Release(&pts); PyBuffer_Release(&good);
+        return NULL;
+    }
+    const double *P = (const double *)pts.buf;
+    const unsigned char *G = (const unsigned char *)good.buf;
+    double *C = (double *)bc.buf, *D = (double *)bd.buf, *W = (double *)bw.buf, *R = (double *)br.buf;
+    double *tmp = (double *)malloc(sizeof(double) * (size_t)m);
+    if (!tmp) {
+        PyBuffer_Release(&pts); PyBuffer_Release(&good); PyBuffer_Release(&bc); PyBuffer_Release(&bd);
+        PyBuffer_Release(&bw); PyBuffer_Release(&br);
+        return PyErr_NoMemory();
+    }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t e = 0; e < edges; e++) {
+        const double *p = P + e * m * 2;
+        double *wt = W + e * m, *r = R + e * m;
+        int all_good = 1;
+        for (Py_ssize_t j = 0; j < m; j++) {
+            wt[j] = G[e * m + j] ? 1.0 : 0.0;
+            all_good &= G[e * m + j] != 0;
+        }
+        double cx, cy, dx, dy;
+        tls(p, wt, m, &cx, &cy, &dx, &dy);
+        for (Py_ssize_t j = 0; j < m; j++)
+            tmp[j] = fabs((p[2 * j + 1] - cy) * dx - (p[2 * j] - cx) * dy);
+        memcpy(r, tmp, sizeof(double) * (size_t)m);
+        /* an edge with an unusable point keeps only points within 0.05 px (edges.py says why) */
+        double med = all_good ? median(tmp, m) : 0.0;
+        double limit = 3.0 * med > 0.05 ? 3.0 * med : 0.05;
+        for (Py_ssize_t j = 0; j < m; j++)
+            wt[j] = (r[j] <= limit) ? wt[j] : 0.0;
+        tls(p, wt, m, &cx, &cy, &dx, &dy);
+        for (Py_ssize_t j = 0; j < m; j++)
+            r[j] = fabs((p[2 * j + 1] - cy) * dx - (p[2 * j] - cx) * dy);
+        C[2 * e] = cx;
+        C[2 * e + 1] = cy;
+        D[2 * e] = dx;
+        D[2 * e + 1] = dy;
+    }
+    Py_END_ALLOW_THREADS
+    free(tmp);
+    PyBuffer_Release(&pts); PyBuffer_Release(&good); PyBuffer_Release(&bc); PyBuffer_Release(&bd);
+    PyBuffer_Release(&bw); PyBuffer_Release(&br);
+    Py_RETURN_NONE;
+}
+
+/* corners(c, d, w, fallback, out): EdgeFit.corners -- corner k where edges k-1 and k cross, when both
+ * kept >= 4 points and are far from parallel, else the fallback's */
+static PyObject *corners(PyObject *self, PyObject *args)
+{
+    PyObject *o_c, *o_d, *o_w, *o_f, *o_out;
+    Py_ssize_t m;
+    if (!PyArg_ParseTuple(args, "OOOnOO", &o_c, &o_d, &o_w, &m, &o_f, &o_out))
+        return NULL;
+    Py_buffer bc, bd, bw, bf, bo;
+    if (get(o_c, &bc, PyBUF_C_CONTIGUOUS, 8, -1, "c") < 0)
+        return NULL;
+    Py_ssize_t n = bc.len / (8 * 8);
+    int bad = get(o_d, &bd, PyBUF_C_CONTIGUOUS, 8, n * 8, "d") < 0;
+    if (!bad && get(o_w, &bw, PyBUF_C_CONTIGUOUS, 8, n * 4 * m, "w") < 0) { PyBuffer_Release(&bd); bad = 1; }
+    if (!bad && get(o_f, &bf, PyBUF_C_CONTIGUOUS, 8, n * 8, "fallback") < 0) {
+        PyBuffer_Release(&bd); PyBuffer_Release(&bw); bad = 1;
+    }
+    if (!bad && get(o_out, &bo, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, n * 8, "out") < 0) {
+        PyBuffer_Release(&bd); PyBuffer_Release(&bw); PyBuffer_Release(&bf); bad = 1;
+    }
+    if (bad) {
+        PyBuffer_Release(&bc);
+        return NULL;
+    }
+    const double *C = (const double *)bc.buf, *D = (const double *)bd.buf, *W = (const double *)bw.buf;
+    const double *F = (const double *)bf.buf;
+    double *O = (double *)bo.buf;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double kept[4];
+        for (int k = 0; k < 4; k++) {
+            double sw = 0.0;
+            for (Py_ssize_t j = 0; j < m; j++)
+                sw += W[(i * 4 + k) * m + j];
+            kept[k] = sw;
+        }
+        for (int k = 0; k < 4; k++) {
+            int kp = (k + 3) % 4;
+            const double *cp = C + (i * 4 + kp) * 2, *dp = D + (i * 4 + kp) * 2;
+            const double *c = C + (i * 4 + k) * 2, *d = D + (i * 4 + k) * 2;
+            double det = d[0] * dp[1] - dp[0] * d[1];
+            double r0 = c[0] - cp[0], r1 = c[1] - cp[1];
+            double u = (d[0] * r1 - r0 * d[1]) / (fabs(det) > 1e-9 ? det : 1.0);
+            double *o = O + (i * 4 + k) * 2;
+            if (kept[k] >= 4 && kept[kp] >= 4 && fabs(det) > 0.1) {
+                o[0] = cp[0] + u * dp[0];
+                o[1] = cp[1] + u * dp[1];
+            } else {
+                o[0] = F[(i * 4 + k) * 2];
+                o[1] = F[(i * 4 + k) * 2 + 1];
+            }
+        }
+    }
+    PyBuffer_Release(&bc); PyBuffer_Release(&bd); PyBuffer_Release(&bw); PyBuffer_Release(&bf);
+    PyBuffer_Release(&bo);
+    Py_RETURN_NONE;
+}
+
+/* code(gray, quads, weights, expect, min_contrast, max_wrong, out): MarkerDetector.code_matches --
+ * the cells under each quad (samples placed by the bilinear `weights` (S, 4) of its corners, S / cells
+ * per cell) against the expected white (1) / black (0) cells (n, cells) */
+static PyObject *code(PyObject *self, PyObject *args)
+{
+    PyObject *o_gray, *o_q, *o_wt, *o_e, *o_out;
+    double min_contrast;
+    int max_wrong;
+    if (!PyArg_ParseTuple(args, "OOOOdiO", &o_gray, &o_q, &o_wt, &o_e, &min_contrast, &max_wrong, &o_out))
+        return NULL;
+    Py_buffer gray, bq, bw, be, bo;
+    if (PyObject_GetBuffer(o_gray, &gray, PyBUF_STRIDED_RO) < 0)
+        return NULL;
+    if (gray.ndim != 2 || gray.itemsize != 1 || gray.strides[1] != 1) {
+        PyBuffer_Release(&gray);
+        PyErr_SetString(PyExc_ValueError, "gray: a 2-d uint8 image with contiguous rows");
+        return NULL;
+    }
+    int bad = get(o_q, &bq, PyBUF_C_CONTIGUOUS, 8, -1, "quads") < 0;
+    Py_ssize_t n = bad ? 0 : bq.len / 64;
+    if (!bad && get(o_wt, &bw, PyBUF_C_CONTIGUOUS, 8, -1, "weights") < 0) { PyBuffer_Release(&bq); bad = 1; }
+    Py_ssize_t S = bad ? 0 : bw.len / 32;
+    if (!bad && get(o_e, &be, PyBUF_C_CONTIGUOUS, 1, -1, "expect") < 0) {
+        PyBuffer_Release(&bq); PyBuffer_Release(&bw); bad = 1;
+    }
+    Py_ssize_t cells = (bad || n == 0) ? 1 : be.len / n;
+    if (!bad && (cells <= 0 || S % cells || be.len != n * cells)) {
+        PyBuffer_Release(&bq); PyBuffer_Release(&bw); PyBuffer_Release(&be);
+        PyErr_SetString(PyExc_ValueError, "expect: (n, cells) with samples a whole number per cell");
+        bad = 1;
+    }
+    if (!bad && get(o_out, &bo, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 1, n, "out") < 0) {
+        PyBuffer_Release(&bq); PyBuffer_Release(&bw); PyBuffer_Release(&be); bad = 1;
+    }
+    if (bad) {
+        PyBuffer_Release(&gray);
+        return NULL;
+    }
+    const unsigned char *img = (const unsigned char *)gray.buf;
+    Py_ssize_t h = gray.shape[0], w = gray.shape[1], stride = gray.strides[0];
+    const double *Q = (const double *)bq.buf, *WT = (const double *)bw.buf;
+    const unsigned char *E = (const unsigned char *)be.buf;
+    unsigned char *O = (unsigned char *)bo.buf;
+    Py_ssize_t per = cells ? S / cells : 1;
+    double *cell = (double *)malloc(sizeof(double) * (size_t)(cells > 0 ? cells : 1));
+    if (!cell) {
+        PyBuffer_Release(&gray); PyBuffer_Release(&bq); PyBuffer_Release(&bw); PyBuffer_Release(&be);
+        PyBuffer_Release(&bo);
+        return PyErr_NoMemory();
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double *q = Q + 8 * i;
+        const unsigned char *e = E + i * cells;
+        double white = 0.0, black = 0.0;
+        Py_ssize_t nw = 0, nb = 0;
+        for (Py_ssize_t c = 0; c < cells; c++) {
+            double sum = 0.0;
+            for (Py_ssize_t a = 0; a < per; a++) {
+                const double *wt = WT + 4 * (c * per + a);
+                double x = wt[0] * q[0] + wt[1] * q[2] + wt[2] * q[4] + wt[3] * q[6];
+                double y = wt[0] * q[1] + wt[1] * q[3] + wt[2] * q[5] + wt[3] * q[7];
+                sum += sample(img, stride, w, h, x, y);
+            }
+            cell[c] = sum / per;
+            if (e[c]) { white += cell[c]; nw++; } else { black += cell[c]; nb++; }
+        }
+        white /= nw > 0 ? nw : 1;
+        black /= nb > 0 ? nb : 1;
+        double mid = 0.5 * (white + black);
+        int wrong = 0;
+        for (Py_ssize_t c = 0; c < cells; c++)
+            wrong += e[c] ? cell[c] < mid : cell[c] > mid;
+        O[i] = nw > 0 && white - black >= min_contrast && wrong <= max_wrong;
+    }
+    free(cell);
+    PyBuffer_Release(&gray); PyBuffer_Release(&bq); PyBuffer_Release(&bw); PyBuffer_Release(&be);
+    PyBuffer_Release(&bo);
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef methods[] = {
+    {"lookup", lookup, METH_VARARGS, "Points moved in place by a LensMap table (see vision/edges.py)."},
+    {"corners", corners, METH_VARARGS, "EdgeFit.corners (see vision/edges.py)."},
+    {"code", code, METH_VARARGS, "MarkerDetector.code_matches for known ids (see vision/detect.py)."},
+    {"measure", measure, METH_VARARGS, "Edge points and their usability along quads' edges (see vision/edges.py)."},
+    {"fit", fit, METH_VARARGS, "Lines through edge points with one round of outlier rejection (see vision/edges.py)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_edges", "The edge measurement of vision/edges.py, compiled.",
+                                    -1, methods};
+
+PyMODINIT_FUNC PyInit__edges(void) { return PyModule_Create(&module); }

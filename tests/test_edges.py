@@ -13,7 +13,7 @@ from movitd.vision.detect import MarkerDetector
 from movitd.vision.geometry import Pose
 
 CAL = nominal_ov5647((1296, 972))
-needs_kernel = pytest.mark.skipif(edges.compiled is None, reason="vision/_edges.c is not built here (no C compiler?)")
+needs_kernel = pytest.mark.skipif(edges.compiled is None, reason="vision/_kernels.c is not built here (no C compiler?)")
 
 
 @pytest.fixture
@@ -34,7 +34,7 @@ def test_lens_tables_agree_with_opencv_within_a_thousandth_of_a_pixel(path, requ
     if path == "numpy":
         request.getfixturevalue("numpy_only")
     elif edges.compiled is None:
-        pytest.skip("vision/_edges.c is not built here")
+        pytest.skip("vision/_kernels.c is not built here")
     lens = edges.LensMap(CAL.camera_matrix, CAL.dist_coeffs, CAL.size)
     pts = np.random.default_rng(1).uniform([0, 0], CAL.size, (2000, 2))
     exact = cv2.undistortPoints(pts.reshape(-1, 1, 2), CAL.camera_matrix, CAL.dist_coeffs, None, None,

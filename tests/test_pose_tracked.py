@@ -1,6 +1,7 @@
 """A tracked bracelet seen on two faces is refined from its last pose: the same answer as the full search."""
 
 import numpy as np
+import pytest
 
 from movitd.vision.detect import Detection
 from movitd.vision.geometry import Pose, bracelet_model
@@ -67,3 +68,30 @@ def test_a_face_far_off_the_tracked_pose_still_goes_through_the_outlier_check():
     result = solver.solve(model, dets, 25_000_000)
     assert result is not None and bad.id not in result.faces
     assert np.linalg.norm(result.pose.t - pose.t) < 2.0
+
+
+@pytest.mark.skipif(__import__("movitd.vision.edges", fromlist=["compiled"]).compiled is None,
+                    reason="vision/_kernels.c is not built here (no C compiler?)")
+def test_the_compiled_refinement_ends_where_opencvs_lm_ends(monkeypatch):
+    import cv2
+    from movitd.vision import pose
+    from movitd.vision.geometry import Pose, square_corners
+    k = np.array([[1285.7, 0.0, 647.5], [0.0, 1285.7, 485.5], [0.0, 0.0, 1.0]])
+    rng = np.random.default_rng(0)
+    obj = np.concatenate([square_corners(20.0),
+                          square_corners(20.0) @ cv2.Rodrigues(np.array([0.0, 1.2, 0.0]))[0].T + [25.0, 0.0, -8.0]])
+    for _ in range(50):
+        rvec = rng.normal(0, 0.5, 3)
+        tvec = np.array([rng.normal(0, 40), rng.normal(0, 40), 400 + rng.normal(0, 50)])
+        img = cv2.projectPoints(obj, rvec, tvec, k, None)[0].reshape(-1, 2) + rng.normal(0, 0.2, (8, 2))
+        seed = Pose(cv2.Rodrigues(rvec + rng.normal(0, 0.02, 3))[0], tvec + rng.normal(0, 3, 3))
+        ours, ours_res = pose.refine_lm(obj, img, k, seed)
+        with monkeypatch.context() as m:
+            m.setattr(pose, "compiled", None)
+            cv, cv_res = pose.refine_lm(obj, img, k, seed)
+        assert np.abs(ours.t - cv.t).max() < 1e-3  # mm
+        assert np.abs(ours.R - cv.R).max() < 1e-6
+        np.testing.assert_allclose(ours_res, cv_res, atol=1e-4)
+        # and two iterations from such a seed are already there
+        near, _ = pose.refine_lm(obj, img, k, seed, pose.NEAR_SEED_LM)
+        assert np.abs(near.t - ours.t).max() < 0.01

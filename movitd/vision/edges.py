@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 try:  # the same arithmetic compiled (setup.py builds it when a C compiler is there)
-    from . import _edges as compiled
+    from . import _kernels as compiled
 except ImportError:  # pragma: no cover - exercised where the extension is not built
     compiled = None
 

@@ -1,10 +1,12 @@
-/* The edge measurement of vision/edges.py, compiled.
+/* The per-frame arithmetic of vision/edges.py and vision/pose.py, compiled.
  *
  * Every face of every frame goes through EdgeProfiles.measure and EdgeFit three times. In numpy
  * that is ~60 array calls a pass, and on a Cortex-A53 the calls, not the arithmetic, are the cost
- * (1.3 ms a frame for seven faces on one x86 core). These two functions do the very same
- * arithmetic in one call each; edges.py falls back to its numpy code when this module was not
- * built, and tests/test_edges.py holds the two to each other.
+ * (1.3 ms a frame for seven faces on one x86 core). These functions do the very same arithmetic
+ * in one call each; edges.py falls back to its numpy code when this module was not built, and
+ * tests/test_edges.py holds the two to each other. `refine` is the Gauss-Newton pose refinement
+ * cv2.solvePnPRefineLM does, at ~23 us an iteration there for 8 points and ~1 us here
+ * (tests/test_pose_tracked.py holds the two to each other).
  *
  * Buffers only (no numpy headers): the caller passes C-contiguous float64 arrays and allocates
  * the outputs.
@@ -523,7 +525,164 @@ static PyObject *code(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+static void rodrigues(const double *w, double *R)
+{
+    /* exp([w]x), row-major */
+    double th = sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+    double a, b;
+    if (th < 1e-12) {
+        a = 1.0;
+        b = 0.5;
+    } else {
+        a = sin(th) / th;
+        b = (1.0 - cos(th)) / (th * th);
+    }
+    double K[9] = {0, -w[2], w[1], w[2], 0, -w[0], -w[1], w[0], 0};
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            double kk = 0.0;
+            for (int l = 0; l < 3; l++)
+                kk += K[3 * i + l] * K[3 * l + j];
+            R[3 * i + j] = (i == j) + a * K[3 * i + j] + b * kk;
+        }
+}
+
+static int solve6(double *A, double *b)
+{
+    /* A x = b in place (b <- x), Gaussian elimination with partial pivoting; 0 when singular */
+    for (int c = 0; c < 6; c++) {
+        int piv = c;
+        for (int r = c + 1; r < 6; r++)
+            if (fabs(A[6 * r + c]) > fabs(A[6 * piv + c])) piv = r;
+        if (fabs(A[6 * piv + c]) < 1e-300) return 0;
+        if (piv != c) {
+            for (int k = 0; k < 6; k++) { double t = A[6 * c + k]; A[6 * c + k] = A[6 * piv + k]; A[6 * piv + k] = t; }
+            double t = b[c]; b[c] = b[piv]; b[piv] = t;
+        }
+        for (int r = c + 1; r < 6; r++) {
+            double f = A[6 * r + c] / A[6 * c + c];
+            for (int k = c; k < 6; k++) A[6 * r + k] -= f * A[6 * c + k];
+            b[r] -= f * b[c];
+        }
+    }
+    for (int c = 5; c >= 0; c--) {
+        double s = b[c];
+        for (int k = c + 1; k < 6; k++) s -= A[6 * c + k] * b[k];
+        b[c] = s / A[6 * c + c];
+    }
+    return 1;
+}
+
+static double cost_and_normal(const double *X, const double *U, Py_ssize_t n, const double *k, const double *R,
+                              const double *t, double *H, double *g, double *res)
+{
+    /* squared reprojection error at (R, t); with H, g: J^T J and J^T r for the perturbation
+     * R exp([w]x), t + dt (vision/uncertainty.py's model); with res: each point's distance */
+    double cost = 0.0;
+    if (H) { memset(H, 0, 36 * sizeof(double)); memset(g, 0, 6 * sizeof(double)); }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double *x = X + 3 * i;
+        double p[3];
+        for (int r = 0; r < 3; r++) p[r] = R[3 * r] * x[0] + R[3 * r + 1] * x[1] + R[3 * r + 2] * x[2] + t[r];
+        double iz = 1.0 / p[2];
+        double ru = k[0] * p[0] * iz + k[2] - U[2 * i], rv = k[1] * p[1] * iz + k[3] - U[2 * i + 1];
+        cost += ru * ru + rv * rv;
+        if (res) res[i] = sqrt(ru * ru + rv * rv);
+        if (!H) continue;
+        double du[6] = {k[0] * iz, 0.0, -k[0] * p[0] * iz * iz, 0.0, k[1] * iz, -k[1] * p[1] * iz * iz};
+        /* dp/dw = -R [X]x: column j of [X]x is X x e_j */
+        double sk[9] = {0, -x[2], x[1], x[2], 0, -x[0], -x[1], x[0], 0};
+        double dpw[9];
+        for (int r = 0; r < 3; r++)
+            for (int c = 0; c < 3; c++)
+                dpw[3 * r + c] = -(R[3 * r] * sk[c] + R[3 * r + 1] * sk[3 + c] + R[3 * r + 2] * sk[6 + c]);
+        double J[2][6];
+        for (int a = 0; a < 2; a++) {
+            for (int c = 0; c < 3; c++) {
+                J[a][c] = du[3 * a] * dpw[c] + du[3 * a + 1] * dpw[3 + c] + du[3 * a + 2] * dpw[6 + c];
+                J[a][3 + c] = du[3 * a + c];
+            }
+        }
+        for (int a = 0; a < 2; a++) {
+            double r = a == 0 ? ru : rv;
+            for (int c = 0; c < 6; c++) {
+                g[c] += J[a][c] * r;
+                for (int d = 0; d < 6; d++) H[6 * c + d] += J[a][c] * J[a][d];
+            }
+        }
+    }
+    return cost;
+}
+
+/* refine(obj (n,3), img (n,2), k (fx, fy, cx, cy), R (3,3) in/out, t (3,) in/out, iterations, res (n,) out,
+ * info (6,6) out): Gauss-Newton on the reprojection error (ideal pixels, no distortion), a step that
+ * raises the error halved up to 4 times; returns the iterations run */
+static PyObject *refine(PyObject *self, PyObject *args)
+{
+    PyObject *o_X, *o_U, *o_k, *o_R, *o_t, *o_res, *o_info;
+    int iterations;
+    if (!PyArg_ParseTuple(args, "OOOOOiOO", &o_X, &o_U, &o_k, &o_R, &o_t, &iterations, &o_res, &o_info))
+        return NULL;
+    Py_buffer bX, bU, bk, bR, bt, br, bi;
+    if (get(o_X, &bX, PyBUF_C_CONTIGUOUS, 8, -1, "obj") < 0)
+        return NULL;
+    Py_ssize_t n = bX.len / 24;
+    int bad = get(o_U, &bU, PyBUF_C_CONTIGUOUS, 8, 2 * n, "img") < 0;
+    if (!bad && get(o_k, &bk, PyBUF_C_CONTIGUOUS, 8, 4, "k") < 0) { PyBuffer_Release(&bU); bad = 1; }
+    if (!bad && get(o_R, &bR, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, 9, "R") < 0) {
+        PyBuffer_Release(&bU); PyBuffer_Release(&bk); bad = 1;
+    }
+    if (!bad && get(o_t, &bt, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, 3, "t") < 0) {
+        PyBuffer_Release(&bU); PyBuffer_Release(&bk); PyBuffer_Release(&bR); bad = 1;
+    }
+    if (!bad && get(o_res, &br, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, n, "res") < 0) {
+        PyBuffer_Release(&bU); PyBuffer_Release(&bk); PyBuffer_Release(&bR); PyBuffer_Release(&bt); bad = 1;
+    }
+    if (!bad && get(o_info, &bi, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, 36, "info") < 0) {
+        PyBuffer_Release(&bU); PyBuffer_Release(&bk); PyBuffer_Release(&bR); PyBuffer_Release(&bt);
+        PyBuffer_Release(&br); bad = 1;
+    }
+    if (bad) {
+        PyBuffer_Release(&bX);
+        return NULL;
+    }
+    const double *X = (const double *)bX.buf, *U = (const double *)bU.buf, *k = (const double *)bk.buf;
+    double *R = (double *)bR.buf, *t = (double *)bt.buf;
+    int done = 0;
+    double H[36], g[6];
+    double cost = cost_and_normal(X, U, n, k, R, t, H, g, NULL);
+    for (; done < iterations; done++) {
+        double A[36], step[6];
+        memcpy(A, H, sizeof A);
+        for (int c = 0; c < 6; c++) { A[7 * c] *= 1.0 + 1e-9; step[c] = -g[c]; }
+        if (!solve6(A, step)) break;
+        double scale = 1.0, Rn[9], tn[3], newcost = INFINITY;
+        for (int tries = 0; tries < 5; tries++, scale *= 0.5) {
+            double w[3] = {scale * step[0], scale * step[1], scale * step[2]}, E[9];
+            rodrigues(w, E);
+            for (int r = 0; r < 3; r++)
+                for (int c = 0; c < 3; c++)
+                    Rn[3 * r + c] = R[3 * r] * E[c] + R[3 * r + 1] * E[3 + c] + R[3 * r + 2] * E[6 + c];
+            for (int r = 0; r < 3; r++) tn[r] = t[r] + scale * step[3 + r];
+            newcost = cost_and_normal(X, U, n, k, Rn, tn, NULL, NULL, NULL);
+            if (newcost <= cost) break;
+        }
+        if (!(newcost <= cost)) break;  /* no step lowers the error: at the minimum */
+        memcpy(R, Rn, sizeof Rn);
+        memcpy(t, tn, sizeof tn);
+        double change = 0.0;
+        for (int c = 0; c < 6; c++) change += scale * scale * step[c] * step[c];
+        cost = cost_and_normal(X, U, n, k, R, t, H, g, NULL);
+        if (change < 1e-18) { done++; break; }
+    }
+    cost_and_normal(X, U, n, k, R, t, (double *)bi.buf, g, (double *)br.buf);
+    PyBuffer_Release(&bX); PyBuffer_Release(&bU); PyBuffer_Release(&bk); PyBuffer_Release(&bR);
+    PyBuffer_Release(&bt); PyBuffer_Release(&br); PyBuffer_Release(&bi);
+    return PyLong_FromLong(done);
+}
+
 static PyMethodDef methods[] = {
+    {"refine", refine, METH_VARARGS, "Gauss-Newton pose refinement (see vision/pose.py)."},
     {"lookup", lookup, METH_VARARGS, "Points moved in place by a LensMap table (see vision/edges.py)."},
     {"corners", corners, METH_VARARGS, "EdgeFit.corners (see vision/edges.py)."},
     {"code", code, METH_VARARGS, "MarkerDetector.code_matches for known ids (see vision/detect.py)."},
@@ -532,7 +691,7 @@ static PyMethodDef methods[] = {
     {NULL, NULL, 0, NULL},
 };
 
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_edges", "The edge measurement of vision/edges.py, compiled.",
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels", "The per-frame arithmetic of vision/edges.py and vision/pose.py, compiled.",
                                     -1, methods};
 
-PyMODINIT_FUNC PyInit__edges(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }

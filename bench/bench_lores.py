@@ -2,7 +2,7 @@
 
 On the Pi, picamera2 can deliver a second, ISP-scaled YUV420 stream ("lores", at most the main
 stream's size) from the same exposure at no CPU cost. movitd's acquisition (vision/search.py)
-decimates the frame by 2 with cv2.resize(INTER_AREA) and runs ArUco on one band of it per frame;
+decimates the frame by 2 with cv2.resize(INTER_AREA) and runs ArUco on one tile of it per frame;
 a 648x486 lores stream would hand it that decimated frame ready-made. This bench measures, on the
 synthetic camera's realistic frames (cluttered background, noise at gain 2) at 1296x972 laid out
 as the ISP does (rows padded to a 1344-byte stride), in one run and one core:
@@ -10,7 +10,7 @@ as the ISP does (rows padded to a 1344-byte stride), in one run and one core:
 - the Y view movitd hands the detector vs. a copy of it (what the view saves per frame);
 - ArUco on the padded view vs. on a contiguous copy (the view costs the detector nothing);
 - full-frame ArUco vs. the half-size frame (what decimated acquisition buys: H1 already does it);
-- the cv2.resize that lores would replace: whole frame and one acquisition band (what lores saves).
+- the cv2.resize that lores would replace: whole frame and one acquisition tile (what lores saves).
 
     taskset -c 0 python3 bench/bench_lores.py [--frames 12]
 """
@@ -98,19 +98,19 @@ def main() -> int:
                 ms, (q, i) = timed(lambda: detector.quads(half, perim_half))
                 rows["quads_half"].append(ms)
                 found_half += len(i)
-                for y0, y1 in search._band_rows:
-                    band = view[y0:y1]
+                for x0, y0, x1, y1 in search.tiles:
+                    band = view[y0:y1, x0:x1]
                     ms, small = timed(lambda: cv2.resize(band, (band.shape[1] // 2, band.shape[0] // 2),
                                                          interpolation=cv2.INTER_AREA))
                     rows["resize_band"].append(ms)
-                    even = band[: band.shape[0] // 2 * 2]  # INTER_AREA's integer fast path needs whole 2x2 cells
+                    even = band[: band.shape[0] // 2 * 2, : band.shape[1] // 2 * 2]  # INTER_AREA's fast path: whole 2x2 cells
                     rows["resize_band_even"].append(timed(lambda: cv2.resize(
                         even, (even.shape[1] // 2, even.shape[0] // 2), interpolation=cv2.INTER_AREA))[0])
                     rows["quads_band_half"].append(timed(lambda: detector.quads(small, perim_half))[0])
         finally:
             cam.close()
 
-    heights = "/".join(str(y1 - y0) for y0, y1 in search._band_rows)
+    heights = "/".join(f"{x1 - x0}x{y1 - y0}" for x0, y0, x1, y1 in search.tiles)
 
     def p50(k: str) -> float:
         return float(np.median(rows[k]))
@@ -124,10 +124,10 @@ def main() -> int:
     print(f"| ArUco, full frame, on a contiguous copy | {p50('quads_copy'):.2f} | 1 |")
     print(f"| ArUco, half-size frame (648x486) | {p50('quads_half'):.2f} | 1 |")
     print(f"| cv2.resize INTER_AREA, whole frame to 648x486 (lores would save) | {p50('resize_frame'):.3f} | 1 |")
-    print(f"| acquisition band (1 of {search.bands}), resize as search.py does it (rows {heights}) | "
+    print(f"| acquisition tile (1 of {len(search.tiles)}), resize as search.py does it ({heights}) | "
           f"{p50('resize_band'):.3f} | 1 |")
-    print(f"| acquisition band, resize of its even rows (lores would save) | {p50('resize_band_even'):.3f} | 1 |")
-    print(f"| acquisition band: ArUco at half size | {p50('quads_band_half'):.2f} | 1 |")
+    print(f"| acquisition tile, resize of its even rows and columns (lores would save) | {p50('resize_band_even'):.3f} | 1 |")
+    print(f"| acquisition tile: ArUco at half size | {p50('quads_band_half'):.2f} | 1 |")
     band = p50("resize_band_even") + p50("quads_band_half")
     print(f"\nview vs padded-copy detector ratio {p50('quads_copy') / p50('quads_view'):.2f} "
           f"(1.0: the detector takes the strided view as it is)")

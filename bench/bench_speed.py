@@ -111,9 +111,9 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
 
 
 STAGES = {  # (file name, function) -> where movitd's per-frame time goes
-    "search: ArUco in windows and acquisition bands": ("detect.py", "quads"),
+    "search: ArUco in windows and acquisition tiles": ("detect.py", "quads"),
     "search: corner refinement and checks": ("detect.py", "refine"),
-    "search: acquisition bands (ArUco included)": ("search.py", "_acquire"),
+    "search: acquisition tiles (ArUco included)": ("search.py", "_acquire"),
     "pose: bracelets and singles (pose.py)": ("pose.py", "solve"),
     "reference over time (reference.py)": ("reference.py", "update"),
     "sigma_mm (uncertainty.py)": ("uncertainty.py", "object_sigma_mm"),

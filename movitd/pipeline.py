@@ -9,6 +9,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from .calibration import CameraCalibration
@@ -30,6 +31,9 @@ FACE_WINDOW_PAD_FACES = 0.75  # a face not re-found is searched this many face s
 FACING_DEG = 70.0  # a tracked bracelet's faces turned this far toward the camera are re-found from its predicted pose
 
 
+_ZERO3 = np.zeros(3)
+
+
 class FrameSizeError(ValueError):
     """Frames of another size than the calibration: a set-up mistake, not a bad frame."""
 
@@ -40,7 +44,7 @@ class TrackerOptions:
     with_markers: bool = False  # add raw per-marker camera-frame poses to each record
     search: str = "predict"  # "predict" (windows from each object's motion, vision/search.py) | "full" (every frame)
     blur_gamma: float = 0.5  # motion.blur_gamma: blur allowed in one exposure, in grid cells (too_fast)
-    acquire_bands: int = 3  # a lost object is searched for over this many frames (one band each)
+    acquire_tiles: int = 6  # a lost limb is searched for over this many frames (one tile of the frame each)
     acquire_decimate: int = 2
     # re-find every face seen last frame from its predicted corners (a coarse wide edge pass, two of
     # the usual width and the code check, for all faces in one batch, no ArUco) before any window
@@ -63,10 +67,11 @@ class Tracker:
         self._tracks = {m.name: Track() for m in markers.objects}
         self._outlines = {m.name: Outline.of(m) for m in markers.objects}
         self._unposed: dict[str, tuple[int, list[Detection]]] = {}  # seen last frame, but with no pose to predict from
-        self.search = Search(self.detector, calibration.size, options.acquire_decimate, options.acquire_bands)
+        self.search = Search(self.detector, calibration.size, options.acquire_decimate, options.acquire_tiles)
         self._corners: dict[int, list[tuple[int, np.ndarray]]] = {}  # marker id -> its last (t, corners), oldest first
         self._last_t: int | None = None
         self._turn = 0  # whose faces turning into view are looked for this frame (_detect)
+        self._lost: set[str] = set()  # objects being searched for by the acquisition sweep
         self._cam_prev: tuple[int | None, dict[str, tuple]] = (None, {})  # last frame's camera-frame positions
         self._min_face_mm = min(f.size for m in markers.objects for f in m.faces)
         # faces re-found from their predictions: all of them; the reference's, which every position
@@ -90,6 +95,7 @@ class Tracker:
         self.search.reset()
         self._corners.clear()
         self._unposed.clear()
+        self._lost.clear()
         self._last_t = None
         self._cam_prev = (None, {})
         self.last_detections = []
@@ -146,7 +152,7 @@ class Tracker:
         """Tracking by prediction (vision/search.py): every face of a tracked object re-found from its
         predicted corners in one batch (last frame's faces from their image motion, faces turning
         into view from the predicted pose); a window where an object will be when one of last
-        frame's faces is not re-found; one acquisition band while any object is lost; a second
+        frame's faces is not re-found; one acquisition tile while any object is lost; a second
         look when the reference is not where it should be."""
         if self.options.method == "prototype" or self.options.search == "full":
             return self.detector.detect(image)
@@ -215,6 +221,11 @@ class Tracker:
                 acquire = True
             if w is None:
                 acquire = True
+                if model.name not in self._lost and track.filter.started:
+                    # just lost: every other acquisition looks where it was last (Search.focus)
+                    self._lost.add(model.name)
+                    uv, _ = cv2.projectPoints(np.array([track.filter.x]), _ZERO3, _ZERO3, k, dist)
+                    self.search.focus(*uv.ravel())
             else:
                 windows[model.name] = w
                 acquire = acquire or not track.found_last
@@ -283,6 +294,9 @@ class Tracker:
         if pose is None:
             track.missed()
         else:
+            self._lost.discard(model.name)
+            if not self._lost:
+                self.search.focus(None)
             track.seen(t, pose.R, pose.t)
             self._unposed.pop(model.name, None)
 

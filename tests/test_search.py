@@ -203,11 +203,12 @@ markers:
     renderer, markers = Renderer(cfg, CAL), marker_set(cfg.markers)
     tracker = Tracker(markers, "DICT_4X4_50", CAL)
     missed = eligible = 0
-    for i in range(8):
+    sweep = len(tracker.search.tiles)  # a limb the first, whole-frame search missed is found within one sweep
+    for i in range(sweep + 6):
         image, truth = renderer.render(i / 40, 2500, 8.0, t_ns=i * FRAME_NS)
         record = tracker.process(Frame(image, i, i * FRAME_NS, 2500, 8.0))
         seen = visible_objects(renderer, markers, truth, CAL.size)
-        if i >= 3:
+        if i > sweep:
             for name, limb in record.limbs.items():
                 eligible += seen[name] and seen["reference"]
                 missed += seen[name] and seen["reference"] and not limb.valid

@@ -9,13 +9,16 @@ scaled down where faces are large (ArUco only needs a face ~WINDOW_FACE_PX wide 
 identify it; the corners are then re-measured at full resolution by the edge refinement).
 
 Objects not being tracked are (re)acquired by a reduced full-frame search: the frame decimated
-by `decimate`, cut into `bands` overlapping horizontal bands, one band per frame in turn, so that
-no single frame pays for a whole search and a marker that comes back is found within `bands`
-frames. Nothing of this runs while every configured object is tracked.
+(as far as the smallest face seen allows), cut into `tiles` overlapping tiles, one tile per frame
+in turn, so that no single frame pays for a whole search and a marker that comes back is found
+within `tiles` frames. While the reference is lost (no position is valid anyway) the whole
+decimated frame is searched every frame. Nothing of this runs while every configured object is
+tracked.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -32,6 +35,10 @@ ACQUIRE_MIN_FACE_PX = 14.0  # smallest face (full-resolution px) the acquisition
 ACQUIRE_DECIMATED_FACE_PX = 15.0  # decimate only while the smallest expected face stays this wide
 ACQUIRE_MAX_DECIMATE = 3
 ACQUIRE_MAX_FACE_PX = 400.0
+# tiles overlap by this much, so a face up to this size lies wholly in one of them (a limb's face at
+# 1296x972 is 40-100 px from the robot's camera; the tiles are for limbs: the reference, larger, is
+# searched for on the whole frame)
+ACQUIRE_TILE_OVERLAP_PX = 160
 
 
 @dataclass(frozen=True)
@@ -154,30 +161,43 @@ def merge_windows(windows: list[Window]) -> list[Window]:
 
 
 class Search:
-    """Finds the configured markers in windows and in the acquisition band of this frame."""
+    """Finds the configured markers in windows and in the acquisition tile of this frame."""
 
-    def __init__(self, detector: MarkerDetector, image_size: tuple[int, int], decimate: int = 2, bands: int = 3):
+    def __init__(self, detector: MarkerDetector, image_size: tuple[int, int], decimate: int = 2, tiles: int = 6):
         self.detector = detector
         self.size = image_size
         self.decimate = decimate
-        self.bands = bands
-        self._band = 0
+        self._tile = 0
         # the smallest face (px) expected in view, from the markers found (Tracker sets it): far,
         # small faces are lost by a decimated search, so then the acquisition runs at full size
         self.smallest_face_px: float | None = None
         w, h = image_size
-        overlap = int(ACQUIRE_MAX_FACE_PX * 0.5)  # a face up to twice this tall lies wholly in some band
-        step = (h + (bands - 1) * overlap) / bands
-        self._band_rows = [(max(int(round(i * (step - overlap))), 0), min(int(round(i * (step - overlap) + step)), h))
-                           for i in range(bands)]
+        rows = max(1, round(math.sqrt(tiles * h / w)))
+        cols = max(1, math.ceil(tiles / rows))
+        self.tiles = [(x0, y0, x1, y1) for y0, y1 in _spans(h, rows) for x0, x1 in _spans(w, cols)]
+        self._focus: int | None = None
+        self._on_focus = True
 
     def reset(self) -> None:
-        self._band = 0
+        self._tile = 0
+        self._focus = None
         self.smallest_face_px = None
+
+    def focus(self, x: float | None, y: float | None = None) -> None:
+        """Every other acquisition looks at the tile around (x, y) (clamped into the frame), where a
+        just-lost object was last: a limb that left the frame or went under the body comes back
+        there. None: back to the plain sweep."""
+        if x is None:
+            self._focus = None
+            return
+        w, h = self.size
+        x, y = min(max(x, 0.0), w - 1.0), min(max(y, 0.0), h - 1.0)
+        centre = [abs((x0 + x1) / 2 - x) + abs((y0 + y1) / 2 - y) for x0, y0, x1, y1 in self.tiles]
+        self._focus = int(np.argmin(centre))
 
     def find(self, gray: np.ndarray, windows: list[Window], acquire: bool, whole: bool = False,
              known: set[int] | frozenset[int] = frozenset()) -> list[Detection]:
-        """Markers in the windows, plus one acquisition band when `acquire` (the whole decimated frame
+        """Markers in the windows, plus one acquisition tile when `acquire` (the whole decimated frame
         when `whole`: nothing is tracked, so there is no window to pay for). Markers in `known`
         (found already this frame) are not refined again."""
         quads: list[np.ndarray] = []
@@ -232,18 +252,22 @@ class Search:
         return q, ids, 1.0 / scale
 
     def _acquire(self, gray: np.ndarray, whole: bool) -> tuple[np.ndarray, list[int], float]:
-        """One band of the decimated frame (the next call takes the next band), or all of it."""
+        """One tile of the decimated frame (the next call takes the next tile), or all of it."""
         if whole:
-            y0, y1 = 0, gray.shape[0]
+            x0, y0, x1, y1 = 0, 0, gray.shape[1], gray.shape[0]
+        elif self._focus is not None and self._on_focus:
+            x0, y0, x1, y1 = self.tiles[self._focus]
+            self._on_focus = False
         else:
-            y0, y1 = self._band_rows[self._band]
-            self._band = (self._band + 1) % self.bands
+            x0, y0, x1, y1 = self.tiles[self._tile]
+            self._tile = (self._tile + 1) % len(self.tiles)
+            self._on_focus = True
         d = self.decimate
         if self.smallest_face_px is not None:
-            # as coarse as the smallest face seen allows: a third of the pixels at 3 against 2 (a band of
+            # as coarse as the smallest face seen allows: a third of the pixels at 3 against 2 (a third of
             # the cluttered bench frame: 0.35 against 0.87 ms, the same faces found)
             d = min(max(int(self.smallest_face_px / ACQUIRE_DECIMATED_FACE_PX), 1), ACQUIRE_MAX_DECIMATE)
-        crop = gray[y0:y1]
+        crop = gray[y0:y1, x0:x1]
         if d > 1:
             crop = _decimate(crop, d)
         perimeter = (4.0 * ACQUIRE_MIN_FACE_PX / d, 4.0 * ACQUIRE_MAX_FACE_PX / d)
@@ -251,7 +275,7 @@ class Search:
         # them (all 9 of a cluttered frame's, at 0.57x the two passes' cost)
         q, ids = self.detector.quads(crop, perimeter, "window" if d > 1 else "tuned")
         if ids:
-            q = _to_frame(q, 1.0 / d, 0, y0)
+            q = _to_frame(q, 1.0 / d, x0, y0)
         return q, ids, float(d)
 
 
@@ -259,11 +283,19 @@ _ZERO3 = np.zeros(3)
 _NO_CORNERS = np.zeros((0, 4, 2))
 
 
+def _spans(length: int, count: int) -> list[tuple[int, int]]:
+    """`count` spans covering 0..length, each overlapping the next by ACQUIRE_TILE_OVERLAP_PX."""
+    overlap = min(ACQUIRE_TILE_OVERLAP_PX, length // 2) if count > 1 else 0
+    step = (length + (count - 1) * overlap) / count
+    return [(max(int(round(i * (step - overlap))), 0), min(int(round(i * (step - overlap) + step)), length))
+            for i in range(count)]
+
+
 def _decimate(crop: np.ndarray, d: int) -> np.ndarray:
     """`crop` shrunk by the integer factor d (INTER_AREA: a d x d box filter).
 
     Cut to whole d x d cells first: with a remainder row or column INTER_AREA leaves its integer
-    fast path for a generic one ~30x slower (0.71 against 0.02 ms on a band, bench/bench_lores.py).
+    fast path for a generic one ~30x slower (0.71 against 0.02 ms on a third of the frame, bench/bench_lores.py).
     The cells keep their places, so _to_frame's mapping is unchanged.
     """
     h, w = crop.shape[0] // d, crop.shape[1] // d

@@ -5,7 +5,10 @@ toys, highlights, light falloff) at gain `--gain` and exposure `--exposure-us`, 
 the reference in view, at 1296x972 and 640x480. Both methods see the very same frames in the same
 run, and are scored against the renderer's truth as bench/bench_tracking.py scores them.
 
-It prints, per resolution: ms/frame p50/p95 of both methods and their ratio; accuracy (mean, p95,
+Methods: movitd as installed, "numpy" (movitd with its compiled kernel, vision/_kernels.c, switched
+off: what a machine without a C compiler runs) and the prototype's method.
+
+It prints, per resolution: ms/frame p50/p95 of the methods and the prototype/movitd ratio; accuracy (mean, p95,
 tracked %, outliers > 37.3 mm); Python-level calls per frame (cProfile's primitive call count
 over the same frames, a separate pass: the Pi's per-call overhead grows more than OpenCV's inner
 loops). Then re-acquisition after every marker vanishes for 1 s (frames from their return until
@@ -24,6 +27,7 @@ wall time also counts the time the core spent on someone else.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
 import os
 import pstats
@@ -52,7 +56,8 @@ markers:
   dictionary: DICT_4X4_50
   reference: {{id: 0, size_mm: 60}}
 {singles}"""
-METHODS = ("movitd", "prototype")
+METHODS = ("movitd", "numpy", "prototype")  # numpy: movitd with its compiled kernel (vision/_kernels.c) switched off
+KERNEL_MODULES = ("movitd.vision.edges", "movitd.vision.detect", "movitd.vision.pose")
 PI3_FACTORS = (10.0, 20.0)  # issue #7: a Pi 3 core is ~10-20x slower than a current x86 core for this work
 FPS = 40.0
 
@@ -62,8 +67,31 @@ def scene(seed: int, size: tuple[int, int], gain: float, exposure_us: int, dista
                                     distance=distance, singles=singles))
     cal = nominal_ov5647(cfg.camera.mode)
     markers = marker_set(cfg.markers)
-    trackers = {m: Tracker(markers, cfg.markers.dictionary, cal, TrackerOptions(method=m)) for m in METHODS}
+    trackers = {m: Tracker(markers, cfg.markers.dictionary, cal, TrackerOptions(method="prototype" if m == "prototype"
+                                                                                  else "movit")) for m in METHODS}
     return cfg, cal, Renderer(cfg, cal), markers, trackers
+
+
+@contextlib.contextmanager
+def kernel(method: str):
+    """The "numpy" method runs with the compiled kernel switched off (what a machine without a C
+    compiler runs); the others as installed."""
+    if method != "numpy":
+        yield
+        return
+    saved = {name: sys.modules[name].compiled for name in KERNEL_MODULES}
+    for name in KERNEL_MODULES:
+        sys.modules[name].compiled = None
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            sys.modules[name].compiled = value
+
+
+def process(method: str, tracker: Tracker, frame: Frame):
+    with kernel(method):
+        return tracker.process(frame)
 
 
 def frames(renderer: Renderer, n: int, exposure_us: int, gain: float, hidden: tuple[float, float] | None = None):
@@ -89,19 +117,21 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
             recorded.append(frame)
             eligible = visible_objects(renderer, markers, truth, cal.size)
             for m, tracker in trackers.items():
-                t0 = time.thread_time()
-                record = tracker.process(frame)
-                dt = time.thread_time() - t0
+                with kernel(m):
+                    t0 = time.thread_time()
+                    record = tracker.process(frame)
+                    dt = time.thread_time() - t0
                 ms[m].append(1e3 * dt)
                 scores[m].add(record, truth, eligible, dt)
         # Python-level calls per frame: a second pass over the same frames under cProfile
         for m in METHODS:
             tracker = scene(seed, size, gain, exposure_us, distances[seed % len(distances)])[4][m]
             prof = cProfile.Profile()
-            prof.enable()
-            for frame in recorded:
-                tracker.process(frame)
-            prof.disable()
+            with kernel(m):
+                prof.enable()
+                for frame in recorded:
+                    tracker.process(frame)
+                prof.disable()
             st = pstats.Stats(prof)
             calls[m] += st.prim_calls / len(recorded) / seeds
             if m == "movitd":
@@ -111,12 +141,13 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
 
 
 STAGES = {  # (file name, function) -> where movitd's per-frame time goes
-    "search: ArUco in windows and acquisition tiles": ("detect.py", "quads"),
-    "search: corner refinement and checks": ("detect.py", "refine"),
-    "search: acquisition tiles (ArUco included)": ("search.py", "_acquire"),
+    "re-find from predicted corners (detect.py track)": ("detect.py", "track"),
+    "ArUco in windows and acquisition tiles": ("detect.py", "quads"),
+    "corner refinement and checks after ArUco": ("detect.py", "refine"),
+    "acquisition tiles (ArUco included)": ("search.py", "_acquire"),
     "pose: bracelets and singles (pose.py)": ("pose.py", "solve"),
     "reference over time (reference.py)": ("reference.py", "update"),
-    "sigma_mm (uncertainty.py)": ("uncertainty.py", "object_sigma_mm"),
+    "sigma_mm (uncertainty.py)": ("uncertainty.py", "object_sigmas_mm"),
 }
 
 
@@ -141,7 +172,7 @@ def reacquisition(seed: int, size: tuple[int, int], gain: float, exposure_us: in
         t_s = frame.seq / FPS
         eligible = visible_objects(renderer, markers, truth, cal.size)
         for m, tracker in trackers.items():
-            record = tracker.process(frame)
+            record = process(m, tracker, frame)
             if t_s < hidden[1]:
                 continue
             k = int(round((t_s - hidden[1]) * FPS))
@@ -172,9 +203,10 @@ def cost_by_markers(size: tuple[int, int], gain: float, exposure_us: int, n: int
             drawn.append(sum(1 for faces in truth.face_view_deg.values() for mid, deg in faces.items()
                              if deg < 90 and mid in corners and _inside(corners[mid], cal.size)))
             for m, tracker in trackers.items():
-                t0 = time.thread_time()
-                tracker.process(frame)
-                times[m].append(1e3 * (time.thread_time() - t0))
+                with kernel(m):
+                    t0 = time.thread_time()
+                    tracker.process(frame)
+                    times[m].append(1e3 * (time.thread_time() - t0))
         out.append((label, int(np.median(drawn)), {m: float(np.median(v[5:])) for m, v in times.items()}))
     return out
 
@@ -197,6 +229,9 @@ def main() -> None:
         pass
     cv2.setNumThreads(1)
     distances = [float(d) for d in a.distances.split(",")]
+    from movitd.vision import edges
+    print(f"compiled kernel (vision/_kernels.c): {'built' if edges.compiled is not None else 'NOT BUILT'}; "
+          f"'numpy' is movitd with it switched off")
     print(f"one core (cv2 threads {cv2.getNumThreads()}, affinity {sorted(os.sched_getaffinity(0))}), "
           f"cluttered scene, gain {a.gain}, exposure {a.exposure_us} us, {a.seeds} seeds x {a.frames} frames, "
           f"reference at {a.distances} mm")
@@ -216,7 +251,10 @@ def main() -> None:
             p95[(size, m)] = float(np.percentile(t, 95))
         r50 = np.median(ms["prototype"]) / np.median(ms["movitd"])
         r95 = np.percentile(ms["prototype"], 95) / np.percentile(ms["movitd"], 95)
-        print(f"| {size[0]}x{size[1]:<4} | ratio     | prototype/movitd: p50 {r50:.1f}x, p95 {r95:.1f}x |")
+        n50 = np.median(ms["prototype"]) / np.median(ms["numpy"])
+        n95 = np.percentile(ms["prototype"], 95) / np.percentile(ms["numpy"], 95)
+        print(f"| {size[0]}x{size[1]:<4} | ratio     | prototype/movitd: p50 {r50:.1f}x, p95 {r95:.1f}x "
+              f"(without the kernel: p50 {n50:.1f}x, p95 {n95:.1f}x) |")
     print()
     print("where movitd's time goes (share of Tracker.process under cProfile; the rest is the pipeline's own glue):")
     for stage in STAGES:
@@ -234,10 +272,10 @@ def main() -> None:
         print(f"  {size[0]}x{size[1]}: " + "; ".join(f"{m}: {v}" for m, v in r.items()))
     print()
     print("cost against the markers in view (1296x972, p50 ms/frame):")
-    print("| scene             | markers in view | movitd | prototype |")
-    print("|-------------------|-----------------|--------|-----------|")
+    print("| scene             | markers in view | movitd | numpy  | prototype |")
+    print("|-------------------|-----------------|--------|--------|-----------|")
     for label, count, t in cost_by_markers((1296, 972), a.gain, a.exposure_us, 40):
-        print(f"| {label:<17} | {count:15d} | {t['movitd']:6.2f} | {t['prototype']:9.2f} |")
+        print(f"| {label:<17} | {count:15d} | {t['movitd']:6.2f} | {t['numpy']:6.2f} | {t['prototype']:9.2f} |")
     print(f"outliers: position error > {OUTLIER_MM} mm")
 
 

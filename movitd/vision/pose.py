@@ -20,7 +20,7 @@ import numpy as np
 from .detect import Detection
 from .edges import compiled
 from .geometry import Face, Pose, RigidModel, square_corners as _square
-from .uncertainty import CornerNoise
+from .uncertainty import CornerNoise, projection_jacobian
 
 # the second IPPE solution must reproject this much worse before we ignore the previous frame
 AMBIGUITY_RATIO = 2.0
@@ -32,6 +32,7 @@ MAX_SINGLE_FACE_VIEW_DEG = 70.0
 # a bracelet refined from its last pose is taken as it is when no face sits further off than this
 # (the full candidate search would end at the same minimum; a face past it may be a misdetection)
 TRACKED_FIT_PX = 1.0
+IPPE_TO_RMS = math.sqrt(2.0)  # cv2's IPPE error is the RMS per coordinate; _rms is per corner
 # beyond this many seconds a previous pose says nothing about the current one
 PRIOR_MAX_AGE_NS = 500_000_000
 
@@ -95,23 +96,30 @@ FULL_LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, float(np.finfo(n
 
 
 def refine_lm(obj: np.ndarray, img: np.ndarray, k: np.ndarray, pose: Pose,
-              criteria: tuple = FULL_LM) -> tuple[Pose, np.ndarray]:
+              criteria: tuple = FULL_LM, info: np.ndarray | None = None) -> tuple[Pose, np.ndarray]:
     """Levenberg-Marquardt from `pose`; the refined pose and every corner's pixel distance from it.
 
     Where the compiled kernel is built, its Gauss-Newton does the same minimisation (the same
     optimum, tests/test_pose_tracked.py) at a twentieth of the cost: cv2's LM spends ~23 us an
-    iteration on a bracelet's 8 corners, nearly all of it overhead."""
+    iteration on a bracelet's 8 corners, nearly all of it overhead.
+
+    `info`, a (6, 6) array, receives JᵀJ at the refined pose (vision/uncertainty.py's perturbation
+    model): the fit's covariance without a second Jacobian."""
     if compiled is not None and k[0, 1] == 0.0:
         R, t = np.array(pose.R, dtype=np.float64, order="C"), np.array(pose.t, dtype=np.float64).ravel()
         residuals = np.empty(len(obj))
         compiled.refine(np.ascontiguousarray(obj, np.float64), np.ascontiguousarray(img, np.float64),
                         np.array([k[0, 0], k[1, 1], k[0, 2], k[1, 2]]), R, t, int(criteria[1]), residuals,
-                        np.empty((6, 6)))
+                        np.empty((6, 6)) if info is None else info)
         return Pose(R, t), residuals
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, k, None, rvec_of(pose.R).reshape(3, 1), pose.t.reshape(3, 1).copy(),
                                       criteria)
     proj, _ = cv2.projectPoints(obj, rvec, tvec, k, None)
-    return Pose(rotation_of(rvec), tvec.ravel()), np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)
+    refined = Pose(rotation_of(rvec), tvec.ravel())
+    if info is not None:
+        j = projection_jacobian(obj, refined, k)
+        info[:] = j.T @ j
+    return refined, np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)
 
 
 def face_to_object(face: Face, marker_pose: Pose) -> Pose:
@@ -204,10 +212,18 @@ class PoseSolver:
             if pose.t[2] > 0 and residuals.reshape(-1, 4).mean(axis=1).max() <= TRACKED_FIT_PX:
                 return ObjectPose(pose, float(np.sqrt(np.mean(residuals ** 2))), tuple(d.id for d in detections))
         # candidates: both IPPE solutions of every face, carried to the bracelet frame, and the prior
-        cands: list[Pose] = [] if prior is None else [prior]
-        for f, d in zip(faces, detections):
-            cands.extend(face_to_object(f, marker) for _, marker in self._ippe(f.size, d))
-        scored = sorted(((_rms(obj, img, c, self.k), c) for c in cands), key=lambda s: s[0])
+        if len(faces) == 1:
+            # one face: IPPE's own error is its fit over these very corners (per coordinate, so x sqrt 2)
+            scored = [(IPPE_TO_RMS * e, face_to_object(faces[0], marker)) for e, marker in self._ippe(faces[0].size,
+                                                                                                   detections[0])]
+            if prior is not None:
+                scored.append((_rms(obj, img, prior, self.k), prior))
+            scored.sort(key=lambda s: s[0])
+        else:
+            cands: list[Pose] = [] if prior is None else [prior]
+            for f, d in zip(faces, detections):
+                cands.extend(face_to_object(f, marker) for _, marker in self._ippe(f.size, d))
+            scored = sorted(((_rms(obj, img, c, self.k), c) for c in cands), key=lambda s: s[0])
         # with one face the planar ambiguity remains; with two or more the geometry settles it
         _, pose = _disambiguate(scored, prior if len(faces) == 1 else None)
         # one face: its own IPPE pose is within a fraction of a pixel; more: a seed from one face

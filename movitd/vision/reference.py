@@ -42,7 +42,7 @@ import numpy as np
 from .detect import Detection
 from .geometry import Pose, RigidModel
 from .pose import FULL_LM, IPPE_SEED_LM, angle_deg, face_to_object, ippe_candidates, refine_lm, rotation_of, view_angle_deg
-from .uncertainty import DEFAULT_SIGMA_PX, CornerNoise, corner_sigma_px, pose_covariance
+from .uncertainty import DEFAULT_SIGMA_PX, CornerNoise, corner_sigma_px, covariance_of
 
 FORGET_S = 1.0  # a gap this long in the reference ends the flip test's history
 NEW_START_RATIO = 4.0  # a new start is taken at once when the other solution fits this much worse
@@ -106,6 +106,7 @@ class _Fit:
     n: int  # corners
     faces: tuple[int, ...]
     worst_face_px: float  # largest per-face RMS
+    info: np.ndarray  # JᵀJ at the pose (uncertainty.py's model): its covariance is sigma² (JᵀJ)⁻¹
 
     @property
     def rms(self) -> float:
@@ -169,18 +170,15 @@ class ReferenceTracker:
         tent = self._tentative
         self._tentative = (chosen, t_ns)
         if tent is not None and (t_ns - tent[1]) * 1e-6 <= o.hold_ms:
-            obj = np.concatenate([self.model.face(i).corners for i in tent[0].faces])
-            cov = pose_covariance(obj, tent[0].pose, self.camera_matrix, sigma)
-            if self._consistent(chosen, tent[0].pose, cov, t_ns - tent[1]):
+            if self._consistent(chosen, tent[0].pose, covariance_of(tent[0].info, sigma), t_ns - tent[1]):
                 return self._accept(chosen, t_ns, detections)
         return self._held(t_ns)
 
     def _accept(self, fit: _Fit, t_ns: int, detections: list[Detection]) -> ReferenceEstimate:
-        obj = np.concatenate([self.model.face(i).corners for i in fit.faces])
         self.noise.add(fit.rms, fit.n, t_ns)
         noise = corner_sigma_px([d.sigma_px for d in detections if d.id in fit.faces], fit.rms, fit.n,
                                 floor_px=self.options.sigma_px, noise=self.noise)
-        pose, cov = self._smooth(fit.pose, pose_covariance(obj, fit.pose, self.camera_matrix, noise), t_ns)
+        pose, cov = self._smooth(fit.pose, covariance_of(fit.info, noise), t_ns)
         est = ReferenceEstimate(pose, cov, fit.rms, fit.faces)
         self._accepted, self._t_accepted, self._tentative = est, t_ns, None
         self._recent = [r for r in self._recent if t_ns - r[0] < FORGET_S * 1e9] + [(t_ns, fit.pose, fit.rms)]
@@ -303,25 +301,27 @@ class ReferenceTracker:
         used = [d for d in dets if self._view_deg(seed, d.id) < self.options.max_view_deg]
         if not used:
             return None
-        pose, res = self._refine(seed, used, IPPE_SEED_LM)  # IPPE's seed is within a fraction of a pixel
+        info = np.empty((6, 6))
+        pose, res = self._refine(seed, used, IPPE_SEED_LM, info)  # IPPE's seed is within a fraction of a pixel
         if len(used) > 1:
             per_face = np.sqrt((res.reshape(-1, 4) ** 2).mean(axis=1))
             worst = int(np.argmax(per_face))
             if per_face[worst] > self.options.max_reproj_px:
                 used = [d for i, d in enumerate(used) if i != worst]
-                pose, res = self._refine(pose, used)
+                pose, res = self._refine(pose, used, FULL_LM, info)
         if pose.t[2] <= 0:
             return None
         per_face = np.sqrt((res.reshape(-1, 4) ** 2).mean(axis=1))
-        return _Fit(pose, float(np.sum(res ** 2)), len(res), tuple(d.id for d in used), float(per_face.max()))
+        return _Fit(pose, float(np.sum(res ** 2)), len(res), tuple(d.id for d in used), float(per_face.max()), info)
 
     def _view_deg(self, pose: Pose, marker_id: int) -> float:
         return view_angle_deg(self.model.face(marker_id), pose)
 
-    def _refine(self, pose: Pose, dets: list[Detection], criteria: tuple = FULL_LM) -> tuple[Pose, np.ndarray]:
+    def _refine(self, pose: Pose, dets: list[Detection], criteria: tuple = FULL_LM,
+                info: np.ndarray | None = None) -> tuple[Pose, np.ndarray]:
         obj = np.concatenate([self.model.face(d.id).corners for d in dets])
         img = np.concatenate([d.ideal for d in dets])
-        return refine_lm(obj, img, self.camera_matrix, pose, criteria)
+        return refine_lm(obj, img, self.camera_matrix, pose, criteria, info)
 
 
 def view_moved(before: dict[str, Sequence[float]], after: dict[str, Sequence[float]], min_shift_mm: float) -> bool:

@@ -59,7 +59,11 @@ def projection_jacobian(obj: np.ndarray, pose: Pose, k: np.ndarray) -> np.ndarra
 def pose_covariance(obj: np.ndarray, pose: Pose, k: np.ndarray, sigma_px: float) -> np.ndarray:
     """6x6 covariance of (w, dt) for corners `obj` with independent pixel noise sigma_px."""
     j = projection_jacobian(obj, pose, k)
-    info = j.T @ j
+    return covariance_of(j.T @ j, sigma_px)
+
+
+def covariance_of(info: np.ndarray, sigma_px: float) -> np.ndarray:
+    """6x6 covariance of (w, dt) from JᵀJ (the fit's own, vision/pose.refine_lm gives it) and the corner noise."""
     try:
         return sigma_px ** 2 * np.linalg.inv(info)  # a fifth of pinv's cost; 4+ corners pin all 6 down
     except np.linalg.LinAlgError:

@@ -44,7 +44,7 @@ class TrackerOptions:
     with_markers: bool = False  # add raw per-marker camera-frame poses to each record
     search: str = "predict"  # "predict" (windows from each object's motion, vision/search.py) | "full" (every frame)
     blur_gamma: float = 0.5  # motion.blur_gamma: blur allowed in one exposure, in grid cells (too_fast)
-    acquire_tiles: int = 6  # a lost limb is searched for over this many frames (one tile of the frame each)
+    acquire_tiles: int = 12  # a lost limb is searched for over this many frames (one tile of the frame each)
     acquire_decimate: int = 2
     # re-find every face seen last frame from its predicted corners (a coarse wide edge pass, two of
     # the usual width and the code check, for all faces in one batch, no ArUco) before any window

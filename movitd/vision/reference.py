@@ -200,23 +200,24 @@ class ReferenceTracker:
         t_pred = m.t + m.v * dt
         turn = cv2.Rodrigues(pose.R @ r_pred.T)[0].ravel()  # camera frame
         shift = pose.t - t_pred
-        sd_w = math.sqrt(max(np.trace(cov[:3, :3]) / 3.0, 1e-12))
-        sd_t = math.sqrt(max(np.trace(cov[3:, 3:]) / 3.0, 1e-12))
+        var = cov.diagonal().tolist()
+        sd_w = math.sqrt(max(sum(var[:3]) / 3.0, 1e-12))
+        sd_t = math.sqrt(max(sum(var[3:]) / 3.0, 1e-12))
         a_w, b_w = _alpha_beta(math.radians(o.turn_accel_deg_s2) * dt * dt / sd_w)
         a_t, b_t = _alpha_beta(o.accel_mm_s2 * dt * dt / sd_t)
         R = rotation_of(a_w * turn) @ r_pred
         t = t_pred + a_t * shift
         self._motion = _Motion(R, t, m.omega + b_w * turn / dt, m.v + b_t * shift / dt, t_ns)
-        d = np.diag([math.sqrt(a_w)] * 3 + [math.sqrt(a_t)] * 3)  # steady-state posterior = alpha x measured
-        return Pose(R, t), d @ cov @ d
+        d = np.array([math.sqrt(a_w)] * 3 + [math.sqrt(a_t)] * 3)  # steady-state posterior = alpha x measured
+        return Pose(R, t), cov * np.outer(d, d)
 
     def _measured_rate(self) -> tuple[float, float]:
         """Turn rate and speed from the oldest accepted pose within RATE_WINDOW_S to the newest."""
         t1, p1, _ = self._recent[-1]
-        old = [r for r in self._recent if t1 - r[0] <= RATE_WINDOW_S * 1e9 and r[0] < t1]
-        if not old:
+        old = next((r for r in self._recent if t1 - r[0] <= RATE_WINDOW_S * 1e9 and r[0] < t1), None)
+        if old is None:
             return 0.0, 0.0
-        t0, p0, _ = old[0]
+        t0, p0, _ = old
         dt = (t1 - t0) * 1e-9
         return angle_deg(p1.R, p0.R) / dt, float(np.linalg.norm(p1.t - p0.t)) / dt
 
@@ -281,6 +282,8 @@ class ReferenceTracker:
         if not dets:
             return []
         k = self.camera_matrix
+        if len(dets) == 1:
+            return self._one_face(dets[0])
         seeds: list[Pose] = []
         for d in dets:
             face = self.model.face(d.id)
@@ -295,6 +298,26 @@ class ReferenceTracker:
         if len(dets) > 1 and len(distinct) > 1 and distinct[1].ssr > 4.0 * max(distinct[0].ssr, 0.01 * len(dets)):
             distinct = distinct[:1]  # several faces settle it
         return distinct[:2]
+
+    def _one_face(self, det: Detection) -> list[_Fit]:
+        """_candidates for one face in view (a flat reference, or a body down to one face): its two
+        IPPE poses refined, what _fit does for one face with the per-face bookkeeping left out."""
+        face = self.model.face(det.id)
+        fits = []
+        for _, marker in ippe_candidates(face.size, det.ideal, self.camera_matrix):
+            seed = face_to_object(face, marker)
+            if view_angle_deg(face, seed) >= self.options.max_view_deg:
+                continue
+            info = np.empty((6, 6))
+            pose, res = refine_lm(face.corners, det.ideal, self.camera_matrix, seed, IPPE_SEED_LM, info)
+            if pose.t[2] <= 0:
+                continue
+            ssr = float(res @ res)
+            fits.append(_Fit(pose, ssr, 4, (det.id,), math.sqrt(ssr / 4.0), info))
+        fits.sort(key=lambda f: f.ssr)
+        if len(fits) == 2 and angle_deg(fits[0].pose.R, fits[1].pose.R) <= 1.0:
+            fits = fits[:1]
+        return fits
 
     def _fit(self, seed: Pose, dets: list[Detection]) -> _Fit | None:
         """Joint LM refinement over the faces that face the camera under `seed`; a bad face is dropped."""

@@ -38,7 +38,7 @@ ACQUIRE_MAX_FACE_PX = 400.0
 # tiles overlap by this much, so a face up to this size lies wholly in one of them (a limb's face at
 # 1296x972 is 40-100 px from the robot's camera; the tiles are for limbs: the reference, larger, is
 # searched for on the whole frame)
-ACQUIRE_TILE_OVERLAP_PX = 160
+ACQUIRE_TILE_OVERLAP_PX = 110
 
 
 @dataclass(frozen=True)

@@ -7,4 +7,4 @@ succeeds and vision/edges.py runs its numpy code instead (slower: see vision/_ke
 from setuptools import Extension, setup
 
 setup(ext_modules=[Extension("movitd.vision._kernels", ["movitd/vision/_kernels.c"], optional=True,
-                             extra_compile_args=["-O2"])])
+                             extra_compile_args=["-O3"])])

@@ -116,11 +116,34 @@ static int cmp_double(const void *a, const void *b)
     return (x > y) - (x < y);
 }
 
+static double select_kth(double *v, Py_ssize_t n, Py_ssize_t k)
+{
+    /* the k-th smallest of v (v is reordered): Hoare's quickselect, O(n) where qsort was O(n log n)
+     * behind a function pointer (a fifth of a fine pass's time) */
+    Py_ssize_t lo = 0, hi = n - 1;
+    while (lo < hi) {
+        double pivot = v[(lo + hi) / 2];
+        Py_ssize_t i = lo, j = hi;
+        while (i <= j) {
+            while (v[i] < pivot) i++;
+            while (v[j] > pivot) j--;
+            if (i <= j) {
+                double t = v[i]; v[i] = v[j]; v[j] = t;
+                i++;
+                j--;
+            }
+        }
+        if (k <= j) hi = j;
+        else if (k >= i) lo = i;
+        else break;
+    }
+    return v[k];
+}
+
 static double upper_median(double *v, Py_ssize_t n)
 {
     /* the element np.partition(v, n // 2)[n // 2] gives */
-    qsort(v, (size_t)n, sizeof(double), cmp_double);
-    return v[n / 2];
+    return select_kth(v, n, n / 2);
 }
 
 static double median(double *v, Py_ssize_t n)
@@ -139,6 +162,125 @@ static int get(PyObject *obj, Py_buffer *view, int flags, Py_ssize_t itemsize, P
         return -1;
     }
     return 0;
+}
+
+typedef struct {
+    const unsigned char *img;
+    Py_ssize_t w, h, stride;
+} Image;
+
+typedef struct {
+    const double *along, *across;
+    Py_ssize_t m, p;
+    double halfwidth_q, max_half, plateau_min_q, min_contrast, max_offset;
+    int cells;
+} Profiles;
+
+static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const Profiles *pr, const Lens *lens_p,
+                         double *out, unsigned char *ok)
+{
+    /* EdgeProfiles.measure: edge points (n, 4, m, 2, through the lens when it has a table) and their usability */
+    const unsigned char *img = im->img;
+    Py_ssize_t w = im->w, h = im->h, stride = im->stride, m = pr->m, p = pr->p;
+    const double *t = pr->along, *s = pr->across;
+    double halfwidth_q = pr->halfwidth_q, max_half = pr->max_half, plateau_min_q = pr->plateau_min_q;
+    double min_contrast = pr->min_contrast, max_offset = pr->max_offset;
+    int cells = pr->cells;
+    Lens lens = *lens_p;
+    Py_ssize_t kq = p / 6 > 2 ? p / 6 : 2;
+    double ds = p > 1 ? s[1] - s[0] : 1.0;
+    double *prof = (double *)malloc(sizeof(double) * (size_t)(4 * m * (p + 4)));
+    if (!prof)
+        return 0;
+    double *dark = prof + 4 * m * p, *bright = dark + 4 * m, *sorted = bright + 4 * m;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double *c = q + 8 * i;
+        double ex[4], ey[4], len[4], nx[4], ny[4], half[4];
+        for (int k = 0; k < 4; k++) {
+            int k1 = (k + 1) % 4;
+            ex[k] = c[2 * k1] - c[2 * k];
+            ey[k] = c[2 * k1 + 1] - c[2 * k + 1];
+            len[k] = sqrt(ex[k] * ex[k] + ey[k] * ey[k]);
+        }
+        double d1x = c[4] - c[0], d1y = c[5] - c[1], d2x = c[6] - c[2], d2y = c[7] - c[3];
+        double sign = (d1x * d2y - d1y * d2x < 0) ? -1.0 : 1.0;
+        double qmin = INFINITY;
+        for (int k = 0; k < 4; k++) {
+            double turn = sign / len[k];
+            nx[k] = ey[k] * turn;
+            ny[k] = -ex[k] * turn;
+            double qk = (len[(k + 3) % 4] + len[(k + 1) % 4]) * (0.5 / cells);
+            if (qk < qmin) qmin = qk;
+            double hk = halfwidth_q * qk;
+            half[k] = hk < 1.5 ? 1.5 : (hk > max_half ? max_half : hk);
+        }
+        for (int k = 0; k < 4; k++) {
+            for (Py_ssize_t j = 0; j < m; j++) {
+                double fx = c[2 * k] + ex[k] * t[j], fy = c[2 * k + 1] + ey[k] * t[j];
+                double *v = prof + (k * m + j) * p;
+                double x0 = fx + nx[k] * half[k] * s[0], y0 = fy + ny[k] * half[k] * s[0];
+                double x1 = fx + nx[k] * half[k] * s[p - 1], y1 = fy + ny[k] * half[k] * s[p - 1];
+                if (x0 >= 0.0 && x1 >= 0.0 && y0 >= 0.0 && y1 >= 0.0 && x0 < w - 1 && x1 < w - 1 && y0 < h - 1
+                    && y1 < h - 1) {
+                    /* the whole profile inside the frame: no clamping, and floor is a truncation */
+                    for (Py_ssize_t a = 0; a < p; a++) {
+                        double x = fx + nx[k] * half[k] * s[a], y = fy + ny[k] * half[k] * s[a];
+                        Py_ssize_t xi = (Py_ssize_t)x, yi = (Py_ssize_t)y;
+                        double ax = x - (double)xi, ay = y - (double)yi;
+                        const unsigned char *r0 = img + yi * stride + xi, *r1 = r0 + stride;
+                        double top = r0[0] + ax * (r0[1] - r0[0]);
+                        double bottom = r1[0] + ax * (r1[1] - r1[0]);
+                        v[a] = top + ay * (bottom - top);
+                    }
+                } else {
+                    for (Py_ssize_t a = 0; a < p; a++)
+                        v[a] = sample(img, stride, w, h, fx + nx[k] * half[k] * s[a], fy + ny[k] * half[k] * s[a]);
+                }
+                double dk = 0.0, bk = 0.0;
+                for (Py_ssize_t a = 0; a < kq; a++) {
+                    dk += v[a];
+                    bk += v[p - kq + a];
+                }
+                dark[k * m + j] = dk / kq;
+                bright[k * m + j] = bk / kq;
+            }
+        }
+        if (qmin >= plateau_min_q) {
+            /* the whole marker's levels: a code cell or a sleeve next to one profile cannot shift it */
+            memcpy(sorted, dark, sizeof(double) * 4 * m);
+            double dm = upper_median(sorted, 4 * m);
+            memcpy(sorted, bright, sizeof(double) * 4 * m);
+            double bm = upper_median(sorted, 4 * m);
+            for (Py_ssize_t j = 0; j < 4 * m; j++) {
+                dark[j] = dm;
+                bright[j] = bm;
+            }
+        }
+        for (int k = 0; k < 4; k++) {
+            for (Py_ssize_t j = 0; j < m; j++) {
+                Py_ssize_t e = k * m + j;
+                const double *v = prof + e * p;
+                double contrast = bright[e] - dark[e];
+                double inv = 1.0 / (contrast > 1e-6 ? contrast : 1.0);
+                double area = 0.0;
+                for (Py_ssize_t a = 0; a < p; a++) {
+                    double f = (v[a] - dark[e]) * inv;
+                    f = f < 0.0 ? 0.0 : (f > 1.0 ? 1.0 : f);
+                    area += (a == 0 || a == p - 1) ? 0.5 * f : f;
+                }
+                double offset = 1.0 - area * ds;
+                double shift = offset * half[k];
+                Py_ssize_t o = ((i * 4 + k) * m + j);
+                out[2 * o] = c[2 * k] + ex[k] * t[j] + nx[k] * shift;
+                out[2 * o + 1] = c[2 * k + 1] + ey[k] * t[j] + ny[k] * shift;
+                if (lens.table)
+                    lens_apply(&lens, out + 2 * o, out + 2 * o + 1);
+                ok[o] = (contrast > min_contrast) && (fabs(offset) < max_offset);
+            }
+        }
+    }
+    free(prof);
+    return 1;
 }
 
 /* measure(gray, quads, along, across, halfwidth_q, max_half_px, cells, plateau_min_q, min_contrast,
@@ -190,97 +332,17 @@ static PyObject *measure(PyObject *self, PyObject *args)
         PyBuffer_Release(&pts);
         return NULL;
     }
-    const unsigned char *img = (const unsigned char *)gray.buf;
-    Py_ssize_t h = gray.shape[0], w = gray.shape[1], stride = gray.strides[0];
-    const double *q = (const double *)quads.buf, *t = (const double *)along.buf, *s = (const double *)across.buf;
-    double *out = (double *)pts.buf;
-    unsigned char *ok = (unsigned char *)good.buf;
-    Py_ssize_t kq = p / 6 > 2 ? p / 6 : 2;
-    double ds = p > 1 ? s[1] - s[0] : 1.0;
-    double *prof = (double *)malloc(sizeof(double) * (size_t)(4 * m * (p + 4)));
-    if (!prof) {
-        PyBuffer_Release(&gray); PyBuffer_Release(&quads); PyBuffer_Release(&along); PyBuffer_Release(&across);
-        PyBuffer_Release(&pts); PyBuffer_Release(&good);
-        return PyErr_NoMemory();
-    }
-    double *dark = prof + 4 * m * p, *bright = dark + 4 * m, *sorted = bright + 4 * m;
-
+    Image im = {(const unsigned char *)gray.buf, gray.shape[1], gray.shape[0], gray.strides[0]};
+    Profiles pr = {(const double *)along.buf, (const double *)across.buf, m, p, halfwidth_q, max_half, plateau_min_q,
+                   min_contrast, max_offset, cells};
+    int fine;
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t i = 0; i < n; i++) {
-        const double *c = q + 8 * i;
-        double ex[4], ey[4], len[4], nx[4], ny[4], half[4];
-        for (int k = 0; k < 4; k++) {
-            int k1 = (k + 1) % 4;
-            ex[k] = c[2 * k1] - c[2 * k];
-            ey[k] = c[2 * k1 + 1] - c[2 * k + 1];
-            len[k] = sqrt(ex[k] * ex[k] + ey[k] * ey[k]);
-        }
-        double d1x = c[4] - c[0], d1y = c[5] - c[1], d2x = c[6] - c[2], d2y = c[7] - c[3];
-        double sign = (d1x * d2y - d1y * d2x < 0) ? -1.0 : 1.0;
-        double qmin = INFINITY;
-        for (int k = 0; k < 4; k++) {
-            double turn = sign / len[k];
-            nx[k] = ey[k] * turn;
-            ny[k] = -ex[k] * turn;
-            double qk = (len[(k + 3) % 4] + len[(k + 1) % 4]) * (0.5 / cells);
-            if (qk < qmin) qmin = qk;
-            double hk = halfwidth_q * qk;
-            half[k] = hk < 1.5 ? 1.5 : (hk > max_half ? max_half : hk);
-        }
-        for (int k = 0; k < 4; k++) {
-            for (Py_ssize_t j = 0; j < m; j++) {
-                double fx = c[2 * k] + ex[k] * t[j], fy = c[2 * k + 1] + ey[k] * t[j];
-                double *v = prof + (k * m + j) * p;
-                for (Py_ssize_t a = 0; a < p; a++)
-                    v[a] = sample(img, stride, w, h, fx + nx[k] * half[k] * s[a], fy + ny[k] * half[k] * s[a]);
-                double dk = 0.0, bk = 0.0;
-                for (Py_ssize_t a = 0; a < kq; a++) {
-                    dk += v[a];
-                    bk += v[p - kq + a];
-                }
-                dark[k * m + j] = dk / kq;
-                bright[k * m + j] = bk / kq;
-            }
-        }
-        if (qmin >= plateau_min_q) {
-            /* the whole marker's levels: a code cell or a sleeve next to one profile cannot shift it */
-            memcpy(sorted, dark, sizeof(double) * 4 * m);
-            double dm = upper_median(sorted, 4 * m);
-            memcpy(sorted, bright, sizeof(double) * 4 * m);
-            double bm = upper_median(sorted, 4 * m);
-            for (Py_ssize_t j = 0; j < 4 * m; j++) {
-                dark[j] = dm;
-                bright[j] = bm;
-            }
-        }
-        for (int k = 0; k < 4; k++) {
-            for (Py_ssize_t j = 0; j < m; j++) {
-                Py_ssize_t e = k * m + j;
-                const double *v = prof + e * p;
-                double contrast = bright[e] - dark[e];
-                double inv = 1.0 / (contrast > 1e-6 ? contrast : 1.0);
-                double area = 0.0;
-                for (Py_ssize_t a = 0; a < p; a++) {
-                    double f = (v[a] - dark[e]) * inv;
-                    f = f < 0.0 ? 0.0 : (f > 1.0 ? 1.0 : f);
-                    area += (a == 0 || a == p - 1) ? 0.5 * f : f;
-                }
-                double offset = 1.0 - area * ds;
-                double shift = offset * half[k];
-                Py_ssize_t o = ((i * 4 + k) * m + j);
-                out[2 * o] = c[2 * k] + ex[k] * t[j] + nx[k] * shift;
-                out[2 * o + 1] = c[2 * k + 1] + ey[k] * t[j] + ny[k] * shift;
-                if (lens.table)
-                    lens_apply(&lens, out + 2 * o, out + 2 * o + 1);
-                ok[o] = (contrast > min_contrast) && (fabs(offset) < max_offset);
-            }
-        }
-    }
+    fine = measure_faces(&im, (const double *)quads.buf, n, &pr, &lens, (double *)pts.buf, (unsigned char *)good.buf);
     Py_END_ALLOW_THREADS
-
-    free(prof);
     PyBuffer_Release(&gray); PyBuffer_Release(&quads); PyBuffer_Release(&along); PyBuffer_Release(&across);
     PyBuffer_Release(&pts); PyBuffer_Release(&good);
+    if (!fine)
+        return PyErr_NoMemory();
     Py_RETURN_NONE;
 }
 
@@ -310,6 +372,43 @@ static void tls(const double *pts, const double *wt, Py_ssize_t m, double *cx, d
     double theta = 0.5 * atan2(2.0 * sxy, sxx - syy);
     *dx = cos(theta);
     *dy = sin(theta);
+}
+
+static int fit_edges(const double *P, const unsigned char *G, Py_ssize_t edges, Py_ssize_t m, double *C, double *D,
+                     double *W, double *R)
+{
+    /* EdgeFit: a line through each edge's points, one round of outlier rejection, the kept points' distances */
+    double *tmp = (double *)malloc(sizeof(double) * (size_t)m);
+    if (!tmp)
+        return 0;
+    for (Py_ssize_t e = 0; e < edges; e++) {
+        const double *p = P + e * m * 2;
+        double *wt = W + e * m, *r = R + e * m;
+        int all_good = 1;
+        for (Py_ssize_t j = 0; j < m; j++) {
+            wt[j] = G[e * m + j] ? 1.0 : 0.0;
+            all_good &= G[e * m + j] != 0;
+        }
+        double cx, cy, dx, dy;
+        tls(p, wt, m, &cx, &cy, &dx, &dy);
+        for (Py_ssize_t j = 0; j < m; j++)
+            tmp[j] = fabs((p[2 * j + 1] - cy) * dx - (p[2 * j] - cx) * dy);
+        memcpy(r, tmp, sizeof(double) * (size_t)m);
+        /* an edge with an unusable point keeps only points within 0.05 px (edges.py says why) */
+        double med = all_good ? median(tmp, m) : 0.0;
+        double limit = 3.0 * med > 0.05 ? 3.0 * med : 0.05;
+        for (Py_ssize_t j = 0; j < m; j++)
+            wt[j] = (r[j] <= limit) ? wt[j] : 0.0;
+        tls(p, wt, m, &cx, &cy, &dx, &dy);
+        for (Py_ssize_t j = 0; j < m; j++)
+            r[j] = fabs((p[2 * j + 1] - cy) * dx - (p[2 * j] - cx) * dy);
+        C[2 * e] = cx;
+        C[2 * e + 1] = cy;
+        D[2 * e] = dx;
+        D[2 * e + 1] = dy;
+    }
+    free(tmp);
+    return 1;
 }
 
 /* fit(pts, good, out_c, out_d, out_w, out_r): see EdgeFit (lines through (n, 4, m, 2) edge points,
@@ -348,44 +447,46 @@ static PyObject *fit(PyObject *self, PyObject *args)
     const double *P = (const double *)pts.buf;
     const unsigned char *G = (const unsigned char *)good.buf;
     double *C = (double *)bc.buf, *D = (double *)bd.buf, *W = (double *)bw.buf, *R = (double *)br.buf;
-    double *tmp = (double *)malloc(sizeof(double) * (size_t)m);
-    if (!tmp) {
-        PyBuffer_Release(&pts); PyBuffer_Release(&good); PyBuffer_Release(&bc); PyBuffer_Release(&bd);
-        PyBuffer_Release(&bw); PyBuffer_Release(&br);
-        return PyErr_NoMemory();
-    }
+    int fine;
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t e = 0; e < edges; e++) {
-        const double *p = P + e * m * 2;
-        double *wt = W + e * m, *r = R + e * m;
-        int all_good = 1;
-        for (Py_ssize_t j = 0; j < m; j++) {
-            wt[j] = G[e * m + j] ? 1.0 : 0.0;
-            all_good &= G[e * m + j] != 0;
-        }
-        double cx, cy, dx, dy;
-        tls(p, wt, m, &cx, &cy, &dx, &dy);
-        for (Py_ssize_t j = 0; j < m; j++)
-            tmp[j] = fabs((p[2 * j + 1] - cy) * dx - (p[2 * j] - cx) * dy);
-        memcpy(r, tmp, sizeof(double) * (size_t)m);
-        /* an edge with an unusable point keeps only points within 0.05 px (edges.py says why) */
-        double med = all_good ? median(tmp, m) : 0.0;
-        double limit = 3.0 * med > 0.05 ? 3.0 * med : 0.05;
-        for (Py_ssize_t j = 0; j < m; j++)
-            wt[j] = (r[j] <= limit) ? wt[j] : 0.0;
-        tls(p, wt, m, &cx, &cy, &dx, &dy);
-        for (Py_ssize_t j = 0; j < m; j++)
-            r[j] = fabs((p[2 * j + 1] - cy) * dx - (p[2 * j] - cx) * dy);
-        C[2 * e] = cx;
-        C[2 * e + 1] = cy;
-        D[2 * e] = dx;
-        D[2 * e + 1] = dy;
-    }
+    fine = fit_edges(P, G, edges, m, C, D, W, R);
     Py_END_ALLOW_THREADS
-    free(tmp);
     PyBuffer_Release(&pts); PyBuffer_Release(&good); PyBuffer_Release(&bc); PyBuffer_Release(&bd);
     PyBuffer_Release(&bw); PyBuffer_Release(&br);
+    if (!fine)
+        return PyErr_NoMemory();
     Py_RETURN_NONE;
+}
+
+static void corners_of(const double *C, const double *D, const double *W, Py_ssize_t n, Py_ssize_t m, const double *F,
+                       double *O)
+{
+    /* EdgeFit.corners */
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double kept[4];
+        for (int k = 0; k < 4; k++) {
+            double sw = 0.0;
+            for (Py_ssize_t j = 0; j < m; j++)
+                sw += W[(i * 4 + k) * m + j];
+            kept[k] = sw;
+        }
+        for (int k = 0; k < 4; k++) {
+            int kp = (k + 3) % 4;
+            const double *cp = C + (i * 4 + kp) * 2, *dp = D + (i * 4 + kp) * 2;
+            const double *c = C + (i * 4 + k) * 2, *d = D + (i * 4 + k) * 2;
+            double det = d[0] * dp[1] - dp[0] * d[1];
+            double r0 = c[0] - cp[0], r1 = c[1] - cp[1];
+            double u = (d[0] * r1 - r0 * d[1]) / (fabs(det) > 1e-9 ? det : 1.0);
+            double *o = O + (i * 4 + k) * 2;
+            if (kept[k] >= 4 && kept[kp] >= 4 && fabs(det) > 0.1) {
+                o[0] = cp[0] + u * dp[0];
+                o[1] = cp[1] + u * dp[1];
+            } else {
+                o[0] = F[(i * 4 + k) * 2];
+                o[1] = F[(i * 4 + k) * 2 + 1];
+            }
+        }
+    }
 }
 
 /* corners(c, d, w, fallback, out): EdgeFit.corners -- corner k where edges k-1 and k cross, when both
@@ -415,31 +516,7 @@ static PyObject *corners(PyObject *self, PyObject *args)
     const double *C = (const double *)bc.buf, *D = (const double *)bd.buf, *W = (const double *)bw.buf;
     const double *F = (const double *)bf.buf;
     double *O = (double *)bo.buf;
-    for (Py_ssize_t i = 0; i < n; i++) {
-        double kept[4];
-        for (int k = 0; k < 4; k++) {
-            double sw = 0.0;
-            for (Py_ssize_t j = 0; j < m; j++)
-                sw += W[(i * 4 + k) * m + j];
-            kept[k] = sw;
-        }
-        for (int k = 0; k < 4; k++) {
-            int kp = (k + 3) % 4;
-            const double *cp = C + (i * 4 + kp) * 2, *dp = D + (i * 4 + kp) * 2;
-            const double *c = C + (i * 4 + k) * 2, *d = D + (i * 4 + k) * 2;
-            double det = d[0] * dp[1] - dp[0] * d[1];
-            double r0 = c[0] - cp[0], r1 = c[1] - cp[1];
-            double u = (d[0] * r1 - r0 * d[1]) / (fabs(det) > 1e-9 ? det : 1.0);
-            double *o = O + (i * 4 + k) * 2;
-            if (kept[k] >= 4 && kept[kp] >= 4 && fabs(det) > 0.1) {
-                o[0] = cp[0] + u * dp[0];
-                o[1] = cp[1] + u * dp[1];
-            } else {
-                o[0] = F[(i * 4 + k) * 2];
-                o[1] = F[(i * 4 + k) * 2 + 1];
-            }
-        }
-    }
+    corners_of(C, D, W, n, m, F, O);
     PyBuffer_Release(&bc); PyBuffer_Release(&bd); PyBuffer_Release(&bw); PyBuffer_Release(&bf);
     PyBuffer_Release(&bo);
     Py_RETURN_NONE;
@@ -681,7 +758,97 @@ static PyObject *refine(PyObject *self, PyObject *args)
     return PyLong_FromLong(done);
 }
 
+static void release_all(Py_buffer *views, int count)
+{
+    for (int i = 0; i < count; i++)
+        PyBuffer_Release(&views[i]);
+}
+
+static int get_all(PyObject **objs, Py_buffer *views, const int *writable, int count)
+{
+    /* C-contiguous buffers of every object, or none (and an exception) */
+    for (int i = 0; i < count; i++) {
+        if (PyObject_GetBuffer(objs[i], &views[i], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable[i] ? PyBUF_WRITABLE : 0)) < 0) {
+            release_all(views, i);
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* refine_pass(gray, quads, fallback, along, across, halfwidth_q, max_half, cells, plateau_min_q, min_contrast,
+ *             max_offset, to_ideal, to_image, pad, step, pts, good, c, d, w, r, ideal, image):
+ * one edge pass of MarkerDetector.track in one call -- measure (through the lens), fit, corners (ideal,
+ * `fallback` where an edge pair does not cross), and the corners back through the lens (image) */
+static PyObject *refine_pass(PyObject *self, PyObject *args)
+{
+    PyObject *o_gray, *o_table_i, *o_table_o;
+    PyObject *o[13];  /* quads fallback along across | pts good c d w r ideal image */
+    double halfwidth_q, max_half, plateau_min_q, min_contrast, max_offset, pad, step;
+    int cells;
+    if (!PyArg_ParseTuple(args, "OOOOOddidddOOddOOOOOOOO", &o_gray, &o[0], &o[1], &o[2], &o[3], &halfwidth_q, &max_half,
+                          &cells, &plateau_min_q, &min_contrast, &max_offset, &o_table_i, &o_table_o, &pad, &step,
+                          &o[4], &o[5], &o[6], &o[7], &o[8], &o[9], &o[10], &o[11]))
+        return NULL;
+    Py_buffer gray, v[12], ti, to;
+    static const int writable[12] = {0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1};
+    Lens lens_i, lens_o;
+    int have_i = get_lens(o_table_i, pad, step, &ti, &lens_i);
+    if (have_i < 0)
+        return NULL;
+    if (have_i) PyBuffer_Release(&ti);  /* kept alive by the caller's reference for the call's length */
+    int have_o = get_lens(o_table_o, pad, step, &to, &lens_o);
+    if (have_o < 0)
+        return NULL;
+    if (have_o) PyBuffer_Release(&to);
+    if (PyObject_GetBuffer(o_gray, &gray, PyBUF_STRIDED_RO) < 0)
+        return NULL;
+    if (gray.ndim != 2 || gray.itemsize != 1 || gray.strides[1] != 1) {
+        PyBuffer_Release(&gray);
+        PyErr_SetString(PyExc_ValueError, "gray: a 2-d uint8 image with contiguous rows");
+        return NULL;
+    }
+    if (!get_all(o, v, writable, 12)) {
+        PyBuffer_Release(&gray);
+        return NULL;
+    }
+    Py_ssize_t n = v[0].len / 64, m = v[2].len / 8, p = v[3].len / 8;
+    /* sizes: fallback, ideal, image (n, 4, 2); pts (n, 4, m, 2); good (n, 4, m) bytes; c, d (n, 4, 2); w, r (n, 4, m) */
+    if (v[1].len != 64 * n || v[4].len != 64 * n * m || v[5].len != 4 * n * m || v[6].len != 64 * n
+        || v[7].len != 64 * n || v[8].len != 32 * n * m || v[9].len != 32 * n * m || v[10].len != 64 * n
+        || v[11].len != 64 * n) {
+        release_all(v, 12);
+        PyBuffer_Release(&gray);
+        PyErr_SetString(PyExc_ValueError, "refine_pass: arrays of mismatched sizes");
+        return NULL;
+    }
+    Image im = {(const unsigned char *)gray.buf, gray.shape[1], gray.shape[0], gray.strides[0]};
+    Profiles pr = {(const double *)v[2].buf, (const double *)v[3].buf, m, p, halfwidth_q, max_half, plateau_min_q,
+                   min_contrast, max_offset, cells};
+    double *pts = (double *)v[4].buf, *ideal = (double *)v[10].buf, *image = (double *)v[11].buf;
+    int fine;
+    Py_BEGIN_ALLOW_THREADS
+    fine = measure_faces(&im, (const double *)v[0].buf, n, &pr, &lens_i, pts, (unsigned char *)v[5].buf)
+           && fit_edges(pts, (const unsigned char *)v[5].buf, 4 * n, m, (double *)v[6].buf, (double *)v[7].buf,
+                        (double *)v[8].buf, (double *)v[9].buf);
+    if (fine) {
+        corners_of((const double *)v[6].buf, (const double *)v[7].buf, (const double *)v[8].buf, n, m,
+                   (const double *)v[1].buf, ideal);
+        memcpy(image, ideal, sizeof(double) * (size_t)(8 * n));
+        if (lens_o.table)
+            for (Py_ssize_t i = 0; i < 4 * n; i++)
+                lens_apply(&lens_o, image + 2 * i, image + 2 * i + 1);
+    }
+    Py_END_ALLOW_THREADS
+    release_all(v, 12);
+    PyBuffer_Release(&gray);
+    if (!fine)
+        return PyErr_NoMemory();
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
+    {"refine_pass", refine_pass, METH_VARARGS, "One edge pass of MarkerDetector.track (see vision/edges.py)."},
     {"refine", refine, METH_VARARGS, "Gauss-Newton pose refinement (see vision/pose.py)."},
     {"lookup", lookup, METH_VARARGS, "Points moved in place by a LensMap table (see vision/edges.py)."},
     {"corners", corners, METH_VARARGS, "EdgeFit.corners (see vision/edges.py)."},

@@ -216,20 +216,14 @@ class MarkerDetector:
             predicted, marker_ids = predicted[keep], [marker_ids[i] for i in keep]
             if not marker_ids:
                 return []
-        edge_pts, good = self._edge_pass(gray, predicted, PREDICTED_HALFWIDTH_Q, coarse=True)
-        fit = EdgeFit(edge_pts, good)
-        ideal0 = fit.corners(self._undistort(predicted))
+        fit, ideal0, image0 = self._pass(gray, predicted, self._undistort(predicted), PREDICTED_HALFWIDTH_Q, coarse=True)
         enough = fit.w.sum(axis=-1).min(axis=-1) >= 3
-        image0 = self._distort(ideal0)
         # two passes of the usual width: the area under a profile is exact for an edge near its
         # middle, and the wide pass leaves it up to ~q/10 off (after one pass the reference's
         # corners were 0.05 px further from the truth than from ArUco's start, after two 0.01)
         ideal, image = ideal0, image0
         for _ in range(fine_passes):
-            edge_pts, good = self._edge_pass(gray, image)
-            fit = EdgeFit(edge_pts, good)
-            ideal = fit.corners(ideal)
-            image = self._distort(ideal)
+            fit, ideal, image = self._pass(gray, image, ideal)
         side = np.sqrt(((image0 - image0[:, NEXT]) ** 2).sum(axis=2)).mean(axis=1)
         move = np.sqrt(((image - image0) ** 2).sum(axis=2)).max(axis=1)
         ok = (enough & (fit.w.sum(axis=-1).min(axis=-1) >= 4) & (fit.edge_rms_px().max(axis=1) <= EDGE_SCATTER_PX)
@@ -293,10 +287,7 @@ class MarkerDetector:
         # quads found on a decimated image start a few pixels off: one more pass brings them in
         passes = self.options.passes + (1 if found_at is not None and np.any(found_at > 1.5) else 0)
         for _ in range(passes):
-            edge_pts, good = self._edge_pass(gray, image_pts)
-            fit = EdgeFit(edge_pts, good)
-            ideal_pts = fit.corners(ideal_pts)
-            image_pts = self._distort(ideal_pts)
+            fit, ideal_pts, image_pts = self._pass(gray, image_pts, ideal_pts)
         sigma = fit.corner_sigma_px(self._corner_gain)
         # Corner checks. A refined corner that moved more than REFINE_MAX_MOVE_Q grid cells, an edge
         # whose points scatter about their line, or a quad that is no perspective view of a square
@@ -372,6 +363,15 @@ class MarkerDetector:
         if fits[best] > FIT_REJECT_FACTOR * limit:
             return None
         return cands[best], float(fits[best])
+
+    def _pass(self, gray: np.ndarray, image_pts: np.ndarray, fallback: np.ndarray, halfwidth_q: float | None = None,
+              coarse: bool = False) -> tuple[EdgeFit, np.ndarray, np.ndarray]:
+        """One refinement pass from quads `image_pts`: the fit, and the new corners ideal and in the frame
+        (`fallback`, ideal, where two edges do not cross)."""
+        hq = self.options.profile_halfwidth_q if halfwidth_q is None else halfwidth_q
+        profiles = self._coarse if coarse else self._fine
+        return profiles.corners_pass(gray, image_pts, fallback, hq, 12.0 * hq / self.options.profile_halfwidth_q,
+                                     self.lens)
 
     def _edge_pass(self, gray: np.ndarray, image_pts: np.ndarray,
                    halfwidth_q: float | None = None, coarse: bool = False) -> tuple[np.ndarray, np.ndarray]:

@@ -165,6 +165,31 @@ class EdgeProfiles:
         return pts, good
 
 
+    def corners_pass(self, gray: np.ndarray, image_pts: np.ndarray, fallback: np.ndarray, halfwidth_q: float,
+                     max_half_px: float, lens: LensMap) -> tuple["EdgeFit", np.ndarray, np.ndarray]:
+        """One refinement pass: the edges measured from quads `image_pts` (frame pixels), their lines,
+        and the corners where they cross, ideal and in the frame (`fallback`, ideal, where an edge pair
+        does not cross). One kernel call where it is built."""
+        if compiled is None:
+            pts, good = self.measure(gray, image_pts, halfwidth_q, max_half_px, lens)
+            fit = EdgeFit(pts, good)
+            ideal = fit.corners(fallback)
+            return fit, ideal, lens.distort(ideal)
+        n, m = len(image_pts), len(self.along)
+        pts, good = np.empty((n, 4, m, 2)), np.empty((n, 4, m), np.bool_)
+        c, d, w, r = np.empty((n, 4, 2)), np.empty((n, 4, 2)), np.empty((n, 4, m)), np.empty((n, 4, m))
+        ideal, image = np.empty((n, 4, 2)), np.empty((n, 4, 2))
+        if gray.strides[1] != 1:
+            gray = np.ascontiguousarray(gray)
+        identity = lens.identity
+        compiled.refine_pass(gray, np.ascontiguousarray(image_pts, np.float64), np.ascontiguousarray(fallback, np.float64),
+                             self.along, self.across, float(halfwidth_q), float(max_half_px), self.cells,
+                             MARKER_PLATEAU_MIN_Q_PX, MIN_CONTRAST, MAX_OFFSET, None if identity else lens.to_ideal,
+                             None if identity else lens.to_image, lens.pad, float(lens.step), pts, good, c, d, w, r,
+                             ideal, image)
+        return EdgeFit.of(pts, c, d, w, r), ideal, image
+
+
 _TURN = np.array([1.0, -1.0])  # (ey, ex) * _TURN = (ey, -ex): the edge direction turned by -90 degrees
 
 
@@ -234,6 +259,13 @@ class EdgeFit:
         c, d = self._fit(self.w)
         self.r = self._distance(c, d)
         self.c, self.d = c + self._origin, d
+
+    @classmethod
+    def of(cls, pts: np.ndarray, c: np.ndarray, d: np.ndarray, w: np.ndarray, r: np.ndarray) -> "EdgeFit":
+        """A fit the kernel made (EdgeProfiles.corners_pass)."""
+        fit = cls.__new__(cls)
+        fit.pts, fit.c, fit.d, fit.w, fit.r = pts, c, d, w, r
+        return fit
 
     def _fit(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Centroids (n, 4, 2, relative to each edge's origin) and directions of the weighted TLS lines."""

@@ -32,6 +32,7 @@ FACING_DEG = 70.0  # a tracked bracelet's faces turned this far toward the camer
 
 
 _ZERO3 = np.zeros(3)
+_NEXT = np.array([1, 2, 3, 0])  # x[:, _NEXT]: each corner's next, as np.roll(x, -1, axis=1) at a tenth of the cost
 
 
 class FrameSizeError(ValueError):
@@ -72,6 +73,7 @@ class Tracker:
         self._last_t: int | None = None
         self._turn = 0  # whose faces turning into view are looked for this frame (_detect)
         self._lost: set[str] = set()  # objects being searched for by the acquisition sweep
+        self._edge_on: set[int] = set()  # this frame's faces seen nearly edge-on (_detect)
         self._cam_prev: tuple[int | None, dict[str, tuple]] = (None, {})  # last frame's camera-frame positions
         self._min_face_mm = min(f.size for m in markers.objects for f in m.faces)
         # faces re-found from their predictions: all of them; the reference's, which every position
@@ -248,8 +250,13 @@ class Tracker:
             # the smallest configured face at the scale of the farthest marker found (its longest
             # side: a face seen obliquely is foreshortened across, not along, the turn)
             quads = np.array([d.image for d in found])
-            sides = np.sqrt(((quads - np.roll(quads, 1, axis=1)) ** 2).sum(axis=2)).max(axis=1)
+            all_sides = np.sqrt(((quads - quads[:, _NEXT]) ** 2).sum(axis=2))
+            sides = all_sides.max(axis=1)
             self.search.smallest_face_px = float((sides / self._face_mm[[d.id for d in found]]).min()) * self._min_face_mm
+            # faces seen nearly edge-on, which a bracelet's fit leaves out (_state, detect.MIN_FORESHORTENING)
+            self._edge_on = {found[i].id for i in np.flatnonzero(all_sides.min(axis=1) < MIN_FORESHORTENING * sides)}
+        else:
+            self._edge_on = set()
         return found
 
     def _predicted_corners(self, t: int, among: set[int] | frozenset[int]) -> tuple[list[int], np.ndarray, set[int]]:
@@ -326,11 +333,11 @@ class Tracker:
     def _state(self, model: RigidModel, by_object: dict[str, list[Detection]], ref: ReferenceEstimate | None,
                t: int, exposure_us: int) -> "ObjectState | _Positioned":
         dets = by_object.get(model.name, [])
-        if len(dets) > 1:
+        if len(dets) > 1 and self._edge_on:
             # a face seen nearly edge-on bends a bracelet's fit more than it adds (detect.MIN_FORESHORTENING)
-            square = foreshortening(np.array([d.image for d in dets])) >= MIN_FORESHORTENING
-            if square.any() and not square.all():
-                dets = [d for d, ok in zip(dets, square) if ok]
+            square = [d for d in dets if d.id not in self._edge_on]
+            if square and len(square) < len(dets):
+                dets = square
         track = self._tracks[model.name]
         near = track.filter.predict(t) if track.filter.updates >= 2 and track.alive(t) else None
         found = self.solver.solve(model, dets, t, near)

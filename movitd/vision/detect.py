@@ -210,7 +210,7 @@ class MarkerDetector:
         # faces predicted too small (far, or turned nearly edge-on) are left to the windows before
         # any profile is spent on them
         sides = np.sqrt(((predicted - predicted[:, NEXT]) ** 2).sum(axis=2))
-        big = (sides.mean(axis=1) >= TRACK_MIN_SIDE_PX) & (sides.min(axis=1) >= MIN_FORESHORTENING * sides.max(axis=1))
+        big = (sides.sum(axis=1) >= 4 * TRACK_MIN_SIDE_PX) & (sides.min(axis=1) >= MIN_FORESHORTENING * sides.max(axis=1))
         if not big.all():
             keep = np.flatnonzero(big)
             predicted, marker_ids = predicted[keep], [marker_ids[i] for i in keep]
@@ -224,7 +224,7 @@ class MarkerDetector:
         ideal, image = ideal0, image0
         for _ in range(fine_passes):
             fit, ideal, image = self._pass(gray, image, ideal)
-        side = np.sqrt(((image0 - image0[:, NEXT]) ** 2).sum(axis=2)).mean(axis=1)
+        side = np.sqrt(((image0 - image0[:, NEXT]) ** 2).sum(axis=2)).sum(axis=1) * 0.25
         move = np.sqrt(((image - image0) ** 2).sum(axis=2)).max(axis=1)
         ok = (enough & (fit.w.sum(axis=-1).min(axis=-1) >= 4) & (fit.edge_rms_px().max(axis=1) <= EDGE_SCATTER_PX)
               & (move <= REFINE_MAX_MOVE_Q * side / self._cells) & (side >= TRACK_MIN_SIDE_PX))

@@ -61,12 +61,13 @@ def _residuals(obj: np.ndarray, img: np.ndarray, pose: Pose, k: np.ndarray) -> n
 
 
 def _rms(obj: np.ndarray, img: np.ndarray, pose: Pose, k: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(_residuals(obj, img, pose, k) ** 2)))
+    r = _residuals(obj, img, pose, k)
+    return math.sqrt(float(r @ r) / len(r))  # (np.mean's wrapper costs more than the arithmetic here)
 
 
 def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     """Angle of the rotation between two rotation matrices, in degrees."""
-    c = (np.trace(a.T @ b) - 1.0) / 2.0
+    c = (float(np.vdot(a, b)) - 1.0) / 2.0  # trace(aᵀb), without the product matrix
     return math.degrees(math.acos(min(max(c, -1.0), 1.0)))
 
 
@@ -209,8 +210,9 @@ class PoseSolver:
             # so one short LM from it is the answer whenever it fits every face (no IPPE per face, no scoring)
             seed = prior if near is None else Pose(prior.R, np.asarray(near, np.float64))
             pose, residuals = refine_lm(obj, img, self.k, seed, NEAR_SEED_LM)
-            if pose.t[2] > 0 and residuals.reshape(-1, 4).mean(axis=1).max() <= TRACKED_FIT_PX:
-                return ObjectPose(pose, float(np.sqrt(np.mean(residuals ** 2))), tuple(d.id for d in detections))
+            if pose.t[2] > 0 and residuals.reshape(-1, 4).sum(axis=1).max() <= 4 * TRACKED_FIT_PX:
+                return ObjectPose(pose, math.sqrt(float(residuals @ residuals) / len(residuals)),
+                                  tuple(d.id for d in detections))
         # candidates: both IPPE solutions of every face, carried to the bracelet frame, and the prior
         if len(faces) == 1:
             # one face: IPPE's own error is its fit over these very corners (per coordinate, so x sqrt 2)
@@ -232,14 +234,14 @@ class PoseSolver:
         used = list(range(len(faces)))
         if len(faces) > 1:
             # drop a face that disagrees with the others, then refit
-            per_face = residuals.reshape(-1, 4).mean(axis=1)
+            per_face = residuals.reshape(-1, 4).sum(axis=1) * 0.25
             worst = int(np.argmax(per_face))
             if per_face[worst] > FACE_OUTLIER_PX:
                 used = [i for i in used if i != worst]
                 obj = np.concatenate([faces[i].corners for i in used])
                 img = np.concatenate([detections[i].ideal for i in used])
                 pose, residuals = self._refine(obj, img, pose)
-        err = float(np.sqrt(np.mean(residuals ** 2)))
+        err = math.sqrt(float(residuals @ residuals) / len(residuals))
         if pose.t[2] <= 0:
             return None
         if len(used) == 1 and view_angle_deg(faces[used[0]], pose) > MAX_SINGLE_FACE_VIEW_DEG:

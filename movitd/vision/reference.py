@@ -327,14 +327,14 @@ class ReferenceTracker:
         info = np.empty((6, 6))
         pose, res = self._refine(seed, used, IPPE_SEED_LM, info)  # IPPE's seed is within a fraction of a pixel
         if len(used) > 1:
-            per_face = np.sqrt((res.reshape(-1, 4) ** 2).mean(axis=1))
+            per_face = np.sqrt((res.reshape(-1, 4) ** 2).sum(axis=1) * 0.25)
             worst = int(np.argmax(per_face))
             if per_face[worst] > self.options.max_reproj_px:
                 used = [d for i, d in enumerate(used) if i != worst]
                 pose, res = self._refine(pose, used, FULL_LM, info)
         if pose.t[2] <= 0:
             return None
-        per_face = np.sqrt((res.reshape(-1, 4) ** 2).mean(axis=1))
+        per_face = np.sqrt((res.reshape(-1, 4) ** 2).sum(axis=1) * 0.25)
         return _Fit(pose, float(np.sum(res ** 2)), len(res), tuple(d.id for d in used), float(per_face.max()), info)
 
     def _view_deg(self, pose: Pose, marker_id: int) -> float:

@@ -154,7 +154,7 @@ def corner_sigma_px(detector_sigmas: list[float | None], rms_px: float | None, n
     allowance their own residual showed was not there).
     """
     measured = [s for s in detector_sigmas if s is not None]
-    edges = float(np.sqrt(np.mean(np.square(measured)))) if measured else 0.0
+    edges = math.sqrt(sum(s * s for s in measured) / len(measured)) if measured else 0.0
     pooled = noise.sigma_px if noise is not None else 0.0
     prior_sq = max(floor_px, edges, pooled) ** 2 + (BLUR_SIGMA_SHARE * blur_px) ** 2
     dof = max(2 * n_corners - 6, 0)

@@ -323,7 +323,8 @@ class Tracker:
         positioned = [(name, s) for name, s in states.items() if isinstance(s, _Positioned)]
         if positioned:
             sigmas = object_sigmas_mm([s.corners for _, s in positioned], [s.pose for _, s in positioned],
-                                      [s.sigma_px for _, s in positioned], ref.pose, ref.cov, self.solver.k)
+                                      [s.sigma_px for _, s in positioned], ref.pose, ref.cov, self.solver.k,
+                                      [s.info for _, s in positioned])
             for (name, s), sigma in zip(positioned, sigmas):
                 states[name] = ObjectState(True, s.pos, s.faces, s.reproj_px, s.cam, sigma_mm=float(sigma),
                                            speed_mm_s=s.speed, too_fast=s.too_fast)
@@ -353,7 +354,8 @@ class Tracker:
         corners = np.concatenate([model.face(i).corners for i in found.faces])
         sigma_px = corner_sigma_px([d.sigma_px for d in dets if d.id in found.faces], found.reproj_px, len(corners),
                                    blur_px(speed, exposure_us, float(found.pose.t[2]), self.solver.k))
-        return _Positioned(pos, found.faces, found.reproj_px, cam, speed, too_fast, found.pose, corners, sigma_px)
+        return _Positioned(pos, found.faces, found.reproj_px, cam, speed, too_fast, found.pose, corners, sigma_px,
+                           found.info)
 
     def _marker_poses(self, detections: list[Detection]) -> tuple[MarkerPose, ...]:
         out = []
@@ -378,6 +380,7 @@ class _Positioned:
     pose: Pose
     corners: np.ndarray
     sigma_px: float
+    info: np.ndarray | None  # the fit's JᵀJ (PoseSolver), when it has one
 
 
 def _unreferenced(o: ObjectState) -> ObjectState:

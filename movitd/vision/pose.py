@@ -42,6 +42,7 @@ class ObjectPose:
     pose: Pose  # object -> camera
     reproj_px: float  # RMS over the corners used
     faces: tuple[int, ...]  # marker ids used
+    info: np.ndarray | None = None  # JᵀJ of the fit at the pose, when it came from refine_lm (its covariance)
 
 
 def rvec_of(R: np.ndarray) -> np.ndarray:
@@ -209,10 +210,11 @@ class PoseSolver:
             # tracked, and two faces settle the ambiguity: the last pose is already in the right basin,
             # so one short LM from it is the answer whenever it fits every face (no IPPE per face, no scoring)
             seed = prior if near is None else Pose(prior.R, np.asarray(near, np.float64))
-            pose, residuals = refine_lm(obj, img, self.k, seed, NEAR_SEED_LM)
+            info = np.empty((6, 6))
+            pose, residuals = refine_lm(obj, img, self.k, seed, NEAR_SEED_LM, info)
             if pose.t[2] > 0 and residuals.reshape(-1, 4).sum(axis=1).max() <= 4 * TRACKED_FIT_PX:
                 return ObjectPose(pose, math.sqrt(float(residuals @ residuals) / len(residuals)),
-                                  tuple(d.id for d in detections))
+                                  tuple(d.id for d in detections), info)
         # candidates: both IPPE solutions of every face, carried to the bracelet frame, and the prior
         if len(faces) == 1:
             # one face: IPPE's own error is its fit over these very corners (per coordinate, so x sqrt 2)
@@ -230,7 +232,8 @@ class PoseSolver:
         _, pose = _disambiguate(scored, prior if len(faces) == 1 else None)
         # one face: its own IPPE pose is within a fraction of a pixel; more: a seed from one face
         # may leave the others pixels off
-        pose, residuals = refine_lm(obj, img, self.k, pose, NEAR_SEED_LM if len(faces) == 1 else FULL_LM)
+        info = np.empty((6, 6))
+        pose, residuals = refine_lm(obj, img, self.k, pose, NEAR_SEED_LM if len(faces) == 1 else FULL_LM, info)
         used = list(range(len(faces)))
         if len(faces) > 1:
             # drop a face that disagrees with the others, then refit
@@ -240,16 +243,13 @@ class PoseSolver:
                 used = [i for i in used if i != worst]
                 obj = np.concatenate([faces[i].corners for i in used])
                 img = np.concatenate([detections[i].ideal for i in used])
-                pose, residuals = self._refine(obj, img, pose)
+                pose, residuals = refine_lm(obj, img, self.k, pose, FULL_LM, info)
         err = math.sqrt(float(residuals @ residuals) / len(residuals))
         if pose.t[2] <= 0:
             return None
         if len(used) == 1 and view_angle_deg(faces[used[0]], pose) > MAX_SINGLE_FACE_VIEW_DEG:
             return None
-        return ObjectPose(pose, err, tuple(detections[i].id for i in used))
-
-    def _refine(self, obj: np.ndarray, img: np.ndarray, pose: Pose) -> tuple[Pose, np.ndarray]:
-        return refine_lm(obj, img, self.k, pose)
+        return ObjectPose(pose, err, tuple(detections[i].id for i in used), info)
 
     def _prototype(self, model: RigidModel, detections: list[Detection]) -> ObjectPose | None:
         """The dissertation's method: SOLVEPNP_ITERATIVE on one marker (the largest in view)."""

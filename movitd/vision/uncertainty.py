@@ -176,36 +176,19 @@ def object_sigma_mm(corners: np.ndarray, pose: Pose, sigma_px: float, ref: Pose,
 
 
 def object_sigmas_mm(corners: list[np.ndarray], poses: list[Pose], sigma_px: list[float], ref: Pose,
-                     ref_cov: np.ndarray, k: np.ndarray) -> np.ndarray:
+                     ref_cov: np.ndarray, k: np.ndarray, infos: list[np.ndarray | None] | None = None) -> np.ndarray:
     """object_sigma_mm for several objects at once (one frame's limbs and singles).
 
     The same algebra as pose_covariance, in_reference_covariance and radius68, batched over the
     objects (their corners padded to the longest with zero weight): a few dozen array calls for the
-    frame instead of as many per object.
+    frame instead of as many per object. `infos`: each fit's own JᵀJ (vision/pose.refine_lm), when
+    every object has one: then no Jacobian is built here at all.
     """
-    n = max(len(c) for c in corners)
-    obj = np.zeros((len(corners), n, 3))
-    mask = np.zeros((len(corners), n))
-    for i, c in enumerate(corners):
-        obj[i, :len(c)] = c
-        mask[i, :len(c)] = 1.0
-    R = np.array([p.R for p in poses])
     t = np.array([p.t for p in poses], dtype=np.float64)
-    p = obj @ R.transpose(0, 2, 1) + t[:, None, :]  # (m, n, 3) camera frame
-    z = p[..., 2]
-    fx, fy = k[0, 0], k[1, 1]
-    du = np.zeros(p.shape[:2] + (2, 3))  # d(pixels)/d(camera point)
-    du[..., 0, 0] = fx / z
-    du[..., 0, 2] = -fx * p[..., 0] / z ** 2
-    du[..., 1, 1] = fy / z
-    du[..., 1, 2] = -fy * p[..., 1] / z ** 2
-    du *= mask[..., None, None]
-    sk = np.zeros(p.shape[:2] + (3, 3))  # skew(X)ᵀ for every corner
-    sk[..., 0, 1], sk[..., 0, 2] = -obj[..., 2], obj[..., 1]
-    sk[..., 1, 0], sk[..., 1, 2] = obj[..., 2], -obj[..., 0]
-    sk[..., 2, 0], sk[..., 2, 1] = -obj[..., 1], obj[..., 0]
-    j = np.concatenate([du @ (-R[:, None] @ sk), du], axis=-1).reshape(len(corners), -1, 6)
-    info = j.transpose(0, 2, 1) @ j
+    if infos is not None and all(i is not None for i in infos):
+        info = np.array(infos)
+    else:
+        info = _information(corners, poses, t, k)
     try:
         cov_t = np.linalg.inv(info)[:, 3:, 3:]
     except np.linalg.LinAlgError:
@@ -221,6 +204,32 @@ def object_sigmas_mm(corners: list[np.ndarray], poses: list[Pose], sigma_px: lis
     a[:, :, 3:] = -rt
     cov = rt @ cov_t @ ref.R + a @ ref_cov @ a.transpose(0, 2, 1)
     return radii68(cov)
+
+
+def _information(corners: list[np.ndarray], poses: list[Pose], t: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """JᵀJ (m, 6, 6) of each object's corners at its pose (projection_jacobian, batched)."""
+    n = max(len(c) for c in corners)
+    obj = np.zeros((len(corners), n, 3))
+    mask = np.zeros((len(corners), n))
+    for i, c in enumerate(corners):
+        obj[i, :len(c)] = c
+        mask[i, :len(c)] = 1.0
+    R = np.array([p.R for p in poses])
+    p = obj @ R.transpose(0, 2, 1) + t[:, None, :]  # (m, n, 3) camera frame
+    z = p[..., 2]
+    fx, fy = k[0, 0], k[1, 1]
+    du = np.zeros(p.shape[:2] + (2, 3))  # d(pixels)/d(camera point)
+    du[..., 0, 0] = fx / z
+    du[..., 0, 2] = -fx * p[..., 0] / z ** 2
+    du[..., 1, 1] = fy / z
+    du[..., 1, 2] = -fy * p[..., 1] / z ** 2
+    du *= mask[..., None, None]
+    sk = np.zeros(p.shape[:2] + (3, 3))  # skew(X)ᵀ for every corner
+    sk[..., 0, 1], sk[..., 0, 2] = -obj[..., 2], obj[..., 1]
+    sk[..., 1, 0], sk[..., 1, 2] = obj[..., 2], -obj[..., 0]
+    sk[..., 2, 0], sk[..., 2, 1] = -obj[..., 1], obj[..., 0]
+    j = np.concatenate([du @ (-R[:, None] @ sk), du], axis=-1).reshape(len(corners), -1, 6)
+    return j.transpose(0, 2, 1) @ j
 
 
 def radii68(cov: np.ndarray) -> np.ndarray:

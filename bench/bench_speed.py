@@ -21,7 +21,9 @@ measured here: there is no Pi on this machine).
 
 The script also pins itself to one core (sched_setaffinity) and sets cv2.setNumThreads(1).
 Cost is the tracking thread's CPU time (time.thread_time): on a machine shared with other work,
-wall time also counts the time the core spent on someone else.
+wall time also counts the time the core spent on someone else. The frames are rendered first and
+each method then runs over all of them in turn (interleaved per frame, the prototype's full-frame
+search evicted movitd's working set from the caches every frame, which the robot never sees).
 """
 
 from __future__ import annotations
@@ -112,24 +114,25 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
     stages: dict[str, float] = {}
     for seed in range(seeds):
         cfg, cal, renderer, markers, trackers = scene(seed, size, gain, exposure_us, distances[seed % len(distances)])
-        recorded = []
-        for frame, truth in frames(renderer, n, exposure_us, gain):
-            recorded.append(frame)
-            eligible = visible_objects(renderer, markers, truth, cal.size)
-            for m, tracker in trackers.items():
-                with kernel(m):
+        # the frames rendered first, then each method over all of them in turn: one method's working
+        # set does not evict another's from the caches between frames, as it would not on the robot
+        recorded = [(frame, truth, visible_objects(renderer, markers, truth, cal.size))
+                    for frame, truth in frames(renderer, n, exposure_us, gain)]
+        for m, tracker in trackers.items():
+            with kernel(m):
+                for frame, truth, eligible in recorded:
                     t0 = time.thread_time()
                     record = tracker.process(frame)
                     dt = time.thread_time() - t0
-                ms[m].append(1e3 * dt)
-                scores[m].add(record, truth, eligible, dt)
+                    ms[m].append(1e3 * dt)
+                    scores[m].add(record, truth, eligible, dt)
         # Python-level calls per frame: a second pass over the same frames under cProfile
         for m in METHODS:
             tracker = scene(seed, size, gain, exposure_us, distances[seed % len(distances)])[4][m]
             prof = cProfile.Profile()
             with kernel(m):
                 prof.enable()
-                for frame in recorded:
+                for frame, _, _ in recorded:
                     tracker.process(frame)
                 prof.disable()
             st = pstats.Stats(prof)

@@ -40,6 +40,9 @@ TRACK_MIN_SIDE_PX = 30.0
 # edges' profiles lie in the blur, its corners came out 1-1.4 px off at 73-81 degrees, and the
 # bracelet fitted over it moved ~8 mm as it turned away (a speed spike, tests/test_motion.py)
 MIN_FORESHORTENING = 0.4
+# the fine passes may move a re-found face's corners this far (grid cells) from where the coarse pass
+# put them: an oblique face's coarse corners are off by up to half a cell, and its code is checked anyway
+TRACK_MAX_MOVE_Q = 0.5
 COARSE_SAMPLES_PER_EDGE = 6  # track()'s first, wide pass only brings the corners near: half the profiles
 COARSE_PROFILE_SAMPLES = 13
 CODE_MIN_CONTRAST = 25.0  # grey levels between the code's white and black cells
@@ -227,7 +230,7 @@ class MarkerDetector:
         side = np.sqrt(((image0 - image0[:, NEXT]) ** 2).sum(axis=2)).sum(axis=1) * 0.25
         move = np.sqrt(((image - image0) ** 2).sum(axis=2)).max(axis=1)
         ok = (enough & (fit.w.sum(axis=-1).min(axis=-1) >= 4) & (fit.edge_rms_px().max(axis=1) <= EDGE_SCATTER_PX)
-              & (move <= REFINE_MAX_MOVE_Q * side / self._cells) & (side >= TRACK_MIN_SIDE_PX))
+              & (move <= TRACK_MAX_MOVE_Q * side / self._cells) & (side >= TRACK_MIN_SIDE_PX))
         if not ok.any():
             return []
         ok &= self.code_matches(gray, image, marker_ids)

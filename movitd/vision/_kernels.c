@@ -176,6 +176,51 @@ typedef struct {
     int cells;
 } Profiles;
 
+static void release_all(Py_buffer *views, int count)
+{
+    for (int i = 0; i < count; i++)
+        PyBuffer_Release(&views[i]);
+}
+
+static int get_all(PyObject **objs, Py_buffer *views, const int *writable, int count)
+{
+    /* C-contiguous buffers of every object, or none (and an exception) */
+    for (int i = 0; i < count; i++) {
+        if (PyObject_GetBuffer(objs[i], &views[i], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable[i] ? PyBUF_WRITABLE : 0)) < 0) {
+            release_all(views, i);
+            return 0;
+        }
+    }
+    return 1;
+}
+
+static int get_gray(PyObject *obj, Py_buffer *view, Image *im)
+{
+    /* a 2-d uint8 frame whose rows are contiguous (a camera's Y plane may pad them) */
+    if (PyObject_GetBuffer(obj, view, PyBUF_STRIDED_RO) < 0)
+        return 0;
+    if (view->ndim != 2 || view->itemsize != 1 || view->strides[1] != 1) {
+        PyBuffer_Release(view);
+        PyErr_SetString(PyExc_ValueError, "gray: a 2-d uint8 image with contiguous rows");
+        return 0;
+    }
+    im->img = (const unsigned char *)view->buf;
+    im->w = view->shape[1];
+    im->h = view->shape[0];
+    im->stride = view->strides[0];
+    return 1;
+}
+
+static int check_sizes(Py_buffer *v, const Py_ssize_t *bytes, int count, const char *what)
+{
+    for (int i = 0; i < count; i++)
+        if (bytes[i] >= 0 && v[i].len != bytes[i]) {
+            PyErr_Format(PyExc_ValueError, "%s: argument %d has %zd bytes, not %zd", what, i, v[i].len, bytes[i]);
+            return 0;
+        }
+    return 1;
+}
+
 static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const Profiles *pr, const Lens *lens_p,
                          double *out, unsigned char *ok)
 {
@@ -284,65 +329,44 @@ static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const P
 }
 
 /* measure(gray, quads, along, across, halfwidth_q, max_half_px, cells, plateau_min_q, min_contrast,
- *         max_offset, out_pts, out_good): see EdgeProfiles.measure (before the lens) */
+ *         max_offset, to_ideal, pad, step, out_pts, out_good): EdgeProfiles.measure */
 static PyObject *measure(PyObject *self, PyObject *args)
 {
-    PyObject *o_gray, *o_quads, *o_along, *o_across, *o_pts, *o_good, *o_table;
+    PyObject *o_gray, *o_table, *o[6];  /* quads along across | pts good */
     double halfwidth_q, max_half, plateau_min_q, min_contrast, max_offset, pad, step;
     int cells;
-    if (!PyArg_ParseTuple(args, "OOOOddidddOddOO", &o_gray, &o_quads, &o_along, &o_across, &halfwidth_q, &max_half,
-                          &cells, &plateau_min_q, &min_contrast, &max_offset, &o_table, &pad, &step, &o_pts, &o_good))
+    if (!PyArg_ParseTuple(args, "OOOOddidddOddOO", &o_gray, &o[0], &o[1], &o[2], &halfwidth_q, &max_half, &cells,
+                          &plateau_min_q, &min_contrast, &max_offset, &o_table, &pad, &step, &o[3], &o[4]))
         return NULL;
-    Py_buffer gray, quads, along, across, pts, good, tv;
+    static const int writable[5] = {0, 0, 0, 1, 1};
+    Py_buffer gray, tv, v[5];
     Lens lens;
-    int have_lens = get_lens(o_table, pad, step, &tv, &lens);
-    if (have_lens < 0)
+    Image im;
+    int have = get_lens(o_table, pad, step, &tv, &lens);
+    if (have < 0)
         return NULL;
-    if (PyObject_GetBuffer(o_gray, &gray, PyBUF_STRIDED_RO) < 0) {
-        if (have_lens) PyBuffer_Release(&tv);
+    if (have) PyBuffer_Release(&tv);  /* kept alive by the caller's reference for the call's length */
+    if (!get_gray(o_gray, &gray, &im))
         return NULL;
-    }
-    if (have_lens) PyBuffer_Release(&tv);  /* the table outlives the call (LensMap keeps it): read it unheld */
-    if (gray.ndim != 2 || gray.itemsize != 1 || gray.strides[1] != 1) {
-        PyBuffer_Release(&gray);
-        PyErr_SetString(PyExc_ValueError, "gray: a 2-d uint8 image with contiguous rows");
-        return NULL;
-    }
-    if (get(o_quads, &quads, PyBUF_C_CONTIGUOUS, 8, -1, "quads") < 0) {
+    if (!get_all(o, v, writable, 5)) {
         PyBuffer_Release(&gray);
         return NULL;
     }
-    Py_ssize_t n = quads.len / (8 * 8);
-    if (get(o_along, &along, PyBUF_C_CONTIGUOUS, 8, -1, "along") < 0) {
-        PyBuffer_Release(&gray); PyBuffer_Release(&quads);
-        return NULL;
+    Py_ssize_t n = v[0].len / 64, m = v[1].len / 8, p = v[2].len / 8;
+    const Py_ssize_t bytes[5] = {-1, -1, -1, 64 * n * m, 4 * n * m};
+    int fine = check_sizes(v, bytes, 5, "measure");
+    if (fine) {
+        Profiles pr = {(const double *)v[1].buf, (const double *)v[2].buf, m, p, halfwidth_q, max_half, plateau_min_q,
+                       min_contrast, max_offset, cells};
+        Py_BEGIN_ALLOW_THREADS
+        fine = measure_faces(&im, (const double *)v[0].buf, n, &pr, &lens, (double *)v[3].buf, (unsigned char *)v[4].buf);
+        Py_END_ALLOW_THREADS
+        if (!fine) PyErr_NoMemory();
     }
-    Py_ssize_t m = along.len / 8;
-    if (get(o_across, &across, PyBUF_C_CONTIGUOUS, 8, -1, "across") < 0) {
-        PyBuffer_Release(&gray); PyBuffer_Release(&quads); PyBuffer_Release(&along);
-        return NULL;
-    }
-    Py_ssize_t p = across.len / 8;
-    if (get(o_pts, &pts, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, n * 4 * m * 2, "out_pts") < 0) {
-        PyBuffer_Release(&gray); PyBuffer_Release(&quads); PyBuffer_Release(&along); PyBuffer_Release(&across);
-        return NULL;
-    }
-    if (get(o_good, &good, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 1, n * 4 * m, "out_good") < 0) {
-        PyBuffer_Release(&gray); PyBuffer_Release(&quads); PyBuffer_Release(&along); PyBuffer_Release(&across);
-        PyBuffer_Release(&pts);
-        return NULL;
-    }
-    Image im = {(const unsigned char *)gray.buf, gray.shape[1], gray.shape[0], gray.strides[0]};
-    Profiles pr = {(const double *)along.buf, (const double *)across.buf, m, p, halfwidth_q, max_half, plateau_min_q,
-                   min_contrast, max_offset, cells};
-    int fine;
-    Py_BEGIN_ALLOW_THREADS
-    fine = measure_faces(&im, (const double *)quads.buf, n, &pr, &lens, (double *)pts.buf, (unsigned char *)good.buf);
-    Py_END_ALLOW_THREADS
-    PyBuffer_Release(&gray); PyBuffer_Release(&quads); PyBuffer_Release(&along); PyBuffer_Release(&across);
-    PyBuffer_Release(&pts); PyBuffer_Release(&good);
+    release_all(v, 5);
+    PyBuffer_Release(&gray);
     if (!fine)
-        return PyErr_NoMemory();
+        return NULL;
     Py_RETURN_NONE;
 }
 
@@ -411,50 +435,32 @@ static int fit_edges(const double *P, const unsigned char *G, Py_ssize_t edges, 
     return 1;
 }
 
-/* fit(pts, good, out_c, out_d, out_w, out_r): see EdgeFit (lines through (n, 4, m, 2) edge points,
+/* fit(pts, good, out_c, out_d, out_w, out_r): EdgeFit (lines through (n, 4, m, 2) edge points,
  * one round of outlier rejection at 3x the median distance, then the kept points' distances) */
 static PyObject *fit(PyObject *self, PyObject *args)
 {
-    PyObject *o_pts, *o_good, *o_c, *o_d, *o_w, *o_r;
-    Py_ssize_t m;
-    if (!PyArg_ParseTuple(args, "OOnOOOO", &o_pts, &o_good, &m, &o_c, &o_d, &o_w, &o_r))
+    PyObject *o[6];
+    if (!PyArg_ParseTuple(args, "OOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5]))
         return NULL;
-    Py_buffer pts, good, bc, bd, bw, br;
-    if (get(o_pts, &pts, PyBUF_C_CONTIGUOUS, 8, -1, "pts") < 0)
+    static const int writable[6] = {0, 0, 1, 1, 1, 1};
+    Py_buffer v[6];
+    if (!get_all(o, v, writable, 6))
         return NULL;
-    Py_ssize_t edges = pts.len / (8 * 2 * m);
-    if (get(o_good, &good, PyBUF_C_CONTIGUOUS, 1, edges * m, "good") < 0) {
-        PyBuffer_Release(&pts);
-        return NULL;
+    Py_ssize_t points = v[1].len, edges = v[2].len / 16, m = edges ? points / edges : 0;
+    const Py_ssize_t bytes[6] = {16 * points, -1, -1, 16 * edges, 8 * points, 8 * points};
+    int fine = edges > 0 && points == edges * m && check_sizes(v, bytes, 6, "fit");
+    if (fine) {
+        Py_BEGIN_ALLOW_THREADS
+        fine = fit_edges((const double *)v[0].buf, (const unsigned char *)v[1].buf, edges, m, (double *)v[2].buf,
+                         (double *)v[3].buf, (double *)v[4].buf, (double *)v[5].buf);
+        Py_END_ALLOW_THREADS
+        if (!fine) PyErr_NoMemory();
+    } else if (!PyErr_Occurred()) {
+        PyErr_SetString(PyExc_ValueError, "fit: arrays of mismatched sizes");
     }
-    int failed = get(o_c, &bc, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, edges * 2, "out_c") < 0;
-    if (!failed && get(o_d, &bd, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, edges * 2, "out_d") < 0) {
-        PyBuffer_Release(&bc);
-        failed = 1;
-    }
-    if (!failed && get(o_w, &bw, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, edges * m, "out_w") < 0) {
-        PyBuffer_Release(&bc); PyBuffer_Release(&bd);
-        failed = 1;
-    }
-    if (!failed && get(o_r, &br, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, edges * m, "out_r") < 0) {
-        PyBuffer_Release(&bc); PyBuffer_Release(&bd); PyBuffer_Release(&bw);
-        failed = 1;
-    }
-    if (failed) {
-        PyBuffer_Release(&pts); PyBuffer_Release(&good);
-        return NULL;
-    }
-    const double *P = (const double *)pts.buf;
-    const unsigned char *G = (const unsigned char *)good.buf;
-    double *C = (double *)bc.buf, *D = (double *)bd.buf, *W = (double *)bw.buf, *R = (double *)br.buf;
-    int fine;
-    Py_BEGIN_ALLOW_THREADS
-    fine = fit_edges(P, G, edges, m, C, D, W, R);
-    Py_END_ALLOW_THREADS
-    PyBuffer_Release(&pts); PyBuffer_Release(&good); PyBuffer_Release(&bc); PyBuffer_Release(&bd);
-    PyBuffer_Release(&bw); PyBuffer_Release(&br);
+    release_all(v, 6);
     if (!fine)
-        return PyErr_NoMemory();
+        return NULL;
     Py_RETURN_NONE;
 }
 
@@ -493,32 +499,24 @@ static void corners_of(const double *C, const double *D, const double *W, Py_ssi
  * kept >= 4 points and are far from parallel, else the fallback's */
 static PyObject *corners(PyObject *self, PyObject *args)
 {
-    PyObject *o_c, *o_d, *o_w, *o_f, *o_out;
-    Py_ssize_t m;
-    if (!PyArg_ParseTuple(args, "OOOnOO", &o_c, &o_d, &o_w, &m, &o_f, &o_out))
+    PyObject *o[5];
+    if (!PyArg_ParseTuple(args, "OOOOO", &o[0], &o[1], &o[2], &o[3], &o[4]))
         return NULL;
-    Py_buffer bc, bd, bw, bf, bo;
-    if (get(o_c, &bc, PyBUF_C_CONTIGUOUS, 8, -1, "c") < 0)
+    static const int writable[5] = {0, 0, 0, 0, 1};
+    Py_buffer v[5];
+    if (!get_all(o, v, writable, 5))
         return NULL;
-    Py_ssize_t n = bc.len / (8 * 8);
-    int bad = get(o_d, &bd, PyBUF_C_CONTIGUOUS, 8, n * 8, "d") < 0;
-    if (!bad && get(o_w, &bw, PyBUF_C_CONTIGUOUS, 8, n * 4 * m, "w") < 0) { PyBuffer_Release(&bd); bad = 1; }
-    if (!bad && get(o_f, &bf, PyBUF_C_CONTIGUOUS, 8, n * 8, "fallback") < 0) {
-        PyBuffer_Release(&bd); PyBuffer_Release(&bw); bad = 1;
-    }
-    if (!bad && get(o_out, &bo, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, n * 8, "out") < 0) {
-        PyBuffer_Release(&bd); PyBuffer_Release(&bw); PyBuffer_Release(&bf); bad = 1;
-    }
-    if (bad) {
-        PyBuffer_Release(&bc);
+    Py_ssize_t n = v[0].len / 64, m = n ? v[2].len / (32 * n) : 0;
+    const Py_ssize_t bytes[5] = {-1, 64 * n, 32 * n * m, 64 * n, 64 * n};
+    int fine = n > 0 && check_sizes(v, bytes, 5, "corners");
+    if (fine)
+        corners_of((const double *)v[0].buf, (const double *)v[1].buf, (const double *)v[2].buf, n, m,
+                   (const double *)v[3].buf, (double *)v[4].buf);
+    else if (!PyErr_Occurred())
+        PyErr_SetString(PyExc_ValueError, "corners: no quads");
+    release_all(v, 5);
+    if (!fine)
         return NULL;
-    }
-    const double *C = (const double *)bc.buf, *D = (const double *)bd.buf, *W = (const double *)bw.buf;
-    const double *F = (const double *)bf.buf;
-    double *O = (double *)bo.buf;
-    corners_of(C, D, W, n, m, F, O);
-    PyBuffer_Release(&bc); PyBuffer_Release(&bd); PyBuffer_Release(&bw); PyBuffer_Release(&bf);
-    PyBuffer_Release(&bo);
     Py_RETURN_NONE;
 }
 
@@ -758,24 +756,6 @@ static PyObject *refine(PyObject *self, PyObject *args)
     return PyLong_FromLong(done);
 }
 
-static void release_all(Py_buffer *views, int count)
-{
-    for (int i = 0; i < count; i++)
-        PyBuffer_Release(&views[i]);
-}
-
-static int get_all(PyObject **objs, Py_buffer *views, const int *writable, int count)
-{
-    /* C-contiguous buffers of every object, or none (and an exception) */
-    for (int i = 0; i < count; i++) {
-        if (PyObject_GetBuffer(objs[i], &views[i], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable[i] ? PyBUF_WRITABLE : 0)) < 0) {
-            release_all(views, i);
-            return 0;
-        }
-    }
-    return 1;
-}
-
 /* refine_pass(gray, quads, fallback, along, across, halfwidth_q, max_half, cells, plateau_min_q, min_contrast,
  *             max_offset, to_ideal, to_image, pad, step, pts, good, c, d, w, r, ideal, image):
  * one edge pass of MarkerDetector.track in one call -- measure (through the lens), fit, corners (ideal,
@@ -801,13 +781,9 @@ static PyObject *refine_pass(PyObject *self, PyObject *args)
     if (have_o < 0)
         return NULL;
     if (have_o) PyBuffer_Release(&to);
-    if (PyObject_GetBuffer(o_gray, &gray, PyBUF_STRIDED_RO) < 0)
+    Image im;
+    if (!get_gray(o_gray, &gray, &im))
         return NULL;
-    if (gray.ndim != 2 || gray.itemsize != 1 || gray.strides[1] != 1) {
-        PyBuffer_Release(&gray);
-        PyErr_SetString(PyExc_ValueError, "gray: a 2-d uint8 image with contiguous rows");
-        return NULL;
-    }
     if (!get_all(o, v, writable, 12)) {
         PyBuffer_Release(&gray);
         return NULL;
@@ -822,7 +798,6 @@ static PyObject *refine_pass(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "refine_pass: arrays of mismatched sizes");
         return NULL;
     }
-    Image im = {(const unsigned char *)gray.buf, gray.shape[1], gray.shape[0], gray.strides[0]};
     Profiles pr = {(const double *)v[2].buf, (const double *)v[3].buf, m, p, halfwidth_q, max_half, plateau_min_q,
                    min_contrast, max_offset, cells};
     double *pts = (double *)v[4].buf, *ideal = (double *)v[10].buf, *image = (double *)v[11].buf;

@@ -164,7 +164,6 @@ class EdgeProfiles:
                          MAX_OFFSET, None if lens.identity else lens.to_ideal, lens.pad, float(lens.step), pts, good)
         return pts, good
 
-
     def corners_pass(self, gray: np.ndarray, image_pts: np.ndarray, fallback: np.ndarray, halfwidth_q: float,
                      max_half_px: float, lens: LensMap) -> tuple["EdgeFit", np.ndarray, np.ndarray]:
         """One refinement pass: the edges measured from quads `image_pts` (frame pixels), their lines,
@@ -240,7 +239,7 @@ class EdgeFit:
         if compiled is not None:
             self.c, self.d = np.empty((n, 4, 2)), np.empty((n, 4, 2))
             self.w, self.r = np.empty((n, 4, m)), np.empty((n, 4, m))
-            compiled.fit(np.ascontiguousarray(edge_pts, np.float64), np.ascontiguousarray(good, np.bool_), m,
+            compiled.fit(np.ascontiguousarray(edge_pts, np.float64), np.ascontiguousarray(good, np.bool_),
                          self.c, self.d, self.w, self.r)
             return
         self._origin = edge_pts[:, :, 0, :]
@@ -286,7 +285,7 @@ class EdgeFit:
     def corners(self, fallback: np.ndarray) -> np.ndarray:
         if compiled is not None:
             out = np.empty(fallback.shape)
-            compiled.corners(self.c, self.d, self.w, self.w.shape[-1], np.ascontiguousarray(fallback, np.float64), out)
+            compiled.corners(self.c, self.d, self.w, np.ascontiguousarray(fallback, np.float64), out)
             return out
         enough = self.w.sum(axis=-1) >= 4  # (n, 4)
         corners, apart = intersect(self.c[:, PREV], self.d[:, PREV], self.c, self.d)

@@ -32,9 +32,11 @@ FIT_REJECT_FACTOR = 2.0  # no alternative fits within this many limits: drop the
 EDGE_SCATTER_PX = 0.5  # an edge's points scatter this much (RMS) about its line: check its corners
 EDGE_MISS_PX = 3.0  # edge_support_px's distance for a profile that found no edge
 PREDICTED_HALFWIDTH_Q = 0.6  # track(): profiles reach this far into the borders (q), catching ±0.5q
-# track() leaves smaller faces to the windows: their edge profiles lie in the blur, and from
-# predicted corners they came out less accurate (640x480: mean 4.2 -> 5.0 mm); ArUco is cheap on them
-TRACK_MIN_SIDE_PX = 30.0
+# track() leaves smaller faces to the windows, where their edge profiles lie in the blur. From
+# corners predicted on a line this had to be 30 px (at 20, 640x480 read 5.0 mm mean against 4.2); from
+# the parabola (pipeline._predicted_corners) 20 px reads better than 30 did (640x480 bench scene:
+# 4.8 / 2.4 mm against 5.0 / 2.7) and the cost there falls from 2.6 to 1.5-1.9 ms a frame
+TRACK_MIN_SIDE_PX = 20.0
 # A face turned further than ~65 degrees from the camera (its shortest side under 0.4 of its
 # longest) is not re-found, and a bracelet seen on other faces too is not fitted over it: its short
 # edges' profiles lie in the blur, its corners came out 1-1.4 px off at 73-81 degrees, and the

@@ -72,6 +72,8 @@ class Tracker:
         self._corners: dict[int, list[tuple[int, np.ndarray]]] = {}  # marker id -> its last (t, corners), oldest first
         self._last_t: int | None = None
         self._turn = 0  # whose faces turning into view are looked for this frame (_detect)
+        # each bracelet's turn in that (a reference body's faces are looked for every frame)
+        self._bracelet_turn = {m.name: i for i, m in enumerate(markers.bracelets)}
         self._lost: set[str] = set()  # objects being searched for by the acquisition sweep
         self._edge_on: set[int] = set()  # this frame's faces seen nearly edge-on (_detect)
         self._cam_prev: tuple[int | None, dict[str, tuple]] = (None, {})  # last frame's camera-frame positions
@@ -171,8 +173,8 @@ class Tracker:
             moving = track.filter.updates >= 2  # the filter has a velocity: its pose predicts a face better than a still copy
             if len(model.faces) == 1 and not (moving and model.faces[0].id in static):
                 continue
-            if len(model.faces) > 1 and (self._turn % len(self.markers.bracelets)
-                                         != self.markers.bracelets.index(model)):
+            turn = self._bracelet_turn.get(model.name)
+            if turn is not None and self._turn % len(self._bracelet_turn) != turn:
                 # faces turning into view are looked for on one bracelet a frame in turn (each every
                 # ~100 ms at 40 fps; the projection costs ~30 us a bracelet), and on any that needs it:
                 # one face or none re-found to hold its pose, or a face with no image motion yet

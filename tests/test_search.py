@@ -238,3 +238,21 @@ def test_the_tracker_keeps_the_last_frames_detections_and_reference_pose_for_the
     assert np.linalg.norm(tracker.last_reference_pose.t - truth.reference.t) < 10.0  # mm, camera frame
     tracker.reset()
     assert tracker.last_detections == [] and tracker.last_reference_pose is None
+
+
+@pytest.mark.parametrize("reference", ["{ids: [0, 21], size_mm: 40, layout: tent, fold_deg: 110}",
+                                       "{ids: [0, 21], size_mm: 40, layout: board}"])
+def test_a_reference_body_is_tracked_by_re_finding_its_faces(reference):
+    # a reference of several faces is no bracelet: its faces turning into view are looked for every frame
+    cfg = config.parse(SCENE.format(seed=0, background="cluttered").replace("{id: 0, size_mm: 60}", reference))
+    renderer, markers = Renderer(cfg, CAL), marker_set(cfg.markers)
+    tracker = Tracker(markers, "DICT_4X4_50", CAL)
+    valid = 0
+    for i in range(15):
+        image, truth = renderer.render(i / 40, 4000, 2.0, t_ns=i * FRAME_NS)
+        record = tracker.process(Frame(image, i, i * FRAME_NS, 4000, 2.0))
+        for name, limb in record.limbs.items():
+            if limb.valid:
+                valid += 1
+                assert np.linalg.norm(np.array(limb.pos_mm) - truth.limbs_ref_mm[name]) < 12.0
+    assert record.reference.valid and valid >= 30

@@ -217,6 +217,13 @@ class Tracker:
             w = None if predicted_pose is None else object_window(
                 self._outlines[model.name], predicted_pose[0], predicted_pose[1], k, dist, predicted_pose[2],
                 self.calibration.size)
+            if missing:
+                # none of the faces it showed last frame re-found: the window also covers where their
+                # corners were predicted (on a handheld camera's jerk the pose's prediction fell short of
+                # the reference's face on the real video, where the corners' parabola did not)
+                around = corners_window(predicted_all[[ids.index(i) for i in missing]], FACE_WINDOW_PAD_FACES,
+                                        self.calibration.size)
+                w = around if w is None else w.union(around)
             unposed = self._unposed.get(model.name)
             if w is None and unposed is not None and t - unposed[0] <= UNPOSED_MAX_NS:
                 # seen last frame without a pose (a reference not yet accepted, a face too oblique):

@@ -210,8 +210,10 @@ class Tracker:
             if missing and len(missing) < len(expected):
                 # the pose is held by the faces re-found: look for the others only around their
                 # predicted corners (a small window instead of the whole object's)
-                windows[model.name] = corners_window(predicted_all[[ids.index(i) for i in missing]],
-                                                     FACE_WINDOW_PAD_FACES, self.calibration.size)
+                w = corners_window(predicted_all[[ids.index(i) for i in missing]], FACE_WINDOW_PAD_FACES,
+                                   self.calibration.size)
+                if w is not None:
+                    windows[model.name] = w
                 continue
             predicted_pose = predictions[model.name]
             w = None if predicted_pose is None else object_window(
@@ -223,7 +225,8 @@ class Tracker:
                 # the reference's face on the real video, where the corners' parabola did not)
                 around = corners_window(predicted_all[[ids.index(i) for i in missing]], FACE_WINDOW_PAD_FACES,
                                         self.calibration.size)
-                w = around if w is None else w.union(around)
+                if around is not None:
+                    w = around if w is None else w.union(around)
             unposed = self._unposed.get(model.name)
             if w is None and unposed is not None and t - unposed[0] <= UNPOSED_MAX_NS:
                 # seen last frame without a pose (a reference not yet accepted, a face too oblique):
@@ -281,12 +284,15 @@ class Tracker:
             t_last = seen[-1][0]
             if t_last != self._last_t or t <= t_last or marker_id not in among:
                 continue
-            if len(seen) == 3 and seen[2][0] - seen[0][0] <= 4 * (t - t_last):
+            gap = t - t_last
+            # extrapolated no further than the sightings span (after a stall the parabola's weights
+            # grow without bound): beyond, the line; beyond twice its step, the last corners
+            if len(seen) == 3 and seen[0][0] < seen[1][0] < t_last and gap <= t_last - seen[0][0]:
                 (ta, a), (tb, b), (tc, c) = seen
                 la = (t - tb) * (t - tc) / ((ta - tb) * (ta - tc))
                 lb = (t - ta) * (t - tc) / ((tb - ta) * (tb - tc))
                 out.append(la * a + lb * b + (1.0 - la - lb) * c)
-            elif len(seen) >= 2 and 0 < t_last - seen[-2][0] <= 2 * (t - t_last):
+            elif len(seen) >= 2 and seen[-2][0] < t_last and gap <= 2 * (t_last - seen[-2][0]):
                 (tb, b), (tc, c) = seen[-2:]
                 out.append(c + (c - b) * ((t - tc) / (tc - tb)))
             else:
@@ -301,8 +307,9 @@ class Tracker:
         self._corners = {}
         for d in found:
             prev = last.get(d.id)
-            self._corners[d.id] = [(t, d.image)] if prev is None or prev[-1][0] != self._last_t else \
-                prev[-2:] + [(t, d.image)]
+            # a history of strictly later frames only (a repeated timestamp starts it again)
+            self._corners[d.id] = [(t, d.image)] if prev is None or prev[-1][0] != self._last_t or t <= prev[-1][0] \
+                else prev[-2:] + [(t, d.image)]
         self._last_t = t
 
     def _moved(self, model: RigidModel, pose: Pose | None, t: int) -> None:

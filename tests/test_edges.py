@@ -141,3 +141,28 @@ markers:
                 valid += 1
                 assert np.linalg.norm(np.array(limb.pos_mm) - truth.limbs_ref_mm[name]) < 12.0
     assert valid >= 20
+
+
+@needs_kernel
+def test_the_kernel_refuses_profiles_it_cannot_measure():
+    gray = np.zeros((50, 50), np.uint8)
+    quads = np.array([[[10.0, 10.0], [30.0, 10.0], [30.0, 30.0], [10.0, 30.0]]])
+    for along, across in ((np.array([0.5]), np.array([0.0])), (np.zeros(0), np.linspace(-1, 1, 5))):
+        with pytest.raises(ValueError):
+            edges.compiled.measure(gray, quads, along, across, 0.35, 12.0, 6, 4.0, 20.0, 0.8, None, 0.0, 2.0,
+                                   np.empty((1, 4, len(along), 2)), np.empty((1, 4, len(along)), np.bool_))
+
+
+@needs_kernel
+def test_a_degenerate_quad_reads_as_numpy_reads_it(faces, monkeypatch):
+    # a zero-length edge makes NaN profiles: the marker's median level must skip them, as np.partition does
+    det = MarkerDetector("DICT_4X4_50", {3}, CAL)
+    img = faces[0]
+    quad = img.corners_px.copy()
+    quad[1] = quad[0]
+    pts, good = det._edge_pass(img.image, quad[None])
+    with monkeypatch.context() as m:
+        m.setattr(edges, "compiled", None)
+        pts0, good0 = det._edge_pass(img.image, quad[None])
+    np.testing.assert_array_equal(good.sum(axis=-1), good0.sum(axis=-1))
+    assert np.abs(pts - pts0)[good & good0].max() < 0.03

@@ -256,3 +256,24 @@ def test_a_reference_body_is_tracked_by_re_finding_its_faces(reference):
                 valid += 1
                 assert np.linalg.norm(np.array(limb.pos_mm) - truth.limbs_ref_mm[name]) < 12.0
     assert record.reference.valid and valid >= 30
+
+
+def test_a_window_wholly_outside_the_frame_is_none():
+    from movitd.vision.search import corners_window
+    face = np.array([[[700.0, 100.0], [760.0, 100.0], [760.0, 160.0], [700.0, 160.0]]])
+    assert corners_window(face, 0.75, (640, 480)) is None
+    assert corners_window(np.full((1, 4, 2), np.nan), 0.75, (640, 480)) is None
+    assert corners_window(face - [200.0, 0.0], 0.75, (640, 480)) is not None
+
+
+def test_a_repeated_timestamp_does_not_stop_tracking():
+    # a camera that stamps two frames alike (or a replay): the corner history must not divide by zero
+    renderer, markers = scene(seed=1)
+    tracker = Tracker(markers, "DICT_4X4_50", CAL)
+    stamps = [0, 1, 2, 2, 3, 4, 5]
+    valid = 0
+    for seq, k in enumerate(stamps):
+        image, _ = renderer.render(k / 40, 4000, 2.0, t_ns=k * FRAME_NS)
+        record = tracker.process(Frame(image, seq, k * FRAME_NS, 4000, 2.0))
+        valid += sum(limb.valid for limb in record.limbs.values())
+    assert valid >= 20

@@ -20,6 +20,12 @@
 static double sample(const unsigned char *img, Py_ssize_t stride, Py_ssize_t w, Py_ssize_t h, double x, double y)
 {
     /* bilinear, with the pixel indices clamped to the frame (cv2.BORDER_REPLICATE) */
+    if (x != x || y != y)
+        return NAN;  /* a degenerate quad's profile: no value (and no NaN cast to an integer) */
+    /* clamped before the cast (a double beyond the integer's range is undefined behaviour); the
+     * taps of any x < 0 or x > w - 1 are the border pixel either way */
+    x = x < -1.0 ? -1.0 : (x > (double)w ? (double)w : x);
+    y = y < -1.0 ? -1.0 : (y > (double)h ? (double)h : y);
     /* floor by conversion: without SSE4.1 (x86-64's baseline) floor() is a library call */
     Py_ssize_t x0 = (Py_ssize_t)x, y0 = (Py_ssize_t)y;
     x0 -= x < (double)x0;
@@ -46,6 +52,10 @@ static void lens_apply(const Lens *lens, double *x, double *y)
 {
     /* pts += the table's displacement, bilinear, clamped at the table's border (LensMap._lookup) */
     double u = (*x + lens->pad) / lens->step, v = (*y + lens->pad) / lens->step;
+    if (u != u || v != v)
+        return;  /* NaN stays NaN */
+    u = u < -1.0 ? -1.0 : (u > (double)lens->cols ? (double)lens->cols : u);
+    v = v < -1.0 ? -1.0 : (v > (double)lens->rows ? (double)lens->rows : v);
     Py_ssize_t u0 = (Py_ssize_t)u, v0 = (Py_ssize_t)v;
     u0 -= u < (double)u0;
     v0 -= v < (double)v0;
@@ -142,8 +152,13 @@ static double select_kth(double *v, Py_ssize_t n, Py_ssize_t k)
 
 static double upper_median(double *v, Py_ssize_t n)
 {
-    /* the element np.partition(v, n // 2)[n // 2] gives */
-    return select_kth(v, n, n / 2);
+    /* the element np.partition(v, n // 2)[n // 2] gives: NaNs sort last there, so the k-th of the
+     * finite values, or NaN when there are no more than k of them */
+    Py_ssize_t f = 0, k = n / 2;
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (v[i] == v[i])
+            v[f++] = v[i];
+    return k < f ? select_kth(v, f, k) : NAN;
 }
 
 static double median(double *v, Py_ssize_t n)
@@ -232,8 +247,13 @@ static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const P
     double min_contrast = pr->min_contrast, max_offset = pr->max_offset;
     int cells = pr->cells;
     Lens lens = *lens_p;
-    Py_ssize_t kq = p / 6 > 2 ? p / 6 : 2;
-    double ds = p > 1 ? s[1] - s[0] : 1.0;
+    Py_ssize_t kq = p / 6 > 2 ? p / 6 : 2;  /* the wrappers ensure p >= 2 and m >= 1 */
+    double ds = s[1] - s[0];
+    double smin = s[0], smax = s[0];  /* the samples' extremes bound the profile (s need not be sorted) */
+    for (Py_ssize_t a = 1; a < p; a++) {
+        if (s[a] < smin) smin = s[a];
+        if (s[a] > smax) smax = s[a];
+    }
     double *prof = (double *)malloc(sizeof(double) * (size_t)(4 * m * (p + 4)));
     if (!prof)
         return 0;
@@ -263,8 +283,8 @@ static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const P
             for (Py_ssize_t j = 0; j < m; j++) {
                 double fx = c[2 * k] + ex[k] * t[j], fy = c[2 * k + 1] + ey[k] * t[j];
                 double *v = prof + (k * m + j) * p;
-                double x0 = fx + nx[k] * half[k] * s[0], y0 = fy + ny[k] * half[k] * s[0];
-                double x1 = fx + nx[k] * half[k] * s[p - 1], y1 = fy + ny[k] * half[k] * s[p - 1];
+                double x0 = fx + nx[k] * half[k] * smin, y0 = fy + ny[k] * half[k] * smin;
+                double x1 = fx + nx[k] * half[k] * smax, y1 = fy + ny[k] * half[k] * smax;
                 if (x0 >= 0.0 && x1 >= 0.0 && y0 >= 0.0 && y1 >= 0.0 && x0 < w - 1 && x1 < w - 1 && y0 < h - 1
                     && y1 < h - 1) {
                     /* the whole profile inside the frame: no clamping, and floor is a truncation */
@@ -345,16 +365,22 @@ static PyObject *measure(PyObject *self, PyObject *args)
     int have = get_lens(o_table, pad, step, &tv, &lens);
     if (have < 0)
         return NULL;
-    if (have) PyBuffer_Release(&tv);  /* kept alive by the caller's reference for the call's length */
-    if (!get_gray(o_gray, &gray, &im))
+    if (!get_gray(o_gray, &gray, &im)) {
+        if (have) PyBuffer_Release(&tv);
         return NULL;
+    }
     if (!get_all(o, v, writable, 5)) {
         PyBuffer_Release(&gray);
+        if (have) PyBuffer_Release(&tv);
         return NULL;
     }
     Py_ssize_t n = v[0].len / 64, m = v[1].len / 8, p = v[2].len / 8;
     const Py_ssize_t bytes[5] = {-1, -1, -1, 64 * n * m, 4 * n * m};
     int fine = check_sizes(v, bytes, 5, "measure");
+    if (fine && (m < 1 || p < 2)) {
+        PyErr_SetString(PyExc_ValueError, "measure: at least 1 profile along an edge and 2 samples across");
+        fine = 0;
+    }
     if (fine) {
         Profiles pr = {(const double *)v[1].buf, (const double *)v[2].buf, m, p, halfwidth_q, max_half, plateau_min_q,
                        min_contrast, max_offset, cells};
@@ -365,6 +391,7 @@ static PyObject *measure(PyObject *self, PyObject *args)
     }
     release_all(v, 5);
     PyBuffer_Release(&gray);
+    if (have) PyBuffer_Release(&tv);
     if (!fine)
         return NULL;
     Py_RETURN_NONE;
@@ -447,8 +474,12 @@ static PyObject *fit(PyObject *self, PyObject *args)
     if (!get_all(o, v, writable, 6))
         return NULL;
     Py_ssize_t points = v[1].len, edges = v[2].len / 16, m = edges ? points / edges : 0;
+    if (edges == 0 && points == 0) {  /* no faces: nothing to fit */
+        release_all(v, 6);
+        Py_RETURN_NONE;
+    }
     const Py_ssize_t bytes[6] = {16 * points, -1, -1, 16 * edges, 8 * points, 8 * points};
-    int fine = edges > 0 && points == edges * m && check_sizes(v, bytes, 6, "fit");
+    int fine = edges > 0 && m > 0 && points == edges * m && check_sizes(v, bytes, 6, "fit");
     if (fine) {
         Py_BEGIN_ALLOW_THREADS
         fine = fit_edges((const double *)v[0].buf, (const unsigned char *)v[1].buf, edges, m, (double *)v[2].buf,
@@ -507,8 +538,12 @@ static PyObject *corners(PyObject *self, PyObject *args)
     if (!get_all(o, v, writable, 5))
         return NULL;
     Py_ssize_t n = v[0].len / 64, m = n ? v[2].len / (32 * n) : 0;
+    if (n == 0) {  /* no faces */
+        release_all(v, 5);
+        Py_RETURN_NONE;
+    }
     const Py_ssize_t bytes[5] = {-1, 64 * n, 32 * n * m, 64 * n, 64 * n};
-    int fine = n > 0 && check_sizes(v, bytes, 5, "corners");
+    int fine = check_sizes(v, bytes, 5, "corners");
     if (fine)
         corners_of((const double *)v[0].buf, (const double *)v[1].buf, (const double *)v[2].buf, n, m,
                    (const double *)v[3].buf, (double *)v[4].buf);
@@ -776,26 +811,33 @@ static PyObject *refine_pass(PyObject *self, PyObject *args)
     int have_i = get_lens(o_table_i, pad, step, &ti, &lens_i);
     if (have_i < 0)
         return NULL;
-    if (have_i) PyBuffer_Release(&ti);  /* kept alive by the caller's reference for the call's length */
     int have_o = get_lens(o_table_o, pad, step, &to, &lens_o);
-    if (have_o < 0)
+    if (have_o < 0) {
+        if (have_i) PyBuffer_Release(&ti);
         return NULL;
-    if (have_o) PyBuffer_Release(&to);
+    }
     Image im;
-    if (!get_gray(o_gray, &gray, &im))
+    if (!get_gray(o_gray, &gray, &im)) {
+        if (have_i) PyBuffer_Release(&ti);
+        if (have_o) PyBuffer_Release(&to);
         return NULL;
+    }
     if (!get_all(o, v, writable, 12)) {
         PyBuffer_Release(&gray);
+        if (have_i) PyBuffer_Release(&ti);
+        if (have_o) PyBuffer_Release(&to);
         return NULL;
     }
     Py_ssize_t n = v[0].len / 64, m = v[2].len / 8, p = v[3].len / 8;
     /* sizes: fallback, ideal, image (n, 4, 2); pts (n, 4, m, 2); good (n, 4, m) bytes; c, d (n, 4, 2); w, r (n, 4, m) */
     if (v[1].len != 64 * n || v[4].len != 64 * n * m || v[5].len != 4 * n * m || v[6].len != 64 * n
         || v[7].len != 64 * n || v[8].len != 32 * n * m || v[9].len != 32 * n * m || v[10].len != 64 * n
-        || v[11].len != 64 * n) {
+        || v[11].len != 64 * n || m < 1 || p < 2) {
         release_all(v, 12);
         PyBuffer_Release(&gray);
-        PyErr_SetString(PyExc_ValueError, "refine_pass: arrays of mismatched sizes");
+        if (have_i) PyBuffer_Release(&ti);
+        if (have_o) PyBuffer_Release(&to);
+        PyErr_SetString(PyExc_ValueError, "refine_pass: arrays of mismatched sizes, or fewer than 1 x 2 samples");
         return NULL;
     }
     Profiles pr = {(const double *)v[2].buf, (const double *)v[3].buf, m, p, halfwidth_q, max_half, plateau_min_q,
@@ -817,6 +859,8 @@ static PyObject *refine_pass(PyObject *self, PyObject *args)
     Py_END_ALLOW_THREADS
     release_all(v, 12);
     PyBuffer_Release(&gray);
+    if (have_i) PyBuffer_Release(&ti);
+    if (have_o) PyBuffer_Release(&to);
     if (!fine)
         return PyErr_NoMemory();
     Py_RETURN_NONE;

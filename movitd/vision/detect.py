@@ -248,7 +248,11 @@ class MarkerDetector:
         All quads at once: the cell samples in one remap.
         """
         n = len(marker_ids)
+        if n == 0:
+            return np.zeros(0, np.bool_)
         if compiled is not None:
+            if gray.strides[1] != 1:
+                gray = np.ascontiguousarray(gray)
             known = [i in self._bits for i in marker_ids]
             out = np.zeros(n, np.bool_)
             expect = np.array([self._bits_u8.get(i, self._no_bits_u8) for i in marker_ids])

@@ -114,6 +114,11 @@ class EdgeProfiles:
         which are usable (n, 4, m). Edge k runs from corner k to corner k+1; the quads may wind either way."""
         if compiled is not None:
             return self._measure_compiled(gray, image_pts, halfwidth_q, max_half_px, lens)
+        with np.errstate(divide="ignore", invalid="ignore"):  # a degenerate quad reads as no edge
+            return self._measure_numpy(gray, image_pts, halfwidth_q, max_half_px, lens)
+
+    def _measure_numpy(self, gray: np.ndarray, image_pts: np.ndarray, halfwidth_q: float, max_half_px: float,
+                       lens: LensMap) -> tuple[np.ndarray, np.ndarray]:
         n, m = len(image_pts), len(self.along)
         ax, ay = image_pts[..., 0], image_pts[..., 1]  # x and y apart: numpy's inner loops then run along m and p
         ex, ey = ax[:, NEXT] - ax, ay[:, NEXT] - ay  # (n, 4)

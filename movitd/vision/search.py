@@ -123,20 +123,25 @@ def facing_faces(outline: Outline, R: np.ndarray, t, camera_matrix: np.ndarray, 
     return [outline.ids[i] for i in facing], uv.reshape(-1, 4, 2)
 
 
-def detection_window(detections: list[Detection], pad_faces: float, image_size: tuple[int, int]) -> Window:
+def detection_window(detections: list[Detection], pad_faces: float, image_size: tuple[int, int]) -> Window | None:
     """A window around markers seen without a usable pose (yet), from their corners: pad_faces face sides around."""
     return corners_window(np.array([d.image for d in detections]), pad_faces, image_size)
 
 
-def corners_window(quads: np.ndarray, pad_faces: float, image_size: tuple[int, int]) -> Window:
-    """A window around faces' corners (n, 4, 2), pad_faces face sides around them."""
+def corners_window(quads: np.ndarray, pad_faces: float, image_size: tuple[int, int]) -> Window | None:
+    """A window around faces' corners (n, 4, 2), pad_faces face sides around them; None when that is
+    (nearly) all outside the frame, or the corners are no numbers (a prediction gone wild)."""
     pts = quads.reshape(-1, 2)
+    if not np.isfinite(pts).all():
+        return None
     sides = np.sqrt(((quads[:, 0] - quads[:, 2]) ** 2).sum(axis=1)) / 1.4142
     pad = pad_faces * float(sides.max())
     w, h = image_size
-    return Window(max(int(pts[:, 0].min() - pad), 0), max(int(pts[:, 1].min() - pad), 0),
-                  min(int(pts[:, 0].max() + pad) + 1, w), min(int(pts[:, 1].max() + pad) + 1, h),
-                  float(sides.min()), float(sides.max()))
+    x0, y0 = max(int(pts[:, 0].min() - pad), 0), max(int(pts[:, 1].min() - pad), 0)
+    x1, y1 = min(int(pts[:, 0].max() + pad) + 1, w), min(int(pts[:, 1].max() + pad) + 1, h)
+    if x1 - x0 < 8 or y1 - y0 < 8:
+        return None  # outside the frame (as object_window)
+    return Window(x0, y0, x1, y1, float(sides.min()), float(sides.max()))
 
 
 def merge_windows(windows: list[Window]) -> list[Window]:

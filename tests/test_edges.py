@@ -24,7 +24,7 @@ def numpy_only(monkeypatch):
 
 
 def test_the_kernel_is_built_in_ci():
-    # the daemon runs either way, but ~1.9x slower per frame without it: CI (.ci/run sets
+    # the daemon runs either way, but ~2x slower per frame without it: CI (.ci/run sets
     # MOVITD_REQUIRE_KERNEL) must not lose it unnoticed
     if os.environ.get("MOVITD_REQUIRE_KERNEL") or os.environ.get("CI"):
         assert edges.compiled is not None, "vision/_kernels.c was not built (a compiler or Python.h missing?)"

@@ -287,15 +287,17 @@ static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const P
                 double x1 = fx + nx[k] * half[k] * smax, y1 = fy + ny[k] * half[k] * smax;
                 if (x0 >= 0.0 && x1 >= 0.0 && y0 >= 0.0 && y1 >= 0.0 && x0 < w - 1 && x1 < w - 1 && y0 < h - 1
                     && y1 < h - 1) {
-                    /* the whole profile inside the frame: no clamping, and floor is a truncation */
+                    /* the whole profile inside the frame: no clamping, and the bilinear weights in
+                     * 16-bit fixed point (1/65536 px; cv2.remap's are 1/32), integer arithmetic only */
+                    double sx = nx[k] * half[k] * 65536.0, sy = ny[k] * half[k] * 65536.0;
+                    double bx = fx * 65536.0, by = fy * 65536.0;
                     for (Py_ssize_t a = 0; a < p; a++) {
-                        double x = fx + nx[k] * half[k] * s[a], y = fy + ny[k] * half[k] * s[a];
-                        Py_ssize_t xi = (Py_ssize_t)x, yi = (Py_ssize_t)y;
-                        double ax = x - (double)xi, ay = y - (double)yi;
-                        const unsigned char *r0 = img + yi * stride + xi, *r1 = r0 + stride;
-                        double top = r0[0] + ax * (r0[1] - r0[0]);
-                        double bottom = r1[0] + ax * (r1[1] - r1[0]);
-                        v[a] = top + ay * (bottom - top);
+                        long long X = (long long)(bx + sx * s[a]), Y = (long long)(by + sy * s[a]);
+                        long long ax = X & 0xFFFF, ay = Y & 0xFFFF;
+                        const unsigned char *r0 = img + (Y >> 16) * stride + (X >> 16), *r1 = r0 + stride;
+                        long long top = ((long long)r0[0] << 16) + ax * (r0[1] - r0[0]);
+                        long long bottom = ((long long)r1[0] << 16) + ax * (r1[1] - r1[0]);
+                        v[a] = (double)((top << 16) + ay * (bottom - top)) * (1.0 / 4294967296.0);
                     }
                 } else {
                     for (Py_ssize_t a = 0; a < p; a++)

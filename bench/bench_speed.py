@@ -17,7 +17,7 @@ The Pi 3 projection divides by a per-core factor: a Pi 3 core (Cortex-A53, 1.2 G
 10-20x slower than this machine's core for OpenCV work, the estimate given in issue #7 (not
 measured here: there is no Pi on this machine).
 
-    taskset -c 0 python3 bench/bench_speed.py [--seeds 2] [--frames 120] [--gain 6] [--exposure-us 2500]
+    taskset -c 0 python3 bench/bench_speed.py [--seeds 2] [--frames 120] [--gain 6] [--exposure-us 2500] [--repeat 3]
 
 The script also pins itself to one core (sched_setaffinity) and sets cv2.setNumThreads(1).
 Cost is the tracking thread's CPU time (time.thread_time): on a machine shared with other work,
@@ -107,7 +107,7 @@ def frames(renderer: Renderer, n: int, exposure_us: int, gain: float, hidden: tu
 
 
 def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, exposure_us: int,
-                      distances: list[float]) -> tuple[dict[str, Score], dict[str, list[float]], dict[str, float]]:
+                      distances: list[float], repeat: int = 1) -> tuple[dict[str, Score], dict[str, list[float]], dict[str, float]]:
     scores = {m: Score() for m in METHODS}
     ms = {m: [] for m in METHODS}
     calls = {m: 0.0 for m in METHODS}
@@ -119,13 +119,23 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
         recorded = [(frame, truth, visible_objects(renderer, markers, truth, cal.size))
                     for frame, truth in frames(renderer, n, exposure_us, gain)]
         for m, tracker in trackers.items():
-            with kernel(m):
-                for frame, truth, eligible in recorded:
-                    t0 = time.thread_time()
-                    record = tracker.process(frame)
-                    dt = time.thread_time() - t0
-                    ms[m].append(1e3 * dt)
-                    scores[m].add(record, truth, eligible, dt)
+            # --repeat: more passes, each with a fresh tracker; a frame's cost is its least over them
+            # (what the machine's other work added is gone; the work itself is the same every pass)
+            passes = []
+            for k in range(repeat):
+                if k:
+                    tracker = scene(seed, size, gain, exposure_us, distances[seed % len(distances)])[4][m]
+                times = []
+                with kernel(m):
+                    for frame, truth, eligible in recorded:
+                        t0 = time.thread_time()
+                        record = tracker.process(frame)
+                        dt = time.thread_time() - t0
+                        times.append(1e3 * dt)
+                        if k == 0:
+                            scores[m].add(record, truth, eligible, dt)
+                passes.append(times)
+            ms[m] += list(np.min(np.array(passes), axis=0))
         # Python-level calls per frame: a second pass over the same frames under cProfile
         for m in METHODS:
             tracker = scene(seed, size, gain, exposure_us, distances[seed % len(distances)])[4][m]
@@ -225,6 +235,8 @@ def main() -> None:
     ap.add_argument("--gain", type=float, default=6.0)
     ap.add_argument("--exposure-us", type=int, default=2500)
     ap.add_argument("--distances", default="375,450")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="passes per method over the same frames; each frame's cost is its least (a noisy machine)")
     a = ap.parse_args()
     try:
         os.sched_setaffinity(0, {0})
@@ -236,14 +248,16 @@ def main() -> None:
     print(f"compiled kernel (vision/_kernels.c): {'built' if edges.compiled is not None else 'NOT BUILT'}; "
           f"'numpy' is movitd with it switched off")
     print(f"one core (cv2 threads {cv2.getNumThreads()}, affinity {sorted(os.sched_getaffinity(0))}), "
-          f"cluttered scene, gain {a.gain}, exposure {a.exposure_us} us, {a.seeds} seeds x {a.frames} frames, "
+          f"cluttered scene, gain {a.gain}, exposure {a.exposure_us} us, {a.seeds} seeds x {a.frames} frames"
+          f"{f', least of {a.repeat} passes a frame' if a.repeat > 1 else ''}, "
           f"reference at {a.distances} mm")
     print("| size     | method    | p50 ms | p95 ms | mean mm | p95 mm | tracked % | outliers % | calls/frame |")
     print("|----------|-----------|--------|--------|---------|--------|-----------|------------|-------------|")
     p95 = {}
     shares: dict = {}
     for size in ((1296, 972), (640, 480)):
-        scores, ms, calls, stages = accuracy_and_cost(a.seeds, a.frames, size, a.gain, a.exposure_us, distances)
+        scores, ms, calls, stages = accuracy_and_cost(a.seeds, a.frames, size, a.gain, a.exposure_us, distances,
+                                                      a.repeat)
         shares[size] = stages
         for m in METHODS:
             s, t = scores[m], np.array(ms[m])

@@ -16,6 +16,7 @@ from .calibration import CameraCalibration
 from .camera.base import Frame
 from .records import NOT_SEEN, FrameRecord, MarkerPose, ObjectState, ReferenceState
 from .vision.detect import MIN_FORESHORTENING, Detection, DetectorOptions, MarkerDetector, foreshortening
+from .vision.edges import NEXT
 from .vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
 from .vision.motion import Track, blur_speed_limit_mm_s
 from .vision.pose import PoseSolver, rvec_of
@@ -32,7 +33,6 @@ FACING_DEG = 70.0  # a tracked bracelet's faces turned this far toward the camer
 
 
 _ZERO3 = np.zeros(3)
-_NEXT = np.array([1, 2, 3, 0])  # x[:, _NEXT]: each corner's next, as np.roll(x, -1, axis=1) at a tenth of the cost
 
 
 class FrameSizeError(ValueError):
@@ -207,26 +207,24 @@ class Tracker:
                 # two faces re-found hold a bracelet's pose; the one not re-found is tried again from
                 # that pose next frame (facing_faces) rather than searched for in a window now
                 continue
+            # where the faces it showed last frame and did not show again were predicted
+            around = corners_window(predicted_all[[ids.index(i) for i in missing]], FACE_WINDOW_PAD_FACES,
+                                    self.calibration.size) if missing else None
             if missing and len(missing) < len(expected):
-                # the pose is held by the faces re-found: look for the others only around their
-                # predicted corners (a small window instead of the whole object's)
-                w = corners_window(predicted_all[[ids.index(i) for i in missing]], FACE_WINDOW_PAD_FACES,
-                                   self.calibration.size)
-                if w is not None:
-                    windows[model.name] = w
+                # the pose is held by the faces re-found: look for the others only there (a small
+                # window instead of the whole object's)
+                if around is not None:
+                    windows[model.name] = around
                 continue
             predicted_pose = predictions[model.name]
             w = None if predicted_pose is None else object_window(
                 self._outlines[model.name], predicted_pose[0], predicted_pose[1], k, dist, predicted_pose[2],
                 self.calibration.size)
-            if missing:
+            if around is not None:
                 # none of the faces it showed last frame re-found: the window also covers where their
                 # corners were predicted (on a handheld camera's jerk the pose's prediction fell short of
                 # the reference's face on the real video, where the corners' parabola did not)
-                around = corners_window(predicted_all[[ids.index(i) for i in missing]], FACE_WINDOW_PAD_FACES,
-                                        self.calibration.size)
-                if around is not None:
-                    w = around if w is None else w.union(around)
+                w = around if w is None else w.union(around)
             unposed = self._unposed.get(model.name)
             if w is None and unposed is not None and t - unposed[0] <= UNPOSED_MAX_NS:
                 # seen last frame without a pose (a reference not yet accepted, a face too oblique):
@@ -262,7 +260,7 @@ class Tracker:
             # the smallest configured face at the scale of the farthest marker found (its longest
             # side: a face seen obliquely is foreshortened across, not along, the turn)
             quads = np.array([d.image for d in found])
-            all_sides = np.sqrt(((quads - quads[:, _NEXT]) ** 2).sum(axis=2))
+            all_sides = np.sqrt(((quads - quads[:, NEXT]) ** 2).sum(axis=2))
             sides = all_sides.max(axis=1)
             self.search.smallest_face_px = float((sides / self._face_mm[[d.id for d in found]]).min()) * self._min_face_mm
             # faces seen nearly edge-on, which a bracelet's fit leaves out (_state, detect.MIN_FORESHORTENING)

@@ -8,7 +8,7 @@ import pytest
 
 from movitd.calibration import nominal_ov5647
 from movitd.sim.render import Optics, Sensor, render_single_marker
-from movitd.vision import detect, edges
+from movitd.vision import detect, edges, pose
 from movitd.vision.detect import MarkerDetector
 from movitd.vision.geometry import Pose
 
@@ -19,8 +19,8 @@ needs_kernel = pytest.mark.skipif(edges.compiled is None, reason="vision/_kernel
 @pytest.fixture
 def numpy_only(monkeypatch):
     """The numpy arithmetic, as on a machine where the kernel was not built."""
-    monkeypatch.setattr(edges, "compiled", None)
-    monkeypatch.setattr(detect, "compiled", None)
+    for module in (edges, detect, pose):
+        monkeypatch.setattr(module, "compiled", None)
 
 
 def test_the_kernel_is_built_in_ci():

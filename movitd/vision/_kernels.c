@@ -5,8 +5,8 @@
  * (1.3 ms a frame for seven faces on one x86 core). These functions do the very same arithmetic
  * in one call each; edges.py falls back to its numpy code when this module was not built, and
  * tests/test_edges.py holds the two to each other. `refine` is the Gauss-Newton pose refinement
- * cv2.solvePnPRefineLM does, at ~23 us an iteration there for 8 points and ~1 us here
- * (tests/test_pose_tracked.py holds the two to each other).
+ * cv2.solvePnPRefineLM does: a bracelet's 8 corners cost 52-76 us there (~23 us an iteration) and
+ * 5 us here, called from Python (tests/test_pose_tracked.py holds the two to each other).
  *
  * Buffers only (no numpy headers): the caller passes C-contiguous float64 arrays and allocates
  * the outputs.

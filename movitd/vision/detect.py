@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from ..calibration import CameraCalibration
-from .edges import NEXT, PREV, EdgeFit, EdgeProfiles, LensMap, compiled
+from .edges import NEXT, PREV, EdgeFit, EdgeProfiles, LensMap, compiled, rows_contiguous
 
 
 REFINE_MAX_MOVE_Q = 1.0 / 3.0  # grid cells a refined corner may move from the (grown) ArUco corner
@@ -107,8 +107,6 @@ class MarkerDetector:
         self._cells = aruco_dict.markerSize + 2  # grid cells across the black square (6 for MoViT)
         self._bits = {i: _expected_cells(aruco_dict, i) for i in self.ids if i < len(aruco_dict.bytesList)}
         self._no_bits = np.zeros((aruco_dict.markerSize + 2) ** 2, bool)
-        self._bits_u8 = {i: b.astype(np.uint8) for i, b in self._bits.items()}  # for the compiled check
-        self._no_bits_u8 = self._no_bits.astype(np.uint8)
         c = self._cells
         u = (np.arange(c) + 0.5) / c
         # 4 samples per cell, a quarter cell either side of its centre, on the unit square
@@ -116,7 +114,8 @@ class MarkerDetector:
         centres = np.stack(np.meshgrid(u, u), axis=-1).reshape(-1, 2)  # row-major: (x, y)
         cu, cv = (centres[:, None, :] + off[None]).reshape(-1, 2).T
         # bilinear weights of the corners (TL, TR, BR, BL) at every sample
-        self._cell_weights = np.ascontiguousarray(np.stack([(1 - cu) * (1 - cv), cu * (1 - cv), cu * cv, (1 - cu) * cv], axis=1))
+        self._cell_weights = np.ascontiguousarray(np.stack([(1 - cu) * (1 - cv), cu * (1 - cv), cu * cv, (1 - cu) * cv],
+                                                           axis=1))
         self._k = calibration.camera_matrix
         self._dist = calibration.dist_coeffs
         self.lens = LensMap(self._k, self._dist, calibration.size)
@@ -196,16 +195,16 @@ class MarkerDetector:
         return [Detection(marker_ids[i], quads[i], ideal[i]) for i in range(len(marker_ids))]
 
     def track(self, gray: np.ndarray, predicted: np.ndarray, marker_ids: list[int],
-              square_checked: frozenset[int] | set[int] = frozenset(), fine_passes: int = 2) -> list[Detection]:
+              square_checked: frozenset[int] | set[int] = frozenset()) -> list[Detection]:
         """Markers re-found from their predicted corners (n, 4, 2 image pixels) without ArUco, all in one batch.
 
         A wide edge pass (profiles reaching PREDICTED_HALFWIDTH_Q into each border, so a corner
-        predicted within ~q/2 is caught) brings the corners in, one pass of the usual width
-        measures them, and the id is confirmed by reading the code cells under the new corners
-        (one remap for every face). Each step is one vectorized pass over all faces: per face
+        predicted within ~q/2 is caught) brings the corners in, two passes of the usual width
+        measure them, and the id is confirmed by reading the code cells under the new corners
+        (one call for every face). Each step is one vectorized pass over all faces: per face
         calls are what made a re-find cost as much as a window's ArUco call. A face whose edges
-        are not straight, whose corners moved more than REFINE_MAX_MOVE_Q cells in the second
-        pass or whose code does not read back is not returned: the caller searches its window,
+        are not straight, whose corners moved more than TRACK_MAX_MOVE_Q cells in the fine
+        passes or whose code does not read back is not returned: the caller searches its window,
         where the full corner checks run. Faces in `square_checked` (the reference's, which every
         position hangs on) must also be a perspective view of a square (square_fit_px), or they too
         are left to their window.
@@ -227,7 +226,7 @@ class MarkerDetector:
         # middle, and the wide pass leaves it up to ~q/10 off (after one pass the reference's
         # corners were 0.05 px further from the truth than from ArUco's start, after two 0.01)
         ideal, image = ideal0, image0
-        for _ in range(fine_passes):
+        for _ in range(2):
             fit, ideal, image = self._pass(gray, image, ideal)
         side = np.sqrt(((image0 - image0[:, NEXT]) ** 2).sum(axis=2)).sum(axis=1) * 0.25
         move = np.sqrt(((image - image0) ** 2).sum(axis=2)).max(axis=1)
@@ -250,22 +249,18 @@ class MarkerDetector:
         n = len(marker_ids)
         if n == 0:
             return np.zeros(0, np.bool_)
+        known = np.array([i in self._bits for i in marker_ids])
+        expect = np.array([self._bits.get(i, self._no_bits) for i in marker_ids])  # (n, 36) True = white
         if compiled is not None:
-            if gray.strides[1] != 1:
-                gray = np.ascontiguousarray(gray)
-            known = [i in self._bits for i in marker_ids]
             out = np.zeros(n, np.bool_)
-            expect = np.array([self._bits_u8.get(i, self._no_bits_u8) for i in marker_ids])
-            compiled.code(gray, np.ascontiguousarray(quads, np.float64), self._cell_weights, expect,
-                          CODE_MIN_CONTRAST, CODE_MAX_WRONG_CELLS, out)
-            return out & np.array(known)
+            compiled.code(rows_contiguous(gray), np.ascontiguousarray(quads, np.float64), self._cell_weights,
+                          expect.view(np.uint8), CODE_MIN_CONTRAST, CODE_MAX_WRONG_CELLS, out)
+            return out & known
         # the cells' samples by bilinear interpolation between the corners (one matmul for every
         # face): on a face turned 60 degrees at 40 px the perspective moves them < 0.5 px of a 7 px cell
         pts = (self._cell_weights @ np.asarray(quads, np.float64)).astype(np.float32)  # (n, 144, 2)
         vals = cv2.remap(gray, pts[..., 0], pts[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         cells = vals.reshape(n, -1, 4).astype(np.float32) @ _QUARTERS  # (n, 36)
-        known = np.array([i in self._bits for i in marker_ids])
-        expect = np.array([self._bits.get(i, self._no_bits) for i in marker_ids])  # (n, 36) True = white
         nw = expect.sum(axis=1)
         nb = expect.shape[1] - nw
         white = np.where(expect, cells, 0.0).sum(axis=1) / np.maximum(nw, 1)

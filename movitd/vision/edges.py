@@ -1,7 +1,7 @@
 """Sub-pixel edges of a marker's black square, and the lines and corners they give.
 
 Every corner movitd reports comes from here: profiles across each of a quad's four edges are
-sampled in one remap, the edge's place on each profile is read off the area between its dark and
+sampled in one call (vision/_kernels.c, or one cv2.remap without it), the edge's place on each profile is read off the area between its dark and
 bright plateaus (unbiased under any symmetric blur), lines are fitted to those edge points in
 undistorted pixels and intersected.
 
@@ -31,12 +31,13 @@ PREV = np.array([3, 0, 1, 2])
 
 
 class LensMap:
-    """Undistortion and distortion of pixel coordinates by table lookup (one remap per call).
+    """Undistortion and distortion of pixel coordinates by table lookup (one call).
 
-    cv2.undistortPoints iterates per point (~35 us for one face's edge points here, and it runs on
+    cv2.undistortPoints iterates per point (~36 us for a pass's 336 edge points here, and it ran on
     every pass). The tables hold the *displacement* between distorted and ideal pixels every
-    LENS_STEP_PX, which changes by < 0.1 px per px, so remap's 1/32-cell interpolation grid and the
-    bilinear interpolation each leave < 0.002 px (tests/test_edges.py checks against OpenCV).
+    LENS_STEP_PX, which changes by < 0.1 px per px, so the bilinear interpolation (the kernel's exact,
+    or cv2.remap's on its 1/32-cell grid without it) leaves < 0.002 px (tests/test_edges.py checks
+    against OpenCV).
     """
 
     def __init__(self, camera_matrix: np.ndarray, dist_coeffs: np.ndarray, image_size: tuple[int, int],
@@ -155,14 +156,12 @@ class EdgeProfiles:
         good = (contrast > MIN_CONTRAST) & (np.abs(offset) < MAX_OFFSET)
         return lens.undistort(pts), good.reshape(n, 4, m)
 
-
     def _measure_compiled(self, gray: np.ndarray, image_pts: np.ndarray, halfwidth_q: float, max_half_px: float,
                           lens: LensMap) -> tuple[np.ndarray, np.ndarray]:
         n, m = len(image_pts), len(self.along)
         pts = np.empty((n, 4, m, 2))
         good = np.empty((n, 4, m), np.bool_)
-        if gray.strides[1] != 1:
-            gray = np.ascontiguousarray(gray)
+        gray = rows_contiguous(gray)
         # the lens table is applied to each edge point inside the same call
         compiled.measure(gray, np.ascontiguousarray(image_pts, np.float64), self.along, self.across,
                          float(halfwidth_q), float(max_half_px), self.cells, MARKER_PLATEAU_MIN_Q_PX, MIN_CONTRAST,
@@ -183,8 +182,7 @@ class EdgeProfiles:
         pts, good = np.empty((n, 4, m, 2)), np.empty((n, 4, m), np.bool_)
         c, d, w, r = np.empty((n, 4, 2)), np.empty((n, 4, 2)), np.empty((n, 4, m)), np.empty((n, 4, m))
         ideal, image = np.empty((n, 4, 2)), np.empty((n, 4, 2))
-        if gray.strides[1] != 1:
-            gray = np.ascontiguousarray(gray)
+        gray = rows_contiguous(gray)
         identity = lens.identity
         compiled.refine_pass(gray, np.ascontiguousarray(image_pts, np.float64), np.ascontiguousarray(fallback, np.float64),
                              self.along, self.across, float(halfwidth_q), float(max_half_px), self.cells,
@@ -194,7 +192,10 @@ class EdgeProfiles:
         return EdgeFit.of(pts, c, d, w, r), ideal, image
 
 
-_TURN = np.array([1.0, -1.0])  # (ey, ex) * _TURN = (ey, -ex): the edge direction turned by -90 degrees
+def rows_contiguous(gray: np.ndarray) -> np.ndarray:
+    """The frame as the kernel reads it: rows of adjacent pixels (a padded Y plane's row stride is
+    kept; only a frame whose pixels are not adjacent, a channel view, is copied)."""
+    return gray if gray.strides[1] == 1 else np.ascontiguousarray(gray)
 
 
 def median(x: np.ndarray, axis: int = -1) -> np.ndarray:

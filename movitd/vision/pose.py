@@ -102,8 +102,8 @@ def refine_lm(obj: np.ndarray, img: np.ndarray, k: np.ndarray, pose: Pose,
     """Levenberg-Marquardt from `pose`; the refined pose and every corner's pixel distance from it.
 
     Where the compiled kernel is built, its Gauss-Newton does the same minimisation (the same
-    optimum, tests/test_pose_tracked.py) at a twentieth of the cost: cv2's LM spends ~23 us an
-    iteration on a bracelet's 8 corners, nearly all of it overhead.
+    optimum, tests/test_pose_tracked.py) at a tenth of the cost (5 us against 52-76 us for a
+    bracelet's 8 corners: cv2's LM spends ~23 us an iteration, nearly all of it overhead).
 
     `info`, a (6, 6) array, receives JᵀJ at the refined pose (vision/uncertainty.py's perturbation
     model): the fit's covariance without a second Jacobian."""

@@ -282,8 +282,6 @@ class ReferenceTracker:
         if not dets:
             return []
         k = self.camera_matrix
-        if len(dets) == 1:
-            return self._one_face(dets[0])
         seeds: list[Pose] = []
         for d in dets:
             face = self.model.face(d.id)
@@ -298,26 +296,6 @@ class ReferenceTracker:
         if len(dets) > 1 and len(distinct) > 1 and distinct[1].ssr > 4.0 * max(distinct[0].ssr, 0.01 * len(dets)):
             distinct = distinct[:1]  # several faces settle it
         return distinct[:2]
-
-    def _one_face(self, det: Detection) -> list[_Fit]:
-        """_candidates for one face in view (a flat reference, or a body down to one face): its two
-        IPPE poses refined, what _fit does for one face with the per-face bookkeeping left out."""
-        face = self.model.face(det.id)
-        fits = []
-        for _, marker in ippe_candidates(face.size, det.ideal, self.camera_matrix):
-            seed = face_to_object(face, marker)
-            if view_angle_deg(face, seed) >= self.options.max_view_deg:
-                continue
-            info = np.empty((6, 6))
-            pose, res = refine_lm(face.corners, det.ideal, self.camera_matrix, seed, IPPE_SEED_LM, info)
-            if pose.t[2] <= 0:
-                continue
-            ssr = float(res @ res)
-            fits.append(_Fit(pose, ssr, 4, (det.id,), math.sqrt(ssr / 4.0), info))
-        fits.sort(key=lambda f: f.ssr)
-        if len(fits) == 2 and angle_deg(fits[0].pose.R, fits[1].pose.R) <= 1.0:
-            fits = fits[:1]
-        return fits
 
     def _fit(self, seed: Pose, dets: list[Detection]) -> _Fit | None:
         """Joint LM refinement over the faces that face the camera under `seed`; a bad face is dropped."""

@@ -35,8 +35,8 @@ ACQUIRE_MIN_FACE_PX = 14.0  # smallest face (full-resolution px) the acquisition
 ACQUIRE_DECIMATED_FACE_PX = 15.0  # decimate only while the smallest expected face stays this wide
 ACQUIRE_MAX_DECIMATE = 3
 ACQUIRE_MAX_FACE_PX = 400.0
-# tiles overlap by this much, so a face up to this size lies wholly in one of them (a limb's face at
-# 1296x972 is 40-100 px from the robot's camera; the tiles are for limbs: the reference, larger, is
+# tiles overlap by this much, so a face up to this size lies wholly in one of them (a limb's faces
+# at 1296x972 measured 30-66 px on the bench scene; the tiles are for limbs: the reference, larger, is
 # searched for on the whole frame)
 ACQUIRE_TILE_OVERLAP_PX = 110
 
@@ -168,7 +168,7 @@ def merge_windows(windows: list[Window]) -> list[Window]:
 class Search:
     """Finds the configured markers in windows and in the acquisition tile of this frame."""
 
-    def __init__(self, detector: MarkerDetector, image_size: tuple[int, int], decimate: int = 2, tiles: int = 6):
+    def __init__(self, detector: MarkerDetector, image_size: tuple[int, int], decimate: int = 2, tiles: int = 12):
         self.detector = detector
         self.size = image_size
         self.decimate = decimate

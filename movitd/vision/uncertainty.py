@@ -29,31 +29,30 @@ PRIOR_DOF = 4.0  # degrees of freedom the a-priori corner noise is worth against
 DEFAULT_SIGMA_PX = 0.05  # corner noise floor, 1 sigma per coordinate (bench/bench_accuracy.py: 60-80 % within 1 sigma)
 
 
-def skew(v: np.ndarray) -> np.ndarray:
-    """[v]×: skew(v) @ x == cross(v, x)."""
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
 def projection_jacobian(obj: np.ndarray, pose: Pose, k: np.ndarray) -> np.ndarray:
     """d(pixels)/d(w, dt), (2N, 6), for the object-frame rotation perturbation of the module doc."""
     obj = np.asarray(obj, dtype=np.float64)
-    p = obj @ pose.R.T + pose.t  # (N, 3) camera frame
-    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    return _jacobians(obj[None], np.ones((1, len(obj))), pose.R[None], np.asarray(pose.t, np.float64)[None], k)[0]
+
+
+def _jacobians(obj: np.ndarray, mask: np.ndarray, R: np.ndarray, t: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """projection_jacobian of m objects at once: corners (m, n, 3) weighted by mask (m, n, 0 for padding),
+    poses R (m, 3, 3), t (m, 3) -> (m, 2n, 6)."""
+    p = obj @ R.transpose(0, 2, 1) + t[:, None, :]  # (m, n, 3) camera frame
+    z = p[..., 2]
     fx, fy = k[0, 0], k[1, 1]
-    n = len(obj)
-    du_dp = np.zeros((n, 2, 3))
-    du_dp[:, 0, 0] = fx / z
-    du_dp[:, 0, 2] = -fx * x / z ** 2
-    du_dp[:, 1, 1] = fy / z
-    du_dp[:, 1, 2] = -fy * y / z ** 2
+    du = np.zeros(p.shape[:2] + (2, 3))  # d(pixels)/d(camera point)
+    du[..., 0, 0] = fx / z
+    du[..., 0, 2] = -fx * p[..., 0] / z ** 2
+    du[..., 1, 1] = fy / z
+    du[..., 1, 2] = -fy * p[..., 1] / z ** 2
+    du *= mask[..., None, None]
     # dp/dw = -R0 [X]x, computed as R0 @ skew(X)ᵀ for all X at once
-    sk = np.zeros((n, 3, 3))
-    sk[:, 0, 1], sk[:, 0, 2] = -obj[:, 2], obj[:, 1]
-    sk[:, 1, 0], sk[:, 1, 2] = obj[:, 2], -obj[:, 0]
-    sk[:, 2, 0], sk[:, 2, 1] = -obj[:, 1], obj[:, 0]
-    dp_dw = -pose.R[None] @ sk
-    j = np.concatenate([du_dp @ dp_dw, du_dp], axis=2)  # (N, 2, 6)
-    return j.reshape(2 * n, 6)
+    sk = np.zeros(p.shape[:2] + (3, 3))
+    sk[..., 0, 1], sk[..., 0, 2] = -obj[..., 2], obj[..., 1]
+    sk[..., 1, 0], sk[..., 1, 2] = obj[..., 2], -obj[..., 0]
+    sk[..., 2, 0], sk[..., 2, 1] = -obj[..., 1], obj[..., 0]
+    return np.concatenate([du @ (-R[:, None] @ sk), du], axis=-1).reshape(len(obj), -1, 6)
 
 
 def pose_covariance(obj: np.ndarray, pose: Pose, k: np.ndarray, sigma_px: float) -> np.ndarray:
@@ -62,20 +61,32 @@ def pose_covariance(obj: np.ndarray, pose: Pose, k: np.ndarray, sigma_px: float)
     return covariance_of(j.T @ j, sigma_px)
 
 
-def covariance_of(info: np.ndarray, sigma_px: float) -> np.ndarray:
-    """6x6 covariance of (w, dt) from JᵀJ (the fit's own, vision/pose.refine_lm gives it) and the corner noise."""
+def covariance_of(info: np.ndarray, sigma_px: float | np.ndarray) -> np.ndarray:
+    """6x6 covariance of (w, dt) from JᵀJ (the fit's own, vision/pose.refine_lm gives it) and the corner
+    noise; or a stack of them, (m, 6, 6) with m noises."""
+    scale = (np.asarray(sigma_px, dtype=np.float64) ** 2)[..., None, None]
     try:
-        return sigma_px ** 2 * np.linalg.inv(info)  # a fifth of pinv's cost; 4+ corners pin all 6 down
+        return scale * np.linalg.inv(info)  # a fifth of pinv's cost; 4+ corners pin all 6 down
     except np.linalg.LinAlgError:
-        return sigma_px ** 2 * np.linalg.pinv(info, rcond=1e-12)
+        return scale * np.linalg.pinv(info, rcond=1e-12)
 
 
 def in_reference_covariance(ref: Pose, ref_cov: np.ndarray, point_cam: np.ndarray,
                             point_cov_cam: np.ndarray) -> np.ndarray:
     """3x3 covariance of a camera-frame point expressed in the reference frame (module doc)."""
-    p_ref = ref.R.T @ (np.asarray(point_cam, dtype=np.float64) - ref.t)
-    a = np.hstack([skew(p_ref), -ref.R.T])  # d p_ref / d (w_ref, dt_ref)
-    return ref.R.T @ point_cov_cam @ ref.R + a @ ref_cov @ a.T
+    return _in_reference(ref, ref_cov, np.asarray(point_cam, dtype=np.float64)[None], point_cov_cam[None])[0]
+
+
+def _in_reference(ref: Pose, ref_cov: np.ndarray, points: np.ndarray, covs: np.ndarray) -> np.ndarray:
+    """in_reference_covariance of m points (m, 3) with covariances (m, 3, 3) at once."""
+    rt = ref.R.T
+    p_ref = (points - ref.t) @ ref.R  # rows: R_refᵀ (p - t_ref)
+    a = np.zeros((len(points), 3, 6))  # d p_ref / d (w_ref, dt_ref) = [skew(p_ref), -R_refᵀ]
+    a[:, 0, 1], a[:, 0, 2] = -p_ref[:, 2], p_ref[:, 1]
+    a[:, 1, 0], a[:, 1, 2] = p_ref[:, 2], -p_ref[:, 0]
+    a[:, 2, 0], a[:, 2, 1] = -p_ref[:, 1], p_ref[:, 0]
+    a[:, :, 3:] = -rt
+    return rt @ covs @ ref.R + a @ ref_cov @ a.transpose(0, 2, 1)
 
 
 def radius68(cov: np.ndarray) -> float:
@@ -85,14 +96,7 @@ def radius68(cov: np.ndarray) -> float:
     variance, Satterthwaite) whose quantile comes from Wilson-Hilferty. Holds 68-70 % in Monte Carlo
     from isotropic to one-axis-dominant errors (tests/test_uncertainty.py).
     """
-    lam = np.clip(np.linalg.eigvalsh(0.5 * (cov + cov.T)), 0.0, None)
-    s1, s2 = float(lam.sum()), float((lam ** 2).sum())
-    if s1 <= 0.0:
-        return 0.0
-    scale, dof = s2 / s1, s1 * s1 / s2
-    h = 2.0 / (9.0 * dof)
-    q = dof * (1.0 - h + P68_Z * math.sqrt(h)) ** 3
-    return math.sqrt(scale * max(q, 0.0))
+    return float(radii68(np.asarray(cov, dtype=np.float64)[None])[0])
 
 
 def residual_sigma_px(rms_px: float, n_corners: int) -> float:
@@ -189,51 +193,24 @@ def object_sigmas_mm(corners: list[np.ndarray], poses: list[Pose], sigma_px: lis
         info = np.array(infos)
     else:
         info = _information(corners, poses, t, k)
-    try:
-        cov_t = np.linalg.inv(info)[:, 3:, 3:]
-    except np.linalg.LinAlgError:
-        cov_t = np.linalg.pinv(info, rcond=1e-12)[:, 3:, 3:]
-    cov_t = cov_t * (np.asarray(sigma_px, dtype=np.float64) ** 2)[:, None, None]
-    # into the reference frame (in_reference_covariance)
-    rt = ref.R.T
-    p_ref = (t - ref.t) @ ref.R  # rows: R_refᵀ (t - t_ref)
-    a = np.zeros((len(corners), 3, 6))
-    a[:, 0, 1], a[:, 0, 2] = -p_ref[:, 2], p_ref[:, 1]
-    a[:, 1, 0], a[:, 1, 2] = p_ref[:, 2], -p_ref[:, 0]
-    a[:, 2, 0], a[:, 2, 1] = -p_ref[:, 1], p_ref[:, 0]
-    a[:, :, 3:] = -rt
-    cov = rt @ cov_t @ ref.R + a @ ref_cov @ a.transpose(0, 2, 1)
-    return radii68(cov)
+    cov_t = covariance_of(info, np.asarray(sigma_px, dtype=np.float64))[:, 3:, 3:]
+    return radii68(_in_reference(ref, ref_cov, t, cov_t))
 
 
 def _information(corners: list[np.ndarray], poses: list[Pose], t: np.ndarray, k: np.ndarray) -> np.ndarray:
-    """JᵀJ (m, 6, 6) of each object's corners at its pose (projection_jacobian, batched)."""
+    """JᵀJ (m, 6, 6) of each object's corners at its pose, the corners padded to the longest with zero weight."""
     n = max(len(c) for c in corners)
     obj = np.zeros((len(corners), n, 3))
     mask = np.zeros((len(corners), n))
     for i, c in enumerate(corners):
         obj[i, :len(c)] = c
         mask[i, :len(c)] = 1.0
-    R = np.array([p.R for p in poses])
-    p = obj @ R.transpose(0, 2, 1) + t[:, None, :]  # (m, n, 3) camera frame
-    z = p[..., 2]
-    fx, fy = k[0, 0], k[1, 1]
-    du = np.zeros(p.shape[:2] + (2, 3))  # d(pixels)/d(camera point)
-    du[..., 0, 0] = fx / z
-    du[..., 0, 2] = -fx * p[..., 0] / z ** 2
-    du[..., 1, 1] = fy / z
-    du[..., 1, 2] = -fy * p[..., 1] / z ** 2
-    du *= mask[..., None, None]
-    sk = np.zeros(p.shape[:2] + (3, 3))  # skew(X)ᵀ for every corner
-    sk[..., 0, 1], sk[..., 0, 2] = -obj[..., 2], obj[..., 1]
-    sk[..., 1, 0], sk[..., 1, 2] = obj[..., 2], -obj[..., 0]
-    sk[..., 2, 0], sk[..., 2, 1] = -obj[..., 1], obj[..., 0]
-    j = np.concatenate([du @ (-R[:, None] @ sk), du], axis=-1).reshape(len(corners), -1, 6)
+    j = _jacobians(obj, mask, np.array([p.R for p in poses]), t, k)
     return j.transpose(0, 2, 1) @ j
 
 
 def radii68(cov: np.ndarray) -> np.ndarray:
-    """radius68 of each covariance in a stack (m, 3, 3)."""
+    """radius68 of each covariance in a stack (m, 3, 3) (a zero covariance: radius 0)."""
     lam = np.clip(np.linalg.eigvalsh(0.5 * (cov + cov.transpose(0, 2, 1))), 0.0, None)
     s1, s2 = lam.sum(axis=1), (lam ** 2).sum(axis=1)
     ok = s1 > 0.0

@@ -190,16 +190,23 @@ class Tracker:
                     corners[0][seen.index(i)] = new_corners[j]
         self._turn += 1
         predicted_all = np.concatenate(corners) if ids else None
-        oblique = {ids[i] for i in np.flatnonzero(foreshortening(predicted_all) < MIN_FORESHORTENING)} if ids else set()
+        # faces no search can find this frame: turned nearly edge-on, or predicted partly outside
+        # the frame (ArUco needs the whole face inside; on the bench scene whose wrists leave the
+        # frame half the windows were for such faces)
+        unfindable = set()
+        if ids:
+            w, h = self.calibration.size
+            out = ((predicted_all < 0.0) | (predicted_all > (w - 1.0, h - 1.0))).any(axis=(1, 2))
+            unfindable = {ids[i] for i in np.flatnonzero(out | (foreshortening(predicted_all) < MIN_FORESHORTENING))}
         direct = self.detector.track(image, predicted_all, ids, self._square_checked) if ids else []
         got = {d.id for d in direct}
         windows: dict[str, Window] = {}
         acquire = False
         for model in self.markers.objects:
             track = self._tracks[model.name]
-            # faces seen last frame and still square enough to be re-found (detect.MIN_FORESHORTENING)
+            # faces seen last frame and still findable (square enough, detect.MIN_FORESHORTENING, and inside)
             expected = [f.id for f in model.faces if f.id in self._corners and f.id in seen
-                        and f.id not in oblique]
+                        and f.id not in unfindable]
             missing = [i for i in expected if i not in got]
             if expected and not missing:
                 continue  # every face it showed last frame is found again: no window

@@ -39,8 +39,8 @@ def test_a_corner_that_arucos_polygon_put_off_is_mended(marker, shift_px):
     assert err.max() < 0.3
 
 
-def test_a_dark_stripe_along_the_white_border_does_not_drag_a_corner(marker):
-    img, det = marker
+def with_stripe(img):
+    """The image with the robot frame's bar running over the half of edge 1-2 nearest corner 2, on the white border."""
     c = img.corners_px
     side = float(np.linalg.norm(c[2] - c[1]))
     q = side / 6.0
@@ -48,12 +48,16 @@ def test_a_dark_stripe_along_the_white_border_does_not_drag_a_corner(marker):
     n = np.array([d[1], -d[0]])
     if np.dot((c[1] + c[2]) / 2.0 - c.mean(axis=0), n) < 0:
         n = -n
-    # the robot frame's bar running over the half of edge 1-2 nearest corner 2, on the white border
     p0 = c[1] + d * side * 0.5 + n * q * 0.6
     p1 = c[2] + d * q * 1.5 + n * q * 0.6
     image = img.image.copy()
     cv2.line(image, tuple(int(v) for v in np.round(p0)), tuple(int(v) for v in np.round(p1)), 25, int(q * 0.8))
-    err = corner_errors(det.detect(image), c)
+    return image
+
+
+def test_a_dark_stripe_along_the_white_border_does_not_drag_a_corner(marker):
+    img, det = marker
+    err = corner_errors(det.detect(with_stripe(img)), img.corners_px)
     assert err.max() < 1.0  # the edge fit alone put corner 2 4.4 px off
 
 
@@ -80,3 +84,21 @@ def test_sigma_px_comes_from_the_edge_residuals(marker):
     # and it is the right size: the corners are off by about sigma_px per coordinate
     err = np.abs(noisy.image - img.corners_px).ravel()
     assert 0.3 * noisy.sigma_px < np.sqrt(np.mean(err ** 2)) < 3.0 * noisy.sigma_px
+
+
+def test_the_mend_picks_the_best_candidate_without_fitting_every_one(marker, monkeypatch):
+    # the mend scores each alternative set of corners by its edge support plus its square fit; the
+    # fit costs an IPPE, so candidates whose support alone already loses are not fitted. The choice
+    # must be the one fitting every candidate would give.
+    img, det = marker
+    image = with_stripe(img)
+    seen, fitted = {}, []
+    support, fit = det.edge_support_px, det.square_fit_px
+    monkeypatch.setattr(det, "edge_support_px", lambda gray, c: seen.setdefault("cands", c) is c and support(gray, c))
+    monkeypatch.setattr(det, "square_fit_px", lambda ideal: (fitted.append(1), fit(ideal))[1])
+    found = det.detect(image)
+    cands = seen["cands"]
+    # fitting all would be one fit a candidate (the first is the refinement's own check, already made)
+    assert len(cands) > 10 and len(fitted) < len(cands)
+    best = cands[int(np.argmin(support(image, cands) + np.array([fit(c) for c in cands])))]
+    assert np.allclose(found[0].ideal, best)

@@ -277,3 +277,33 @@ def test_a_repeated_timestamp_does_not_stop_tracking():
         record = tracker.process(Frame(image, seq, k * FRAME_NS, 4000, 2.0))
         valid += sum(limb.valid for limb in record.limbs.values())
     assert valid >= 20
+
+
+def test_no_window_is_searched_for_a_face_predicted_partly_outside_the_frame(monkeypatch):
+    # the whole view pans left, 12 px a frame: faces cross the left border one after another.
+    # ArUco cannot find a face that is not wholly inside, so no window is spent around one
+    # (on the bench scene whose wrists leave the frame a third of the windows were such)
+    import movitd.pipeline as pipeline
+    renderer, markers = scene(seed=1)
+    tracker = Tracker(markers, "DICT_4X4_50", CAL)
+    w, h = CAL.size
+    partly_outside = lambda quads: bool(((quads < 0) | (quads > (w - 1, h - 1))).any())
+    windowed, predicted_out = [], 0
+    corners_window = pipeline.corners_window
+    monkeypatch.setattr(pipeline, "corners_window",
+                        lambda quads, *a: (windowed.append(partly_outside(quads)), corners_window(quads, *a))[1])
+    track = tracker.detector.track
+
+    def spy(gray, predicted, ids, *a):
+        nonlocal predicted_out
+        predicted_out += sum(partly_outside(q) for q in predicted)
+        return track(gray, predicted, ids, *a)
+
+    tracker.detector.track = spy
+    image, _ = renderer.render(0.0, 4000, 2.0, t_ns=0)
+    for i in range(40):
+        shifted = np.full_like(image, 128)
+        shifted[:, :w - 12 * i] = image[:, 12 * i:]
+        tracker.process(Frame(shifted, i, i * FRAME_NS, 4000, 2.0))
+    assert predicted_out >= 5  # faces were predicted across the border
+    assert not any(windowed)

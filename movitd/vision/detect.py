@@ -361,9 +361,19 @@ class MarkerDetector:
                 cands.append(c)
         # both judges in pixels: the edges' support alone follows a stripe that biased the edges
         # themselves, the square's fit alone barely sees one bad corner (square_fit_px)
-        fits = np.array([refined_err] + [self.square_fit_px(c) for c in cands[1:]])
-        score = self.edge_support_px(gray, np.array(cands)) + fits
-        best = int(np.argmin(score))
+        support = self.edge_support_px(gray, np.array(cands)).tolist()
+        # the least of support + fit, found without fitting every candidate (an IPPE each, ~40 us:
+        # 18 of them were 0.7 ms): the fit is never negative, so a candidate whose support alone
+        # exceeds the best sum so far cannot win; ties go to the earlier candidate, as argmin's do
+        fits = {0: refined_err}
+        best, best_score = 0, support[0] + refined_err
+        for k in sorted(range(1, len(cands)), key=support.__getitem__):
+            if support[k] > best_score:
+                break
+            fits[k] = self.square_fit_px(cands[k])
+            score = support[k] + fits[k]
+            if score < best_score or (score == best_score and k < best):
+                best, best_score = k, score
         if fits[best] > FIT_REJECT_FACTOR * limit:
             return None
         return cands[best], float(fits[best])

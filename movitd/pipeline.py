@@ -366,12 +366,12 @@ class Tracker:
         self._moved(model, found.pose if found is not None else None, t)
         if found is None:
             return NOT_SEEN
-        cam = tuple(float(x) for x in found.pose.t)
+        cam = tuple(found.pose.t.tolist())  # (floats, one call)
         speed, too_fast = self._motion(model, exposure_us)
         if ref is None:
             # seen, but with no reference there is no position the robot can use
             return ObjectState(False, None, found.faces, found.reproj_px, cam, speed_mm_s=speed, too_fast=too_fast)
-        pos = tuple(float(x) for x in in_reference_frame(ref.pose, found.pose.t))
+        pos = tuple(in_reference_frame(ref.pose, found.pose.t).tolist())
         corners = np.concatenate([model.face(i).corners for i in found.faces])
         sigma_px = corner_sigma_px([d.sigma_px for d in dets if d.id in found.faces], found.reproj_px, len(corners),
                                    blur_px(speed, exposure_us, float(found.pose.t[2]), self.solver.k))

@@ -76,8 +76,8 @@ def view_angle_deg(face: Face, pose: Pose) -> float:
     """Angle between a face's outward normal and its line of sight to the camera, for an object pose."""
     normal = pose.R @ face.normal
     centre = pose.R @ face.centre + pose.t
-    c = -float(normal @ centre) / float(np.linalg.norm(centre))
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+    c = -float(normal @ centre) / math.sqrt(float(centre @ centre))  # (math: numpy's scalar calls cost more)
+    return math.degrees(math.acos(min(max(c, -1.0), 1.0)))
 
 
 def _disambiguate(scored: list[tuple[float, Pose]], prior: Pose | None) -> tuple[float, Pose]:
@@ -97,6 +97,9 @@ IPPE_SEED_LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 1, 1e-10)  # IP
 FULL_LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, float(np.finfo(np.float32).eps))
 
 
+_FOCAL_CENTRE = [0, 4, 2, 5]  # fx, fy, cx, cy in a flattened camera matrix
+
+
 def refine_lm(obj: np.ndarray, img: np.ndarray, k: np.ndarray, pose: Pose,
               criteria: tuple = FULL_LM, info: np.ndarray | None = None) -> tuple[Pose, np.ndarray]:
     """Levenberg-Marquardt from `pose`; the refined pose and every corner's pixel distance from it.
@@ -111,8 +114,7 @@ def refine_lm(obj: np.ndarray, img: np.ndarray, k: np.ndarray, pose: Pose,
         R, t = np.array(pose.R, dtype=np.float64, order="C"), np.array(pose.t, dtype=np.float64).ravel()
         residuals = np.empty(len(obj))
         compiled.refine(np.ascontiguousarray(obj, np.float64), np.ascontiguousarray(img, np.float64),
-                        np.array([k[0, 0], k[1, 1], k[0, 2], k[1, 2]]), R, t, int(criteria[1]), residuals,
-                        np.empty((6, 6)) if info is None else info)
+                        k.take(_FOCAL_CENTRE), R, t, int(criteria[1]), residuals, np.empty((6, 6)) if info is None else info)
         return Pose(R, t), residuals
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, k, None, rvec_of(pose.R).reshape(3, 1), pose.t.reshape(3, 1).copy(),
                                       criteria)
@@ -138,7 +140,7 @@ def ippe_candidates(size: float, ideal: np.ndarray, k: np.ndarray) -> list[tuple
         _, rvecs, tvecs, errs = cv2.solvePnPGeneric(_square(size), ideal, k, None, flags=flags)
         cands = [(float(e), Pose(rotation_of(r), np.asarray(t, dtype=np.float64).ravel()))
                  for r, t, e in zip(rvecs, tvecs, np.asarray(errs).ravel())
-                 if np.all(np.isfinite(r)) and np.all(np.isfinite(t))]
+                 if np.isfinite(r).all() and np.isfinite(t).all()]
         if cands:
             return sorted(cands, key=lambda c: c[0])
     return []

@@ -225,7 +225,7 @@ class ReferenceTracker:
         o = self.options
         if not self._recent:
             return o.max_reproj_px
-        rms = sorted(r[2] for r in self._recent)
+        rms = sorted([r[2] for r in self._recent])
         n = len(rms)
         return max(o.max_reproj_px, o.reproj_ratio * (0.5 * (rms[(n - 1) // 2] + rms[n // 2])))  # their median
 
@@ -312,16 +312,20 @@ class ReferenceTracker:
                 pose, res = self._refine(pose, used, FULL_LM, info)
         if pose.t[2] <= 0:
             return None
-        per_face = np.sqrt((res.reshape(-1, 4) ** 2).sum(axis=1) * 0.25)
-        return _Fit(pose, float(np.sum(res ** 2)), len(res), tuple(d.id for d in used), float(per_face.max()), info)
+        ssr = float(res @ res)
+        worst = math.sqrt(ssr * 0.25) if len(used) == 1 else float(np.sqrt((res.reshape(-1, 4) ** 2).sum(axis=1).max() * 0.25))
+        return _Fit(pose, ssr, len(res), tuple(d.id for d in used), worst, info)
 
     def _view_deg(self, pose: Pose, marker_id: int) -> float:
         return view_angle_deg(self.model.face(marker_id), pose)
 
     def _refine(self, pose: Pose, dets: list[Detection], criteria: tuple = FULL_LM,
                 info: np.ndarray | None = None) -> tuple[Pose, np.ndarray]:
-        obj = np.concatenate([self.model.face(d.id).corners for d in dets])
-        img = np.concatenate([d.ideal for d in dets])
+        if len(dets) == 1:
+            obj, img = self.model.face(dets[0].id).corners, dets[0].ideal
+        else:
+            obj = np.concatenate([self.model.face(d.id).corners for d in dets])
+            img = np.concatenate([d.ideal for d in dets])
         return refine_lm(obj, img, self.camera_matrix, pose, criteria, info)
 
 

@@ -236,6 +236,33 @@ static int check_sizes(Py_buffer *v, const Py_ssize_t *bytes, int count, const c
     return 1;
 }
 
+static void prefetch_face(const Image *im, const double *c, double margin)
+{
+    /* a hint for every cache line of the face's bounding box grown by `margin` pixels */
+    double x0 = c[0], x1 = c[0], y0 = c[1], y1 = c[1];
+    for (int k = 1; k < 4; k++) {
+        x0 = c[2 * k] < x0 ? c[2 * k] : x0;
+        x1 = c[2 * k] > x1 ? c[2 * k] : x1;
+        y0 = c[2 * k + 1] < y0 ? c[2 * k + 1] : y0;
+        y1 = c[2 * k + 1] > y1 ? c[2 * k + 1] : y1;
+    }
+    if (!(x0 == x0 && x1 == x1 && y0 == y0 && y1 == y1))
+        return;
+    x0 -= margin + 1.0; y0 -= margin + 1.0; x1 += margin + 1.0; y1 += margin + 1.0;
+    if (x0 < 0.0) x0 = 0.0;
+    if (y0 < 0.0) y0 = 0.0;
+    if (x1 > (double)(im->w - 1)) x1 = (double)(im->w - 1);
+    if (y1 > (double)(im->h - 1)) y1 = (double)(im->h - 1);
+    if (x1 < x0 || y1 < y0)
+        return;
+    Py_ssize_t a = (Py_ssize_t)x0, b = (Py_ssize_t)x1;
+    for (Py_ssize_t y = (Py_ssize_t)y0; y <= (Py_ssize_t)y1; y++) {
+        const unsigned char *row = im->img + y * im->stride;
+        for (Py_ssize_t x = a & ~(Py_ssize_t)63; x <= b; x += 64)
+            __builtin_prefetch(row + x);
+    }
+}
+
 static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const Profiles *pr, const Lens *lens_p,
                          double *out, unsigned char *ok)
 {
@@ -258,6 +285,11 @@ static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const P
     if (!prof)
         return 0;
     double *dark = prof + 4 * m * p, *bright = dark + 4 * m, *sorted = bright + 4 * m;
+    /* A frame straight from the camera is in no cache: each profile's first read of a row waits on
+     * memory, one row after another. Asking for every row the faces span first lets those reads
+     * overlap. */
+    for (Py_ssize_t i = 0; i < n; i++)
+        prefetch_face(im, q + 8 * i, max_half);
     for (Py_ssize_t i = 0; i < n; i++) {
         const double *c = q + 8 * i;
         double ex[4], ey[4], len[4], nx[4], ny[4], half[4];

@@ -5,13 +5,15 @@ nearly all of it on texture contours that are no marker. An object found in the 
 searched in a window around its predicted image (its whole model projected at the predicted
 pose, so a bracelet face turning into view is inside too), with ArUco's perimeter limits set
 from the predicted face size so that texture contours are dropped early, and with the window
-scaled down where faces are large (ArUco only needs a face ~WINDOW_FACE_PX wide to find and
-identify it; the corners are then re-measured at full resolution by the edge refinement).
+scaled down as far as its smallest face allows (ArUco only needs a face ~MIN_SCALED_FACE_PX wide
+to find and identify it; the corners are then re-measured at full resolution by the edge refinement).
 
 Objects not being tracked are (re)acquired by a reduced full-frame search: the frame decimated
 (as far as the smallest face seen allows), cut into `tiles` overlapping tiles, one tile per frame
 in turn, so that no single frame pays for a whole search and a marker that comes back is found
-within `tiles` frames. While the reference is lost (no position is valid anyway) the whole
+within `tiles` frames (twice that while windows run every frame: a frame that searches windows
+leaves its tile to the next, so that no frame pays for both twice in a row; on the bench scene
+whose wrists leave the frame, frames with both went from 37 to 12 of 120). While the reference is lost (no position is valid anyway) the whole
 decimated frame is searched every frame. Nothing of this runs while every configured object is
 tracked.
 """
@@ -27,8 +29,10 @@ import numpy as np
 from .detect import Detection, MarkerDetector
 from .geometry import RigidModel
 
-WINDOW_FACE_PX = 40.0  # windows are scaled down so that their largest face is about this wide
-MIN_SCALED_FACE_PX = 22.0  # ... but never below this for their smallest (24/18 measured no faster, less accurate)
+# windows are scaled down by whole factors while their smallest face stays this wide (24/18 measured no
+# faster, less accurate). (Scaling also kept the largest face at 40 px or more until a 361x332 window
+# of 46-49 px faces cost 1.1 ms at full size: 0.6 ms halved, the same faces found, the same accuracy.)
+MIN_SCALED_FACE_PX = 22.0
 SMALL_FACE_PX = 30.0  # windows with faces smaller than this keep both adaptive-threshold passes
 PERIMETER_RANGE = (0.3, 1.5)  # candidate perimeters accepted, relative to 4x the predicted face side
 ACQUIRE_MIN_FACE_PX = 14.0  # smallest face (full-resolution px) the acquisition looks for
@@ -182,10 +186,12 @@ class Search:
         self.tiles = [(x0, y0, x1, y1) for y0, y1 in _spans(h, rows) for x0, x1 in _spans(w, cols)]
         self._focus: int | None = None
         self._on_focus = True
+        self._deferred = False  # the last frame's acquisition tile was left to this one
 
     def reset(self) -> None:
         self._tile = 0
         self._focus = None
+        self._deferred = False
         self.smallest_face_px = None
 
     def focus(self, x: float | None, y: float | None = None) -> None:
@@ -214,7 +220,12 @@ class Search:
             quads.append(q[keep])
             ids += [i[k] for k in keep]
             grow += [g] * len(keep)
-        if acquire:
+        if acquire and windows and not whole and not self._deferred:
+            # a frame that pays for windows leaves its acquisition tile to the next (which takes it
+            # whatever it pays): no frame pays for both twice in a row
+            self._deferred = True
+        elif acquire:
+            self._deferred = False
             q, i, g = self._acquire(gray, whole)
             seen = set(ids) | set(known)
             keep = [k for k, marker_id in enumerate(i) if marker_id not in seen]
@@ -240,9 +251,9 @@ class Search:
 
     def _in_window(self, gray: np.ndarray, w: Window, thresholds: str = "window") -> tuple[np.ndarray, list[int], float]:
         crop = gray[w.y0:w.y1, w.x0:w.x1]
-        # an integer decimation (INTER_AREA's fast path: a box filter) down to WINDOW_FACE_PX faces,
-        # keeping the smallest face at MIN_SCALED_FACE_PX or more
-        d = int(min(w.face_max_px / WINDOW_FACE_PX, max(w.face_min_px, 1.0) / MIN_SCALED_FACE_PX))
+        # an integer decimation (INTER_AREA's fast path: a box filter), keeping the smallest face at
+        # MIN_SCALED_FACE_PX or more
+        d = int(max(w.face_min_px, 1.0) / MIN_SCALED_FACE_PX)
         scale = 1.0
         if d >= 2:
             scale = 1.0 / d

@@ -5,8 +5,8 @@ nearly all of it on texture contours that are no marker. An object found in the 
 searched in a window around its predicted image (its whole model projected at the predicted
 pose, so a bracelet face turning into view is inside too), with ArUco's perimeter limits set
 from the predicted face size so that texture contours are dropped early, and with the window
-scaled down as far as its smallest face allows (ArUco only needs a face ~MIN_SCALED_FACE_PX wide
-to find and identify it; the corners are then re-measured at full resolution by the edge refinement).
+scaled down where faces are large (ArUco only needs a face ~WINDOW_FACE_PX wide to find and
+identify it; the corners are then re-measured at full resolution by the edge refinement).
 
 Objects not being tracked are (re)acquired by a reduced full-frame search: the frame decimated
 (as far as the smallest face seen allows), cut into `tiles` overlapping tiles, one tile per frame
@@ -29,9 +29,10 @@ import numpy as np
 from .detect import Detection, MarkerDetector
 from .geometry import RigidModel
 
-# windows are scaled down by whole factors while their smallest face stays this wide (24/18 measured no
-# faster, less accurate). (Scaling also kept the largest face at 40 px or more until a 361x332 window
-# of 46-49 px faces cost 1.1 ms at full size: 0.6 ms halved, the same faces found, the same accuracy.)
+WINDOW_FACE_PX = 40.0  # windows are scaled down so that their largest face is about this wide
+# ... but never below this for their smallest (24/18 measured no faster, less accurate). Scaling by the
+# smallest alone (46-49 px faces halved) cost a 361x332 window 0.6 ms instead of 1.1 on the bench scene,
+# but lost the real video's reference 601 in 8 of 114 frames (its soft faces at 23 px)
 MIN_SCALED_FACE_PX = 22.0
 SMALL_FACE_PX = 30.0  # windows with faces smaller than this keep both adaptive-threshold passes
 PERIMETER_RANGE = (0.3, 1.5)  # candidate perimeters accepted, relative to 4x the predicted face side
@@ -251,9 +252,9 @@ class Search:
 
     def _in_window(self, gray: np.ndarray, w: Window, thresholds: str = "window") -> tuple[np.ndarray, list[int], float]:
         crop = gray[w.y0:w.y1, w.x0:w.x1]
-        # an integer decimation (INTER_AREA's fast path: a box filter), keeping the smallest face at
-        # MIN_SCALED_FACE_PX or more
-        d = int(max(w.face_min_px, 1.0) / MIN_SCALED_FACE_PX)
+        # an integer decimation (INTER_AREA's fast path: a box filter) down to WINDOW_FACE_PX faces,
+        # keeping the smallest face at MIN_SCALED_FACE_PX or more
+        d = int(min(w.face_max_px / WINDOW_FACE_PX, max(w.face_min_px, 1.0) / MIN_SCALED_FACE_PX))
         scale = 1.0
         if d >= 2:
             scale = 1.0 / d

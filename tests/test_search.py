@@ -307,22 +307,3 @@ def test_no_window_is_searched_for_a_face_predicted_partly_outside_the_frame(mon
         tracker.process(Frame(shifted, i, i * FRAME_NS, 4000, 2.0))
     assert predicted_out >= 5  # faces were predicted across the border
     assert not any(windowed)
-
-
-def test_a_frame_that_searches_windows_leaves_its_acquisition_tile_to_the_next():
-    from movitd.vision.detect import MarkerDetector
-    from movitd.vision.search import Search
-    search = Search(MarkerDetector("DICT_4X4_50", {0}, CAL), CAL.size)
-    tiles = []
-    acquire = search._acquire
-    search._acquire = lambda gray, whole: (tiles.append(whole), acquire(gray, whole))[1]
-    gray = np.full(CAL.size[::-1], 128, np.uint8)
-    window = Window(100, 100, 300, 300, 40.0, 40.0)
-    for _ in range(4):
-        search.find(gray, [window], acquire=True)
-    assert tiles == [False, False]  # every other frame: a lost limb is still looked for
-    search.find(gray, [], acquire=True)
-    search.find(gray, [], acquire=True)
-    assert tiles == [False] * 4  # a frame without windows always takes its tile
-    search.find(gray, [window], acquire=True, whole=True)
-    assert tiles == [False] * 4 + [True]  # and the whole-frame search (the reference lost) is never left

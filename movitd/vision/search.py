@@ -11,9 +11,7 @@ identify it; the corners are then re-measured at full resolution by the edge ref
 Objects not being tracked are (re)acquired by a reduced full-frame search: the frame decimated
 (as far as the smallest face seen allows), cut into `tiles` overlapping tiles, one tile per frame
 in turn, so that no single frame pays for a whole search and a marker that comes back is found
-within `tiles` frames (twice that while windows run every frame: a frame that searches windows
-leaves its tile to the next, so that no frame pays for both twice in a row; on the bench scene
-whose wrists leave the frame, frames with both went from 37 to 12 of 120). While the reference is lost (no position is valid anyway) the whole
+within `tiles` frames. While the reference is lost (no position is valid anyway) the whole
 decimated frame is searched every frame. Nothing of this runs while every configured object is
 tracked.
 """
@@ -30,10 +28,9 @@ from .detect import Detection, MarkerDetector
 from .geometry import RigidModel
 
 WINDOW_FACE_PX = 40.0  # windows are scaled down so that their largest face is about this wide
-# ... but never below this for their smallest (24/18 measured no faster, less accurate). Scaling by the
-# smallest alone (46-49 px faces halved) cost a 361x332 window 0.6 ms instead of 1.1 on the bench scene,
-# but lost the real video's reference 601 in 8 of 114 frames (its soft faces at 23 px)
-MIN_SCALED_FACE_PX = 22.0
+MIN_SCALED_FACE_PX = 22.0  # ... but never below this for their smallest (24/18 measured no faster, less accurate)
+# (scaling by the smallest face alone cut a 361x332 window of 46-49 px faces from 1.1 to 0.6 ms on the
+# bench scene, but lost the real video's reference 601 in 8 of 114 frames: its soft faces at 23 px)
 SMALL_FACE_PX = 30.0  # windows with faces smaller than this keep both adaptive-threshold passes
 PERIMETER_RANGE = (0.3, 1.5)  # candidate perimeters accepted, relative to 4x the predicted face side
 ACQUIRE_MIN_FACE_PX = 14.0  # smallest face (full-resolution px) the acquisition looks for
@@ -187,12 +184,10 @@ class Search:
         self.tiles = [(x0, y0, x1, y1) for y0, y1 in _spans(h, rows) for x0, x1 in _spans(w, cols)]
         self._focus: int | None = None
         self._on_focus = True
-        self._deferred = False  # the last frame's acquisition tile was left to this one
 
     def reset(self) -> None:
         self._tile = 0
         self._focus = None
-        self._deferred = False
         self.smallest_face_px = None
 
     def focus(self, x: float | None, y: float | None = None) -> None:
@@ -221,12 +216,7 @@ class Search:
             quads.append(q[keep])
             ids += [i[k] for k in keep]
             grow += [g] * len(keep)
-        if acquire and windows and not whole and not self._deferred:
-            # a frame that pays for windows leaves its acquisition tile to the next (which takes it
-            # whatever it pays): no frame pays for both twice in a row
-            self._deferred = True
-        elif acquire:
-            self._deferred = False
+        if acquire:
             q, i, g = self._acquire(gray, whole)
             seen = set(ids) | set(known)
             keep = [k for k, marker_id in enumerate(i) if marker_id not in seen]

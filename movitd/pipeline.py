@@ -61,7 +61,10 @@ class Tracker:
         self.calibration = calibration
         detector_options = DetectorOptions(aruco_defaults=options.method == "prototype")
         owner = markers.owner()
-        self.detector = MarkerDetector(dictionary, set(owner), calibration, detector_options)
+        # the reference's faces, which every position hangs on, must also pass the square-fit check
+        # when re-found (clutter touches its border), or their window with the full corner checks runs
+        self.detector = MarkerDetector(dictionary, set(owner), calibration, detector_options,
+                                       square_checked=markers.reference.ids)
         self.solver = PoseSolver(calibration.camera_matrix, method=options.method)
         self.reference = ReferenceTracker(markers.reference, calibration.camera_matrix)
         self._owner = owner  # marker id -> (object, face)
@@ -78,10 +81,8 @@ class Tracker:
         self._edge_on: set[int] = set()  # this frame's faces seen nearly edge-on (_detect)
         self._cam_prev: tuple[int | None, dict[str, tuple]] = (None, {})  # last frame's camera-frame positions
         self._min_face_mm = min(f.size for m in markers.objects for f in m.faces)
-        # faces re-found from their predictions: all of them; the reference's, which every position
-        # hangs on, must also pass the square-fit check (clutter touches its border), or its window runs
+        # faces re-found from their predictions: all of them
         self._refind_ids = frozenset(f.id for m in markers.objects for f in m.faces)
-        self._square_checked = frozenset(markers.reference.ids)
         # for the live view (markers and reference axes): the last processed frame's detections and
         # the reference pose its positions were taken in (None: no reference, or the prototype's)
         self.last_detections: list[Detection] = []
@@ -198,7 +199,7 @@ class Tracker:
             w, h = self.calibration.size
             out = ((predicted_all < 0.0) | (predicted_all > (w - 1.0, h - 1.0))).any(axis=(1, 2))
             unfindable = {ids[i] for i in np.flatnonzero(out | (foreshortening(predicted_all) < MIN_FORESHORTENING))}
-        direct = self.detector.track(image, predicted_all, ids, self._square_checked) if ids else []
+        direct = self.detector.track(image, predicted_all, ids) if ids else []
         got = {d.id for d in direct}
         windows: dict[str, Window] = {}
         acquire = False

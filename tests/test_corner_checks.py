@@ -102,3 +102,31 @@ def test_the_mend_picks_the_best_candidate_without_fitting_every_one(marker, mon
     assert len(cands) > 10 and len(fitted) < len(cands)
     best = cands[int(np.argmin(support(image, cands) + np.array([fit(c) for c in cands])))]
     assert np.allclose(found[0].ideal, best)
+
+
+@pytest.mark.parametrize("shift_px", [0.0, 7.0])
+def test_a_quad_a_search_found_is_confirmed_like_a_tracked_face(marker, monkeypatch, shift_px):
+    # quads from a search window or tile (found_at given) are first re-found as a tracked face is:
+    # the edges' own checks and the code, no square fit per quad; a corner ArUco's polygon put off
+    # comes out as right as through the full checks
+    img, det = marker
+    quads, ids = det.quads(img.image)
+    bad = quads.copy()
+    bad[0, 2] += shift_px / math.sqrt(2.0)
+    fits = []
+    fit = det.square_fit_px
+    monkeypatch.setattr(det, "square_fit_px", lambda ideal: (fits.append(1), fit(ideal))[1])
+    err = corner_errors(det.refine(img.image, bad, ids, np.array([2.0])), img.corners_px)
+    assert err.max() < 0.3
+    assert fits == []
+
+
+def test_a_reference_face_a_search_found_must_still_fit_a_square(marker, monkeypatch):
+    img, _ = marker
+    det = MarkerDetector("DICT_4X4_50", {0}, CAL, square_checked={0})
+    quads, ids = det.quads(img.image)
+    fits = []
+    fit = det.square_fit_px
+    monkeypatch.setattr(det, "square_fit_px", lambda ideal: (fits.append(1), fit(ideal))[1])
+    assert len(det.refine(img.image, quads, ids, np.array([1.0]))) == 1
+    assert fits  # the check every position hangs on is not skipped

@@ -97,8 +97,11 @@ class MarkerDetector:
     """ArUco detection restricted to configured ids, with edge-based corner refinement."""
 
     def __init__(self, dictionary: str, ids: set[int] | frozenset[int], calibration: CameraCalibration,
-                 options: DetectorOptions = DetectorOptions()):
+                 options: DetectorOptions = DetectorOptions(), square_checked: set[int] | frozenset[int] = frozenset()):
         self.ids = frozenset(ids)
+        # faces every position hangs on (the reference's): a face re-found from a prediction or a
+        # search's quad must also be a perspective view of a square (square_fit_px)
+        self.square_checked = frozenset(square_checked)
         self.options = options
         self._params = _detector_parameters(options)
         self._scratch = _detector_parameters(options)  # per-window limits are set on this copy
@@ -185,17 +188,27 @@ class MarkerDetector:
         """Detections from ArUco quads in full-frame pixels: corners re-measured on `gray` at full resolution.
 
         `found_at` is, per quad, how many full-resolution pixels one pixel of the image ArUco
-        ran on spans (1 for the frame itself, 2 for a frame decimated by 2).
+        ran on spans (1 for the frame itself, 2 for a frame decimated by 2): quads a search found
+        in a window or tile. Those are first re-found as a tracked face is (track(): one batch, the
+        edges' own checks and the code, no square fit per quad; 66 of 89 on the bench scene, at
+        about a third of the cost), and only the ones it does not confirm go through the full corner
+        checks and their mend.
         """
         if not marker_ids:
             return []
         if self.options.refine == "edges" and not self.options.aruco_defaults:
-            return self._refine_edges(gray, quads, marker_ids, found_at)
+            if found_at is None:
+                return self._refine_edges(gray, quads, marker_ids, None)
+            confirmed = self.track(gray, _grown(quads, found_at), marker_ids)
+            have = {d.id for d in confirmed}
+            rest = [i for i, marker_id in enumerate(marker_ids) if marker_id not in have]
+            if rest:
+                confirmed += self._refine_edges(gray, quads[rest], [marker_ids[i] for i in rest], found_at[rest])
+            return confirmed
         ideal = self._undistort(quads)
         return [Detection(marker_ids[i], quads[i], ideal[i]) for i in range(len(marker_ids))]
 
-    def track(self, gray: np.ndarray, predicted: np.ndarray, marker_ids: list[int],
-              square_checked: frozenset[int] | set[int] = frozenset()) -> list[Detection]:
+    def track(self, gray: np.ndarray, predicted: np.ndarray, marker_ids: list[int]) -> list[Detection]:
         """Markers re-found from their predicted corners (n, 4, 2 image pixels) without ArUco, all in one batch.
 
         A wide edge pass (profiles reaching PREDICTED_HALFWIDTH_Q into each border, so a corner
@@ -236,7 +249,7 @@ class MarkerDetector:
             return []
         ok &= self.code_matches(gray, image, marker_ids)
         for i in np.flatnonzero(ok):
-            if marker_ids[i] in square_checked:
+            if marker_ids[i] in self.square_checked:
                 ok[i] = self.square_fit_px(ideal[i]) <= max(FIT_LIMIT_MIN_PX, FIT_LIMIT_REL * side[i])
         sigma = fit.corner_sigma_px(self._corner_gain)
         return [Detection(marker_ids[i], image[i], ideal[i], float(sigma[i])) for i in np.flatnonzero(ok)]
@@ -279,13 +292,8 @@ class MarkerDetector:
 
     def _refine_edges(self, gray: np.ndarray, quads: np.ndarray, marker_ids: list[int],
                       found_at: np.ndarray | None) -> list[Detection]:
-        # ArUco's quads trace the centres of the dark boundary pixels, half a pixel (of the image it
-        # ran on) inside the true edge: start from the quad grown by that much, so one pass is
-        # usually enough
         side = np.linalg.norm(quads - quads[:, NEXT], axis=2).mean(axis=1)
-        centre = quads.mean(axis=1, keepdims=True)
-        grow = 1.0 if found_at is None else found_at
-        grown = centre + (quads - centre) * ((side + grow) / side)[:, None, None]
+        grown = _grown(quads, 1.0 if found_at is None else found_at, side)
         grown_ideal = self._undistort(grown)
         image_pts, ideal_pts = grown, grown_ideal
         # quads found on a decimated image start a few pixels off: one more pass brings them in
@@ -395,6 +403,16 @@ class MarkerDetector:
         hq = self.options.profile_halfwidth_q if halfwidth_q is None else halfwidth_q
         profiles = self._coarse if coarse else self._fine
         return profiles.measure(gray, image_pts, hq, 12.0 * hq / self.options.profile_halfwidth_q, self.lens)
+
+
+def _grown(quads: np.ndarray, found_at: float | np.ndarray, side: np.ndarray | None = None) -> np.ndarray:
+    """ArUco's quads trace the centres of the dark boundary pixels, half a pixel (of the image it ran
+    on) inside the true edge: the quads grown by that much, from where one refinement pass is
+    usually enough."""
+    if side is None:
+        side = np.linalg.norm(quads - quads[:, NEXT], axis=2).mean(axis=1)
+    centre = quads.mean(axis=1, keepdims=True)
+    return centre + (quads - centre) * ((side + found_at) / side)[:, None, None]
 
 
 def foreshortening(quads: np.ndarray) -> np.ndarray:

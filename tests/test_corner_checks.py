@@ -86,21 +86,18 @@ def test_sigma_px_comes_from_the_edge_residuals(marker):
     assert 0.3 * noisy.sigma_px < np.sqrt(np.mean(err ** 2)) < 3.0 * noisy.sigma_px
 
 
-def test_the_mend_picks_the_best_candidate_without_fitting_every_one(marker, monkeypatch):
-    # the mend scores each alternative set of corners by its edge support plus its square fit; the
-    # fit costs an IPPE, so candidates whose support alone already loses are not fitted. The choice
-    # must be the one fitting every candidate would give.
+def test_the_mend_picks_the_candidate_that_fits_the_edges_and_a_square_best(marker, monkeypatch):
+    # each alternative set of corners is scored by its edge support plus its square fit (all of
+    # them in one call): the least sum wins
     img, det = marker
     image = with_stripe(img)
-    seen, fitted = {}, []
-    support, fit = det.edge_support_px, det.square_fit_px
+    seen = {}
+    support = det.edge_support_px
     monkeypatch.setattr(det, "edge_support_px", lambda gray, c: seen.setdefault("cands", c) is c and support(gray, c))
-    monkeypatch.setattr(det, "square_fit_px", lambda ideal: (fitted.append(1), fit(ideal))[1])
     found = det.detect(image)
     cands = seen["cands"]
-    # fitting all would be one fit a candidate (the first is the refinement's own check, already made)
-    assert len(cands) > 10 and len(fitted) < len(cands)
-    best = cands[int(np.argmin(support(image, cands) + np.array([fit(c) for c in cands])))]
+    assert len(cands) > 10
+    best = cands[int(np.argmin(support(image, cands) + np.array([det.square_fit_px(c) for c in cands])))]
     assert np.allclose(found[0].ideal, best)
 
 
@@ -114,8 +111,8 @@ def test_a_quad_a_search_found_is_confirmed_like_a_tracked_face(marker, monkeypa
     bad = quads.copy()
     bad[0, 2] += shift_px / math.sqrt(2.0)
     fits = []
-    fit = det.square_fit_px
-    monkeypatch.setattr(det, "square_fit_px", lambda ideal: (fits.append(1), fit(ideal))[1])
+    fit = det.square_fits_px
+    monkeypatch.setattr(det, "square_fits_px", lambda quads: (fits.append(len(quads)), fit(quads))[1])
     err = corner_errors(det.refine(img.image, bad, ids, np.array([2.0])), img.corners_px)
     assert err.max() < 0.3
     assert fits == []
@@ -126,7 +123,7 @@ def test_a_reference_face_a_search_found_must_still_fit_a_square(marker, monkeyp
     det = MarkerDetector("DICT_4X4_50", {0}, CAL, square_checked={0})
     quads, ids = det.quads(img.image)
     fits = []
-    fit = det.square_fit_px
-    monkeypatch.setattr(det, "square_fit_px", lambda ideal: (fits.append(1), fit(ideal))[1])
+    fit = det.square_fits_px
+    monkeypatch.setattr(det, "square_fits_px", lambda quads: (fits.append(len(quads)), fit(quads))[1])
     assert len(det.refine(img.image, quads, ids, np.array([1.0]))) == 1
     assert fits  # the check every position hangs on is not skipped

@@ -95,3 +95,40 @@ def test_the_compiled_refinement_ends_where_opencvs_lm_ends(monkeypatch):
         # and two iterations from such a seed are already there
         near, _ = pose.refine_lm(obj, img, k, seed, pose.NEAR_SEED_LM)
         assert np.abs(near.t - ours.t).max() < 0.01
+
+
+@pytest.mark.parametrize("noise_px", [0.0, 0.3, 2.0])
+def test_the_compiled_ippe_gives_opencvs_two_poses_and_errors(monkeypatch, noise_px):
+    import cv2
+    from movitd.vision import pose
+    from movitd.vision.geometry import square_corners
+    if pose.compiled is None:
+        pytest.skip("the compiled kernel is not built (CI requires it: test_the_kernel_is_built_in_ci)")
+    k = np.array([[1285.7, 0.0, 647.5], [0.0, 1290.1, 485.5], [0.0, 0.0, 1.0]])
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        size = rng.uniform(20.0, 80.0)
+        R = cv2.Rodrigues(rng.normal(0, 0.6, 3))[0] @ np.diag([1.0, -1.0, -1.0])
+        t = np.array([rng.uniform(-200, 200), rng.uniform(-150, 150), rng.uniform(250, 1500)])
+        ideal = cv2.projectPoints(square_corners(size), cv2.Rodrigues(R)[0], t, k, None)[0].reshape(4, 2)
+        ideal += rng.normal(0, noise_px, ideal.shape)
+        ours = pose.ippe_candidates(size, ideal, k)
+        with monkeypatch.context() as m:
+            m.setattr(pose, "compiled", None)
+            theirs = pose.ippe_candidates(size, ideal, k)
+        assert len(ours) == len(theirs) == 2
+        for (e1, p1), (e2, p2) in zip(ours, theirs):
+            assert abs(e1 - e2) < 1e-5 * max(1.0, e2)  # px (cv2 sums the error in float)
+            assert np.abs(p1.R - p2.R).max() < 1e-6
+            assert np.abs(p1.t - p2.t).max() < 1e-6 * size
+
+
+def test_a_square_the_compiled_ippe_cannot_solve_still_gets_a_pose():
+    # a noise-free square centred on the principal point, seen head-on: IPPE's formulas divide by zero
+    from movitd.vision import pose
+    from movitd.vision.geometry import square_corners
+    k = np.array([[1000.0, 0.0, 648.0], [0.0, 1000.0, 486.0], [0.0, 0.0, 1.0]])
+    cam = square_corners(50.0) @ np.diag([1.0, -1.0, -1.0]) + [0.0, 0.0, 500.0]
+    ideal = cam[:, :2] / cam[:, 2:] * 1000.0 + [648.0, 486.0]
+    cands = pose.ippe_candidates(50.0, ideal, k)
+    assert cands and abs(cands[0][1].t[2] - 500.0) < 1e-6

@@ -900,9 +900,171 @@ static PyObject *refine_pass(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* -- IPPE for a square (Collins & Bartoli 2014), as cv2.solvePnPGeneric(SOLVEPNP_IPPE_SQUARE) computes it --
+ * cv2's call costs 20-40 us, nearly all of it argument handling, undistortion and projectPoints;
+ * the arithmetic is a few hundred flops. Same formulas: the homography of the square from its
+ * four image points, its Jacobian at the centre, the two rotations, a least-squares translation
+ * for each, and each pose's reprojection error in pixels (per coordinate, as cv2's). */
+
+static void ippe_rotations(double j00, double j01, double j10, double j11, double p, double q, double *R1, double *R2)
+{
+    /* the rotation taking (p, q, 1) to the z axis, transposed (OpenCV's rotateVec2ZAxis, Rv = Ra^T) */
+    double nrm = sqrt(p * p + q * q + 1.0), ax = p / nrm, ay = q / nrm, c = 1.0 / nrm;
+    double rv[9];
+    if (fabs(1.0 + c) < 1.1920928955078125e-07) {
+        double r[9] = {1, 0, 0, 0, 1, 0, 0, 0, -1};
+        memcpy(rv, r, sizeof rv);
+    } else {
+        double d = 1.0 / (1.0 + c);
+        double ra[9] = {1.0 - ax * ax * d, -ax * ay * d, -ax, -ax * ay * d, 1.0 - ay * ay * d, -ay, ax, ay,
+                        1.0 - (ax * ax + ay * ay) * d};
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++)
+                rv[3 * i + j] = ra[3 * j + i];
+    }
+    double b00 = rv[0] - p * rv[6], b01 = rv[1] - p * rv[7], b10 = rv[3] - q * rv[6], b11 = rv[4] - q * rv[7];
+    double dtinv = 1.0 / (b00 * b11 - b01 * b10);
+    double bi00 = dtinv * b11, bi01 = -dtinv * b01, bi10 = -dtinv * b10, bi11 = dtinv * b00;
+    double a00 = bi00 * j00 + bi01 * j10, a01 = bi00 * j01 + bi01 * j11;
+    double a10 = bi10 * j00 + bi11 * j10, a11 = bi10 * j01 + bi11 * j11;
+    double t00 = a00 * a00 + a01 * a01, t01 = a00 * a10 + a01 * a11, t11 = a10 * a10 + a11 * a11;
+    double gamma = sqrt(0.5 * (t00 + t11 + sqrt((t00 - t11) * (t00 - t11) + 4.0 * t01 * t01)));
+    double r00 = a00 / gamma, r01 = a01 / gamma, r10 = a10 / gamma, r11 = a11 / gamma;
+    double b0 = sqrt(-r00 * r00 - r10 * r10 + 1.0), b1 = sqrt(-r01 * r01 - r11 * r11 + 1.0);
+    if (-r00 * r01 - r10 * r11 < 0)
+        b1 = -b1;
+    double c0 = r00 * r11 - r01 * r10;
+    for (int i = 0; i < 3; i++) {
+        const double *v = rv + 3 * i;
+        R1[3 * i] = r00 * v[0] + r10 * v[1] + b0 * v[2];
+        R1[3 * i + 1] = r01 * v[0] + r11 * v[1] + b1 * v[2];
+        R1[3 * i + 2] = (b1 * r10 - b0 * r11) * v[0] + (b0 * r01 - b1 * r00) * v[1] + c0 * v[2];
+        R2[3 * i] = r00 * v[0] + r10 * v[1] - b0 * v[2];
+        R2[3 * i + 1] = r01 * v[0] + r11 * v[1] - b1 * v[2];
+        R2[3 * i + 2] = (b0 * r11 - b1 * r10) * v[0] + (b1 * r00 - b0 * r01) * v[1] + c0 * v[2];
+    }
+}
+
+static void ippe_translation(const double *obj, const double *img, const double *R, double *t)
+{
+    /* least squares over the 4 points (OpenCV's computeTranslation): obj (4, 2) on z = 0, img normalized */
+    double A02 = 0, A12 = 0, A22 = 0, b0 = 0, b1 = 0, b2 = 0, n = 4.0;
+    for (int i = 0; i < 4; i++) {
+        double rx = R[0] * obj[2 * i] + R[1] * obj[2 * i + 1];
+        double ry = R[3] * obj[2 * i] + R[4] * obj[2 * i + 1];
+        double rz = R[6] * obj[2 * i] + R[7] * obj[2 * i + 1];
+        double a2 = -img[2 * i], c2 = -img[2 * i + 1];
+        A02 += a2;
+        A12 += c2;
+        A22 += a2 * a2 + c2 * c2;
+        double bx = -a2 * rz - rx, by = -c2 * rz - ry;
+        b0 += bx;
+        b1 += by;
+        b2 += a2 * bx + c2 * by;
+    }
+    double det = 1.0 / (n * n * A22 - n * A12 * A12 - A02 * n * A02);
+    double S00 = n * A22 - A12 * A12, S01 = A02 * A12, S02 = -A02 * n;
+    double S10 = A12 * A02, S11 = n * A22 - A02 * A02, S12 = -n * A12;
+    double S20 = -n * A02, S21 = -n * A12, S22 = n * n;
+    t[0] = det * (S00 * b0 + S01 * b1 + S02 * b2);
+    t[1] = det * (S10 * b0 + S11 * b1 + S12 * b2);
+    t[2] = det * (S20 * b0 + S21 * b1 + S22 * b2);
+}
+
+static double ippe_error(const double *obj, const double *uv, const double *k, const double *R, const double *t)
+{
+    /* per-coordinate RMS reprojection error in pixels, as solvePnPGeneric reports it */
+    double e = 0.0;
+    for (int i = 0; i < 4; i++) {
+        double x = R[0] * obj[2 * i] + R[1] * obj[2 * i + 1] + t[0];
+        double y = R[3] * obj[2 * i] + R[4] * obj[2 * i + 1] + t[1];
+        double z = R[6] * obj[2 * i] + R[7] * obj[2 * i + 1] + t[2];
+        double du = k[0] * x / z + k[2] - uv[2 * i], dv = k[1] * y / z + k[3] - uv[2 * i + 1];
+        e += du * du + dv * dv;
+    }
+    return sqrt(e / 8.0);
+}
+
+static void ippe_one(const double *uv, const double *k, double size, double *R, double *t, double *err)
+{
+    /* both poses of a square of side `size` (ArUco corner order) through 4 undistorted pixels, best first */
+    double h = size / 2.0;
+    const double obj[8] = {-h, h, h, h, h, -h, -h, -h};
+    double img[8];
+    for (int i = 0; i < 4; i++) {
+        img[2 * i] = (uv[2 * i] - k[2]) / k[0];
+        img[2 * i + 1] = (uv[2 * i + 1] - k[3]) / k[1];
+    }
+    /* the homography from the canonical square to the image (OpenCV's homographyFromSquarePoints) */
+    double p1x = -img[0], p1y = -img[1], p2x = -img[2], p2y = -img[3];
+    double p3x = -img[4], p3y = -img[5], p4x = -img[6], p4y = -img[7];
+    double di = -1.0 / (h * (p1x * p2y - p2x * p1y - p1x * p4y + p2x * p3y - p3x * p2y + p4x * p1y + p3x * p4y - p4x * p3y));
+    double H00 = di * (p1x * p3x * p2y - p2x * p3x * p1y - p1x * p4x * p2y + p2x * p4x * p1y - p1x * p3x * p4y
+                       + p1x * p4x * p3y + p2x * p3x * p4y - p2x * p4x * p3y);
+    double H01 = di * (p1x * p2x * p3y - p1x * p3x * p2y - p1x * p2x * p4y + p2x * p4x * p1y + p1x * p3x * p4y
+                       - p3x * p4x * p1y - p2x * p4x * p3y + p3x * p4x * p2y);
+    double H02 = di * h * (p1x * p2x * p3y - p2x * p3x * p1y - p1x * p2x * p4y + p1x * p4x * p2y - p1x * p4x * p3y
+                           + p3x * p4x * p1y + p2x * p3x * p4y - p3x * p4x * p2y);
+    double H10 = di * (p1x * p2y * p3y - p2x * p1y * p3y - p1x * p2y * p4y + p2x * p1y * p4y - p3x * p1y * p4y
+                       + p4x * p1y * p3y + p3x * p2y * p4y - p4x * p2y * p3y);
+    double H11 = di * (p2x * p1y * p3y - p3x * p1y * p2y - p1x * p2y * p4y + p4x * p1y * p2y + p1x * p3y * p4y
+                       - p4x * p1y * p3y - p2x * p3y * p4y + p3x * p2y * p4y);
+    double H12 = di * h * (p1x * p2y * p3y - p3x * p1y * p2y - p2x * p1y * p4y + p4x * p1y * p2y - p1x * p3y * p4y
+                           + p3x * p1y * p4y + p2x * p3y * p4y - p4x * p2y * p3y);
+    double H20 = -di * (p1x * p3y - p3x * p1y - p1x * p4y - p2x * p3y + p3x * p2y + p4x * p1y + p2x * p4y - p4x * p2y);
+    double H21 = di * (p1x * p2y - p2x * p1y - p1x * p3y + p3x * p1y + p2x * p4y - p4x * p2y - p3x * p4y + p4x * p3y);
+    double Ra[9], Rb[9], ta[3], tb[3];
+    ippe_rotations(H00 - H20 * H02, H01 - H21 * H02, H10 - H20 * H12, H11 - H21 * H12, H02, H12, Ra, Rb);
+    ippe_translation(obj, img, Ra, ta);
+    ippe_translation(obj, img, Rb, tb);
+    double ea = ippe_error(obj, uv, k, Ra, ta), eb = ippe_error(obj, uv, k, Rb, tb);
+    int swap = !(ea <= eb);  /* NaN last */
+    memcpy(R, swap ? Rb : Ra, sizeof Ra);
+    memcpy(R + 9, swap ? Ra : Rb, sizeof Ra);
+    memcpy(t, swap ? tb : ta, sizeof ta);
+    memcpy(t + 3, swap ? ta : tb, sizeof ta);
+    err[0] = swap ? eb : ea;
+    err[1] = swap ? ea : eb;
+}
+
+/* ippe_square(ideal (n,4,2), k (fx, fy, cx, cy), size, R (n,2,3,3) out, t (n,2,3) out, err (n,2) out):
+ * both IPPE poses of each quad, best reprojection first (NaN where the square is degenerate) */
+static PyObject *ippe_square(PyObject *self, PyObject *args)
+{
+    PyObject *o_q, *o_k, *o_R, *o_t, *o_e;
+    double size;
+    if (!PyArg_ParseTuple(args, "OOdOOO", &o_q, &o_k, &size, &o_R, &o_t, &o_e))
+        return NULL;
+    Py_buffer bq, bk, bR, bt, be;
+    if (get(o_q, &bq, PyBUF_C_CONTIGUOUS, 8, -1, "ideal") < 0)
+        return NULL;
+    Py_ssize_t n = bq.len / 64;
+    int bad = bq.len != 64 * n;
+    if (bad)
+        PyErr_SetString(PyExc_ValueError, "ideal: not (n, 4, 2)");
+    if (!bad && get(o_k, &bk, PyBUF_C_CONTIGUOUS, 8, 4, "k") < 0) bad = 1;
+    else if (!bad && get(o_R, &bR, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, 18 * n, "R") < 0) { PyBuffer_Release(&bk); bad = 1; }
+    else if (!bad && get(o_t, &bt, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, 6 * n, "t") < 0) {
+        PyBuffer_Release(&bk); PyBuffer_Release(&bR); bad = 1;
+    } else if (!bad && get(o_e, &be, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE, 8, 2 * n, "err") < 0) {
+        PyBuffer_Release(&bk); PyBuffer_Release(&bR); PyBuffer_Release(&bt); bad = 1;
+    }
+    if (bad) {
+        PyBuffer_Release(&bq);
+        return NULL;
+    }
+    const double *q = (const double *)bq.buf, *k = (const double *)bk.buf;
+    double *R = (double *)bR.buf, *t = (double *)bt.buf, *e = (double *)be.buf;
+    for (Py_ssize_t i = 0; i < n; i++)
+        ippe_one(q + 8 * i, k, size, R + 18 * i, t + 6 * i, e + 2 * i);
+    PyBuffer_Release(&bq); PyBuffer_Release(&bk); PyBuffer_Release(&bR); PyBuffer_Release(&bt); PyBuffer_Release(&be);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"refine_pass", refine_pass, METH_VARARGS, "One edge pass of MarkerDetector.track (see vision/edges.py)."},
     {"refine", refine, METH_VARARGS, "Gauss-Newton pose refinement (see vision/pose.py)."},
+    {"ippe_square", ippe_square, METH_VARARGS, "Both IPPE poses of square faces (see vision/pose.py)."},
     {"lookup", lookup, METH_VARARGS, "Points moved in place by a LensMap table (see vision/edges.py)."},
     {"corners", corners, METH_VARARGS, "EdgeFit.corners (see vision/edges.py)."},
     {"code", code, METH_VARARGS, "MarkerDetector.code_matches for known ids (see vision/detect.py)."},

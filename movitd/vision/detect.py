@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from ..calibration import CameraCalibration
-from .edges import NEXT, PREV, EdgeFit, EdgeProfiles, LensMap, compiled, rows_contiguous
+from .edges import FOCAL_CENTRE, NEXT, PREV, EdgeFit, EdgeProfiles, LensMap, compiled, rows_contiguous
 
 
 REFINE_MAX_MOVE_Q = 1.0 / 3.0  # grid cells a refined corner may move from the (grown) ArUco corner
@@ -248,9 +248,9 @@ class MarkerDetector:
         if not ok.any():
             return []
         ok &= self.code_matches(gray, image, marker_ids)
-        for i in np.flatnonzero(ok):
-            if marker_ids[i] in self.square_checked:
-                ok[i] = self.square_fit_px(ideal[i]) <= max(FIT_LIMIT_MIN_PX, FIT_LIMIT_REL * side[i])
+        checked = [i for i in np.flatnonzero(ok) if marker_ids[i] in self.square_checked]
+        if checked:
+            ok[checked] = self.square_fits_px(ideal[checked]) <= np.maximum(FIT_LIMIT_MIN_PX, FIT_LIMIT_REL * side[checked])
         sigma = fit.corner_sigma_px(self._corner_gain)
         return [Detection(marker_ids[i], image[i], ideal[i], float(sigma[i])) for i in np.flatnonzero(ok)]
 
@@ -310,10 +310,10 @@ class MarkerDetector:
         moved = np.any(np.linalg.norm(image_pts - grown, axis=2) > REFINE_MAX_MOVE_Q * q[:, None], axis=1)
         scattered = fit.edge_rms_px().max(axis=1) > EDGE_SCATTER_PX
         limit = np.maximum(FIT_LIMIT_MIN_PX, FIT_LIMIT_REL * side)
+        errs = self.square_fits_px(ideal_pts).tolist()
         out = []
         for i, marker_id in enumerate(marker_ids):
-            ideal, s, image = ideal_pts[i], float(sigma[i]), image_pts[i]
-            err = self.square_fit_px(ideal)
+            ideal, s, image, err = ideal_pts[i], float(sigma[i]), image_pts[i], errs[i]
             if moved[i] or scattered[i] or err > limit[i]:
                 # a refinement that moved but fits a square and has straight edges only has ArUco's
                 # corners to compete with; the full set of alternatives is for a corner in doubt
@@ -332,11 +332,29 @@ class MarkerDetector:
         Weak against one bad corner (a pose change absorbs most of it: 7 px off on a 105 px marker
         leaves 0.44 px), strong against two.
         """
+        return float(self.square_fits_px(np.asarray(ideal)[None])[0])
+
+    def square_fits_px(self, quads: np.ndarray) -> np.ndarray:
+        """square_fit_px of each of n quads (n, 4, 2): IPPE's own error, in one kernel call where it is
+        built (0.2 us a quad against cv2's 24 us, the same numbers, tests/test_pose_tracked.py)."""
+        if compiled is not None and self._k[0, 1] == 0.0:
+            err = np.empty((len(quads), 2))
+            compiled.ippe_square(np.ascontiguousarray(quads, np.float64), self._k.take(FOCAL_CENTRE), 1.0,
+                                 np.empty((len(quads), 2, 3, 3)), np.empty((len(quads), 2, 3)), err)
+            fits = err[:, 0]
+            if np.isfinite(fits).all():
+                return fits
+            bad = np.flatnonzero(~np.isfinite(fits))
+            fits[bad] = [self._square_fit_cv2(quads[i]) for i in bad]  # (a degenerate square: cv2 says why)
+            return fits
+        return np.array([self._square_fit_cv2(q) for q in quads])
+
+    def _square_fit_cv2(self, ideal: np.ndarray) -> float:
         try:
             _, _, _, errs = cv2.solvePnPGeneric(_UNIT_SQUARE, ideal, self._k, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
         except cv2.error:
             return float("inf")
-        return float(np.min(errs)) if errs is not None and len(errs) else float("inf")
+        return float(np.nanmin(errs)) if errs is not None and len(errs) and np.isfinite(errs).any() else float("inf")
 
     def edge_support_px(self, gray: np.ndarray, candidates: np.ndarray) -> np.ndarray:
         """How far, per candidate quad (k, 4, 2 undistorted), the image's edges lie from its sides (median, px).
@@ -369,19 +387,8 @@ class MarkerDetector:
                 cands.append(c)
         # both judges in pixels: the edges' support alone follows a stripe that biased the edges
         # themselves, the square's fit alone barely sees one bad corner (square_fit_px)
-        support = self.edge_support_px(gray, np.array(cands)).tolist()
-        # the least of support + fit, found without fitting every candidate (an IPPE each, ~40 us:
-        # 18 of them were 0.7 ms): the fit is never negative, so a candidate whose support alone
-        # exceeds the best sum so far cannot win; ties go to the earlier candidate, as argmin's do
-        fits = {0: refined_err}
-        best, best_score = 0, support[0] + refined_err
-        for k in sorted(range(1, len(cands)), key=support.__getitem__):
-            if support[k] > best_score:
-                break
-            fits[k] = self.square_fit_px(cands[k])
-            score = support[k] + fits[k]
-            if score < best_score or (score == best_score and k < best):
-                best, best_score = k, score
+        fits = np.concatenate([[refined_err], self.square_fits_px(np.array(cands[1:]))])
+        best = int(np.argmin(self.edge_support_px(gray, np.array(cands)) + fits))
         if fits[best] > FIT_REJECT_FACTOR * limit:
             return None
         return cands[best], float(fits[best])

@@ -192,6 +192,9 @@ class EdgeProfiles:
         return EdgeFit.of(pts, c, d, w, r), ideal, image
 
 
+FOCAL_CENTRE = [0, 4, 2, 5]  # fx, fy, cx, cy in a flattened camera matrix: the kernel's intrinsics
+
+
 def rows_contiguous(gray: np.ndarray) -> np.ndarray:
     """The frame as the kernel reads it: rows of adjacent pixels (a padded Y plane's row stride is
     kept; only a frame whose pixels are not adjacent, a channel view, is copied)."""

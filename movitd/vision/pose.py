@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from .detect import Detection
-from .edges import compiled
+from .edges import FOCAL_CENTRE, compiled
 from .geometry import Face, Pose, RigidModel, square_corners as _square
 from .uncertainty import CornerNoise, projection_jacobian
 
@@ -97,9 +97,6 @@ IPPE_SEED_LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 1, 1e-10)  # IP
 FULL_LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, float(np.finfo(np.float32).eps))
 
 
-_FOCAL_CENTRE = [0, 4, 2, 5]  # fx, fy, cx, cy in a flattened camera matrix
-
-
 def refine_lm(obj: np.ndarray, img: np.ndarray, k: np.ndarray, pose: Pose,
               criteria: tuple = FULL_LM, info: np.ndarray | None = None) -> tuple[Pose, np.ndarray]:
     """Levenberg-Marquardt from `pose`; the refined pose and every corner's pixel distance from it.
@@ -114,7 +111,7 @@ def refine_lm(obj: np.ndarray, img: np.ndarray, k: np.ndarray, pose: Pose,
         R, t = np.array(pose.R, dtype=np.float64, order="C"), np.array(pose.t, dtype=np.float64).ravel()
         residuals = np.empty(len(obj))
         compiled.refine(np.ascontiguousarray(obj, np.float64), np.ascontiguousarray(img, np.float64),
-                        k.take(_FOCAL_CENTRE), R, t, int(criteria[1]), residuals, np.empty((6, 6)) if info is None else info)
+                        k.take(FOCAL_CENTRE), R, t, int(criteria[1]), residuals, np.empty((6, 6)) if info is None else info)
         return Pose(R, t), residuals
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, k, None, rvec_of(pose.R).reshape(3, 1), pose.t.reshape(3, 1).copy(),
                                       criteria)
@@ -133,7 +130,16 @@ def face_to_object(face: Face, marker_pose: Pose) -> Pose:
 
 
 def ippe_candidates(size: float, ideal: np.ndarray, k: np.ndarray) -> list[tuple[float, Pose]]:
-    """Both IPPE solutions for one square face (marker -> camera), best reprojection first."""
+    """Both IPPE solutions for one square face (marker -> camera), best reprojection first.
+
+    Where the kernel is built, its IPPE (cv2's formulas, 0.5 us against 24 us a call; the same
+    poses and errors, tests/test_pose_tracked.py)."""
+    if compiled is not None and k[0, 1] == 0.0:
+        R, t, err = np.empty((1, 2, 3, 3)), np.empty((1, 2, 3)), np.empty((1, 2))
+        compiled.ippe_square(np.ascontiguousarray(ideal, np.float64), k.take(FOCAL_CENTRE), float(size), R, t, err)
+        cands = [(e, Pose(R[0, i], t[0, i])) for i, e in enumerate(err[0].tolist()) if math.isfinite(e)]
+        if len(cands) == 2:
+            return cands
     for flags in (cv2.SOLVEPNP_IPPE_SQUARE, cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP):
         # both IPPEs return NaN on some exact squares (a noise-free square centred on the principal
         # point); SQPNP then gives the one solution

@@ -57,6 +57,8 @@ def rotation_of(rvec: np.ndarray) -> np.ndarray:
 
 def _residuals(obj: np.ndarray, img: np.ndarray, pose: Pose, k: np.ndarray) -> np.ndarray:
     """Pixel distance of every corner from where `pose` puts it."""
+    if compiled is not None and k[0, 1] == 0.0:
+        return refine_lm(obj, img, k, pose, NO_STEP)[1]  # the kernel's residuals at the pose itself (~1 us)
     proj, _ = cv2.projectPoints(obj, rvec_of(pose.R), pose.t, k, None)
     return np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)
 
@@ -92,6 +94,7 @@ def _disambiguate(scored: list[tuple[float, Pose]], prior: Pose | None) -> tuple
 # LM from a seed within a pixel or two of the answer (IPPE's, or a tracked pose moved to where its
 # motion model puts it) has converged after two iterations; each costs ~23 us in cv2 on one x86
 # core, and OpenCV's default criteria run up to 20
+NO_STEP = (cv2.TERM_CRITERIA_COUNT, 0, 0.0)  # refine_lm's residuals at the pose it is given
 NEAR_SEED_LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 2, 1e-10)
 IPPE_SEED_LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 1, 1e-10)  # IPPE's pose is closer still
 FULL_LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, float(np.finfo(np.float32).eps))
@@ -201,13 +204,13 @@ class PoseSolver:
         cands = self._ippe(model.faces[0].size, det)
         if not cands:
             return None
-        _, best = _disambiguate(cands, prior)
+        err, best = _disambiguate(cands, prior)
         if best.t[2] <= 0 or view_angle_deg(model.faces[0], best) > MAX_SINGLE_FACE_VIEW_DEG:
             return None
         # the RMS corner *distance*, like every other fit's (cv2's IPPE error is per coordinate, √2 less)
         # No LM after IPPE here: on the real video it let a single cross to the other side of the
         # ambiguity (one more frame in which every single jumped, reference 701).
-        return ObjectPose(best, _rms(model.faces[0].corners, det.ideal, best, self.k), (det.id,))
+        return ObjectPose(best, IPPE_TO_RMS * err, (det.id,))
 
     def _bracelet(self, model: RigidModel, detections: list[Detection], prior: Pose | None,
                   near: np.ndarray | None = None) -> ObjectPose | None:

@@ -161,12 +161,11 @@ def test_the_pooled_corner_noise_finds_what_one_flat_fit_cannot():
 
 def test_corner_sigma_weighs_prior_and_residual_by_their_degrees_of_freedom():
     from movitd.vision.uncertainty import PRIOR_DOF, CornerNoise, corner_sigma_px
-    # two faces (8 corners, 10 dof) whose residual says 0.06 px: a blur allowance of 0.9 px is mostly overruled
+    # two faces (8 corners, 10 dof) whose residual says 0.06 px, against the 0.05 px floor; motion blur adds nothing
     rms = 0.06 / residual_sigma_px(1.0, 8)
     s = corner_sigma_px([0.02, 0.03], rms, 8, blur_px=6.0)
-    assert 0.06 < s < 0.6 * math.hypot(0.05, 0.15 * 6.0)
-    prior_sq = 0.05 ** 2 + (0.15 * 6.0) ** 2
-    assert s == pytest.approx(math.sqrt((PRIOR_DOF * prior_sq + 10 * 0.06 ** 2) / (PRIOR_DOF + 10)))
+    assert s == pytest.approx(math.sqrt((PRIOR_DOF * 0.05 ** 2 + 10 * 0.06 ** 2) / (PRIOR_DOF + 10)))
+    assert s == corner_sigma_px([0.02, 0.03], rms, 8)
     # one face with a lucky small residual leans on the camera's pooled noise
     noise = CornerNoise()
     for i in range(50):
@@ -174,3 +173,28 @@ def test_corner_sigma_weighs_prior_and_residual_by_their_degrees_of_freedom():
     assert noise.sigma_px == pytest.approx(0.5)
     assert corner_sigma_px([], 0.01, 4, noise=noise) > 0.4
     assert corner_sigma_px([], 0.01, 4) < 0.05
+
+
+def test_the_calibrations_rms_is_a_per_coordinate_floor():
+    from movitd.vision.uncertainty import DEFAULT_SIGMA_PX, calibration_floor_px
+    assert calibration_floor_px(0.847) == pytest.approx(0.599, abs=1e-3)  # per corner distance -> per coordinate
+    assert calibration_floor_px(None) == DEFAULT_SIGMA_PX
+    assert calibration_floor_px(0.02) == DEFAULT_SIGMA_PX
+
+
+def test_a_rolling_shutter_tilts_a_flat_marker_moving_sideways():
+    from movitd.vision.reference import rolling_shutter_covariance
+    pose = Pose(np.eye(3), np.array([0.0, 0.0, 400.0]))
+    obj = np.array([[-25.0, 25.0, 0.0], [25.0, 25.0, 0.0], [25.0, -25.0, 0.0], [-25.0, -25.0, 0.0]])
+    j = projection_jacobian(obj, pose, K)
+    uv = obj[:, :2] / 400.0 * K[0, 0] + K[:2, 2]
+    still = rolling_shutter_covariance(obj, uv, pose, K, uv[:, 1], np.zeros((4, 2)), 30e-6)
+    assert np.allclose(still, 0.0)
+    # 500 px/s sideways, 30 us a row: rows 150 px apart are 4.5 ms apart, 2.25 px of shear
+    cov = rolling_shutter_covariance(obj, uv, pose, K, uv[:, 1], np.tile([500.0, 0.0], (4, 1)), 30e-6)
+    g = np.sqrt(np.diag(cov))
+    assert g[:3].max() > 1e-3  # a tilt of more than 0.06 degrees
+    # the pose change a linear fit of that shear gives (the step is Gauss-Newton's, from the exact pose)
+    du = (np.tile([500.0, 0.0], (4, 1)) * (uv[:, 1] - uv[:, 1].mean())[:, None] * 30e-6).ravel()
+    step = np.linalg.lstsq(j, du, rcond=None)[0]
+    assert np.allclose(np.abs(step), g, rtol=0.02, atol=1e-9)

@@ -28,6 +28,14 @@ it is made (on a real 18-marker video 8 of 101 frames moved every position 42-58
   ambiguity by construction; with one face in view it is a flat marker again.
 
 The covariance uses vision/uncertainty.py's perturbation model (object-frame rotation, then shift).
+What the filter and the checks use is the fit's own noise (the residual and the edge fits), as
+before. What is reported (ReferenceEstimate.cov, so every sigma_mm) adds what that misses: the
+filter's lag when its innovations show a worse prediction than its model assumes (_smooth), and two
+errors that no residual of the reference shows and no filtering averages, because they repeat from
+frame to frame: the camera model's floor (`floor_px`, from the calibration's RMS) and the rolling
+shutter's skew of a moving reference (`row_time_s`). On the real test video (hand-held, the image
+moving ~11 px a frame) the reference's orientation is 1.4-2.6° off about its median where the
+residual's figure said 0.9-1.6°; filtered 1.8-2.8°, where the filter's figure said 0.7-1.3°.
 """
 
 from __future__ import annotations
@@ -41,11 +49,13 @@ import numpy as np
 
 from .detect import Detection
 from .geometry import Pose, RigidModel
-from .pose import FULL_LM, IPPE_SEED_LM, angle_deg, face_to_object, ippe_candidates, refine_lm, rotation_of, view_angle_deg
+from .pose import FULL_LM, IPPE_SEED_LM, angle_deg, face_to_object, ippe_candidates, refine_lm, rotation_of, rvec_of, view_angle_deg
 from .uncertainty import DEFAULT_SIGMA_PX, CornerNoise, corner_sigma_px, covariance_of
 
 FORGET_S = 1.0  # a gap this long in the reference ends the flip test's history
 NEW_START_RATIO = 4.0  # a new start is taken at once when the other solution fits this much worse
+ONE_STEP = (cv2.TERM_CRITERIA_COUNT, 1, 0.0)  # rolling_shutter_covariance's refits
+RS_NEGLIGIBLE = 0.1  # a rolling-shutter shear under this fraction of the corner noise is not computed
 RATE_WINDOW_S = 0.15  # the reference's turn rate and speed are measured over this span
 
 
@@ -64,6 +74,10 @@ class ReferenceOptions:
     smooth: bool = True  # filter the pose over time (constant velocity); False = each frame's own fit
     turn_accel_deg_s2: float = 400.0  # 1 sigma angular acceleration of the reference against the camera
     accel_mm_s2: float = 2000.0  # 1 sigma acceleration
+    # reported covariance only (never the filter or the checks):
+    floor_px: float | None = None  # the camera model's corner noise (uncertainty.calibration_floor_px); None: sigma_px
+    row_time_s: float | None = None  # rolling shutter, one row to the next (0: global shutter); None: a frame interval / rows
+    rows: int | None = None  # image height (None: twice the principal point's row)
 
 
 @dataclass(frozen=True)
@@ -83,6 +97,19 @@ class _Motion:
     omega: np.ndarray  # rad/s, camera frame
     v: np.ndarray  # mm/s
     t_ns: int
+
+
+def _psd_part(m: np.ndarray) -> np.ndarray | None:
+    """The positive semi-definite part of a symmetric 3x3 matrix (its negative eigenvalues set to 0),
+    or None when that is zero: the matrix is negative semi-definite (every principal minor of -m is
+    >= 0), which is tested first in plain floats (the eigendecomposition costs ~10 us a call, and a
+    filter whose innovations agree with its model has nothing to add, frame after frame)."""
+    (a, b, c), (_, d, e), (_, _, f) = (-0.5 * (m + m.T)).tolist()
+    if a >= 0 and d >= 0 and f >= 0 and a * d >= b * b and a * f >= c * c and d * f >= e * e \
+            and a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d) >= 0:
+        return None
+    lam, vec = np.linalg.eigh(0.5 * (m + m.T))
+    return (vec * np.clip(lam, 0.0, None)) @ vec.T
 
 
 def _alpha_beta(index: float) -> tuple[float, float]:
@@ -130,6 +157,10 @@ class ReferenceTracker:
         self.last: ReferenceEstimate | None = None  # what the latest update returned
         self._motion: _Motion | None = None
         self.noise = CornerNoise()  # the reference's corner noise over its recent fits
+        self._gate_cov: np.ndarray | None = None  # the accepted pose's covariance from its fit's own noise (the checks')
+        self._seen: tuple[int, dict[int, Detection]] | None = None  # the last frame's reference faces (their motion)
+        # the filter's innovations over the last second: forgotten weight, sums of turn turnᵀ and shift shiftᵀ
+        self._innovations = (0.0, np.zeros((3, 3)), np.zeros((3, 3)))
 
     def reset(self) -> None:
         self._hyp.clear()
@@ -138,12 +169,14 @@ class ReferenceTracker:
         self._rate = (0.0, 0.0)
         self._motion = None
         self.noise.reset()
+        self._gate_cov, self._seen = None, None
 
     # -- the per-frame step ------------------------------------------------------------------
 
     def update(self, detections: list[Detection], t_ns: int) -> ReferenceEstimate | None:
         """This frame's reference (measured or held), or None when there is none to trust."""
         self.last = self._update(detections, t_ns)
+        self._seen = (t_ns, {d.id: d for d in detections if d.id in self.model.ids})
         return self.last
 
     def _update(self, detections: list[Detection], t_ns: int) -> ReferenceEstimate | None:
@@ -160,7 +193,7 @@ class ReferenceTracker:
             return self._held(t_ns)  # missed, or a corner is off and the pose is bent by it
         a = self._accepted
         if a is not None and (t_ns - self._t_accepted) * 1e-6 <= o.hold_ms:
-            if self._consistent(chosen, a.pose, a.cov, t_ns - self._t_accepted):
+            if self._consistent(chosen, a.pose, self._gate_cov, t_ns - self._t_accepted):
                 return self._accept(chosen, t_ns, detections)
             self._tentative = (chosen, t_ns)
             return self._held(t_ns)
@@ -178,24 +211,69 @@ class ReferenceTracker:
         self.noise.add(fit.rms, fit.n, t_ns)
         noise = corner_sigma_px([d.sigma_px for d in detections if d.id in fit.faces], fit.rms, fit.n,
                                 floor_px=self.options.sigma_px, noise=self.noise)
-        pose, cov = self._smooth(fit.pose, covariance_of(fit.info, noise), t_ns)
-        est = ReferenceEstimate(pose, cov, fit.rms, fit.faces)
+        pose, cov, reported = self._smooth(fit.pose, covariance_of(fit.info, noise), t_ns)
+        self._gate_cov = cov
+        est = ReferenceEstimate(pose, reported + self._unseen_cov(fit, noise, detections, t_ns), fit.rms, fit.faces)
         self._accepted, self._t_accepted, self._tentative = est, t_ns, None
         self._recent = [r for r in self._recent if t_ns - r[0] < FORGET_S * 1e9] + [(t_ns, fit.pose, fit.rms)]
         self._rate = self._measured_rate()
         return est
 
-    def _smooth(self, pose: Pose, cov: np.ndarray, t_ns: int) -> tuple[Pose, np.ndarray]:
+    def _unseen_cov(self, fit: _Fit, noise: float, detections: list[Detection], t_ns: int) -> np.ndarray:
+        """What the reported covariance adds to the filtered one: the camera model's floor beyond the
+        noise the fit was weighed with, and the rolling shutter's skew at the faces' measured image
+        motion (since the last frame). Neither is averaged by the filter: both repeat frame to frame."""
+        o = self.options
+        out = np.zeros((6, 6))
+        if o.floor_px is not None and o.floor_px > o.sigma_px:
+            # the same weighing as the fit's own noise, with the camera model's floor under the prior
+            floored = corner_sigma_px([d.sigma_px for d in detections if d.id in fit.faces], fit.rms, fit.n,
+                                      floor_px=o.floor_px, noise=self.noise)
+            out = covariance_of(fit.info, math.sqrt(max(floored * floored - noise * noise, 0.0)))
+        seen = self._seen
+        if seen is None or t_ns <= seen[0] or (t_ns - seen[0]) * 1e-6 > o.hold_ms:
+            return out
+        dt = (t_ns - seen[0]) * 1e-9
+        now = {d.id: d for d in detections}
+        ids = [i for i in fit.faces if i in now]
+        if len(ids) != len(fit.faces) or not any(i in seen[1] for i in ids):
+            return out
+        k = self.camera_matrix
+        velocity = np.concatenate([(now[i].ideal - seen[1][i].ideal) / dt if i in seen[1] else np.zeros((4, 2))
+                                   for i in ids])
+        rows = np.concatenate([now[i].image[:, 1] for i in ids])
+        # unknown: the rows read out over the whole frame interval, as a streaming sensor nearly does
+        # (the Pi's 1296x972 mode: 22.6 of 25 ms; a fit of the real test video's board, corrected for
+        # a readout of 0, 0.5, 1, 1.2, 1.5 frame intervals, leaves 1.39, 1.18, 1.08, 1.08, 1.12 px)
+        n_rows = o.rows if o.rows else 2.0 * k[1, 2]
+        row_time = o.row_time_s if o.row_time_s is not None else dt / n_rows
+        if float(np.abs(velocity).max()) * float(rows.max() - rows.min()) * row_time < RS_NEGLIGIBLE * noise:
+            return out  # a shear this small beside the corner noise changes no figure (a still reference)
+        obj = np.concatenate([self.model.face(i).corners for i in ids])
+        img = np.concatenate([now[i].ideal for i in ids])
+        return out + rolling_shutter_covariance(obj, img, fit.pose, k, rows, velocity, row_time)
+
+    def _smooth(self, pose: Pose, cov: np.ndarray, t_ns: int) -> tuple[Pose, np.ndarray, np.ndarray]:
         """Constant-velocity filter on rotation and translation (steady-state Kalman gains from the
-        measurement's own noise and the accelerations the back can have); first frame: the measurement."""
+        measurement's own noise and the accelerations the back can have); first frame: the measurement.
+
+        Returns the pose, its covariance as the filter's model has it (alpha x the measurement's: what
+        the checks use) and the covariance reported. The model's alpha holds only while the
+        prediction is as good as the model says; the innovations tell: with P the prediction's error,
+        the output's is (1 - alpha)² P + alpha² R and P = E[innovation innovationᵀ] - R, which the model
+        puts at alpha R / (1 - alpha). What the innovations of the last second show beyond that (per
+        direction) is added; they may raise the figure, never lower it, since an error that repeats
+        from frame to frame (a bias) does not show in them. Their normalized square is 16-34 on the real
+        test video (3 when consistent: a hand-held camera's jerks), 0.1-4.5 on the rendered scenes."""
         o = self.options
         m = self._motion
         if m is None or not o.smooth or (t_ns - m.t_ns) * 1e-6 > o.hold_ms:
             self._motion = _Motion(pose.R, pose.t, np.zeros(3), np.zeros(3), t_ns)
-            return pose, cov
+            self._innovations = (0.0, np.zeros((3, 3)), np.zeros((3, 3)))
+            return pose, cov, cov
         dt = (t_ns - m.t_ns) * 1e-9
         if dt <= 0:
-            return pose, cov
+            return pose, cov, cov
         r_pred = rotation_of(m.omega * dt) @ m.R
         t_pred = m.t + m.v * dt
         turn = cv2.Rodrigues(pose.R @ r_pred.T)[0].ravel()  # camera frame
@@ -209,7 +287,23 @@ class ReferenceTracker:
         t = t_pred + a_t * shift
         self._motion = _Motion(R, t, m.omega + b_w * turn / dt, m.v + b_t * shift / dt, t_ns)
         d = np.array([math.sqrt(a_w)] * 3 + [math.sqrt(a_t)] * 3)  # steady-state posterior = alpha x measured
-        return Pose(R, t), cov * np.outer(d, d)
+        filtered = cov * np.outer(d, d)
+        # the innovations' covariance over the last second, against the model's R / (1 - alpha)
+        keep = math.exp(-dt / FORGET_S)
+        w_sum, c_w, c_t = self._innovations
+        w_sum, c_w, c_t = keep * w_sum + 1.0, keep * c_w + np.outer(turn, turn), keep * c_t + np.outer(shift, shift)
+        self._innovations = (w_sum, c_w, c_t)
+        r_w = pose.R @ cov[:3, :3] @ pose.R.T  # the rotation block in the camera frame, where `turn` is
+        reported = filtered
+        lag_w = _psd_part(c_w / w_sum - r_w / (1.0 - a_w))
+        lag_t = _psd_part(c_t / w_sum - cov[3:, 3:] / (1.0 - a_t))
+        if lag_w is not None or lag_t is not None:
+            reported = filtered.copy()
+            if lag_w is not None:
+                reported[:3, :3] += (1.0 - a_w) ** 2 * pose.R.T @ lag_w @ pose.R
+            if lag_t is not None:
+                reported[3:, 3:] += (1.0 - a_t) ** 2 * lag_t
+        return Pose(R, t), filtered, reported
 
     def _measured_rate(self) -> tuple[float, float]:
         """Turn rate and speed from the oldest accepted pose within RATE_WINDOW_S to the newest."""
@@ -327,6 +421,27 @@ class ReferenceTracker:
             obj = np.concatenate([self.model.face(d.id).corners for d in dets])
             img = np.concatenate([d.ideal for d in dets])
         return refine_lm(obj, img, self.camera_matrix, pose, criteria, info)
+
+
+def rolling_shutter_covariance(obj: np.ndarray, img: np.ndarray, pose: Pose, k: np.ndarray, rows_px: np.ndarray,
+                               velocity_px_s: np.ndarray, row_time_s: float) -> np.ndarray:
+    """6x6 covariance of (w, dt) from a rolling shutter's skew of a moving object's corners.
+
+    Rows are read one after another, row_time apart: a corner `rows_px` (its image row) below the
+    object's middle row is seen row_time x that later, so it lies velocity x that further on. An
+    image moving sideways is sheared, one moving up or down stretched: a pattern over the object
+    that its pose takes up (a flat marker's tilt), not noise its residual shows. The pose it moves
+    to is the fit of the corners `img` (the pose's own, undistorted) with that shear laid on them:
+    one Gauss-Newton step from `pose` on both, (JᵀJ)⁻¹Jᵀ du apart (a few microseconds in the kernel;
+    the Jacobian built in numpy cost ~40 us a frame). The shear is taken as a 1-sigma figure.
+    `velocity_px_s` (n, 2) in the pixels of `k`, zero for corners with no measured motion.
+    """
+    rows = np.asarray(rows_px, dtype=np.float64)
+    shear = np.asarray(velocity_px_s, dtype=np.float64) * ((rows - rows.mean()) * row_time_s)[:, None]
+    base, _ = refine_lm(obj, img, k, pose, ONE_STEP)
+    moved, _ = refine_lm(obj, img + shear, k, pose, ONE_STEP)
+    g = np.concatenate([rvec_of(base.R.T @ moved.R), moved.t - base.t])
+    return np.outer(g, g)
 
 
 def view_moved(before: dict[str, Sequence[float]], after: dict[str, Sequence[float]], min_shift_mm: float) -> bool:

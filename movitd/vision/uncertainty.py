@@ -24,7 +24,6 @@ import numpy as np
 from .geometry import Pose
 
 P68_Z = 0.46770  # standard normal quantile of 0.68
-BLUR_SIGMA_SHARE = 0.15  # corner sigma per pixel of motion blur (bench/bench_accuracy.py, dim-fast-small)
 PRIOR_DOF = 4.0  # degrees of freedom the a-priori corner noise is worth against a fit's residual
 DEFAULT_SIGMA_PX = 0.05  # corner noise floor, 1 sigma per coordinate (bench/bench_accuracy.py: 60-80 % within 1 sigma)
 
@@ -148,22 +147,40 @@ def corner_sigma_px(detector_sigmas: list[float | None], rms_px: float | None, n
     """Corner noise for one object's fit, 1 sigma per coordinate: the a-priori figure and the fit's
     own residual, each weighted by the degrees of freedom behind it.
 
-    A priori: the camera's pooled noise (`noise`), the detector's edge-fit figure or `floor_px`,
-    whichever is largest, with a share of the motion blur in quadrature (an edge smeared over
-    blur_px moves with how the smear is read). That is worth PRIOR_DOF degrees of freedom; the
-    residual of a fit over N corners measures this object's noise with 2N - 6 (the
-    scaled-inverse-chi-square update of the prior). One face (2 dof) leans on the prior; a
-    bracelet seen on two faces (10 dof) mostly on what it measured. Taking the larger of the two
-    instead made multi-face objects about twice too cautious on the rendered scenes (a blur
-    allowance their own residual showed was not there).
+    A priori: the camera's pooled noise (`noise`), the detector's edge-fit figure or `floor_px`
+    (the camera model's own, calibration_floor_px), whichever is largest. That is worth PRIOR_DOF
+    degrees of freedom; the residual of a fit over N corners measures this object's noise with
+    2N - 6 (the scaled-inverse-chi-square update of the prior). One face (2 dof) leans on the
+    prior; a bracelet seen on two faces (10 dof) mostly on what it measured.
+
+    `blur_px` adds nothing: an edge smeared evenly by the motion is fitted at its mid-exposure
+    place (the record's instant), and what the smear costs in noise is in the edge fit's scatter
+    and in the residual. On the rendered scenes the corner error's median stays at 0.065-0.077 px
+    from 0 to 2.5 px of blur, where an allowance of 0.15 px per px of blur asked for 0.05-0.25 px
+    and made one-face limbs twice too cautious. (The parameter stays while callers pass it.)
     """
     measured = [s for s in detector_sigmas if s is not None]
     edges = math.sqrt(sum(s * s for s in measured) / len(measured)) if measured else 0.0
     pooled = noise.sigma_px if noise is not None else 0.0
-    prior_sq = max(floor_px, edges, pooled) ** 2 + (BLUR_SIGMA_SHARE * blur_px) ** 2
+    prior_sq = max(floor_px, edges, pooled) ** 2
     dof = max(2 * n_corners - 6, 0)
     residual = residual_sigma_px(rms_px or 0.0, n_corners)
     return math.sqrt((PRIOR_DOF * prior_sq + dof * residual * residual) / (PRIOR_DOF + dof))
+
+
+def calibration_floor_px(rms_px: float | None) -> float:
+    """Corner noise floor of a camera, 1 sigma per coordinate, from its calibration's reprojection RMS.
+
+    The RMS (OpenCV's calibrateCamera and its sample's avg_reprojection_error) is per corner
+    *distance*, sqrt(dx² + dy²): per coordinate it is 1/√2 of that. It is what the camera model
+    leaves over a whole board: errors smooth across the image (the lens model's, a sheet not flat)
+    that one small marker's pose absorbs and its 4-corner residual never shows. On the real test
+    video (0.847 px RMS: 0.60 px) still frames leave 0.5-0.7 px on a fit of all six markers, while
+    the edge fits say 0.09 px. No calibration (the nominal camera): DEFAULT_SIGMA_PX.
+    """
+    if rms_px is None or not math.isfinite(rms_px) or rms_px <= 0:
+        return DEFAULT_SIGMA_PX
+    return max(DEFAULT_SIGMA_PX, rms_px / math.sqrt(2.0))
 
 
 def blur_px(speed_mm_s: float | None, exposure_us: float, depth_mm: float, k: np.ndarray) -> float:

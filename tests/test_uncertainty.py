@@ -152,11 +152,15 @@ def test_a_flat_fit_reports_the_rms_corner_distance():
 
 
 def test_the_pooled_corner_noise_finds_what_one_flat_fit_cannot():
-    solver, fits, _ = flat_fits(0.5, 200)
+    from movitd.vision.uncertainty import CornerNoise
+    _, fits, _ = flat_fits(0.5, 200)
     one = [residual_sigma_px(f.reproj_px, 4) for f in fits]
     # a 4-corner fit leaves 2 dof: its own figure is below half the truth in about a fifth of frames
     assert 0.1 < np.mean(np.array(one) < 0.25) < 0.35
-    assert solver.noise.sigma_px == pytest.approx(0.5, rel=0.15)
+    noise = CornerNoise()  # (the reference's pools its fits so, vision/reference.py)
+    for i, f in enumerate(fits):
+        noise.add(f.reproj_px, 4, i * 25_000_000)
+    assert noise.sigma_px == pytest.approx(0.5, rel=0.15)
 
 
 def test_corner_sigma_weighs_prior_and_residual_by_their_degrees_of_freedom():

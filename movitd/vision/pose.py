@@ -20,7 +20,7 @@ import numpy as np
 from .detect import Detection
 from .edges import FOCAL_CENTRE, compiled
 from .geometry import Face, Pose, RigidModel, square_corners as _square
-from .uncertainty import CornerNoise, projection_jacobian
+from .uncertainty import projection_jacobian
 
 # the second IPPE solution must reproject this much worse before we ignore the previous frame
 AMBIGUITY_RATIO = 2.0
@@ -162,11 +162,9 @@ class PoseSolver:
         self.k = np.asarray(camera_matrix, dtype=np.float64)
         self.method = method  # "movit" | "prototype" (SOLVEPNP_ITERATIVE, one face)
         self._prior: dict[str, tuple[Pose, int]] = {}
-        self.noise = CornerNoise()  # the camera's corner noise, pooled over every object's fit
 
     def reset(self) -> None:
         self._prior.clear()
-        self.noise.reset()
 
     def _prior_for(self, name: str, t_ns: int) -> Pose | None:
         p = self._prior.get(name)
@@ -190,7 +188,6 @@ class PoseSolver:
             result = self._bracelet(model, detections, self._prior_for(model.name, t_ns), near)
         if result is not None:
             self._prior[model.name] = (result.pose, t_ns)
-            self.noise.add(result.reproj_px, 4 * len(result.faces), t_ns)
         return result
 
     def _ippe(self, size: float, det: Detection) -> list[tuple[float, Pose]]:

@@ -22,7 +22,7 @@ from .vision.motion import Track, blur_speed_limit_mm_s
 from .vision.pose import PoseSolver, rvec_of
 from .vision.reference import ReferenceEstimate, ReferenceOptions, ReferenceTracker, view_moved
 from .vision.search import Outline, Search, Window, corners_window, detection_window, facing_faces, object_window
-from .vision.uncertainty import blur_px, calibration_floor_px, corner_sigma_px, object_sigmas_mm, pose_covariance
+from .vision.uncertainty import calibration_floor_px, corner_sigma_px, object_sigmas_mm, pose_covariance
 
 
 UNPOSED_MAX_NS = 60_000_000  # an unposed sighting guides the next frame or two (40 fps)
@@ -377,7 +377,6 @@ class Tracker:
         pos = tuple(in_reference_frame(ref.pose, found.pose.t).tolist())
         corners = np.concatenate([model.face(i).corners for i in found.faces])
         sigma_px = corner_sigma_px([d.sigma_px for d in dets if d.id in found.faces], found.reproj_px, len(corners),
-                                   blur_px(speed, exposure_us, float(found.pose.t[2]), self.solver.k),
                                    floor_px=self._floor_px)
         return _Positioned(pos, found.faces, found.reproj_px, cam, speed, too_fast, found.pose, corners, sigma_px,
                            found.info)

@@ -167,9 +167,8 @@ def test_corner_sigma_weighs_prior_and_residual_by_their_degrees_of_freedom():
     from movitd.vision.uncertainty import PRIOR_DOF, CornerNoise, corner_sigma_px
     # two faces (8 corners, 10 dof) whose residual says 0.06 px, against the 0.05 px floor; motion blur adds nothing
     rms = 0.06 / residual_sigma_px(1.0, 8)
-    s = corner_sigma_px([0.02, 0.03], rms, 8, blur_px=6.0)
+    s = corner_sigma_px([0.02, 0.03], rms, 8)
     assert s == pytest.approx(math.sqrt((PRIOR_DOF * 0.05 ** 2 + 10 * 0.06 ** 2) / (PRIOR_DOF + 10)))
-    assert s == corner_sigma_px([0.02, 0.03], rms, 8)
     # one face with a lucky small residual leans on the camera's pooled noise
     noise = CornerNoise()
     for i in range(50):

@@ -142,8 +142,7 @@ class CornerNoise:
 
 
 def corner_sigma_px(detector_sigmas: list[float | None], rms_px: float | None, n_corners: int,
-                    blur_px: float = 0.0, floor_px: float = DEFAULT_SIGMA_PX,
-                    noise: CornerNoise | None = None) -> float:
+                    floor_px: float = DEFAULT_SIGMA_PX, noise: CornerNoise | None = None) -> float:
     """Corner noise for one object's fit, 1 sigma per coordinate: the a-priori figure and the fit's
     own residual, each weighted by the degrees of freedom behind it.
 
@@ -153,11 +152,11 @@ def corner_sigma_px(detector_sigmas: list[float | None], rms_px: float | None, n
     2N - 6 (the scaled-inverse-chi-square update of the prior). One face (2 dof) leans on the
     prior; a bracelet seen on two faces (10 dof) mostly on what it measured.
 
-    `blur_px` adds nothing: an edge smeared evenly by the motion is fitted at its mid-exposure
+    Motion blur adds nothing: an edge smeared evenly by the motion is fitted at its mid-exposure
     place (the record's instant), and what the smear costs in noise is in the edge fit's scatter
     and in the residual. On the rendered scenes the corner error's median stays at 0.065-0.077 px
     from 0 to 2.5 px of blur, where an allowance of 0.15 px per px of blur asked for 0.05-0.25 px
-    and made one-face limbs twice too cautious. (The parameter stays while callers pass it.)
+    and made one-face limbs twice too cautious.
     """
     measured = [s for s in detector_sigmas if s is not None]
     edges = math.sqrt(sum(s * s for s in measured) / len(measured)) if measured else 0.0
@@ -181,13 +180,6 @@ def calibration_floor_px(rms_px: float | None) -> float:
     if rms_px is None or not math.isfinite(rms_px) or rms_px <= 0:
         return DEFAULT_SIGMA_PX
     return max(DEFAULT_SIGMA_PX, rms_px / math.sqrt(2.0))
-
-
-def blur_px(speed_mm_s: float | None, exposure_us: float, depth_mm: float, k: np.ndarray) -> float:
-    """How far an object moving at speed_mm_s smears in the image during one exposure (upper bound)."""
-    if not speed_mm_s or depth_mm <= 0:
-        return 0.0
-    return speed_mm_s * exposure_us * 1e-6 * float(k[0, 0]) / depth_mm
 
 
 def object_sigma_mm(corners: np.ndarray, pose: Pose, sigma_px: float, ref: Pose, ref_cov: np.ndarray,

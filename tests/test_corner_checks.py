@@ -127,3 +127,11 @@ def test_a_reference_face_a_search_found_must_still_fit_a_square(marker, monkeyp
     monkeypatch.setattr(det, "square_fits_px", lambda quads: (fits.append(len(quads)), fit(quads))[1])
     assert len(det.refine(img.image, quads, ids, np.array([1.0]))) == 1
     assert fits  # the check every position hangs on is not skipped
+
+
+def test_the_square_fit_is_ippes_own_error(marker):
+    # the compiled square fit (one call for any number of quads) gives what cv2's IPPE gives
+    _, det = marker
+    rng = np.random.default_rng(4)
+    quads = np.array([[[600.0, 400.0], [700.0, 405.0], [695.0, 500.0], [598.0, 497.0]]]) + rng.normal(0, 3.0, (40, 4, 2))
+    np.testing.assert_allclose(det.square_fits_px(quads), [det._square_fit_cv2(q) for q in quads], rtol=1e-5, atol=1e-6)

@@ -91,13 +91,19 @@ def test_the_mend_picks_the_candidate_that_fits_the_edges_and_a_square_best(mark
     # them in one call): the least sum wins
     img, det = marker
     image = with_stripe(img)
-    seen = {}
+    scored = []
     support = det.edge_support_px
-    monkeypatch.setattr(det, "edge_support_px", lambda gray, c: seen.setdefault("cands", c) is c and support(gray, c))
+
+    def spy(gray, cands):
+        scored.append(cands)
+        return support(gray, cands)
+
+    monkeypatch.setattr(det, "edge_support_px", spy)
     found = det.detect(image)
-    cands = seen["cands"]
+    assert len(scored) == 1  # one marker, one mend
+    cands = scored[0]
     assert len(cands) > 10
-    best = cands[int(np.argmin(support(image, cands) + np.array([det.square_fit_px(c) for c in cands])))]
+    best = cands[int(np.argmin(support(image, cands) + det.square_fits_px(cands)))]
     assert np.allclose(found[0].ideal, best)
 
 

@@ -123,8 +123,11 @@ def test_the_compiled_ippe_gives_opencvs_two_poses_and_errors(monkeypatch, noise
             assert np.abs(p1.t - p2.t).max() < 1e-6 * size
 
 
-def test_a_square_the_compiled_ippe_cannot_solve_still_gets_a_pose():
-    # a noise-free square centred on the principal point, seen head-on: IPPE's formulas divide by zero
+def test_a_head_on_square_centred_on_the_principal_point_gets_its_pose(monkeypatch):
+    # a noise-free square centred on the principal point, seen head-on: cv2's IPPEs return NaN there
+    # (SQPNP then gives the pose); the kernel's IPPE solves it, and a square it cannot solve (NaN)
+    # goes the same way as cv2's
+    from types import SimpleNamespace
     from movitd.vision import pose
     from movitd.vision.geometry import square_corners
     k = np.array([[1000.0, 0.0, 648.0], [0.0, 1000.0, 486.0], [0.0, 0.0, 1.0]])
@@ -132,3 +135,7 @@ def test_a_square_the_compiled_ippe_cannot_solve_still_gets_a_pose():
     ideal = cam[:, :2] / cam[:, 2:] * 1000.0 + [648.0, 486.0]
     cands = pose.ippe_candidates(50.0, ideal, k)
     assert cands and abs(cands[0][1].t[2] - 500.0) < 1e-6
+    unsolved = SimpleNamespace(ippe_square=lambda q, k4, size, R, t, err: (R.fill(np.nan), t.fill(np.nan), err.fill(np.nan)))
+    monkeypatch.setattr(pose, "compiled", unsolved)
+    cands = pose.ippe_candidates(50.0, ideal, k)
+    assert cands and abs(cands[0][1].t[2] - 500.0) < 1e-3

@@ -100,7 +100,7 @@ class MarkerDetector:
                  options: DetectorOptions = DetectorOptions(), square_checked: set[int] | frozenset[int] = frozenset()):
         self.ids = frozenset(ids)
         # faces every position hangs on (the reference's): a face re-found from a prediction or a
-        # search's quad must also be a perspective view of a square (square_fit_px)
+        # search's quad must also be a perspective view of a square (square_fits_px)
         self.square_checked = frozenset(square_checked)
         self.options = options
         self._params = _detector_parameters(options)
@@ -219,7 +219,7 @@ class MarkerDetector:
         are not straight, whose corners moved more than TRACK_MAX_MOVE_Q cells in the fine
         passes or whose code does not read back is not returned: the caller searches its window,
         where the full corner checks run. Faces in `square_checked` (the reference's, which every
-        position hangs on) must also be a perspective view of a square (square_fit_px), or they too
+        position hangs on) must also be a perspective view of a square (square_fits_px), or they too
         are left to their window.
         """
         if not marker_ids:
@@ -326,17 +326,14 @@ class MarkerDetector:
             out.append(Detection(marker_id, image, ideal, s))
         return out
 
-    def square_fit_px(self, ideal: np.ndarray) -> float:
-        """RMS residual of the best perspective view of a square through four undistorted corners.
+    def square_fits_px(self, quads: np.ndarray) -> np.ndarray:
+        """Per quad (n, 4, 2 undistorted corners): the RMS residual of the best perspective view of a
+        square through them, IPPE's own error, in one kernel call where it is built (0.2 us a quad
+        against cv2's 24 us, the same numbers: tests/test_corner_checks.py).
 
         Weak against one bad corner (a pose change absorbs most of it: 7 px off on a 105 px marker
         leaves 0.44 px), strong against two.
         """
-        return float(self.square_fits_px(np.asarray(ideal)[None])[0])
-
-    def square_fits_px(self, quads: np.ndarray) -> np.ndarray:
-        """square_fit_px of each of n quads (n, 4, 2): IPPE's own error, in one kernel call where it is
-        built (0.2 us a quad against cv2's 24 us, the same numbers, tests/test_pose_tracked.py)."""
         if compiled is not None and self._k[0, 1] == 0.0:
             err = np.empty((len(quads), 2))
             compiled.ippe_square(np.ascontiguousarray(quads, np.float64), self._k.take(FOCAL_CENTRE), 1.0,
@@ -386,7 +383,7 @@ class MarkerDetector:
                 c[k] = refined[k]
                 cands.append(c)
         # both judges in pixels: the edges' support alone follows a stripe that biased the edges
-        # themselves, the square's fit alone barely sees one bad corner (square_fit_px)
+        # themselves, the square's fit alone barely sees one bad corner (square_fits_px)
         fits = np.concatenate([[refined_err], self.square_fits_px(np.array(cands[1:]))])
         best = int(np.argmin(self.edge_support_px(gray, np.array(cands)) + fits))
         if fits[best] > FIT_REJECT_FACTOR * limit:

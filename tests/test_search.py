@@ -57,6 +57,21 @@ def test_predicted_windows_hold_every_face_in_the_next_frame():
     assert missed == 0
 
 
+def test_an_object_predicted_out_of_the_frame_gets_no_window():
+    """A wrist that left the frame: no face can be found there, however wide its motion pad."""
+    _, markers = scene()
+    outline = Outline.of(markers.reference)
+    k = CAL.camera_matrix
+    z = 400.0
+    x_edge = (0 - k[0, 2]) * z / k[0, 0]  # the frame's left edge at that depth, mm
+    face = markers.reference.faces[0].size
+    facing_camera = np.diag([1.0, -1.0, -1.0])  # the marker's z axis toward the camera
+    window = lambda x, pad: object_window(outline, facing_camera, np.array([x, 0.0, z]), k, CAL.dist_coeffs, pad,
+                                          CAL.size)
+    assert window(x_edge - 2 * face, 200.0) is None  # wholly outside, a pad of 200 mm notwithstanding
+    assert window(x_edge + face, 5.0) is not None  # inside, near the edge
+    assert window(x_edge + 0.4 * face, 5.0) is not None  # a tenth of it out: within the slack of a quarter face
+
 def test_windows_are_a_fraction_of_the_frame():
     renderer, markers = scene(seed=1)
     tracker = Tracker(markers, "DICT_4X4_50", CAL)

@@ -87,7 +87,8 @@ class Outline:
 def object_window(outline: Outline, R: np.ndarray, t: np.ndarray, camera_matrix: np.ndarray,
                   dist_coeffs: np.ndarray, pad_mm: float, image_size: tuple[int, int]) -> Window | None:
     """The window around an object at pose (R, t), grown by pad_mm (at its depth) and by half a face
-    on a bracelet (a face turning into view) or a quarter on a flat marker (its white border and some)."""
+    on a bracelet (a face turning into view) or a quarter on a flat marker (its white border and some);
+    None when no face of it can be seen in the frame there."""
     corners, centres, sizes = outline.corners, outline.centres, outline.sizes
     cam = corners @ R.T + t
     depth = centres @ R.T + t
@@ -101,6 +102,18 @@ def object_window(outline: Outline, R: np.ndarray, t: np.ndarray, camera_matrix:
     zmin = float(z.min())
     pad = fx * pad_mm / zmin + (0.5 if len(sizes) > 1 else 0.25) * float(faces.max())
     w, h = image_size
+    # a face is only found wholly inside the frame: when no face turned toward the camera is
+    # predicted there (within a quarter face), the object has left the frame and the acquisition's
+    # tile where it was last looks for it instead (on the bench scene, whose wrists leave the frame,
+    # a third of the windows were such, and found nothing; the motion pad, growing with every frame
+    # unseen, would keep them open)
+    quads = uv.reshape(-1, 4, 2)
+    facing = -((outline.normals @ R.T) * depth).sum(axis=1) > 0.0
+    slack = 0.25 * faces
+    inside = ((quads.min(axis=1) >= -slack[:, None]).all(axis=1) & (quads[..., 0].max(axis=1) <= w - 1 + slack)
+              & (quads[..., 1].max(axis=1) <= h - 1 + slack))
+    if not (facing & inside).any():
+        return None
     x0 = max(int(uv[:, 0].min() - pad), 0)
     y0 = max(int(uv[:, 1].min() - pad), 0)
     x1 = min(int(uv[:, 0].max() + pad) + 1, w)

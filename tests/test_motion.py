@@ -68,6 +68,26 @@ def test_a_track_predicts_for_a_tenth_of_a_second_then_gives_up():
     assert track.prediction(FRAME_NS + 150_000_000) is None
 
 
+def _about_z(deg):
+    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_a_turning_bracelet_is_predicted_at_its_turn_rate():
+    track = Track()
+    for i in range(3):  # 3 degrees a frame at 40 fps
+        track.seen(i * 25_000_000, _about_z(3.0 * i), (0.0, 0.0, 400.0))
+    R, _, _ = track.prediction(3 * 25_000_000)
+    assert np.allclose(R, _about_z(9.0), atol=1e-9)
+
+
+def test_a_jump_in_orientation_is_not_extrapolated():
+    track = Track()
+    track.seen(0, _about_z(0.0), (0.0, 0.0, 400.0))
+    track.seen(25_000_000, _about_z(40.0), (0.0, 0.0, 400.0))  # a flipped single face, not a turn
+    R, _, _ = track.prediction(50_000_000)
+    assert np.allclose(R, _about_z(40.0))
+
 def test_blur_limit_is_eq_3_8_turned_round():
     # gamma 0.5 cells of a wrist face (17.4 mm black square, q = 2.9 mm) in 4 ms: 362 mm/s
     assert blur_speed_limit_mm_s(0.5, 17.4 / 6, 4000) == pytest.approx(362.5, rel=1e-3)

@@ -16,6 +16,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
+
 # white-noise acceleration (mm/s^2 per sqrt(Hz)): a crawling wrist reaches ~2 m/s^2
 ACCEL_NOISE_MM_S2 = 3000.0
 POSITION_NOISE_MM = 1.0  # a measured position's 1-sigma noise
@@ -96,13 +98,16 @@ COAST_NS = 100_000_000  # an object unseen this long is left to the acquisition 
 PAD_MIN_MM = 3.0
 FIRST_SPEED_MM_S = 500.0  # velocity unknown after one sighting: cover this speed
 INNOVATION_MEMORY = 0.1  # weight of the newest prediction error in its running mean square
+MAX_TURN_RAD = 0.35  # a rotation between sightings beyond this (20 deg) is no turn to extrapolate (a flip, a jump)
 
 
 class Track:
     """One object's motion: its position filter, the last measured orientation, and how well it predicts.
 
-    The prediction keeps the last rotation (bracelets turn a few degrees per frame; the window
-    covers the whole model and half a face on top, see vision/search.py). The window's margin is
+    The rotation is predicted at the turn rate of the last two sightings: a bracelet turns a few
+    degrees a frame, and a face seen once or turning into view is re-found from its predicted
+    corners only within half a grid cell (on the bench scene, with the last rotation kept, 57 of
+    98 such faces were further off and needed a window). The window's margin is
     three times the RMS prediction error seen so far (the filter's own covariance assumes the
     worst acceleration at every frame and would make windows twice as wide), growing with the
     square of the time since the last sighting.
@@ -111,6 +116,7 @@ class Track:
     def __init__(self) -> None:
         self.filter = ConstantVelocity()
         self.R = None
+        self._turn = None  # body-frame turn rate (rotation vector, rad/s) from the last two sightings
         self.found_last = False
         self._msq = 0.0  # running mean square of the prediction error, mm^2
         self._dt_ns = 0  # the usual time between sightings
@@ -126,6 +132,12 @@ class Track:
             self._msq = e2 if f.updates == 2 else (1.0 - INNOVATION_MEMORY) * self._msq + INNOVATION_MEMORY * e2
         if f.t_ns is not None and t_ns > f.t_ns:
             self._dt_ns = t_ns - f.t_ns if self._dt_ns == 0 else min(self._dt_ns, t_ns - f.t_ns)
+        self._turn = None
+        if self.R is not None and f.t_ns is not None and 0 < t_ns - f.t_ns <= COAST_NS:
+            step, _ = cv2.Rodrigues(self.R.T @ R)
+            angle = math.sqrt(float(step[0, 0]) ** 2 + float(step[1, 0]) ** 2 + float(step[2, 0]) ** 2)
+            if angle <= MAX_TURN_RAD:
+                self._turn = step * (1e9 / (t_ns - f.t_ns))
         f.update(t_ns, t)
         self.R = R
         self.found_last = True
@@ -142,10 +154,11 @@ class Track:
             return None
         f = self.filter
         dt = max(t_ns - f.t_ns, 0)
+        R = self.R if self._turn is None or dt == 0 else self.R @ cv2.Rodrigues(self._turn * (dt * 1e-9))[0]
         if f.updates < 3:
-            return self.R, f.predict(t_ns), PAD_MIN_MM + FIRST_SPEED_MM_S * dt * 1e-9
+            return R, f.predict(t_ns), PAD_MIN_MM + FIRST_SPEED_MM_S * dt * 1e-9
         steps = max(dt / max(self._dt_ns, 1), 1.0)
         pad = 3.0 * math.sqrt(self._msq) * steps * steps
         # never wider than the distance covered at FIRST_SPEED_MM_S: an object whose poses jump
         # (a flipped single face) would otherwise get a window as large as the frame
-        return self.R, f.predict(t_ns), PAD_MIN_MM + min(pad, FIRST_SPEED_MM_S * dt * 1e-9)
+        return R, f.predict(t_ns), PAD_MIN_MM + min(pad, FIRST_SPEED_MM_S * dt * 1e-9)

@@ -70,7 +70,7 @@ class Tracker:
         self.reference = ReferenceTracker(markers.reference, calibration.camera_matrix,
                                           ReferenceOptions(floor_px=self._floor_px, rows=calibration.size[1]))
         self._owner = owner  # marker id -> (object, face)
-        self._tracks = {m.name: Track() for m in markers.objects}
+        self._tracks = {m.name: Track(turns=len(m.faces) > 1) for m in markers.objects}
         self._outlines = {m.name: Outline.of(m) for m in markers.objects}
         self._unposed: dict[str, tuple[int, list[Detection]]] = {}  # seen last frame, but with no pose to predict from
         self.search = Search(self.detector, calibration.size, options.acquire_decimate, options.acquire_tiles)

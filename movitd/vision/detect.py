@@ -42,6 +42,12 @@ TRACK_MIN_SIDE_PX = 20.0
 # edges' profiles lie in the blur, its corners came out 1-1.4 px off at 73-81 degrees, and the
 # bracelet fitted over it moved ~8 mm as it turned away (a speed spike, tests/test_motion.py)
 MIN_FORESHORTENING = 0.4
+# the threshold offset (grey levels) on a frame decimated by 2 or 3: its box filter halves the noise,
+# and at the usual 10 its texture still made many contours; at 15 the acquisition's tiles of the
+# bench scenes cost 0.66x as much (101 against 152 us a call) and found the same markers, while on
+# windows any offset above 10 lost faces (bench/bench_thresholds.py). Not for the whole-frame search
+# that starts tracking: on the dim-fast-small scene it found fewer faces at 15 (tracked 95.2 % instead of 97.5)
+DECIMATED_THRESHOLD_OFFSET = 15
 # the fine passes may move a re-found face's corners this far (grid cells) from where the coarse pass
 # put them: an oblique face's coarse corners are off by up to half a cell, and its code is checked anyway
 TRACK_MAX_MOVE_Q = 0.5
@@ -146,7 +152,9 @@ class MarkerDetector:
         steps. `thresholds`: "tuned" (two adaptive-threshold passes, 5 and 25 px), "window" (the
         25 px pass alone: in search windows, whose faces are scaled to ~40 px, it finds 857 of the
         861 faces the two passes find at 0.56x the cost, bench/bench_speed.py), "stock" (ArUco's
-        own three passes and offset, for a second look at a window that should hold a marker).
+        own three passes and offset, for a second look at a window that should hold a marker),
+        "decimated" (the 25 px pass with a threshold offset of DECIMATED_THRESHOLD_OFFSET: for a
+        box-filtered image, whose noise is halved, so that its texture makes fewer contours).
         """
         tuned = perimeter_px is not None or thresholds != "tuned"
         if tuned:
@@ -179,8 +187,10 @@ class MarkerDetector:
         p.adaptiveThreshWinSizeMax = base.adaptiveThreshWinSizeMax
         p.adaptiveThreshWinSizeStep = base.adaptiveThreshWinSizeStep
         p.adaptiveThreshConstant = base.adaptiveThreshConstant
-        if thresholds == "window":
+        if thresholds in ("window", "decimated"):
             p.adaptiveThreshWinSizeMin = base.adaptiveThreshWinSizeMax
+        if thresholds == "decimated":
+            p.adaptiveThreshConstant = DECIMATED_THRESHOLD_OFFSET
         return p
 
     def refine(self, gray: np.ndarray, quads: np.ndarray, marker_ids: list[int],

@@ -113,7 +113,8 @@ class Track:
     square of the time since the last sighting.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, turns: bool = True) -> None:
+        self.turns = turns  # predict the rotation from the turn rate (False: keep the last rotation)
         self.filter = ConstantVelocity()
         self.R = None
         self._turn = None  # body-frame turn rate (rotation vector, rad/s) from the last two sightings
@@ -122,7 +123,7 @@ class Track:
         self._dt_ns = 0  # the usual time between sightings
 
     def reset(self) -> None:
-        self.__init__()
+        self.__init__(self.turns)
 
     def seen(self, t_ns: int, R, t) -> None:
         f = self.filter
@@ -133,7 +134,7 @@ class Track:
         if f.t_ns is not None and t_ns > f.t_ns:
             self._dt_ns = t_ns - f.t_ns if self._dt_ns == 0 else min(self._dt_ns, t_ns - f.t_ns)
         self._turn = None
-        if self.R is not None and f.t_ns is not None and 0 < t_ns - f.t_ns <= COAST_NS:
+        if self.turns and self.R is not None and f.t_ns is not None and 0 < t_ns - f.t_ns <= COAST_NS:
             step, _ = cv2.Rodrigues(self.R.T @ R)
             angle = math.sqrt(float(step[0, 0]) ** 2 + float(step[1, 0]) ** 2 + float(step[2, 0]) ** 2)
             if angle <= MAX_TURN_RAD:

@@ -292,8 +292,9 @@ class Search:
             crop = _decimate(crop, d)
         perimeter = (4.0 * ACQUIRE_MIN_FACE_PX / d, 4.0 * ACQUIRE_MAX_FACE_PX / d)
         # halved, the faces are ~20-30 px: the single 25 px threshold pass of the windows finds
-        # them (all 9 of a cluttered frame's, at 0.57x the two passes' cost)
-        q, ids = self.detector.quads(crop, perimeter, "window" if d > 1 else "tuned")
+        # them (all 9 of a cluttered frame's, at 0.57x the two passes' cost), at the higher offset
+        # a box-filtered image allows (detect.DECIMATED_THRESHOLD_OFFSET)
+        q, ids = self.detector.quads(crop, perimeter, "tuned" if d == 1 else "window" if whole else "decimated")
         if ids:
             q = _to_frame(q, 1.0 / d, x0, y0)
         return q, ids, float(d)

@@ -214,18 +214,16 @@ class Tracker:
             if expected and not missing:
                 continue  # every face it showed last frame is found again: no window
             if sum(f.id in got for f in model.faces) >= 2:
-                # two faces re-found hold a bracelet's pose; the one not re-found is tried again from
-                # that pose next frame (facing_faces) rather than searched for in a window now
+                continue  # two faces re-found (turning into view, say) hold a bracelet's pose
+            if missing and len(missing) < len(expected):
+                # the faces re-found hold the pose; those not re-found are tried again from it next
+                # frame (facing_faces) rather than searched for in a window now (on the bench scene
+                # such windows were 37 of 59, and without them the limbs came out more accurate:
+                # 2.26 mm mean instead of 2.29, the largest error on the normal scene 6.7 mm instead of 14.2)
                 continue
             # where the faces it showed last frame and did not show again were predicted
             around = corners_window(predicted_all[[ids.index(i) for i in missing]], FACE_WINDOW_PAD_FACES,
                                     self.calibration.size) if missing else None
-            if missing and len(missing) < len(expected):
-                # the pose is held by the faces re-found: look for the others only there (a small
-                # window instead of the whole object's)
-                if around is not None:
-                    windows[model.name] = around
-                continue
             predicted_pose = predictions[model.name]
             w = None if predicted_pose is None else object_window(
                 self._outlines[model.name], predicted_pose[0], predicted_pose[1], k, dist, predicted_pose[2],

@@ -213,12 +213,10 @@ class Tracker:
             missing = [i for i in expected if i not in got]
             if expected and not missing:
                 continue  # every face it showed last frame is found again: no window
-            if sum(f.id in got for f in model.faces) >= 2:
-                continue  # two faces re-found (turning into view, say) hold a bracelet's pose
-            if missing and len(missing) < len(expected):
+            if any(f.id in got for f in model.faces):
                 # the faces re-found hold the pose; those not re-found are tried again from it next
                 # frame (facing_faces) rather than searched for in a window now (on the bench scene
-                # such windows were 37 of 59, and without them the limbs came out more accurate:
+                # such windows were 43 of 59, and without them the limbs came out more accurate:
                 # 2.26 mm mean instead of 2.29, the largest error on the normal scene 6.7 mm instead of 14.2)
                 continue
             # where the faces it showed last frame and did not show again were predicted

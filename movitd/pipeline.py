@@ -158,9 +158,10 @@ class Tracker:
     def _detect(self, image, t: int) -> list[Detection]:
         """Tracking by prediction (vision/search.py): every face of a tracked object re-found from its
         predicted corners in one batch (last frame's faces from their image motion, faces turning
-        into view from the predicted pose); a window where an object will be when one of last
-        frame's faces is not re-found; one acquisition tile while any object is lost; a second
-        look when the reference is not where it should be."""
+        into view from the predicted pose); a window where an object will be when none of its
+        faces is re-found (faces re-found hold its pose, and the others are tried again from it next
+        frame); one acquisition tile while any object is lost; a second look when the reference is
+        not where it should be."""
         if self.options.method == "prototype" or self.options.search == "full":
             return self.detector.detect(image)
         k, dist = self.calibration.camera_matrix, self.calibration.dist_coeffs

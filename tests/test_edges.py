@@ -88,6 +88,31 @@ def test_the_kernel_measures_the_edges_numpy_measures(faces, monkeypatch):
         assert np.abs(corners[0] - ideal_truth).max() < 0.15
 
 
+
+@needs_kernel
+def test_the_kernels_track_passes_are_the_three_passes_and_checks_of_the_python_path(faces):
+    det = MarkerDetector("DICT_4X4_50", {3, 4, 5}, CAL)
+    for img in faces:
+        predicted = img.corners_px[None] + np.array([[0.9, -0.6], [1.1, -0.4], [0.8, -0.7], [1.0, -0.5]])
+        image, ideal, st = edges.track_passes(img.image, predicted, det._coarse, detect.PREDICTED_HALFWIDTH_Q,
+                                              12.0 * detect.PREDICTED_HALFWIDTH_Q / 0.35, det._fine, 0.35, 12.0, 2,
+                                              det.lens, det._corner_gain)
+        # the same steps one refine_pass at a time, the checks' figures in numpy
+        fit, ideal0, image0 = det._pass(img.image, predicted, det.lens.undistort(predicted),
+                                        detect.PREDICTED_HALFWIDTH_Q, coarse=True)
+        coarse_kept = fit.w.sum(axis=-1).min(axis=-1)
+        ideal1, image1 = ideal0, image0
+        for _ in range(2):
+            fit, ideal1, image1 = det._pass(img.image, image1, ideal1)
+        np.testing.assert_allclose(image, image1, atol=1e-9)
+        np.testing.assert_allclose(ideal, ideal1, atol=1e-9)
+        expected = np.stack([coarse_kept, fit.w.sum(axis=-1).min(axis=-1), fit.edge_rms_px().max(axis=1),
+                             np.sqrt(((image1 - image0) ** 2).sum(axis=2)).max(axis=1),
+                             np.sqrt(((image0 - np.roll(image0, -1, axis=1)) ** 2).sum(axis=2)).sum(axis=1) * 0.25,
+                             fit.corner_sigma_px(det._corner_gain)], axis=1)
+        np.testing.assert_allclose(st, expected, rtol=1e-9, atol=1e-9)
+        assert np.abs(image[0] - img.corners_px).max() < 0.3  # and it lands on the corners
+
 @needs_kernel
 def test_the_kernel_fits_the_lines_numpy_fits(monkeypatch):
     rng = np.random.default_rng(3)

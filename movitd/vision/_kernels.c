@@ -900,6 +900,153 @@ static PyObject *refine_pass(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* track_passes(gray, quads, c_along, c_across, c_halfwidth_q, c_max_half, f_along, f_across, f_halfwidth_q,
+ *              f_max_half, passes, cells, plateau_min_q, min_contrast, max_offset, to_ideal, to_image, pad, step,
+ *              corner_gain, sigma_floor, out_image, out_ideal, out_stats):
+ * MarkerDetector.track's edge work in one call -- the wide coarse pass from the predicted corners
+ * (their fallback: themselves through the lens), `passes` fine ones, each from the last, and per face
+ * (out_stats, n x 6): the fewest points an edge kept after the coarse pass and after the last, the
+ * largest edge RMS about its line (EdgeFit.edge_rms_px), the corners' largest move over the fine
+ * passes, the coarse quad's mean side, and the corner noise (EdgeFit.corner_sigma_px). The same
+ * steps as the Python path's refine_pass calls and numpy checks, without their per-call cost. */
+static PyObject *track_passes(PyObject *self, PyObject *args)
+{
+    PyObject *o_gray, *o_table_i, *o_table_o;
+    PyObject *o[8];  /* quads c_along c_across f_along f_across | image ideal stats */
+    double c_hq, c_max, f_hq, f_max, plateau_min_q, min_contrast, max_offset, pad, step, gain, floor_px;
+    int passes, cells;
+    if (!PyArg_ParseTuple(args, "OOOOddOOddiidddOOddddOOO", &o_gray, &o[0], &o[1], &o[2], &c_hq, &c_max, &o[3], &o[4],
+                          &f_hq, &f_max, &passes, &cells, &plateau_min_q, &min_contrast, &max_offset, &o_table_i,
+                          &o_table_o, &pad, &step, &gain, &floor_px, &o[5], &o[6], &o[7]))
+        return NULL;
+    Py_buffer gray, v[8], ti, to;
+    static const int writable[8] = {0, 0, 0, 0, 0, 1, 1, 1};
+    Lens lens_i, lens_o;
+    int have_i = get_lens(o_table_i, pad, step, &ti, &lens_i);
+    if (have_i < 0)
+        return NULL;
+    int have_o = get_lens(o_table_o, pad, step, &to, &lens_o);
+    if (have_o < 0) {
+        if (have_i) PyBuffer_Release(&ti);
+        return NULL;
+    }
+    Image im;
+    if (!get_gray(o_gray, &gray, &im)) {
+        if (have_i) PyBuffer_Release(&ti);
+        if (have_o) PyBuffer_Release(&to);
+        return NULL;
+    }
+    if (!get_all(o, v, writable, 8)) {
+        PyBuffer_Release(&gray);
+        if (have_i) PyBuffer_Release(&ti);
+        if (have_o) PyBuffer_Release(&to);
+        return NULL;
+    }
+    Py_ssize_t n = v[0].len / 64, mc = v[1].len / 8, pc = v[2].len / 8, mf = v[3].len / 8, pf = v[4].len / 8;
+    if (v[0].len != 64 * n || v[5].len != 64 * n || v[6].len != 64 * n || v[7].len != 48 * n || mc < 1 || pc < 2
+        || mf < 1 || pf < 2 || passes < 1) {
+        release_all(v, 8);
+        PyBuffer_Release(&gray);
+        if (have_i) PyBuffer_Release(&ti);
+        if (have_o) PyBuffer_Release(&to);
+        PyErr_SetString(PyExc_ValueError, "track_passes: arrays of mismatched sizes, fewer than 1 x 2 samples, or no pass");
+        return NULL;
+    }
+    const double *quads = (const double *)v[0].buf;
+    double *image = (double *)v[5].buf, *ideal = (double *)v[6].buf, *stats = (double *)v[7].buf;
+    Profiles prc = {(const double *)v[1].buf, (const double *)v[2].buf, mc, pc, c_hq, c_max, plateau_min_q,
+                    min_contrast, max_offset, cells};
+    Profiles prf = {(const double *)v[3].buf, (const double *)v[4].buf, mf, pf, f_hq, f_max, plateau_min_q,
+                    min_contrast, max_offset, cells};
+    Py_ssize_t mm = mc > mf ? mc : mf;
+    int fine = 1;
+    Py_BEGIN_ALLOW_THREADS
+    /* scratch: edge points, usability, lines, weights, distances; the coarse corners; a second corner set */
+    double *pts = (double *)malloc(sizeof(double) * (size_t)(n * 4 * mm * 4 + n * 8 * 5 + 1));
+    unsigned char *good = (unsigned char *)malloc((size_t)(n * 4 * mm + 1));
+    if (!pts || !good) {
+        fine = 0;
+    } else {
+        double *W = pts + n * 4 * mm * 2, *R = W + n * 4 * mm, *C = R + n * 4 * mm, *D = C + n * 8;
+        double *image0 = D + n * 8, *prev_ideal = image0 + n * 8, *fallback = prev_ideal + n * 8;
+        memcpy(fallback, quads, sizeof(double) * (size_t)(8 * n));
+        if (lens_i.table)
+            for (Py_ssize_t i = 0; i < 4 * n; i++)
+                lens_apply(&lens_i, fallback + 2 * i, fallback + 2 * i + 1);
+        fine = measure_faces(&im, quads, n, &prc, &lens_i, pts, good)
+               && fit_edges(pts, good, 4 * n, mc, C, D, W, R);
+        if (fine) {
+            corners_of(C, D, W, n, mc, fallback, ideal);
+            memcpy(image0, ideal, sizeof(double) * (size_t)(8 * n));
+            if (lens_o.table)
+                for (Py_ssize_t i = 0; i < 4 * n; i++)
+                    lens_apply(&lens_o, image0 + 2 * i, image0 + 2 * i + 1);
+            for (Py_ssize_t i = 0; i < n; i++) {
+                double fewest = INFINITY;
+                for (int k = 0; k < 4; k++) {
+                    double sw = 0.0;
+                    for (Py_ssize_t j = 0; j < mc; j++)
+                        sw += W[(i * 4 + k) * mc + j];
+                    fewest = sw < fewest ? sw : fewest;
+                }
+                stats[6 * i] = fewest;
+            }
+            memcpy(image, image0, sizeof(double) * (size_t)(8 * n));
+        }
+        for (int pass = 0; fine && pass < passes; pass++) {
+            memcpy(prev_ideal, ideal, sizeof(double) * (size_t)(8 * n));
+            fine = measure_faces(&im, image, n, &prf, &lens_i, pts, good)
+                   && fit_edges(pts, good, 4 * n, mf, C, D, W, R);
+            if (!fine)
+                break;
+            corners_of(C, D, W, n, mf, prev_ideal, ideal);
+            memcpy(image, ideal, sizeof(double) * (size_t)(8 * n));
+            if (lens_o.table)
+                for (Py_ssize_t i = 0; i < 4 * n; i++)
+                    lens_apply(&lens_o, image + 2 * i, image + 2 * i + 1);
+        }
+        for (Py_ssize_t i = 0; fine && i < n; i++) {
+            double fewest = INFINITY, worst_rms = 0.0, kept = 0.0, ssr = 0.0, move = 0.0, side = 0.0;
+            for (int k = 0; k < 4; k++) {
+                double sw = 0.0, swr = 0.0;
+                for (Py_ssize_t j = 0; j < mf; j++) {
+                    double w = W[(i * 4 + k) * mf + j], r = R[(i * 4 + k) * mf + j];
+                    sw += w;
+                    swr += w * r * r;
+                }
+                fewest = sw < fewest ? sw : fewest;
+                double rms = sqrt(swr / (sw > 1.0 ? sw : 1.0));
+                worst_rms = rms > worst_rms ? rms : worst_rms;
+                kept += sw;
+                ssr += swr;
+                const double *a = image0 + 8 * i + 2 * k, *b = image0 + 8 * i + 2 * ((k + 1) % 4);
+                side += sqrt((b[0] - a[0]) * (b[0] - a[0]) + (b[1] - a[1]) * (b[1] - a[1]));
+                double mx = image[8 * i + 2 * k] - a[0], my = image[8 * i + 2 * k + 1] - a[1];
+                double d = sqrt(mx * mx + my * my);
+                move = d > move ? d : move;
+            }
+            double dof = kept - 8.0 > 1.0 ? kept - 8.0 : 1.0, per_edge = kept / 4.0 > 2.0 ? kept / 4.0 : 2.0;
+            double sigma = sqrt(ssr / dof) * sqrt(gain / per_edge);
+            double *st = stats + 6 * i;
+            st[1] = fewest;
+            st[2] = worst_rms;
+            st[3] = move;
+            st[4] = 0.25 * side;
+            st[5] = sigma > floor_px ? sigma : floor_px;
+        }
+    }
+    free(pts);
+    free(good);
+    Py_END_ALLOW_THREADS
+    release_all(v, 8);
+    PyBuffer_Release(&gray);
+    if (have_i) PyBuffer_Release(&ti);
+    if (have_o) PyBuffer_Release(&to);
+    if (!fine)
+        return PyErr_NoMemory();
+    Py_RETURN_NONE;
+}
+
 /* -- IPPE for a square (Collins & Bartoli 2014), as cv2.solvePnPGeneric(SOLVEPNP_IPPE_SQUARE) computes it --
  * cv2's call costs 20-40 us, nearly all of it argument handling, undistortion and projectPoints;
  * the arithmetic is a few hundred flops. Same formulas: the homography of the square from its
@@ -1063,6 +1210,7 @@ static PyObject *ippe_square(PyObject *self, PyObject *args)
 
 static PyMethodDef methods[] = {
     {"refine_pass", refine_pass, METH_VARARGS, "One edge pass of MarkerDetector.track (see vision/edges.py)."},
+    {"track_passes", track_passes, METH_VARARGS, "MarkerDetector.track's edge passes and checks (see vision/detect.py)."},
     {"refine", refine, METH_VARARGS, "Gauss-Newton pose refinement (see vision/pose.py)."},
     {"ippe_square", ippe_square, METH_VARARGS, "Both IPPE poses of square faces (see vision/pose.py)."},
     {"lookup", lookup, METH_VARARGS, "Points moved in place by a LensMap table (see vision/edges.py)."},

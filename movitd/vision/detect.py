@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from ..calibration import CameraCalibration
-from .edges import FOCAL_CENTRE, NEXT, PREV, EdgeFit, EdgeProfiles, LensMap, compiled, rows_contiguous
+from .edges import FOCAL_CENTRE, NEXT, PREV, EdgeFit, EdgeProfiles, LensMap, compiled, rows_contiguous, track_passes
 
 
 REFINE_MAX_MOVE_Q = 1.0 / 3.0  # grid cells a refined corner may move from the (grown) ArUco corner
@@ -243,17 +243,27 @@ class MarkerDetector:
             predicted, marker_ids = predicted[keep], [marker_ids[i] for i in keep]
             if not marker_ids:
                 return []
-        fit, ideal0, image0 = self._pass(gray, predicted, self._undistort(predicted), PREDICTED_HALFWIDTH_Q, coarse=True)
-        enough = fit.w.sum(axis=-1).min(axis=-1) >= 3
-        # two passes of the usual width: the area under a profile is exact for an edge near its
-        # middle, and the wide pass leaves it up to ~q/10 off (after one pass the reference's
-        # corners were 0.05 px further from the truth than from ArUco's start, after two 0.01)
-        ideal, image = ideal0, image0
-        for _ in range(2):
-            fit, ideal, image = self._pass(gray, image, ideal)
-        side = np.sqrt(((image0 - image0[:, NEXT]) ** 2).sum(axis=2)).sum(axis=1) * 0.25
-        move = np.sqrt(((image - image0) ** 2).sum(axis=2)).max(axis=1)
-        ok = (enough & (fit.w.sum(axis=-1).min(axis=-1) >= 4) & (fit.edge_rms_px().max(axis=1) <= EDGE_SCATTER_PX)
+        # a wide coarse pass, then two of the usual width: the area under a profile is exact for an
+        # edge near its middle, and the wide pass leaves it up to ~q/10 off (after one pass the
+        # reference's corners were 0.05 px further from the truth than from ArUco's start, after two 0.01)
+        if compiled is not None:
+            hq = self.options.profile_halfwidth_q
+            image, ideal, st = track_passes(gray, predicted, self._coarse, PREDICTED_HALFWIDTH_Q,
+                                            12.0 * PREDICTED_HALFWIDTH_Q / hq, self._fine, hq, 12.0, 2, self.lens,
+                                            self._corner_gain)
+            coarse_kept, kept, edge_rms, move, side, sigma = st.T
+        else:
+            fit, ideal0, image0 = self._pass(gray, predicted, self._undistort(predicted), PREDICTED_HALFWIDTH_Q,
+                                             coarse=True)
+            coarse_kept = fit.w.sum(axis=-1).min(axis=-1)
+            ideal, image = ideal0, image0
+            for _ in range(2):
+                fit, ideal, image = self._pass(gray, image, ideal)
+            side = np.sqrt(((image0 - image0[:, NEXT]) ** 2).sum(axis=2)).sum(axis=1) * 0.25
+            move = np.sqrt(((image - image0) ** 2).sum(axis=2)).max(axis=1)
+            kept, edge_rms = fit.w.sum(axis=-1).min(axis=-1), fit.edge_rms_px().max(axis=1)
+            sigma = fit.corner_sigma_px(self._corner_gain)
+        ok = ((coarse_kept >= 3) & (kept >= 4) & (edge_rms <= EDGE_SCATTER_PX)
               & (move <= TRACK_MAX_MOVE_Q * side / self._cells) & (side >= TRACK_MIN_SIDE_PX))
         if not ok.any():
             return []
@@ -261,7 +271,6 @@ class MarkerDetector:
         checked = [i for i in np.flatnonzero(ok) if marker_ids[i] in self.square_checked]
         if checked:
             ok[checked] = self.square_fits_px(ideal[checked]) <= np.maximum(FIT_LIMIT_MIN_PX, FIT_LIMIT_REL * side[checked])
-        sigma = fit.corner_sigma_px(self._corner_gain)
         return [Detection(marker_ids[i], image[i], ideal[i], float(sigma[i])) for i in np.flatnonzero(ok)]
 
     def code_matches(self, gray: np.ndarray, quads: np.ndarray, marker_ids: list[int]) -> np.ndarray:

@@ -192,6 +192,27 @@ class EdgeProfiles:
         return EdgeFit.of(pts, c, d, w, r), ideal, image
 
 
+def track_passes(gray: np.ndarray, quads: np.ndarray, coarse: "EdgeProfiles", coarse_hq: float, coarse_max_px: float,
+                 fine: "EdgeProfiles", fine_hq: float, fine_max_px: float, passes: int, lens: LensMap,
+                 corner_gain: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """MarkerDetector.track's edge passes in one kernel call (where it is built): a coarse pass from the
+    predicted `quads`, `passes` fine ones, and per face its checks' figures. Returns the corners in the
+    frame and ideal (n, 4, 2) and, per face (n, 6): the fewest points an edge kept after the coarse pass
+    and after the last, the largest edge RMS (EdgeFit.edge_rms_px), the corners' largest move over the
+    fine passes, the coarse quad's mean side, the corner noise (EdgeFit.corner_sigma_px). One call
+    instead of three refine_pass calls and the numpy between them (~100 us a frame of ~20 small
+    array reductions on the bench scene)."""
+    n = len(quads)
+    image, ideal, stats = np.empty((n, 4, 2)), np.empty((n, 4, 2)), np.empty((n, 6))
+    identity = lens.identity
+    compiled.track_passes(rows_contiguous(gray), np.ascontiguousarray(quads, np.float64), coarse.along, coarse.across,
+                          float(coarse_hq), float(coarse_max_px), fine.along, fine.across, float(fine_hq),
+                          float(fine_max_px), int(passes), coarse.cells, MARKER_PLATEAU_MIN_Q_PX, MIN_CONTRAST,
+                          MAX_OFFSET, None if identity else lens.to_ideal, None if identity else lens.to_image,
+                          lens.pad, float(lens.step), float(corner_gain), SIGMA_FLOOR_PX, image, ideal, stats)
+    return image, ideal, stats
+
+
 FOCAL_CENTRE = [0, 4, 2, 5]  # fx, fy, cx, cy in a flattened camera matrix: the kernel's intrinsics
 
 

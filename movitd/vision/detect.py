@@ -114,8 +114,13 @@ class MarkerDetector:
         aruco_dict = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
         self._aruco = cv2.aruco.ArucoDetector(aruco_dict, self._params)
         self._cells = aruco_dict.markerSize + 2  # grid cells across the black square (6 for MoViT)
-        self._bits = {i: _expected_cells(aruco_dict, i) for i in self.ids if i < len(aruco_dict.bytesList)}
-        self._no_bits = np.zeros((aruco_dict.markerSize + 2) ** 2, bool)
+        # every configured id's cells as printed, by id (an id the dictionary lacks: no cells, never matched)
+        top = max(self.ids, default=-1) + 1
+        self._expect = np.zeros((top, (aruco_dict.markerSize + 2) ** 2), bool)
+        self._known = np.zeros(top, bool)
+        for i in self.ids:
+            if i < len(aruco_dict.bytesList):
+                self._expect[i], self._known[i] = _expected_cells(aruco_dict, i), True
         c = self._cells
         u = (np.arange(c) + 0.5) / c
         # 4 samples per cell, a quarter cell either side of its centre, on the unit square
@@ -126,6 +131,7 @@ class MarkerDetector:
         self._cell_weights = np.ascontiguousarray(np.stack([(1 - cu) * (1 - cv), cu * (1 - cv), cu * cv, (1 - cu) * cv],
                                                            axis=1))
         self._k = calibration.camera_matrix
+        self._kc = self._k.take(FOCAL_CENTRE)  # the kernel's intrinsics
         self._dist = calibration.dist_coeffs
         self.lens = LensMap(self._k, self._dist, calibration.size)
         m, p = options.samples_per_edge, 17
@@ -281,8 +287,11 @@ class MarkerDetector:
         n = len(marker_ids)
         if n == 0:
             return np.zeros(0, np.bool_)
-        known = np.array([i in self._bits for i in marker_ids])
-        expect = np.array([self._bits.get(i, self._no_bits) for i in marker_ids])  # (n, 36) True = white
+        rows = np.array(marker_ids)
+        valid = (rows >= 0) & (rows < len(self._known))
+        rows = np.where(valid, rows, 0)
+        known = self._known[rows] & valid
+        expect = self._expect[rows]  # (n, 36) True = white
         if compiled is not None:
             out = np.zeros(n, np.bool_)
             compiled.code(rows_contiguous(gray), np.ascontiguousarray(quads, np.float64), self._cell_weights,
@@ -355,7 +364,7 @@ class MarkerDetector:
         """
         if compiled is not None and self._k[0, 1] == 0.0:
             err = np.empty((len(quads), 2))
-            compiled.ippe_square(np.ascontiguousarray(quads, np.float64), self._k.take(FOCAL_CENTRE), 1.0,
+            compiled.ippe_square(np.ascontiguousarray(quads, np.float64), self._kc, 1.0,
                                  np.empty((len(quads), 2, 3, 3)), np.empty((len(quads), 2, 3)), err)
             fits = err[:, 0]
             if np.isfinite(fits).all():

@@ -211,15 +211,17 @@ class ReferenceTracker:
         self.noise.add(fit.rms, fit.n, t_ns)
         noise = corner_sigma_px([d.sigma_px for d in detections if d.id in fit.faces], fit.rms, fit.n,
                                 floor_px=self.options.sigma_px, noise=self.noise)
-        pose, cov, reported = self._smooth(fit.pose, covariance_of(fit.info, noise), t_ns)
+        unit = covariance_of(fit.info, 1.0)  # the fit's covariance per unit corner noise (one inverse a frame)
+        pose, cov, reported = self._smooth(fit.pose, noise * noise * unit, t_ns)
         self._gate_cov = cov
-        est = ReferenceEstimate(pose, reported + self._unseen_cov(fit, noise, detections, t_ns), fit.rms, fit.faces)
+        est = ReferenceEstimate(pose, reported + self._unseen_cov(fit, noise, unit, detections, t_ns), fit.rms, fit.faces)
         self._accepted, self._t_accepted, self._tentative = est, t_ns, None
         self._recent = [r for r in self._recent if t_ns - r[0] < FORGET_S * 1e9] + [(t_ns, fit.pose, fit.rms)]
         self._rate = self._measured_rate()
         return est
 
-    def _unseen_cov(self, fit: _Fit, noise: float, detections: list[Detection], t_ns: int) -> np.ndarray:
+    def _unseen_cov(self, fit: _Fit, noise: float, unit: np.ndarray, detections: list[Detection],
+                    t_ns: int) -> np.ndarray:
         """What the reported covariance adds to the filtered one: the camera model's floor beyond the
         noise the fit was weighed with, and the rolling shutter's skew at the faces' measured image
         motion (since the last frame). Neither is averaged by the filter: both repeat frame to frame."""
@@ -229,7 +231,7 @@ class ReferenceTracker:
             # the same weighing as the fit's own noise, with the camera model's floor under the prior
             floored = corner_sigma_px([d.sigma_px for d in detections if d.id in fit.faces], fit.rms, fit.n,
                                       floor_px=o.floor_px, noise=self.noise)
-            out = covariance_of(fit.info, math.sqrt(max(floored * floored - noise * noise, 0.0)))
+            out = max(floored * floored - noise * noise, 0.0) * unit
         seen = self._seen
         if seen is None or t_ns <= seen[0] or (t_ns - seen[0]) * 1e-6 > o.hold_ms:
             return out

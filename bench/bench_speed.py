@@ -228,6 +228,15 @@ def _inside(c: np.ndarray, size: tuple[int, int]) -> bool:
     return bool(np.all(c >= 0) and np.all(c[:, 0] < size[0]) and np.all(c[:, 1] < size[1]))
 
 
+def one_core() -> None:
+    """This process on core 0 and OpenCV on one thread: the figures are one core's."""
+    try:
+        os.sched_setaffinity(0, {0})
+    except (AttributeError, OSError):
+        pass
+    cv2.setNumThreads(1)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=2)
@@ -238,11 +247,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1,
                     help="passes per method over the same frames; each frame's cost is its least (a noisy machine)")
     a = ap.parse_args()
-    try:
-        os.sched_setaffinity(0, {0})
-    except (AttributeError, OSError):
-        pass
-    cv2.setNumThreads(1)
+    one_core()
     distances = [float(d) for d in a.distances.split(",")]
     from movitd.vision import edges
     print(f"compiled kernel (vision/_kernels.c): {'built' if edges.compiled is not None else 'NOT BUILT'}; "

@@ -17,7 +17,6 @@ call found in the run:
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -106,11 +105,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=120, help="per scene")
     ap.add_argument("--repeat", type=int, default=2)
     a = ap.parse_args()
-    try:
-        os.sched_setaffinity(0, {0})
-    except (AttributeError, OSError):
-        pass
-    cv2.setNumThreads(1)
+    bench_speed.one_core()
     calls = record_calls(a.frames)
     current = detect._detector_parameters(detect.DetectorOptions())
     print(f"{len(calls)} ArUco calls recorded; movitd's settings: window {current.adaptiveThreshWinSizeMax} px, "

@@ -825,6 +825,40 @@ static PyObject *refine(PyObject *self, PyObject *args)
     return PyLong_FromLong(done);
 }
 
+/* A frame and the lens's two tables, acquired together (refine_pass, track_passes): 1, or 0 and an
+ * exception with nothing held */
+typedef struct {
+    Py_buffer gray, ti, to;
+    Image im;
+    Lens to_ideal, to_image;
+    int have_i, have_o;
+} FrameLens;
+
+static int get_frame_lens(PyObject *o_gray, PyObject *o_ti, PyObject *o_to, double pad, double step, FrameLens *f)
+{
+    f->have_i = get_lens(o_ti, pad, step, &f->ti, &f->to_ideal);
+    if (f->have_i < 0)
+        return 0;
+    f->have_o = get_lens(o_to, pad, step, &f->to, &f->to_image);
+    if (f->have_o < 0) {
+        if (f->have_i) PyBuffer_Release(&f->ti);
+        return 0;
+    }
+    if (!get_gray(o_gray, &f->gray, &f->im)) {
+        if (f->have_i) PyBuffer_Release(&f->ti);
+        if (f->have_o) PyBuffer_Release(&f->to);
+        return 0;
+    }
+    return 1;
+}
+
+static void release_frame_lens(FrameLens *f)
+{
+    PyBuffer_Release(&f->gray);
+    if (f->have_i) PyBuffer_Release(&f->ti);
+    if (f->have_o) PyBuffer_Release(&f->to);
+}
+
 /* refine_pass(gray, quads, fallback, along, across, halfwidth_q, max_half, cells, plateau_min_q, min_contrast,
  *             max_offset, to_ideal, to_image, pad, step, pts, good, c, d, w, r, ideal, image):
  * one edge pass of MarkerDetector.track in one call -- measure (through the lens), fit, corners (ideal,
@@ -839,38 +873,24 @@ static PyObject *refine_pass(PyObject *self, PyObject *args)
                           &cells, &plateau_min_q, &min_contrast, &max_offset, &o_table_i, &o_table_o, &pad, &step,
                           &o[4], &o[5], &o[6], &o[7], &o[8], &o[9], &o[10], &o[11]))
         return NULL;
-    Py_buffer gray, v[12], ti, to;
+    Py_buffer v[12];
     static const int writable[12] = {0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1};
-    Lens lens_i, lens_o;
-    int have_i = get_lens(o_table_i, pad, step, &ti, &lens_i);
-    if (have_i < 0)
+    FrameLens f;
+    if (!get_frame_lens(o_gray, o_table_i, o_table_o, pad, step, &f))
         return NULL;
-    int have_o = get_lens(o_table_o, pad, step, &to, &lens_o);
-    if (have_o < 0) {
-        if (have_i) PyBuffer_Release(&ti);
-        return NULL;
-    }
-    Image im;
-    if (!get_gray(o_gray, &gray, &im)) {
-        if (have_i) PyBuffer_Release(&ti);
-        if (have_o) PyBuffer_Release(&to);
-        return NULL;
-    }
     if (!get_all(o, v, writable, 12)) {
-        PyBuffer_Release(&gray);
-        if (have_i) PyBuffer_Release(&ti);
-        if (have_o) PyBuffer_Release(&to);
+        release_frame_lens(&f);
         return NULL;
     }
+    const Image im = f.im;
+    const Lens lens_i = f.to_ideal, lens_o = f.to_image;
     Py_ssize_t n = v[0].len / 64, m = v[2].len / 8, p = v[3].len / 8;
     /* sizes: fallback, ideal, image (n, 4, 2); pts (n, 4, m, 2); good (n, 4, m) bytes; c, d (n, 4, 2); w, r (n, 4, m) */
     if (v[1].len != 64 * n || v[4].len != 64 * n * m || v[5].len != 4 * n * m || v[6].len != 64 * n
         || v[7].len != 64 * n || v[8].len != 32 * n * m || v[9].len != 32 * n * m || v[10].len != 64 * n
         || v[11].len != 64 * n || m < 1 || p < 2) {
         release_all(v, 12);
-        PyBuffer_Release(&gray);
-        if (have_i) PyBuffer_Release(&ti);
-        if (have_o) PyBuffer_Release(&to);
+        release_frame_lens(&f);
         PyErr_SetString(PyExc_ValueError, "refine_pass: arrays of mismatched sizes, or fewer than 1 x 2 samples");
         return NULL;
     }
@@ -892,9 +912,7 @@ static PyObject *refine_pass(PyObject *self, PyObject *args)
     }
     Py_END_ALLOW_THREADS
     release_all(v, 12);
-    PyBuffer_Release(&gray);
-    if (have_i) PyBuffer_Release(&ti);
-    if (have_o) PyBuffer_Release(&to);
+    release_frame_lens(&f);
     if (!fine)
         return PyErr_NoMemory();
     Py_RETURN_NONE;
@@ -919,36 +937,22 @@ static PyObject *track_passes(PyObject *self, PyObject *args)
                           &f_hq, &f_max, &passes, &cells, &plateau_min_q, &min_contrast, &max_offset, &o_table_i,
                           &o_table_o, &pad, &step, &gain, &floor_px, &o[5], &o[6], &o[7]))
         return NULL;
-    Py_buffer gray, v[8], ti, to;
+    Py_buffer v[8];
     static const int writable[8] = {0, 0, 0, 0, 0, 1, 1, 1};
-    Lens lens_i, lens_o;
-    int have_i = get_lens(o_table_i, pad, step, &ti, &lens_i);
-    if (have_i < 0)
+    FrameLens f;
+    if (!get_frame_lens(o_gray, o_table_i, o_table_o, pad, step, &f))
         return NULL;
-    int have_o = get_lens(o_table_o, pad, step, &to, &lens_o);
-    if (have_o < 0) {
-        if (have_i) PyBuffer_Release(&ti);
-        return NULL;
-    }
-    Image im;
-    if (!get_gray(o_gray, &gray, &im)) {
-        if (have_i) PyBuffer_Release(&ti);
-        if (have_o) PyBuffer_Release(&to);
-        return NULL;
-    }
     if (!get_all(o, v, writable, 8)) {
-        PyBuffer_Release(&gray);
-        if (have_i) PyBuffer_Release(&ti);
-        if (have_o) PyBuffer_Release(&to);
+        release_frame_lens(&f);
         return NULL;
     }
+    const Image im = f.im;
+    const Lens lens_i = f.to_ideal, lens_o = f.to_image;
     Py_ssize_t n = v[0].len / 64, mc = v[1].len / 8, pc = v[2].len / 8, mf = v[3].len / 8, pf = v[4].len / 8;
     if (v[0].len != 64 * n || v[5].len != 64 * n || v[6].len != 64 * n || v[7].len != 48 * n || mc < 1 || pc < 2
         || mf < 1 || pf < 2 || passes < 1) {
         release_all(v, 8);
-        PyBuffer_Release(&gray);
-        if (have_i) PyBuffer_Release(&ti);
-        if (have_o) PyBuffer_Release(&to);
+        release_frame_lens(&f);
         PyErr_SetString(PyExc_ValueError, "track_passes: arrays of mismatched sizes, fewer than 1 x 2 samples, or no pass");
         return NULL;
     }
@@ -1039,9 +1043,7 @@ static PyObject *track_passes(PyObject *self, PyObject *args)
     free(good);
     Py_END_ALLOW_THREADS
     release_all(v, 8);
-    PyBuffer_Release(&gray);
-    if (have_i) PyBuffer_Release(&ti);
-    if (have_o) PyBuffer_Release(&to);
+    release_frame_lens(&f);
     if (!fine)
         return PyErr_NoMemory();
     Py_RETURN_NONE;

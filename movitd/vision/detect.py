@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from ..calibration import CameraCalibration
-from .edges import FOCAL_CENTRE, NEXT, PREV, EdgeFit, EdgeProfiles, LensMap, compiled, rows_contiguous, track_passes
+from .edges import FOCAL_CENTRE, NEXT, EdgeFit, EdgeProfiles, LensMap, compiled, rows_contiguous, track_passes
 
 
 REFINE_MAX_MOVE_Q = 1.0 / 3.0  # grid cells a refined corner may move from the (grown) ArUco corner

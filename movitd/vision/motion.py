@@ -107,7 +107,9 @@ class Track:
     The rotation is predicted at the turn rate of the last two sightings: a bracelet turns a few
     degrees a frame, and a face seen once or turning into view is re-found from its predicted
     corners only within half a grid cell (on the bench scene, with the last rotation kept, 57 of
-    98 such faces were further off and needed a window). The window's margin is
+    98 such faces were further off and needed a window). A one-face object keeps its last rotation
+    (`turns` False): its face's place does not hang on it, and on the real video the turn rate of a
+    hand-held camera's jerks cost reference 601 three frames. The window's margin is
     three times the RMS prediction error seen so far (the filter's own covariance assumes the
     worst acceleration at every frame and would make windows twice as wide), growing with the
     square of the time since the last sighting.

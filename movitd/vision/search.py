@@ -3,8 +3,9 @@
 On a cluttered floor an ArUco pass over the whole 1296x972 frame costs tens of milliseconds,
 nearly all of it on texture contours that are no marker. Most frames need none of it: every face
 seen is re-found from its predicted corners (detect.track). An object found in the last frames
-none of whose faces is re-found is searched in a window around its predicted image (its whole model projected at the predicted
-pose, so a bracelet face turning into view is inside too), with ArUco's perimeter limits set
+none of whose faces is re-found is searched in a window around its predicted image (its whole
+model projected at the predicted pose, so a bracelet face turning into view is inside too), with
+ArUco's perimeter limits set
 from the predicted face size so that texture contours are dropped early, and with the window
 scaled down where faces are large (ArUco only needs a face ~WINDOW_FACE_PX wide to find and
 identify it; the corners are then re-measured at full resolution by the edge refinement).

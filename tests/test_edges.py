@@ -192,3 +192,24 @@ def test_a_degenerate_quad_reads_as_numpy_reads_it(faces, monkeypatch):
         pts0, good0 = det._edge_pass(img.image, quad[None])
     np.testing.assert_array_equal(good.sum(axis=-1), good0.sum(axis=-1))
     assert np.abs(pts - pts0)[good & good0].max() < 0.03
+
+
+def test_light_falling_off_across_a_big_marker_does_not_pull_its_edges():
+    # the simulated scene's lamp and vignetting shade the 60 mm reference (~180 px) unevenly: with
+    # one median dark and bright level for the whole marker its worst corner came out 0.66-0.84 px
+    # off; the levels' plane over the marker leaves 0.10-0.18, as under even light
+    from movitd import config
+    from movitd.sim.render import Renderer
+    from movitd.vision.geometry import marker_set
+
+    cfg = config.parse("camera: {backend: synthetic, mode: [1296, 972], fps: 40, exposure_us: 4000,\n"
+                       "         synthetic: {seed: 0, scenario: normal}}\n"
+                       "markers: {dictionary: DICT_4X4_50, reference: {id: 0, size_mm: 60}}\n")
+    renderer = Renderer(cfg, CAL)
+    det = MarkerDetector("DICT_4X4_50", set(marker_set(cfg.markers).owner()), CAL)
+    worst = []
+    for t_s in (0.3, 0.7, 1.1):
+        image, truth = renderer.render(t_s, 4000, cfg.camera.gain)
+        found = {d.id: d for d in det.detect(image)}
+        worst.append(np.abs(found[0].image - renderer.true_corners(truth)[0]).max())
+    assert max(worst) < 0.3, worst

@@ -108,9 +108,10 @@ markers:
 def test_model_predicts_the_error_tracking_measures_on_a_rendered_sequence():
     # Rendered crawling (blur, defocus, sensor noise, distortion), tracked by the daemon's Tracker.
     # The model gets each fix's true poses, the faces the tracker used and the corner noise measured
-    # on the same frames (RMS of detected - true corners), and predicts the RMS limb error.
-    # Measured: seed 0 1.29x, seed 1 1.11x, seed 2 1.51x the prediction (the dissertation's eq 5.9:
-    # 1.5x). Bar: within a factor of 2.
+    # on the same frames on those faces (RMS of detected - true corners of the faces the positions
+    # were taken from: a face seen edge-on in one frame, which no fit used, read 0.9 px off and alone
+    # doubled the figure), and predicts the RMS limb error. Measured: seed 0 0.75x, seed 1 0.99x,
+    # seed 2 1.03x the prediction. Bar: within a factor of 2 (the dissertation's eq 5.9: 1.5x).
     cal = nominal_ov5647((1296, 972))
     cfg = config.parse(SCENE.format(seed=0))
     ms = marker_set(cfg.markers)
@@ -120,13 +121,18 @@ def test_model_predicts_the_error_tracking_measures_on_a_rendered_sequence():
     for i in range(16):
         t_ns = int(i / 40 * 1e9)
         image, truth = renderer.render(i / 40, 4000, 2.0, t_ns=t_ns)
+        errors = {}
         for det in tracker.detector.detect(image):
             obj = next(m for m in ms.objects if det.id in m.ids)
             pose = truth.reference if obj.kind == "reference" else truth.objects[obj.name]
-            corner_errors.append(det.image - cam.project(pose.apply(obj.face(det.id).corners)))
-        for name, limb in tracker.process(Frame(image, i, t_ns, 4000, 2.0)).limbs.items():
+            errors[det.id] = det.image - cam.project(pose.apply(obj.face(det.id).corners))
+        record = tracker.process(Frame(image, i, t_ns, 4000, 2.0))
+        used = set(tracker.reference.last.faces) if record.reference.valid else set()
+        for name, limb in record.limbs.items():
             if limb.valid:
                 fixes.append((truth, name, limb))
+                used |= set(limb.faces)
+        corner_errors += [errors[f] for f in used if f in errors]
     sigma = float(np.sqrt(np.mean(np.concatenate(corner_errors) ** 2)))
     measured = np.array([np.linalg.norm(np.array(lb.pos_mm) - t.limbs_ref_mm[n]) for t, n, lb in fixes])
     predicted = np.array([simulate_relative(ms.reference, t.reference, models[n], t.objects[n], cam,

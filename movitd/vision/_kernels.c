@@ -236,6 +236,58 @@ static int check_sizes(Py_buffer *v, const Py_ssize_t *bytes, int count, const c
     return 1;
 }
 
+#define PLANE_REJECT 3.0  /* robust sigmas */
+#define PLANE_MIN_LIMIT 0.5  /* grey levels */
+
+static int solve3(double *A, double *b)
+{
+    /* A x = b in place (b <- x) for a 3x3 system, Cramer's rule; 0 when (nearly) singular */
+    double d = A[0] * (A[4] * A[8] - A[5] * A[7]) - A[1] * (A[3] * A[8] - A[5] * A[6]) + A[2] * (A[3] * A[7] - A[4] * A[6]);
+    if (!(fabs(d) > 1e-12))
+        return 0;
+    double x0 = (b[0] * (A[4] * A[8] - A[5] * A[7]) - A[1] * (b[1] * A[8] - A[5] * b[2]) + A[2] * (b[1] * A[7] - A[4] * b[2])) / d;
+    double x1 = (A[0] * (b[1] * A[8] - A[5] * b[2]) - b[0] * (A[3] * A[8] - A[5] * A[6]) + A[2] * (A[3] * b[2] - b[1] * A[6])) / d;
+    double x2 = (A[0] * (A[4] * b[2] - b[1] * A[7]) - A[1] * (A[3] * b[2] - b[1] * A[6]) + b[0] * (A[3] * A[7] - A[4] * A[6])) / d;
+    b[0] = x0; b[1] = x1; b[2] = x2;
+    return 1;
+}
+
+static void plane_levels(double *v, const double *x, const double *y, Py_ssize_t n, double *tmp)
+{
+    /* v (n levels at (x, y)) <- a plane through them, robustly: from their median level, twice the
+     * values within PLANE_REJECT robust sigmas (1.4826 x the median absolute residual) of the last
+     * estimate are fitted by least squares. A dark stripe along one edge (a quarter of the values)
+     * stands out of the median and is left out; light falling off across the marker is followed. Left
+     * as it is when a value is NaN (a degenerate quad) or the values kept pin no plane down. */
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (v[i] != v[i])
+            return;
+    memcpy(tmp, v, sizeof(double) * (size_t)n);
+    double coef[3] = {upper_median(tmp, n), 0.0, 0.0};
+    for (int round = 0; round < 2; round++) {
+        for (Py_ssize_t i = 0; i < n; i++)
+            tmp[i] = fabs(v[i] - (coef[0] + coef[1] * x[i] + coef[2] * y[i]));
+        double limit = PLANE_REJECT * 1.4826 * upper_median(tmp, n);
+        limit = limit > PLANE_MIN_LIMIT ? limit : PLANE_MIN_LIMIT;
+        double A[9] = {0}, b[3] = {0};
+        for (Py_ssize_t i = 0; i < n; i++) {
+            if (!(fabs(v[i] - (coef[0] + coef[1] * x[i] + coef[2] * y[i])) <= limit))
+                continue;
+            double f[3] = {1.0, x[i], y[i]};
+            for (int a = 0; a < 3; a++) {
+                b[a] += f[a] * v[i];
+                for (int c = 0; c < 3; c++)
+                    A[3 * a + c] += f[a] * f[c];
+            }
+        }
+        if (!solve3(A, b))
+            return;
+        coef[0] = b[0]; coef[1] = b[1]; coef[2] = b[2];
+    }
+    for (Py_ssize_t i = 0; i < n; i++)
+        v[i] = coef[0] + coef[1] * x[i] + coef[2] * y[i];
+}
+
 static void prefetch_face(const Image *im, const double *c, double margin)
 {
     /* a hint for every cache line of the face's bounding box grown by `margin` pixels */
@@ -281,7 +333,7 @@ static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const P
         if (s[a] < smin) smin = s[a];
         if (s[a] > smax) smax = s[a];
     }
-    double *prof = (double *)malloc(sizeof(double) * (size_t)(4 * m * (p + 4)));
+    double *prof = (double *)malloc(sizeof(double) * (size_t)(4 * m * (p + 6)));
     if (!prof)
         return 0;
     double *dark = prof + 4 * m * p, *bright = dark + 4 * m, *sorted = bright + 4 * m;
@@ -345,15 +397,20 @@ static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const P
             }
         }
         if (qmin >= plateau_min_q) {
-            /* the whole marker's levels: a code cell or a sleeve next to one profile cannot shift it */
-            memcpy(sorted, dark, sizeof(double) * 4 * m);
-            double dm = upper_median(sorted, 4 * m);
-            memcpy(sorted, bright, sizeof(double) * 4 * m);
-            double bm = upper_median(sorted, 4 * m);
-            for (Py_ssize_t j = 0; j < 4 * m; j++) {
-                dark[j] = dm;
-                bright[j] = bm;
-            }
+            /* the marker's levels as a plane over it (dark and bright apart), fitted to every
+             * profile's ends with one round of outlier rejection: a code cell or a sleeve next to a
+             * few profiles cannot shift their edges, and light falling off across a big marker no
+             * longer does (one level for the whole marker) */
+            double *fx = sorted + 4 * m, *fy = fx + 4 * m;  /* the profiles' feet, about the centre, in sides */
+            double cx = 0.25 * (c[0] + c[2] + c[4] + c[6]), cy = 0.25 * (c[1] + c[3] + c[5] + c[7]);
+            double scale = 4.0 / (len[0] + len[1] + len[2] + len[3] + 1e-9);
+            for (int k = 0; k < 4; k++)
+                for (Py_ssize_t j = 0; j < m; j++) {
+                    fx[k * m + j] = (c[2 * k] + ex[k] * t[j] - cx) * scale;
+                    fy[k * m + j] = (c[2 * k + 1] + ey[k] * t[j] - cy) * scale;
+                }
+            plane_levels(dark, fx, fy, 4 * m, sorted);
+            plane_levels(bright, fx, fy, 4 * m, sorted);
         }
         for (int k = 0; k < 4; k++) {
             for (Py_ssize_t j = 0; j < m; j++) {

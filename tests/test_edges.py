@@ -99,11 +99,11 @@ def test_the_kernels_track_passes_are_the_three_passes_and_checks_of_the_python_
                                               det.lens, det._corner_gain)
         # the same steps one refine_pass at a time, the checks' figures in numpy
         fit, ideal0, image0 = det._pass(img.image, predicted, det.lens.undistort(predicted),
-                                        detect.PREDICTED_HALFWIDTH_Q, coarse=True)
+                                        detect.PREDICTED_HALFWIDTH_Q, coarse=True, plane=False)
         coarse_kept = fit.w.sum(axis=-1).min(axis=-1)
         ideal1, image1 = ideal0, image0
-        for _ in range(2):
-            fit, ideal1, image1 = det._pass(img.image, image1, ideal1)
+        for last in (False, True):
+            fit, ideal1, image1 = det._pass(img.image, image1, ideal1, plane=last)
         np.testing.assert_allclose(image, image1, atol=1e-9)
         np.testing.assert_allclose(ideal, ideal1, atol=1e-9)
         expected = np.stack([coarse_kept, fit.w.sum(axis=-1).min(axis=-1), fit.edge_rms_px().max(axis=1),

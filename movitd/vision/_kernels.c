@@ -189,6 +189,7 @@ typedef struct {
     Py_ssize_t m, p;
     double halfwidth_q, max_half, plateau_min_q, min_contrast, max_offset;
     int cells;
+    int plane;  /* big markers' levels: 1 a plane over the marker (plane_levels), 0 one median level */
 } Profiles;
 
 static void release_all(Py_buffer *views, int count)
@@ -254,9 +255,9 @@ static int solve3(double *A, double *b)
 
 static void plane_levels(double *v, const double *x, const double *y, Py_ssize_t n, double *tmp)
 {
-    /* v (n levels at (x, y)) <- a plane through them, robustly: from their median level, twice the
-     * values within PLANE_REJECT robust sigmas (1.4826 x the median absolute residual) of the last
-     * estimate are fitted by least squares. A dark stripe along one edge (a quarter of the values)
+    /* v (n levels at (x, y)) <- a plane through them, robustly: twice the values within PLANE_REJECT
+     * robust sigmas (1.4826 x the median absolute deviation from their median) of the last estimate
+     * (first their median, then the plane) are fitted by least squares. A dark stripe along one edge (a quarter of the values)
      * stands out of the median and is left out; light falling off across the marker is followed. Left
      * as it is when a value is NaN (a degenerate quad) or the values kept pin no plane down. */
     for (Py_ssize_t i = 0; i < n; i++)
@@ -264,11 +265,11 @@ static void plane_levels(double *v, const double *x, const double *y, Py_ssize_t
             return;
     memcpy(tmp, v, sizeof(double) * (size_t)n);
     double coef[3] = {upper_median(tmp, n), 0.0, 0.0};
+    for (Py_ssize_t i = 0; i < n; i++)
+        tmp[i] = fabs(v[i] - coef[0]);
+    double limit = PLANE_REJECT * 1.4826 * upper_median(tmp, n);
+    limit = limit > PLANE_MIN_LIMIT ? limit : PLANE_MIN_LIMIT;
     for (int round = 0; round < 2; round++) {
-        for (Py_ssize_t i = 0; i < n; i++)
-            tmp[i] = fabs(v[i] - (coef[0] + coef[1] * x[i] + coef[2] * y[i]));
-        double limit = PLANE_REJECT * 1.4826 * upper_median(tmp, n);
-        limit = limit > PLANE_MIN_LIMIT ? limit : PLANE_MIN_LIMIT;
         double A[9] = {0}, b[3] = {0};
         for (Py_ssize_t i = 0; i < n; i++) {
             if (!(fabs(v[i] - (coef[0] + coef[1] * x[i] + coef[2] * y[i])) <= limit))
@@ -396,11 +397,10 @@ static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const P
                 bright[k * m + j] = bk / kq;
             }
         }
-        if (qmin >= plateau_min_q) {
-            /* the marker's levels as a plane over it (dark and bright apart), fitted to every
-             * profile's ends with one round of outlier rejection: a code cell or a sleeve next to a
-             * few profiles cannot shift their edges, and light falling off across a big marker no
-             * longer does (one level for the whole marker) */
+        if (qmin >= plateau_min_q && pr->plane) {
+            /* the marker's levels as a plane over it (dark and bright apart), fitted robustly to every
+             * profile's ends: a code cell or a sleeve next to a few profiles cannot shift their edges,
+             * and light falling off across a big marker no longer does (one level for the whole marker) */
             double *fx = sorted + 4 * m, *fy = fx + 4 * m;  /* the profiles' feet, about the centre, in sides */
             double cx = 0.25 * (c[0] + c[2] + c[4] + c[6]), cy = 0.25 * (c[1] + c[3] + c[5] + c[7]);
             double scale = 4.0 / (len[0] + len[1] + len[2] + len[3] + 1e-9);
@@ -411,6 +411,16 @@ static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const P
                 }
             plane_levels(dark, fx, fy, 4 * m, sorted);
             plane_levels(bright, fx, fy, 4 * m, sorted);
+        } else if (qmin >= plateau_min_q) {
+            /* one median level for the whole marker: cheaper, for the passes that only bring corners near */
+            memcpy(sorted, dark, sizeof(double) * 4 * m);
+            double dm = upper_median(sorted, 4 * m);
+            memcpy(sorted, bright, sizeof(double) * 4 * m);
+            double bm = upper_median(sorted, 4 * m);
+            for (Py_ssize_t j = 0; j < 4 * m; j++) {
+                dark[j] = dm;
+                bright[j] = bm;
+            }
         }
         for (int k = 0; k < 4; k++) {
             for (Py_ssize_t j = 0; j < m; j++) {
@@ -474,7 +484,7 @@ static PyObject *measure(PyObject *self, PyObject *args)
     }
     if (fine) {
         Profiles pr = {(const double *)v[1].buf, (const double *)v[2].buf, m, p, halfwidth_q, max_half, plateau_min_q,
-                       min_contrast, max_offset, cells};
+                       min_contrast, max_offset, cells, 1};
         Py_BEGIN_ALLOW_THREADS
         fine = measure_faces(&im, (const double *)v[0].buf, n, &pr, &lens, (double *)v[3].buf, (unsigned char *)v[4].buf);
         Py_END_ALLOW_THREADS
@@ -917,7 +927,7 @@ static void release_frame_lens(FrameLens *f)
 }
 
 /* refine_pass(gray, quads, fallback, along, across, halfwidth_q, max_half, cells, plateau_min_q, min_contrast,
- *             max_offset, to_ideal, to_image, pad, step, pts, good, c, d, w, r, ideal, image):
+ *             max_offset, to_ideal, to_image, pad, step, pts, good, c, d, w, r, ideal, image, plane):
  * one edge pass of MarkerDetector.track in one call -- measure (through the lens), fit, corners (ideal,
  * `fallback` where an edge pair does not cross), and the corners back through the lens (image) */
 static PyObject *refine_pass(PyObject *self, PyObject *args)
@@ -926,9 +936,10 @@ static PyObject *refine_pass(PyObject *self, PyObject *args)
     PyObject *o[13];  /* quads fallback along across | pts good c d w r ideal image */
     double halfwidth_q, max_half, plateau_min_q, min_contrast, max_offset, pad, step;
     int cells;
-    if (!PyArg_ParseTuple(args, "OOOOOddidddOOddOOOOOOOO", &o_gray, &o[0], &o[1], &o[2], &o[3], &halfwidth_q, &max_half,
+    int plane;
+    if (!PyArg_ParseTuple(args, "OOOOOddidddOOddOOOOOOOOp", &o_gray, &o[0], &o[1], &o[2], &o[3], &halfwidth_q, &max_half,
                           &cells, &plateau_min_q, &min_contrast, &max_offset, &o_table_i, &o_table_o, &pad, &step,
-                          &o[4], &o[5], &o[6], &o[7], &o[8], &o[9], &o[10], &o[11]))
+                          &o[4], &o[5], &o[6], &o[7], &o[8], &o[9], &o[10], &o[11], &plane))
         return NULL;
     Py_buffer v[12];
     static const int writable[12] = {0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1};
@@ -952,7 +963,7 @@ static PyObject *refine_pass(PyObject *self, PyObject *args)
         return NULL;
     }
     Profiles pr = {(const double *)v[2].buf, (const double *)v[3].buf, m, p, halfwidth_q, max_half, plateau_min_q,
-                   min_contrast, max_offset, cells};
+                   min_contrast, max_offset, cells, plane};
     double *pts = (double *)v[4].buf, *ideal = (double *)v[10].buf, *image = (double *)v[11].buf;
     int fine;
     Py_BEGIN_ALLOW_THREADS
@@ -1016,9 +1027,9 @@ static PyObject *track_passes(PyObject *self, PyObject *args)
     const double *quads = (const double *)v[0].buf;
     double *image = (double *)v[5].buf, *ideal = (double *)v[6].buf, *stats = (double *)v[7].buf;
     Profiles prc = {(const double *)v[1].buf, (const double *)v[2].buf, mc, pc, c_hq, c_max, plateau_min_q,
-                    min_contrast, max_offset, cells};
+                    min_contrast, max_offset, cells, 0};
     Profiles prf = {(const double *)v[3].buf, (const double *)v[4].buf, mf, pf, f_hq, f_max, plateau_min_q,
-                    min_contrast, max_offset, cells};
+                    min_contrast, max_offset, cells, 0};
     Py_ssize_t mm = mc > mf ? mc : mf;
     int fine = 1;
     Py_BEGIN_ALLOW_THREADS
@@ -1056,6 +1067,7 @@ static PyObject *track_passes(PyObject *self, PyObject *args)
         }
         for (int pass = 0; fine && pass < passes; pass++) {
             memcpy(prev_ideal, ideal, sizeof(double) * (size_t)(8 * n));
+            prf.plane = pass == passes - 1;  /* the levels' plane for the pass that measures the corners */
             fine = measure_faces(&im, image, n, &prf, &lens_i, pts, good)
                    && fit_edges(pts, good, 4 * n, mf, C, D, W, R);
             if (!fine)

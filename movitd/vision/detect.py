@@ -260,11 +260,11 @@ class MarkerDetector:
             coarse_kept, kept, edge_rms, move, side, sigma = st.T
         else:
             fit, ideal0, image0 = self._pass(gray, predicted, self._undistort(predicted), PREDICTED_HALFWIDTH_Q,
-                                             coarse=True)
+                                             coarse=True, plane=False)
             coarse_kept = fit.w.sum(axis=-1).min(axis=-1)
             ideal, image = ideal0, image0
-            for _ in range(2):
-                fit, ideal, image = self._pass(gray, image, ideal)
+            for last in (False, True):  # the levels' plane (edges.plane_levels) for the pass that measures them
+                fit, ideal, image = self._pass(gray, image, ideal, plane=last)
             side = np.sqrt(((image0 - image0[:, NEXT]) ** 2).sum(axis=2)).sum(axis=1) * 0.25
             move = np.sqrt(((image - image0) ** 2).sum(axis=2)).max(axis=1)
             kept, edge_rms = fit.w.sum(axis=-1).min(axis=-1), fit.edge_rms_px().max(axis=1)
@@ -419,13 +419,13 @@ class MarkerDetector:
         return cands[best], float(fits[best])
 
     def _pass(self, gray: np.ndarray, image_pts: np.ndarray, fallback: np.ndarray, halfwidth_q: float | None = None,
-              coarse: bool = False) -> tuple[EdgeFit, np.ndarray, np.ndarray]:
+              coarse: bool = False, plane: bool = True) -> tuple[EdgeFit, np.ndarray, np.ndarray]:
         """One refinement pass from quads `image_pts`: the fit, and the new corners ideal and in the frame
         (`fallback`, ideal, where two edges do not cross)."""
         hq = self.options.profile_halfwidth_q if halfwidth_q is None else halfwidth_q
         profiles = self._coarse if coarse else self._fine
         return profiles.corners_pass(gray, image_pts, fallback, hq, 12.0 * hq / self.options.profile_halfwidth_q,
-                                     self.lens)
+                                     self.lens, plane)
 
     def _edge_pass(self, gray: np.ndarray, image_pts: np.ndarray,
                    halfwidth_q: float | None = None, coarse: bool = False) -> tuple[np.ndarray, np.ndarray]:

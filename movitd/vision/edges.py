@@ -94,9 +94,10 @@ PLANE_MIN_LIMIT = 0.5  # grey levels
 
 
 def plane_levels(levels: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """levels (2, k, N) at positions x, y (k, N) -> a plane through each row, robustly: from the row's
-    median, twice the values within PLANE_REJECT robust sigmas of the last estimate are fitted by least
-    squares (as the kernel's plane_levels). A dark stripe along one edge stands out of the median and
+    """levels (2, k, N) at positions x, y (k, N) -> a plane through each row, robustly: twice the values
+    within PLANE_REJECT robust sigmas (from the median absolute deviation from the row's median) of the
+    last estimate (first the median, then the plane) are fitted by least squares (as the kernel's
+    plane_levels). A dark stripe along one edge stands out of the median and
     is left out; light falling off across the marker is followed. A row with a NaN, or whose values
     kept pin no plane down, is left as it is."""
     f = np.stack([np.ones_like(x), x, y], axis=-1)[None]  # (1, k, N, 3)
@@ -105,10 +106,10 @@ def plane_levels(levels: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray
     values = np.nan_to_num(levels)
     coef = np.zeros(levels.shape[:2] + (3,))
     coef[..., 0] = np.partition(values, n // 2, axis=-1)[..., n // 2]
+    mad = np.partition(np.abs(values - coef[..., :1]), n // 2, axis=-1)[..., n // 2]
+    limit = np.maximum(PLANE_REJECT * 1.4826 * mad, PLANE_MIN_LIMIT)[..., None]
     for _ in range(2):
-        r = np.abs(values - (f @ coef[..., None])[..., 0])
-        mad = np.partition(r, n // 2, axis=-1)[..., n // 2]
-        keep = r <= np.maximum(PLANE_REJECT * 1.4826 * mad, PLANE_MIN_LIMIT)[..., None]
+        keep = np.abs(values - (f @ coef[..., None])[..., 0]) <= limit
         fw = f * keep[..., None]
         a = fw.transpose(0, 1, 3, 2) @ f  # (2, k, 3, 3)
         b = (fw * values[..., None]).sum(axis=2)
@@ -139,16 +140,16 @@ class EdgeProfiles:
         self._across32 = self.across.astype(np.float32)
 
     def measure(self, gray: np.ndarray, image_pts: np.ndarray, halfwidth_q: float, max_half_px: float,
-                lens: LensMap) -> tuple[np.ndarray, np.ndarray]:
+                lens: LensMap, plane: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Edge points (n, 4, m, 2) in ideal pixels along the edges of quads (n, 4, 2 frame pixels), and
         which are usable (n, 4, m). Edge k runs from corner k to corner k+1; the quads may wind either way."""
         if compiled is not None:
-            return self._measure_compiled(gray, image_pts, halfwidth_q, max_half_px, lens)
+            return self._measure_compiled(gray, image_pts, halfwidth_q, max_half_px, lens)  # (always the plane)
         with np.errstate(divide="ignore", invalid="ignore"):  # a degenerate quad reads as no edge
-            return self._measure_numpy(gray, image_pts, halfwidth_q, max_half_px, lens)
+            return self._measure_numpy(gray, image_pts, halfwidth_q, max_half_px, lens, plane)
 
     def _measure_numpy(self, gray: np.ndarray, image_pts: np.ndarray, halfwidth_q: float, max_half_px: float,
-                       lens: LensMap) -> tuple[np.ndarray, np.ndarray]:
+                       lens: LensMap, plane: bool = True) -> tuple[np.ndarray, np.ndarray]:
         n, m = len(image_pts), len(self.along)
         ax, ay = image_pts[..., 0], image_pts[..., 1]  # x and y apart: numpy's inner loops then run along m and p
         ex, ey = ax[:, NEXT] - ax, ay[:, NEXT] - ay  # (n, 4)
@@ -179,8 +180,15 @@ class EdgeProfiles:
         # median level for the whole marker left the bench scene's 183 px reference 0.66-0.84 px off
         # at its worst corner, the plane 0.10-0.18, as under even light). On tiny markers the ends lie
         # in the blur, and each profile's own (equally compressed) ends are the better reference.
+        # (`plane` False: one median level for the whole marker, cheaper, for passes that only bring
+        # the corners near.)
         big = q.min(axis=1) >= MARKER_PLATEAU_MIN_Q_PX
-        if big.any():
+        if big.any() and not plane:
+            per_face = ends.reshape(2, n, 4 * m)
+            k = 2 * m  # the upper median: one partition
+            level = np.partition(per_face, k, axis=-1)[..., k:k + 1]
+            ends = np.where(big[:, None], level, per_face).reshape(2, -1)
+        elif big.any():
             per_face = ends.reshape(2, n, 4 * m)
             centre_x, centre_y = ax.mean(axis=1, keepdims=True), ay.mean(axis=1, keepdims=True)
             scale = 4.0 / (length.sum(axis=1, keepdims=True) + 1e-9)
@@ -209,12 +217,12 @@ class EdgeProfiles:
         return pts, good
 
     def corners_pass(self, gray: np.ndarray, image_pts: np.ndarray, fallback: np.ndarray, halfwidth_q: float,
-                     max_half_px: float, lens: LensMap) -> tuple["EdgeFit", np.ndarray, np.ndarray]:
+                     max_half_px: float, lens: LensMap, plane: bool = True) -> tuple["EdgeFit", np.ndarray, np.ndarray]:
         """One refinement pass: the edges measured from quads `image_pts` (frame pixels), their lines,
         and the corners where they cross, ideal and in the frame (`fallback`, ideal, where an edge pair
         does not cross). One kernel call where it is built."""
         if compiled is None:
-            pts, good = self.measure(gray, image_pts, halfwidth_q, max_half_px, lens)
+            pts, good = self.measure(gray, image_pts, halfwidth_q, max_half_px, lens, plane)
             fit = EdgeFit(pts, good)
             ideal = fit.corners(fallback)
             return fit, ideal, lens.distort(ideal)
@@ -228,7 +236,7 @@ class EdgeProfiles:
                              self.along, self.across, float(halfwidth_q), float(max_half_px), self.cells,
                              MARKER_PLATEAU_MIN_Q_PX, MIN_CONTRAST, MAX_OFFSET, None if identity else lens.to_ideal,
                              None if identity else lens.to_image, lens.pad, float(lens.step), pts, good, c, d, w, r,
-                             ideal, image)
+                             ideal, image, bool(plane))
         return EdgeFit.of(pts, c, d, w, r), ideal, image
 
 

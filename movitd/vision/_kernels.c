@@ -256,8 +256,8 @@ static int solve3(double *A, double *b)
 static void plane_levels(double *v, const double *x, const double *y, Py_ssize_t n, double *tmp)
 {
     /* v (n levels at (x, y)) <- a plane through them, robustly: twice the values within PLANE_REJECT
-     * robust sigmas (1.4826 x the median absolute deviation from their median) of the last estimate
-     * (first their median, then the plane) are fitted by least squares. A dark stripe along one edge (a quarter of the values)
+     * robust sigmas (1.4826 x the median absolute residual) of the last estimate (first their median,
+     * then the plane) are fitted by least squares. A dark stripe along one edge (a quarter of the values)
      * stands out of the median and is left out; light falling off across the marker is followed. Left
      * as it is when a value is NaN (a degenerate quad) or the values kept pin no plane down. */
     for (Py_ssize_t i = 0; i < n; i++)
@@ -265,11 +265,11 @@ static void plane_levels(double *v, const double *x, const double *y, Py_ssize_t
             return;
     memcpy(tmp, v, sizeof(double) * (size_t)n);
     double coef[3] = {upper_median(tmp, n), 0.0, 0.0};
-    for (Py_ssize_t i = 0; i < n; i++)
-        tmp[i] = fabs(v[i] - coef[0]);
-    double limit = PLANE_REJECT * 1.4826 * upper_median(tmp, n);
-    limit = limit > PLANE_MIN_LIMIT ? limit : PLANE_MIN_LIMIT;
     for (int round = 0; round < 2; round++) {
+        for (Py_ssize_t i = 0; i < n; i++)
+            tmp[i] = fabs(v[i] - (coef[0] + coef[1] * x[i] + coef[2] * y[i]));
+        double limit = PLANE_REJECT * 1.4826 * upper_median(tmp, n);
+        limit = limit > PLANE_MIN_LIMIT ? limit : PLANE_MIN_LIMIT;
         double A[9] = {0}, b[3] = {0};
         for (Py_ssize_t i = 0; i < n; i++) {
             if (!(fabs(v[i] - (coef[0] + coef[1] * x[i] + coef[2] * y[i])) <= limit))

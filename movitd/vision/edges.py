@@ -95,9 +95,10 @@ PLANE_MIN_LIMIT = 0.5  # grey levels
 
 def plane_levels(levels: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """levels (2, k, N) at positions x, y (k, N) -> a plane through each row, robustly: twice the values
-    within PLANE_REJECT robust sigmas (from the median absolute deviation from the row's median) of the
-    last estimate (first the median, then the plane) are fitted by least squares (as the kernel's
-    plane_levels). A dark stripe along one edge stands out of the median and
+    within PLANE_REJECT robust sigmas (1.4826 x the median absolute residual) of the last estimate
+    (first the row's median, then the plane) are fitted by least squares (as the kernel's
+    plane_levels; a rejection limit taken once, about the median, cost the real video's reference 601
+    three frames). A dark stripe along one edge stands out of the median and
     is left out; light falling off across the marker is followed. A row with a NaN, or whose values
     kept pin no plane down, is left as it is."""
     f = np.stack([np.ones_like(x), x, y], axis=-1)[None]  # (1, k, N, 3)
@@ -106,10 +107,10 @@ def plane_levels(levels: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray
     values = np.nan_to_num(levels)
     coef = np.zeros(levels.shape[:2] + (3,))
     coef[..., 0] = np.partition(values, n // 2, axis=-1)[..., n // 2]
-    mad = np.partition(np.abs(values - coef[..., :1]), n // 2, axis=-1)[..., n // 2]
-    limit = np.maximum(PLANE_REJECT * 1.4826 * mad, PLANE_MIN_LIMIT)[..., None]
     for _ in range(2):
-        keep = np.abs(values - (f @ coef[..., None])[..., 0]) <= limit
+        r = np.abs(values - (f @ coef[..., None])[..., 0])
+        mad = np.partition(r, n // 2, axis=-1)[..., n // 2]
+        keep = r <= np.maximum(PLANE_REJECT * 1.4826 * mad, PLANE_MIN_LIMIT)[..., None]
         fw = f * keep[..., None]
         a = fw.transpose(0, 1, 3, 2) @ f  # (2, k, 3, 3)
         b = (fw * values[..., None]).sum(axis=2)

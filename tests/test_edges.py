@@ -176,12 +176,12 @@ def test_the_kernel_refuses_profiles_it_cannot_measure():
     for along, across in ((np.array([0.5]), np.array([0.0])), (np.zeros(0), np.linspace(-1, 1, 5))):
         with pytest.raises(ValueError):
             edges.compiled.measure(gray, quads, along, across, 0.35, 12.0, 6, 4.0, 20.0, 0.8, None, 0.0, 2.0,
-                                   np.empty((1, 4, len(along), 2)), np.empty((1, 4, len(along)), np.bool_))
+                                   np.empty((1, 4, len(along), 2)), np.empty((1, 4, len(along)), np.bool_), True)
 
 
 @needs_kernel
 def test_a_degenerate_quad_reads_as_numpy_reads_it(faces, monkeypatch):
-    # a zero-length edge makes NaN profiles: the marker's median level must skip them, as np.partition does
+    # a zero-length edge makes NaN profiles: the marker's levels must read them as numpy's do
     det = MarkerDetector("DICT_4X4_50", {3}, CAL)
     img = faces[0]
     quad = img.corners_px.copy()
@@ -213,3 +213,10 @@ def test_light_falling_off_across_a_big_marker_does_not_pull_its_edges():
         found = {d.id: d for d in det.detect(image)}
         worst.append(np.abs(found[0].image - renderer.true_corners(truth)[0]).max())
     assert max(worst) < 0.3, worst
+
+
+def test_a_detector_for_no_ids_reads_no_code():
+    det = MarkerDetector("DICT_4X4_50", set(), CAL)
+    quads = np.array([[[10.0, 10.0], [30.0, 10.0], [30.0, 30.0], [10.0, 30.0]]])
+    assert det.code_matches(np.zeros((50, 50), np.uint8), np.repeat(quads, 3, axis=0), [3, -1, 10**9]).tolist() \
+        == [False, False, False]

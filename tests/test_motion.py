@@ -88,6 +88,23 @@ def test_a_jump_in_orientation_is_not_extrapolated():
     R, _, _ = track.prediction(50_000_000)
     assert np.allclose(R, _about_z(40.0))
 
+
+def test_a_turn_is_extrapolated_no_further_than_one_step_may_turn():
+    track = Track()
+    for i in range(3):  # 15 degrees a frame, the fastest turn extrapolated is 20 degrees a step
+        track.seen(i * 25_000_000, _about_z(15.0 * i), (0.0, 0.0, 400.0))
+    R, _, _ = track.prediction(2 * 25_000_000 + 100_000_000)  # 100 ms on, at the edge of the coast
+    assert np.allclose(R, _about_z(30.0 + math.degrees(0.35)), atol=1e-9)
+
+
+def test_a_timestamp_glitch_makes_no_turn_rate():
+    track = Track()
+    track.seen(0, _about_z(0.0), (0.0, 0.0, 400.0))
+    track.seen(25_000_000, _about_z(2.0), (0.0, 0.0, 400.0))
+    track.seen(27_000_000, _about_z(4.0), (0.0, 0.0, 400.0))  # 2 ms after: 1000 deg/s, not a turn to extrapolate
+    R, _, _ = track.prediction(52_000_000)
+    assert np.allclose(R, _about_z(4.0))
+
 def test_blur_limit_is_eq_3_8_turned_round():
     # gamma 0.5 cells of a wrist face (17.4 mm black square, q = 2.9 mm) in 4 ms: 362 mm/s
     assert blur_speed_limit_mm_s(0.5, 17.4 / 6, 4000) == pytest.approx(362.5, rel=1e-3)

@@ -450,14 +450,14 @@ static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const P
 }
 
 /* measure(gray, quads, along, across, halfwidth_q, max_half_px, cells, plateau_min_q, min_contrast,
- *         max_offset, to_ideal, pad, step, out_pts, out_good): EdgeProfiles.measure */
+ *         max_offset, to_ideal, pad, step, out_pts, out_good, plane): EdgeProfiles.measure */
 static PyObject *measure(PyObject *self, PyObject *args)
 {
     PyObject *o_gray, *o_table, *o[6];  /* quads along across | pts good */
     double halfwidth_q, max_half, plateau_min_q, min_contrast, max_offset, pad, step;
-    int cells;
-    if (!PyArg_ParseTuple(args, "OOOOddidddOddOO", &o_gray, &o[0], &o[1], &o[2], &halfwidth_q, &max_half, &cells,
-                          &plateau_min_q, &min_contrast, &max_offset, &o_table, &pad, &step, &o[3], &o[4]))
+    int cells, plane;
+    if (!PyArg_ParseTuple(args, "OOOOddidddOddOOp", &o_gray, &o[0], &o[1], &o[2], &halfwidth_q, &max_half, &cells,
+                          &plateau_min_q, &min_contrast, &max_offset, &o_table, &pad, &step, &o[3], &o[4], &plane))
         return NULL;
     static const int writable[5] = {0, 0, 0, 1, 1};
     Py_buffer gray, tv, v[5];
@@ -484,7 +484,7 @@ static PyObject *measure(PyObject *self, PyObject *args)
     }
     if (fine) {
         Profiles pr = {(const double *)v[1].buf, (const double *)v[2].buf, m, p, halfwidth_q, max_half, plateau_min_q,
-                       min_contrast, max_offset, cells, 1};
+                       min_contrast, max_offset, cells, plane};
         Py_BEGIN_ALLOW_THREADS
         fine = measure_faces(&im, (const double *)v[0].buf, n, &pr, &lens, (double *)v[3].buf, (unsigned char *)v[4].buf);
         Py_END_ALLOW_THREADS

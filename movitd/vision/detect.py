@@ -115,11 +115,11 @@ class MarkerDetector:
         self._aruco = cv2.aruco.ArucoDetector(aruco_dict, self._params)
         self._cells = aruco_dict.markerSize + 2  # grid cells across the black square (6 for MoViT)
         # every configured id's cells as printed, by id (an id the dictionary lacks: no cells, never matched)
-        top = max(self.ids, default=-1) + 1
+        top = max(1, min(max(self.ids, default=0) + 1, len(aruco_dict.bytesList)))
         self._expect = np.zeros((top, (aruco_dict.markerSize + 2) ** 2), bool)
         self._known = np.zeros(top, bool)
         for i in self.ids:
-            if i < len(aruco_dict.bytesList):
+            if 0 <= i < top:
                 self._expect[i], self._known[i] = _expected_cells(aruco_dict, i), True
         c = self._cells
         u = (np.arange(c) + 0.5) / c

@@ -145,7 +145,7 @@ class EdgeProfiles:
         """Edge points (n, 4, m, 2) in ideal pixels along the edges of quads (n, 4, 2 frame pixels), and
         which are usable (n, 4, m). Edge k runs from corner k to corner k+1; the quads may wind either way."""
         if compiled is not None:
-            return self._measure_compiled(gray, image_pts, halfwidth_q, max_half_px, lens)  # (always the plane)
+            return self._measure_compiled(gray, image_pts, halfwidth_q, max_half_px, lens, plane)
         with np.errstate(divide="ignore", invalid="ignore"):  # a degenerate quad reads as no edge
             return self._measure_numpy(gray, image_pts, halfwidth_q, max_half_px, lens, plane)
 
@@ -206,7 +206,7 @@ class EdgeProfiles:
         return lens.undistort(pts), good.reshape(n, 4, m)
 
     def _measure_compiled(self, gray: np.ndarray, image_pts: np.ndarray, halfwidth_q: float, max_half_px: float,
-                          lens: LensMap) -> tuple[np.ndarray, np.ndarray]:
+                          lens: LensMap, plane: bool = True) -> tuple[np.ndarray, np.ndarray]:
         n, m = len(image_pts), len(self.along)
         pts = np.empty((n, 4, m, 2))
         good = np.empty((n, 4, m), np.bool_)
@@ -214,7 +214,8 @@ class EdgeProfiles:
         # the lens table is applied to each edge point inside the same call
         compiled.measure(gray, np.ascontiguousarray(image_pts, np.float64), self.along, self.across,
                          float(halfwidth_q), float(max_half_px), self.cells, MARKER_PLATEAU_MIN_Q_PX, MIN_CONTRAST,
-                         MAX_OFFSET, None if lens.identity else lens.to_ideal, lens.pad, float(lens.step), pts, good)
+                         MAX_OFFSET, None if lens.identity else lens.to_ideal, lens.pad, float(lens.step), pts, good,
+                         bool(plane))
         return pts, good
 
     def corners_pass(self, gray: np.ndarray, image_pts: np.ndarray, fallback: np.ndarray, halfwidth_q: float,

@@ -133,14 +133,16 @@ class Track:
             p = f.predict(t_ns)
             e2 = (t[0] - p[0]) ** 2 + (t[1] - p[1]) ** 2 + (t[2] - p[2]) ** 2
             self._msq = e2 if f.updates == 2 else (1.0 - INNOVATION_MEMORY) * self._msq + INNOVATION_MEMORY * e2
-        if f.t_ns is not None and t_ns > f.t_ns:
-            self._dt_ns = t_ns - f.t_ns if self._dt_ns == 0 else min(self._dt_ns, t_ns - f.t_ns)
         self._turn = None
-        if self.turns and self.R is not None and f.t_ns is not None and 0 < t_ns - f.t_ns <= COAST_NS:
+        # (a gap far shorter than the usual one, a timestamp glitch, would make any small step a fast turn)
+        if (self.turns and self.R is not None and f.t_ns is not None and 0 < t_ns - f.t_ns <= COAST_NS
+                and 2 * (t_ns - f.t_ns) >= self._dt_ns):
             step, _ = cv2.Rodrigues(self.R.T @ R)
             angle = math.sqrt(float(step[0, 0]) ** 2 + float(step[1, 0]) ** 2 + float(step[2, 0]) ** 2)
             if angle <= MAX_TURN_RAD:
                 self._turn = step * (1e9 / (t_ns - f.t_ns))
+        if f.t_ns is not None and t_ns > f.t_ns:
+            self._dt_ns = t_ns - f.t_ns if self._dt_ns == 0 else min(self._dt_ns, t_ns - f.t_ns)
         f.update(t_ns, t)
         self.R = R
         self.found_last = True
@@ -157,7 +159,12 @@ class Track:
             return None
         f = self.filter
         dt = max(t_ns - f.t_ns, 0)
-        R = self.R if self._turn is None or dt == 0 else self.R @ cv2.Rodrigues(self._turn * (dt * 1e-9))[0]
+        R = self.R
+        if self._turn is not None and dt > 0:
+            turn = self._turn * (dt * 1e-9)
+            angle = math.sqrt(float(turn[0, 0]) ** 2 + float(turn[1, 0]) ** 2 + float(turn[2, 0]) ** 2)
+            # extrapolated no further than one step may turn (a prediction 100 ms ahead, at the edge of COAST_NS)
+            R = self.R @ cv2.Rodrigues(turn * min(1.0, MAX_TURN_RAD / angle) if angle > 0 else turn)[0]
         if f.updates < 3:
             return R, f.predict(t_ns), PAD_MIN_MM + FIRST_SPEED_MM_S * dt * 1e-9
         steps = max(dt / max(self._dt_ns, 1), 1.0)

@@ -20,7 +20,7 @@ try:  # the same arithmetic compiled (setup.py builds it when a C compiler is th
 except ImportError:  # pragma: no cover - exercised where the extension is not built
     compiled = None
 
-MARKER_PLATEAU_MIN_Q_PX = 4.0  # grid cell size from which a marker's edges share one dark/bright level
+MARKER_PLATEAU_MIN_Q_PX = 4.0  # grid cell size from which a marker's levels come from all its profiles (not each its own)
 MIN_CONTRAST = 20.0  # grey levels between a profile's plateaus for its edge to count
 MAX_OFFSET = 0.8  # an edge further out on its profile (in half-widths) is not measured by it
 SIGMA_FLOOR_PX = 0.01
@@ -98,9 +98,9 @@ def plane_levels(levels: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray
     within PLANE_REJECT robust sigmas (1.4826 x the median absolute residual) of the last estimate
     (first the row's median, then the plane) are fitted by least squares (as the kernel's
     plane_levels; a rejection limit taken once, about the median, cost the real video's reference 601
-    three frames). A dark stripe along one edge stands out of the median and
-    is left out; light falling off across the marker is followed. A row with a NaN, or whose values
-    kept pin no plane down, is left as it is."""
+    three frames). A dark stripe along one edge stands out of the median and is left out; light
+    falling off across the marker is followed. A row with a NaN, or whose values kept pin no plane
+    down, is left as it is."""
     f = np.stack([np.ones_like(x), x, y], axis=-1)[None]  # (1, k, N, 3)
     n = levels.shape[-1]
     fine = np.isfinite(levels).all(axis=-1)
@@ -175,9 +175,9 @@ class EdgeProfiles:
             ends[:, broken] = np.nan
             ends = ends.reshape(2, -1)
         # Where grid cells are big enough for the profile ends to sit on the plateaus, the marker's
-        # levels are a plane over it (dark and bright apart) fitted to every profile's ends, with one
-        # round of outlier rejection: a white code cell or a dark sleeve next to a few profiles then
-        # cannot shift their edges, and light falling off across a big marker no longer does (one
+        # levels are a plane over it (dark and bright apart) fitted robustly to every profile's ends
+        # (plane_levels): a white code cell or a dark sleeve next to a few profiles then cannot shift
+        # their edges, and light falling off across a big marker no longer does (one
         # median level for the whole marker left the bench scene's 183 px reference 0.66-0.84 px off
         # at its worst corner, the plane 0.10-0.18, as under even light). On tiny markers the ends lie
         # in the blur, and each profile's own (equally compressed) ends are the better reference.

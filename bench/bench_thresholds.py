@@ -74,15 +74,12 @@ def record_calls(frames: int) -> list[tuple]:
 def replay(calls: list[tuple], mode: str, win: tuple[int, int], offset: int, repeat: int) -> tuple[float, int, int, int]:
     """µs a call, and markers kept / lost / new against the run, for the calls of `mode`."""
     aruco = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
+    detector = detect.MarkerDetector("DICT_4X4_50", set(range(25)), nominal_ov5647((1296, 972)))
     total = kept = lost = new = n = 0
     for image, perimeter, kind, found in calls:
         if kind != mode:
             continue
-        p = detect._detector_parameters(detect.DetectorOptions())
-        side = float(max(image.shape))
-        p.minMarkerPerimeterRate = max(perimeter[0] / side, 1e-3) if perimeter else p.minMarkerPerimeterRate
-        p.maxMarkerPerimeterRate = max(perimeter[1] / side, p.minMarkerPerimeterRate * 1.01) if perimeter \
-            else p.maxMarkerPerimeterRate
+        p = detector._params_for(image.shape, perimeter, kind)  # the perimeter limits movitd set, then the thresholds tried
         p.adaptiveThreshWinSizeMin, p.adaptiveThreshWinSizeMax = win
         p.adaptiveThreshWinSizeStep = max(win[1] - win[0], 1)
         p.adaptiveThreshConstant = offset

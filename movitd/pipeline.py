@@ -211,18 +211,15 @@ class Tracker:
             # faces seen last frame and still findable (square enough, detect.MIN_FORESHORTENING, and inside)
             expected = [f.id for f in model.faces if f.id in self._corners and f.id in seen
                         and f.id not in unfindable]
-            missing = [i for i in expected if i not in got]
-            if expected and not missing:
-                continue  # every face it showed last frame is found again: no window
             if any(f.id in got for f in model.faces):
                 # the faces re-found hold the pose; those not re-found are tried again from it next
                 # frame (facing_faces) rather than searched for in a window now (on the bench scene
                 # such windows were 43 of 59, and without them the limbs came out more accurate:
                 # 2.26 mm mean instead of 2.29, the largest error on the normal scene 6.7 mm instead of 14.2)
                 continue
-            # where the faces it showed last frame and did not show again were predicted
-            around = corners_window(predicted_all[[ids.index(i) for i in missing]], FACE_WINDOW_PAD_FACES,
-                                    self.calibration.size) if missing else None
+            # none re-found: where the faces it showed last frame were predicted
+            around = corners_window(predicted_all[[ids.index(i) for i in expected]], FACE_WINDOW_PAD_FACES,
+                                    self.calibration.size) if expected else None
             predicted_pose = predictions[model.name]
             w = None if predicted_pose is None else object_window(
                 self._outlines[model.name], predicted_pose[0], predicted_pose[1], k, dist, predicted_pose[2],

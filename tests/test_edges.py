@@ -95,8 +95,8 @@ def test_the_kernels_track_passes_are_the_three_passes_and_checks_of_the_python_
     for img in faces:
         predicted = img.corners_px[None] + np.array([[0.9, -0.6], [1.1, -0.4], [0.8, -0.7], [1.0, -0.5]])
         image, ideal, st = edges.track_passes(img.image, predicted, det._coarse, detect.PREDICTED_HALFWIDTH_Q,
-                                              12.0 * detect.PREDICTED_HALFWIDTH_Q / 0.35, det._fine, 0.35, 12.0, 2,
-                                              det.lens, det._corner_gain)
+                                              det._max_half_px(detect.PREDICTED_HALFWIDTH_Q), det._fine, 0.35,
+                                              det._max_half_px(0.35), 2, det.lens, det._corner_gain)
         # the same steps one refine_pass at a time, the checks' figures in numpy
         fit, ideal0, image0 = det._pass(img.image, predicted, det.lens.undistort(predicted),
                                         detect.PREDICTED_HALFWIDTH_Q, coarse=True, plane=False)

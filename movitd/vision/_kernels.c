@@ -74,6 +74,14 @@ static void lens_apply(const Lens *lens, double *x, double *y)
     }
 }
 
+static void lens_points(const Lens *lens, double *pts, Py_ssize_t count)
+{
+    /* `count` points (x, y) moved in place by the lens table (none: left as they are) */
+    if (lens->table)
+        for (Py_ssize_t i = 0; i < count; i++)
+            lens_apply(lens, pts + 2 * i, pts + 2 * i + 1);
+}
+
 static int get_lens(PyObject *obj, double pad, double step, Py_buffer *view, Lens *lens)
 {
     lens->table = NULL;
@@ -111,10 +119,7 @@ static PyObject *lookup(PyObject *self, PyObject *args)
         if (!PyErr_Occurred()) { PyBuffer_Release(&pv); PyErr_SetString(PyExc_ValueError, "pts: float64"); }
         return NULL;
     }
-    double *p = (double *)pv.buf;
-    if (lens.table)
-        for (Py_ssize_t i = 0; i < pv.len / 16; i++)
-            lens_apply(&lens, p + 2 * i, p + 2 * i + 1);
+    lens_points(&lens, (double *)pv.buf, pv.len / 16);
     PyBuffer_Release(&pv);
     if (have) PyBuffer_Release(&tv);
     Py_RETURN_NONE;
@@ -892,8 +897,8 @@ static PyObject *refine(PyObject *self, PyObject *args)
     return PyLong_FromLong(done);
 }
 
-/* A frame and the lens's two tables, acquired together (refine_pass, track_passes): 1, or 0 and an
- * exception with nothing held */
+/* A frame, the lens's two tables and the call's arrays (`count` objects, C-contiguous), acquired
+ * together (refine_pass, track_passes): 1, or 0 and an exception with nothing held */
 typedef struct {
     Py_buffer gray, ti, to;
     Image im;
@@ -901,7 +906,8 @@ typedef struct {
     int have_i, have_o;
 } FrameLens;
 
-static int get_frame_lens(PyObject *o_gray, PyObject *o_ti, PyObject *o_to, double pad, double step, FrameLens *f)
+static int get_frame_lens(PyObject *o_gray, PyObject *o_ti, PyObject *o_to, double pad, double step, FrameLens *f,
+                          PyObject **objs, Py_buffer *views, const int *writable, int count)
 {
     f->have_i = get_lens(o_ti, pad, step, &f->ti, &f->to_ideal);
     if (f->have_i < 0)
@@ -916,14 +922,36 @@ static int get_frame_lens(PyObject *o_gray, PyObject *o_ti, PyObject *o_to, doub
         if (f->have_o) PyBuffer_Release(&f->to);
         return 0;
     }
+    if (!get_all(objs, views, writable, count)) {
+        PyBuffer_Release(&f->gray);
+        if (f->have_i) PyBuffer_Release(&f->ti);
+        if (f->have_o) PyBuffer_Release(&f->to);
+        return 0;
+    }
     return 1;
 }
 
-static void release_frame_lens(FrameLens *f)
+static void release_frame_lens(FrameLens *f, Py_buffer *views, int count)
 {
+    release_all(views, count);
     PyBuffer_Release(&f->gray);
     if (f->have_i) PyBuffer_Release(&f->ti);
     if (f->have_o) PyBuffer_Release(&f->to);
+}
+
+static int one_pass(const Image *im, const double *quads, Py_ssize_t n, const Profiles *pr, const Lens *to_ideal,
+                    const Lens *to_image, const double *fallback, double *pts, unsigned char *good, double *C,
+                    double *D, double *W, double *R, double *ideal, double *image)
+{
+    /* one edge pass from quads (frame pixels): the edges measured (through the lens) and fitted, the
+     * corners where they cross (ideal; `fallback` where an edge pair does not), and the corners back
+     * through the lens (image); 0 when out of memory */
+    if (!measure_faces(im, quads, n, pr, to_ideal, pts, good) || !fit_edges(pts, good, 4 * n, pr->m, C, D, W, R))
+        return 0;
+    corners_of(C, D, W, n, pr->m, fallback, ideal);
+    memcpy(image, ideal, sizeof(double) * (size_t)(8 * n));
+    lens_points(to_image, image, 4 * n);
+    return 1;
 }
 
 /* refine_pass(gray, quads, fallback, along, across, halfwidth_q, max_half, cells, plateau_min_q, min_contrast,
@@ -944,12 +972,8 @@ static PyObject *refine_pass(PyObject *self, PyObject *args)
     Py_buffer v[12];
     static const int writable[12] = {0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1};
     FrameLens f;
-    if (!get_frame_lens(o_gray, o_table_i, o_table_o, pad, step, &f))
+    if (!get_frame_lens(o_gray, o_table_i, o_table_o, pad, step, &f, o, v, writable, 12))
         return NULL;
-    if (!get_all(o, v, writable, 12)) {
-        release_frame_lens(&f);
-        return NULL;
-    }
     const Image im = f.im;
     const Lens lens_i = f.to_ideal, lens_o = f.to_image;
     Py_ssize_t n = v[0].len / 64, m = v[2].len / 8, p = v[3].len / 8;
@@ -957,8 +981,7 @@ static PyObject *refine_pass(PyObject *self, PyObject *args)
     if (v[1].len != 64 * n || v[4].len != 64 * n * m || v[5].len != 4 * n * m || v[6].len != 64 * n
         || v[7].len != 64 * n || v[8].len != 32 * n * m || v[9].len != 32 * n * m || v[10].len != 64 * n
         || v[11].len != 64 * n || m < 1 || p < 2) {
-        release_all(v, 12);
-        release_frame_lens(&f);
+        release_frame_lens(&f, v, 12);
         PyErr_SetString(PyExc_ValueError, "refine_pass: arrays of mismatched sizes, or fewer than 1 x 2 samples");
         return NULL;
     }
@@ -967,20 +990,11 @@ static PyObject *refine_pass(PyObject *self, PyObject *args)
     double *pts = (double *)v[4].buf, *ideal = (double *)v[10].buf, *image = (double *)v[11].buf;
     int fine;
     Py_BEGIN_ALLOW_THREADS
-    fine = measure_faces(&im, (const double *)v[0].buf, n, &pr, &lens_i, pts, (unsigned char *)v[5].buf)
-           && fit_edges(pts, (const unsigned char *)v[5].buf, 4 * n, m, (double *)v[6].buf, (double *)v[7].buf,
-                        (double *)v[8].buf, (double *)v[9].buf);
-    if (fine) {
-        corners_of((const double *)v[6].buf, (const double *)v[7].buf, (const double *)v[8].buf, n, m,
-                   (const double *)v[1].buf, ideal);
-        memcpy(image, ideal, sizeof(double) * (size_t)(8 * n));
-        if (lens_o.table)
-            for (Py_ssize_t i = 0; i < 4 * n; i++)
-                lens_apply(&lens_o, image + 2 * i, image + 2 * i + 1);
-    }
+    fine = one_pass(&im, (const double *)v[0].buf, n, &pr, &lens_i, &lens_o, (const double *)v[1].buf, pts,
+                    (unsigned char *)v[5].buf, (double *)v[6].buf, (double *)v[7].buf, (double *)v[8].buf,
+                    (double *)v[9].buf, ideal, image);
     Py_END_ALLOW_THREADS
-    release_all(v, 12);
-    release_frame_lens(&f);
+    release_frame_lens(&f, v, 12);
     if (!fine)
         return PyErr_NoMemory();
     Py_RETURN_NONE;
@@ -1008,19 +1022,14 @@ static PyObject *track_passes(PyObject *self, PyObject *args)
     Py_buffer v[8];
     static const int writable[8] = {0, 0, 0, 0, 0, 1, 1, 1};
     FrameLens f;
-    if (!get_frame_lens(o_gray, o_table_i, o_table_o, pad, step, &f))
+    if (!get_frame_lens(o_gray, o_table_i, o_table_o, pad, step, &f, o, v, writable, 8))
         return NULL;
-    if (!get_all(o, v, writable, 8)) {
-        release_frame_lens(&f);
-        return NULL;
-    }
     const Image im = f.im;
     const Lens lens_i = f.to_ideal, lens_o = f.to_image;
     Py_ssize_t n = v[0].len / 64, mc = v[1].len / 8, pc = v[2].len / 8, mf = v[3].len / 8, pf = v[4].len / 8;
     if (v[0].len != 64 * n || v[5].len != 64 * n || v[6].len != 64 * n || v[7].len != 48 * n || mc < 1 || pc < 2
         || mf < 1 || pf < 2 || passes < 1) {
-        release_all(v, 8);
-        release_frame_lens(&f);
+        release_frame_lens(&f, v, 8);
         PyErr_SetString(PyExc_ValueError, "track_passes: arrays of mismatched sizes, fewer than 1 x 2 samples, or no pass");
         return NULL;
     }
@@ -1042,17 +1051,9 @@ static PyObject *track_passes(PyObject *self, PyObject *args)
         double *W = pts + n * 4 * mm * 2, *R = W + n * 4 * mm, *C = R + n * 4 * mm, *D = C + n * 8;
         double *image0 = D + n * 8, *prev_ideal = image0 + n * 8, *fallback = prev_ideal + n * 8;
         memcpy(fallback, quads, sizeof(double) * (size_t)(8 * n));
-        if (lens_i.table)
-            for (Py_ssize_t i = 0; i < 4 * n; i++)
-                lens_apply(&lens_i, fallback + 2 * i, fallback + 2 * i + 1);
-        fine = measure_faces(&im, quads, n, &prc, &lens_i, pts, good)
-               && fit_edges(pts, good, 4 * n, mc, C, D, W, R);
+        lens_points(&lens_i, fallback, 4 * n);
+        fine = one_pass(&im, quads, n, &prc, &lens_i, &lens_o, fallback, pts, good, C, D, W, R, ideal, image0);
         if (fine) {
-            corners_of(C, D, W, n, mc, fallback, ideal);
-            memcpy(image0, ideal, sizeof(double) * (size_t)(8 * n));
-            if (lens_o.table)
-                for (Py_ssize_t i = 0; i < 4 * n; i++)
-                    lens_apply(&lens_o, image0 + 2 * i, image0 + 2 * i + 1);
             for (Py_ssize_t i = 0; i < n; i++) {
                 double fewest = INFINITY;
                 for (int k = 0; k < 4; k++) {
@@ -1068,15 +1069,7 @@ static PyObject *track_passes(PyObject *self, PyObject *args)
         for (int pass = 0; fine && pass < passes; pass++) {
             memcpy(prev_ideal, ideal, sizeof(double) * (size_t)(8 * n));
             prf.plane = pass == passes - 1;  /* the levels' plane for the pass that measures the corners */
-            fine = measure_faces(&im, image, n, &prf, &lens_i, pts, good)
-                   && fit_edges(pts, good, 4 * n, mf, C, D, W, R);
-            if (!fine)
-                break;
-            corners_of(C, D, W, n, mf, prev_ideal, ideal);
-            memcpy(image, ideal, sizeof(double) * (size_t)(8 * n));
-            if (lens_o.table)
-                for (Py_ssize_t i = 0; i < 4 * n; i++)
-                    lens_apply(&lens_o, image + 2 * i, image + 2 * i + 1);
+            fine = one_pass(&im, image, n, &prf, &lens_i, &lens_o, prev_ideal, pts, good, C, D, W, R, ideal, image);
         }
         for (Py_ssize_t i = 0; fine && i < n; i++) {
             double fewest = INFINITY, worst_rms = 0.0, kept = 0.0, ssr = 0.0, move = 0.0, side = 0.0;
@@ -1111,8 +1104,7 @@ static PyObject *track_passes(PyObject *self, PyObject *args)
     free(pts);
     free(good);
     Py_END_ALLOW_THREADS
-    release_all(v, 8);
-    release_frame_lens(&f);
+    release_frame_lens(&f, v, 8);
     if (!fine)
         return PyErr_NoMemory();
     Py_RETURN_NONE;

@@ -255,8 +255,8 @@ class MarkerDetector:
         if compiled is not None:
             hq = self.options.profile_halfwidth_q
             image, ideal, st = track_passes(gray, predicted, self._coarse, PREDICTED_HALFWIDTH_Q,
-                                            12.0 * PREDICTED_HALFWIDTH_Q / hq, self._fine, hq, 12.0, 2, self.lens,
-                                            self._corner_gain)
+                                            self._max_half_px(PREDICTED_HALFWIDTH_Q), self._fine, hq,
+                                            self._max_half_px(hq), 2, self.lens, self._corner_gain)
             coarse_kept, kept, edge_rms, move, side, sigma = st.T
         else:
             fit, ideal0, image0 = self._pass(gray, predicted, self._undistort(predicted), PREDICTED_HALFWIDTH_Q,
@@ -424,8 +424,7 @@ class MarkerDetector:
         (`fallback`, ideal, where two edges do not cross)."""
         hq = self.options.profile_halfwidth_q if halfwidth_q is None else halfwidth_q
         profiles = self._coarse if coarse else self._fine
-        return profiles.corners_pass(gray, image_pts, fallback, hq, 12.0 * hq / self.options.profile_halfwidth_q,
-                                     self.lens, plane)
+        return profiles.corners_pass(gray, image_pts, fallback, hq, self._max_half_px(hq), self.lens, plane)
 
     def _edge_pass(self, gray: np.ndarray, image_pts: np.ndarray,
                    halfwidth_q: float | None = None, coarse: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -434,7 +433,11 @@ class MarkerDetector:
         `coarse`: half the profiles, each with fewer samples (COARSE_*), for a first approach only."""
         hq = self.options.profile_halfwidth_q if halfwidth_q is None else halfwidth_q
         profiles = self._coarse if coarse else self._fine
-        return profiles.measure(gray, image_pts, hq, 12.0 * hq / self.options.profile_halfwidth_q, self.lens)
+        return profiles.measure(gray, image_pts, hq, self._max_half_px(hq), self.lens)
+
+    def _max_half_px(self, halfwidth_q: float) -> float:
+        """The longest a profile's half-width may be (px): 12 px at the usual width, wider passes in proportion."""
+        return 12.0 * halfwidth_q / self.options.profile_halfwidth_q
 
 
 def _grown(quads: np.ndarray, found_at: float | np.ndarray, side: np.ndarray | None = None) -> np.ndarray:

@@ -138,8 +138,7 @@ class Track:
         if (self.turns and self.R is not None and f.t_ns is not None and 0 < t_ns - f.t_ns <= COAST_NS
                 and 2 * (t_ns - f.t_ns) >= self._dt_ns):
             step, _ = cv2.Rodrigues(self.R.T @ R)
-            angle = math.sqrt(float(step[0, 0]) ** 2 + float(step[1, 0]) ** 2 + float(step[2, 0]) ** 2)
-            if angle <= MAX_TURN_RAD:
+            if _norm3(step) <= MAX_TURN_RAD:
                 self._turn = step * (1e9 / (t_ns - f.t_ns))
         if f.t_ns is not None and t_ns > f.t_ns:
             self._dt_ns = t_ns - f.t_ns if self._dt_ns == 0 else min(self._dt_ns, t_ns - f.t_ns)
@@ -162,7 +161,7 @@ class Track:
         R = self.R
         if self._turn is not None and dt > 0:
             turn = self._turn * (dt * 1e-9)
-            angle = math.sqrt(float(turn[0, 0]) ** 2 + float(turn[1, 0]) ** 2 + float(turn[2, 0]) ** 2)
+            angle = _norm3(turn)
             # extrapolated no further than one step may turn (a prediction 100 ms ahead, at the edge of COAST_NS)
             R = self.R @ cv2.Rodrigues(turn * min(1.0, MAX_TURN_RAD / angle) if angle > 0 else turn)[0]
         if f.updates < 3:
@@ -172,3 +171,8 @@ class Track:
         # never wider than the distance covered at FIRST_SPEED_MM_S: an object whose poses jump
         # (a flipped single face) would otherwise get a window as large as the frame
         return R, f.predict(t_ns), PAD_MIN_MM + min(pad, FIRST_SPEED_MM_S * dt * 1e-9)
+
+
+def _norm3(v) -> float:
+    """Length of a (3, 1) rotation vector, in plain floats (numpy's norm costs more on the Pi)."""
+    return math.sqrt(float(v[0, 0]) ** 2 + float(v[1, 0]) ** 2 + float(v[2, 0]) ** 2)

@@ -44,6 +44,21 @@ class CameraCalibration:
         return CameraCalibration(k, self.dist_coeffs, (int(size[0]), int(size[1])), self.rms_px, self.source)
 
 
+def undistort_points(pts: np.ndarray, camera_matrix: np.ndarray, dist_coeffs: np.ndarray, criteria: tuple,
+                     new_matrix: np.ndarray | None = None) -> np.ndarray:
+    """Distorted pixels (n, 1, 2) -> ideal pixels of `new_matrix` (default: the same camera matrix),
+    iterated to `criteria`.
+
+    OpenCV 4 takes the criteria in undistortPointsIter and OpenCV 5 in undistortPoints (which has
+    no such argument in 4, nor 5 the Iter function). The Pi's pinned OpenCV (< 4.12, pyproject's
+    `pi` extra) is the former, a current PyPI install the latter: both must work.
+    """
+    p = camera_matrix if new_matrix is None else new_matrix
+    if hasattr(cv2, "undistortPointsIter"):
+        return cv2.undistortPointsIter(pts, camera_matrix, dist_coeffs, None, p, criteria)
+    return cv2.undistortPoints(pts, camera_matrix, dist_coeffs, None, None, p, criteria)
+
+
 def nominal_ov5647(size: tuple[int, int] = (1296, 972)) -> CameraCalibration:
     """Pi camera v1 from its datasheet (f = 3.6 mm, 1.4 µm pixels, 2592x1944): good to a few %.
 

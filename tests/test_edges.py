@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from movitd.calibration import nominal_ov5647
+from movitd.calibration import nominal_ov5647, undistort_points
 from movitd.sim.render import Optics, Sensor, render_single_marker
 from movitd.vision import detect, edges, pose
 from movitd.vision.detect import MarkerDetector
@@ -38,8 +38,8 @@ def test_lens_tables_agree_with_opencv_within_a_thousandth_of_a_pixel(path, requ
         pytest.skip("vision/_kernels.c is not built here")
     lens = edges.LensMap(CAL.camera_matrix, CAL.dist_coeffs, CAL.size)
     pts = np.random.default_rng(1).uniform([0, 0], CAL.size, (2000, 2))
-    exact = cv2.undistortPoints(pts.reshape(-1, 1, 2), CAL.camera_matrix, CAL.dist_coeffs, None, None,
-                                CAL.camera_matrix, (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12))
+    exact = undistort_points(pts.reshape(-1, 1, 2), CAL.camera_matrix, CAL.dist_coeffs,
+                             (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12))
     exact = exact.reshape(-1, 2)
     assert np.abs(lens.undistort(pts) - exact).max() < 0.002
     assert np.abs(lens.distort(exact) - pts).max() < 0.002

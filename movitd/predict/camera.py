@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from .. import calibration as calib
-from ..calibration import CameraCalibration
+from ..calibration import CameraCalibration, undistort_points
 from ..vision.geometry import Face, Pose
 from ..vision.pose import view_angle_deg
 
@@ -67,7 +67,7 @@ class ModelCamera:
         if not np.any(c.dist_coeffs):
             return flat.reshape(np.shape(uv))
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
-        ideal = cv2.undistortPoints(flat, c.camera_matrix, c.dist_coeffs, None, None, c.camera_matrix, crit)
+        ideal = undistort_points(flat, c.camera_matrix, c.dist_coeffs, crit)
         return ideal.reshape(np.shape(uv))
 
     def sees(self, face: Face, pose: Pose) -> bool:

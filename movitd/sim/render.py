@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..calibration import CameraCalibration
+from ..calibration import CameraCalibration, undistort_points
 from ..config import Config
 from ..vision.geometry import Face, MarkerSet, Pose, RigidModel, marker_set, square_corners
 from . import background as backdrop
@@ -67,7 +67,7 @@ class Optics:
         u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
         pix = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
-        ideal = cv2.undistortPoints(pix, k, dist, None, None, k, criteria=crit).reshape(h, w, 2)
+        ideal = undistort_points(pix, k, dist, crit).reshape(h, w, 2)
         # the canvas covers every ideal position the distorted frame looks at (barrel lenses look
         # outside the frame), within a sane margin
         lo = np.maximum(np.floor(ideal.reshape(-1, 2).min(axis=0)) - 2, [-max_margin * w, -max_margin * h])

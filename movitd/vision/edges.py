@@ -15,6 +15,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ..calibration import undistort_points
+
 try:  # the same arithmetic compiled (setup.py builds it when a C compiler is there)
     from . import _kernels as compiled
 except ImportError:  # pragma: no cover - exercised where the extension is not built
@@ -62,8 +64,8 @@ class LensMap:
         self.to_image = (self._distort_exact(grid) - grid).reshape(shape).astype(np.float32)
 
     def _undistort_exact(self, pts: np.ndarray) -> np.ndarray:
-        out = cv2.undistortPoints(pts.reshape(-1, 1, 2), self.k, self.dist, None, None, self.k,
-                                  (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12))
+        out = undistort_points(pts.reshape(-1, 1, 2), self.k, self.dist,
+                               (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12))
         return out.reshape(-1, 2)
 
     def _distort_exact(self, pts: np.ndarray) -> np.ndarray:

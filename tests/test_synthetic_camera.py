@@ -598,3 +598,26 @@ def test_an_exposure_change_renders_the_cycle_again_at_the_new_setting(calibrati
         assert before.image.mean() == pytest.approx(old_images[camera.cache.slot(before.seq)].mean())
     finally:
         camera.close()
+
+
+def test_an_exposure_change_while_a_frame_is_being_rendered_ahead_never_hands_out_a_blank_frame(calibration, monkeypatch):
+    # the cache filler renders slot 0 (slowly here) when the reader asks for frame 0 at a new setting:
+    # the cache must not be swapped under the render, which would mark the new slot filled and leave it black
+    render = Renderer.render
+
+    def slow(self, *args, **kwargs):
+        out = render(self, *args, **kwargs)
+        time.sleep(0.2)
+        return out
+
+    monkeypatch.setattr(Renderer, "render", slow)
+    camera = SyntheticCamera(realtime_cfg(cache_mb=1.2), calibration, 2000)
+    camera.open()  # the filler starts on slot 0
+    try:
+        time.sleep(0.05)
+        camera.set_exposure(6000, 4.0)
+        frame = camera.read()
+        assert frame.image.mean() > 20, "a blank frame"
+        assert camera.cache.truths[camera.cache.slot(frame.seq)] is not None
+    finally:
+        camera.close()

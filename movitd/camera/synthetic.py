@@ -145,7 +145,10 @@ class SyntheticCamera:
 
     def _refill(self, setting: tuple[int, float]) -> None:
         """Drop the cache's frames and render them again at `setting`, ahead of the reader, in a thread."""
-        self.cache.invalidate(setting)
+        with self._lock:
+            # not while the filler renders a slot: it would mark the new buffers' slot filled with
+            # its render in the old ones (a black frame, seen once in a loaded test run)
+            self.cache.invalidate(setting)
         self._filler = threading.Thread(target=self._fill_ahead, args=(self.cache, self.cache.generation),
                                         name="synthetic-cache", daemon=True)
         self._filler.start()

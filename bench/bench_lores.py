@@ -10,7 +10,10 @@ as the ISP does (rows padded to a 1344-byte stride), in one run and one core:
 - the Y view movitd hands the detector vs. a copy of it (what the view saves per frame);
 - ArUco on the padded view vs. on a contiguous copy (the view costs the detector nothing);
 - full-frame ArUco vs. the half-size frame (what decimated acquisition buys: H1 already does it);
-- the cv2.resize that lores would replace: whole frame and one acquisition tile (what lores saves).
+- the cv2.resize that lores would replace: whole frame and one acquisition tile (what lores saves);
+- an acquisition tile decimated by 2, 3 and 4 (one resize, and by 4 also in two halvings as
+  search._decimate does it): the resize, ArUco on it with the decimated tiles' threshold setting,
+  and the configured ids found.
 
     taskset -c 0 python3 bench/bench_lores.py [--frames 12]
 """
@@ -32,7 +35,7 @@ from movitd.calibration import nominal_ov5647  # noqa: E402
 from movitd.camera import make_camera  # noqa: E402
 from movitd.vision.detect import MarkerDetector  # noqa: E402
 from movitd.vision.geometry import marker_set  # noqa: E402
-from movitd.vision.search import ACQUIRE_MAX_FACE_PX, ACQUIRE_MIN_FACE_PX, Search  # noqa: E402
+from movitd.vision.search import ACQUIRE_MAX_FACE_PX, ACQUIRE_MIN_FACE_PX, Search, _decimate  # noqa: E402
 
 SCENE = """\
 camera: {{backend: synthetic, mode: [1296, 972], fps: 40, exposure_us: 4000, gain: 2.0,
@@ -73,7 +76,8 @@ def main() -> int:
     search = Search(detector, cal.size)
     rows: dict[str, list[float]] = {k: [] for k in (
         "copy", "quads_view", "quads_copy", "quads_half", "resize_frame", "resize_band", "resize_band_even",
-        "quads_band_half")}
+        "quads_band_half", "tile_by2", "tile_by3", "tile_by4", "tile_by4_halvings", "quads_by2", "quads_by3", "quads_by4")}
+    tile_ids = {2: 0, 3: 0, 4: 0}
     found_full = found_half = 0
     frames = 0
     for seed in range(1, 1 + max(1, args.frames // 4)):
@@ -107,6 +111,16 @@ def main() -> int:
                     rows["resize_band_even"].append(timed(lambda: cv2.resize(
                         even, (even.shape[1] // 2, even.shape[0] // 2), interpolation=cv2.INTER_AREA))[0])
                     rows["quads_band_half"].append(timed(lambda: detector.quads(small, perim_half))[0])
+                    for d in (2, 3, 4):  # as the acquisition runs a decimated tile: its threshold setting
+                        cut = band[: band.shape[0] // d * d, : band.shape[1] // d * d]
+                        ms, small = timed(lambda: cv2.resize(cut, (cut.shape[1] // d, cut.shape[0] // d),
+                                                             interpolation=cv2.INTER_AREA))
+                        rows[f"tile_by{d}"].append(ms)
+                        ms, (q, i) = timed(lambda: detector.quads(small, (perim_full[0] / d, perim_full[1] / d),
+                                                                  "decimated"))
+                        rows[f"quads_by{d}"].append(ms)
+                        tile_ids[d] += len(i)
+                    rows["tile_by4_halvings"].append(timed(lambda: _decimate(band, 4))[0])
         finally:
             cam.close()
 
@@ -128,6 +142,10 @@ def main() -> int:
           f"{p50('resize_band'):.3f} | 1 |")
     print(f"| acquisition tile, resize of its even rows and columns (lores would save) | {p50('resize_band_even'):.3f} | 1 |")
     print(f"| acquisition tile: ArUco at half size | {p50('quads_band_half'):.2f} | 1 |")
+    for d, resize, quads in ((2, "tile_by2", "quads_by2"), (3, "tile_by3", "quads_by3"), (4, "tile_by4", "quads_by4")):
+        print(f"| acquisition tile decimated by {d} (its threshold setting): resize {p50(resize):.3f} + ArUco {p50(quads):.3f} ms, "
+              f"{tile_ids[d]} ids found over the tiles | {p50(resize) + p50(quads):.3f} | 1 |")
+    print(f"| acquisition tile by 4 in two halvings (search._decimate) | {p50('tile_by4_halvings'):.3f} | 1 |")
     band = p50("resize_band_even") + p50("quads_band_half")
     print(f"\nview vs padded-copy detector ratio {p50('quads_copy') / p50('quads_view'):.2f} "
           f"(1.0: the detector takes the strided view as it is)")

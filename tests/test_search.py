@@ -241,6 +241,18 @@ def test_decimation_takes_whole_cells_only():
     assert int(out[0, 0]) == (int(crop[0, 0]) + int(crop[0, 1]) + int(crop[1, 0]) + int(crop[1, 1]) + 2) // 4
 
 
+def test_decimation_by_four_is_a_four_by_four_box_in_two_halvings():
+    from movitd.vision.search import _decimate, _power_of_two
+    crop = np.random.default_rng(1).integers(0, 256, (403, 1298), dtype=np.uint8)
+    out = _decimate(crop, 4)
+    assert out.shape == (100, 324)
+    box = crop[:400, :1296].reshape(100, 4, 324, 4).mean(axis=(1, 3))
+    assert np.abs(out - box).max() <= 1.0  # two roundings
+    with pytest.raises(ValueError):
+        _decimate(crop, 3)  # by 3 INTER_AREA has no fast path: the callers round down (_power_of_two)
+    assert [_power_of_two(d) for d in (0.4, 1, 1.9, 2, 3.7, 4, 7, 8.5)] == [1, 1, 1, 2, 2, 4, 4, 8]
+
+
 def test_the_tracker_keeps_the_last_frames_detections_and_reference_pose_for_the_live_view():
     renderer, markers = scene(seed=0)
     tracker = Tracker(markers, "DICT_4X4_50", CAL)
@@ -322,3 +334,13 @@ def test_no_window_is_searched_for_a_face_predicted_partly_outside_the_frame(mon
         tracker.process(Frame(shifted, i, i * FRAME_NS, 4000, 2.0))
     assert predicted_out >= 5  # faces were predicted across the border
     assert not any(windowed)
+
+
+def test_a_window_cut_to_a_sliver_by_the_frame_edge_finds_nothing_and_loses_no_frame():
+    from movitd.vision.detect import MarkerDetector
+    from movitd.vision.search import Search, Window
+    gray = np.random.default_rng(2).integers(0, 256, (972, 1296), dtype=np.uint8)
+    search = Search(MarkerDetector("DICT_4X4_50", {0, 1}, CAL), CAL.size)
+    # big faces expected (decimated by 4), the window one row tall: an empty crop once decimated
+    assert search.find(gray, [Window(100, 971, 700, 972, 200.0, 200.0)], acquire=False) == []
+    assert search.find(gray, [Window(1295, 0, 1296, 600, 30.0, 30.0)], acquire=False) == []

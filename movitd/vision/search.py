@@ -37,7 +37,10 @@ SMALL_FACE_PX = 30.0  # windows with faces smaller than this keep both adaptive-
 PERIMETER_RANGE = (0.3, 1.5)  # candidate perimeters accepted, relative to 4x the predicted face side
 ACQUIRE_MIN_FACE_PX = 14.0  # smallest face (full-resolution px) the acquisition looks for
 ACQUIRE_DECIMATED_FACE_PX = 15.0  # decimate only while the smallest expected face stays this wide
-ACQUIRE_MAX_DECIMATE = 3
+# at most halved: a tile of the cluttered frames costs about the same at 2 as at 3 and finds a quarter
+# more of the markers in it (bench/bench_lores.py: 0.180 ms and 97 ids against 0.192 and 77; by 3 the
+# resize has no SIMD path, 0.098 ms against 0.014); at 4, 53 ids
+ACQUIRE_MAX_DECIMATE = 2
 ACQUIRE_MAX_FACE_PX = 400.0
 # tiles overlap by this much, so a face up to this size lies wholly in one of them (a limb's faces
 # at 1296x972 measured 30-66 px on the bench scene; the tiles are for limbs: the reference, larger, is
@@ -257,9 +260,13 @@ class Search:
 
     def _in_window(self, gray: np.ndarray, w: Window, thresholds: str = "window") -> tuple[np.ndarray, list[int], float]:
         crop = gray[w.y0:w.y1, w.x0:w.x1]
-        # an integer decimation (INTER_AREA's fast path: a box filter) down to WINDOW_FACE_PX faces,
-        # keeping the smallest face at MIN_SCALED_FACE_PX or more
-        d = int(min(w.face_max_px / WINDOW_FACE_PX, max(w.face_min_px, 1.0) / MIN_SCALED_FACE_PX))
+        if min(crop.shape) < max(PERIMETER_RANGE[0] * w.face_min_px, 2.0):
+            # a sliver (a window cut by the frame's edge) holds no face it could find; OpenCV would
+            # refuse to decimate an empty crop and lose the frame
+            return _NO_CORNERS, [], 1.0
+        # a decimation by a power of two (_decimate) down to WINDOW_FACE_PX faces, keeping the smallest
+        # face at MIN_SCALED_FACE_PX or more
+        d = _power_of_two(min(w.face_max_px / WINDOW_FACE_PX, max(w.face_min_px, 1.0) / MIN_SCALED_FACE_PX))
         scale = 1.0
         if d >= 2:
             scale = 1.0 / d
@@ -314,15 +321,27 @@ def _spans(length: int, count: int) -> list[tuple[int, int]]:
             for i in range(count)]
 
 
-def _decimate(crop: np.ndarray, d: int) -> np.ndarray:
-    """`crop` shrunk by the integer factor d (INTER_AREA: a d x d box filter).
+def _power_of_two(d: float) -> int:
+    """The largest power of two not above d (1 below 2): what _decimate takes."""
+    return 1 << max(int(d), 1).bit_length() - 1
 
-    Cut to whole d x d cells first: with a remainder row or column INTER_AREA leaves its integer
-    fast path for a generic one ~30x slower (0.71 against 0.02 ms on a third of the frame, bench/bench_lores.py).
-    The cells keep their places, so _to_frame's mapping is unchanged.
+
+def _decimate(crop: np.ndarray, d: int) -> np.ndarray:
+    """`crop` shrunk by d, a power of two, as a d x d box filter: halved (INTER_AREA by 2) that many times.
+
+    Halving is INTER_AREA's SIMD path: by 4 in two halvings 14 us against 71 us in one resize on a
+    tile of the frame, by 3 (no such path) 97 us against 13 by 2 (bench/bench_lores.py; OpenCV 4.11
+    and 5.1 alike). Cut to whole cells first: with a remainder row or column INTER_AREA leaves its
+    integer path for a generic one ~30x slower. The cells keep their places, so _to_frame's mapping
+    is unchanged (a d x d cell is the mean of its four halves' means, up to rounding).
     """
-    h, w = crop.shape[0] // d, crop.shape[1] // d
-    return cv2.resize(crop[:h * d, :w * d], (w, h), interpolation=cv2.INTER_AREA)
+    if d & (d - 1):
+        raise ValueError(f"decimation by {d}: a power of two only")
+    while d > 1:
+        h, w = crop.shape[0] // 2, crop.shape[1] // 2
+        crop = cv2.resize(crop[:h * 2, :w * 2], (w, h), interpolation=cv2.INTER_AREA)
+        d //= 2
+    return crop
 
 
 def _to_frame(quads: np.ndarray, scale: float, x0: int, y0: int) -> np.ndarray:

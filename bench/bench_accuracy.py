@@ -37,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_tracking import OUTLIER_MM, visible_objects  # noqa: E402
 from movitd import calibration, config  # noqa: E402
 from movitd.calibration import nominal_ov5647  # noqa: E402
+from movitd.camera import row_time_s  # noqa: E402
 from movitd.camera.base import Frame  # noqa: E402
 from movitd.pipeline import Tracker, TrackerOptions  # noqa: E402
 from movitd.sim.render import Renderer  # noqa: E402
@@ -98,10 +99,12 @@ def scene_config(scenario: str, seed: int, reference: str) -> config.Config:
     return cfg
 
 
-def _options(method: str, search: str, with_markers: bool = False) -> TrackerOptions:
+def _options(method: str, search: str, with_markers: bool = False, row_time: float | None = None) -> TrackerOptions:
+    """row_time: the camera's rolling shutter (camera.row_time_s): the renders' is a global shutter (0),
+    the real video's unknown (None)."""
     if method == "prototype":
         return TrackerOptions(method="prototype", with_markers=with_markers)
-    return TrackerOptions(method="movit", search=search, with_markers=with_markers)
+    return TrackerOptions(method="movit", search=search, with_markers=with_markers, row_time_s=row_time)
 
 
 def run_scenario(scenario: str, layout: str, seeds: int, frames: int, search: str) -> dict[str, Score]:
@@ -112,7 +115,8 @@ def run_scenario(scenario: str, layout: str, seeds: int, frames: int, search: st
         cal = nominal_ov5647(cfg.camera.mode)
         renderer = Renderer(cfg, cal)
         markers = marker_set(cfg.markers)
-        trackers = {m: Tracker(markers, cfg.markers.dictionary, cal, _options(m, search)) for m in METHODS}
+        trackers = {m: Tracker(markers, cfg.markers.dictionary, cal, _options(m, search, row_time=row_time_s(cfg)))
+                    for m in METHODS}
         for i in range(frames):
             t_s = i / cfg.camera.fps
             t_ns = int(t_s * 1e9)

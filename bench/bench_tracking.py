@@ -30,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from movitd import config  # noqa: E402
 from movitd.calibration import nominal_ov5647  # noqa: E402
+from movitd.camera import row_time_s  # noqa: E402
 from movitd.camera.base import Frame  # noqa: E402
 from movitd.pipeline import Tracker, TrackerOptions  # noqa: E402
 from movitd.sim.render import Renderer  # noqa: E402
@@ -113,7 +114,8 @@ def run(seeds: int, frames: int, speed: float, distances: list[float], exposure_
         cal = nominal_ov5647(cfg.camera.mode)
         renderer = Renderer(cfg, cal)
         markers = marker_set(cfg.markers)
-        trackers = {name: Tracker(markers, cfg.markers.dictionary, cal, TrackerOptions(method=name, search=search))
+        trackers = {name: Tracker(markers, cfg.markers.dictionary, cal,
+                                  TrackerOptions(method=name, search=search, row_time_s=row_time_s(cfg)))
                     for name in ("movitd", "prototype")}
         for i in range(frames):
             t_s = i / cfg.camera.fps

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 from . import calibration as calib
+from .camera import row_time_s
 from .camera.base import EndOfStream
 from .camera.images import ImageFolderCamera
 from .config import Config
@@ -53,7 +54,9 @@ def track(cfg: Config, source: Path, with_markers: bool = False,
         size = (frame.image.shape[1], frame.image.shape[0])
         cal = calib.for_camera(cfg.camera.calibration, size)  # the recording's own size
         tracker = Tracker(marker_set(cfg.markers), cfg.markers.dictionary, cal,
-                          TrackerOptions(with_markers=with_markers, blur_gamma=cfg.motion.blur_gamma))
+                          # the rolling shutter of the camera the config describes, which made the recording
+                          TrackerOptions(with_markers=with_markers, blur_gamma=cfg.motion.blur_gamma,
+                                         row_time_s=row_time_s(cfg) if cfg.camera.mode == size else None))
         while True:
             try:
                 yield tracker.process(frame)

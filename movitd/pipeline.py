@@ -51,6 +51,9 @@ class TrackerOptions:
     # the usual width and the code check, for all faces in one batch, no ArUco) before any window
     # search; False: a window with ArUco around every object (slower, the same accuracy)
     refind: bool = True
+    # the camera's rolling shutter, one row to the next (camera.row_time_s: 0 a global shutter, None
+    # unknown): the skew it gives a moving reference is in every sigma_mm
+    row_time_s: float | None = None
 
 
 class Tracker:
@@ -68,7 +71,8 @@ class Tracker:
         self.solver = PoseSolver(calibration.camera_matrix, method=options.method)
         self._floor_px = calibration_floor_px(calibration.rms_px)  # sigma_mm only, never a decision
         self.reference = ReferenceTracker(markers.reference, calibration.camera_matrix,
-                                          ReferenceOptions(floor_px=self._floor_px, rows=calibration.size[1]))
+                                          ReferenceOptions(floor_px=self._floor_px, rows=calibration.size[1],
+                                                           row_time_s=options.row_time_s))
         self._owner = owner  # marker id -> (object, face)
         self._tracks = {m.name: Track(turns=len(m.faces) > 1) for m in markers.objects}
         self._outlines = {m.name: Outline.of(m) for m in markers.objects}

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 from . import calibration as calib
 from . import config as config_mod
-from .camera import make_camera
+from .camera import make_camera, row_time_s
 from .capture import Capture, FrameQueue
 from .config import Config
 from .exposure import ExposurePlan, plan_exposure
@@ -154,7 +154,7 @@ class Service:
             log.warning("exposure: %s", warning)
         self.notifier = notifier if notifier is not None else Notifier(None, None)
         self.tracker = Tracker(self.markers, cfg.markers.dictionary, self.calibration,
-                               TrackerOptions(blur_gamma=cfg.motion.blur_gamma))
+                               TrackerOptions(blur_gamma=cfg.motion.blur_gamma, row_time_s=row_time_s(cfg)))
         self.camera = make_camera(cfg, self.calibration, self.exposure.exposure_us)
         self.camera.set_exposure(self.exposure.exposure_us, self.exposure.gain)  # the plan's gain, clipped
         # last: nothing opened before can fail; msg_seq goes on from the session a reload replaced

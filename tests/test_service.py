@@ -554,3 +554,11 @@ def test_a_tracker_failing_on_every_frame_logs_once_and_starves_the_watchdog(cap
     logged = [r for r in caplog.records if "could not be processed" in r.getMessage()]
     assert len(logged) == 1 and logged[0].exc_info is not None
     assert told == []
+
+
+def test_the_tracker_is_told_the_cameras_rolling_shutter():
+    # the reference's sigma allows for the skew of the camera's rolling shutter: none for the simulated
+    # camera, which renders a global shutter
+    base = "markers: {dictionary: DICT_4X4_50, reference: {id: 0, size_mm: 60}, bracelets: {}}\n"
+    service = Service(config.parse(base + "camera: {backend: synthetic}\n"))
+    assert service.tracker.reference.options.row_time_s == 0.0

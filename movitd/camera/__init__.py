@@ -6,7 +6,7 @@ from ..calibration import CameraCalibration
 from ..config import Config
 from .base import Camera, CameraError, EndOfStream, Frame
 
-__all__ = ["Camera", "CameraError", "EndOfStream", "Frame", "make_camera"]
+__all__ = ["Camera", "CameraError", "EndOfStream", "Frame", "make_camera", "row_time_s"]
 
 
 def make_camera(cfg: Config, calibration: CameraCalibration, exposure_us: int) -> Camera:
@@ -25,3 +25,22 @@ def make_camera(cfg: Config, calibration: CameraCalibration, exposure_us: int) -
         from .picam import PiCamera
         return PiCamera(cfg.camera, exposure_us)
     raise ValueError(f"unknown camera backend {backend!r}")
+
+
+def row_time_s(cfg: Config) -> float | None:
+    """The configured camera's rolling shutter: seconds from one row's exposure to the next's.
+
+    What the reference's uncertainty needs for the skew of a moving marker (vision/reference.py):
+    the OV5647's line time in its mode (camera/modes.py; 23.2 us at 1296x972, a readout of 22.6 ms);
+    0 for the simulated camera, which renders every row at one instant (a global shutter, so no skew
+    is there to allow for); None where it is unknown (a webcam, a recording of one), and the rows are
+    then taken to read out over the frame interval, as a streaming sensor nearly does.
+    """
+    backend = cfg.camera.backend
+    if backend == "synthetic":
+        return 0.0
+    if backend == "picamera2":
+        from .modes import find_mode
+        mode = find_mode(cfg.camera.mode)
+        return None if mode is None else mode.line_us * 1e-6
+    return None

@@ -46,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_tracking import OUTLIER_MM, Score, visible_objects  # noqa: E402
 from movitd import config  # noqa: E402
 from movitd.calibration import nominal_ov5647  # noqa: E402
-from movitd.camera import row_time_s  # noqa: E402
+from movitd.camera.modes import find_mode  # noqa: E402
 from movitd.camera.base import Frame  # noqa: E402
 from movitd.pipeline import Tracker, TrackerOptions  # noqa: E402
 from movitd.sim.render import Renderer  # noqa: E402
@@ -70,9 +70,11 @@ def scene(seed: int, size: tuple[int, int], gain: float, exposure_us: int, dista
                                     distance=distance, singles=singles))
     cal = nominal_ov5647(cfg.camera.mode)
     markers = marker_set(cfg.markers)
-    # row_time_s: the simulated camera's (a global shutter), as the daemon's tracker is told (camera.row_time_s)
+    # row_time_s: the robot's rolling shutter (the OV5647's line time in this mode), not the renders' global
+    # shutter: the cost is the daemon's on the robot, whose reference allows for that skew every frame
+    row_time = find_mode(size).line_us * 1e-6
     trackers = {m: Tracker(markers, cfg.markers.dictionary, cal,
-                           TrackerOptions(method="prototype" if m == "prototype" else "movit", row_time_s=row_time_s(cfg)))
+                           TrackerOptions(method="prototype" if m == "prototype" else "movit", row_time_s=row_time))
                 for m in METHODS}
     return cfg, cal, Renderer(cfg, cal), markers, trackers
 

@@ -201,3 +201,28 @@ def test_a_rolling_shutter_tilts_a_flat_marker_moving_sideways():
     du = (np.tile([500.0, 0.0], (4, 1)) * (uv[:, 1] - uv[:, 1].mean())[:, None] * 30e-6).ravel()
     step = np.linalg.lstsq(j, du, rcond=None)[0]
     assert np.allclose(np.abs(step), g, rtol=0.02, atol=1e-9)
+
+
+def test_the_kernels_sigmas_are_the_numpy_algebras(monkeypatch):
+    from movitd.vision import edges, uncertainty
+    if edges.compiled is None:
+        pytest.skip("vision/_kernels.c is not built here")
+    rng = np.random.default_rng(7)
+    faces = [np.concatenate([f.corners for f in BRACELET.faces[:k]]) for k in (1, 2, 3, 1)]
+    poses = [Pose(rot(rng.normal(size=3), rng.uniform(20, 80)), np.array([rng.uniform(-150, 150),
+                                                                         rng.uniform(-100, 100), rng.uniform(350, 600)]))
+             for _ in faces]
+    infos = [projection_jacobian(c, p, K).T @ projection_jacobian(c, p, K) for c, p in zip(faces, poses)]
+    ref = Pose(rot([0.2, 1, 0.1], 160), np.array([10.0, 20.0, 420.0]))
+    a = rng.normal(size=(6, 6)) * np.array([0.004] * 3 + [0.5] * 3)[:, None]  # rad, mm
+    ref_cov = a @ a.T  # correlated, as a filtered reference's
+    sigma_px = [0.08, 0.12, 0.3, 0.05]
+    kernel = uncertainty.object_sigmas_mm(faces, poses, sigma_px, ref, ref_cov, K, infos)
+    monkeypatch.setattr(uncertainty, "compiled", None)
+    numpy = uncertainty.object_sigmas_mm(faces, poses, sigma_px, ref, ref_cov, K, infos)
+    assert np.all(numpy > 0.1)
+    np.testing.assert_allclose(kernel, numpy, rtol=1e-9)
+    # a singular fit (a face seen edge-on pins nothing across it): the kernel declines, numpy's pseudo-inverse answers
+    monkeypatch.setattr(uncertainty, "compiled", edges.compiled)
+    flat = [np.zeros((6, 6))] + infos[1:]
+    assert np.all(np.isfinite(uncertainty.object_sigmas_mm(faces, poses, sigma_px, ref, ref_cov, K, flat)))

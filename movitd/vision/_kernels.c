@@ -1271,6 +1271,101 @@ static PyObject *ippe_square(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* sigmas68(info, sigma2, t, ref_R, ref_t, ref_cov, z68, out): uncertainty.object_sigmas_mm for m
+ * objects in one call: each fit's translation covariance sigma² (JᵀJ)⁻¹[3:, 3:], carried into the
+ * reference frame with the reference's own covariance (uncertainty._in_reference), and the radius
+ * holding 68 % of it (uncertainty.radii68; z68 its normal quantile). False when an information
+ * matrix is singular (the caller's numpy path then takes the pseudo-inverse). */
+static PyObject *sigmas68(PyObject *self, PyObject *args)
+{
+    PyObject *o[7];
+    double z68;
+    if (!PyArg_ParseTuple(args, "OOOOOOdO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &z68, &o[6]))
+        return NULL;
+    Py_buffer v[7];
+    int writable[7] = {0, 0, 0, 0, 0, 0, 1};
+    if (!get_all(o, v, writable, 7))
+        return NULL;
+    Py_ssize_t m = v[6].len / 8;
+    const Py_ssize_t bytes[7] = {288 * m, 8 * m, 24 * m, 72, 24, 288, 8 * m};
+    if (!check_sizes(v, bytes, 7, "sigmas68: info (m, 6, 6), sigma2 (m,), t (m, 3), ref R, t, cov, out (m,)")) {
+        release_all(v, 7);
+        return NULL;
+    }
+    const double *info = (const double *)v[0].buf, *s2 = (const double *)v[1].buf, *t = (const double *)v[2].buf;
+    const double *R = (const double *)v[3].buf, *rt = (const double *)v[4].buf, *rc = (const double *)v[5].buf;
+    double *out = (double *)v[6].buf;
+    int ok = 1;
+    for (Py_ssize_t i = 0; i < m && ok; i++) {
+        /* the translation block of the inverse: three solves against e3, e4, e5 */
+        double ct[9];
+        for (int c = 0; c < 3 && ok; c++) {
+            double A[36], b[6] = {0, 0, 0, 0, 0, 0};
+            memcpy(A, info + 36 * i, sizeof A);
+            b[3 + c] = 1.0;
+            ok = solve6(A, b);
+            for (int r = 0; r < 3; r++)
+                ct[3 * r + c] = s2[i] * b[3 + r];
+        }
+        if (!ok)
+            break;
+        /* p_ref = Rᵀ (p - t_ref); a = [[p_ref]x, -Rᵀ] (3 x 6) */
+        double d[3] = {t[3 * i] - rt[0], t[3 * i + 1] - rt[1], t[3 * i + 2] - rt[2]}, p[3];
+        for (int j = 0; j < 3; j++)
+            p[j] = d[0] * R[j] + d[1] * R[3 + j] + d[2] * R[6 + j];
+        double a[18] = {0, -p[2], p[1], -R[0], -R[3], -R[6],
+                        p[2], 0, -p[0], -R[1], -R[4], -R[7],
+                        -p[1], p[0], 0, -R[2], -R[5], -R[8]};
+        double c[9], tmp[18];
+        /* Rᵀ ct R */
+        for (int r = 0; r < 3; r++)
+            for (int k = 0; k < 3; k++) {
+                double acc = 0.0;
+                for (int l = 0; l < 3; l++)
+                    acc += ct[3 * r + l] * R[3 * l + k];
+                tmp[3 * r + k] = acc;  /* ct R */
+            }
+        for (int r = 0; r < 3; r++)
+            for (int k = 0; k < 3; k++) {
+                double acc = 0.0;
+                for (int l = 0; l < 3; l++)
+                    acc += R[3 * l + r] * tmp[3 * l + k];
+                c[3 * r + k] = acc;
+            }
+        /* + a rc aᵀ */
+        for (int r = 0; r < 3; r++)
+            for (int k = 0; k < 6; k++) {
+                double acc = 0.0;
+                for (int l = 0; l < 6; l++)
+                    acc += a[6 * r + l] * rc[6 * l + k];
+                tmp[6 * r + k] = acc;
+            }
+        for (int r = 0; r < 3; r++)
+            for (int k = 0; k < 3; k++) {
+                double acc = 0.0;
+                for (int l = 0; l < 6; l++)
+                    acc += tmp[6 * r + l] * a[6 * k + l];
+                c[3 * r + k] += acc;
+            }
+        /* |e|² = Σ λ z²: its mean and variance from the trace and the (symmetrized) squared entries */
+        double s1 = c[0] + c[4] + c[8], sq = 0.0;
+        for (int r = 0; r < 3; r++)
+            for (int k = 0; k < 3; k++) {
+                double e = 0.5 * (c[3 * r + k] + c[3 * k + r]);
+                sq += e * e;
+            }
+        if (!(s1 > 0.0) || !(sq > 0.0)) {
+            out[i] = 0.0;
+            continue;
+        }
+        double scale = sq / s1, dof = s1 * s1 / sq, h = 2.0 / (9.0 * dof);
+        double w = 1.0 - h + z68 * sqrt(h), q = dof * w * w * w;
+        out[i] = sqrt(scale * (q > 0.0 ? q : 0.0));
+    }
+    release_all(v, 7);
+    return PyBool_FromLong(ok);
+}
+
 static PyMethodDef methods[] = {
     {"refine_pass", refine_pass, METH_VARARGS, "One edge pass of MarkerDetector.track (see vision/edges.py)."},
     {"track_passes", track_passes, METH_VARARGS, "MarkerDetector.track's edge passes and checks (see vision/detect.py)."},
@@ -1281,6 +1376,7 @@ static PyMethodDef methods[] = {
     {"code", code, METH_VARARGS, "MarkerDetector.code_matches for known ids (see vision/detect.py)."},
     {"measure", measure, METH_VARARGS, "Edge points and their usability along quads' edges (see vision/edges.py)."},
     {"fit", fit, METH_VARARGS, "Lines through edge points with one round of outlier rejection (see vision/edges.py)."},
+    {"sigmas68", sigmas68, METH_VARARGS, "object_sigmas_mm's covariance algebra and 68 % radius (see vision/uncertainty.py)."},
     {NULL, NULL, 0, NULL},
 };
 

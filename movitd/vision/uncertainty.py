@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from .edges import compiled
 from .geometry import Pose
 
 P68_Z = 0.46770  # standard normal quantile of 0.68
@@ -202,7 +203,16 @@ def object_sigmas_mm(corners: list[np.ndarray], poses: list[Pose], sigma_px: lis
         info = np.array(infos)
     else:
         info = _information(corners, poses, t, k)
-    cov_t = covariance_of(info, np.asarray(sigma_px, dtype=np.float64))[:, 3:, 3:]
+    sigma2 = np.square(np.asarray(sigma_px, dtype=np.float64))
+    if compiled is not None:
+        # the same algebra in one call (~10 us for a frame's limbs against ~150 in numpy's calls);
+        # False: an information matrix is singular, which the pseudo-inverse below handles
+        out = np.empty(len(poses))
+        if compiled.sigmas68(info, sigma2, t, np.ascontiguousarray(ref.R, np.float64),
+                             np.ascontiguousarray(ref.t, np.float64), np.ascontiguousarray(ref_cov, np.float64),
+                             P68_Z, out):
+            return out
+    cov_t = covariance_of(info, np.sqrt(sigma2))[:, 3:, 3:]
     return radii68(_in_reference(ref, ref_cov, t, cov_t))
 
 
@@ -219,10 +229,13 @@ def _information(corners: list[np.ndarray], poses: list[Pose], t: np.ndarray, k:
 
 
 def radii68(cov: np.ndarray) -> np.ndarray:
-    """radius68 of each covariance in a stack (m, 3, 3) (a zero covariance: radius 0)."""
-    lam = np.clip(np.linalg.eigvalsh(0.5 * (cov + cov.transpose(0, 2, 1))), 0.0, None)
-    s1, s2 = lam.sum(axis=1), (lam ** 2).sum(axis=1)
-    ok = s1 > 0.0
+    """radius68 of each covariance in a stack (m, 3, 3) (a zero covariance: radius 0).
+
+    Σλ and Σλ² are the trace and the sum of the squared entries (of the symmetrized matrix): no
+    eigenvalues needed."""
+    sym = 0.5 * (cov + cov.transpose(0, 2, 1))
+    s1, s2 = np.trace(sym, axis1=1, axis2=2), (sym * sym).sum(axis=(1, 2))
+    ok = (s1 > 0.0) & (s2 > 0.0)
     s1s, s2s = np.where(ok, s1, 1.0), np.where(ok, s2, 1.0)
     scale, dof = s2s / s1s, s1s * s1s / s2s
     h = 2.0 / (9.0 * dof)

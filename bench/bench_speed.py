@@ -60,7 +60,8 @@ markers:
   reference: {{id: 0, size_mm: 60}}
 {singles}"""
 METHODS = ("movitd", "numpy", "prototype")  # numpy: movitd with its compiled kernel (vision/_kernels.c) switched off
-KERNEL_MODULES = ("movitd.vision.edges", "movitd.vision.detect", "movitd.vision.pose", "movitd.vision.uncertainty")
+KERNEL_MODULES = ("movitd.vision.edges", "movitd.vision.detect", "movitd.vision.pose", "movitd.vision.search",
+                  "movitd.vision.uncertainty")
 PI3_FACTORS = (10.0, 20.0)  # issue #7: a Pi 3 core is ~10-20x slower than a current x86 core for this work
 FPS = 40.0
 

@@ -189,7 +189,8 @@ class Tracker:
                 shown = [f.id for f in model.faces if f.id in seen]
                 if len(shown) >= 2 and not any(i in static for i in shown):
                     continue
-            new_ids, new_corners = facing_faces(self._outlines[model.name], p[0], p[1], k, dist, FACING_DEG)
+            new_ids, new_corners = facing_faces(self._outlines[model.name], p[0], p[1], k, dist, FACING_DEG,
+                                                self.detector.lens)
             for j, i in enumerate(new_ids):
                 if i not in self._corners:  # turning into view
                     ids.append(i)

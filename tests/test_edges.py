@@ -8,7 +8,7 @@ import pytest
 
 from movitd.calibration import nominal_ov5647, undistort_points
 from movitd.sim.render import Optics, Sensor, render_single_marker
-from movitd.vision import detect, edges, pose, uncertainty
+from movitd.vision import detect, edges, pose, search, uncertainty
 from movitd.vision.detect import MarkerDetector
 from movitd.vision.geometry import Pose
 
@@ -19,7 +19,7 @@ needs_kernel = pytest.mark.skipif(edges.compiled is None, reason="vision/_kernel
 @pytest.fixture
 def numpy_only(monkeypatch):
     """The numpy arithmetic, as on a machine where the kernel was not built."""
-    for module in (edges, detect, pose, uncertainty):
+    for module in (edges, detect, pose, search, uncertainty):
         monkeypatch.setattr(module, "compiled", None)
 
 

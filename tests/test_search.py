@@ -344,3 +344,27 @@ def test_a_window_cut_to_a_sliver_by_the_frame_edge_finds_nothing_and_loses_no_f
     # big faces expected (decimated by 4), the window one row tall: an empty crop once decimated
     assert search.find(gray, [Window(100, 971, 700, 972, 200.0, 200.0)], acquire=False) == []
     assert search.find(gray, [Window(1295, 0, 1296, 600, 30.0, 30.0)], acquire=False) == []
+
+
+def test_the_kernels_facing_faces_are_numpys_within_the_lens_tables_accuracy(monkeypatch):
+    import cv2
+    from movitd.vision import edges, search
+    from movitd.vision.geometry import Pose, bracelet_model
+    if edges.compiled is None:
+        pytest.skip("vision/_kernels.c is not built here")
+    outline = search.Outline.of(bracelet_model("w", (1, 2, 3, 4, 5), 32))
+    lens = edges.LensMap(CAL.camera_matrix, CAL.dist_coeffs, CAL.size)
+    rng = np.random.default_rng(5)
+    shown = 0
+    for _ in range(200):
+        R = cv2.Rodrigues(rng.normal(size=3))[0]
+        t = np.array([rng.uniform(-250, 250), rng.uniform(-180, 180), rng.uniform(300, 700)])
+        ids, uv = search.facing_faces(outline, R, t, CAL.camera_matrix, CAL.dist_coeffs, 70.0, lens)
+        with monkeypatch.context() as m:
+            m.setattr(search, "compiled", None)
+            ids_np, uv_np = search.facing_faces(outline, R, t, CAL.camera_matrix, CAL.dist_coeffs, 70.0, lens)
+        assert ids == ids_np
+        inside = ((uv_np >= 0) & (uv_np < CAL.size)).all(axis=(1, 2))
+        assert np.abs(uv - uv_np)[inside].max(initial=0.0) < 0.005
+        shown += len(ids)
+    assert shown > 200

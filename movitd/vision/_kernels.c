@@ -1366,6 +1366,65 @@ static PyObject *sigmas68(PyObject *self, PyObject *args)
     return PyBool_FromLong(ok);
 }
 
+/* facing(centres, normals, corners, R, t, cos_min, k, to_image, pad, step, out_uv, out_facing):
+ * search.facing_faces for one object at pose (R, t): which of its n faces turn toward the camera
+ * (the cosine between the outward normal and the line of sight above cos_min, the centre in
+ * front) and their corners in the image (pinhole, then the lens's to_image table: the detector's
+ * own distortion, < 0.002 px from cv2.projectPoints inside the frame). Returns how many face. */
+static PyObject *facing(PyObject *self, PyObject *args)
+{
+    PyObject *o[9], *o_table;
+    double cos_min, pad, step;
+    if (!PyArg_ParseTuple(args, "OOOOOdOOddOO", &o[0], &o[1], &o[2], &o[3], &o[4], &cos_min, &o[5], &o_table,
+                          &pad, &step, &o[6], &o[7]))
+        return NULL;
+    Py_buffer v[8], vt;
+    int writable[8] = {0, 0, 0, 0, 0, 0, 1, 1};
+    if (!get_all(o, v, writable, 8))
+        return NULL;
+    Py_ssize_t n = v[7].len;
+    const Py_ssize_t bytes[8] = {24 * n, 24 * n, 96 * n, 72, 24, 32, 64 * n, n};
+    Lens lens;
+    int has = 0;
+    if (!check_sizes(v, bytes, 8, "facing: centres, normals (n, 3), corners (n, 4, 3), R, t, k, out_uv (n, 4, 2), "
+                                  "out_facing (n,) uint8")
+        || (has = get_lens(o_table, pad, step, &vt, &lens)) < 0) {
+        release_all(v, 8);
+        return NULL;
+    }
+    const double *C = (const double *)v[0].buf, *N = (const double *)v[1].buf, *X = (const double *)v[2].buf;
+    const double *R = (const double *)v[3].buf, *t = (const double *)v[4].buf, *k = (const double *)v[5].buf;
+    double *uv = (double *)v[6].buf;
+    unsigned char *out = (unsigned char *)v[7].buf;
+    long count = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double c[3], m[3];
+        for (int r = 0; r < 3; r++) {
+            c[r] = R[3 * r] * C[3 * i] + R[3 * r + 1] * C[3 * i + 1] + R[3 * r + 2] * C[3 * i + 2] + t[r];
+            m[r] = R[3 * r] * N[3 * i] + R[3 * r + 1] * N[3 * i + 1] + R[3 * r + 2] * N[3 * i + 2];
+        }
+        double dist = sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]);
+        out[i] = dist > 0.0 && -(m[0] * c[0] + m[1] * c[1] + m[2] * c[2]) / dist > cos_min && c[2] > 1.0;
+        if (!out[i])
+            continue;
+        count++;
+        for (int j = 0; j < 4; j++) {
+            const double *x = X + 12 * i + 3 * j;
+            double p[3];
+            for (int r = 0; r < 3; r++)
+                p[r] = R[3 * r] * x[0] + R[3 * r + 1] * x[1] + R[3 * r + 2] * x[2] + t[r];
+            double *q = uv + 8 * i + 2 * j;
+            q[0] = k[0] * p[0] / p[2] + k[2];
+            q[1] = k[1] * p[1] / p[2] + k[3];
+        }
+        lens_points(&lens, uv + 8 * i, 4);
+    }
+    if (has)
+        PyBuffer_Release(&vt);
+    release_all(v, 8);
+    return PyLong_FromLong(count);
+}
+
 static PyMethodDef methods[] = {
     {"refine_pass", refine_pass, METH_VARARGS, "One edge pass of MarkerDetector.track (see vision/edges.py)."},
     {"track_passes", track_passes, METH_VARARGS, "MarkerDetector.track's edge passes and checks (see vision/detect.py)."},
@@ -1376,6 +1435,7 @@ static PyMethodDef methods[] = {
     {"code", code, METH_VARARGS, "MarkerDetector.code_matches for known ids (see vision/detect.py)."},
     {"measure", measure, METH_VARARGS, "Edge points and their usability along quads' edges (see vision/edges.py)."},
     {"fit", fit, METH_VARARGS, "Lines through edge points with one round of outlier rejection (see vision/edges.py)."},
+    {"facing", facing, METH_VARARGS, "The faces of an object turned toward the camera and their image corners (see vision/search.py)."},
     {"sigmas68", sigmas68, METH_VARARGS, "object_sigmas_mm's covariance algebra and 68 % radius (see vision/uncertainty.py)."},
     {NULL, NULL, 0, NULL},
 };

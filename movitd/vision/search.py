@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from .detect import Detection, MarkerDetector
+from .edges import FOCAL_CENTRE, LensMap, compiled
 from .geometry import RigidModel
 
 WINDOW_FACE_PX = 40.0  # windows are scaled down so that their largest face is about this wide
@@ -129,13 +130,27 @@ def object_window(outline: Outline, R: np.ndarray, t: np.ndarray, camera_matrix:
 
 
 def facing_faces(outline: Outline, R: np.ndarray, t, camera_matrix: np.ndarray, dist_coeffs: np.ndarray,
-                 max_view_deg: float) -> tuple[list[int], np.ndarray]:
-    """Ids and image corners (m, 4, 2) of the faces turned toward the camera (within max_view_deg) at pose (R, t)."""
+                 max_view_deg: float, lens: LensMap | None = None) -> tuple[list[int], np.ndarray]:
+    """Ids and image corners (m, 4, 2) of the faces turned toward the camera (within max_view_deg) at pose (R, t).
+
+    With `lens` (the detector's tables for this camera) and the kernel, in one call through the
+    lens's to_image table (~3 us against ~45 in numpy's calls and projectPoints; the same corners
+    within 0.005 px inside the frame, tests/test_search.py)."""
     t = np.asarray(t, dtype=np.float64)
+    cos_min = math.cos(math.radians(max_view_deg))
+    if compiled is not None and lens is not None and camera_matrix[0, 1] == 0.0:
+        n = len(outline.ids)
+        uv, mask = np.empty((n, 4, 2)), np.empty(n, np.uint8)
+        if not compiled.facing(outline.centres, outline.normals, outline.corners, np.ascontiguousarray(R, np.float64),
+                               t, cos_min, camera_matrix.take(FOCAL_CENTRE), None if lens.identity else lens.to_image,
+                               lens.pad, float(lens.step), uv, mask):
+            return [], _NO_CORNERS
+        facing = np.flatnonzero(mask)
+        return [outline.ids[i] for i in facing], uv[facing]
     centres = outline.centres @ R.T + t
     normals = outline.normals @ R.T
     cos = -(normals * centres).sum(axis=1) / np.sqrt((centres * centres).sum(axis=1))
-    facing = np.flatnonzero((cos > np.cos(np.radians(max_view_deg))) & (centres[:, 2] > 1.0))
+    facing = np.flatnonzero((cos > cos_min) & (centres[:, 2] > 1.0))
     if not len(facing):
         return [], _NO_CORNERS
     cam = outline.corners.reshape(-1, 4, 3)[facing].reshape(-1, 3) @ R.T + t

@@ -226,3 +226,19 @@ def test_the_kernels_sigmas_are_the_numpy_algebras(monkeypatch):
     monkeypatch.setattr(uncertainty, "compiled", edges.compiled)
     flat = [np.zeros((6, 6))] + infos[1:]
     assert np.all(np.isfinite(uncertainty.object_sigmas_mm(faces, poses, sigma_px, ref, ref_cov, K, flat)))
+
+
+def test_the_kernels_shear_step_is_the_difference_of_the_two_refines(monkeypatch):
+    from movitd.vision import edges, reference
+    if edges.compiled is None:
+        pytest.skip("vision/_kernels.c is not built here")
+    rng = np.random.default_rng(11)
+    obj = np.concatenate([f.corners for f in BRACELET.faces[:2]])
+    img = project(obj, POSE) + rng.normal(0, 0.1, (len(obj), 2))  # noisy: the pose is not the fit's optimum
+    rows = img[:, 1]
+    velocity = np.tile([700.0, -300.0], (len(obj), 1))
+    kernel = reference.rolling_shutter_covariance(obj, img, POSE, K, rows, velocity, 25e-6)
+    monkeypatch.setattr(reference, "compiled", None)
+    refines = reference.rolling_shutter_covariance(obj, img, POSE, K, rows, velocity, 25e-6)
+    assert np.sqrt(np.diag(refines))[:3].max() > 1e-4
+    np.testing.assert_allclose(np.sqrt(np.diag(kernel)), np.sqrt(np.diag(refines)), rtol=0.02)

@@ -48,6 +48,7 @@ import cv2
 import numpy as np
 
 from .detect import Detection
+from .edges import FOCAL_CENTRE, compiled
 from .geometry import Pose, RigidModel
 from .pose import FULL_LM, IPPE_SEED_LM, angle_deg, face_to_object, ippe_candidates, refine_lm, rotation_of, rvec_of, view_angle_deg
 from .uncertainty import DEFAULT_SIGMA_PX, CornerNoise, corner_sigma_px, covariance_of
@@ -440,6 +441,13 @@ def rolling_shutter_covariance(obj: np.ndarray, img: np.ndarray, pose: Pose, k: 
     """
     rows = np.asarray(rows_px, dtype=np.float64)
     shear = np.asarray(velocity_px_s, dtype=np.float64) * ((rows - rows.mean()) * row_time_s)[:, None]
+    if compiled is not None and k[0, 1] == 0.0:
+        # the two steps' difference itself, (JᵀJ)⁻¹ Jᵀ shear, in one call (~5 us against ~90 for the two refines)
+        g = np.empty(6)
+        if compiled.shear_step(np.ascontiguousarray(obj, np.float64), np.ascontiguousarray(img, np.float64), shear,
+                               k.take(FOCAL_CENTRE), np.ascontiguousarray(pose.R, np.float64),
+                               np.ascontiguousarray(pose.t, np.float64), g):
+            return np.outer(g, g)
     base, _ = refine_lm(obj, img, k, pose, ONE_STEP)
     moved, _ = refine_lm(obj, img + shear, k, pose, ONE_STEP)
     g = np.concatenate([rvec_of(base.R.T @ moved.R), moved.t - base.t])

@@ -265,3 +265,37 @@ def test_a_global_shutter_adds_no_skew_to_a_moving_references_covariance():
     assert row_time_s(config_mod.parse(text % "synthetic")) == 0.0
     assert row_time_s(config_mod.parse(text % "picamera2")) == pytest.approx(23.2e-6, rel=0.01)  # 1296x972
     assert row_time_s(config_mod.parse(text % "opencv")) is None
+
+
+def test_the_kernels_filter_step_is_the_numpy_step(monkeypatch):
+    # a reference turning and sliding with jerks (so the innovations' lag terms come in), noisy
+    # corners, run through the filter with the kernel's step and with numpy's: the same poses and covariances
+    from movitd.vision import edges, reference
+    if edges.compiled is None:
+        pytest.skip("vision/_kernels.c is not built here")
+    model = single_model("reference", "reference", 0, 60.0)
+
+    def run():
+        rng = np.random.default_rng(9)
+        tracker = ReferenceTracker(model, K, ReferenceOptions(row_time_s=0.0))
+        out = []
+        for i in range(40):
+            jerk = 3.0 if i % 9 == 4 else 0.0
+            R = cv2.Rodrigues(np.array([0.01 * i + 0.02 * jerk, -0.004 * i, 0.02 * i]))[0] @ tilted(25, 0.0, 450).R
+            pose = Pose(R, np.array([-40.0 + 3.0 * i + jerk, 10.0 - 1.5 * i, 450.0 + 2.0 * jerk]))
+            est = tracker.update(detections(model, pose, 0.08, rng), i * FRAME_NS)
+            out.append((est.pose.R.copy(), est.pose.t.copy(), est.cov.copy()))
+        return out
+
+    kernel = run()
+    monkeypatch.setattr(reference, "compiled", None)
+    psd = reference._psd_part
+    lagged = []
+    monkeypatch.setattr(reference, "_psd_part", lambda m: lagged.append(psd(m)) or lagged[-1])
+    numpy = run()
+    for (Rk, tk, ck), (Rn, tn, cn) in zip(kernel, numpy):
+        np.testing.assert_allclose(Rk, Rn, atol=1e-12)
+        np.testing.assert_allclose(tk, tn, atol=1e-9)
+        np.testing.assert_allclose(ck, cn, rtol=1e-7, atol=1e-15)
+    # the jerks made the innovations exceed the model: the lag terms were added, and agree too
+    assert sum(x is not None for x in lagged) >= 10

@@ -1467,6 +1467,180 @@ static PyObject *shear_step(PyObject *self, PyObject *args)
     return PyBool_FromLong(ok);
 }
 
+static void mat3_mul(const double *A, const double *B, double *C)
+{
+    for (int r = 0; r < 3; r++)
+        for (int c = 0; c < 3; c++)
+            C[3 * r + c] = A[3 * r] * B[c] + A[3 * r + 1] * B[3 + c] + A[3 * r + 2] * B[6 + c];
+}
+
+static void rotation_log(const double *R, double *w)
+{
+    /* the rotation vector of R (cv2.Rodrigues' inverse direction) */
+    double c = 0.5 * (R[0] + R[4] + R[8] - 1.0);
+    double v[3] = {0.5 * (R[7] - R[5]), 0.5 * (R[2] - R[6]), 0.5 * (R[3] - R[1])};  /* sin(th) axis */
+    double s = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    c = c > 1.0 ? 1.0 : (c < -1.0 ? -1.0 : c);
+    double th = atan2(s, c);
+    if (s > 1e-7) {
+        for (int i = 0; i < 3; i++) w[i] = v[i] * (th / s);
+        return;
+    }
+    if (c > 0.0) {  /* near the identity: th ~ s */
+        for (int i = 0; i < 3; i++) w[i] = v[i];
+        return;
+    }
+    /* near a half turn: the axis from (R + I) / 2 = axis axisᵀ, its largest column */
+    int j = R[0] >= R[4] && R[0] >= R[8] ? 0 : (R[4] >= R[8] ? 1 : 2);
+    double a[3];
+    for (int i = 0; i < 3; i++) a[i] = 0.5 * (R[3 * i + j] + (i == j));
+    double n = sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
+    for (int i = 0; i < 3; i++) w[i] = a[i] / n * th;
+}
+
+static void alpha_beta(double index, double *alpha, double *beta)
+{
+    /* reference._alpha_beta: a constant-velocity Kalman filter's steady-state gains (Kalata) */
+    double r = (4.0 + index - sqrt(8.0 * index + index * index)) / 4.0;
+    *alpha = 1.0 - r * r;
+    *beta = 2.0 * (2.0 - *alpha) - 4.0 * sqrt(1.0 - *alpha);
+}
+
+static int psd_part(const double *M, double *out)
+{
+    /* reference._psd_part: the positive semi-definite part of the symmetric part of a 3x3 matrix
+     * (negative eigenvalues set to 0), by Jacobi rotations; 0 when it is zero (M negative semi-definite) */
+    double A[9], V[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+    for (int r = 0; r < 3; r++)
+        for (int c = 0; c < 3; c++)
+            A[3 * r + c] = 0.5 * (M[3 * r + c] + M[3 * c + r]);
+    for (int sweep = 0; sweep < 30; sweep++) {
+        double off = A[1] * A[1] + A[2] * A[2] + A[5] * A[5];
+        if (off < 1e-30 * (A[0] * A[0] + A[4] * A[4] + A[8] * A[8]) || off == 0.0)
+            break;
+        for (int p = 0; p < 2; p++)
+            for (int q = p + 1; q < 3; q++) {
+                double apq = A[3 * p + q];
+                if (apq == 0.0) continue;
+                double theta = (A[3 * q + q] - A[3 * p + p]) / (2.0 * apq);
+                double t = (theta >= 0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
+                double c = 1.0 / sqrt(t * t + 1.0), s = t * c;
+                for (int k = 0; k < 3; k++) {  /* A <- Jᵀ A J */
+                    double akp = A[3 * k + p], akq = A[3 * k + q];
+                    A[3 * k + p] = c * akp - s * akq;
+                    A[3 * k + q] = s * akp + c * akq;
+                }
+                for (int k = 0; k < 3; k++) {
+                    double apk = A[3 * p + k], aqk = A[3 * q + k];
+                    A[3 * p + k] = c * apk - s * aqk;
+                    A[3 * q + k] = s * apk + c * aqk;
+                }
+                for (int k = 0; k < 3; k++) {
+                    double vkp = V[3 * k + p], vkq = V[3 * k + q];
+                    V[3 * k + p] = c * vkp - s * vkq;
+                    V[3 * k + q] = s * vkp + c * vkq;
+                }
+            }
+    }
+    double lam[3] = {A[0] > 0.0 ? A[0] : 0.0, A[4] > 0.0 ? A[4] : 0.0, A[8] > 0.0 ? A[8] : 0.0};
+    if (lam[0] == 0.0 && lam[1] == 0.0 && lam[2] == 0.0)
+        return 0;
+    for (int r = 0; r < 3; r++)
+        for (int c = 0; c < 3; c++)
+            out[3 * r + c] = V[3 * r] * lam[0] * V[3 * c] + V[3 * r + 1] * lam[1] * V[3 * c + 1]
+                             + V[3 * r + 2] * lam[2] * V[3 * c + 2];
+    return 1;
+}
+
+/* smooth_step(motion (18: R, t, omega, v), dt, R, t, cov (6,6), gains (turn_accel rad/s², accel mm/s², keep),
+ *             innovations (19: weight, turn turnᵀ, shift shiftᵀ) in/out, out_motion (18), filtered (6,6),
+ *             reported (6,6)): ReferenceTracker._smooth's step once the filter runs (see vision/reference.py) */
+static PyObject *smooth_step(PyObject *self, PyObject *args)
+{
+    PyObject *o[9];
+    double dt;
+    if (!PyArg_ParseTuple(args, "OdOOOOOOOO", &o[0], &dt, &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8]))
+        return NULL;
+    Py_buffer v[9];
+    int writable[9] = {0, 0, 0, 0, 0, 1, 1, 1, 1};
+    if (!get_all(o, v, writable, 9))
+        return NULL;
+    const Py_ssize_t bytes[9] = {144, 72, 24, 288, 24, 152, 144, 288, 288};
+    if (!check_sizes(v, bytes, 9, "smooth_step: motion (18,), R, t, cov (6, 6), gains (3,), innovations (19,), "
+                                  "out_motion (18,), filtered, reported (6, 6)")) {
+        release_all(v, 9);
+        return NULL;
+    }
+    const double *m = (const double *)v[0].buf, *PR = (const double *)v[1].buf, *pt = (const double *)v[2].buf;
+    const double *cov = (const double *)v[3].buf, *gains = (const double *)v[4].buf;
+    double *inn = (double *)v[5].buf, *om = (double *)v[6].buf, *filt = (double *)v[7].buf, *rep = (double *)v[8].buf;
+    const double *mR = m, *mt = m + 9, *mw = m + 12, *mv = m + 15;
+    double w[3] = {mw[0] * dt, mw[1] * dt, mw[2] * dt}, E[9], r_pred[9], t_pred[3], turn[3], shift[3], D[9], RT[9];
+    rodrigues(w, E);
+    mat3_mul(E, mR, r_pred);
+    for (int i = 0; i < 3; i++) t_pred[i] = mt[i] + mv[i] * dt;
+    for (int r = 0; r < 3; r++)
+        for (int c = 0; c < 3; c++)
+            RT[3 * r + c] = r_pred[3 * c + r];
+    mat3_mul(PR, RT, D);  /* pose.R r_predᵀ */
+    rotation_log(D, turn);
+    for (int i = 0; i < 3; i++) shift[i] = pt[i] - t_pred[i];
+    double vw = (cov[0] + cov[7] + cov[14]) / 3.0, vt = (cov[21] + cov[28] + cov[35]) / 3.0;
+    double sd_w = sqrt(vw > 1e-12 ? vw : 1e-12), sd_t = sqrt(vt > 1e-12 ? vt : 1e-12);
+    double a_w, b_w, a_t, b_t;
+    alpha_beta(gains[0] * dt * dt / sd_w, &a_w, &b_w);
+    alpha_beta(gains[1] * dt * dt / sd_t, &a_t, &b_t);
+    double aw[3] = {a_w * turn[0], a_w * turn[1], a_w * turn[2]};
+    rodrigues(aw, E);
+    mat3_mul(E, r_pred, om);  /* the filtered rotation */
+    for (int i = 0; i < 3; i++) {
+        om[9 + i] = t_pred[i] + a_t * shift[i];
+        om[12 + i] = mw[i] + b_w * turn[i] / dt;
+        om[15 + i] = mv[i] + b_t * shift[i] / dt;
+    }
+    double d[6] = {sqrt(a_w), sqrt(a_w), sqrt(a_w), sqrt(a_t), sqrt(a_t), sqrt(a_t)};
+    for (int r = 0; r < 6; r++)
+        for (int c = 0; c < 6; c++)
+            filt[6 * r + c] = rep[6 * r + c] = cov[6 * r + c] * d[r] * d[c];
+    double keep = gains[2];
+    inn[0] = keep * inn[0] + 1.0;
+    for (int r = 0; r < 3; r++)
+        for (int c = 0; c < 3; c++) {
+            inn[1 + 3 * r + c] = keep * inn[1 + 3 * r + c] + turn[r] * turn[c];
+            inn[10 + 3 * r + c] = keep * inn[10 + 3 * r + c] + shift[r] * shift[c];
+        }
+    /* the rotation block in the camera frame (where `turn` is) against the innovations of the last second */
+    double cw[9], tmp[9], rw[9], M[9], lag[9];
+    for (int r = 0; r < 3; r++)
+        for (int c = 0; c < 3; c++)
+            cw[3 * r + c] = cov[6 * r + c];
+    mat3_mul(PR, cw, tmp);
+    for (int r = 0; r < 3; r++)
+        for (int c = 0; c < 3; c++)
+            RT[3 * r + c] = PR[3 * c + r];
+    mat3_mul(tmp, RT, rw);
+    for (int i = 0; i < 9; i++) M[i] = inn[1 + i] / inn[0] - rw[i] / (1.0 - a_w);
+    if (psd_part(M, lag)) {
+        double g = (1.0 - a_w) * (1.0 - a_w);
+        mat3_mul(RT, lag, tmp);  /* pose.Rᵀ lag pose.R */
+        mat3_mul(tmp, PR, M);
+        for (int r = 0; r < 3; r++)
+            for (int c = 0; c < 3; c++)
+                rep[6 * r + c] += g * M[3 * r + c];
+    }
+    for (int r = 0; r < 3; r++)
+        for (int c = 0; c < 3; c++)
+            M[3 * r + c] = inn[10 + 3 * r + c] / inn[0] - cov[6 * (3 + r) + 3 + c] / (1.0 - a_t);
+    if (psd_part(M, lag)) {
+        double g = (1.0 - a_t) * (1.0 - a_t);
+        for (int r = 0; r < 3; r++)
+            for (int c = 0; c < 3; c++)
+                rep[6 * (3 + r) + 3 + c] += g * lag[3 * r + c];
+    }
+    release_all(v, 9);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"refine_pass", refine_pass, METH_VARARGS, "One edge pass of MarkerDetector.track (see vision/edges.py)."},
     {"track_passes", track_passes, METH_VARARGS, "MarkerDetector.track's edge passes and checks (see vision/detect.py)."},
@@ -1479,6 +1653,7 @@ static PyMethodDef methods[] = {
     {"fit", fit, METH_VARARGS, "Lines through edge points with one round of outlier rejection (see vision/edges.py)."},
     {"facing", facing, METH_VARARGS, "The faces of an object turned toward the camera and their image corners (see vision/search.py)."},
     {"shear_step", shear_step, METH_VARARGS, "One Gauss-Newton step's change under an image shear (see vision/reference.py)."},
+    {"smooth_step", smooth_step, METH_VARARGS, "The reference filter's step (see vision/reference.py)."},
     {"sigmas68", sigmas68, METH_VARARGS, "object_sigmas_mm's covariance algebra and 68 % radius (see vision/uncertainty.py)."},
     {NULL, NULL, 0, NULL},
 };

@@ -93,10 +93,9 @@ class ReferenceEstimate:
 
 @dataclass(frozen=True)
 class _Motion:
-    R: np.ndarray
-    t: np.ndarray
-    omega: np.ndarray  # rad/s, camera frame
-    v: np.ndarray  # mm/s
+    """The filter's state: R (9, row-major), t (3), omega (3, rad/s, camera frame), v (3, mm/s) in one
+    array (the kernel's layout), and its time."""
+    state: np.ndarray
     t_ns: int
 
 
@@ -111,6 +110,45 @@ def _psd_part(m: np.ndarray) -> np.ndarray | None:
         return None
     lam, vec = np.linalg.eigh(0.5 * (m + m.T))
     return (vec * np.clip(lam, 0.0, None)) @ vec.T
+
+
+def _smooth_step(motion: np.ndarray, dt: float, pose_R: np.ndarray, pose_t: np.ndarray, cov: np.ndarray,
+                 gains: np.ndarray, innovations: np.ndarray, out_motion: np.ndarray, filtered: np.ndarray,
+                 reported: np.ndarray) -> None:
+    """ReferenceTracker._smooth's step once the filter runs, in numpy (the kernel's smooth_step without
+    it): `motion` (R, t, omega, v) and `innovations` (weight, turn turnᵀ, shift shiftᵀ) in their packed
+    layouts, `gains` (turn acceleration rad/s², acceleration mm/s², the innovations' keep this step);
+    `innovations` is updated in place, the rest written to the out arrays."""
+    m_R, m_t, m_w, m_v = motion[:9].reshape(3, 3), motion[9:12], motion[12:15], motion[15:18]
+    r_pred = rotation_of(m_w * dt) @ m_R
+    t_pred = m_t + m_v * dt
+    turn = cv2.Rodrigues(pose_R @ r_pred.T)[0].ravel()  # camera frame
+    shift = pose_t - t_pred
+    var = cov.diagonal().tolist()
+    sd_w = math.sqrt(max(sum(var[:3]) / 3.0, 1e-12))
+    sd_t = math.sqrt(max(sum(var[3:]) / 3.0, 1e-12))
+    a_w, b_w = _alpha_beta(float(gains[0]) * dt * dt / sd_w)
+    a_t, b_t = _alpha_beta(float(gains[1]) * dt * dt / sd_t)
+    out_motion[:9] = (rotation_of(a_w * turn) @ r_pred).ravel()
+    out_motion[9:12] = t_pred + a_t * shift
+    out_motion[12:15] = m_w + b_w * turn / dt
+    out_motion[15:18] = m_v + b_t * shift / dt
+    d = np.array([math.sqrt(a_w)] * 3 + [math.sqrt(a_t)] * 3)  # steady-state posterior = alpha x measured
+    filtered[:] = cov * np.outer(d, d)
+    # the innovations' covariance over the last second, against the model's R / (1 - alpha)
+    keep = float(gains[2])
+    innovations[0] = keep * innovations[0] + 1.0
+    innovations[1:10] = keep * innovations[1:10] + np.outer(turn, turn).ravel()
+    innovations[10:19] = keep * innovations[10:19] + np.outer(shift, shift).ravel()
+    w_sum, c_w, c_t = innovations[0], innovations[1:10].reshape(3, 3), innovations[10:19].reshape(3, 3)
+    r_w = pose_R @ cov[:3, :3] @ pose_R.T  # the rotation block in the camera frame, where `turn` is
+    reported[:] = filtered
+    lag_w = _psd_part(c_w / w_sum - r_w / (1.0 - a_w))
+    lag_t = _psd_part(c_t / w_sum - cov[3:, 3:] / (1.0 - a_t))
+    if lag_w is not None:
+        reported[:3, :3] += (1.0 - a_w) ** 2 * pose_R.T @ lag_w @ pose_R
+    if lag_t is not None:
+        reported[3:, 3:] += (1.0 - a_t) ** 2 * lag_t
 
 
 def _alpha_beta(index: float) -> tuple[float, float]:
@@ -161,7 +199,8 @@ class ReferenceTracker:
         self._gate_cov: np.ndarray | None = None  # the accepted pose's covariance from its fit's own noise (the checks')
         self._seen: tuple[int, dict[int, Detection]] | None = None  # the last frame's reference faces (their motion)
         # the filter's innovations over the last second: forgotten weight, sums of turn turnᵀ and shift shiftᵀ
-        self._innovations = (0.0, np.zeros((3, 3)), np.zeros((3, 3)))
+        # (3x3, row-major), in one array (the kernel's layout)
+        self._innovations = np.zeros(19)
 
     def reset(self) -> None:
         self._hyp.clear()
@@ -271,42 +310,22 @@ class ReferenceTracker:
         o = self.options
         m = self._motion
         if m is None or not o.smooth or (t_ns - m.t_ns) * 1e-6 > o.hold_ms:
-            self._motion = _Motion(pose.R, pose.t, np.zeros(3), np.zeros(3), t_ns)
-            self._innovations = (0.0, np.zeros((3, 3)), np.zeros((3, 3)))
+            self._motion = _Motion(np.concatenate([pose.R.ravel(), pose.t, np.zeros(6)]), t_ns)
+            self._innovations = np.zeros(19)
             return pose, cov, cov
         dt = (t_ns - m.t_ns) * 1e-9
         if dt <= 0:
             return pose, cov, cov
-        r_pred = rotation_of(m.omega * dt) @ m.R
-        t_pred = m.t + m.v * dt
-        turn = cv2.Rodrigues(pose.R @ r_pred.T)[0].ravel()  # camera frame
-        shift = pose.t - t_pred
-        var = cov.diagonal().tolist()
-        sd_w = math.sqrt(max(sum(var[:3]) / 3.0, 1e-12))
-        sd_t = math.sqrt(max(sum(var[3:]) / 3.0, 1e-12))
-        a_w, b_w = _alpha_beta(math.radians(o.turn_accel_deg_s2) * dt * dt / sd_w)
-        a_t, b_t = _alpha_beta(o.accel_mm_s2 * dt * dt / sd_t)
-        R = rotation_of(a_w * turn) @ r_pred
-        t = t_pred + a_t * shift
-        self._motion = _Motion(R, t, m.omega + b_w * turn / dt, m.v + b_t * shift / dt, t_ns)
-        d = np.array([math.sqrt(a_w)] * 3 + [math.sqrt(a_t)] * 3)  # steady-state posterior = alpha x measured
-        filtered = cov * np.outer(d, d)
-        # the innovations' covariance over the last second, against the model's R / (1 - alpha)
-        keep = math.exp(-dt / FORGET_S)
-        w_sum, c_w, c_t = self._innovations
-        w_sum, c_w, c_t = keep * w_sum + 1.0, keep * c_w + np.outer(turn, turn), keep * c_t + np.outer(shift, shift)
-        self._innovations = (w_sum, c_w, c_t)
-        r_w = pose.R @ cov[:3, :3] @ pose.R.T  # the rotation block in the camera frame, where `turn` is
-        reported = filtered
-        lag_w = _psd_part(c_w / w_sum - r_w / (1.0 - a_w))
-        lag_t = _psd_part(c_t / w_sum - cov[3:, 3:] / (1.0 - a_t))
-        if lag_w is not None or lag_t is not None:
-            reported = filtered.copy()
-            if lag_w is not None:
-                reported[:3, :3] += (1.0 - a_w) ** 2 * pose.R.T @ lag_w @ pose.R
-            if lag_t is not None:
-                reported[3:, 3:] += (1.0 - a_t) ** 2 * lag_t
-        return Pose(R, t), filtered, reported
+        gains = np.array([math.radians(o.turn_accel_deg_s2), o.accel_mm_s2, math.exp(-dt / FORGET_S)])
+        state, filtered, reported = np.empty(18), np.empty((6, 6)), np.empty((6, 6))
+        args = (m.state, dt, np.ascontiguousarray(pose.R, np.float64), np.ascontiguousarray(pose.t, np.float64),
+                np.ascontiguousarray(cov, np.float64), gains, self._innovations, state, filtered, reported)
+        if compiled is not None:
+            compiled.smooth_step(*args)  # the same step in one call (~5 us against ~100 in numpy's calls)
+        else:
+            _smooth_step(*args)
+        self._motion = _Motion(state, t_ns)
+        return Pose(state[:9].reshape(3, 3), state[9:12]), filtered, reported
 
     def _measured_rate(self) -> tuple[float, float]:
         """Turn rate and speed from the oldest accepted pose within RATE_WINDOW_S to the newest."""

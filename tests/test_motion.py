@@ -148,3 +148,14 @@ def test_records_carry_the_speed_and_too_fast_from_the_exposure():
     assert 0.8 < float(np.median(ratios)) < 1.25
     assert fast_short == 0  # <= 304 mm/s against a 4 ms limit of >= 362 mm/s
     assert moving > 0 and fast_long >= 0.9 * moving
+
+
+def test_the_turns_rotation_helpers_are_opencvs_rodrigues():
+    import cv2
+    import numpy as np
+    from movitd.vision.motion import _rotation_matrix, _rotation_vector
+    rng = np.random.default_rng(3)
+    for w in list(rng.normal(size=(50, 3)) * 0.3) + [np.array([1e-13, 0, 0]), np.array([0.0, 2.5, -1.0])]:
+        R = cv2.Rodrigues(w)[0]
+        np.testing.assert_allclose(_rotation_matrix(tuple(w)), R, atol=1e-12)
+        np.testing.assert_allclose(_rotation_vector(R.tolist()), cv2.Rodrigues(R)[0].ravel(), atol=1e-9)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
+import numpy as np
 
 # white-noise acceleration (mm/s^2 per sqrt(Hz)): a crawling wrist reaches ~2 m/s^2
 ACCEL_NOISE_MM_S2 = 3000.0
@@ -129,6 +129,7 @@ class Track:
 
     def seen(self, t_ns: int, R, t) -> None:
         f = self.filter
+        t = t.tolist() if hasattr(t, "tolist") else [float(x) for x in t]  # plain floats from here on
         if f.updates >= 2 and t_ns > f.t_ns:
             p = f.predict(t_ns)
             e2 = (t[0] - p[0]) ** 2 + (t[1] - p[1]) ** 2 + (t[2] - p[2]) ** 2
@@ -137,9 +138,10 @@ class Track:
         # (a gap far shorter than the usual one, a timestamp glitch, would make any small step a fast turn)
         if (self.turns and self.R is not None and f.t_ns is not None and 0 < t_ns - f.t_ns <= COAST_NS
                 and 2 * (t_ns - f.t_ns) >= self._dt_ns):
-            step, _ = cv2.Rodrigues(self.R.T @ R)
-            if _norm3(step) <= MAX_TURN_RAD:
-                self._turn = step * (1e9 / (t_ns - f.t_ns))
+            step = _rotation_vector((self.R.T @ R).tolist())
+            if math.sqrt(step[0] ** 2 + step[1] ** 2 + step[2] ** 2) <= MAX_TURN_RAD:
+                rate = 1e9 / (t_ns - f.t_ns)
+                self._turn = (step[0] * rate, step[1] * rate, step[2] * rate)
         if f.t_ns is not None and t_ns > f.t_ns:
             self._dt_ns = t_ns - f.t_ns if self._dt_ns == 0 else min(self._dt_ns, t_ns - f.t_ns)
         f.update(t_ns, t)
@@ -160,10 +162,11 @@ class Track:
         dt = max(t_ns - f.t_ns, 0)
         R = self.R
         if self._turn is not None and dt > 0:
-            turn = self._turn * (dt * 1e-9)
-            angle = _norm3(turn)
+            w = self._turn
+            angle = math.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2) * (dt * 1e-9)
             # extrapolated no further than one step may turn (a prediction 100 ms ahead, at the edge of COAST_NS)
-            R = self.R @ cv2.Rodrigues(turn * min(1.0, MAX_TURN_RAD / angle) if angle > 0 else turn)[0]
+            scale = dt * 1e-9 * (min(1.0, MAX_TURN_RAD / angle) if angle > 0 else 1.0)
+            R = self.R @ _rotation_matrix((w[0] * scale, w[1] * scale, w[2] * scale))
         if f.updates < 3:
             return R, f.predict(t_ns), PAD_MIN_MM + FIRST_SPEED_MM_S * dt * 1e-9
         steps = max(dt / max(self._dt_ns, 1), 1.0)
@@ -173,6 +176,31 @@ class Track:
         return R, f.predict(t_ns), PAD_MIN_MM + min(pad, FIRST_SPEED_MM_S * dt * 1e-9)
 
 
-def _norm3(v) -> float:
-    """Length of a (3, 1) rotation vector, in plain floats (numpy's norm costs more on the Pi)."""
-    return math.sqrt(float(v[0, 0]) ** 2 + float(v[1, 0]) ** 2 + float(v[2, 0]) ** 2)
+# The turn's rotation vectors and matrices in plain floats: cv2.Rodrigues costs ~6 us a call here
+# (two a frame per bracelet), more than its arithmetic; on the Pi per-call overhead grows the most.
+
+def _rotation_vector(m: list[list[float]]) -> tuple[float, float, float]:
+    """The rotation vector of a rotation matrix (nested lists), as cv2.Rodrigues gives it; a half turn
+    (where the axis needs more care) comes out as a vector of length pi, which no turn rate uses."""
+    c = 0.5 * (m[0][0] + m[1][1] + m[2][2] - 1.0)
+    x, y, z = 0.5 * (m[2][1] - m[1][2]), 0.5 * (m[0][2] - m[2][0]), 0.5 * (m[1][0] - m[0][1])  # sin(angle) axis
+    s = math.sqrt(x * x + y * y + z * z)
+    angle = math.atan2(s, min(max(c, -1.0), 1.0))
+    if s < 1e-12:
+        return (x, y, z) if c > 0 else (math.pi, 0.0, 0.0)
+    k = angle / s
+    return x * k, y * k, z * k
+
+
+def _rotation_matrix(w: tuple[float, float, float]) -> np.ndarray:
+    """exp([w]x) (Rodrigues' formula), as cv2.Rodrigues gives it."""
+    x, y, z = w
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-24:
+        a, b = 1.0, 0.5
+    else:
+        th = math.sqrt(th2)
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    return np.array([[1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
+                     [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
+                     [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)]])

@@ -1271,6 +1271,26 @@ static PyObject *ippe_square(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+static void matmul(const double *A, const double *B, double *C, int n, int m, int p)
+{
+    /* C (n x p) = A (n x m) B (m x p), row-major */
+    for (int r = 0; r < n; r++)
+        for (int c = 0; c < p; c++) {
+            double acc = 0.0;
+            for (int l = 0; l < m; l++)
+                acc += A[m * r + l] * B[p * l + c];
+            C[p * r + c] = acc;
+        }
+}
+
+static void transpose(const double *A, double *T, int n, int m)
+{
+    /* T (m x n) = Aᵀ, A (n x m) row-major */
+    for (int r = 0; r < n; r++)
+        for (int c = 0; c < m; c++)
+            T[n * c + r] = A[m * r + c];
+}
+
 /* sigmas68(info, sigma2, t, ref_R, ref_t, ref_cov, z68, out): uncertainty.object_sigmas_mm for m
  * objects in one call: each fit's translation covariance sigma² (JᵀJ)⁻¹[3:, 3:], carried into the
  * reference frame with the reference's own covariance (uncertainty._in_reference), and the radius
@@ -1316,37 +1336,16 @@ static PyObject *sigmas68(PyObject *self, PyObject *args)
         double a[18] = {0, -p[2], p[1], -R[0], -R[3], -R[6],
                         p[2], 0, -p[0], -R[1], -R[4], -R[7],
                         -p[1], p[0], 0, -R[2], -R[5], -R[8]};
-        double c[9], tmp[18];
-        /* Rᵀ ct R */
-        for (int r = 0; r < 3; r++)
-            for (int k = 0; k < 3; k++) {
-                double acc = 0.0;
-                for (int l = 0; l < 3; l++)
-                    acc += ct[3 * r + l] * R[3 * l + k];
-                tmp[3 * r + k] = acc;  /* ct R */
-            }
-        for (int r = 0; r < 3; r++)
-            for (int k = 0; k < 3; k++) {
-                double acc = 0.0;
-                for (int l = 0; l < 3; l++)
-                    acc += R[3 * l + r] * tmp[3 * l + k];
-                c[3 * r + k] = acc;
-            }
-        /* + a rc aᵀ */
-        for (int r = 0; r < 3; r++)
-            for (int k = 0; k < 6; k++) {
-                double acc = 0.0;
-                for (int l = 0; l < 6; l++)
-                    acc += a[6 * r + l] * rc[6 * l + k];
-                tmp[6 * r + k] = acc;
-            }
-        for (int r = 0; r < 3; r++)
-            for (int k = 0; k < 3; k++) {
-                double acc = 0.0;
-                for (int l = 0; l < 6; l++)
-                    acc += tmp[6 * r + l] * a[6 * k + l];
-                c[3 * r + k] += acc;
-            }
+        /* Rᵀ ct R + a rc aᵀ */
+        double RT[9], aT[18], tmp[18], c[9], more[9];
+        transpose(R, RT, 3, 3);
+        transpose(a, aT, 3, 6);
+        matmul(ct, R, tmp, 3, 3, 3);
+        matmul(RT, tmp, c, 3, 3, 3);
+        matmul(a, rc, tmp, 3, 6, 6);
+        matmul(tmp, aT, more, 3, 6, 3);
+        for (int j = 0; j < 9; j++)
+            c[j] += more[j];
         /* |e|² = Σ λ z²: its mean and variance from the trace and the (symmetrized) squared entries */
         double s1 = c[0] + c[4] + c[8], sq = 0.0;
         for (int r = 0; r < 3; r++)
@@ -1469,9 +1468,7 @@ static PyObject *shear_step(PyObject *self, PyObject *args)
 
 static void mat3_mul(const double *A, const double *B, double *C)
 {
-    for (int r = 0; r < 3; r++)
-        for (int c = 0; c < 3; c++)
-            C[3 * r + c] = A[3 * r] * B[c] + A[3 * r + 1] * B[3 + c] + A[3 * r + 2] * B[6 + c];
+    matmul(A, B, C, 3, 3, 3);
 }
 
 static void rotation_log(const double *R, double *w)
@@ -1579,9 +1576,7 @@ static PyObject *smooth_step(PyObject *self, PyObject *args)
     rodrigues(w, E);
     mat3_mul(E, mR, r_pred);
     for (int i = 0; i < 3; i++) t_pred[i] = mt[i] + mv[i] * dt;
-    for (int r = 0; r < 3; r++)
-        for (int c = 0; c < 3; c++)
-            RT[3 * r + c] = r_pred[3 * c + r];
+    transpose(r_pred, RT, 3, 3);
     mat3_mul(PR, RT, D);  /* pose.R r_predᵀ */
     rotation_log(D, turn);
     for (int i = 0; i < 3; i++) shift[i] = pt[i] - t_pred[i];
@@ -1615,9 +1610,7 @@ static PyObject *smooth_step(PyObject *self, PyObject *args)
         for (int c = 0; c < 3; c++)
             cw[3 * r + c] = cov[6 * r + c];
     mat3_mul(PR, cw, tmp);
-    for (int r = 0; r < 3; r++)
-        for (int c = 0; c < 3; c++)
-            RT[3 * r + c] = PR[3 * c + r];
+    transpose(PR, RT, 3, 3);
     mat3_mul(tmp, RT, rw);
     for (int i = 0; i < 9; i++) M[i] = inn[1 + i] / inn[0] - rw[i] / (1.0 - a_w);
     if (psd_part(M, lag)) {

@@ -299,3 +299,33 @@ def test_the_kernels_filter_step_is_the_numpy_step(monkeypatch):
         np.testing.assert_allclose(ck, cn, rtol=1e-7, atol=1e-15)
     # the jerks made the innovations exceed the model: the lag terms were added, and agree too
     assert sum(x is not None for x in lagged) >= 10
+
+
+@pytest.mark.parametrize("layout", ["flat", "tent"])
+def test_the_kernels_candidates_from_one_face_are_the_python_paths(monkeypatch, layout):
+    # one face in view (a flat reference, or a tent down to one face): both IPPE seeds carried to the
+    # object frame, checked for facing and refined, in one kernel call or in Python: the same fits
+    from movitd.vision import edges, reference
+    if edges.compiled is None:
+        pytest.skip("vision/_kernels.c is not built here")
+    model = single_model("reference", "reference", 0, 60.0) if layout == "flat" else tent_model("reference", (0, 1), 40.0, 110.0)
+    rng = np.random.default_rng(12)
+    compared = 0
+    for i in range(30):
+        pose = tilted(10 + i, i * 0.3, 400 + 5 * i)
+        dets = [d for d in detections(model, pose, 0.1, rng)][:1]
+        if not dets:
+            continue
+        tracker = ReferenceTracker(model, K)
+        kernel = tracker._candidates(dets)
+        with monkeypatch.context() as m:
+            m.setattr(reference, "compiled", None)
+            python = tracker._candidates(dets)
+        assert len(kernel) == len(python) >= 1
+        for a, b in zip(kernel, python):
+            np.testing.assert_allclose(a.pose.R, b.pose.R, atol=1e-9)
+            np.testing.assert_allclose(a.pose.t, b.pose.t, atol=1e-6)
+            assert a.ssr == pytest.approx(b.ssr, rel=1e-6, abs=1e-12) and a.faces == b.faces and a.n == b.n
+            np.testing.assert_allclose(a.info, b.info, rtol=1e-6)
+        compared += len(kernel)
+    assert compared >= 40  # both candidates of most views

@@ -830,6 +830,9 @@ static double cost_and_normal(const double *X, const double *U, Py_ssize_t n, co
     return cost;
 }
 
+static int gauss_newton(const double *X, const double *U, Py_ssize_t n, const double *k, double *R, double *t,
+                        int iterations, double *res, double *info);
+
 /* refine(obj (n,3), img (n,2), k (fx, fy, cx, cy), R (3,3) in/out, t (3,) in/out, iterations, res (n,) out,
  * info (6,6) out): Gauss-Newton on the reprojection error (ideal pixels, no distortion), a step that
  * raises the error halved up to 4 times; returns the iterations run */
@@ -862,8 +865,18 @@ static PyObject *refine(PyObject *self, PyObject *args)
         PyBuffer_Release(&bX);
         return NULL;
     }
-    const double *X = (const double *)bX.buf, *U = (const double *)bU.buf, *k = (const double *)bk.buf;
-    double *R = (double *)bR.buf, *t = (double *)bt.buf;
+    int done = gauss_newton((const double *)bX.buf, (const double *)bU.buf, n, (const double *)bk.buf, (double *)bR.buf,
+                            (double *)bt.buf, iterations, (double *)br.buf, (double *)bi.buf);
+    PyBuffer_Release(&bX); PyBuffer_Release(&bU); PyBuffer_Release(&bk); PyBuffer_Release(&bR);
+    PyBuffer_Release(&bt); PyBuffer_Release(&br); PyBuffer_Release(&bi);
+    return PyLong_FromLong(done);
+}
+
+static int gauss_newton(const double *X, const double *U, Py_ssize_t n, const double *k, double *R, double *t,
+                        int iterations, double *res, double *info)
+{
+    /* refine's minimisation: (R, t) refined in place, each point's distance (res) and JᵀJ (info) at
+     * the result; returns the iterations run */
     int done = 0;
     double H[36], g[6];
     double cost = cost_and_normal(X, U, n, k, R, t, H, g, NULL);
@@ -891,10 +904,8 @@ static PyObject *refine(PyObject *self, PyObject *args)
         cost = cost_and_normal(X, U, n, k, R, t, H, g, NULL);
         if (change < 1e-18) { done++; break; }
     }
-    cost_and_normal(X, U, n, k, R, t, (double *)bi.buf, g, (double *)br.buf);
-    PyBuffer_Release(&bX); PyBuffer_Release(&bU); PyBuffer_Release(&bk); PyBuffer_Release(&bR);
-    PyBuffer_Release(&bt); PyBuffer_Release(&br); PyBuffer_Release(&bi);
-    return PyLong_FromLong(done);
+    cost_and_normal(X, U, n, k, R, t, info, g, res);
+    return done;
 }
 
 /* A frame, the lens's two tables and the call's arrays (`count` objects, C-contiguous), acquired
@@ -1634,6 +1645,60 @@ static PyObject *smooth_step(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* flat_fits(ideal (4,2), k, size, face_R (3,3), face_c (3,), obj (4,3), max_view_cos, iterations, R (2,3,3),
+ *           t (2,3), res (2,4), info (2,6,6), ok (2,) uint8): the reference's two candidates from one flat
+ * face (ReferenceTracker._candidates and _fit): both IPPE poses carried to the object frame, each that
+ * faces the camera within the view limit refined `iterations` Gauss-Newton steps over the face's
+ * corners; ok[i] when IPPE gave a finite pose i that faces the camera. Returns how many IPPE poses were
+ * finite (fewer than 2: the caller's cv2 path). */
+static PyObject *flat_fits(PyObject *self, PyObject *args)
+{
+    PyObject *o[11];
+    double size, max_view_cos;
+    int iterations;
+    if (!PyArg_ParseTuple(args, "OOdOOOdiOOOOO", &o[0], &o[1], &size, &o[2], &o[3], &o[4], &max_view_cos, &iterations,
+                          &o[5], &o[6], &o[7], &o[8], &o[9]))
+        return NULL;
+    Py_buffer v[10];
+    int writable[10] = {0, 0, 0, 0, 0, 1, 1, 1, 1, 1};
+    if (!get_all(o, v, writable, 10))
+        return NULL;
+    const Py_ssize_t bytes[10] = {64, 32, 72, 24, 96, 144, 48, 64, 576, 2};
+    if (!check_sizes(v, bytes, 10, "flat_fits: ideal (4, 2), k, face R, centre, obj (4, 3), R (2, 3, 3), t (2, 3), "
+                                   "res (2, 4), info (2, 6, 6), ok (2,) uint8")) {
+        release_all(v, 10);
+        return NULL;
+    }
+    const double *uv = (const double *)v[0].buf, *k = (const double *)v[1].buf, *FR = (const double *)v[2].buf;
+    const double *fc = (const double *)v[3].buf, *X = (const double *)v[4].buf;
+    double *R = (double *)v[5].buf, *t = (double *)v[6].buf, *res = (double *)v[7].buf, *info = (double *)v[8].buf;
+    unsigned char *ok = (unsigned char *)v[9].buf;
+    double Rm[18], tm[6], err[2], FT[9];
+    long finite = 0;
+    ippe_one(uv, k, size, Rm, tm, err);
+    transpose(FR, FT, 3, 3);
+    for (int i = 0; i < 2; i++) {
+        double *Ri = R + 9 * i, *ti = t + 3 * i;
+        ok[i] = 0;
+        if (!(err[i] == err[i]))
+            continue;  /* IPPE's NaN: the caller's cv2 path */
+        finite++;
+        matmul(Rm + 9 * i, FT, Ri, 3, 3, 3);  /* object -> camera: R_marker face_Rᵀ */
+        for (int r = 0; r < 3; r++)
+            ti[r] = tm[3 * i + r] - (Ri[3 * r] * fc[0] + Ri[3 * r + 1] * fc[1] + Ri[3 * r + 2] * fc[2]);
+        /* the face's outward normal (the marker's z) against its line of sight (pose.view_angle_deg) */
+        const double *m = Rm + 9 * i, *c = tm + 3 * i;
+        double dist = sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]);
+        double cosv = -(m[2] * c[0] + m[5] * c[1] + m[8] * c[2]) / (dist > 0.0 ? dist : 1.0);
+        if (!(cosv > max_view_cos))
+            continue;
+        gauss_newton(X, uv, 4, k, Ri, ti, iterations, res + 4 * i, info + 36 * i);
+        ok[i] = 1;
+    }
+    release_all(v, 10);
+    return PyLong_FromLong(finite);
+}
+
 static PyMethodDef methods[] = {
     {"refine_pass", refine_pass, METH_VARARGS, "One edge pass of MarkerDetector.track (see vision/edges.py)."},
     {"track_passes", track_passes, METH_VARARGS, "MarkerDetector.track's edge passes and checks (see vision/detect.py)."},
@@ -1647,6 +1712,7 @@ static PyMethodDef methods[] = {
     {"facing", facing, METH_VARARGS, "The faces of an object turned toward the camera and their image corners (see vision/search.py)."},
     {"shear_step", shear_step, METH_VARARGS, "One Gauss-Newton step's change under an image shear (see vision/reference.py)."},
     {"smooth_step", smooth_step, METH_VARARGS, "The reference filter's step (see vision/reference.py)."},
+    {"flat_fits", flat_fits, METH_VARARGS, "The reference's two candidate fits from one flat face (see vision/reference.py)."},
     {"sigmas68", sigmas68, METH_VARARGS, "object_sigmas_mm's covariance algebra and 68 % radius (see vision/uncertainty.py)."},
     {NULL, NULL, 0, NULL},
 };

@@ -186,6 +186,12 @@ class ReferenceTracker:
         self.model = model
         self.camera_matrix = np.asarray(camera_matrix, dtype=np.float64)
         self.options = options
+        self._kc = self.camera_matrix.take(FOCAL_CENTRE)  # the kernel's intrinsics
+        self._max_view_cos = math.cos(math.radians(options.max_view_deg))
+        # each face's size, rotation, centre and corners as the kernel reads them (_flat_fits)
+        self._faces = {f.id: (float(f.size), np.ascontiguousarray(f.rotation, np.float64),
+                              np.ascontiguousarray(f.centre, np.float64), np.ascontiguousarray(f.corners, np.float64))
+                       for f in model.faces}
         self._hyp: list[_Hypothesis] = []
         self._accepted: ReferenceEstimate | None = None
         self._t_accepted = 0
@@ -398,12 +404,14 @@ class ReferenceTracker:
         if not dets:
             return []
         k = self.camera_matrix
-        seeds: list[Pose] = []
-        for d in dets:
-            face = self.model.face(d.id)
-            seeds.extend(face_to_object(face, marker) for _, marker in ippe_candidates(face.size, d.ideal, k))
-        fits = [self._fit(s, dets) for s in seeds]
-        fits = [f for f in fits if f is not None]
+        fits = self._flat_fits(dets[0]) if len(dets) == 1 and compiled is not None and k[0, 1] == 0.0 else None
+        if fits is None:
+            seeds: list[Pose] = []
+            for d in dets:
+                face = self.model.face(d.id)
+                seeds.extend(face_to_object(face, marker) for _, marker in ippe_candidates(face.size, d.ideal, k))
+            fits = [self._fit(s, dets) for s in seeds]
+            fits = [f for f in fits if f is not None]
         fits.sort(key=lambda f: f.ssr)
         distinct: list[_Fit] = []
         for f in fits:
@@ -431,6 +439,23 @@ class ReferenceTracker:
         ssr = float(res @ res)
         worst = math.sqrt(ssr * 0.25) if len(used) == 1 else float(np.sqrt((res.reshape(-1, 4) ** 2).sum(axis=1).max() * 0.25))
         return _Fit(pose, ssr, len(res), tuple(d.id for d in used), worst, info)
+
+    def _flat_fits(self, det: Detection) -> list[_Fit] | None:
+        """_fit of both IPPE seeds of one flat face in one kernel call (~10 us against ~90 for the
+        Python path's IPPE, carrying, view checks and refines); None where IPPE gave no finite pose
+        pair (the cv2 path then)."""
+        size, rotation, centre, corners = self._faces[det.id]
+        R, t, res, info, ok = np.empty((2, 3, 3)), np.empty((2, 3)), np.empty((2, 4)), np.empty((2, 6, 6)), np.empty(2, np.uint8)
+        if compiled.flat_fits(np.ascontiguousarray(det.ideal, np.float64), self._kc, size, rotation, centre, corners,
+                              self._max_view_cos, int(IPPE_SEED_LM[1]), R, t, res, info, ok) < 2:
+            return None
+        fits = []
+        for i in np.flatnonzero(ok):
+            if t[i, 2] <= 0:
+                continue
+            ssr = float(res[i] @ res[i])
+            fits.append(_Fit(Pose(R[i], t[i]), ssr, 4, (det.id,), math.sqrt(ssr * 0.25), info[i]))
+        return fits
 
     def _view_deg(self, pose: Pose, marker_id: int) -> float:
         return view_angle_deg(self.model.face(marker_id), pose)

@@ -41,6 +41,7 @@ residual's figure said 0.9-1.6°; filtered 1.8-2.8°, where the filter's figure 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -197,7 +198,7 @@ class ReferenceTracker:
         self._t_accepted = 0
         self._t_last: int | None = None
         self._tentative: tuple[_Fit, int] | None = None  # a pose not yet confirmed by the next frame
-        self._recent: list[tuple[int, Pose, float]] = []  # accepted (t, pose, rms) of the last second
+        self._recent: deque[tuple[int, Pose, float]] = deque()  # accepted (t, pose, rms) of the last second
         self._rate = (0.0, 0.0)  # measured turn (deg/s) and speed (mm/s) of the reference
         self.last: ReferenceEstimate | None = None  # what the latest update returned
         self._motion: _Motion | None = None
@@ -262,7 +263,10 @@ class ReferenceTracker:
         self._gate_cov = cov
         est = ReferenceEstimate(pose, reported + self._unseen_cov(fit, noise, unit, detections, t_ns), fit.rms, fit.faces)
         self._accepted, self._t_accepted, self._tentative = est, t_ns, None
-        self._recent = [r for r in self._recent if t_ns - r[0] < FORGET_S * 1e9] + [(t_ns, fit.pose, fit.rms)]
+        recent = self._recent
+        while recent and t_ns - recent[0][0] >= FORGET_S * 1e9:
+            recent.popleft()
+        recent.append((t_ns, fit.pose, fit.rms))
         self._rate = self._measured_rate()
         return est
 
@@ -341,7 +345,8 @@ class ReferenceTracker:
             return 0.0, 0.0
         t0, p0, _ = old
         dt = (t1 - t0) * 1e-9
-        return angle_deg(p1.R, p0.R) / dt, float(np.linalg.norm(p1.t - p0.t)) / dt
+        x, y, z = (p1.t - p0.t).tolist()
+        return angle_deg(p1.R, p0.R) / dt, math.sqrt(x * x + y * y + z * z) / dt
 
     def _reproj_limit(self) -> float:
         o = self.options
@@ -371,7 +376,7 @@ class ReferenceTracker:
     def _consistent(self, fit: _Fit, pose: Pose, cov: np.ndarray, dt_ns: int) -> bool:
         """Has the reference turned from `pose` no more than it can in dt, plus the noise of both?"""
         o = self.options
-        noise_deg = 3.0 * math.degrees(math.sqrt(2.0 * max(np.trace(cov[:3, :3]), 0.0)))
+        noise_deg = 3.0 * math.degrees(math.sqrt(2.0 * max(float(cov[0, 0] + cov[1, 1] + cov[2, 2]), 0.0)))
         rate = o.max_rate_deg_s + self._rate[0]
         return angle_deg(fit.pose.R, pose.R) <= o.gate_min_deg + rate * dt_ns * 1e-9 + noise_deg
 

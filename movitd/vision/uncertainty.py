@@ -64,6 +64,13 @@ def pose_covariance(obj: np.ndarray, pose: Pose, k: np.ndarray, sigma_px: float)
 def covariance_of(info: np.ndarray, sigma_px: float | np.ndarray) -> np.ndarray:
     """6x6 covariance of (w, dt) from JᵀJ (the fit's own, vision/pose.refine_lm gives it) and the corner
     noise; or a stack of them, (m, 6, 6) with m noises."""
+    if compiled is not None:
+        # ~2 us against ~12 for numpy's inv of one matrix
+        stack = np.ascontiguousarray(info, np.float64).reshape(-1, 6, 6)
+        scales = np.broadcast_to(np.square(np.asarray(sigma_px, dtype=np.float64)), len(stack)).copy()
+        out = np.empty_like(stack)
+        if compiled.inverse6(stack, scales, out):
+            return out.reshape(np.shape(info))
     scale = (np.asarray(sigma_px, dtype=np.float64) ** 2)[..., None, None]
     try:
         return scale * np.linalg.inv(info)  # a fifth of pinv's cost; 4+ corners pin all 6 down

@@ -291,18 +291,24 @@ class ReferenceTracker:
         if len(ids) != len(fit.faces) or not any(i in seen[1] for i in ids):
             return out
         k = self.camera_matrix
-        velocity = np.concatenate([(now[i].ideal - seen[1][i].ideal) / dt if i in seen[1] else np.zeros((4, 2))
-                                   for i in ids])
-        rows = np.concatenate([now[i].image[:, 1] for i in ids])
         # unknown: the rows read out over the whole frame interval, as a streaming sensor nearly does
         # (the Pi's 1296x972 mode: 22.6 of 25 ms; a fit of the real test video's board, corrected for
         # a readout of 0, 0.5, 1, 1.2, 1.5 frame intervals, leaves 1.39, 1.18, 1.08, 1.08, 1.12 px)
         n_rows = o.rows if o.rows else 2.0 * k[1, 2]
         row_time = o.row_time_s if o.row_time_s is not None else dt / n_rows
+        if row_time <= 0.0:
+            return out  # a global shutter: no skew
+        if len(ids) == 1:  # a flat reference (one face: no stacking)
+            d, before = now[ids[0]], seen[1][ids[0]]
+            velocity, rows, obj, img = (d.ideal - before.ideal) / dt, d.image[:, 1], self._faces[ids[0]][3], d.ideal
+        else:
+            velocity = np.concatenate([(now[i].ideal - seen[1][i].ideal) / dt if i in seen[1] else np.zeros((4, 2))
+                                       for i in ids])
+            rows = np.concatenate([now[i].image[:, 1] for i in ids])
+            obj = np.concatenate([self.model.face(i).corners for i in ids])
+            img = np.concatenate([now[i].ideal for i in ids])
         if float(np.abs(velocity).max()) * float(rows.max() - rows.min()) * row_time < RS_NEGLIGIBLE * noise:
             return out  # a shear this small beside the corner noise changes no figure (a still reference)
-        obj = np.concatenate([self.model.face(i).corners for i in ids])
-        img = np.concatenate([now[i].ideal for i in ids])
         return out + rolling_shutter_covariance(obj, img, fit.pose, k, rows, velocity, row_time)
 
     def _smooth(self, pose: Pose, cov: np.ndarray, t_ns: int) -> tuple[Pose, np.ndarray, np.ndarray]:

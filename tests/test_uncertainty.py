@@ -243,20 +243,3 @@ def test_the_kernels_shear_step_is_the_difference_of_the_two_refines(monkeypatch
     assert np.sqrt(np.diag(refines))[:3].max() > 1e-4
     np.testing.assert_allclose(np.sqrt(np.diag(kernel)), np.sqrt(np.diag(refines)), rtol=0.02)
 
-
-def test_the_kernels_covariances_are_numpys_inverses(monkeypatch):
-    from movitd.vision import edges, uncertainty
-    if edges.compiled is None:
-        pytest.skip("vision/_kernels.c is not built here")
-    infos = np.array([projection_jacobian(np.concatenate([f.corners for f in BRACELET.faces[:k]]), POSE, K).T
-                      @ projection_jacobian(np.concatenate([f.corners for f in BRACELET.faces[:k]]), POSE, K)
-                      for k in (1, 2, 3)])
-    one = uncertainty.covariance_of(infos[0], 0.2)
-    stack = uncertainty.covariance_of(infos, np.array([0.1, 0.2, 0.3]))
-    monkeypatch.setattr(uncertainty, "compiled", None)
-    np.testing.assert_allclose(one, uncertainty.covariance_of(infos[0], 0.2), rtol=1e-8)
-    np.testing.assert_allclose(stack, uncertainty.covariance_of(infos, np.array([0.1, 0.2, 0.3])), rtol=1e-8)
-    assert one.shape == (6, 6) and stack.shape == (3, 6, 6)
-    # singular (a degenerate fit): the pseudo-inverse, with the kernel too
-    monkeypatch.setattr(uncertainty, "compiled", edges.compiled)
-    assert np.all(np.isfinite(uncertainty.covariance_of(np.zeros((6, 6)), 0.2)))

@@ -1699,39 +1699,6 @@ static PyObject *flat_fits(PyObject *self, PyObject *args)
     return PyLong_FromLong(finite);
 }
 
-/* inverse6(info (m,6,6), scale (m,), out (m,6,6)): scale x info⁻¹ for each of m matrices (uncertainty.covariance_of);
- * False when one is singular (the caller's pseudo-inverse then) */
-static PyObject *inverse6(PyObject *self, PyObject *args)
-{
-    PyObject *o[3];
-    if (!PyArg_ParseTuple(args, "OOO", &o[0], &o[1], &o[2]))
-        return NULL;
-    Py_buffer v[3];
-    int writable[3] = {0, 0, 1};
-    if (!get_all(o, v, writable, 3))
-        return NULL;
-    Py_ssize_t m = v[1].len / 8;
-    const Py_ssize_t bytes[3] = {288 * m, 8 * m, 288 * m};
-    if (!check_sizes(v, bytes, 3, "inverse6: info (m, 6, 6), scale (m,), out (m, 6, 6)")) {
-        release_all(v, 3);
-        return NULL;
-    }
-    const double *A = (const double *)v[0].buf, *scale = (const double *)v[1].buf;
-    double *out = (double *)v[2].buf;
-    int ok = 1;
-    for (Py_ssize_t i = 0; i < m && ok; i++)
-        for (int c = 0; c < 6 && ok; c++) {
-            double M[36], b[6] = {0, 0, 0, 0, 0, 0};
-            memcpy(M, A + 36 * i, sizeof M);
-            b[c] = 1.0;
-            ok = solve6(M, b);
-            for (int r = 0; r < 6; r++)
-                out[36 * i + 6 * r + c] = scale[i] * b[r];
-        }
-    release_all(v, 3);
-    return PyBool_FromLong(ok);
-}
-
 static PyMethodDef methods[] = {
     {"refine_pass", refine_pass, METH_VARARGS, "One edge pass of MarkerDetector.track (see vision/edges.py)."},
     {"track_passes", track_passes, METH_VARARGS, "MarkerDetector.track's edge passes and checks (see vision/detect.py)."},
@@ -1746,7 +1713,6 @@ static PyMethodDef methods[] = {
     {"shear_step", shear_step, METH_VARARGS, "One Gauss-Newton step's change under an image shear (see vision/reference.py)."},
     {"smooth_step", smooth_step, METH_VARARGS, "The reference filter's step (see vision/reference.py)."},
     {"flat_fits", flat_fits, METH_VARARGS, "The reference's two candidate fits from one flat face (see vision/reference.py)."},
-    {"inverse6", inverse6, METH_VARARGS, "Scaled inverses of 6x6 information matrices (see vision/uncertainty.py)."},
     {"sigmas68", sigmas68, METH_VARARGS, "object_sigmas_mm's covariance algebra and 68 % radius (see vision/uncertainty.py)."},
     {NULL, NULL, 0, NULL},
 };

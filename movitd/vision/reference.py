@@ -337,7 +337,7 @@ class ReferenceTracker:
         args = (m.state, dt, np.ascontiguousarray(pose.R, np.float64), np.ascontiguousarray(pose.t, np.float64),
                 np.ascontiguousarray(cov, np.float64), gains, self._innovations, state, filtered, reported)
         if compiled is not None:
-            compiled.smooth_step(*args)  # the same step in one call (~5 us against ~100 in numpy's calls)
+            compiled.smooth_step(*args)  # the same step in one call (16 against ~140 us a frame on the bench frames)
         else:
             _smooth_step(*args)
         self._motion = _Motion(state, t_ns)
@@ -452,9 +452,9 @@ class ReferenceTracker:
         return _Fit(pose, ssr, len(res), tuple(d.id for d in used), worst, info)
 
     def _flat_fits(self, det: Detection) -> list[_Fit] | None:
-        """_fit of both IPPE seeds of one flat face in one kernel call (~10 us against ~90 for the
-        Python path's IPPE, carrying, view checks and refines); None where IPPE gave no finite pose
-        pair (the cv2 path then)."""
+        """_fit of both IPPE seeds of one flat face in one kernel call (the candidates 49 against 116 us a
+        frame on the bench frames, the Python path's IPPE, carrying, view checks and refines); None
+        where IPPE gave no finite pose pair (the cv2 path then)."""
         size, rotation, centre, corners = self._faces[det.id]
         R, t, res, info, ok = np.empty((2, 3, 3)), np.empty((2, 3)), np.empty((2, 4)), np.empty((2, 6, 6)), np.empty(2, np.uint8)
         if compiled.flat_fits(np.ascontiguousarray(det.ideal, np.float64), self._kc, size, rotation, centre, corners,
@@ -497,7 +497,7 @@ def rolling_shutter_covariance(obj: np.ndarray, img: np.ndarray, pose: Pose, k: 
     rows = np.asarray(rows_px, dtype=np.float64)
     shear = np.asarray(velocity_px_s, dtype=np.float64) * ((rows - rows.mean()) * row_time_s)[:, None]
     if compiled is not None and k[0, 1] == 0.0:
-        # the two steps' difference itself, (JᵀJ)⁻¹ Jᵀ shear, in one call (~5 us against ~90 for the two refines)
+        # the two steps' difference itself, (JᵀJ)⁻¹ Jᵀ shear, in one call (16 against 44 us for the two refines)
         g = np.empty(6)
         if compiled.shear_step(np.ascontiguousarray(obj, np.float64), np.ascontiguousarray(img, np.float64), shear,
                                k.take(FOCAL_CENTRE), np.ascontiguousarray(pose.R, np.float64),

@@ -64,13 +64,6 @@ def pose_covariance(obj: np.ndarray, pose: Pose, k: np.ndarray, sigma_px: float)
 def covariance_of(info: np.ndarray, sigma_px: float | np.ndarray) -> np.ndarray:
     """6x6 covariance of (w, dt) from JᵀJ (the fit's own, vision/pose.refine_lm gives it) and the corner
     noise; or a stack of them, (m, 6, 6) with m noises."""
-    if compiled is not None:
-        # ~2 us against ~12 for numpy's inv of one matrix
-        stack = np.ascontiguousarray(info, np.float64).reshape(-1, 6, 6)
-        scales = np.broadcast_to(np.square(np.asarray(sigma_px, dtype=np.float64)), len(stack)).copy()
-        out = np.empty_like(stack)
-        if compiled.inverse6(stack, scales, out):
-            return out.reshape(np.shape(info))
     scale = (np.asarray(sigma_px, dtype=np.float64) ** 2)[..., None, None]
     try:
         return scale * np.linalg.inv(info)  # a fifth of pinv's cost; 4+ corners pin all 6 down
@@ -212,7 +205,7 @@ def object_sigmas_mm(corners: list[np.ndarray], poses: list[Pose], sigma_px: lis
         info = _information(corners, poses, t, k)
     sigma2 = np.square(np.asarray(sigma_px, dtype=np.float64))
     if compiled is not None:
-        # the same algebra in one call (~10 us for a frame's limbs against ~150 in numpy's calls);
+        # the same algebra in one call (17 against 162 us a frame on the bench frames' four limbs);
         # False: an information matrix is singular, which the pseudo-inverse below handles
         out = np.empty(len(poses))
         if compiled.sigmas68(info, sigma2, t, np.ascontiguousarray(ref.R, np.float64),

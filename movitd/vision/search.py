@@ -344,9 +344,9 @@ def _power_of_two(d: float) -> int:
 def _decimate(crop: np.ndarray, d: int) -> np.ndarray:
     """`crop` shrunk by d, a power of two, as a d x d box filter: halved (INTER_AREA by 2) that many times.
 
-    Halving is INTER_AREA's SIMD path: by 4 in two halvings 14 us against 71 us in one resize on a
-    tile of the frame, by 3 (no such path) 97 us against 13 by 2 (bench/bench_lores.py; OpenCV 4.11
-    and 5.1 alike). Cut to whole cells first: with a remainder row or column INTER_AREA leaves its
+    Halving is INTER_AREA's SIMD path: on an acquisition tile by 4 in two halvings 0.020 ms against
+    0.073 in one resize, by 3 (no such path) 0.098 against 0.014 by 2 (bench/bench_lores.py; OpenCV
+    4.11 and 5.1 alike). Cut to whole cells first: with a remainder row or column INTER_AREA leaves its
     integer path for a generic one ~30x slower. The cells keep their places, so _to_frame's mapping
     is unchanged (a d x d cell is the mean of its four halves' means, up to rounding).
     """

@@ -6,6 +6,7 @@ reprocessed later gives what the robot would have seen.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -349,7 +350,7 @@ class Tracker:
                                       [s.sigma_px for _, s in positioned], ref.pose, ref.cov, self.solver.k,
                                       [s.info for _, s in positioned])
             for (name, s), sigma in zip(positioned, sigmas):
-                states[name] = ObjectState(True, s.pos, s.faces, s.reproj_px, s.cam, sigma_mm=float(sigma),
+                states[name] = ObjectState(True, s.pos, s.faces, s.reproj_px, s.cam, sigma_mm=float(sigma) if math.isfinite(sigma) else None,
                                            speed_mm_s=s.speed, too_fast=s.too_fast)
         return ({m.name: states[m.name] for m in self.markers.bracelets},
                 {m.name: states[m.name] for m in self.markers.singles})

@@ -226,6 +226,13 @@ def test_the_kernels_sigmas_are_the_numpy_algebras(monkeypatch):
     monkeypatch.setattr(uncertainty, "compiled", edges.compiled)
     flat = [np.zeros((6, 6))] + infos[1:]
     assert np.all(np.isfinite(uncertainty.object_sigmas_mm(faces, poses, sigma_px, ref, ref_cov, K, flat)))
+    # a NaN in a fit: NaN (the record then carries no sigma_mm), never a radius of 0 claiming certainty
+    broken = [infos[0].copy()] + infos[1:]
+    broken[0][0, 1] = broken[0][1, 0] = np.nan
+    out = uncertainty.object_sigmas_mm(faces, poses, sigma_px, ref, ref_cov, K, broken)
+    assert np.isnan(out[0]) and np.all(np.isfinite(out[1:]))
+    monkeypatch.setattr(uncertainty, "compiled", None)
+    np.testing.assert_allclose(out, uncertainty.object_sigmas_mm(faces, poses, sigma_px, ref, ref_cov, K, broken))
 
 
 def test_the_kernels_shear_step_is_the_difference_of_the_two_refines(monkeypatch):

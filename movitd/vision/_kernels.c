@@ -91,7 +91,7 @@ static int get_lens(PyObject *obj, double pad, double step, Py_buffer *view, Len
         return 0;
     if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_ND) < 0)
         return -1;
-    if (view->ndim != 3 || view->itemsize != 4 || view->shape[2] != 2) {
+    if (view->ndim != 3 || view->itemsize != 4 || view->shape[2] != 2 || view->shape[0] < 1 || view->shape[1] < 1) {
         PyBuffer_Release(view);
         PyErr_SetString(PyExc_ValueError, "lens table: (rows, cols, 2) float32");
         return -1;
@@ -1364,6 +1364,10 @@ static PyObject *sigmas68(PyObject *self, PyObject *args)
                 double e = 0.5 * (c[3 * r + k] + c[3 * k + r]);
                 sq += e * e;
             }
+        if (s1 != s1 || sq != sq) {
+            ok = 0;  /* a NaN in a fit: no radius of 0 claiming certainty; numpy's path answers */
+            break;
+        }
         if (!(s1 > 0.0) || !(sq > 0.0)) {
             out[i] = 0.0;
             continue;
@@ -1592,7 +1596,8 @@ static PyObject *smooth_step(PyObject *self, PyObject *args)
     rotation_log(D, turn);
     for (int i = 0; i < 3; i++) shift[i] = pt[i] - t_pred[i];
     double vw = (cov[0] + cov[7] + cov[14]) / 3.0, vt = (cov[21] + cov[28] + cov[35]) / 3.0;
-    double sd_w = sqrt(vw > 1e-12 ? vw : 1e-12), sd_t = sqrt(vt > 1e-12 ? vt : 1e-12);
+    /* floored as _smooth_step's max(v, 1e-12), which keeps a NaN a NaN */
+    double sd_w = sqrt(vw > 1e-12 || vw != vw ? vw : 1e-12), sd_t = sqrt(vt > 1e-12 || vt != vt ? vt : 1e-12);
     double a_w, b_w, a_t, b_t;
     alpha_beta(gains[0] * dt * dt / sd_w, &a_w, &b_w);
     alpha_beta(gains[1] * dt * dt / sd_t, &a_t, &b_t);
@@ -1680,8 +1685,8 @@ static PyObject *flat_fits(PyObject *self, PyObject *args)
     for (int i = 0; i < 2; i++) {
         double *Ri = R + 9 * i, *ti = t + 3 * i;
         ok[i] = 0;
-        if (!(err[i] == err[i]))
-            continue;  /* IPPE's NaN: the caller's cv2 path */
+        if (!isfinite(err[i]))
+            continue;  /* IPPE's NaN (or inf): the caller's cv2 path */
         finite++;
         matmul(Rm + 9 * i, FT, Ri, 3, 3, 3);  /* object -> camera: R_marker face_Rᵀ */
         for (int r = 0; r < 3; r++)

@@ -136,7 +136,7 @@ def facing_faces(outline: Outline, R: np.ndarray, t, camera_matrix: np.ndarray, 
     With `lens` (the detector's tables for this camera) and the kernel, in one call through the
     lens's to_image table (9 against 41 us a call here, numpy's calls and projectPoints; the same
     corners within 0.005 px inside the frame, tests/test_search.py)."""
-    t = np.asarray(t, dtype=np.float64)
+    t = np.ascontiguousarray(t, dtype=np.float64)
     cos_min = math.cos(math.radians(max_view_deg))
     if compiled is not None and lens is not None and camera_matrix[0, 1] == 0.0:
         n = len(outline.ids)

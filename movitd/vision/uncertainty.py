@@ -229,7 +229,8 @@ def _information(corners: list[np.ndarray], poses: list[Pose], t: np.ndarray, k:
 
 
 def radii68(cov: np.ndarray) -> np.ndarray:
-    """radius68 of each covariance in a stack (m, 3, 3) (a zero covariance: radius 0).
+    """radius68 of each covariance in a stack (m, 3, 3) (a zero covariance: radius 0; one with a NaN: NaN,
+    never a radius that claims certainty).
 
     Σλ and Σλ² are the trace and the sum of the squared entries (of the symmetrized matrix): no
     eigenvalues needed."""
@@ -240,4 +241,4 @@ def radii68(cov: np.ndarray) -> np.ndarray:
     scale, dof = s2s / s1s, s1s * s1s / s2s
     h = 2.0 / (9.0 * dof)
     q = dof * (1.0 - h + P68_Z * np.sqrt(h)) ** 3
-    return np.where(ok, np.sqrt(scale * np.maximum(q, 0.0)), 0.0)
+    return np.where(ok, np.sqrt(scale * np.maximum(q, 0.0)), np.where(np.isnan(s1) | np.isnan(s2), np.nan, 0.0))

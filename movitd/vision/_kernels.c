@@ -82,6 +82,33 @@ static void lens_points(const Lens *lens, double *pts, Py_ssize_t count)
             lens_apply(lens, pts + 2 * i, pts + 2 * i + 1);
 }
 
+static void matmul(const double *A, const double *B, double *C, int n, int m, int p)
+{
+    /* C (n x p) = A (n x m) B (m x p), row-major */
+    for (int r = 0; r < n; r++)
+        for (int c = 0; c < p; c++) {
+            double acc = 0.0;
+            for (int l = 0; l < m; l++)
+                acc += A[m * r + l] * B[p * l + c];
+            C[p * r + c] = acc;
+        }
+}
+
+static void transpose(const double *A, double *T, int n, int m)
+{
+    /* T (m x n) = Aᵀ, A (n x m) row-major */
+    for (int r = 0; r < n; r++)
+        for (int c = 0; c < m; c++)
+            T[n * c + r] = A[m * r + c];
+}
+
+static void rigid(const double *R, const double *t, const double *x, double *out)
+{
+    /* out = R x + t (t NULL: R x alone), R row-major */
+    for (int r = 0; r < 3; r++)
+        out[r] = R[3 * r] * x[0] + R[3 * r + 1] * x[1] + R[3 * r + 2] * x[2] + (t ? t[r] : 0.0);
+}
+
 static int get_lens(PyObject *obj, double pad, double step, Py_buffer *view, Lens *lens)
 {
     lens->table = NULL;
@@ -799,7 +826,7 @@ static double cost_and_normal(const double *X, const double *U, Py_ssize_t n, co
     for (Py_ssize_t i = 0; i < n; i++) {
         const double *x = X + 3 * i;
         double p[3];
-        for (int r = 0; r < 3; r++) p[r] = R[3 * r] * x[0] + R[3 * r + 1] * x[1] + R[3 * r + 2] * x[2] + t[r];
+        rigid(R, t, x, p);
         double iz = 1.0 / p[2];
         double ru = k[0] * p[0] * iz + k[2] - U[2 * i], rv = k[1] * p[1] * iz + k[3] - U[2 * i + 1];
         cost += ru * ru + rv * rv;
@@ -889,9 +916,7 @@ static int gauss_newton(const double *X, const double *U, Py_ssize_t n, const do
         for (int tries = 0; tries < 5; tries++, scale *= 0.5) {
             double w[3] = {scale * step[0], scale * step[1], scale * step[2]}, E[9];
             rodrigues(w, E);
-            for (int r = 0; r < 3; r++)
-                for (int c = 0; c < 3; c++)
-                    Rn[3 * r + c] = R[3 * r] * E[c] + R[3 * r + 1] * E[3 + c] + R[3 * r + 2] * E[6 + c];
+            matmul(R, E, Rn, 3, 3, 3);
             for (int r = 0; r < 3; r++) tn[r] = t[r] + scale * step[3 + r];
             newcost = cost_and_normal(X, U, n, k, Rn, tn, NULL, NULL, NULL);
             if (newcost <= cost) break;
@@ -1282,26 +1307,6 @@ static PyObject *ippe_square(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
-static void matmul(const double *A, const double *B, double *C, int n, int m, int p)
-{
-    /* C (n x p) = A (n x m) B (m x p), row-major */
-    for (int r = 0; r < n; r++)
-        for (int c = 0; c < p; c++) {
-            double acc = 0.0;
-            for (int l = 0; l < m; l++)
-                acc += A[m * r + l] * B[p * l + c];
-            C[p * r + c] = acc;
-        }
-}
-
-static void transpose(const double *A, double *T, int n, int m)
-{
-    /* T (m x n) = Aᵀ, A (n x m) row-major */
-    for (int r = 0; r < n; r++)
-        for (int c = 0; c < m; c++)
-            T[n * c + r] = A[m * r + c];
-}
-
 /* sigmas68(info, sigma2, t, ref_R, ref_t, ref_cov, z68, out): uncertainty.object_sigmas_mm for m
  * objects in one call: each fit's translation covariance sigma² (JᵀJ)⁻¹[3:, 3:], carried into the
  * reference frame with the reference's own covariance (uncertainty._in_reference), and the radius
@@ -1413,10 +1418,8 @@ static PyObject *facing(PyObject *self, PyObject *args)
     long count = 0;
     for (Py_ssize_t i = 0; i < n; i++) {
         double c[3], m[3];
-        for (int r = 0; r < 3; r++) {
-            c[r] = R[3 * r] * C[3 * i] + R[3 * r + 1] * C[3 * i + 1] + R[3 * r + 2] * C[3 * i + 2] + t[r];
-            m[r] = R[3 * r] * N[3 * i] + R[3 * r + 1] * N[3 * i + 1] + R[3 * r + 2] * N[3 * i + 2];
-        }
+        rigid(R, t, C + 3 * i, c);
+        rigid(R, NULL, N + 3 * i, m);
         double dist = sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]);
         out[i] = dist > 0.0 && -(m[0] * c[0] + m[1] * c[1] + m[2] * c[2]) / dist > cos_min && c[2] > 1.0;
         if (!out[i])
@@ -1425,8 +1428,7 @@ static PyObject *facing(PyObject *self, PyObject *args)
         for (int j = 0; j < 4; j++) {
             const double *x = X + 12 * i + 3 * j;
             double p[3];
-            for (int r = 0; r < 3; r++)
-                p[r] = R[3 * r] * x[0] + R[3 * r + 1] * x[1] + R[3 * r + 2] * x[2] + t[r];
+            rigid(R, t, x, p);
             double *q = uv + 8 * i + 2 * j;
             q[0] = k[0] * p[0] / p[2] + k[2];
             q[1] = k[1] * p[1] / p[2] + k[3];
@@ -1481,10 +1483,6 @@ static PyObject *shear_step(PyObject *self, PyObject *args)
     return PyBool_FromLong(ok);
 }
 
-static void mat3_mul(const double *A, const double *B, double *C)
-{
-    matmul(A, B, C, 3, 3, 3);
-}
 
 static void rotation_log(const double *R, double *w)
 {
@@ -1589,10 +1587,10 @@ static PyObject *smooth_step(PyObject *self, PyObject *args)
     const double *mR = m, *mt = m + 9, *mw = m + 12, *mv = m + 15;
     double w[3] = {mw[0] * dt, mw[1] * dt, mw[2] * dt}, E[9], r_pred[9], t_pred[3], turn[3], shift[3], D[9], RT[9];
     rodrigues(w, E);
-    mat3_mul(E, mR, r_pred);
+    matmul(E, mR, r_pred, 3, 3, 3);
     for (int i = 0; i < 3; i++) t_pred[i] = mt[i] + mv[i] * dt;
     transpose(r_pred, RT, 3, 3);
-    mat3_mul(PR, RT, D);  /* pose.R r_predᵀ */
+    matmul(PR, RT, D, 3, 3, 3);  /* pose.R r_predᵀ */
     rotation_log(D, turn);
     for (int i = 0; i < 3; i++) shift[i] = pt[i] - t_pred[i];
     double vw = (cov[0] + cov[7] + cov[14]) / 3.0, vt = (cov[21] + cov[28] + cov[35]) / 3.0;
@@ -1603,7 +1601,7 @@ static PyObject *smooth_step(PyObject *self, PyObject *args)
     alpha_beta(gains[1] * dt * dt / sd_t, &a_t, &b_t);
     double aw[3] = {a_w * turn[0], a_w * turn[1], a_w * turn[2]};
     rodrigues(aw, E);
-    mat3_mul(E, r_pred, om);  /* the filtered rotation */
+    matmul(E, r_pred, om, 3, 3, 3);  /* the filtered rotation */
     for (int i = 0; i < 3; i++) {
         om[9 + i] = t_pred[i] + a_t * shift[i];
         om[12 + i] = mw[i] + b_w * turn[i] / dt;
@@ -1625,14 +1623,14 @@ static PyObject *smooth_step(PyObject *self, PyObject *args)
     for (int r = 0; r < 3; r++)
         for (int c = 0; c < 3; c++)
             cw[3 * r + c] = cov[6 * r + c];
-    mat3_mul(PR, cw, tmp);
+    matmul(PR, cw, tmp, 3, 3, 3);
     transpose(PR, RT, 3, 3);
-    mat3_mul(tmp, RT, rw);
+    matmul(tmp, RT, rw, 3, 3, 3);
     for (int i = 0; i < 9; i++) M[i] = inn[1 + i] / inn[0] - rw[i] / (1.0 - a_w);
     if (psd_part(M, lag)) {
         double g = (1.0 - a_w) * (1.0 - a_w);
-        mat3_mul(RT, lag, tmp);  /* pose.Rᵀ lag pose.R */
-        mat3_mul(tmp, PR, M);
+        matmul(RT, lag, tmp, 3, 3, 3);  /* pose.Rᵀ lag pose.R */
+        matmul(tmp, PR, M, 3, 3, 3);
         for (int r = 0; r < 3; r++)
             for (int c = 0; c < 3; c++)
                 rep[6 * r + c] += g * M[3 * r + c];

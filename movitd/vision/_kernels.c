@@ -269,6 +269,15 @@ static int check_sizes(Py_buffer *v, const Py_ssize_t *bytes, int count, const c
     return 1;
 }
 
+static int sized(Py_buffer *v, const Py_ssize_t *bytes, int count, const char *what)
+{
+    /* check_sizes, and on a mismatch every view released (the caller returns NULL) */
+    if (check_sizes(v, bytes, count, what))
+        return 1;
+    release_all(v, count);
+    return 0;
+}
+
 #define PLANE_REJECT 3.0  /* robust sigmas */
 #define PLANE_MIN_LIMIT 0.5  /* grey levels */
 
@@ -1324,10 +1333,8 @@ static PyObject *sigmas68(PyObject *self, PyObject *args)
         return NULL;
     Py_ssize_t m = v[6].len / 8;
     const Py_ssize_t bytes[7] = {288 * m, 8 * m, 24 * m, 72, 24, 288, 8 * m};
-    if (!check_sizes(v, bytes, 7, "sigmas68: info (m, 6, 6), sigma2 (m,), t (m, 3), ref R, t, cov, out (m,)")) {
-        release_all(v, 7);
+    if (!sized(v, bytes, 7, "sigmas68: info (m, 6, 6), sigma2 (m,), t (m, 3), ref R, t, cov, out (m,)"))
         return NULL;
-    }
     const double *info = (const double *)v[0].buf, *s2 = (const double *)v[1].buf, *t = (const double *)v[2].buf;
     const double *R = (const double *)v[3].buf, *rt = (const double *)v[4].buf, *rc = (const double *)v[5].buf;
     double *out = (double *)v[6].buf;
@@ -1405,9 +1412,10 @@ static PyObject *facing(PyObject *self, PyObject *args)
     const Py_ssize_t bytes[8] = {24 * n, 24 * n, 96 * n, 72, 24, 32, 64 * n, n};
     Lens lens;
     int has = 0;
-    if (!check_sizes(v, bytes, 8, "facing: centres, normals (n, 3), corners (n, 4, 3), R, t, k, out_uv (n, 4, 2), "
-                                  "out_facing (n,) uint8")
-        || (has = get_lens(o_table, pad, step, &vt, &lens)) < 0) {
+    if (!sized(v, bytes, 8, "facing: centres, normals (n, 3), corners (n, 4, 3), R, t, k, out_uv (n, 4, 2), "
+                            "out_facing (n,) uint8"))
+        return NULL;
+    if ((has = get_lens(o_table, pad, step, &vt, &lens)) < 0) {
         release_all(v, 8);
         return NULL;
     }
@@ -1456,10 +1464,8 @@ static PyObject *shear_step(PyObject *self, PyObject *args)
         return NULL;
     Py_ssize_t n = v[0].len / 24;
     const Py_ssize_t bytes[7] = {24 * n, 16 * n, 16 * n, 32, 72, 24, 48};
-    if (!check_sizes(v, bytes, 7, "shear_step: obj (n, 3), img, shear (n, 2), k, R, t, out (6,)")) {
-        release_all(v, 7);
+    if (!sized(v, bytes, 7, "shear_step: obj (n, 3), img, shear (n, 2), k, R, t, out (6,)"))
         return NULL;
-    }
     const double *X = (const double *)v[0].buf, *U = (const double *)v[1].buf, *S = (const double *)v[2].buf;
     const double *k = (const double *)v[3].buf, *R = (const double *)v[4].buf, *t = (const double *)v[5].buf;
     double *out = (double *)v[6].buf;
@@ -1576,11 +1582,9 @@ static PyObject *smooth_step(PyObject *self, PyObject *args)
     if (!get_all(o, v, writable, 9))
         return NULL;
     const Py_ssize_t bytes[9] = {144, 72, 24, 288, 24, 152, 144, 288, 288};
-    if (!check_sizes(v, bytes, 9, "smooth_step: motion (18,), R, t, cov (6, 6), gains (3,), innovations (19,), "
-                                  "out_motion (18,), filtered, reported (6, 6)")) {
-        release_all(v, 9);
+    if (!sized(v, bytes, 9, "smooth_step: motion (18,), R, t, cov (6, 6), gains (3,), innovations (19,), "
+                            "out_motion (18,), filtered, reported (6, 6)"))
         return NULL;
-    }
     const double *m = (const double *)v[0].buf, *PR = (const double *)v[1].buf, *pt = (const double *)v[2].buf;
     const double *cov = (const double *)v[3].buf, *gains = (const double *)v[4].buf;
     double *inn = (double *)v[5].buf, *om = (double *)v[6].buf, *filt = (double *)v[7].buf, *rep = (double *)v[8].buf;
@@ -1667,11 +1671,9 @@ static PyObject *flat_fits(PyObject *self, PyObject *args)
     if (!get_all(o, v, writable, 10))
         return NULL;
     const Py_ssize_t bytes[10] = {64, 32, 72, 24, 96, 144, 48, 64, 576, 2};
-    if (!check_sizes(v, bytes, 10, "flat_fits: ideal (4, 2), k, face R, centre, obj (4, 3), R (2, 3, 3), t (2, 3), "
-                                   "res (2, 4), info (2, 6, 6), ok (2,) uint8")) {
-        release_all(v, 10);
+    if (!sized(v, bytes, 10, "flat_fits: ideal (4, 2), k, face R, centre, obj (4, 3), R (2, 3, 3), t (2, 3), "
+                             "res (2, 4), info (2, 6, 6), ok (2,) uint8"))
         return NULL;
-    }
     const double *uv = (const double *)v[0].buf, *k = (const double *)v[1].buf, *FR = (const double *)v[2].buf;
     const double *fc = (const double *)v[3].buf, *X = (const double *)v[4].buf;
     double *R = (double *)v[5].buf, *t = (double *)v[6].buf, *res = (double *)v[7].buf, *info = (double *)v[8].buf;

@@ -1353,15 +1353,14 @@ static PyObject *sigmas68(PyObject *self, PyObject *args)
         if (!ok)
             break;
         /* p_ref = Rᵀ (p - t_ref); a = [[p_ref]x, -Rᵀ] (3 x 6) */
-        double d[3] = {t[3 * i] - rt[0], t[3 * i + 1] - rt[1], t[3 * i + 2] - rt[2]}, p[3];
-        for (int j = 0; j < 3; j++)
-            p[j] = d[0] * R[j] + d[1] * R[3 + j] + d[2] * R[6 + j];
+        double d[3] = {t[3 * i] - rt[0], t[3 * i + 1] - rt[1], t[3 * i + 2] - rt[2]}, p[3], RT[9];
+        transpose(R, RT, 3, 3);
+        rigid(RT, NULL, d, p);
         double a[18] = {0, -p[2], p[1], -R[0], -R[3], -R[6],
                         p[2], 0, -p[0], -R[1], -R[4], -R[7],
                         -p[1], p[0], 0, -R[2], -R[5], -R[8]};
         /* Rᵀ ct R + a rc aᵀ */
-        double RT[9], aT[18], tmp[18], c[9], more[9];
-        transpose(R, RT, 3, 3);
+        double aT[18], tmp[18], c[9], more[9];
         transpose(a, aT, 3, 6);
         matmul(ct, R, tmp, 3, 3, 3);
         matmul(RT, tmp, c, 3, 3, 3);
@@ -1688,9 +1687,11 @@ static PyObject *flat_fits(PyObject *self, PyObject *args)
         if (!isfinite(err[i]))
             continue;  /* IPPE's NaN (or inf): the caller's cv2 path */
         finite++;
-        matmul(Rm + 9 * i, FT, Ri, 3, 3, 3);  /* object -> camera: R_marker face_Rᵀ */
+        matmul(Rm + 9 * i, FT, Ri, 3, 3, 3);  /* object -> camera: R_marker face_Rᵀ, t_marker - R centre */
+        double rc[3];
+        rigid(Ri, NULL, fc, rc);
         for (int r = 0; r < 3; r++)
-            ti[r] = tm[3 * i + r] - (Ri[3 * r] * fc[0] + Ri[3 * r + 1] * fc[1] + Ri[3 * r + 2] * fc[2]);
+            ti[r] = tm[3 * i + r] - rc[r];
         /* the face's outward normal (the marker's z) against its line of sight (pose.view_angle_deg) */
         const double *m = Rm + 9 * i, *c = tm + 3 * i;
         double dist = sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]);

@@ -308,9 +308,9 @@ class Search:
             self._on_focus = True
         d = self.decimate
         if self.smallest_face_px is not None:
-            # as coarse as the smallest face seen allows: a third of the pixels at 3 against 2 (a third of
-            # the cluttered bench frame: 0.35 against 0.87 ms, the same faces found)
-            d = min(max(int(self.smallest_face_px / ACQUIRE_DECIMATED_FACE_PX), 1), ACQUIRE_MAX_DECIMATE)
+            # halved while the smallest face seen stays ACQUIRE_DECIMATED_FACE_PX wide at half size
+            d = int(self.smallest_face_px / ACQUIRE_DECIMATED_FACE_PX)
+        d = _power_of_two(min(d, ACQUIRE_MAX_DECIMATE))  # what _decimate takes (a configured 3 too)
         crop = gray[y0:y1, x0:x1]
         if d > 1:
             crop = _decimate(crop, d)

@@ -203,16 +203,16 @@ def object_sigmas_mm(corners: list[np.ndarray], poses: list[Pose], sigma_px: lis
         info = np.array(infos)
     else:
         info = _information(corners, poses, t, k)
-    sigma2 = np.square(np.asarray(sigma_px, dtype=np.float64))
+    sigma = np.asarray(sigma_px, dtype=np.float64)
     if compiled is not None:
         # the same algebra in one call (17 against 162 us a frame on the bench frames' four limbs);
         # False: an information matrix is singular, which the pseudo-inverse below handles
         out = np.empty(len(poses))
-        if compiled.sigmas68(info, sigma2, t, np.ascontiguousarray(ref.R, np.float64),
+        if compiled.sigmas68(info, sigma * sigma, t, np.ascontiguousarray(ref.R, np.float64),
                              np.ascontiguousarray(ref.t, np.float64), np.ascontiguousarray(ref_cov, np.float64),
                              P68_Z, out):
             return out
-    cov_t = covariance_of(info, np.sqrt(sigma2))[:, 3:, 3:]
+    cov_t = covariance_of(info, sigma)[:, 3:, 3:]
     return radii68(_in_reference(ref, ref_cov, t, cov_t))
 
 

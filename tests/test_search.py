@@ -368,3 +368,12 @@ def test_the_kernels_facing_faces_are_numpys_within_the_lens_tables_accuracy(mon
         assert np.abs(uv - uv_np)[inside].max(initial=0.0) < 0.005
         shown += len(ids)
     assert shown > 200
+
+
+def test_a_configured_decimation_of_three_is_taken_as_two():
+    from movitd.vision.detect import MarkerDetector
+    from movitd.vision.search import Search
+    gray = np.random.default_rng(4).integers(0, 256, (972, 1296), dtype=np.uint8)
+    search = Search(MarkerDetector("DICT_4X4_50", {0, 1}, CAL), CAL.size, decimate=3)
+    _, ids, found_at = search._acquire(gray, whole=False)  # no face seen yet: the configured decimation
+    assert found_at == 2.0 and ids == []

@@ -71,13 +71,13 @@ def scene(seed: int, size: tuple[int, int], gain: float, exposure_us: int, dista
                                     distance=distance, singles=singles))
     cal = nominal_ov5647(cfg.camera.mode)
     markers = marker_set(cfg.markers)
-    # row_time_s: the robot's rolling shutter (the OV5647's line time in this mode), not the renders' global
-    # shutter: the cost is the daemon's on the robot, whose reference allows for that skew every frame
+    # the robot's rolling shutter (the OV5647's line time in this mode): the frames are rendered through it,
+    # and movitd takes the skew out of every face as it does on the robot (vision/shutter.py)
     row_time = find_mode(size).line_us * 1e-6
     trackers = {m: Tracker(markers, cfg.markers.dictionary, cal,
                            TrackerOptions(method="prototype" if m == "prototype" else "movit", row_time_s=row_time))
                 for m in METHODS}
-    return cfg, cal, Renderer(cfg, cal), markers, trackers
+    return cfg, cal, Renderer(cfg, cal, row_time_s=row_time), markers, trackers
 
 
 @contextlib.contextmanager

@@ -22,6 +22,7 @@ from .vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
 from .vision.motion import Track, blur_speed_limit_mm_s
 from .vision.pose import PoseSolver, rvec_of
 from .vision.reference import ReferenceEstimate, ReferenceOptions, ReferenceTracker, view_moved
+from .vision.shutter import RollingShutter
 from .vision.search import Outline, Search, Window, corners_window, detection_window, facing_faces, object_window
 from .vision.uncertainty import calibration_floor_px, corner_sigma_px, object_sigmas_mm, pose_covariance
 
@@ -53,8 +54,9 @@ class TrackerOptions:
     # search; False: a window with ArUco around every object (slower, the same accuracy)
     refind: bool = True
     # the camera's rolling shutter, one row to the next (camera.row_time_s: 0 a global shutter, None
-    # unknown): the skew it gives a moving reference is in every sigma_mm
-    row_time_s: float | None = None
+    # unknown, a webcam's): every face's corners are carried to the middle row's instant (vision/shutter.py).
+    # 0 unless told: frames are taken as they come
+    row_time_s: float | None = 0.0
 
 
 class Tracker:
@@ -72,8 +74,10 @@ class Tracker:
         self.solver = PoseSolver(calibration.camera_matrix, method=options.method)
         self._floor_px = calibration_floor_px(calibration.rms_px)  # sigma_mm only, never a decision
         self.reference = ReferenceTracker(markers.reference, calibration.camera_matrix,
-                                          ReferenceOptions(floor_px=self._floor_px, rows=calibration.size[1],
-                                                           row_time_s=options.row_time_s))
+                                          ReferenceOptions(floor_px=self._floor_px))
+        # the dissertation's method takes the frame as it comes
+        self.shutter = RollingShutter(0.0 if options.method == "prototype" else options.row_time_s, calibration.size[1],
+                                      {marker_id: model.name for marker_id, (model, _) in markers.owner().items()})
         self._owner = owner  # marker id -> (object, face)
         self._tracks = {m.name: Track(turns=len(m.faces) > 1) for m in markers.objects}
         self._outlines = {m.name: Outline.of(m) for m in markers.objects}
@@ -102,6 +106,7 @@ class Tracker:
         """Forget the previous frame's poses (a new session, or a camera that was reopened)."""
         self.solver.reset()
         self.reference.reset()
+        self.shutter.reset()
         for track in self._tracks.values():
             track.reset()
         self.search.reset()
@@ -120,7 +125,7 @@ class Tracker:
                 f"the camera delivers {w}x{h} frames but the calibration is for "
                 f"{self.calibration.size[0]}x{self.calibration.size[1]}: set camera.mode to [{w}, {h}] "
                 f"(a calibration of the same field of view is scaled to it)")
-        detections = self._detect(frame.image, frame.t_capture_ns)
+        detections = self.shutter.correct(self._detect(frame.image, frame.t_capture_ns), frame.t_capture_ns)
         self.last_detections = detections
         by_object: dict[str, list[Detection]] = {}
         for det in detections:
@@ -253,8 +258,11 @@ class Tracker:
                 acquire = acquire or not track.found_last
         by_id = {d.id: d for d in direct}
         if windows or acquire:
-            # without the reference no position is valid: while it is lost, search all of the frame
-            ref_lost = self.markers.reference.name not in windows and not self._tracks[self.markers.reference.name].found_last
+            # without the reference no position is valid: while it is lost (missed last frame, and not
+            # re-found now), search all of the frame, beside its window (a hand-held camera's jerk carried
+            # the real video's reference out of the window its motion predicted, frames 92-93)
+            ref_lost = (not self._tracks[self.markers.reference.name].found_last
+                        and not any(i in got for i in self.markers.reference.ids))
             for d in self.search.find(image, list(windows.values()), acquire, whole=ref_lost or not windows and not direct,
                                       known=got):
                 by_id.setdefault(d.id, d)

@@ -66,8 +66,9 @@ def test_contour_refinement_reproduces_arucos_corners(aruco):
 def test_poses_agree_with_arucos_reference_values(aruco):
     folder, cal, expected = aruco
     image = cv2.imread(str(folder / "image-test.png"), cv2.IMREAD_GRAYSCALE)
+    # a webcam's recording: its rolling shutter's readout is not known (camera.row_time_s None)
     tracker = Tracker(marker_set(sheet_config().markers), "DICT_ARUCO_ORIGINAL", cal,
-                      TrackerOptions(with_markers=True))
+                      TrackerOptions(with_markers=True, row_time_s=None))
     record = tracker.process(Frame(image, 0, 0, 0, 1.0))
     assert sorted(m.id for m in record.markers) == IDS
     for m in record.markers:
@@ -81,8 +82,9 @@ def test_poses_agree_with_arucos_reference_values(aruco):
 
 
 def video_records(folder, cal):
+    # a webcam's recording: its rolling shutter's readout is not known (camera.row_time_s None)
     tracker = Tracker(marker_set(sheet_config().markers), "DICT_ARUCO_ORIGINAL", cal,
-                      TrackerOptions(with_markers=True))
+                      TrackerOptions(with_markers=True, row_time_s=None))
     cap = cv2.VideoCapture(str(folder / "video.avi"))
     seq = 0
     try:
@@ -139,7 +141,7 @@ def test_positions_in_the_reference_frame_stay_constant_through_the_video(aruco)
 def sheet_positions(folder, cal, reference_id, method):
     """Every single's position in the reference frame, per frame (NaN when not reported)."""
     tracker = Tracker(marker_set(sheet_config(reference_id).markers), "DICT_ARUCO_ORIGINAL", cal,
-                      TrackerOptions(method=method))
+                      TrackerOptions(method=method, row_time_s=None))
     cap = cv2.VideoCapture(str(folder / "video.avi"))
     rows, sigmas, seq = [], [], 0
     try:
@@ -156,9 +158,11 @@ def sheet_positions(folder, cal, reference_id, method):
     return np.array(rows, dtype=float), np.array(sigmas, dtype=float)
 
 
-@pytest.mark.parametrize("reference_id", [101, 701])
+@pytest.mark.parametrize("reference_id", [101, 701, 901])
 def test_no_frame_moves_every_position_at_once_and_p95_beats_the_prototype(aruco, reference_id):
-    """The sheet is rigid: a wrong or stale reference pose shows as every single moving together."""
+    """The sheet is rigid: a wrong or stale reference pose shows as every single moving together
+    (901: the camera's jerk at frames 27-28 skewed the reference ~50 px a frame through the rolling
+    shutter, and moved every single 20-50 mm, until the skew was taken out, vision/shutter.py)."""
     folder, cal, _ = aruco
     ours, sigma = sheet_positions(folder, cal, reference_id, "movit")
     proto, _ = sheet_positions(folder, cal, reference_id, "prototype")
@@ -167,7 +171,7 @@ def test_no_frame_moves_every_position_at_once_and_p95_beats_the_prototype(aruco
     together = (seen.sum(axis=1) >= 2) & np.all(np.where(seen, dev["ours"] > 20.0, True), axis=1)
     assert not np.any(together), np.flatnonzero(together)
     both = seen & ~np.isnan(dev["proto"])
-    # measured p95 16.2 vs 36.1 mm (reference 101), 11.8 vs 13.0 mm (701)
+    # measured p95 12.5 vs 36.4 mm (reference 101), 7.4 vs 13.0 mm (701), 8.1 vs 13.4 (901)
     assert np.percentile(dev["ours"][both], 95) <= np.percentile(dev["proto"][both], 95)
     # every valid single carries a sigma_mm
     assert np.all(np.isfinite(sigma[seen])) and np.all(sigma[seen] > 0)

@@ -245,28 +245,6 @@ def test_a_held_reference_does_not_stand_when_the_whole_view_moved():
     assert not view_moved(before, {"a": moved["a"]}, 5.0)
 
 
-def test_a_global_shutter_adds_no_skew_to_a_moving_references_covariance():
-    # the same reference sliding across the image at ~1000 px/s: a rolling shutter shears it, which
-    # its reported covariance allows for (camera.row_time_s); a global shutter (the simulated camera)
-    # has no such skew, and the reported covariance is the fit's alone
-    from movitd import config as config_mod
-    from movitd.camera import row_time_s
-
-    model = single_model("reference", "reference", 0, 60.0)
-    reported = {}
-    for name, row_time in (("unknown", None), ("global", 0.0), ("ov5647", 23.2e-6)):
-        tracker = ReferenceTracker(model, K, ReferenceOptions(row_time_s=row_time, rows=972))
-        for i in range(6):
-            pose = Pose(tilted(25, 0.0, 450).R, np.array([-60.0 + 12.0 * i, 0.0, 450.0]))
-            est = tracker.update(detections(model, pose), i * FRAME_NS)
-        reported[name] = np.trace(est.cov[:3, :3])
-    assert reported["global"] < 0.5 * reported["ov5647"] and reported["global"] < 0.5 * reported["unknown"]
-    text = "markers: {dictionary: DICT_4X4_50, reference: {id: 0, size_mm: 60}}\ncamera: {backend: %s}"
-    assert row_time_s(config_mod.parse(text % "synthetic")) == 0.0
-    assert row_time_s(config_mod.parse(text % "picamera2")) == pytest.approx(23.2e-6, rel=0.01)  # 1296x972
-    assert row_time_s(config_mod.parse(text % "opencv")) is None
-
-
 def test_the_kernels_filter_step_is_the_numpy_step(monkeypatch):
     # a reference turning and sliding with jerks (so the innovations' lag terms come in), noisy
     # corners, run through the filter with the kernel's step and with numpy's: the same poses and covariances
@@ -277,7 +255,7 @@ def test_the_kernels_filter_step_is_the_numpy_step(monkeypatch):
 
     def run():
         rng = np.random.default_rng(9)
-        tracker = ReferenceTracker(model, K, ReferenceOptions(row_time_s=0.0))
+        tracker = ReferenceTracker(model, K)
         out = []
         for i in range(40):
             jerk = 3.0 if i % 9 == 4 else 0.0

@@ -557,8 +557,8 @@ def test_a_tracker_failing_on_every_frame_logs_once_and_starves_the_watchdog(cap
 
 
 def test_the_tracker_is_told_the_cameras_rolling_shutter():
-    # the reference's sigma allows for the skew of the camera's rolling shutter: none for the simulated
-    # camera, which renders a global shutter
+    # every face's corners are corrected for the camera's rolling shutter (vision/shutter.py): none
+    # for the simulated camera, which renders a global shutter
     base = "markers: {dictionary: DICT_4X4_50, reference: {id: 0, size_mm: 60}, bracelets: {}}\n"
     service = Service(config.parse(base + "camera: {backend: synthetic}\n"))
-    assert service.tracker.reference.options.row_time_s == 0.0
+    assert service.tracker.shutter.row_time_s == 0.0

@@ -185,24 +185,6 @@ def test_the_calibrations_rms_is_a_per_coordinate_floor():
     assert calibration_floor_px(0.02) == DEFAULT_SIGMA_PX
 
 
-def test_a_rolling_shutter_tilts_a_flat_marker_moving_sideways():
-    from movitd.vision.reference import rolling_shutter_covariance
-    pose = Pose(np.eye(3), np.array([0.0, 0.0, 400.0]))
-    obj = np.array([[-25.0, 25.0, 0.0], [25.0, 25.0, 0.0], [25.0, -25.0, 0.0], [-25.0, -25.0, 0.0]])
-    j = projection_jacobian(obj, pose, K)
-    uv = obj[:, :2] / 400.0 * K[0, 0] + K[:2, 2]
-    still = rolling_shutter_covariance(obj, uv, pose, K, uv[:, 1], np.zeros((4, 2)), 30e-6)
-    assert np.allclose(still, 0.0)
-    # 500 px/s sideways, 30 us a row: rows 150 px apart are 4.5 ms apart, 2.25 px of shear
-    cov = rolling_shutter_covariance(obj, uv, pose, K, uv[:, 1], np.tile([500.0, 0.0], (4, 1)), 30e-6)
-    g = np.sqrt(np.diag(cov))
-    assert g[:3].max() > 1e-3  # a tilt of more than 0.06 degrees
-    # the pose change a linear fit of that shear gives (the step is Gauss-Newton's, from the exact pose)
-    du = (np.tile([500.0, 0.0], (4, 1)) * (uv[:, 1] - uv[:, 1].mean())[:, None] * 30e-6).ravel()
-    step = np.linalg.lstsq(j, du, rcond=None)[0]
-    assert np.allclose(np.abs(step), g, rtol=0.02, atol=1e-9)
-
-
 def test_the_kernels_sigmas_are_the_numpy_algebras(monkeypatch):
     from movitd.vision import edges, uncertainty
     if edges.compiled is None:
@@ -233,20 +215,3 @@ def test_the_kernels_sigmas_are_the_numpy_algebras(monkeypatch):
     assert np.isnan(out[0]) and np.all(np.isfinite(out[1:]))
     monkeypatch.setattr(uncertainty, "compiled", None)
     np.testing.assert_allclose(out, uncertainty.object_sigmas_mm(faces, poses, sigma_px, ref, ref_cov, K, broken))
-
-
-def test_the_kernels_shear_step_is_the_difference_of_the_two_refines(monkeypatch):
-    from movitd.vision import edges, reference
-    if edges.compiled is None:
-        pytest.skip("vision/_kernels.c is not built here")
-    rng = np.random.default_rng(11)
-    obj = np.concatenate([f.corners for f in BRACELET.faces[:2]])
-    img = project(obj, POSE) + rng.normal(0, 0.1, (len(obj), 2))  # noisy: the pose is not the fit's optimum
-    rows = img[:, 1]
-    velocity = np.tile([700.0, -300.0], (len(obj), 1))
-    kernel = reference.rolling_shutter_covariance(obj, img, POSE, K, rows, velocity, 25e-6)
-    monkeypatch.setattr(reference, "compiled", None)
-    refines = reference.rolling_shutter_covariance(obj, img, POSE, K, rows, velocity, 25e-6)
-    assert np.sqrt(np.diag(refines))[:3].max() > 1e-4
-    np.testing.assert_allclose(np.sqrt(np.diag(kernel)), np.sqrt(np.diag(refines)), rtol=0.02)
-

@@ -260,8 +260,12 @@ class Renderer:
     """Renders the crawling-infant scene of a config through a calibration (see module doc)."""
 
     def __init__(self, cfg: Config, calibration: CameraCalibration, *, scene: Scene | None = None,
-                 seed: int | None = None):
+                 seed: int | None = None, row_time_s: float = 0.0):
         self.cfg = cfg
+        # a rolling shutter (camera.row_time_s of the camera rendered for): each row as at its own time
+        # from the middle row's, for the moving limbs (the back's sway moves the reference < 0.1 px
+        # over its rows); 0, the simulated camera's own, renders every row at one instant
+        self.row_time_s = row_time_s
         self.sc = resolve(cfg.camera.synthetic)
         self.calibration = calibration
         self.markers: MarkerSet = marker_set(cfg.markers)
@@ -389,6 +393,24 @@ class Renderer:
         pad = self.optics.fx * float(limb.radii[1]) / float(limb.points[1:, 2].min()) + 2
         return np.array([uv[:, 0].min() - pad, uv[:, 1].min() - pad, uv[:, 0].max() + pad, uv[:, 1].max() + pad])
 
+    def _draw_flat_rows(self, canvas: np.ndarray, origin: tuple[int, int], model: RigidModel, key: str, pose: Pose,
+                        box: np.ndarray, t_s: float) -> None:
+        """A flat marker (the reference, a single) on `canvas` (whose top-left is canvas pixel `origin`):
+        at its mid-exposure pose, or through a rolling shutter in row bands, each at its own time."""
+        if self.row_time_s <= 0.0:
+            self._draw_flat(canvas, model, pose, origin)
+            return
+        h = 5e-3  # its image velocity, from the poses 5 ms either side
+        uv = self.optics.pinhole(np.array([_flat_pose(self.scene.state(t_s + d), key).t for d in (-h, h)]))
+        speed = float(np.hypot(*(uv[1] - uv[0]))) / (2 * h)
+        rows = max(1, int(0.2 / max(speed * self.row_time_s, 1e-9)))
+        top, bottom = max(int(box[1]), origin[1]), min(int(math.ceil(box[3])) + 1, origin[1] + canvas.shape[0])
+        for y0 in range(top, bottom, rows):
+            y1 = min(y0 + rows, bottom)
+            lag = float(self._row_lag_s(np.array([0.5 * (y0 + y1 - 1)]))[0])
+            self._draw_flat(canvas[y0 - origin[1]:y1 - origin[1]], model, _flat_pose(self.scene.state(t_s + lag), key),
+                            (origin[0], y0))
+
     def _flat_box(self, model: RigidModel, pose: Pose) -> np.ndarray:
         uv = self.optics.pinhole(pose.apply(np.vstack([face_outline(f) for f in model.faces])))
         return np.array([uv[:, 0].min() - 2, uv[:, 1].min() - 2, uv[:, 0].max() + 2, uv[:, 1].max() + 2])
@@ -418,11 +440,11 @@ class Renderer:
         for i in by_depth:
             self._draw_proximal(canvas, mid.limbs[i])
         # the back is nearer the camera than any limb: flat markers go on top of the limbs
-        flats = [(self.markers.reference, mid.reference)]
-        flats += [(self._single_models[name], pose) for name, pose in mid.singles.items()]
-        flats = [(m, p, self._flat_box(m, p)) for m, p in flats] if draw_markers else []
-        for model, pose, _ in flats:
-            self._draw_flat(canvas, model, pose, (0, 0))
+        flats = [(self.markers.reference, "reference", mid.reference)]
+        flats += [(self._single_models[name], name, pose) for name, pose in mid.singles.items()]
+        flats = [(m, key, p, self._flat_box(m, p)) for m, key, p in flats] if draw_markers else []
+        for model, key, pose, box in flats:
+            self._draw_flat_rows(canvas, (0, 0), model, key, pose, box, t_s)
         covers = [(self.optics.pinhole(mid.body.apply(self.scene.patch_points(p, 1.0))), p.value)
                   for p in self.scene.occluders(t_s)] if draw_markers else []
         for pts, value in covers:  # reference-occluded: on top of the back's markers
@@ -436,9 +458,14 @@ class Renderer:
         start, end = self.scene.state(t_s - half), self.scene.state(t_s + half)
         ch, cw = canvas.shape
         regions: list[_Region] = []
+        exposure_s = max(exposure_us * 1e-6, 1e-6)
+        velocity = [self._image_travel(start.limbs[i], end.limbs[i]) / exposure_s for i in range(len(mid.limbs))]
         for i in range(len(mid.limbs)):
             boxes = np.array([self._distal_box(st.limbs[i]) for st in states])
             pad = 3.0 * self._limb_sigma(mid.limbs[i]) + 2.0
+            if self.row_time_s > 0.0:  # room for the skew
+                lag = self._row_lag_s(np.array([boxes[:, 1].min(), boxes[:, 3].max()]))
+                pad += float(np.hypot(*velocity[i])) * float(np.abs(lag).max())
             x0 = int(max(math.floor(boxes[:, 0].min() - pad), 0))
             y0 = int(max(math.floor(boxes[:, 1].min() - pad), 0))
             x1 = int(min(math.ceil(boxes[:, 2].max() + pad), cw))
@@ -452,11 +479,13 @@ class Renderer:
             origin = (reg.x0, reg.y0)
             acc[...] = 0.0
             order = [i for i in by_depth if i in reg.limbs]
-            for st in states:
-                np.copyto(scratch, base)
-                for i in order:
-                    self._draw_distal(scratch, origin, st.limbs[i], draw_markers)
-                cv2.add(acc, scratch, dst=acc)
+            for y0, y1, sts in self._bands(reg, states, velocity, t_s, exposure_us, n):
+                sub_scratch, sub_base, sub_acc = scratch[y0:y1], base[y0:y1], acc[y0:y1]
+                for st in sts:
+                    np.copyto(sub_scratch, sub_base)
+                    for i in order:
+                        self._draw_distal(sub_scratch, (reg.x0, reg.y0 + y0), st.limbs[i], draw_markers)
+                    cv2.add(sub_acc, sub_scratch, dst=sub_acc)
             # what the moving limbs added over the static base, so blurs leave the base sharp
             cv2.scaleAdd(base, -float(len(states)), acc, dst=acc)
             # each sample stands for 1/n of the exposure: smear it along its share of the motion
@@ -471,9 +500,9 @@ class Renderer:
                 cv2.GaussianBlur(acc, (0, 0), sigma, dst=scratch, borderType=cv2.BORDER_REPLICATE)
                 acc, scratch = scratch, acc
             cv2.scaleAdd(acc, 1.0 / len(states), base, dst=base)
-            for model, pose, box in flats:  # a limb under the back's markers
+            for model, key, pose, box in flats:  # a limb under the back's markers
                 if box[0] < reg.x1 and reg.x0 < box[2] and box[1] < reg.y1 and reg.y0 < box[3]:
-                    self._draw_flat(base, model, pose, origin)
+                    self._draw_flat_rows(base, origin, model, key, pose, box, t_s)
                     if body_sigma > 0.3:
                         x0, y0 = max(int(box[0]) - reg.x0, 0), max(int(box[1]) - reg.y0, 0)
                         x1, y1 = min(int(box[2]) + 1 - reg.x0, base.shape[1]), min(int(box[3]) + 1 - reg.y0, base.shape[0])
@@ -483,6 +512,29 @@ class Renderer:
                 if pts[:, 0].min() < reg.x1 and reg.x0 < pts[:, 0].max() and pts[:, 1].min() < reg.y1 and reg.y0 < pts[:, 1].max():
                     _fill(base, origin, pts, value)
         return self.optics.distort(canvas, self._distorted), mid
+
+    def _row_lag_s(self, canvas_rows: np.ndarray) -> np.ndarray:
+        """When canvas rows are exposed, from the middle row's instant (the frame's time): the sensor
+        row a canvas row maps to, up to the lens distortion, times the row time."""
+        h = self.calibration.size[1]
+        return (canvas_rows - self.optics.offset[1] - 0.5 * (h - 1)) * self.row_time_s
+
+    def _bands(self, reg: "_Region", states: list[SceneState], velocity: list[np.ndarray], t_s: float,
+               exposure_us: float, n: int):
+        """The region's rows in bands, each with the scene states its exposure samples: the frame's
+        own for a global shutter (one band); for a rolling shutter, bands thin enough that the
+        fastest limb in the region moves under half a pixel from one to the next, each drawn as at
+        its middle row's time (what the sensor does row by row)."""
+        if self.row_time_s <= 0.0:
+            yield 0, reg.y1 - reg.y0, states
+            return
+        speed = max(float(np.hypot(*velocity[i])) for i in reg.limbs)
+        rows = max(1, int(0.2 / max(speed * self.row_time_s, 1e-9)))
+        for y0 in range(0, reg.y1 - reg.y0, rows):
+            y1 = min(y0 + rows, reg.y1 - reg.y0)
+            lag = float(self._row_lag_s(np.array([reg.y0 + 0.5 * (y0 + y1 - 1)]))[0])
+            yield y0, y1, ([self.scene.state(t) for t in self.instants(t_s + lag, exposure_us, n)] if n > 1
+                           else [self.scene.state(t_s + lag)])
 
     def _image_travel(self, a: LimbState, b: LimbState) -> np.ndarray:
         """How far (canvas px, x and y) the limb's first bracelet, or its wrist/ankle, moved from a to b."""
@@ -514,6 +566,10 @@ class Renderer:
             for f in models[name].faces:
                 out[f.id] = self.optics.project(pose.apply(f.corners))
         return out
+
+
+def _flat_pose(state: SceneState, key: str) -> Pose:
+    return state.reference if key == "reference" else state.singles[key]
 
 
 def _line_kernel(step: np.ndarray) -> np.ndarray | None:

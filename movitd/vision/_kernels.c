@@ -1448,47 +1448,6 @@ static PyObject *facing(PyObject *self, PyObject *args)
     return PyLong_FromLong(count);
 }
 
-/* shear_step(obj (n,3), img (n,2), shear (n,2), k (fx, fy, cx, cy), R, t, out (6,)): how far one
- * Gauss-Newton step from (R, t) moves when the image points move by `shear`: (JᵀJ)⁻¹ Jᵀ shear, in the
- * perturbation R exp([w]x), t + dt (reference.rolling_shutter_covariance; the two one-step refines it
- * replaces differ by this to first order). False when JᵀJ is singular. */
-static PyObject *shear_step(PyObject *self, PyObject *args)
-{
-    PyObject *o[7];
-    if (!PyArg_ParseTuple(args, "OOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6]))
-        return NULL;
-    Py_buffer v[7];
-    int writable[7] = {0, 0, 0, 0, 0, 0, 1};
-    if (!get_all(o, v, writable, 7))
-        return NULL;
-    Py_ssize_t n = v[0].len / 24;
-    const Py_ssize_t bytes[7] = {24 * n, 16 * n, 16 * n, 32, 72, 24, 48};
-    if (!sized(v, bytes, 7, "shear_step: obj (n, 3), img, shear (n, 2), k, R, t, out (6,)"))
-        return NULL;
-    const double *X = (const double *)v[0].buf, *U = (const double *)v[1].buf, *S = (const double *)v[2].buf;
-    const double *k = (const double *)v[3].buf, *R = (const double *)v[4].buf, *t = (const double *)v[5].buf;
-    double *out = (double *)v[6].buf;
-    double *moved = (double *)malloc(sizeof(double) * (size_t)(2 * n + 1));
-    int ok = moved != NULL;
-    if (ok) {
-        double H[36], g0[6], g1[6];
-        for (Py_ssize_t i = 0; i < 2 * n; i++)
-            moved[i] = U[i] - S[i];  /* r = proj - U: r + shear */
-        cost_and_normal(X, U, n, k, R, t, H, g0, NULL);
-        cost_and_normal(X, moved, n, k, R, t, H, g1, NULL);
-        for (int c = 0; c < 6; c++)
-            out[c] = g1[c] - g0[c];  /* Jᵀ shear */
-        ok = solve6(H, out);
-        free(moved);
-    } else
-        PyErr_NoMemory();
-    release_all(v, 7);
-    if (moved == NULL)
-        return NULL;
-    return PyBool_FromLong(ok);
-}
-
-
 static void rotation_log(const double *R, double *w)
 {
     /* the rotation vector of R (cv2.Rodrigues' inverse direction) */
@@ -1716,7 +1675,6 @@ static PyMethodDef methods[] = {
     {"measure", measure, METH_VARARGS, "Edge points and their usability along quads' edges (see vision/edges.py)."},
     {"fit", fit, METH_VARARGS, "Lines through edge points with one round of outlier rejection (see vision/edges.py)."},
     {"facing", facing, METH_VARARGS, "The faces of an object turned toward the camera and their image corners (see vision/search.py)."},
-    {"shear_step", shear_step, METH_VARARGS, "One Gauss-Newton step's change under an image shear (see vision/reference.py)."},
     {"smooth_step", smooth_step, METH_VARARGS, "The reference filter's step (see vision/reference.py)."},
     {"flat_fits", flat_fits, METH_VARARGS, "The reference's two candidate fits from one flat face (see vision/reference.py)."},
     {"sigmas68", sigmas68, METH_VARARGS, "object_sigmas_mm's covariance algebra and 68 % radius (see vision/uncertainty.py)."},

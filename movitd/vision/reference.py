@@ -30,12 +30,11 @@ it is made (on a real 18-marker video 8 of 101 frames moved every position 42-58
 The covariance uses vision/uncertainty.py's perturbation model (object-frame rotation, then shift).
 What the filter and the checks use is the fit's own noise (the residual and the edge fits), as
 before. What is reported (ReferenceEstimate.cov, so every sigma_mm) adds what that misses: the
-filter's lag when its innovations show a worse prediction than its model assumes (_smooth), and two
-errors that no residual of the reference shows and no filtering averages, because they repeat from
-frame to frame: the camera model's floor (`floor_px`, from the calibration's RMS) and the rolling
-shutter's skew of a moving reference (`row_time_s`). On the real test video (hand-held, the image
-moving ~11 px a frame) the reference's orientation is 1.4-2.6° off about its median where the
-residual's figure said 0.9-1.6°; filtered 1.8-2.8°, where the filter's figure said 0.7-1.3°.
+filter's lag when its innovations show a worse prediction than its model assumes (_smooth), and an
+error that no residual of the reference shows and no filtering averages, because it repeats from
+frame to frame: the camera model's floor (`floor_px`, from the calibration's RMS). A rolling
+shutter's skew of a moving reference, which was such an error too, is taken out of its corners
+before they get here (vision/shutter.py).
 """
 
 from __future__ import annotations
@@ -56,8 +55,6 @@ from .uncertainty import DEFAULT_SIGMA_PX, CornerNoise, corner_sigma_px, covaria
 
 FORGET_S = 1.0  # a gap this long in the reference ends the flip test's history
 NEW_START_RATIO = 4.0  # a new start is taken at once when the other solution fits this much worse
-ONE_STEP = (cv2.TERM_CRITERIA_COUNT, 1, 0.0)  # rolling_shutter_covariance's refits
-RS_NEGLIGIBLE = 0.1  # a rolling-shutter shear under this fraction of the corner noise is not computed
 RATE_WINDOW_S = 0.15  # the reference's turn rate and speed are measured over this span
 
 
@@ -78,8 +75,6 @@ class ReferenceOptions:
     accel_mm_s2: float = 2000.0  # 1 sigma acceleration
     # reported covariance only (never the filter or the checks):
     floor_px: float | None = None  # the camera model's corner noise (uncertainty.calibration_floor_px); None: sigma_px
-    row_time_s: float | None = None  # rolling shutter, one row to the next (0: global shutter); None: a frame interval / rows
-    rows: int | None = None  # image height (None: twice the principal point's row)
 
 
 @dataclass(frozen=True)
@@ -204,7 +199,6 @@ class ReferenceTracker:
         self._motion: _Motion | None = None
         self.noise = CornerNoise()  # the reference's corner noise over its recent fits
         self._gate_cov: np.ndarray | None = None  # the accepted pose's covariance from its fit's own noise (the checks')
-        self._seen: tuple[int, dict[int, Detection]] | None = None  # the last frame's reference faces (their motion)
         # the filter's innovations over the last second: forgotten weight, sums of turn turnᵀ and shift shiftᵀ
         # (3x3, row-major), in one array (the kernel's layout)
         self._innovations = np.zeros(19)
@@ -216,14 +210,13 @@ class ReferenceTracker:
         self._rate = (0.0, 0.0)
         self._motion = None
         self.noise.reset()
-        self._gate_cov, self._seen = None, None
+        self._gate_cov = None
 
     # -- the per-frame step ------------------------------------------------------------------
 
     def update(self, detections: list[Detection], t_ns: int) -> ReferenceEstimate | None:
         """This frame's reference (measured or held), or None when there is none to trust."""
         self.last = self._update(detections, t_ns)
-        self._seen = (t_ns, {d.id: d for d in detections if d.id in self.model.ids})
         return self.last
 
     def _update(self, detections: list[Detection], t_ns: int) -> ReferenceEstimate | None:
@@ -261,7 +254,7 @@ class ReferenceTracker:
         unit = covariance_of(fit.info, 1.0)  # the fit's covariance per unit corner noise (one inverse a frame)
         pose, cov, reported = self._smooth(fit.pose, noise * noise * unit, t_ns)
         self._gate_cov = cov
-        est = ReferenceEstimate(pose, reported + self._unseen_cov(fit, noise, unit, detections, t_ns), fit.rms, fit.faces)
+        est = ReferenceEstimate(pose, reported + self._floor_cov(fit, noise, unit, detections), fit.rms, fit.faces)
         self._accepted, self._t_accepted, self._tentative = est, t_ns, None
         recent = self._recent
         while recent and t_ns - recent[0][0] >= FORGET_S * 1e9:
@@ -270,46 +263,16 @@ class ReferenceTracker:
         self._rate = self._measured_rate()
         return est
 
-    def _unseen_cov(self, fit: _Fit, noise: float, unit: np.ndarray, detections: list[Detection],
-                    t_ns: int) -> np.ndarray:
+    def _floor_cov(self, fit: _Fit, noise: float, unit: np.ndarray, detections: list[Detection]) -> np.ndarray | float:
         """What the reported covariance adds to the filtered one: the camera model's floor beyond the
-        noise the fit was weighed with, and the rolling shutter's skew at the faces' measured image
-        motion (since the last frame). Neither is averaged by the filter: both repeat frame to frame."""
+        noise the fit was weighed with, which the filter does not average (it repeats frame to frame)."""
         o = self.options
-        out = np.zeros((6, 6))
-        if o.floor_px is not None and o.floor_px > o.sigma_px:
-            # the same weighing as the fit's own noise, with the camera model's floor under the prior
-            floored = corner_sigma_px([d.sigma_px for d in detections if d.id in fit.faces], fit.rms, fit.n,
-                                      floor_px=o.floor_px, noise=self.noise)
-            out = max(floored * floored - noise * noise, 0.0) * unit
-        seen = self._seen
-        if seen is None or t_ns <= seen[0] or (t_ns - seen[0]) * 1e-6 > o.hold_ms:
-            return out
-        dt = (t_ns - seen[0]) * 1e-9
-        now = {d.id: d for d in detections}
-        ids = [i for i in fit.faces if i in now]
-        if len(ids) != len(fit.faces) or not any(i in seen[1] for i in ids):
-            return out
-        k = self.camera_matrix
-        # unknown: the rows read out over the whole frame interval, as a streaming sensor nearly does
-        # (the Pi's 1296x972 mode: 22.6 of 25 ms; a fit of the real test video's board, corrected for
-        # a readout of 0, 0.5, 1, 1.2, 1.5 frame intervals, leaves 1.39, 1.18, 1.08, 1.08, 1.12 px)
-        n_rows = o.rows if o.rows else 2.0 * k[1, 2]
-        row_time = o.row_time_s if o.row_time_s is not None else dt / n_rows
-        if row_time <= 0.0:
-            return out  # a global shutter: no skew
-        if len(ids) == 1:  # a flat reference (one face: no stacking)
-            d, before = now[ids[0]], seen[1][ids[0]]
-            velocity, rows, obj, img = (d.ideal - before.ideal) / dt, d.image[:, 1], self._faces[ids[0]][3], d.ideal
-        else:
-            velocity = np.concatenate([(now[i].ideal - seen[1][i].ideal) / dt if i in seen[1] else np.zeros((4, 2))
-                                       for i in ids])
-            rows = np.concatenate([now[i].image[:, 1] for i in ids])
-            obj = np.concatenate([self.model.face(i).corners for i in ids])
-            img = np.concatenate([now[i].ideal for i in ids])
-        if float(np.abs(velocity).max()) * float(rows.max() - rows.min()) * row_time < RS_NEGLIGIBLE * noise:
-            return out  # a shear this small beside the corner noise changes no figure (a still reference)
-        return out + rolling_shutter_covariance(obj, img, fit.pose, k, rows, velocity, row_time)
+        if o.floor_px is None or o.floor_px <= o.sigma_px:
+            return 0.0
+        # the same weighing as the fit's own noise, with the camera model's floor under the prior
+        floored = corner_sigma_px([d.sigma_px for d in detections if d.id in fit.faces], fit.rms, fit.n,
+                                  floor_px=o.floor_px, noise=self.noise)
+        return max(floored * floored - noise * noise, 0.0) * unit
 
     def _smooth(self, pose: Pose, cov: np.ndarray, t_ns: int) -> tuple[Pose, np.ndarray, np.ndarray]:
         """Constant-velocity filter on rotation and translation (steady-state Kalman gains from the
@@ -479,34 +442,6 @@ class ReferenceTracker:
             obj = np.concatenate([self.model.face(d.id).corners for d in dets])
             img = np.concatenate([d.ideal for d in dets])
         return refine_lm(obj, img, self.camera_matrix, pose, criteria, info)
-
-
-def rolling_shutter_covariance(obj: np.ndarray, img: np.ndarray, pose: Pose, k: np.ndarray, rows_px: np.ndarray,
-                               velocity_px_s: np.ndarray, row_time_s: float) -> np.ndarray:
-    """6x6 covariance of (w, dt) from a rolling shutter's skew of a moving object's corners.
-
-    Rows are read one after another, row_time apart: a corner `rows_px` (its image row) below the
-    object's middle row is seen row_time x that later, so it lies velocity x that further on. An
-    image moving sideways is sheared, one moving up or down stretched: a pattern over the object
-    that its pose takes up (a flat marker's tilt), not noise its residual shows. The pose it moves
-    to is the fit of the corners `img` (the pose's own, undistorted) with that shear laid on them:
-    one Gauss-Newton step from `pose` on both, (JᵀJ)⁻¹Jᵀ du apart (a few microseconds in the kernel;
-    the Jacobian built in numpy cost ~40 us a frame). The shear is taken as a 1-sigma figure.
-    `velocity_px_s` (n, 2) in the pixels of `k`, zero for corners with no measured motion.
-    """
-    rows = np.asarray(rows_px, dtype=np.float64)
-    shear = np.asarray(velocity_px_s, dtype=np.float64) * ((rows - rows.mean()) * row_time_s)[:, None]
-    if compiled is not None and k[0, 1] == 0.0:
-        # the two steps' difference itself, (JᵀJ)⁻¹ Jᵀ shear, in one call (16 against 44 us for the two refines)
-        g = np.empty(6)
-        if compiled.shear_step(np.ascontiguousarray(obj, np.float64), np.ascontiguousarray(img, np.float64), shear,
-                               k.take(FOCAL_CENTRE), np.ascontiguousarray(pose.R, np.float64),
-                               np.ascontiguousarray(pose.t, np.float64), g):
-            return np.outer(g, g)
-    base, _ = refine_lm(obj, img, k, pose, ONE_STEP)
-    moved, _ = refine_lm(obj, img + shear, k, pose, ONE_STEP)
-    g = np.concatenate([rvec_of(base.R.T @ moved.R), moved.t - base.t])
-    return np.outer(g, g)
 
 
 def view_moved(before: dict[str, Sequence[float]], after: dict[str, Sequence[float]], min_shift_mm: float) -> bool:

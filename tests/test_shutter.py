@@ -1,0 +1,118 @@
+"""The rolling shutter's skew taken out of every face's corners (vision/shutter.py)."""
+
+import numpy as np
+import pytest
+
+from movitd import config
+from movitd.camera import row_time_s
+from movitd.vision.detect import Detection
+from movitd.vision.shutter import RollingShutter
+
+ROWS = 972
+ROW_TIME = 23.2e-6  # the OV5647 at 1296x972
+FRAME_NS = 25_000_000
+SQUARE = np.array([[0.0, 0.0], [50.0, 0.0], [50.0, 50.0], [0.0, 50.0]])
+
+
+def seen(corners_at, t_ns: int, row_time: float = ROW_TIME) -> np.ndarray:
+    """The corners a rolling shutter records of a face whose corners are corners_at(t) (t in s, 0 at
+    the middle row's instant of the frame at t_ns): each corner as at its own row's time."""
+    t_mid = t_ns * 1e-9
+    out = corners_at(t_mid)
+    for _ in range(20):  # the row a corner is seen on depends on where it is then: iterate to the fixed point
+        out = np.array([corners_at(t_mid + (y - 0.5 * (ROWS - 1)) * row_time)[i] for i, y in enumerate(out[:, 1])])
+    return out
+
+
+def detection(marker_id: int, corners: np.ndarray) -> Detection:
+    return Detection(marker_id, corners, corners.copy())  # an ideal lens: image and ideal alike
+
+
+def test_a_face_sliding_sideways_is_carried_back_to_the_middle_rows_instant():
+    # 2000 px/s to the right (a limb at 1.3 m/s, 600 mm away), low in the frame: its bottom corners are
+    # seen ~9 ms after the middle row, 18 px further on, and the square is sheared by 1.2 px
+    def at(t):
+        return SQUARE + [300.0 + 2000.0 * t, 800.0]
+
+    shutter = RollingShutter(ROW_TIME, ROWS)
+    for k in range(3):
+        raw = seen(at, k * FRAME_NS)
+        out = shutter.correct([detection(7, raw)], k * FRAME_NS)[0]
+    truth = at(2 * FRAME_NS * 1e-9)
+    assert np.abs(raw - truth).max() > 15.0  # what the frame shows
+    np.testing.assert_allclose(out.ideal, truth, atol=1e-9)  # sideways: exact
+    np.testing.assert_array_equal(out.image, raw)  # the image corners stay as measured (the next prediction's)
+
+
+def test_a_face_moving_down_the_frame_is_carried_back_too():
+    # moving along the readout, a corner is seen on a later row than the frame before by more than
+    # its frame interval's motion: the velocity is over the time between the two rows' exposures
+    def at(t):
+        return SQUARE + [640.0 + 300.0 * t, 600.0 + 900.0 * t]
+
+    shutter = RollingShutter(ROW_TIME, ROWS)
+    for k in range(2):
+        raw = seen(at, k * FRAME_NS)
+        out = shutter.correct([detection(3, raw)], k * FRAME_NS)[0]
+    truth = at(FRAME_NS * 1e-9)
+    assert np.abs(raw - truth).max() > 2.0
+    np.testing.assert_allclose(out.ideal, truth, atol=1e-6)
+
+
+def test_faces_seen_for_the_first_time_or_through_a_global_shutter_are_taken_as_they_are():
+    def at(t):
+        return SQUARE + [300.0 + 2000.0 * t, 800.0]
+
+    first = RollingShutter(ROW_TIME, ROWS)
+    d = detection(7, seen(at, 0))
+    assert first.correct([d], 0)[0] is d
+    # another face in the second frame: no velocity for it yet
+    other = detection(8, SQUARE + 100.0)
+    assert first.correct([detection(7, seen(at, FRAME_NS)), other], FRAME_NS)[1] is other
+    # a gap (a lost frame stretch): the old corners say nothing of this frame's motion
+    late = detection(7, seen(at, 10 * FRAME_NS))
+    assert first.correct([late], 10 * FRAME_NS)[0] is late
+    glob = RollingShutter(0.0, ROWS)
+    for k in range(3):
+        d = detection(7, at(k * FRAME_NS * 1e-9))
+        assert glob.correct([d], k * FRAME_NS)[0] is d
+
+
+def test_an_unknown_row_time_is_the_frame_interval_over_the_rows():
+    # a webcam or a recording of one (camera.row_time_s None): the rows taken to read out over the
+    # whole interval between frames, as a streaming sensor nearly does
+    frame_ns = 33_333_333
+    row_time = frame_ns * 1e-9 / ROWS
+
+    def at(t):
+        return SQUARE + [300.0 + 1500.0 * t, 700.0]
+
+    shutter = RollingShutter(None, ROWS)
+    for k in range(2):
+        raw = seen(at, k * frame_ns, row_time)
+        out = shutter.correct([detection(1, raw)], k * frame_ns)[0]
+    np.testing.assert_allclose(out.ideal, at(frame_ns * 1e-9), atol=1e-9)
+
+
+def test_each_camera_says_its_row_time():
+    text = "markers: {dictionary: DICT_4X4_50, reference: {id: 0, size_mm: 60}}\ncamera: {backend: %s}"
+    assert row_time_s(config.parse(text % "synthetic")) == 0.0  # renders every row at one instant
+    assert row_time_s(config.parse(text % "picamera2")) == pytest.approx(ROW_TIME, rel=0.01)  # 1296x972
+    assert row_time_s(config.parse(text % "opencv")) is None
+
+
+def test_a_face_turning_into_view_moves_with_its_bracelets_other_faces():
+    # a bracelet's second face appears in the third frame: it has no motion of its own yet, and left
+    # skewed beside its corrected neighbour it would bend the bracelet's fit by the skew
+    def at(t, dx=0.0):
+        return SQUARE + [300.0 + dx + 2000.0 * t, 800.0]
+
+    shutter = RollingShutter(ROW_TIME, ROWS, {7: "left_wrist", 8: "left_wrist", 9: "right_wrist"})
+    for k in range(2):
+        shutter.correct([detection(7, seen(at, k * FRAME_NS))], k * FRAME_NS)
+    t = 2 * FRAME_NS
+    new = seen(lambda s: at(s, 60.0), t)
+    other = detection(9, SQUARE + [600.0, 300.0])  # another object's face, new too: nothing to go by
+    out = shutter.correct([detection(7, seen(at, t)), detection(8, new), other], t)
+    np.testing.assert_allclose(out[1].ideal, at(t * 1e-9, 60.0), atol=1e-6)
+    assert out[2] is other

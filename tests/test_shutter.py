@@ -116,3 +116,45 @@ def test_a_face_turning_into_view_moves_with_its_bracelets_other_faces():
     out = shutter.correct([detection(7, seen(at, t)), detection(8, new), other], t)
     np.testing.assert_allclose(out[1].ideal, at(t * 1e-9, 60.0), atol=1e-6)
     assert out[2] is other
+
+
+def test_the_kernels_deskew_is_the_numpy_one():
+    from movitd.vision import edges, shutter
+    if edges.compiled is None:
+        pytest.skip("vision/_kernels.c is not built here")
+    rng = np.random.default_rng(5)
+    n, m1, m2 = 7, 5, 4
+    now, ideal1, ideal2 = (rng.uniform(0, 1296, (k, 4, 2)) for k in (n, m1, m2))
+    rows, rows1, rows2 = (rng.uniform(0, 972, (k, 4)) for k in (n, m1, m2))
+    k1 = np.array([0, 1, -1, 2, 3, 4, 0], np.int64)  # a face not seen before, one seen twice before ...
+    k2 = np.array([1, -1, -1, 3, 0, 2, -1], np.int64)
+    args = (now, rows, ideal1, rows1, k1, 0.025, ideal2, rows2, k2, 0.05, 485.5, ROW_TIME)
+    kernel, numpy = np.empty_like(now), np.empty_like(now)
+    edges.compiled.deskew(*args, kernel)
+    shutter._deskew(*args, numpy)
+    np.testing.assert_allclose(kernel, numpy, rtol=1e-12, atol=1e-9)
+    np.testing.assert_array_equal(kernel[2], now[2])  # not seen before: as it is
+    with pytest.raises(ValueError):
+        edges.compiled.deskew(*args, np.empty((n, 4, 3)))
+
+
+def test_without_the_kernel_the_corners_come_out_the_same(monkeypatch):
+    from movitd.vision import shutter
+
+    def at(t, dx=0.0):
+        return SQUARE + [640.0 + dx + 300.0 * t, 600.0 + 900.0 * t]
+
+    def run():
+        rs = RollingShutter(ROW_TIME, ROWS, {1: "a", 2: "a"})
+        outs = []
+        for k in range(4):  # face 2 turns into view in the third frame
+            t = k * FRAME_NS
+            dets = [detection(1, seen(at, t))] + ([detection(2, seen(lambda s: at(s, 70.0), t))] if k >= 2 else [])
+            outs.append([d.ideal for d in rs.correct(dets, t)])
+        return outs
+
+    kernel = run()
+    monkeypatch.setattr(shutter, "compiled", None)
+    for a, b in zip(kernel, run()):
+        for x, y in zip(a, b):
+            np.testing.assert_allclose(x, y, atol=1e-9)

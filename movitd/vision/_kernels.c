@@ -1664,6 +1664,64 @@ static PyObject *flat_fits(PyObject *self, PyObject *args)
     return PyLong_FromLong(finite);
 }
 
+/* deskew(now (n,4,2), rows (n,4), ideal1 (m1,4,2), rows1 (m1,4), k1 (n,) int64, dt1, ideal2 (m2,4,2),
+ *        rows2 (m2,4), k2 (n,) int64, dt2, mid, row_time, out (n,4,2)): RollingShutter.correct's
+ * corners. Face i was seen in the frame dt1 s before (as its row k1[i] there; -1: not) and dt2 s
+ * before (k2[i]); each corner's path through its sightings (the parabola through three, the line
+ * through two), each at its own row's time, taken at the middle row's instant. A face not seen
+ * before is copied. */
+static PyObject *deskew(PyObject *self, PyObject *args)
+{
+    PyObject *o[9];
+    double dt1, dt2, mid, row_time;
+    if (!PyArg_ParseTuple(args, "OOOOOdOOOdddO", &o[0], &o[1], &o[2], &o[3], &o[4], &dt1, &o[5], &o[6], &o[7],
+                          &dt2, &mid, &row_time, &o[8]))
+        return NULL;
+    Py_buffer v[9];
+    int writable[9] = {0, 0, 0, 0, 0, 0, 0, 0, 1};
+    if (!get_all(o, v, writable, 9))
+        return NULL;
+    Py_ssize_t n = v[1].len / 32, m1 = v[3].len / 32, m2 = v[6].len / 32;
+    const Py_ssize_t bytes[9] = {64 * n, 32 * n, 64 * m1, 32 * m1, 8 * n, 64 * m2, 32 * m2, 8 * n, 64 * n};
+    if (!sized(v, bytes, 9, "deskew: now (n, 4, 2), rows (n, 4), ideal1, rows1, k1 (n,) int64, ideal2, rows2, "
+               "k2 (n,) int64, out (n, 4, 2)"))
+        return NULL;
+    const double *P0 = (const double *)v[0].buf, *R0 = (const double *)v[1].buf;
+    const double *P1 = (const double *)v[2].buf, *R1 = (const double *)v[3].buf;
+    const double *P2 = (const double *)v[5].buf, *R2 = (const double *)v[6].buf;
+    const long long *K1 = (const long long *)v[4].buf, *K2 = (const long long *)v[7].buf;
+    double *out = (double *)v[8].buf;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        long long a = K1[i], b = K2[i];
+        int two = a >= 0 && a < m1, three = two && b >= 0 && b < m2;
+        for (int c = 0; c < 4; c++) {
+            const double *p0 = P0 + 8 * i + 2 * c;
+            double *q = out + 8 * i + 2 * c;
+            if (!two) {
+                q[0] = p0[0];
+                q[1] = p0[1];
+                continue;
+            }
+            const double *p1 = P1 + 8 * a + 2 * c;
+            double t0 = (R0[4 * i + c] - mid) * row_time, t1 = -dt1 + (R1[4 * a + c] - mid) * row_time;
+            if (three) {
+                const double *p2 = P2 + 8 * b + 2 * c;
+                double t2 = -dt2 + (R2[4 * b + c] - mid) * row_time;
+                double w0 = t1 * t2 / ((t1 - t0) * (t2 - t0)), w1 = t0 * t2 / ((t0 - t1) * (t2 - t1));
+                double w2 = t0 * t1 / ((t0 - t2) * (t1 - t2));
+                q[0] = w0 * p0[0] + w1 * p1[0] + w2 * p2[0];
+                q[1] = w0 * p0[1] + w1 * p1[1] + w2 * p2[1];
+            } else {
+                double w1 = t0 / (t0 - t1);
+                q[0] = p0[0] + w1 * (p1[0] - p0[0]);
+                q[1] = p0[1] + w1 * (p1[1] - p0[1]);
+            }
+        }
+    }
+    release_all(v, 9);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"refine_pass", refine_pass, METH_VARARGS, "One edge pass of MarkerDetector.track (see vision/edges.py)."},
     {"track_passes", track_passes, METH_VARARGS, "MarkerDetector.track's edge passes and checks (see vision/detect.py)."},
@@ -1677,6 +1735,7 @@ static PyMethodDef methods[] = {
     {"facing", facing, METH_VARARGS, "The faces of an object turned toward the camera and their image corners (see vision/search.py)."},
     {"smooth_step", smooth_step, METH_VARARGS, "The reference filter's step (see vision/reference.py)."},
     {"flat_fits", flat_fits, METH_VARARGS, "The reference's two candidate fits from one flat face (see vision/reference.py)."},
+    {"deskew", deskew, METH_VARARGS, "Corners carried to the middle row's instant (see vision/shutter.py)."},
     {"sigmas68", sigmas68, METH_VARARGS, "object_sigmas_mm's covariance algebra and 68 % radius (see vision/uncertainty.py)."},
     {NULL, NULL, 0, NULL},
 };

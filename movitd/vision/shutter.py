@@ -22,25 +22,27 @@ from __future__ import annotations
 import numpy as np
 
 from .detect import Detection
+from .edges import compiled
 
 MAX_GAP_NS = 100_000_000  # a velocity from sightings further apart says little about this frame's motion
 
 
 class RollingShutter:
-    """Corrects each frame's detections from their image motion since the last frame.
+    """Corrects each frame's detections from their image motion over the last frames.
 
     `row_time_s`: one row's exposure to the next's (camera.row_time_s); 0 a global shutter (nothing
     to correct), None unknown: the rows are taken to read out over the frame interval, as a
-    streaming sensor nearly does (a webcam, a recording of one)."""
+    streaming sensor nearly does (a webcam, a recording of one). `objects`: marker id -> the object
+    carrying it (a face new in view moves with its object's other faces)."""
 
     def __init__(self, row_time_s: float | None, rows: int, objects: dict[int, str] | None = None):
         self.row_time_s = row_time_s
         self.rows = rows
-        # marker id -> the object carrying it: a face new in view moves with the object's others
         self.objects = objects or {}
         self._mid = 0.5 * (rows - 1)
-        # the last two frames (oldest first): their time, and each face's raw ideal corners and image rows
-        self._history: list[tuple[int, dict[int, tuple[np.ndarray, np.ndarray]]]] = []
+        # the last two frames, oldest first: (time, marker id -> its row, raw ideal corners (m, 4, 2),
+        # their image rows (m, 4)), stacked as they came
+        self._history: list[tuple[int, dict[int, int], np.ndarray, np.ndarray]] = []
 
     def reset(self) -> None:
         self._history = []
@@ -48,61 +50,75 @@ class RollingShutter:
     def correct(self, detections: list[Detection], t_ns: int) -> list[Detection]:
         """`detections` with their ideal corners as at the middle row's instant (the image corners, and
         the raw ideal ones kept for the next frames' motion, as measured)."""
+        if self.row_time_s == 0.0 or not detections:
+            self._history = []
+            return detections
         chain = []  # the frames before, newest first, each within MAX_GAP_NS of the one after it
         t_next = t_ns
-        for t_k, faces in reversed(self._history):
-            if not 0 < t_next - t_k <= MAX_GAP_NS:
+        for h in reversed(self._history):
+            if not 0 < t_next - h[0] <= MAX_GAP_NS:
                 break
-            chain.append((t_k, faces))
-            t_next = t_k
-        self._history = [h for h in self._history[-1:] if h[0] < t_ns] + [
-            (t_ns, {d.id: (d.ideal, d.image[:, 1]) for d in detections})]
-        if self.row_time_s == 0.0 or not chain or not detections:
+            chain.append(h)
+            t_next = h[0]
+        ids = [d.id for d in detections]
+        now = np.array([d.ideal for d in detections])
+        rows = np.array([d.image[:, 1] for d in detections])
+        self._history = chain[:1] + [(t_ns, {i: j for j, i in enumerate(ids)}, now, rows)]
+        if not chain:
             return detections
         row_time = self.row_time_s if self.row_time_s is not None else (t_ns - chain[0][0]) * 1e-9 / self.rows
-        # each corner was seen at its own row's time, in this frame and the ones before: its path through
-        # those sightings (a parabola through three, a line through two: a limb swings, and its speed
-        # changes by ~10 % in a frame interval) taken at the middle row's instant
-        depth = [0 if d.id not in chain[0][1] else 1 if len(chain) < 2 or d.id not in chain[1][1] else 2
-                 for d in detections]
-        out = list(detections)
-        velocity: dict[str, list[np.ndarray]] = {}  # per object, its faces' image velocities (px/s)
-        for seen in (2, 1):
-            group = [i for i, k in enumerate(depth) if k == seen]
-            if not group:
-                continue
-            ids = [detections[i].id for i in group]
-            now = np.array([detections[i].ideal for i in group])
-            sightings = [(now, (np.array([detections[i].image[:, 1] for i in group]) - self._mid) * row_time)]
-            for t_k, faces in chain[:seen]:
-                sightings.append((np.array([faces[i][0] for i in ids]),
-                                  (t_k - t_ns) * 1e-9 + (np.array([faces[i][1] for i in ids]) - self._mid) * row_time))
-            corrected = _at_zero([p for p, _ in sightings], [t for _, t in sightings])
-            (_, lag), (then, lag_then) = sightings[:2]
-            v = ((now - then) / (lag - lag_then)[..., None]).mean(axis=1)
-            for j, i in enumerate(group):
-                d = detections[i]
-                out[i] = Detection(d.id, d.image, corrected[j], d.sigma_px)
-                if d.id in self.objects:
-                    velocity.setdefault(self.objects[d.id], []).append(v[j])
-        # a face new in view has no motion of its own yet, but it moves with the faces of its object
-        # that do: left skewed beside them, it bent a bracelet's fit by the skew (3-4 px on the bench)
-        for i, d in enumerate(detections):
-            v_obj = velocity.get(self.objects.get(d.id, ""))
-            if depth[i] == 0 and v_obj is not None:
-                shift = np.mean(v_obj, axis=0) * ((d.image[:, 1] - self._mid) * row_time)[:, None]
-                out[i] = Detection(d.id, d.image, d.ideal - shift, d.sigma_px)
+        # each corner was seen at its own row's time in this frame and the ones before: its path
+        # through those sightings (a parabola through three, a line through two: a limb swings, and
+        # its speed changes by ~10 % in a frame interval) taken at the middle row's instant, time 0
+        t1, at1, ideal1, rows1 = chain[0]
+        k1 = np.array([at1.get(i, -1) for i in ids], np.int64)
+        seen = k1 >= 0
+        if not seen.any():
+            return detections
+        if len(chain) > 1:
+            t2, at2, ideal2, rows2 = chain[1]
+            k2 = np.array([at2.get(i, -1) for i in ids], np.int64)
+        else:
+            t2, ideal2, rows2, k2 = t1, ideal1, rows1, np.full(len(ids), -1, np.int64)
+        corrected = np.empty_like(now)
+        args = (now, rows, ideal1, rows1, k1, (t_ns - t1) * 1e-9, ideal2, rows2, k2, (t_ns - t2) * 1e-9, self._mid,
+                row_time, corrected)
+        (compiled.deskew if compiled is not None else _deskew)(*args)
+        flags = seen.tolist()
+        out = [Detection(d.id, d.image, corrected[j], d.sigma_px) if flags[j] else d for j, d in enumerate(detections)]
+        if not all(flags) and self.objects:
+            # a face new in view has no motion of its own yet, but it moves with the faces of its object
+            # that do: left skewed beside them, it bent a bracelet's fit by the skew (3-4 px on the bench)
+            owner = [self.objects.get(i) for i in ids]
+            moving = {owner[j] for j in range(len(ids)) if flags[j]}
+            new = [j for j in range(len(ids)) if not flags[j] and owner[j] is not None and owner[j] in moving]
+            if new:
+                # each moving face's velocity over the last two sightings, its corners' mean (px/s)
+                t0 = (rows - self._mid) * row_time
+                t1 = (t1 - t_ns) * 1e-9 + (rows1[k1] - self._mid) * row_time
+                velocity = ((now - ideal1[k1]) / (t0 - t1)[..., None]).mean(axis=1)
+                for j in new:
+                    v = np.mean([velocity[i] for i in range(len(ids)) if flags[i] and owner[i] == owner[j]], axis=0)
+                    d = detections[j]
+                    out[j] = Detection(d.id, d.image, d.ideal - v * t0[j][:, None], d.sigma_px)
         return out
 
 
-def _at_zero(points: list[np.ndarray], times: list[np.ndarray]) -> np.ndarray:
-    """Each corner's Lagrange polynomial through its sightings `points` (n, 4, 2) at `times` (n, 4),
-    at time 0."""
-    out = np.zeros_like(points[0])
-    for a, (p, ta) in enumerate(zip(points, times)):
-        w = np.ones_like(ta)
-        for b, tb in enumerate(times):
-            if b != a:
-                w *= tb / (tb - ta)  # (0 - tb) / (ta - tb)
-        out += p * w[..., None]
-    return out
+def _deskew(now: np.ndarray, rows: np.ndarray, ideal1: np.ndarray, rows1: np.ndarray, k1: np.ndarray, dt1: float,
+            ideal2: np.ndarray, rows2: np.ndarray, k2: np.ndarray, dt2: float, mid: float, row_time: float,
+            out: np.ndarray) -> None:
+    """The kernel's deskew in numpy: each corner's path through its sightings (a parabola through
+    three, the line through two), each at its own row's time, at the middle row's instant (time 0);
+    k1, k2: each face's row in the frames dt1 and dt2 s before (-1: not seen there)."""
+    two = k1 >= 0
+    three = two & (k2 >= 0)
+    t0 = (rows - mid) * row_time
+    p1, t1 = ideal1[np.where(two, k1, 0)], -dt1 + (rows1[np.where(two, k1, 0)] - mid) * row_time
+    p2, t2 = ideal2[np.where(three, k2, 0)], -dt2 + (rows2[np.where(three, k2, 0)] - mid) * row_time
+    with np.errstate(divide="ignore", invalid="ignore"):
+        line = now + (t0 / (t0 - t1))[..., None] * (p1 - now)
+        w0 = t1 * t2 / ((t1 - t0) * (t2 - t0))
+        w1 = t0 * t2 / ((t0 - t1) * (t2 - t1))
+        w2 = t0 * t1 / ((t0 - t2) * (t1 - t2))
+        parabola = w0[..., None] * now + w1[..., None] * p1 + w2[..., None] * p2
+    out[:] = np.where(three[:, None, None], parabola, np.where(two[:, None, None], line, now))

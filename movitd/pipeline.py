@@ -197,6 +197,7 @@ class Tracker:
                     continue
             new_ids, new_corners = facing_faces(self._outlines[model.name], p[0], p[1], k, dist, FACING_DEG,
                                                 self.detector.lens)
+            new_corners = self.shutter.skew(new_corners, model.name)  # the pose is of the middle row's instant
             for j, i in enumerate(new_ids):
                 if i not in self._corners:  # turning into view
                     ids.append(i)

@@ -43,13 +43,17 @@ class RollingShutter:
         # the last two frames, oldest first: (time, marker id -> its row, raw ideal corners (m, 4, 2),
         # their image rows (m, 4)), stacked as they came
         self._history: list[tuple[int, dict[int, int], np.ndarray, np.ndarray]] = []
+        self.velocity: dict[str, np.ndarray] = {}  # each object's image velocity at the last frame, px/s
+        self._frame_s = 0.0  # the last frame interval (an unknown row time's scale)
 
     def reset(self) -> None:
         self._history = []
+        self.velocity = {}
 
     def correct(self, detections: list[Detection], t_ns: int) -> list[Detection]:
         """`detections` with their ideal corners as at the middle row's instant (the image corners, and
         the raw ideal ones kept for the next frames' motion, as measured)."""
+        self.velocity = {}
         if self.row_time_s == 0.0 or not detections:
             self._history = []
             return detections
@@ -66,7 +70,8 @@ class RollingShutter:
         self._history = chain[:1] + [(t_ns, {i: j for j, i in enumerate(ids)}, now, rows)]
         if not chain:
             return detections
-        row_time = self.row_time_s if self.row_time_s is not None else (t_ns - chain[0][0]) * 1e-9 / self.rows
+        self._frame_s = (t_ns - chain[0][0]) * 1e-9
+        row_time = self.row_time_s if self.row_time_s is not None else self._frame_s / self.rows
         # each corner was seen at its own row's time in this frame and the ones before: its path
         # through those sightings (a parabola through three, a line through two: a limb swings, and
         # its speed changes by ~10 % in a frame interval) taken at the middle row's instant, time 0
@@ -80,33 +85,43 @@ class RollingShutter:
             k2 = np.array([at2.get(i, -1) for i in ids], np.int64)
         else:
             t2, ideal2, rows2, k2 = t1, ideal1, rows1, np.full(len(ids), -1, np.int64)
-        corrected = np.empty_like(now)
+        corrected, velocity = np.empty_like(now), np.empty((len(ids), 2))
         args = (now, rows, ideal1, rows1, k1, (t_ns - t1) * 1e-9, ideal2, rows2, k2, (t_ns - t2) * 1e-9, self._mid,
-                row_time, corrected)
+                row_time, corrected, velocity)
         (compiled.deskew if compiled is not None else _deskew)(*args)
         flags = seen.tolist()
         out = [Detection(d.id, d.image, corrected[j], d.sigma_px) if flags[j] else d for j, d in enumerate(detections)]
-        if not all(flags) and self.objects:
-            # a face new in view has no motion of its own yet, but it moves with the faces of its object
-            # that do: left skewed beside them, it bent a bracelet's fit by the skew (3-4 px on the bench)
-            owner = [self.objects.get(i) for i in ids]
-            moving = {owner[j] for j in range(len(ids)) if flags[j]}
-            new = [j for j in range(len(ids)) if not flags[j] and owner[j] is not None and owner[j] in moving]
-            if new:
-                # each moving face's velocity over the last two sightings, its corners' mean (px/s)
-                t0 = (rows - self._mid) * row_time
-                t1 = (t1 - t_ns) * 1e-9 + (rows1[k1] - self._mid) * row_time
-                velocity = ((now - ideal1[k1]) / (t0 - t1)[..., None]).mean(axis=1)
-                for j in new:
-                    v = np.mean([velocity[i] for i in range(len(ids)) if flags[i] and owner[i] == owner[j]], axis=0)
+        # each object's image velocity (its faces' mean): a face new in view moves with the object's
+        # others (left skewed beside them, it bent a bracelet's fit by the skew: 3-4 px on the bench), and
+        # next frame's faces predicted from its pose are seen skewed by it (skew())
+        by_object: dict[str, list[int]] = {}
+        for j, marker_id in enumerate(ids):
+            name = self.objects.get(marker_id)
+            if flags[j] and name is not None:
+                by_object.setdefault(name, []).append(j)
+        self.velocity = {name: velocity[rows_of].mean(axis=0) if len(rows_of) > 1 else velocity[rows_of[0]]
+                         for name, rows_of in by_object.items()}
+        if not all(flags) and self.velocity:
+            for j, marker_id in enumerate(ids):
+                v = None if flags[j] else self.velocity.get(self.objects.get(marker_id, ""))
+                if v is not None:
                     d = detections[j]
-                    out[j] = Detection(d.id, d.image, d.ideal - v * t0[j][:, None], d.sigma_px)
+                    out[j] = Detection(d.id, d.image, d.ideal - v * ((rows[j] - self._mid) * row_time)[:, None], d.sigma_px)
         return out
+
+    def skew(self, corners: np.ndarray, name: str) -> np.ndarray:
+        """Corners (k, 4, 2) predicted for the middle row's instant (from an object's pose) where the
+        frame will show them: moved on by the object's last image velocity for their rows' times."""
+        v = self.velocity.get(name)
+        if v is None or self.row_time_s == 0.0:
+            return corners
+        row_time = self.row_time_s if self.row_time_s is not None else self._frame_s / self.rows
+        return corners + v * ((corners[..., 1:2] - self._mid) * row_time)
 
 
 def _deskew(now: np.ndarray, rows: np.ndarray, ideal1: np.ndarray, rows1: np.ndarray, k1: np.ndarray, dt1: float,
             ideal2: np.ndarray, rows2: np.ndarray, k2: np.ndarray, dt2: float, mid: float, row_time: float,
-            out: np.ndarray) -> None:
+            out: np.ndarray, velocity: np.ndarray) -> None:
     """The kernel's deskew in numpy: each corner's path through its sightings (a parabola through
     three, the line through two), each at its own row's time, at the middle row's instant (time 0);
     k1, k2: each face's row in the frames dt1 and dt2 s before (-1: not seen there)."""
@@ -122,3 +137,6 @@ def _deskew(now: np.ndarray, rows: np.ndarray, ideal1: np.ndarray, rows1: np.nda
         w2 = t0 * t1 / ((t0 - t2) * (t1 - t2))
         parabola = w0[..., None] * now + w1[..., None] * p1 + w2[..., None] * p2
     out[:] = np.where(three[:, None, None], parabola, np.where(two[:, None, None], line, now))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = ((now - p1) / (t0 - t1)[..., None]).mean(axis=1)
+    velocity[:] = np.where(two[:, None], v, 0.0)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 import time
 from pathlib import Path
@@ -37,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_tracking import OUTLIER_MM, visible_objects  # noqa: E402
 from movitd import calibration, config  # noqa: E402
 from movitd.calibration import nominal_ov5647  # noqa: E402
-from movitd.camera import row_time_s  # noqa: E402
+from movitd.camera.modes import find_mode  # noqa: E402
 from movitd.camera.base import Frame  # noqa: E402
 from movitd.pipeline import Tracker, TrackerOptions  # noqa: E402
 from movitd.sim.render import Renderer  # noqa: E402
@@ -77,11 +78,16 @@ class Score:
                 f"{np.median(ref):5.2f} | {np.percentile(ref, 95):5.2f} | {self.held:4d} | "
                 f"{self.sigma_shares()} | {1e3 * self.seconds / max(self.frames, 1):6.1f} |")
 
+    def within_sigma(self) -> np.ndarray:
+        """Shares (%) of the errors within 1, 2 and 3 sigma_mm, over the positions that carry one."""
+        e, s = np.array(self.errors), np.array(self.sigmas)
+        r = (e / s)[np.isfinite(s)] if len(s) else np.array([])
+        return np.array([100.0 * np.mean(r <= k) for k in (1, 2, 3)]) if len(r) else np.full(3, np.nan)
+
     def sigma_shares(self) -> str:
         if not self.sigmas:
             return "   -  /   -  /   -  "
-        r = np.array(self.errors) / np.array(self.sigmas)
-        return " / ".join(f"{100.0 * np.mean(r <= k):4.1f}" for k in (1, 2, 3))
+        return " / ".join(f"{v:4.1f}" for v in self.within_sigma())
 
 
 HEADER = ("| scenario / method                  | mean mm | p95 mm | max mm | tracked% | out% | ref° med | "
@@ -100,22 +106,31 @@ def scene_config(scenario: str, seed: int, reference: str) -> config.Config:
 
 
 def _options(method: str, search: str, with_markers: bool = False, row_time: float | None = None) -> TrackerOptions:
-    """row_time: the camera's rolling shutter (camera.row_time_s): the renders' is a global shutter (0),
-    the real video's unknown (None)."""
+    """row_time: the camera's rolling shutter (camera.row_time_s): the renders' (shutter_row_time), the
+    real video's unknown (None)."""
     if method == "prototype":
         return TrackerOptions(method="prototype", with_markers=with_markers)
     return TrackerOptions(method="movit", search=search, with_markers=with_markers, row_time_s=row_time)
 
 
-def run_scenario(scenario: str, layout: str, seeds: int, frames: int, search: str) -> dict[str, Score]:
+def shutter_row_time(cfg, shutter: str) -> float:
+    """The renders' rolling shutter: the OV5647's line time in the scene's mode (the robot's camera), or
+    none ("global", the simulated camera's own)."""
+    mode = find_mode(cfg.camera.mode) if shutter == "ov5647" else None
+    return 0.0 if mode is None else mode.line_us * 1e-6
+
+
+def run_scenario(scenario: str, layout: str, seeds: int, frames: int, search: str,
+                 shutter: str = "ov5647") -> dict[str, Score]:
     scores = {m: Score() for m in METHODS}
     for seed in range(seeds):
         cfg = scene_config(scenario, seed, REFERENCES[layout])
         exposure_us, gain = cfg.camera.exposure_us, cfg.camera.gain
         cal = nominal_ov5647(cfg.camera.mode)
-        renderer = Renderer(cfg, cal)
+        row_time = shutter_row_time(cfg, shutter)
+        renderer = Renderer(cfg, cal, row_time_s=row_time)
         markers = marker_set(cfg.markers)
-        trackers = {m: Tracker(markers, cfg.markers.dictionary, cal, _options(m, search, row_time=row_time_s(cfg)))
+        trackers = {m: Tracker(markers, cfg.markers.dictionary, cal, _options(m, search, row_time=row_time))
                     for m in METHODS}
         for i in range(frames):
             t_s = i / cfg.camera.fps
@@ -140,8 +155,7 @@ def run_scenario(scenario: str, layout: str, seeds: int, frames: int, search: st
                     if state.valid:
                         s.tracked += eligible
                         s.errors.append(float(np.linalg.norm(np.array(state.pos_mm) - truth.limbs_ref_mm[limb])))
-                        if state.sigma_mm is not None:
-                            s.sigmas.append(state.sigma_mm)
+                        s.sigmas.append(math.nan if state.sigma_mm is None else state.sigma_mm)
     return scores
 
 
@@ -211,6 +225,9 @@ def main() -> int:
     ap.add_argument("--scenarios", default=",".join(SCENARIOS), help="the simulator's: " + ", ".join(SCENARIOS))
     ap.add_argument("--layouts", default="flat", help="reference layouts for every scenario: flat,tent,board")
     ap.add_argument("--search", default="predict", help="movitd's TrackerOptions.search: predict | full")
+    ap.add_argument("--shutter", default="ov5647", choices=("ov5647", "global"),
+                    help="the renders' shutter: the robot camera's rolling shutter (its line time in the scene's mode), "
+                         "or a global one (the simulated camera's)")
     ap.add_argument("--no-video", action="store_true")
     ap.add_argument("--no-synthetic", action="store_true")
     a = ap.parse_args()
@@ -224,7 +241,7 @@ def main() -> int:
         pooled = Score()
         for name in a.scenarios.split(","):
             for layout in a.layouts.split(","):
-                scores = run_scenario(name, layout, a.seeds, a.frames, a.search)
+                scores = run_scenario(name, layout, a.seeds, a.frames, a.search, a.shutter)
                 for method, s in scores.items():
                     print(s.row(f"{name} [{layout}] {method}"))
                 m = scores["movitd"]
@@ -237,6 +254,9 @@ def main() -> int:
                     failed.append(f"{name} [{layout}]")
         print(f"sigma_mm over every scenario: within 1/2/3 sigma {pooled.sigma_shares()} % "
               f"(bar: 60-80 / >= 93)")
+        one, two, _ = pooled.within_sigma()
+        if not (60.0 <= one <= 80.0 and two >= 93.0):
+            failed.append("sigma_mm")
     if not a.no_video:
         if not VIDEO.is_dir():
             print(f"real video: {VIDEO} absent, skipped")

@@ -129,15 +129,15 @@ def test_the_kernels_deskew_is_the_numpy_one():
     k1 = np.array([0, 1, -1, 2, 3, 4, 0], np.int64)  # a face not seen before, one seen twice before ...
     k2 = np.array([1, -1, -1, 3, 0, 2, -1], np.int64)
     args = (now, rows, ideal1, rows1, k1, 0.025, ideal2, rows2, k2, 0.05, 485.5, ROW_TIME)
-    kernel, numpy = (np.empty_like(now), np.empty((n, 2))), (np.empty_like(now), np.empty((n, 2)))
+    kernel, numpy = ((np.empty_like(now), np.empty((n, 2)), np.empty(n)), (np.empty_like(now), np.empty((n, 2)), np.empty(n)))
     edges.compiled.deskew(*args, *kernel)
     shutter._deskew(*args, *numpy)
     for a, b in zip(kernel, numpy):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
     np.testing.assert_array_equal(kernel[0][2], now[2])  # not seen before: as it is, with no velocity
-    assert np.all(kernel[1][2] == 0.0)
+    assert np.all(kernel[1][2] == 0.0) and kernel[2][2] == 1.0
     with pytest.raises(ValueError):
-        edges.compiled.deskew(*args, np.empty((n, 4, 3)), np.empty((n, 2)))
+        edges.compiled.deskew(*args, np.empty((n, 4, 3)), np.empty((n, 2)), np.empty(n))
 
 
 def test_without_the_kernel_the_corners_come_out_the_same(monkeypatch):

@@ -1665,43 +1665,47 @@ static PyObject *flat_fits(PyObject *self, PyObject *args)
 }
 
 /* deskew(now (n,4,2), rows (n,4), ideal1 (m1,4,2), rows1 (m1,4), k1 (n,) int64, dt1, ideal2 (m2,4,2),
- *        rows2 (m2,4), k2 (n,) int64, dt2, mid, row_time, out (n,4,2), velocity (n,2)):
+ *        rows2 (m2,4), k2 (n,) int64, dt2, mid, row_time, out (n,4,2), velocity (n,2), gain (n,)):
  * RollingShutter.correct's corners. Face i was seen in the frame dt1 s before (as its row k1[i]
  * there; -1: not) and dt2 s before (k2[i]); each corner's path through its sightings (the parabola
  * through three, the line through two), each at its own row's time, taken at the middle row's
- * instant; `velocity` the face's corners' mean over the last two sightings (px/s). A face not seen
- * before is copied, with a velocity of 0. */
+ * instant; `velocity` the face's corners' mean over the last two sightings (px/s); `gain` what that
+ * does to independent corner noise, sqrt of the mean over its corners of the weights' squares (an
+ * extrapolation above the middle row amplifies it, an interpolation below averages it). A face not
+ * seen before is copied, with a velocity of 0 and a gain of 1. */
 static PyObject *deskew(PyObject *self, PyObject *args)
 {
-    PyObject *o[10];
+    PyObject *o[11];
     double dt1, dt2, mid, row_time;
-    if (!PyArg_ParseTuple(args, "OOOOOdOOOdddOO", &o[0], &o[1], &o[2], &o[3], &o[4], &dt1, &o[5], &o[6], &o[7],
-                          &dt2, &mid, &row_time, &o[8], &o[9]))
+    if (!PyArg_ParseTuple(args, "OOOOOdOOOdddOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &dt1, &o[5], &o[6], &o[7],
+                          &dt2, &mid, &row_time, &o[8], &o[9], &o[10]))
         return NULL;
-    Py_buffer v[10];
-    int writable[10] = {0, 0, 0, 0, 0, 0, 0, 0, 1, 1};
-    if (!get_all(o, v, writable, 10))
+    Py_buffer v[11];
+    int writable[11] = {0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1};
+    if (!get_all(o, v, writable, 11))
         return NULL;
     Py_ssize_t n = v[1].len / 32, m1 = v[3].len / 32, m2 = v[6].len / 32;
-    const Py_ssize_t bytes[10] = {64 * n, 32 * n, 64 * m1, 32 * m1, 8 * n, 64 * m2, 32 * m2, 8 * n, 64 * n, 16 * n};
-    if (!sized(v, bytes, 10, "deskew: now (n, 4, 2), rows (n, 4), ideal1, rows1, k1 (n,) int64, ideal2, rows2, "
-               "k2 (n,) int64, out (n, 4, 2), velocity (n, 2)"))
+    const Py_ssize_t bytes[11] = {64 * n, 32 * n, 64 * m1, 32 * m1, 8 * n, 64 * m2, 32 * m2, 8 * n, 64 * n, 16 * n, 8 * n};
+    if (!sized(v, bytes, 11, "deskew: now (n, 4, 2), rows (n, 4), ideal1, rows1, k1 (n,) int64, ideal2, rows2, "
+               "k2 (n,) int64, out (n, 4, 2), velocity (n, 2), gain (n,)"))
         return NULL;
     const double *P0 = (const double *)v[0].buf, *R0 = (const double *)v[1].buf;
     const double *P1 = (const double *)v[2].buf, *R1 = (const double *)v[3].buf;
     const double *P2 = (const double *)v[5].buf, *R2 = (const double *)v[6].buf;
     const long long *K1 = (const long long *)v[4].buf, *K2 = (const long long *)v[7].buf;
-    double *out = (double *)v[8].buf, *vel = (double *)v[9].buf;
+    double *out = (double *)v[8].buf, *vel = (double *)v[9].buf, *gain = (double *)v[10].buf;
     for (Py_ssize_t i = 0; i < n; i++) {
         long long a = K1[i], b = K2[i];
         int two = a >= 0 && a < m1, three = two && b >= 0 && b < m2;
         vel[2 * i] = vel[2 * i + 1] = 0.0;
+        double ww = 0.0;
         for (int c = 0; c < 4; c++) {
             const double *p0 = P0 + 8 * i + 2 * c;
             double *q = out + 8 * i + 2 * c;
             if (!two) {
                 q[0] = p0[0];
                 q[1] = p0[1];
+                ww += 1.0;
                 continue;
             }
             const double *p1 = P1 + 8 * a + 2 * c;
@@ -1715,14 +1719,17 @@ static PyObject *deskew(PyObject *self, PyObject *args)
                 double w2 = t0 * t1 / ((t0 - t2) * (t1 - t2));
                 q[0] = w0 * p0[0] + w1 * p1[0] + w2 * p2[0];
                 q[1] = w0 * p0[1] + w1 * p1[1] + w2 * p2[1];
+                ww += w0 * w0 + w1 * w1 + w2 * w2;
             } else {
                 double w1 = t0 / (t0 - t1);
                 q[0] = p0[0] + w1 * (p1[0] - p0[0]);
                 q[1] = p0[1] + w1 * (p1[1] - p0[1]);
+                ww += (1.0 - w1) * (1.0 - w1) + w1 * w1;
             }
         }
+        gain[i] = sqrt(0.25 * ww);
     }
-    release_all(v, 10);
+    release_all(v, 11);
     Py_RETURN_NONE;
 }
 

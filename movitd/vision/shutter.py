@@ -85,12 +85,15 @@ class RollingShutter:
             k2 = np.array([at2.get(i, -1) for i in ids], np.int64)
         else:
             t2, ideal2, rows2, k2 = t1, ideal1, rows1, np.full(len(ids), -1, np.int64)
-        corrected, velocity = np.empty_like(now), np.empty((len(ids), 2))
+        corrected, velocity, gain = np.empty_like(now), np.empty((len(ids), 2)), np.empty(len(ids))
         args = (now, rows, ideal1, rows1, k1, (t_ns - t1) * 1e-9, ideal2, rows2, k2, (t_ns - t2) * 1e-9, self._mid,
-                row_time, corrected, velocity)
+                row_time, corrected, velocity, gain)
         (compiled.deskew if compiled is not None else _deskew)(*args)
-        flags = seen.tolist()
-        out = [Detection(d.id, d.image, corrected[j], d.sigma_px) if flags[j] else d for j, d in enumerate(detections)]
+        flags, gains = seen.tolist(), gain.tolist()
+        # a corner carried forward from the sightings before carries their noise too (the weights'
+        # gain: up to ~2 for the parabola's corners at the top of the frame, under 1 at its bottom)
+        out = [Detection(d.id, d.image, corrected[j], None if d.sigma_px is None else d.sigma_px * gains[j])
+               if flags[j] else d for j, d in enumerate(detections)]
         # each object's image velocity (its faces' mean): a face new in view moves with the object's
         # others (left skewed beside them, it bent a bracelet's fit by the skew: 3-4 px on the bench), and
         # next frame's faces predicted from its pose are seen skewed by it (skew())
@@ -121,10 +124,11 @@ class RollingShutter:
 
 def _deskew(now: np.ndarray, rows: np.ndarray, ideal1: np.ndarray, rows1: np.ndarray, k1: np.ndarray, dt1: float,
             ideal2: np.ndarray, rows2: np.ndarray, k2: np.ndarray, dt2: float, mid: float, row_time: float,
-            out: np.ndarray, velocity: np.ndarray) -> None:
+            out: np.ndarray, velocity: np.ndarray, gain: np.ndarray) -> None:
     """The kernel's deskew in numpy: each corner's path through its sightings (a parabola through
     three, the line through two), each at its own row's time, at the middle row's instant (time 0);
-    k1, k2: each face's row in the frames dt1 and dt2 s before (-1: not seen there)."""
+    k1, k2: each face's row in the frames dt1 and dt2 s before (-1: not seen there); `velocity` each
+    face's over its last two sightings (0 for one not seen before); `gain` the weights' noise gain."""
     two = k1 >= 0
     three = two & (k2 >= 0)
     t0 = (rows - mid) * row_time
@@ -139,4 +143,7 @@ def _deskew(now: np.ndarray, rows: np.ndarray, ideal1: np.ndarray, rows1: np.nda
     out[:] = np.where(three[:, None, None], parabola, np.where(two[:, None, None], line, now))
     with np.errstate(divide="ignore", invalid="ignore"):
         v = ((now - p1) / (t0 - t1)[..., None]).mean(axis=1)
+        w_line = t0 / (t0 - t1)
+        squares = np.where(three[:, None], w0 * w0 + w1 * w1 + w2 * w2, np.where(two[:, None], (1.0 - w_line) ** 2 + w_line ** 2, 1.0))
     velocity[:] = np.where(two[:, None], v, 0.0)
+    gain[:] = np.sqrt(squares.mean(axis=1))

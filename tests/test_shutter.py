@@ -160,3 +160,45 @@ def test_without_the_kernel_the_corners_come_out_the_same(monkeypatch):
     for a, b in zip(kernel, run()):
         for x, y in zip(a, b):
             np.testing.assert_allclose(x, y, atol=1e-9)
+
+
+def test_a_dropped_frame_does_not_stretch_an_unknown_readout():
+    # a webcam (row time unknown): the readout is the frame interval over the rows, and a frame the
+    # camera dropped (two intervals between sightings) must not be taken for a readout twice as long
+    frame_ns = 33_333_333
+    row_time = frame_ns * 1e-9 / ROWS
+
+    def at(t):
+        return SQUARE + [300.0 + 1000.0 * t, 880.0]
+
+    shutter = RollingShutter(None, ROWS)
+    for k in (0, 1, 2, 4):  # frame 3 lost
+        raw = seen(at, k * frame_ns, row_time)
+        out = shutter.correct([detection(1, raw)], k * frame_ns)[0]
+    assert np.abs(raw - at(4 * frame_ns * 1e-9)).max() > 10.0
+    np.testing.assert_allclose(out.ideal, at(4 * frame_ns * 1e-9), atol=1e-6)
+
+
+def test_an_id_seen_twice_in_a_frame_is_not_followed():
+    # two quads with one id (a full-frame search can return both): which was which is not known, so
+    # neither is paired with the last frame's corners
+    def at(t, x0):
+        return SQUARE + [x0 + 1000.0 * t, 800.0]
+
+    shutter = RollingShutter(ROW_TIME, ROWS)
+    for k in range(3):
+        t = k * FRAME_NS
+        pair = [detection(4, seen(lambda s: at(s, 100.0), t)), detection(4, seen(lambda s: at(s, 500.0), t))]
+        out = shutter.correct(pair, t)
+        assert out[0] is pair[0] and out[1] is pair[1]
+
+
+def test_a_still_face_keeps_its_corners_and_their_noise():
+    # at the top of the frame the parabola extrapolates: carrying a still face's corners through it
+    # would only add the earlier sightings' noise (x2)
+    rng = np.random.default_rng(2)
+    shutter = RollingShutter(ROW_TIME, ROWS)
+    for k in range(4):
+        corners = SQUARE + [400.0, 10.0] + rng.normal(0, 0.05, (4, 2))  # the edge fits' noise
+        d = Detection(2, corners, corners.copy(), 0.05)
+        assert shutter.correct([d], k * FRAME_NS)[0] is d

@@ -7,17 +7,22 @@ later than its upper ones, and a face low in the frame later than one high in it
 moved the real test video's reference ~50 px a frame, and the skew then turned its fitted
 orientation so far that every position moved 20-50 mm at once (reference 901, frames 27-28).
 
-Each corner is moved back along the face's image velocity (since its last sighting, in ideal
-pixels) by its row's time from the middle row's, the instant `Frame.t_capture_ns` stands for. Then
-every pose of the frame, the reference's and the limbs', is of one instant and of an unskewed face.
-On the real video this cut the p95 position error about a chosen reference from 10.5-17.3 mm to
-7.4-12.2 mm and the mean from 4.7-6.7 to 3.3-4.9 mm, over all six references (bench/bench_accuracy.py).
-What is left is the change of velocity within one frame interval, which the corner noise covers.
+Each corner was seen at its own row's time, in this frame and in the last two: its path through
+those sightings (in ideal pixels; a parabola through three, a line through two) is taken at the
+middle row's instant, the one `Frame.t_capture_ns` stands for. Then every pose of the frame, the
+reference's and the limbs', is of one instant and of an unskewed face. On the real video this cut
+the p95 position error about a chosen reference from 10.5-17.3 mm to 7.4-11.8 mm and the mean from
+4.7-6.7 to 3.3-5.1 mm, over all six references (bench/bench_accuracy.py).
 
-A face seen for the first time has no velocity yet and is taken as it is.
+A face seen for the first time moves with its object's other faces, when they were seen before; one
+alone is taken as it is, as is a face that barely moves (the correction would only add the earlier
+sightings' noise: the parabola's weights amplify it up to ~2x for the top rows), and an id seen twice
+in a frame (which of the two is which is not known).
 """
 
 from __future__ import annotations
+
+from collections import deque
 
 import numpy as np
 
@@ -25,6 +30,9 @@ from .detect import Detection
 from .edges import compiled
 
 MAX_GAP_NS = 100_000_000  # a velocity from sightings further apart says little about this frame's motion
+# a face whose correction would move no corner further than this (px) is taken as it is
+NEGLIGIBLE_PX = 0.1
+INTERVALS = 8  # an unknown readout is the shortest of the last frame intervals (a dropped frame doubles one)
 
 
 class RollingShutter:
@@ -44,11 +52,18 @@ class RollingShutter:
         # their image rows (m, 4)), stacked as they came
         self._history: list[tuple[int, dict[int, int], np.ndarray, np.ndarray]] = []
         self.velocity: dict[str, np.ndarray] = {}  # each object's image velocity at the last frame, px/s
-        self._frame_s = 0.0  # the last frame interval (an unknown row time's scale)
+        self._intervals: deque[float] = deque(maxlen=INTERVALS)  # the last frame intervals, s
 
     def reset(self) -> None:
         self._history = []
         self.velocity = {}
+        self._intervals.clear()
+
+    def _row_time(self) -> float:
+        """The row time, or for an unknown one the shortest recent frame interval over the rows."""
+        if self.row_time_s is not None:
+            return self.row_time_s
+        return min(self._intervals) / self.rows if self._intervals else 0.0
 
     def correct(self, detections: list[Detection], t_ns: int) -> list[Detection]:
         """`detections` with their ideal corners as at the middle row's instant (the image corners, and
@@ -67,16 +82,20 @@ class RollingShutter:
         ids = [d.id for d in detections]
         now = np.array([d.ideal for d in detections])
         rows = np.array([d.image[:, 1] for d in detections])
-        self._history = chain[:1] + [(t_ns, {i: j for j, i in enumerate(ids)}, now, rows)]
+        index = {i: j for j, i in enumerate(ids)}
+        if len(index) < len(ids):  # an id seen twice: neither copy is followed
+            for i in {i for i in ids if ids.count(i) > 1}:
+                index.pop(i)
+        self._history = chain[:1] + [(t_ns, index, now, rows)]
         if not chain:
             return detections
-        self._frame_s = (t_ns - chain[0][0]) * 1e-9
-        row_time = self.row_time_s if self.row_time_s is not None else self._frame_s / self.rows
+        self._intervals.append((t_ns - chain[0][0]) * 1e-9)
+        row_time = self._row_time()
         # each corner was seen at its own row's time in this frame and the ones before: its path
         # through those sightings (a parabola through three, a line through two: a limb swings, and
         # its speed changes by ~10 % in a frame interval) taken at the middle row's instant, time 0
         t1, at1, ideal1, rows1 = chain[0]
-        k1 = np.array([at1.get(i, -1) for i in ids], np.int64)
+        k1 = np.array([at1.get(i, -1) if i in index else -1 for i in ids], np.int64)
         seen = k1 >= 0
         if not seen.any():
             return detections
@@ -89,6 +108,8 @@ class RollingShutter:
         args = (now, rows, ideal1, rows1, k1, (t_ns - t1) * 1e-9, ideal2, rows2, k2, (t_ns - t2) * 1e-9, self._mid,
                 row_time, corrected, velocity, gain)
         (compiled.deskew if compiled is not None else _deskew)(*args)
+        # a face that barely moves keeps its corners (and its noise)
+        seen &= np.hypot(velocity[:, 0], velocity[:, 1]) * np.abs(rows - self._mid).max(axis=1) * row_time >= NEGLIGIBLE_PX
         flags, gains = seen.tolist(), gain.tolist()
         # a corner carried forward from the sightings before carries their noise too (the weights'
         # gain: up to ~2 for the parabola's corners at the top of the frame, under 1 at its bottom)
@@ -100,13 +121,13 @@ class RollingShutter:
         by_object: dict[str, list[int]] = {}
         for j, marker_id in enumerate(ids):
             name = self.objects.get(marker_id)
-            if flags[j] and name is not None:
+            if k1[j] >= 0 and name is not None:
                 by_object.setdefault(name, []).append(j)
         self.velocity = {name: velocity[rows_of].mean(axis=0) if len(rows_of) > 1 else velocity[rows_of[0]]
                          for name, rows_of in by_object.items()}
         if not all(flags) and self.velocity:
             for j, marker_id in enumerate(ids):
-                v = None if flags[j] else self.velocity.get(self.objects.get(marker_id, ""))
+                v = None if k1[j] >= 0 or marker_id not in index else self.velocity.get(self.objects.get(marker_id, ""))
                 if v is not None:
                     d = detections[j]
                     out[j] = Detection(d.id, d.image, d.ideal - v * ((rows[j] - self._mid) * row_time)[:, None], d.sigma_px)
@@ -118,8 +139,7 @@ class RollingShutter:
         v = self.velocity.get(name)
         if v is None or self.row_time_s == 0.0:
             return corners
-        row_time = self.row_time_s if self.row_time_s is not None else self._frame_s / self.rows
-        return corners + v * ((corners[..., 1:2] - self._mid) * row_time)
+        return corners + v * ((corners[..., 1:2] - self._mid) * self._row_time())
 
 
 def _deskew(now: np.ndarray, rows: np.ndarray, ideal1: np.ndarray, rows1: np.ndarray, k1: np.ndarray, dt1: float,

@@ -30,11 +30,11 @@ def make_camera(cfg: Config, calibration: CameraCalibration, exposure_us: int) -
 def row_time_s(cfg: Config) -> float | None:
     """The configured camera's rolling shutter: seconds from one row's exposure to the next's.
 
-    What the reference's uncertainty needs for the skew of a moving marker (vision/reference.py):
-    the OV5647's line time in its mode (camera/modes.py; 23.2 us at 1296x972, a readout of 22.6 ms);
-    0 for the simulated camera, which renders every row at one instant (a global shutter, so no skew
-    is there to allow for); None where it is unknown (a webcam, a recording of one), and the rows are
-    then taken to read out over the frame interval, as a streaming sensor nearly does.
+    What the tracker takes a moving marker's skew out of its corners with (vision/shutter.py): the
+    OV5647's line time in its mode (camera/modes.py; 23.2 us at 1296x972, a readout of 22.6 ms); 0 for
+    the simulated camera, which renders every row at one instant (a global shutter: no skew to take
+    out); None where it is unknown (a webcam, a recording of one), and the rows are then taken to read
+    out over the frame interval, as a streaming sensor nearly does.
     """
     backend = cfg.camera.backend
     if backend == "synthetic":

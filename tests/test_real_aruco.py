@@ -171,7 +171,7 @@ def test_no_frame_moves_every_position_at_once_and_p95_beats_the_prototype(aruco
     together = (seen.sum(axis=1) >= 2) & np.all(np.where(seen, dev["ours"] > 20.0, True), axis=1)
     assert not np.any(together), np.flatnonzero(together)
     both = seen & ~np.isnan(dev["proto"])
-    # measured p95 12.5 vs 36.4 mm (reference 101), 7.4 vs 13.0 mm (701), 8.1 vs 13.4 (901)
+    # measured p95 11.7 vs 37.0 mm (reference 101), 7.9 vs 13.0 mm (701), 7.8 vs 13.4 (901)
     assert np.percentile(dev["ours"][both], 95) <= np.percentile(dev["proto"][both], 95)
     # every valid single carries a sigma_mm
     assert np.all(np.isfinite(sigma[seen])) and np.all(sigma[seen] > 0)

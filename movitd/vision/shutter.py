@@ -11,8 +11,8 @@ Each corner was seen at its own row's time, in this frame and in the last two: i
 those sightings (in ideal pixels; a parabola through three, a line through two) is taken at the
 middle row's instant, the one `Frame.t_capture_ns` stands for. Then every pose of the frame, the
 reference's and the limbs', is of one instant and of an unskewed face. On the real video this cut
-the p95 position error about a chosen reference from 10.5-17.3 mm to 7.4-11.8 mm and the mean from
-4.7-6.7 to 3.3-5.1 mm, over all six references (bench/bench_accuracy.py).
+the p95 position error about a chosen reference from 10.5-17.3 mm to 7.6-11.8 mm and the mean from
+4.7-6.7 to 3.4-5.1 mm, over all six references (bench/bench_accuracy.py).
 
 A face seen for the first time moves with its object's other faces, when they were seen before; one
 alone is taken as it is, as is a face that barely moves (the correction would only add the earlier

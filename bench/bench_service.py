@@ -79,7 +79,7 @@ def as_robot(config: str, frames: int, folder: str, env: dict) -> str:
     cam = doc.setdefault("camera", {})
     if cam.get("calibration"):
         cam["calibration"] = str((Path(config).parent / cam["calibration"]).resolve())
-    cam.update(backend="images", path=folder, loop=True)
+    cam.update(backend="images", path=folder, loop=True, row_time_us=0.0)  # the simulated camera's frames: a global shutter
     cam.pop("synthetic", None)
     out = Path(folder).parent / "robot.yaml"
     out.write_text(yaml.safe_dump(doc, sort_keys=False))

@@ -117,6 +117,9 @@ class CameraConfig:
     path: Path | None = None  # images backend: a folder of frames or a video file
     loop: bool = False  # images backend: start over at the end
     timeout_s: float = field(default=2.0, metadata=check(_positive))  # no frame for this long = camera stopped
+    # the rolling shutter of the camera the frames come from, us from one row's exposure to the next
+    # (0: a global shutter); None = the backend's (camera.row_time_s)
+    row_time_us: float | None = field(default=None, metadata=check(_non_negative))
     synthetic: SyntheticConfig = SyntheticConfig()
 
 

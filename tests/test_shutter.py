@@ -202,3 +202,13 @@ def test_a_still_face_keeps_its_corners_and_their_noise():
         corners = SQUARE + [400.0, 10.0] + rng.normal(0, 0.05, (4, 2))  # the edge fits' noise
         d = Detection(2, corners, corners.copy(), 0.05)
         assert shutter.correct([d], k * FRAME_NS)[0] is d
+
+
+def test_a_stated_row_time_overrides_the_backends():
+    # frames replayed from files (the images backend) were taken by some camera: its shutter is stated
+    text = ("markers: {dictionary: DICT_4X4_50, reference: {id: 0, size_mm: 60}}\n"
+            "camera: {backend: images, path: /tmp, row_time_us: %s}")
+    assert row_time_s(config.parse(text % "0")) == 0.0
+    assert row_time_s(config.parse(text % "23.2")) == pytest.approx(ROW_TIME)
+    with pytest.raises(config.ConfigError, match="row_time_us"):
+        config.parse(text % "-1")

@@ -34,8 +34,11 @@ def row_time_s(cfg: Config) -> float | None:
     OV5647's line time in its mode (camera/modes.py; 23.2 us at 1296x972, a readout of 22.6 ms); 0 for
     the simulated camera, which renders every row at one instant (a global shutter: no skew to take
     out); None where it is unknown (a webcam, a recording of one), and the rows are then taken to read
-    out over the frame interval, as a streaming sensor nearly does.
+    out over the frame interval, as a streaming sensor nearly does. `camera.row_time_us` overrides it
+    (frames replayed from files: the camera that took them).
     """
+    if cfg.camera.row_time_us is not None:  # stated (a recording's camera, a global shutter)
+        return cfg.camera.row_time_us * 1e-6
     backend = cfg.camera.backend
     if backend == "synthetic":
         return 0.0

@@ -22,8 +22,8 @@ from .vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
 from .vision.motion import Track, blur_speed_limit_mm_s
 from .vision.pose import PoseSolver, rvec_of
 from .vision.reference import ReferenceEstimate, ReferenceOptions, ReferenceTracker, view_moved
-from .vision.shutter import RollingShutter
 from .vision.search import Outline, Search, Window, corners_window, detection_window, facing_faces, object_window
+from .vision.shutter import RollingShutter
 from .vision.uncertainty import calibration_floor_px, corner_sigma_px, object_sigmas_mm, pose_covariance
 
 
@@ -77,7 +77,7 @@ class Tracker:
                                           ReferenceOptions(floor_px=self._floor_px))
         # the dissertation's method takes the frame as it comes
         self.shutter = RollingShutter(0.0 if options.method == "prototype" else options.row_time_s, calibration.size[1],
-                                      {marker_id: model.name for marker_id, (model, _) in markers.owner().items()})
+                                      {marker_id: model.name for marker_id, (model, _) in owner.items()})
         self._owner = owner  # marker id -> (object, face)
         self._tracks = {m.name: Track(turns=len(m.faces) > 1) for m in markers.objects}
         self._outlines = {m.name: Outline.of(m) for m in markers.objects}

@@ -50,7 +50,7 @@ import numpy as np
 from .detect import Detection
 from .edges import FOCAL_CENTRE, compiled
 from .geometry import Pose, RigidModel
-from .pose import FULL_LM, IPPE_SEED_LM, angle_deg, face_to_object, ippe_candidates, refine_lm, rotation_of, rvec_of, view_angle_deg
+from .pose import FULL_LM, IPPE_SEED_LM, angle_deg, face_to_object, ippe_candidates, refine_lm, rotation_of, view_angle_deg
 from .uncertainty import DEFAULT_SIGMA_PX, CornerNoise, corner_sigma_px, covariance_of
 
 FORGET_S = 1.0  # a gap this long in the reference ends the flip test's history

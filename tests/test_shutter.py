@@ -212,3 +212,23 @@ def test_a_stated_row_time_overrides_the_backends():
     assert row_time_s(config.parse(text % "23.2")) == pytest.approx(ROW_TIME)
     with pytest.raises(config.ConfigError, match="row_time_us"):
         config.parse(text % "-1")
+
+
+def test_faces_predicted_from_a_pose_are_looked_for_where_the_skew_puts_them():
+    # the pose is of the middle row's instant; a face turning into view low in the frame is seen later,
+    # further on by the object's image velocity (2000 px/s: 18 px at row 880); a slow object's faces
+    # are looked for where they are predicted
+    def at(t):
+        return SQUARE + [300.0 + 2000.0 * t, 880.0]
+
+    shutter = RollingShutter(ROW_TIME, ROWS, {7: "left_wrist", 8: "left_wrist"})
+    for k in range(2):
+        shutter.correct([detection(7, seen(at, k * FRAME_NS))], k * FRAME_NS)
+    predicted = (SQUARE + [360.0, 880.0])[None]
+    lag = (predicted[..., 1] - 0.5 * (ROWS - 1)) * ROW_TIME
+    np.testing.assert_allclose(shutter.skew(predicted, "left_wrist")[..., 0], predicted[..., 0] + 2000.0 * lag, rtol=1e-6)
+    assert shutter.skew(predicted, "right_wrist") is predicted  # nothing known of its motion
+    slow = RollingShutter(ROW_TIME, ROWS, {7: "left_wrist"})
+    for k in range(2):
+        slow.correct([detection(7, seen(lambda t: SQUARE + [300.0 + 20.0 * t, 880.0], k * FRAME_NS))], k * FRAME_NS)
+    assert slow.skew(predicted, "left_wrist") is predicted

@@ -22,6 +22,7 @@ in a frame (which of the two is which is not known).
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
@@ -32,6 +33,7 @@ from .edges import compiled
 MAX_GAP_NS = 100_000_000  # a velocity from sightings further apart says little about this frame's motion
 # a face whose correction would move no corner further than this (px) is taken as it is
 NEGLIGIBLE_PX = 0.1
+SKEW_MIN_PX = 0.5  # a predicted face moved less than this by the skew is looked for where it is predicted
 INTERVALS = 8  # an unknown readout is the shortest of the last frame intervals (a dropped frame doubles one)
 
 
@@ -135,11 +137,15 @@ class RollingShutter:
 
     def skew(self, corners: np.ndarray, name: str) -> np.ndarray:
         """Corners (k, 4, 2) predicted for the middle row's instant (from an object's pose) where the
-        frame will show them: moved on by the object's last image velocity for their rows' times."""
+        frame will show them: moved on by the object's last image velocity for their rows' times (not
+        when that is under SKEW_MIN_PX at the frame's edge: the re-find's wide pass catches far more)."""
         v = self.velocity.get(name)
         if v is None or self.row_time_s == 0.0:
             return corners
-        return corners + v * ((corners[..., 1:2] - self._mid) * self._row_time())
+        row_time = self._row_time()
+        if math.hypot(float(v[0]), float(v[1])) * self._mid * row_time < SKEW_MIN_PX:
+            return corners
+        return corners + v * ((corners[..., 1:2] - self._mid) * row_time)
 
 
 def _deskew(now: np.ndarray, rows: np.ndarray, ideal1: np.ndarray, rows1: np.ndarray, k1: np.ndarray, dt1: float,

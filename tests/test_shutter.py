@@ -78,20 +78,27 @@ def test_faces_seen_for_the_first_time_or_through_a_global_shutter_are_taken_as_
         assert glob.correct([d], k * FRAME_NS)[0] is d
 
 
+WEBCAM_NS = 33_333_333  # a 30 fps webcam, its readout not known
+
+
+def through_a_webcam(at, frames) -> tuple[np.ndarray, Detection]:
+    """The last of `frames` (indices at 30 fps) as a webcam whose rows read out over the frame interval
+    records a face at at(t), and as the shutter corrects it, not told the row time."""
+    shutter = RollingShutter(None, ROWS)
+    for k in frames:
+        raw = seen(at, k * WEBCAM_NS, WEBCAM_NS * 1e-9 / ROWS)
+        out = shutter.correct([detection(1, raw)], k * WEBCAM_NS)[0]
+    return raw, out
+
+
 def test_an_unknown_row_time_is_the_frame_interval_over_the_rows():
     # a webcam or a recording of one (camera.row_time_s None): the rows taken to read out over the
     # whole interval between frames, as a streaming sensor nearly does
-    frame_ns = 33_333_333
-    row_time = frame_ns * 1e-9 / ROWS
-
     def at(t):
         return SQUARE + [300.0 + 1500.0 * t, 700.0]
 
-    shutter = RollingShutter(None, ROWS)
-    for k in range(2):
-        raw = seen(at, k * frame_ns, row_time)
-        out = shutter.correct([detection(1, raw)], k * frame_ns)[0]
-    np.testing.assert_allclose(out.ideal, at(frame_ns * 1e-9), atol=1e-9)
+    _, out = through_a_webcam(at, range(2))
+    np.testing.assert_allclose(out.ideal, at(WEBCAM_NS * 1e-9), atol=1e-9)
 
 
 def test_each_camera_says_its_row_time():
@@ -163,20 +170,14 @@ def test_without_the_kernel_the_corners_come_out_the_same(monkeypatch):
 
 
 def test_a_dropped_frame_does_not_stretch_an_unknown_readout():
-    # a webcam (row time unknown): the readout is the frame interval over the rows, and a frame the
-    # camera dropped (two intervals between sightings) must not be taken for a readout twice as long
-    frame_ns = 33_333_333
-    row_time = frame_ns * 1e-9 / ROWS
-
+    # a frame the webcam dropped (two intervals between sightings) must not be taken for a readout
+    # twice as long
     def at(t):
         return SQUARE + [300.0 + 1000.0 * t, 880.0]
 
-    shutter = RollingShutter(None, ROWS)
-    for k in (0, 1, 2, 4):  # frame 3 lost
-        raw = seen(at, k * frame_ns, row_time)
-        out = shutter.correct([detection(1, raw)], k * frame_ns)[0]
-    assert np.abs(raw - at(4 * frame_ns * 1e-9)).max() > 10.0
-    np.testing.assert_allclose(out.ideal, at(4 * frame_ns * 1e-9), atol=1e-6)
+    raw, out = through_a_webcam(at, (0, 1, 2, 4))  # frame 3 lost
+    assert np.abs(raw - at(4 * WEBCAM_NS * 1e-9)).max() > 10.0
+    np.testing.assert_allclose(out.ideal, at(4 * WEBCAM_NS * 1e-9), atol=1e-6)
 
 
 def test_an_id_seen_twice_in_a_frame_is_not_followed():

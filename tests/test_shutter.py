@@ -233,3 +233,31 @@ def test_faces_predicted_from_a_pose_are_looked_for_where_the_skew_puts_them():
     for k in range(2):
         slow.correct([detection(7, seen(lambda t: SQUARE + [300.0 + 20.0 * t, 880.0], k * FRAME_NS))], k * FRAME_NS)
     assert slow.skew(predicted, "left_wrist") is predicted
+
+
+def test_the_simulator_renders_the_skew_the_tracker_takes_out():
+    # the same scene through the OV5647's rolling shutter and through a global one: each moving face is
+    # found shifted by its image velocity times its row's time from the middle row's
+    from movitd.calibration import nominal_ov5647
+    from movitd.sim.render import Renderer
+    from movitd.vision.detect import MarkerDetector
+    from movitd.vision.geometry import marker_set
+
+    cfg = config.parse("camera: {backend: synthetic, mode: [1296, 972], fps: 40, exposure_us: 2000, gain: 2.0,\n"
+                       "         synthetic: {seed: 3, speed_mm_s: 600, background: clean, noise: 0.3}}\n"
+                       "markers: {reference: {id: 0, size_mm: 60}}\n")
+    cal = nominal_ov5647((1296, 972))
+    rolling, glob = Renderer(cfg, cal, row_time_s=ROW_TIME), Renderer(cfg, cal)
+    detector = MarkerDetector(cfg.markers.dictionary, set(marker_set(cfg.markers).owner()), cal)
+    shifts, misses = [], []
+    for i in range(0, 40, 4):
+        t = i / 40
+        seen_rs = {d.id: d.image for d in detector.detect(rolling.render(t, 2000, 2.0)[0])}
+        seen_gs = {d.id: d.image for d in detector.detect(glob.render(t, 2000, 2.0)[0])}
+        before, after = (rolling.true_corners(rolling.scene.truth(t + dt, 0)) for dt in (-1e-3, 1e-3))
+        for k in (seen_rs.keys() & seen_gs.keys()) - {0}:
+            expect = (after[k] - before[k]) / 2e-3 * ((seen_gs[k][:, 1:2] - 0.5 * (ROWS - 1)) * ROW_TIME)
+            shifts.append(np.abs(expect).max())
+            misses.append(np.abs(seen_rs[k] - seen_gs[k] - expect).max())
+    assert len(shifts) > 40 and max(shifts) > 10.0  # measured 86 faces, up to 15.7 px (4.4 median)
+    assert np.median(misses) < 0.15 * np.median(shifts) and max(misses) < 2.0  # measured 0.38 and 1.2 px

@@ -43,6 +43,9 @@ SKIN = 0.55
 ELECTRONS_PER_US = 2500.0 / (PAPER_WHITE * 5000.0)  # per unit reflectance·illumination
 DN_PER_ELECTRON = 200.0 / (2500.0 * 2.0)  # per unit analogue gain
 READ_NOISE_E = 3.0
+# a rolling shutter is drawn in row bands, each at its own time, thin enough that the image moves
+# less than this (px) from one band to the next (0.5 left the corners 0.1 px further off)
+RS_BAND_PX = 0.2
 
 
 def release_freed_memory() -> None:
@@ -402,8 +405,7 @@ class Renderer:
             return
         h = 5e-3  # its image velocity, from the poses 5 ms either side
         uv = self.optics.pinhole(np.array([_flat_pose(self.scene.state(t_s + d), key).t for d in (-h, h)]))
-        speed = float(np.hypot(*(uv[1] - uv[0]))) / (2 * h)
-        rows = max(1, int(0.2 / max(speed * self.row_time_s, 1e-9)))
+        rows = self._band_rows(float(np.hypot(*(uv[1] - uv[0]))) / (2 * h))
         top, bottom = max(int(box[1]), origin[1]), min(int(math.ceil(box[3])) + 1, origin[1] + canvas.shape[0])
         for y0 in range(top, bottom, rows):
             y1 = min(y0 + rows, bottom)
@@ -523,18 +525,21 @@ class Renderer:
                exposure_us: float, n: int):
         """The region's rows in bands, each with the scene states its exposure samples: the frame's
         own for a global shutter (one band); for a rolling shutter, bands thin enough that the
-        fastest limb in the region moves under half a pixel from one to the next, each drawn as at
+        fastest limb in the region moves under RS_BAND_PX from one to the next, each drawn as at
         its middle row's time (what the sensor does row by row)."""
         if self.row_time_s <= 0.0:
             yield 0, reg.y1 - reg.y0, states
             return
-        speed = max(float(np.hypot(*velocity[i])) for i in reg.limbs)
-        rows = max(1, int(0.2 / max(speed * self.row_time_s, 1e-9)))
+        rows = self._band_rows(max(float(np.hypot(*velocity[i])) for i in reg.limbs))
         for y0 in range(0, reg.y1 - reg.y0, rows):
             y1 = min(y0 + rows, reg.y1 - reg.y0)
             lag = float(self._row_lag_s(np.array([reg.y0 + 0.5 * (y0 + y1 - 1)]))[0])
             yield y0, y1, ([self.scene.state(t) for t in self.instants(t_s + lag, exposure_us, n)] if n > 1
                            else [self.scene.state(t_s + lag)])
+
+    def _band_rows(self, speed_px_s: float) -> int:
+        """Rows in one rolling-shutter band for an image moving at this speed."""
+        return max(1, int(RS_BAND_PX / max(speed_px_s * self.row_time_s, 1e-9)))
 
     def _image_travel(self, a: LimbState, b: LimbState) -> np.ndarray:
         """How far (canvas px, x and y) the limb's first bracelet, or its wrist/ankle, moved from a to b."""

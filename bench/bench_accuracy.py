@@ -38,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_tracking import OUTLIER_MM, visible_objects  # noqa: E402
 from movitd import calibration, config  # noqa: E402
 from movitd.calibration import nominal_ov5647  # noqa: E402
-from movitd.camera.modes import find_mode  # noqa: E402
+from movitd.camera.modes import ov5647_row_time_s  # noqa: E402
 from movitd.camera.base import Frame  # noqa: E402
 from movitd.pipeline import Tracker, TrackerOptions  # noqa: E402
 from movitd.sim.render import Renderer  # noqa: E402
@@ -116,8 +116,7 @@ def _options(method: str, search: str, with_markers: bool = False, row_time: flo
 def shutter_row_time(cfg, shutter: str) -> float:
     """The renders' rolling shutter: the OV5647's line time in the scene's mode (the robot's camera), or
     none ("global", the simulated camera's own)."""
-    mode = find_mode(cfg.camera.mode) if shutter == "ov5647" else None
-    return 0.0 if mode is None else mode.line_us * 1e-6
+    return (ov5647_row_time_s(cfg.camera.mode) or 0.0) if shutter == "ov5647" else 0.0
 
 
 def run_scenario(scenario: str, layout: str, seeds: int, frames: int, search: str,

@@ -46,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_tracking import OUTLIER_MM, Score, visible_objects  # noqa: E402
 from movitd import config  # noqa: E402
 from movitd.calibration import nominal_ov5647  # noqa: E402
-from movitd.camera.modes import find_mode  # noqa: E402
+from movitd.camera.modes import ov5647_row_time_s  # noqa: E402
 from movitd.camera.base import Frame  # noqa: E402
 from movitd.pipeline import Tracker, TrackerOptions  # noqa: E402
 from movitd.sim.render import Renderer  # noqa: E402
@@ -73,7 +73,7 @@ def scene(seed: int, size: tuple[int, int], gain: float, exposure_us: int, dista
     markers = marker_set(cfg.markers)
     # the robot's rolling shutter (the OV5647's line time in this mode): the frames are rendered through it,
     # and movitd takes the skew out of every face as it does on the robot (vision/shutter.py)
-    row_time = find_mode(size).line_us * 1e-6
+    row_time = ov5647_row_time_s(size)
     trackers = {m: Tracker(markers, cfg.markers.dictionary, cal,
                            TrackerOptions(method="prototype" if m == "prototype" else "movit", row_time_s=row_time))
                 for m in METHODS}

@@ -43,7 +43,6 @@ def row_time_s(cfg: Config) -> float | None:
     if backend == "synthetic":
         return 0.0
     if backend == "picamera2":
-        from .modes import find_mode
-        mode = find_mode(cfg.camera.mode)
-        return None if mode is None else mode.line_us * 1e-6
+        from .modes import ov5647_row_time_s
+        return ov5647_row_time_s(cfg.camera.mode)
     return None

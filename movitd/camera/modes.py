@@ -66,6 +66,13 @@ def find_mode(size: tuple[int, int]) -> SensorMode | None:
     return next((m for m in OV5647_MODES if m.size == tuple(size)), None)
 
 
+def ov5647_row_time_s(size: tuple[int, int]) -> float | None:
+    """The OV5647's rolling shutter in the mode of this size: seconds from one row to the next (its
+    line time), or None for a size it has no mode of."""
+    mode = find_mode(size)
+    return None if mode is None else mode.line_us * 1e-6
+
+
 def select_mode(size: tuple[int, int], fps: float) -> SensorMode:
     """The OV5647 mode for camera.mode at camera.fps, or ModeError listing what it can do."""
     mode = find_mode(size)

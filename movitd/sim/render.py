@@ -46,6 +46,7 @@ READ_NOISE_E = 3.0
 # a rolling shutter is drawn in row bands, each at its own time, thin enough that the image moves
 # less than this (px) from one band to the next (0.5 left the corners 0.1 px further off)
 RS_BAND_PX = 0.2
+FLAT_VELOCITY_S = 5e-3  # a flat marker's image velocity is taken from its poses this far either side
 
 
 def release_freed_memory() -> None:
@@ -397,15 +398,15 @@ class Renderer:
         return np.array([uv[:, 0].min() - pad, uv[:, 1].min() - pad, uv[:, 0].max() + pad, uv[:, 1].max() + pad])
 
     def _draw_flat_rows(self, canvas: np.ndarray, origin: tuple[int, int], model: RigidModel, key: str, pose: Pose,
-                        box: np.ndarray, t_s: float) -> None:
+                        box: np.ndarray, t_s: float, around: tuple[SceneState, SceneState] | None) -> None:
         """A flat marker (the reference, a single) on `canvas` (whose top-left is canvas pixel `origin`):
-        at its mid-exposure pose, or through a rolling shutter in row bands, each at its own time."""
-        if self.row_time_s <= 0.0:
+        at its mid-exposure pose, or through a rolling shutter in row bands, each at its own time (its
+        image velocity from `around`, the scene FLAT_VELOCITY_S either side of t_s)."""
+        if self.row_time_s <= 0.0 or around is None:
             self._draw_flat(canvas, model, pose, origin)
             return
-        h = 5e-3  # its image velocity, from the poses 5 ms either side
-        uv = self.optics.pinhole(np.array([_flat_pose(self.scene.state(t_s + d), key).t for d in (-h, h)]))
-        rows = self._band_rows(float(np.hypot(*(uv[1] - uv[0]))) / (2 * h))
+        uv = self.optics.pinhole(np.array([_flat_pose(st, key).t for st in around]))
+        rows = self._band_rows(float(np.hypot(*(uv[1] - uv[0]))) / (2 * FLAT_VELOCITY_S))
         top, bottom = max(int(box[1]), origin[1]), min(int(math.ceil(box[3])) + 1, origin[1] + canvas.shape[0])
         for y0 in range(top, bottom, rows):
             y1 = min(y0 + rows, bottom)
@@ -445,8 +446,11 @@ class Renderer:
         flats = [(self.markers.reference, "reference", mid.reference)]
         flats += [(self._single_models[name], name, pose) for name, pose in mid.singles.items()]
         flats = [(m, key, p, self._flat_box(m, p)) for m, key, p in flats] if draw_markers else []
+        # a rolling shutter: the flat markers' image velocities, from the scene either side
+        around = (tuple(self.scene.state(t_s + d) for d in (-FLAT_VELOCITY_S, FLAT_VELOCITY_S))
+                  if self.row_time_s > 0.0 and flats else None)
         for model, key, pose, box in flats:
-            self._draw_flat_rows(canvas, (0, 0), model, key, pose, box, t_s)
+            self._draw_flat_rows(canvas, (0, 0), model, key, pose, box, t_s, around)
         covers = [(self.optics.pinhole(mid.body.apply(self.scene.patch_points(p, 1.0))), p.value)
                   for p in self.scene.occluders(t_s)] if draw_markers else []
         for pts, value in covers:  # reference-occluded: on top of the back's markers
@@ -460,12 +464,14 @@ class Renderer:
         start, end = self.scene.state(t_s - half), self.scene.state(t_s + half)
         ch, cw = canvas.shape
         regions: list[_Region] = []
+        # a rolling shutter: each limb's image velocity (what its bands are drawn by)
         exposure_s = max(exposure_us * 1e-6, 1e-6)
-        velocity = [self._image_travel(start.limbs[i], end.limbs[i]) / exposure_s for i in range(len(mid.limbs))]
+        velocity = ([self._image_travel(start.limbs[i], end.limbs[i]) / exposure_s for i in range(len(mid.limbs))]
+                    if self.row_time_s > 0.0 else [])
         for i in range(len(mid.limbs)):
             boxes = np.array([self._distal_box(st.limbs[i]) for st in states])
             pad = 3.0 * self._limb_sigma(mid.limbs[i]) + 2.0
-            if self.row_time_s > 0.0:  # room for the skew
+            if velocity:  # room for the skew
                 lag = self._row_lag_s(np.array([boxes[:, 1].min(), boxes[:, 3].max()]))
                 pad += float(np.hypot(*velocity[i])) * float(np.abs(lag).max())
             x0 = int(max(math.floor(boxes[:, 0].min() - pad), 0))
@@ -504,7 +510,7 @@ class Renderer:
             cv2.scaleAdd(acc, 1.0 / len(states), base, dst=base)
             for model, key, pose, box in flats:  # a limb under the back's markers
                 if box[0] < reg.x1 and reg.x0 < box[2] and box[1] < reg.y1 and reg.y0 < box[3]:
-                    self._draw_flat_rows(base, origin, model, key, pose, box, t_s)
+                    self._draw_flat_rows(base, origin, model, key, pose, box, t_s, around)
                     if body_sigma > 0.3:
                         x0, y0 = max(int(box[0]) - reg.x0, 0), max(int(box[1]) - reg.y0, 0)
                         x1, y1 = min(int(box[2]) + 1 - reg.x0, base.shape[1]), min(int(box[3]) + 1 - reg.y0, base.shape[0])

@@ -99,7 +99,8 @@ class RollingShutter:
         t1, at1, ideal1, rows1 = chain[0]
         k1 = np.array([at1.get(i, -1) if i in index else -1 for i in ids], np.int64)
         seen = k1 >= 0
-        if not seen.any():
+        before = seen.tolist()  # seen in the last frame (followed)
+        if not any(before):
             return detections
         if len(chain) > 1:
             t2, at2, ideal2, rows2 = chain[1]
@@ -123,13 +124,13 @@ class RollingShutter:
         by_object: dict[str, list[int]] = {}
         for j, marker_id in enumerate(ids):
             name = self.objects.get(marker_id)
-            if k1[j] >= 0 and name is not None:
+            if before[j] and name is not None:
                 by_object.setdefault(name, []).append(j)
         self.velocity = {name: velocity[rows_of].mean(axis=0) if len(rows_of) > 1 else velocity[rows_of[0]]
                          for name, rows_of in by_object.items()}
         if not all(flags) and self.velocity:
             for j, marker_id in enumerate(ids):
-                v = None if k1[j] >= 0 or marker_id not in index else self.velocity.get(self.objects.get(marker_id, ""))
+                v = None if before[j] or marker_id not in index else self.velocity.get(self.objects.get(marker_id, ""))
                 if v is not None:
                     d = detections[j]
                     out[j] = Detection(d.id, d.image, d.ideal - v * ((rows[j] - self._mid) * row_time)[:, None], d.sigma_px)
@@ -161,15 +162,14 @@ def _deskew(now: np.ndarray, rows: np.ndarray, ideal1: np.ndarray, rows1: np.nda
     p1, t1 = ideal1[np.where(two, k1, 0)], -dt1 + (rows1[np.where(two, k1, 0)] - mid) * row_time
     p2, t2 = ideal2[np.where(three, k2, 0)], -dt2 + (rows2[np.where(three, k2, 0)] - mid) * row_time
     with np.errstate(divide="ignore", invalid="ignore"):
-        line = now + (t0 / (t0 - t1))[..., None] * (p1 - now)
+        w_line = t0 / (t0 - t1)
+        line = now + w_line[..., None] * (p1 - now)
         w0 = t1 * t2 / ((t1 - t0) * (t2 - t0))
         w1 = t0 * t2 / ((t0 - t1) * (t2 - t1))
         w2 = t0 * t1 / ((t0 - t2) * (t1 - t2))
         parabola = w0[..., None] * now + w1[..., None] * p1 + w2[..., None] * p2
-    out[:] = np.where(three[:, None, None], parabola, np.where(two[:, None, None], line, now))
-    with np.errstate(divide="ignore", invalid="ignore"):
         v = ((now - p1) / (t0 - t1)[..., None]).mean(axis=1)
-        w_line = t0 / (t0 - t1)
         squares = np.where(three[:, None], w0 * w0 + w1 * w1 + w2 * w2, np.where(two[:, None], (1.0 - w_line) ** 2 + w_line ** 2, 1.0))
+    out[:] = np.where(three[:, None, None], parabola, np.where(two[:, None, None], line, now))
     velocity[:] = np.where(two[:, None], v, 0.0)
     gain[:] = np.sqrt(squares.mean(axis=1))

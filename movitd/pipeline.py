@@ -17,7 +17,7 @@ from .calibration import CameraCalibration
 from .camera.base import Frame
 from .records import NOT_SEEN, FrameRecord, MarkerPose, ObjectState, ReferenceState
 from .vision.detect import MIN_FORESHORTENING, Detection, DetectorOptions, MarkerDetector, foreshortening
-from .vision.edges import NEXT
+from .vision.edges import quad_sides
 from .vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
 from .vision.motion import Track, blur_speed_limit_mm_s
 from .vision.pose import PoseSolver, rvec_of
@@ -279,7 +279,7 @@ class Tracker:
             # the smallest configured face at the scale of the farthest marker found (its longest
             # side: a face seen obliquely is foreshortened across, not along, the turn)
             quads = np.array([d.image for d in found])
-            all_sides = np.sqrt(((quads - quads[:, NEXT]) ** 2).sum(axis=2))
+            all_sides = quad_sides(quads)
             sides = all_sides.max(axis=1)
             self.search.smallest_face_px = float((sides / self._face_mm[[d.id for d in found]]).min()) * self._min_face_mm
             # faces seen nearly edge-on, which a bracelet's fit leaves out (_state, detect.MIN_FORESHORTENING)

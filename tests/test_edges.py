@@ -220,3 +220,24 @@ def test_a_detector_for_no_ids_reads_no_code():
     quads = np.array([[[10.0, 10.0], [30.0, 10.0], [30.0, 30.0], [10.0, 30.0]]])
     assert det.code_matches(np.zeros((50, 50), np.uint8), np.repeat(quads, 3, axis=0), [3, -1, 10**9]).tolist() \
         == [False, False, False]
+
+
+@needs_kernel
+def test_the_kernels_quad_sides_are_numpys(monkeypatch):
+    quads = np.random.default_rng(5).uniform(0, 900, (7, 4, 2))
+    sides = edges.quad_sides(quads)
+    monkeypatch.setattr(edges, "compiled", None)
+    np.testing.assert_allclose(sides, edges.quad_sides(quads), rtol=1e-14)
+    assert sides.shape == (7, 4) and edges.quad_sides(np.zeros((0, 4, 2))).shape == (0, 4)
+
+
+@needs_kernel
+def test_the_kernels_inverse_of_a_fits_information_is_numpys():
+    j = np.random.default_rng(6).normal(0, 50, (16, 6))
+    info = j.T @ j
+    cov = uncertainty.covariance_of(info, 0.3)
+    np.testing.assert_allclose(cov, 0.09 * np.linalg.inv(info), rtol=1e-9, atol=1e-18)
+    # a singular one (two corners' worth) gets the pseudo-inverse, not an inverse of rounding noise
+    singular = j[:4].T @ j[:4]
+    np.testing.assert_allclose(uncertainty.covariance_of(singular, 0.3), 0.09 * np.linalg.pinv(singular, rcond=1e-12),
+                               rtol=1e-6, atol=1e-12)

@@ -152,12 +152,6 @@ static PyObject *lookup(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
-static int cmp_double(const void *a, const void *b)
-{
-    double x = *(const double *)a, y = *(const double *)b;
-    return (x > y) - (x < y);
-}
-
 static double select_kth(double *v, Py_ssize_t n, Py_ssize_t k)
 {
     /* the k-th smallest of v (v is reordered): Hoare's quickselect, O(n) where qsort was O(n log n)
@@ -195,8 +189,17 @@ static double upper_median(double *v, Py_ssize_t n)
 
 static double median(double *v, Py_ssize_t n)
 {
-    qsort(v, (size_t)n, sizeof(double), cmp_double);
-    return (n % 2) ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+    /* np.median of finite values (v is reordered): the middle one, or the mean of the two middle ones.
+     * After select_kth nothing left of k is larger than v[k], so the lower middle is the largest
+     * there (qsort here was 7 % of a frame's edge work) */
+    Py_ssize_t k = n / 2;
+    double upper = select_kth(v, n, k);
+    if (n % 2)
+        return upper;
+    double lower = v[0];
+    for (Py_ssize_t i = 1; i < k; i++)
+        lower = v[i] > lower ? v[i] : lower;
+    return 0.5 * (lower + upper);
 }
 
 static int get(PyObject *obj, Py_buffer *view, int flags, Py_ssize_t itemsize, Py_ssize_t count, const char *what)
@@ -371,9 +374,11 @@ static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const P
     Py_ssize_t kq = p / 6 > 2 ? p / 6 : 2;  /* the wrappers ensure p >= 2 and m >= 1 */
     double ds = s[1] - s[0];
     double smin = s[0], smax = s[0];  /* the samples' extremes bound the profile (s need not be sorted) */
+    int uniform = 1;  /* evenly spaced (to a billionth of the spacing): the samples can be stepped */
     for (Py_ssize_t a = 1; a < p; a++) {
         if (s[a] < smin) smin = s[a];
         if (s[a] > smax) smax = s[a];
+        uniform &= fabs(s[a] - (s[0] + (double)a * ds)) <= 1e-9 * fabs(ds);
     }
     double *prof = (double *)malloc(sizeof(double) * (size_t)(4 * m * (p + 6)));
     if (!prof)
@@ -417,8 +422,14 @@ static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const P
                      * 16-bit fixed point (1/65536 px; cv2.remap's are 1/32), integer arithmetic only */
                     double sx = nx[k] * half[k] * 65536.0, sy = ny[k] * half[k] * 65536.0;
                     double bx = fx * 65536.0, by = fy * 65536.0;
+                    /* evenly spaced samples (linspace, as every caller's): stepped in fixed point,
+                     * a 65536th of a pixel off at most per step, where a multiply and a conversion
+                     * per coordinate and sample were a fifth of the pass */
+                    long long X0 = (long long)(bx + sx * s[0]), Y0 = (long long)(by + sy * s[0]);
+                    long long dX = (long long)(sx * ds), dY = (long long)(sy * ds);
                     for (Py_ssize_t a = 0; a < p; a++) {
-                        long long X = (long long)(bx + sx * s[a]), Y = (long long)(by + sy * s[a]);
+                        long long X = uniform ? X0 + a * dX : (long long)(bx + sx * s[a]);
+                        long long Y = uniform ? Y0 + a * dY : (long long)(by + sy * s[a]);
                         long long ax = X & 0xFFFF, ay = Y & 0xFFFF;
                         const unsigned char *r0 = img + (Y >> 16) * stride + (X >> 16), *r1 = r0 + stride;
                         long long top = ((long long)r0[0] << 16) + ax * (r0[1] - r0[0]);
@@ -469,12 +480,17 @@ static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const P
                 const double *v = prof + e * p;
                 double contrast = bright[e] - dark[e];
                 double inv = 1.0 / (contrast > 1e-6 ? contrast : 1.0);
-                double area = 0.0;
+                /* the trapezoid rule: every sample, less half of the two ends (a loop the compiler vectorizes) */
+                double area = 0.0, d0 = dark[e];
                 for (Py_ssize_t a = 0; a < p; a++) {
-                    double f = (v[a] - dark[e]) * inv;
-                    f = f < 0.0 ? 0.0 : (f > 1.0 ? 1.0 : f);
-                    area += (a == 0 || a == p - 1) ? 0.5 * f : f;
+                    double f = (v[a] - d0) * inv;
+                    f = f < 0.0 ? 0.0 : f;
+                    area += f > 1.0 ? 1.0 : f;
                 }
+                double f0 = (v[0] - d0) * inv, f1 = (v[p - 1] - d0) * inv;
+                f0 = f0 < 0.0 ? 0.0 : (f0 > 1.0 ? 1.0 : f0);
+                f1 = f1 < 0.0 ? 0.0 : (f1 > 1.0 ? 1.0 : f1);
+                area -= 0.5 * (f0 + f1);
                 double offset = 1.0 - area * ds;
                 double shift = offset * half[k];
                 Py_ssize_t o = ((i * 4 + k) * m + j);
@@ -562,9 +578,17 @@ static void tls(const double *pts, const double *wt, Py_ssize_t m, double *cx, d
         sxy += wt[j] * x * y;
         syy += wt[j] * y * y;
     }
-    double theta = 0.5 * atan2(2.0 * sxy, sxx - syy);
-    *dx = cos(theta);
-    *dy = sin(theta);
+    /* the major axis at theta = atan2(2 sxy, sxx - syy) / 2 (edges.fit_lines), by the half-angle
+     * formulas: no atan2, cos and sin per edge (cos theta >= 0, as theta lies in (-pi/2, pi/2]) */
+    double a = sxx - syy, b = 2.0 * sxy, r = sqrt(a * a + b * b);
+    if (!(r > 0.0)) {
+        *dx = r == r ? 1.0 : NAN;  /* no scatter: theta = 0; NaN stays NaN */
+        *dy = r == r ? 0.0 : NAN;
+        return;
+    }
+    double c = a / r;
+    *dx = sqrt(0.5 * (1.0 + c));
+    *dy = copysign(sqrt(0.5 * (1.0 - c)), b);
 }
 
 static int fit_edges(const double *P, const unsigned char *G, Py_ssize_t edges, Py_ssize_t m, double *C, double *D,
@@ -1733,6 +1757,72 @@ static PyObject *deskew(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* inverse6(a, out): out <- a⁻¹ for one 6x6 matrix (a fit's JᵀJ), by solve6 against each unit vector;
+ * False when a is singular or nearly so, its product with the answer 1e-6 off the identity (the
+ * caller's pseudo-inverse answers).
+ * np.linalg.inv's wrapper costs ~15-40 us a call on this 6x6, the arithmetic ~1 us. */
+static PyObject *inverse6(PyObject *self, PyObject *args)
+{
+    PyObject *o[2];
+    if (!PyArg_ParseTuple(args, "OO", &o[0], &o[1]))
+        return NULL;
+    Py_buffer v[2];
+    int writable[2] = {0, 1};
+    if (!get_all(o, v, writable, 2))
+        return NULL;
+    const Py_ssize_t bytes[2] = {288, 288};
+    if (!sized(v, bytes, 2, "inverse6: a (6, 6), out (6, 6)"))
+        return NULL;
+    const double *a = (const double *)v[0].buf;
+    double *out = (double *)v[1].buf;
+    int ok = 1;
+    for (int c = 0; c < 6 && ok; c++) {
+        double A[36], b[6] = {0, 0, 0, 0, 0, 0};
+        memcpy(A, a, sizeof A);
+        b[c] = 1.0;
+        ok = solve6(A, b);
+        for (int r = 0; r < 6; r++)
+            out[6 * r + c] = b[r];
+    }
+    /* (nearly) singular: A X strays from the identity (a pivot of rounding noise passes solve6) */
+    for (int r = 0; r < 6 && ok; r++)
+        for (int c = 0; c < 6 && ok; c++) {
+            double e = r == c ? -1.0 : 0.0;
+            for (int k = 0; k < 6; k++)
+                e += a[6 * r + k] * out[6 * k + c];
+            ok = fabs(e) <= 1e-6;  /* (false for a NaN too) */
+        }
+    release_all(v, 2);
+    return PyBool_FromLong(ok);
+}
+
+/* sides(quads, out): each quad's (n, 4, 2) side lengths (n, 4), side k from corner k to corner k + 1
+ * (detect.foreshortening and the trackers' face-size checks: ~8 array calls a use in numpy) */
+static PyObject *sides(PyObject *self, PyObject *args)
+{
+    PyObject *o[2];
+    if (!PyArg_ParseTuple(args, "OO", &o[0], &o[1]))
+        return NULL;
+    Py_buffer v[2];
+    int writable[2] = {0, 1};
+    if (!get_all(o, v, writable, 2))
+        return NULL;
+    Py_ssize_t n = v[1].len / 32;
+    const Py_ssize_t bytes[2] = {64 * n, 32 * n};
+    if (!sized(v, bytes, 2, "sides: quads (n, 4, 2), out (n, 4)"))
+        return NULL;
+    const double *q = (const double *)v[0].buf;
+    double *out = (double *)v[1].buf;
+    for (Py_ssize_t i = 0; i < n; i++)
+        for (int k = 0; k < 4; k++) {
+            const double *a = q + 8 * i + 2 * k, *b = q + 8 * i + 2 * ((k + 1) % 4);
+            double dx = b[0] - a[0], dy = b[1] - a[1];
+            out[4 * i + k] = sqrt(dx * dx + dy * dy);
+        }
+    release_all(v, 2);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"refine_pass", refine_pass, METH_VARARGS, "One edge pass of MarkerDetector.track (see vision/edges.py)."},
     {"track_passes", track_passes, METH_VARARGS, "MarkerDetector.track's edge passes and checks (see vision/detect.py)."},
@@ -1747,6 +1837,8 @@ static PyMethodDef methods[] = {
     {"smooth_step", smooth_step, METH_VARARGS, "The reference filter's step (see vision/reference.py)."},
     {"flat_fits", flat_fits, METH_VARARGS, "The reference's two candidate fits from one flat face (see vision/reference.py)."},
     {"deskew", deskew, METH_VARARGS, "Corners carried to the middle row's instant (see vision/shutter.py)."},
+    {"inverse6", inverse6, METH_VARARGS, "The inverse of one 6x6 matrix (see vision/uncertainty.py)."},
+    {"sides", sides, METH_VARARGS, "Quads' side lengths (see vision/detect.py)."},
     {"sigmas68", sigmas68, METH_VARARGS, "object_sigmas_mm's covariance algebra and 68 % radius (see vision/uncertainty.py)."},
     {NULL, NULL, 0, NULL},
 };

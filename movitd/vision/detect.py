@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from ..calibration import CameraCalibration
-from .edges import FOCAL_CENTRE, NEXT, EdgeFit, EdgeProfiles, LensMap, compiled, rows_contiguous, track_passes
+from .edges import FOCAL_CENTRE, NEXT, EdgeFit, EdgeProfiles, LensMap, compiled, quad_sides, rows_contiguous, track_passes
 
 
 REFINE_MAX_MOVE_Q = 1.0 / 3.0  # grid cells a refined corner may move from the (grown) ArUco corner
@@ -121,6 +121,8 @@ class MarkerDetector:
         for i in self.ids:
             if 0 <= i < top:
                 self._expect[i], self._known[i] = _expected_cells(aruco_dict, i), True
+        self._code_key: tuple[int, ...] | None = None  # code_matches' last ids, and their cells (known, expect, bytes)
+        self._code_cells: tuple[np.ndarray, np.ndarray, np.ndarray] = (np.zeros(0, bool),) * 3
         c = self._cells
         u = (np.arange(c) + 0.5) / c
         # 4 samples per cell, a quarter cell either side of its centre, on the unit square
@@ -242,13 +244,13 @@ class MarkerDetector:
             return []
         # faces predicted too small (far, or turned nearly edge-on) are left to the windows before
         # any profile is spent on them
-        sides = np.sqrt(((predicted - predicted[:, NEXT]) ** 2).sum(axis=2))
-        big = (sides.sum(axis=1) >= 4 * TRACK_MIN_SIDE_PX) & (sides.min(axis=1) >= MIN_FORESHORTENING * sides.max(axis=1))
-        if not big.all():
-            keep = np.flatnonzero(big)
-            predicted, marker_ids = predicted[keep], [marker_ids[i] for i in keep]
-            if not marker_ids:
+        # (a dozen faces: plain floats cost less than numpy's calls)
+        keep = [i for i, s in enumerate(quad_sides(predicted).tolist())
+                if s[0] + s[1] + s[2] + s[3] >= 4 * TRACK_MIN_SIDE_PX and min(s) >= MIN_FORESHORTENING * max(s)]
+        if len(keep) < len(marker_ids):
+            if not keep:
                 return []
+            predicted, marker_ids = predicted[keep], [marker_ids[i] for i in keep]
         # a wide coarse pass, then two of the usual width: the area under a profile is exact for an
         # edge near its middle, and the wide pass leaves it up to ~q/10 off (after one pass the
         # reference's corners were 0.05 px further from the truth than from ArUco's start, after two 0.01)
@@ -274,10 +276,14 @@ class MarkerDetector:
         if not ok.any():
             return []
         ok &= self.code_matches(gray, image, marker_ids)
-        checked = [i for i in np.flatnonzero(ok) if marker_ids[i] in self.square_checked]
+        good = ok.nonzero()[0].tolist()
+        checked = [i for i in good if marker_ids[i] in self.square_checked]
         if checked:
-            ok[checked] = self.square_fits_px(ideal[checked]) <= np.maximum(FIT_LIMIT_MIN_PX, FIT_LIMIT_REL * side[checked])
-        return [Detection(marker_ids[i], image[i], ideal[i], float(sigma[i])) for i in np.flatnonzero(ok)]
+            square = self.square_fits_px(ideal[checked]) <= np.maximum(FIT_LIMIT_MIN_PX, FIT_LIMIT_REL * side[checked])
+            dropped = {i for i, fits in zip(checked, square.tolist()) if not fits}
+            good = [i for i in good if i not in dropped]
+        sigmas = sigma.tolist()
+        return [Detection(marker_ids[i], image[i], ideal[i], sigmas[i]) for i in good]
 
     def code_matches(self, gray: np.ndarray, quads: np.ndarray, marker_ids: list[int]) -> np.ndarray:
         """Per quad: do the cells under it read as marker `id` in this orientation (black border, code bits)?
@@ -287,16 +293,21 @@ class MarkerDetector:
         n = len(marker_ids)
         if n == 0:
             return np.zeros(0, np.bool_)
-        rows = np.array(marker_ids)
-        valid = (rows >= 0) & (rows < len(self._known))
-        rows = np.where(valid, rows, 0)
-        known = self._known[rows] & valid
-        expect = self._expect[rows]  # (n, 36) True = white
+        key = tuple(marker_ids)
+        if key != self._code_key:
+            # the same faces as the last call, most frames: their expected cells are gathered once
+            rows = np.array(marker_ids)
+            valid = (rows >= 0) & (rows < len(self._known))
+            rows = np.where(valid, rows, 0)
+            expect = self._expect[rows]  # (n, 36) True = white
+            self._code_key, self._code_cells = key, (self._known[rows] & valid, expect, expect.view(np.uint8))
+        known, expect, expect_u8 = self._code_cells
         if compiled is not None:
             out = np.zeros(n, np.bool_)
             compiled.code(rows_contiguous(gray), np.ascontiguousarray(quads, np.float64), self._cell_weights,
-                          expect.view(np.uint8), CODE_MIN_CONTRAST, CODE_MAX_WRONG_CELLS, out)
-            return out & known
+                          expect_u8, CODE_MIN_CONTRAST, CODE_MAX_WRONG_CELLS, out)
+            out &= known
+            return out
         # the cells' samples by bilinear interpolation between the corners (one matmul for every
         # face): on a face turned 60 degrees at 40 px the perspective moves them < 0.5 px of a 7 px cell
         pts = (self._cell_weights @ np.asarray(quads, np.float64)).astype(np.float32)  # (n, 144, 2)
@@ -452,7 +463,7 @@ def _grown(quads: np.ndarray, found_at: float | np.ndarray, side: np.ndarray | N
 
 def foreshortening(quads: np.ndarray) -> np.ndarray:
     """Per quad (n, 4, 2): its shortest side over its longest (1 for a face seen head-on)."""
-    sides = np.sqrt(((quads - quads[:, NEXT]) ** 2).sum(axis=2))
+    sides = quad_sides(quads)
     return sides.min(axis=1) / np.maximum(sides.max(axis=1), 1e-9)
 
 

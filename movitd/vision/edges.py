@@ -268,6 +268,16 @@ def track_passes(gray: np.ndarray, quads: np.ndarray, coarse: "EdgeProfiles", co
 FOCAL_CENTRE = [0, 4, 2, 5]  # fx, fy, cx, cy in a flattened camera matrix: the kernel's intrinsics
 
 
+def quad_sides(quads: np.ndarray) -> np.ndarray:
+    """Side lengths (n, 4) of quads (n, 4, 2), side k from corner k to corner k + 1 (one kernel call
+    where numpy takes ~8 on these small stacks)."""
+    if compiled is not None:
+        out = np.empty(quads.shape[:2])
+        compiled.sides(np.ascontiguousarray(quads, np.float64), out)
+        return out
+    return np.sqrt(((quads - quads[:, NEXT]) ** 2).sum(axis=2))
+
+
 def rows_contiguous(gray: np.ndarray) -> np.ndarray:
     """The frame as the kernel reads it: rows of adjacent pixels (a padded Y plane's row stride is
     kept; only a frame whose pixels are not adjacent, a channel view, is copied)."""

@@ -64,6 +64,11 @@ def pose_covariance(obj: np.ndarray, pose: Pose, k: np.ndarray, sigma_px: float)
 def covariance_of(info: np.ndarray, sigma_px: float | np.ndarray) -> np.ndarray:
     """6x6 covariance of (w, dt) from JᵀJ (the fit's own, vision/pose.refine_lm gives it) and the corner
     noise; or a stack of them, (m, 6, 6) with m noises."""
+    if compiled is not None and info.shape == (6, 6) and isinstance(sigma_px, float):
+        out = np.empty((6, 6))
+        if compiled.inverse6(np.ascontiguousarray(info, np.float64), out):  # np.linalg.inv's wrapper costs 30x more
+            out *= sigma_px * sigma_px
+            return out
     scale = (np.asarray(sigma_px, dtype=np.float64) ** 2)[..., None, None]
     try:
         return scale * np.linalg.inv(info)  # a fifth of pinv's cost; 4+ corners pin all 6 down

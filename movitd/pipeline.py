@@ -16,7 +16,7 @@ import numpy as np
 from .calibration import CameraCalibration
 from .camera.base import Frame
 from .records import NOT_SEEN, FrameRecord, MarkerPose, ObjectState, ReferenceState
-from .vision.detect import MIN_FORESHORTENING, Detection, DetectorOptions, MarkerDetector, foreshortening
+from .vision.detect import MIN_FORESHORTENING, Detection, DetectorOptions, MarkerDetector
 from .vision.edges import quad_sides
 from .vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
 from .vision.motion import Track, blur_speed_limit_mm_s
@@ -98,9 +98,7 @@ class Tracker:
         # the reference pose its positions were taken in (None: no reference, or the prototype's)
         self.last_detections: list[Detection] = []
         self.last_reference_pose: Pose | None = None
-        self._face_mm = np.ones(max(owner) + 1)  # marker id -> black-square size, mm
-        for marker_id, (_, face) in owner.items():
-            self._face_mm[marker_id] = face.size
+        self._face_mm = {marker_id: face.size for marker_id, (_, face) in owner.items()}  # black-square size, mm
 
     def reset(self) -> None:
         """Forget the previous frame's poses (a new session, or a camera that was reopened)."""
@@ -212,8 +210,11 @@ class Tracker:
         unfindable = set()
         if ids:
             w, h = self.calibration.size
-            out = ((predicted_all < 0.0) | (predicted_all > (w - 1.0, h - 1.0))).any(axis=(1, 2))
-            unfindable = {ids[i] for i in np.flatnonzero(out | (foreshortening(predicted_all) < MIN_FORESHORTENING))}
+            # (a dozen faces: plain floats cost less than numpy's calls)
+            lo, hi = predicted_all.min(axis=1).tolist(), predicted_all.max(axis=1).tolist()
+            unfindable = {ids[i] for i, s in enumerate(quad_sides(predicted_all).tolist())
+                          if lo[i][0] < 0.0 or lo[i][1] < 0.0 or hi[i][0] > w - 1.0 or hi[i][1] > h - 1.0
+                          or not min(s) >= MIN_FORESHORTENING * max(s)}
         direct = self.detector.track(image, predicted_all, ids) if ids else []
         got = {d.id for d in direct}
         windows: dict[str, Window] = {}
@@ -278,12 +279,11 @@ class Tracker:
         if found:
             # the smallest configured face at the scale of the farthest marker found (its longest
             # side: a face seen obliquely is foreshortened across, not along, the turn)
-            quads = np.array([d.image for d in found])
-            all_sides = quad_sides(quads)
-            sides = all_sides.max(axis=1)
-            self.search.smallest_face_px = float((sides / self._face_mm[[d.id for d in found]]).min()) * self._min_face_mm
+            all_sides = quad_sides(np.array([d.image for d in found])).tolist()
+            face_mm = self._face_mm
+            self.search.smallest_face_px = min(max(s) / face_mm[d.id] for s, d in zip(all_sides, found)) * self._min_face_mm
             # faces seen nearly edge-on, which a bracelet's fit leaves out (_state, detect.MIN_FORESHORTENING)
-            self._edge_on = {found[i].id for i in np.flatnonzero(all_sides.min(axis=1) < MIN_FORESHORTENING * sides)}
+            self._edge_on = {d.id for s, d in zip(all_sides, found) if min(s) < MIN_FORESHORTENING * max(s)}
         else:
             self._edge_on = set()
         return found
@@ -296,27 +296,38 @@ class Tracker:
         them (constant image acceleration); in two, on their line. On the cluttered bench scene the
         parabola leaves a median 0.10 grid cells (0.5 % of faces beyond half a cell, which the
         re-find cannot catch), the line 0.22 (8 %): a crawling limb turns as it swings."""
-        ids, out, static = [], [], set()
+        ids, static = [], set()
+        # out = wa a + wb b + wc c over every face at once: each face's three weights in plain floats
+        # (its oldest sightings its newest where it has fewer), the corners combined in five array calls
+        a_s, b_s, c_s, wa, wb, wc = [], [], [], [], [], []
         for marker_id, seen in self._corners.items():
             t_last = seen[-1][0]
             if t_last != self._last_t or t <= t_last or marker_id not in among:
                 continue
             gap = t - t_last
+            c = seen[-1][1]
             # extrapolated no further than the sightings span (after a stall the parabola's weights
             # grow without bound): beyond, the line; beyond twice its step, the last corners
             if len(seen) == 3 and seen[0][0] < seen[1][0] < t_last and gap <= t_last - seen[0][0]:
-                (ta, a), (tb, b), (tc, c) = seen
+                (ta, a), (tb, b), (tc, _) = seen
                 la = (t - tb) * (t - tc) / ((ta - tb) * (ta - tc))
                 lb = (t - ta) * (t - tc) / ((tb - ta) * (tb - tc))
-                out.append(la * a + lb * b + (1.0 - la - lb) * c)
+                a_s.append(a), b_s.append(b), wa.append(la), wb.append(lb), wc.append(1.0 - la - lb)
             elif len(seen) >= 2 and seen[-2][0] < t_last and gap <= 2 * (t_last - seen[-2][0]):
-                (tb, b), (tc, c) = seen[-2:]
-                out.append(c + (c - b) * ((t - tc) / (tc - tb)))
+                (tb, b), (tc, _) = seen[-2:]
+                r = (t - tc) / (tc - tb)
+                a_s.append(c), b_s.append(b), wa.append(0.0), wb.append(-r), wc.append(1.0 + r)
             else:
-                out.append(seen[-1][1])
+                a_s.append(c), b_s.append(c), wa.append(0.0), wb.append(0.0), wc.append(1.0)
                 static.add(marker_id)
+            c_s.append(c)
             ids.append(marker_id)
-        return ids, (np.array(out) if out else np.zeros((0, 4, 2))), static
+        if not ids:
+            return ids, np.zeros((0, 4, 2)), static
+        out = np.array(wa)[:, None, None] * np.array(a_s)
+        out += np.array(wb)[:, None, None] * np.array(b_s)
+        out += np.array(wc)[:, None, None] * np.array(c_s)
+        return ids, out, static
 
     def _remember_corners(self, found: list[Detection], t: int) -> None:
         """Each face's corners in up to three frames in a row (a frame without it starts it again)."""
@@ -384,7 +395,8 @@ class Tracker:
             # seen, but with no reference there is no position the robot can use
             return ObjectState(False, None, found.faces, found.reproj_px, cam, speed_mm_s=speed, too_fast=too_fast)
         pos = tuple(in_reference_frame(ref.pose, found.pose.t).tolist())
-        corners = np.concatenate([model.face(i).corners for i in found.faces])
+        corners = found.corners if found.corners is not None else np.concatenate([model.face(i).corners
+                                                                                  for i in found.faces])
         sigma_px = corner_sigma_px([d.sigma_px for d in dets if d.id in found.faces], found.reproj_px, len(corners),
                                    floor_px=self._floor_px)
         return _Positioned(pos, found.faces, found.reproj_px, cam, speed, too_fast, found.pose, corners, sigma_px,

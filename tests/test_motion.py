@@ -2,6 +2,7 @@
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -10,6 +11,7 @@ from movitd.calibration import nominal_ov5647
 from movitd.camera.base import Frame
 from movitd.pipeline import Tracker, TrackerOptions
 from movitd.sim.render import Renderer
+from movitd.vision import motion
 from movitd.vision.geometry import marker_set
 from movitd.vision.motion import ConstantVelocity, Track, blur_speed_limit_mm_s
 
@@ -159,3 +161,18 @@ def test_the_turns_rotation_helpers_are_opencvs_rodrigues():
         R = cv2.Rodrigues(w)[0]
         np.testing.assert_allclose(_rotation_matrix(tuple(w)), R, atol=1e-12)
         np.testing.assert_allclose(_rotation_vector(R.tolist()), cv2.Rodrigues(R)[0].ravel(), atol=1e-9)
+
+
+@pytest.mark.skipif(motion.compiled is None, reason="vision/_kernels.c is not built here (no C compiler?)")
+def test_the_kernels_turns_are_the_plain_float_ones(monkeypatch):
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        a = cv2.Rodrigues(rng.normal(0, 1.0, 3))[0]
+        w = tuple(rng.normal(0, 0.2, 3).tolist())
+        b = a @ motion._rotation_matrix(w)
+        turn, turned = motion._turn(a, b), motion._turned(a, w)
+        with monkeypatch.context() as m:
+            m.setattr(motion, "compiled", None)
+            np.testing.assert_allclose(turn, motion._turn(a, b), atol=1e-12)
+            np.testing.assert_allclose(turned, motion._turned(a, w), atol=1e-12)
+        np.testing.assert_allclose(turn, w, atol=1e-9)  # and the turn is the one applied

@@ -1796,6 +1796,49 @@ static PyObject *inverse6(PyObject *self, PyObject *args)
     return PyBool_FromLong(ok);
 }
 
+/* rotations(ra, rb, w, out_w, out_r): a track's turn (vision/motion.py) -- out_w <- the rotation vector of
+ * raᵀ rb (the turn from one sighting to the next, body frame) and out_r <- ra exp([w]x) (the last
+ * orientation turned on by w); either pair may be None. In Python floats and numpy ~10 us a call. */
+static PyObject *rotations(PyObject *self, PyObject *args)
+{
+    PyObject *o[5];
+    if (!PyArg_ParseTuple(args, "OOOOO", &o[0], &o[1], &o[2], &o[3], &o[4]))
+        return NULL;
+    Py_buffer v[5];
+    int have[5], writable[5] = {0, 0, 0, 1, 1};
+    const Py_ssize_t bytes[5] = {72, 72, 24, 24, 72};
+    for (int i = 0; i < 5; i++) {
+        have[i] = o[i] != Py_None;
+        if (!have[i])
+            continue;
+        int got = PyObject_GetBuffer(o[i], &v[i], PyBUF_C_CONTIGUOUS | (writable[i] ? PyBUF_WRITABLE : 0)) == 0;
+        if (!got || v[i].len != bytes[i]) {
+            if (got) {
+                PyBuffer_Release(&v[i]);
+                PyErr_SetString(PyExc_ValueError, "rotations: ra, rb (3, 3), w (3,), out_w (3,), out_r (3, 3) float64");
+            }
+            for (int k = 0; k < i; k++)
+                if (have[k]) PyBuffer_Release(&v[k]);
+            return NULL;
+        }
+    }
+    const double *ra = have[0] ? (const double *)v[0].buf : NULL;
+    if (ra && have[1] && have[3]) {
+        double rt[9], m[9];
+        transpose(ra, rt, 3, 3);
+        matmul(rt, (const double *)v[1].buf, m, 3, 3, 3);
+        rotation_log(m, (double *)v[3].buf);
+    }
+    if (ra && have[2] && have[4]) {
+        double e[9];
+        rodrigues((const double *)v[2].buf, e);
+        matmul(ra, e, (double *)v[4].buf, 3, 3, 3);
+    }
+    for (int i = 0; i < 5; i++)
+        if (have[i]) PyBuffer_Release(&v[i]);
+    Py_RETURN_NONE;
+}
+
 /* sides(quads, out): each quad's (n, 4, 2) side lengths (n, 4), side k from corner k to corner k + 1
  * (detect.foreshortening and the trackers' face-size checks: ~8 array calls a use in numpy) */
 static PyObject *sides(PyObject *self, PyObject *args)
@@ -1838,6 +1881,7 @@ static PyMethodDef methods[] = {
     {"flat_fits", flat_fits, METH_VARARGS, "The reference's two candidate fits from one flat face (see vision/reference.py)."},
     {"deskew", deskew, METH_VARARGS, "Corners carried to the middle row's instant (see vision/shutter.py)."},
     {"inverse6", inverse6, METH_VARARGS, "The inverse of one 6x6 matrix (see vision/uncertainty.py)."},
+    {"rotations", rotations, METH_VARARGS, "A track's turn between sightings and its predicted orientation (see vision/motion.py)."},
     {"sides", sides, METH_VARARGS, "Quads' side lengths (see vision/detect.py)."},
     {"sigmas68", sigmas68, METH_VARARGS, "object_sigmas_mm's covariance algebra and 68 % radius (see vision/uncertainty.py)."},
     {NULL, NULL, 0, NULL},

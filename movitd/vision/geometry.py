@@ -71,7 +71,7 @@ class RigidModel:
     faces: tuple[Face, ...]
     diameter_mm: float | None = None
 
-    @property
+    @functools.cached_property
     def ids(self) -> tuple[int, ...]:
         return tuple(f.id for f in self.faces)
 

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .edges import compiled
+
 # white-noise acceleration (mm/s^2 per sqrt(Hz)): a crawling wrist reaches ~2 m/s^2
 ACCEL_NOISE_MM_S2 = 3000.0
 POSITION_NOISE_MM = 1.0  # a measured position's 1-sigma noise
@@ -138,7 +140,7 @@ class Track:
         # (a gap far shorter than the usual one, a timestamp glitch, would make any small step a fast turn)
         if (self.turns and self.R is not None and f.t_ns is not None and 0 < t_ns - f.t_ns <= COAST_NS
                 and 2 * (t_ns - f.t_ns) >= self._dt_ns):
-            step = _rotation_vector((self.R.T @ R).tolist())
+            step = _turn(self.R, R)
             if math.sqrt(step[0] ** 2 + step[1] ** 2 + step[2] ** 2) <= MAX_TURN_RAD:
                 rate = 1e9 / (t_ns - f.t_ns)
                 self._turn = (step[0] * rate, step[1] * rate, step[2] * rate)
@@ -166,7 +168,7 @@ class Track:
             angle = math.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2) * (dt * 1e-9)
             # extrapolated no further than one step may turn (a prediction 100 ms ahead, at the edge of COAST_NS)
             scale = dt * 1e-9 * (min(1.0, MAX_TURN_RAD / angle) if angle > 0 else 1.0)
-            R = self.R @ _rotation_matrix((w[0] * scale, w[1] * scale, w[2] * scale))
+            R = _turned(self.R, (w[0] * scale, w[1] * scale, w[2] * scale))
         if f.updates < 3:
             return R, f.predict(t_ns), PAD_MIN_MM + FIRST_SPEED_MM_S * dt * 1e-9
         steps = max(dt / max(self._dt_ns, 1), 1.0)
@@ -176,8 +178,28 @@ class Track:
         return R, f.predict(t_ns), PAD_MIN_MM + min(pad, FIRST_SPEED_MM_S * dt * 1e-9)
 
 
-# The turn's rotation vectors and matrices in plain floats: cv2.Rodrigues costs ~6 us a call here
-# (two a frame per bracelet), more than its arithmetic; on the Pi per-call overhead grows the most.
+# The turn's rotation vectors and matrices in one kernel call each where it is built, else in plain
+# floats: cv2.Rodrigues costs ~6 us a call here (two a frame per bracelet), more than its arithmetic,
+# and the floats with numpy's product ~10; on the Pi per-call overhead grows the most.
+
+def _turn(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
+    """The rotation vector of aᵀ b: the turn from orientation a to b, in a's frame."""
+    if compiled is not None:
+        w = np.empty(3)
+        compiled.rotations(np.ascontiguousarray(a, np.float64), np.ascontiguousarray(b, np.float64), None, w, None)
+        x, y, z = w.tolist()
+        return x, y, z
+    return _rotation_vector((a.T @ b).tolist())
+
+
+def _turned(r: np.ndarray, w: tuple[float, float, float]) -> np.ndarray:
+    """r exp([w]x): orientation r turned on by the rotation vector w (in r's frame)."""
+    if compiled is not None:
+        out = np.empty((3, 3))
+        compiled.rotations(np.ascontiguousarray(r, np.float64), None, np.array(w, np.float64), None, out)
+        return out
+    return r @ _rotation_matrix(w)
+
 
 def _rotation_vector(m: list[list[float]]) -> tuple[float, float, float]:
     """The rotation vector of a rotation matrix (nested lists), as cv2.Rodrigues gives it; a half turn

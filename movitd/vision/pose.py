@@ -43,6 +43,7 @@ class ObjectPose:
     reproj_px: float  # RMS over the corners used
     faces: tuple[int, ...]  # marker ids used
     info: np.ndarray | None = None  # JᵀJ of the fit at the pose, when it came from refine_lm (its covariance)
+    corners: np.ndarray | None = None  # the object-frame corners of `faces` (4 per face), when the fit stacked them
 
 
 def rvec_of(R: np.ndarray) -> np.ndarray:
@@ -101,7 +102,8 @@ FULL_LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, float(np.finfo(n
 
 
 def refine_lm(obj: np.ndarray, img: np.ndarray, k: np.ndarray, pose: Pose,
-              criteria: tuple = FULL_LM, info: np.ndarray | None = None) -> tuple[Pose, np.ndarray]:
+              criteria: tuple = FULL_LM, info: np.ndarray | None = None,
+              kc: np.ndarray | None = None) -> tuple[Pose, np.ndarray]:
     """Levenberg-Marquardt from `pose`; the refined pose and every corner's pixel distance from it.
 
     Where the compiled kernel is built, its Gauss-Newton does the same minimisation (the same
@@ -109,12 +111,14 @@ def refine_lm(obj: np.ndarray, img: np.ndarray, k: np.ndarray, pose: Pose,
     bracelet's 8 corners: cv2's LM spends ~23 us an iteration, nearly all of it overhead).
 
     `info`, a (6, 6) array, receives JᵀJ at the refined pose (vision/uncertainty.py's perturbation
-    model): the fit's covariance without a second Jacobian."""
+    model): the fit's covariance without a second Jacobian. `kc`: k.take(FOCAL_CENTRE), where the
+    caller keeps it (the kernel's intrinsics)."""
     if compiled is not None and k[0, 1] == 0.0:
         R, t = np.array(pose.R, dtype=np.float64, order="C"), np.array(pose.t, dtype=np.float64).ravel()
         residuals = np.empty(len(obj))
         compiled.refine(np.ascontiguousarray(obj, np.float64), np.ascontiguousarray(img, np.float64),
-                        k.take(FOCAL_CENTRE), R, t, int(criteria[1]), residuals, np.empty((6, 6)) if info is None else info)
+                        k.take(FOCAL_CENTRE) if kc is None else kc, R, t, int(criteria[1]), residuals,
+                        np.empty((6, 6)) if info is None else info)
         return Pose(R, t), residuals
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, k, None, rvec_of(pose.R).reshape(3, 1), pose.t.reshape(3, 1).copy(),
                                       criteria)
@@ -160,6 +164,7 @@ class PoseSolver:
 
     def __init__(self, camera_matrix: np.ndarray, method: str = "movit"):
         self.k = np.asarray(camera_matrix, dtype=np.float64)
+        self._kc = self.k.take(FOCAL_CENTRE)  # the kernel's intrinsics
         self.method = method  # "movit" | "prototype" (SOLVEPNP_ITERATIVE, one face)
         self._prior: dict[str, tuple[Pose, int]] = {}
 
@@ -219,10 +224,11 @@ class PoseSolver:
             # so one short LM from it is the answer whenever it fits every face (no IPPE per face, no scoring)
             seed = prior if near is None else Pose(prior.R, np.asarray(near, np.float64))
             info = np.empty((6, 6))
-            pose, residuals = refine_lm(obj, img, self.k, seed, NEAR_SEED_LM, info)
-            if pose.t[2] > 0 and residuals.reshape(-1, 4).sum(axis=1).max() <= 4 * TRACKED_FIT_PX:
-                return ObjectPose(pose, math.sqrt(float(residuals @ residuals) / len(residuals)),
-                                  tuple(d.id for d in detections), info)
+            pose, residuals = refine_lm(obj, img, self.k, seed, NEAR_SEED_LM, info, self._kc)
+            r = residuals.tolist()  # (a bracelet's 8-12 corners: plain floats cost less than numpy's calls)
+            if pose.t[2] > 0 and max(sum(r[i:i + 4]) for i in range(0, len(r), 4)) <= 4 * TRACKED_FIT_PX:
+                return ObjectPose(pose, math.sqrt(sum(x * x for x in r) / len(r)), tuple(d.id for d in detections),
+                                  info, obj)
         # candidates: both IPPE solutions of every face, carried to the bracelet frame, and the prior
         if len(faces) == 1:
             # one face: IPPE's own error is its fit over these very corners (per coordinate, so x sqrt 2)
@@ -241,7 +247,7 @@ class PoseSolver:
         # one face: its own IPPE pose is within a fraction of a pixel; more: a seed from one face
         # may leave the others pixels off
         info = np.empty((6, 6))
-        pose, residuals = refine_lm(obj, img, self.k, pose, NEAR_SEED_LM if len(faces) == 1 else FULL_LM, info)
+        pose, residuals = refine_lm(obj, img, self.k, pose, NEAR_SEED_LM if len(faces) == 1 else FULL_LM, info, self._kc)
         used = list(range(len(faces)))
         if len(faces) > 1:
             # drop a face that disagrees with the others, then refit
@@ -251,13 +257,13 @@ class PoseSolver:
                 used = [i for i in used if i != worst]
                 obj = np.concatenate([faces[i].corners for i in used])
                 img = np.concatenate([detections[i].ideal for i in used])
-                pose, residuals = refine_lm(obj, img, self.k, pose, FULL_LM, info)
+                pose, residuals = refine_lm(obj, img, self.k, pose, FULL_LM, info, self._kc)
         err = math.sqrt(float(residuals @ residuals) / len(residuals))
         if pose.t[2] <= 0:
             return None
         if len(used) == 1 and view_angle_deg(faces[used[0]], pose) > MAX_SINGLE_FACE_VIEW_DEG:
             return None
-        return ObjectPose(pose, err, tuple(detections[i].id for i in used), info)
+        return ObjectPose(pose, err, tuple(detections[i].id for i in used), info, obj)
 
     def _prototype(self, model: RigidModel, detections: list[Detection]) -> ObjectPose | None:
         """The dissertation's method: SOLVEPNP_ITERATIVE on one marker (the largest in view)."""

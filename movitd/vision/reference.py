@@ -441,7 +441,7 @@ class ReferenceTracker:
         else:
             obj = np.concatenate([self.model.face(d.id).corners for d in dets])
             img = np.concatenate([d.ideal for d in dets])
-        return refine_lm(obj, img, self.camera_matrix, pose, criteria, info)
+        return refine_lm(obj, img, self.camera_matrix, pose, criteria, info, self._kc)
 
 
 def view_moved(before: dict[str, Sequence[float]], after: dict[str, Sequence[float]], min_shift_mm: float) -> bool:

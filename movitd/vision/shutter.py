@@ -98,8 +98,7 @@ class RollingShutter:
         # its speed changes by ~10 % in a frame interval) taken at the middle row's instant, time 0
         t1, at1, ideal1, rows1 = chain[0]
         k1 = np.array([at1.get(i, -1) if i in index else -1 for i in ids], np.int64)
-        seen = k1 >= 0
-        before = seen.tolist()  # seen in the last frame (followed)
+        before = (k1 >= 0).tolist()  # seen in the last frame (followed)
         if not any(before):
             return detections
         if len(chain) > 1:
@@ -111,9 +110,10 @@ class RollingShutter:
         args = (now, rows, ideal1, rows1, k1, (t_ns - t1) * 1e-9, ideal2, rows2, k2, (t_ns - t2) * 1e-9, self._mid,
                 row_time, corrected, velocity, gain)
         (compiled.deskew if compiled is not None else _deskew)(*args)
-        # a face that barely moves keeps its corners (and its noise)
-        seen &= np.hypot(velocity[:, 0], velocity[:, 1]) * np.abs(rows - self._mid).max(axis=1) * row_time >= NEGLIGIBLE_PX
-        flags, gains = seen.tolist(), gain.tolist()
+        # a face that barely moves keeps its corners (and its noise); in plain floats, a dozen faces
+        vel, gains, mid = velocity.tolist(), gain.tolist(), self._mid
+        flags = [b and math.hypot(v[0], v[1]) * max(abs(r - mid) for r in rs) * row_time >= NEGLIGIBLE_PX
+                 for b, v, rs in zip(before, vel, rows.tolist())]
         # a corner carried forward from the sightings before carries their noise too (the weights'
         # gain: up to ~2 for the parabola's corners at the top of the frame, under 1 at its bottom)
         out = [Detection(d.id, d.image, corrected[j], None if d.sigma_px is None else d.sigma_px * gains[j])
@@ -126,7 +126,8 @@ class RollingShutter:
             name = self.objects.get(marker_id)
             if before[j] and name is not None:
                 by_object.setdefault(name, []).append(j)
-        self.velocity = {name: velocity[rows_of].mean(axis=0) if len(rows_of) > 1 else velocity[rows_of[0]]
+        self.velocity = {name: np.array([sum(vel[j][0] for j in rows_of) / len(rows_of),
+                                         sum(vel[j][1] for j in rows_of) / len(rows_of)])
                          for name, rows_of in by_object.items()}
         if not all(flags) and self.velocity:
             for j, marker_id in enumerate(ids):

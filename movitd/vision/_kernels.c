@@ -776,13 +776,33 @@ static PyObject *code(PyObject *self, PyObject *args)
         const unsigned char *e = E + i * cells;
         double white = 0.0, black = 0.0;
         Py_ssize_t nw = 0, nb = 0;
+        /* the samples lie inside the quad (convex weights): a quad inside the frame with a pixel to
+         * spare is read without clamping, in 16-bit fixed point as measure_faces reads profiles
+         * (sample()'s checks were two thirds of this call) */
+        double x0 = q[0], x1 = q[0], y0 = q[1], y1 = q[1];
+        for (int k = 1; k < 4; k++) {
+            x0 = q[2 * k] < x0 ? q[2 * k] : x0;
+            x1 = q[2 * k] > x1 ? q[2 * k] : x1;
+            y0 = q[2 * k + 1] < y0 ? q[2 * k + 1] : y0;
+            y1 = q[2 * k + 1] > y1 ? q[2 * k + 1] : y1;
+        }
+        int inside = x0 >= 0.0 && y0 >= 0.0 && x1 < (double)(w - 1) && y1 < (double)(h - 1);
         for (Py_ssize_t c = 0; c < cells; c++) {
             double sum = 0.0;
             for (Py_ssize_t a = 0; a < per; a++) {
                 const double *wt = WT + 4 * (c * per + a);
                 double x = wt[0] * q[0] + wt[1] * q[2] + wt[2] * q[4] + wt[3] * q[6];
                 double y = wt[0] * q[1] + wt[1] * q[3] + wt[2] * q[5] + wt[3] * q[7];
-                sum += sample(img, stride, w, h, x, y);
+                if (inside) {
+                    long long X = (long long)(x * 65536.0), Y = (long long)(y * 65536.0);
+                    long long ax = X & 0xFFFF, ay = Y & 0xFFFF;
+                    const unsigned char *r0 = img + (Y >> 16) * stride + (X >> 16), *r1 = r0 + stride;
+                    long long top = ((long long)r0[0] << 16) + ax * (r0[1] - r0[0]);
+                    long long bottom = ((long long)r1[0] << 16) + ax * (r1[1] - r1[0]);
+                    sum += (double)((top << 16) + ay * (bottom - top)) * (1.0 / 4294967296.0);
+                } else {
+                    sum += sample(img, stride, w, h, x, y);
+                }
             }
             cell[c] = sum / per;
             if (e[c]) { white += cell[c]; nw++; } else { black += cell[c]; nb++; }

@@ -45,6 +45,7 @@ class LensMap:
     def __init__(self, camera_matrix: np.ndarray, dist_coeffs: np.ndarray, image_size: tuple[int, int],
                  step: int = LENS_STEP_PX):
         self.k = np.asarray(camera_matrix, np.float64)
+        self.kc = self.k.take(FOCAL_CENTRE)  # fx, fy, cx, cy: the kernel's intrinsics
         self.dist = np.asarray(dist_coeffs, np.float64).ravel()
         self.identity = not bool(np.any(self.dist != 0))
         self.step = step

@@ -142,10 +142,13 @@ def facing_faces(outline: Outline, R: np.ndarray, t, camera_matrix: np.ndarray, 
         n = len(outline.ids)
         uv, mask = np.empty((n, 4, 2)), np.empty(n, np.uint8)
         if not compiled.facing(outline.centres, outline.normals, outline.corners, np.ascontiguousarray(R, np.float64),
-                               t, cos_min, camera_matrix.take(FOCAL_CENTRE), None if lens.identity else lens.to_image,
+                               t, cos_min, lens.kc if lens.k is camera_matrix else camera_matrix.take(FOCAL_CENTRE),
+                               None if lens.identity else lens.to_image,
                                lens.pad, float(lens.step), uv, mask):
             return [], _NO_CORNERS
-        facing = np.flatnonzero(mask)
+        facing = [i for i, m in enumerate(mask.tolist()) if m]
+        if len(facing) == n:
+            return list(outline.ids), uv
         return [outline.ids[i] for i in facing], uv[facing]
     centres = outline.centres @ R.T + t
     normals = outline.normals @ R.T

@@ -89,6 +89,8 @@ class Tracker:
         # each bracelet's turn in that (a reference body's faces are looked for every frame)
         self._bracelet_turn = {m.name: i for i, m in enumerate(markers.bracelets)}
         self._lost: set[str] = set()  # objects being searched for by the acquisition sweep
+        self._fruitless: set[str] = set()  # objects whose window found none of their faces, until seen again
+        self._models = {m.name: m for m in markers.objects}
         self._edge_on: set[int] = set()  # this frame's faces seen nearly edge-on (_detect)
         self._cam_prev: tuple[int | None, dict[str, tuple]] = (None, {})  # last frame's camera-frame positions
         self._min_face_mm = min(f.size for m in markers.objects for f in m.faces)
@@ -111,6 +113,7 @@ class Tracker:
         self._corners.clear()
         self._unposed.clear()
         self._lost.clear()
+        self._fruitless.clear()
         self._last_t = None
         self._cam_prev = (None, {})
         self.last_detections = []
@@ -248,6 +251,11 @@ class Tracker:
                 # look around where its faces were
                 w = detection_window(unposed[1], UNPOSED_PAD_FACES, self.calibration.size)
                 acquire = True
+            if w is not None and model.name in self._fruitless:
+                # a window found none of its faces since it was last seen: it has left the view or turned away
+                # (on the bench scene 7 of 16 windows were such, a wrist leaving the frame searched for
+                # four frames in a row in growing windows); the acquisition looks where it was last
+                w = None
             if w is None:
                 acquire = True
                 if model.name not in self._lost and track.filter.started:
@@ -274,6 +282,10 @@ class Tracker:
             for d in self.search.find_again(image, ref_window):
                 by_id[d.id] = d
         found = list(by_id.values())
+        # limbs whose window found nothing (limbs only: with the singles too, the real video had a frame
+        # where every position jumped, reference 901 frame 90, tests/test_real_aruco.py)
+        self._fruitless |= {name for name in windows if name in self._bracelet_turn
+                            and not any(f.id in by_id for f in self._models[name].faces)}
         if self.options.refind:  # only the re-find reads last frames' corners
             self._remember_corners(found, t)
         if found:
@@ -346,6 +358,7 @@ class Tracker:
             track.missed()
         else:
             self._lost.discard(model.name)
+            self._fruitless.discard(model.name)
             if not self._lost:
                 self.search.focus(None)
             track.seen(t, pose.R, pose.t)

@@ -70,7 +70,8 @@ def test_an_object_predicted_out_of_the_frame_gets_no_window():
                                           CAL.size)
     assert window(x_edge - 2 * face, 200.0) is None  # wholly outside, a pad of 200 mm notwithstanding
     assert window(x_edge + face, 5.0) is not None  # inside, near the edge
-    assert window(x_edge + 0.4 * face, 5.0) is not None  # a tenth of it out: within the slack of a quarter face
+    # a tenth of it out: ArUco cannot find it there (it needs all of a face), the acquisition takes over
+    assert window(x_edge + 0.4 * face, 5.0) is None
 
 def test_windows_are_a_fraction_of_the_frame():
     renderer, markers = scene(seed=1)
@@ -94,6 +95,27 @@ def test_windows_are_a_fraction_of_the_frame():
     later = [area for frame, area in areas if frame >= 5]
     assert len(later) <= 5
     assert all(area < 0.35 * CAL.size[0] * CAL.size[1] for area in later)
+
+
+def test_a_limb_its_window_did_not_find_is_left_to_the_acquisition_until_seen_again():
+    # a wrist leaving the frame, or turned away: one window, not one a frame (and growing) while its track coasts
+    renderer, markers = scene(seed=1)
+    tracker = Tracker(markers, "DICT_4X4_50", CAL)
+    windows = {}
+    find = tracker.search.find
+
+    def spy(gray, ws, acquire, whole=False, **kw):
+        windows[frame] = len(ws)
+        return find(gray, ws, acquire, whole, **kw)
+
+    tracker.search.find = spy
+    for frame in range(20):
+        hidden = 10 <= frame < 14  # every marker gone for four frames (100 ms: the tracks still coast)
+        image, _ = renderer.render(frame / 40, 4000, 2.0, t_ns=frame * FRAME_NS, draw_markers=not hidden)
+        record = tracker.process(Frame(image, frame, frame * FRAME_NS, 4000, 2.0))
+    assert windows[10] == 5  # the reference and the four bracelets, where they should be
+    assert all(windows.get(f, 0) <= 1 for f in (11, 12, 13))  # the reference's alone: it keeps its window
+    assert all(s.valid for s in record.limbs.values())  # and once back, they are found again
 
 
 def test_without_re_finding_windows_are_a_fraction_of_the_frame():

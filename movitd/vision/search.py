@@ -95,38 +95,38 @@ def object_window(outline: Outline, R: np.ndarray, t: np.ndarray, camera_matrix:
     """The window around an object at pose (R, t), grown by pad_mm (at its depth) and by half a face
     on a bracelet (a face turning into view) or a quarter on a flat marker (its white border and some);
     None when no face of it can be seen in the frame there."""
-    corners, centres, sizes = outline.corners, outline.centres, outline.sizes
-    cam = corners @ R.T + t
-    depth = centres @ R.T + t
-    z = depth[:, 2]
-    if np.any(cam[:, 2] <= 1.0):
+    cam = outline.corners @ R.T + t
+    if cam[:, 2].min() <= 1.0:
         return None
+    depth = (outline.centres @ R.T + t).tolist()
     uv, _ = cv2.projectPoints(cam, _ZERO3, _ZERO3, camera_matrix, dist_coeffs)
-    uv = uv.reshape(-1, 2)
+    # (a bracelet's 20 corners: plain floats cost less than numpy's calls, ~40 of them here before)
+    xs, ys = uv[:, 0, 0].tolist(), uv[:, 0, 1].tolist()
     fx = float(camera_matrix[0, 0])
-    faces = fx * sizes / z
-    zmin = float(z.min())
-    pad = fx * pad_mm / zmin + (0.5 if len(sizes) > 1 else 0.25) * float(faces.max())
+    faces = [fx * s / d[2] for s, d in zip(outline.sizes.tolist(), depth)]
+    pad = fx * pad_mm / min(d[2] for d in depth) + (0.5 if len(faces) > 1 else 0.25) * max(faces)
     w, h = image_size
-    # a face is only found wholly inside the frame: when no face turned toward the camera is
-    # predicted there (within a quarter face), the object has left the frame and the acquisition's
+    # a face is only found wholly inside the frame (ArUco needs all of it): when no face turned
+    # toward the camera is predicted there, the object has left the frame and the acquisition's
     # tile where it was last looks for it instead (on the bench scene, whose wrists leave the frame,
     # a third of the windows were such, and found nothing; the motion pad, growing with every frame
-    # unseen, would keep them open)
-    quads = uv.reshape(-1, 4, 2)
-    facing = -((outline.normals @ R.T) * depth).sum(axis=1) > 0.0
-    slack = 0.25 * faces
-    inside = ((quads.min(axis=1) >= -slack[:, None]).all(axis=1) & (quads[..., 0].max(axis=1) <= w - 1 + slack)
-              & (quads[..., 1].max(axis=1) <= h - 1 + slack))
-    if not (facing & inside).any():
+    # unseen, would keep them open). Predicted within a quarter face of the border, 3 of 16 windows
+    # on the bench scene were for faces then really straddling it
+    normals = (outline.normals @ R.T).tolist()
+    for i, (n, d) in enumerate(zip(normals, depth)):
+        if (-(n[0] * d[0] + n[1] * d[1] + n[2] * d[2]) > 0.0 and min(xs[4 * i:4 * i + 4]) >= 0.0
+                and min(ys[4 * i:4 * i + 4]) >= 0.0 and max(xs[4 * i:4 * i + 4]) <= w - 1
+                and max(ys[4 * i:4 * i + 4]) <= h - 1):
+            break
+    else:
         return None
-    x0 = max(int(uv[:, 0].min() - pad), 0)
-    y0 = max(int(uv[:, 1].min() - pad), 0)
-    x1 = min(int(uv[:, 0].max() + pad) + 1, w)
-    y1 = min(int(uv[:, 1].max() + pad) + 1, h)
+    x0 = max(int(min(xs) - pad), 0)
+    y0 = max(int(min(ys) - pad), 0)
+    x1 = min(int(max(xs) + pad) + 1, w)
+    y1 = min(int(max(ys) + pad) + 1, h)
     if x1 - x0 < 8 or y1 - y0 < 8:
         return None  # outside the frame
-    return Window(x0, y0, x1, y1, float(faces.min()), float(faces.max()))
+    return Window(x0, y0, x1, y1, min(faces), max(faces))
 
 
 def facing_faces(outline: Outline, R: np.ndarray, t, camera_matrix: np.ndarray, dist_coeffs: np.ndarray,

@@ -379,6 +379,9 @@ class Tracker:
             states[model.name] = self._state(model, by_object, ref, t, exposure_us)
         positioned = [(name, s) for name, s in states.items() if isinstance(s, _Positioned)]
         if positioned:
+            # in the reference's frame (eq 3.3), every object in one product
+            for (_, s), pos in zip(positioned, in_reference_frame(ref.pose, [s.cam for _, s in positioned]).tolist()):
+                s.pos = tuple(pos)
             sigmas = object_sigmas_mm([s.corners for _, s in positioned], [s.pose for _, s in positioned],
                                       [s.sigma_px for _, s in positioned], ref.pose, ref.cov, self.solver.k,
                                       [s.info for _, s in positioned])
@@ -407,12 +410,11 @@ class Tracker:
         if ref is None:
             # seen, but with no reference there is no position the robot can use
             return ObjectState(False, None, found.faces, found.reproj_px, cam, speed_mm_s=speed, too_fast=too_fast)
-        pos = tuple(in_reference_frame(ref.pose, found.pose.t).tolist())
         corners = found.corners if found.corners is not None else np.concatenate([model.face(i).corners
                                                                                   for i in found.faces])
         sigma_px = corner_sigma_px([d.sigma_px for d in dets if d.id in found.faces], found.reproj_px, len(corners),
                                    floor_px=self._floor_px)
-        return _Positioned(pos, found.faces, found.reproj_px, cam, speed, too_fast, found.pose, corners, sigma_px,
+        return _Positioned(None, found.faces, found.reproj_px, cam, speed, too_fast, found.pose, corners, sigma_px,
                            found.info)
 
     def _marker_poses(self, detections: list[Detection]) -> tuple[MarkerPose, ...]:
@@ -425,11 +427,12 @@ class Tracker:
         return tuple(out)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class _Positioned:
-    """A valid object's state before its sigma_mm, and what that takes."""
+    """A valid object's state before its position in the reference's frame and its sigma_mm (_states:
+    every object's at once), and what they take."""
 
-    pos: tuple[float, float, float]
+    pos: tuple[float, float, float] | None
     faces: tuple[int, ...]
     reproj_px: float
     cam: tuple[float, float, float]

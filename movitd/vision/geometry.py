@@ -231,5 +231,6 @@ class Pose:
 
 
 def in_reference_frame(ref: Pose, point_cam: np.ndarray) -> np.ndarray:
-    """Eqs 3.1-3.3: T = R_ref^T (T_m - T_ref), a camera-frame point in the reference marker's frame."""
-    return ref.R.T @ (np.asarray(point_cam, dtype=np.float64) - ref.t)
+    """Eqs 3.1-3.3: T = R_ref^T (T_m - T_ref), a camera-frame point (3,) in the reference marker's
+    frame; or points (n, 3), one frame's objects at once."""
+    return (np.asarray(point_cam, dtype=np.float64) - ref.t) @ ref.R

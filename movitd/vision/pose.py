@@ -226,9 +226,13 @@ class PoseSolver:
             info = np.empty((6, 6))
             pose, residuals = refine_lm(obj, img, self.k, seed, NEAR_SEED_LM, info, self._kc)
             r = residuals.tolist()  # (a bracelet's 8-12 corners: plain floats cost less than numpy's calls)
-            if pose.t[2] > 0 and max(sum(r[i:i + 4]) for i in range(0, len(r), 4)) <= 4 * TRACKED_FIT_PX:
-                return ObjectPose(pose, math.sqrt(sum(x * x for x in r) / len(r)), tuple(d.id for d in detections),
-                                  info, obj)
+            worst = ssr = 0.0
+            for i in range(0, len(r), 4):
+                a, b, c, d = r[i:i + 4]
+                worst = max(worst, a + b + c + d)
+                ssr += a * a + b * b + c * c + d * d
+            if pose.t[2] > 0 and worst <= 4 * TRACKED_FIT_PX:
+                return ObjectPose(pose, math.sqrt(ssr / len(r)), tuple(d.id for d in detections), info, obj)
         # candidates: both IPPE solutions of every face, carried to the bracelet frame, and the prior
         if len(faces) == 1:
             # one face: IPPE's own error is its fit over these very corners (per coordinate, so x sqrt 2)

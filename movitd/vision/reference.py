@@ -194,6 +194,7 @@ class ReferenceTracker:
         self._t_last: int | None = None
         self._tentative: tuple[_Fit, int] | None = None  # a pose not yet confirmed by the next frame
         self._recent: deque[tuple[int, Pose, float]] = deque()  # accepted (t, pose, rms) of the last second
+        self._rate_span: deque[tuple[int, Pose, float]] = deque()  # ... of the last RATE_WINDOW_S (_measured_rate)
         self._rate = (0.0, 0.0)  # measured turn (deg/s) and speed (mm/s) of the reference
         self.last: ReferenceEstimate | None = None  # what the latest update returned
         self._motion: _Motion | None = None
@@ -206,6 +207,7 @@ class ReferenceTracker:
     def reset(self) -> None:
         self._hyp.clear()
         self._recent.clear()
+        self._rate_span.clear()
         self._accepted, self._t_last, self._tentative = None, None, None
         self._rate = (0.0, 0.0)
         self._motion = None
@@ -260,6 +262,10 @@ class ReferenceTracker:
         while recent and t_ns - recent[0][0] >= FORGET_S * 1e9:
             recent.popleft()
         recent.append((t_ns, fit.pose, fit.rms))
+        span = self._rate_span
+        span.append(recent[-1])
+        while t_ns - span[0][0] > RATE_WINDOW_S * 1e9:
+            span.popleft()
         self._rate = self._measured_rate()
         return est
 
@@ -309,8 +315,8 @@ class ReferenceTracker:
     def _measured_rate(self) -> tuple[float, float]:
         """Turn rate and speed from the oldest accepted pose within RATE_WINDOW_S to the newest."""
         t1, p1, _ = self._recent[-1]
-        old = next((r for r in self._recent if t1 - r[0] <= RATE_WINDOW_S * 1e9 and r[0] < t1), None)
-        if old is None:
+        old = self._rate_span[0]  # the oldest within RATE_WINDOW_S (kept as they are accepted)
+        if not old[0] < t1:
             return 0.0, 0.0
         t0, p0, _ = old
         dt = (t1 - t0) * 1e-9
@@ -424,10 +430,10 @@ class ReferenceTracker:
                               self._max_view_cos, int(IPPE_SEED_LM[1]), R, t, res, info, ok) < 2:
             return None
         fits = []
-        for i in np.flatnonzero(ok):
-            if t[i, 2] <= 0:
+        for i, (good, r, z) in enumerate(zip(ok.tolist(), res.tolist(), t[:, 2].tolist())):
+            if not good or z <= 0:
                 continue
-            ssr = float(res[i] @ res[i])
+            ssr = r[0] * r[0] + r[1] * r[1] + r[2] * r[2] + r[3] * r[3]
             fits.append(_Fit(Pose(R[i], t[i]), ssr, 4, (det.id,), math.sqrt(ssr * 0.25), info[i]))
         return fits
 

@@ -102,6 +102,8 @@ def object_window(outline: Outline, R: np.ndarray, t: np.ndarray, camera_matrix:
     uv, _ = cv2.projectPoints(cam, _ZERO3, _ZERO3, camera_matrix, dist_coeffs)
     # (a bracelet's 20 corners: plain floats cost less than numpy's calls, ~40 of them here before)
     xs, ys = uv[:, 0, 0].tolist(), uv[:, 0, 1].tolist()
+    quads = uv.reshape(-1, 4, 2)
+    lo, hi = quads.min(axis=1).tolist(), quads.max(axis=1).tolist()
     fx = float(camera_matrix[0, 0])
     faces = [fx * s / d[2] for s, d in zip(outline.sizes.tolist(), depth)]
     pad = fx * pad_mm / min(d[2] for d in depth) + (0.5 if len(faces) > 1 else 0.25) * max(faces)
@@ -113,10 +115,9 @@ def object_window(outline: Outline, R: np.ndarray, t: np.ndarray, camera_matrix:
     # unseen, would keep them open). Predicted within a quarter face of the border, 3 of 16 windows
     # on the bench scene were for faces then really straddling it
     normals = (outline.normals @ R.T).tolist()
-    for i, (n, d) in enumerate(zip(normals, depth)):
-        if (-(n[0] * d[0] + n[1] * d[1] + n[2] * d[2]) > 0.0 and min(xs[4 * i:4 * i + 4]) >= 0.0
-                and min(ys[4 * i:4 * i + 4]) >= 0.0 and max(xs[4 * i:4 * i + 4]) <= w - 1
-                and max(ys[4 * i:4 * i + 4]) <= h - 1):
+    for n, d, a, b in zip(normals, depth, lo, hi):
+        if -(n[0] * d[0] + n[1] * d[1] + n[2] * d[2]) > 0.0 and a[0] >= 0.0 and a[1] >= 0.0 and b[0] <= w - 1 \
+                and b[1] <= h - 1:
             break
     else:
         return None

@@ -112,7 +112,7 @@ class RollingShutter:
         (compiled.deskew if compiled is not None else _deskew)(*args)
         # a face that barely moves keeps its corners (and its noise); in plain floats, a dozen faces
         vel, gains, mid = velocity.tolist(), gain.tolist(), self._mid
-        flags = [b and math.hypot(v[0], v[1]) * max(abs(r - mid) for r in rs) * row_time >= NEGLIGIBLE_PX
+        flags = [b and math.hypot(v[0], v[1]) * max(max(rs) - mid, mid - min(rs)) * row_time >= NEGLIGIBLE_PX
                  for b, v, rs in zip(before, vel, rows.tolist())]
         # a corner carried forward from the sightings before carries their noise too (the weights'
         # gain: up to ~2 for the parabola's corners at the top of the frame, under 1 at its bottom)
@@ -126,9 +126,13 @@ class RollingShutter:
             name = self.objects.get(marker_id)
             if before[j] and name is not None:
                 by_object.setdefault(name, []).append(j)
-        self.velocity = {name: np.array([sum(vel[j][0] for j in rows_of) / len(rows_of),
-                                         sum(vel[j][1] for j in rows_of) / len(rows_of)])
-                         for name, rows_of in by_object.items()}
+        self.velocity = {}
+        for name, rows_of in by_object.items():
+            vx = vy = 0.0
+            for j in rows_of:
+                vx += vel[j][0]
+                vy += vel[j][1]
+            self.velocity[name] = np.array([vx / len(rows_of), vy / len(rows_of)])
         if not all(flags) and self.velocity:
             for j, marker_id in enumerate(ids):
                 v = None if before[j] or marker_id not in index else self.velocity.get(self.objects.get(marker_id, ""))

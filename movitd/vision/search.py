@@ -207,7 +207,7 @@ def merge_windows(windows: list[Window]) -> list[Window]:
 class Search:
     """Finds the configured markers in windows and in the acquisition tile of this frame."""
 
-    def __init__(self, detector: MarkerDetector, image_size: tuple[int, int], decimate: int = 2, tiles: int = 12):
+    def __init__(self, detector: MarkerDetector, image_size: tuple[int, int], decimate: int = 2, tiles: int = 24):
         self.detector = detector
         self.size = image_size
         self.decimate = decimate

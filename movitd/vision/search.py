@@ -43,10 +43,11 @@ ACQUIRE_DECIMATED_FACE_PX = 15.0  # decimate only while the smallest expected fa
 # resize has no SIMD path, 0.098 ms against 0.014); at 4, 53 ids
 ACQUIRE_MAX_DECIMATE = 2
 ACQUIRE_MAX_FACE_PX = 400.0
-# tiles overlap by this much, so a face up to this size lies wholly in one of them (a limb's faces
-# at 1296x972 measured 30-66 px on the bench scene; the tiles are for limbs: the reference, larger, is
-# searched for on the whole frame)
+# tiles overlap by this much at 1296x972 (and in proportion at other widths: the faces scale with the
+# frame), so a face up to this size lies wholly in one of them (a limb's faces at 1296x972 measured
+# 30-66 px on the bench scene; the tiles are for limbs: the reference, larger, is searched for on the whole frame)
 ACQUIRE_TILE_OVERLAP_PX = 110
+ACQUIRE_TILES_AT = (1296, 972)  # `tiles` is the count at this size, and in proportion to the frame's area elsewhere
 
 
 @dataclass(frozen=True)
@@ -216,9 +217,14 @@ class Search:
         # small faces are lost by a decimated search, so then the acquisition runs at full size
         self.smallest_face_px: float | None = None
         w, h = image_size
-        rows = max(1, round(math.sqrt(tiles * h / w)))
-        cols = max(1, math.ceil(tiles / rows))
-        self.tiles = [(x0, y0, x1, y1) for y0, y1 in _spans(h, rows) for x0, x1 in _spans(w, cols)]
+        # as many tiles as make each about as many pixels as `tiles` make of a 1296x972 frame (fewer at
+        # 640x480: its tiles of 24 kept a returning limb waiting a sweep of 48 frames, tracked 91 % against
+        # 99 % with 6, on the bench scene)
+        count = max(1, round(tiles * w * h / (ACQUIRE_TILES_AT[0] * ACQUIRE_TILES_AT[1])))
+        overlap = round(ACQUIRE_TILE_OVERLAP_PX * w / ACQUIRE_TILES_AT[0])
+        rows = max(1, round(math.sqrt(count * h / w)))
+        cols = max(1, math.ceil(count / rows))
+        self.tiles = [(x0, y0, x1, y1) for y0, y1 in _spans(h, rows, overlap) for x0, x1 in _spans(w, cols, overlap)]
         self._focus: int | None = None
         self._on_focus = True
 
@@ -332,9 +338,9 @@ _ZERO3 = np.zeros(3)
 _NO_CORNERS = np.zeros((0, 4, 2))
 
 
-def _spans(length: int, count: int) -> list[tuple[int, int]]:
-    """`count` spans covering 0..length, each overlapping the next by ACQUIRE_TILE_OVERLAP_PX."""
-    overlap = min(ACQUIRE_TILE_OVERLAP_PX, length // 2) if count > 1 else 0
+def _spans(length: int, count: int, overlap: int) -> list[tuple[int, int]]:
+    """`count` spans covering 0..length, each overlapping the next by `overlap`."""
+    overlap = min(overlap, length // 2) if count > 1 else 0
     step = (length + (count - 1) * overlap) / count
     return [(max(int(round(i * (step - overlap))), 0), min(int(round(i * (step - overlap) + step)), length))
             for i in range(count)]

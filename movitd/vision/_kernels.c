@@ -333,16 +333,35 @@ static void plane_levels(double *v, const double *x, const double *y, Py_ssize_t
         v[i] = coef[0] + coef[1] * x[i] + coef[2] * y[i];
 }
 
+static void quad_box(const double *c, double *x0, double *y0, double *x1, double *y1)
+{
+    /* the bounding box of a quad's four corners (x, y) */
+    *x0 = *x1 = c[0];
+    *y0 = *y1 = c[1];
+    for (int k = 1; k < 4; k++) {
+        *x0 = c[2 * k] < *x0 ? c[2 * k] : *x0;
+        *x1 = c[2 * k] > *x1 ? c[2 * k] : *x1;
+        *y0 = c[2 * k + 1] < *y0 ? c[2 * k + 1] : *y0;
+        *y1 = c[2 * k + 1] > *y1 ? c[2 * k + 1] : *y1;
+    }
+}
+
+static inline double sample_fixed(const unsigned char *img, Py_ssize_t stride, long long X, long long Y)
+{
+    /* bilinear at (X, Y) / 65536 with its four taps inside the frame: the weights in 16-bit fixed
+     * point (1/65536 px; cv2.remap's are 1/32), integer arithmetic only */
+    long long ax = X & 0xFFFF, ay = Y & 0xFFFF;
+    const unsigned char *r0 = img + (Y >> 16) * stride + (X >> 16), *r1 = r0 + stride;
+    long long top = ((long long)r0[0] << 16) + ax * (r0[1] - r0[0]);
+    long long bottom = ((long long)r1[0] << 16) + ax * (r1[1] - r1[0]);
+    return (double)((top << 16) + ay * (bottom - top)) * (1.0 / 4294967296.0);
+}
+
 static void prefetch_face(const Image *im, const double *c, double margin)
 {
     /* a hint for every cache line of the face's bounding box grown by `margin` pixels */
-    double x0 = c[0], x1 = c[0], y0 = c[1], y1 = c[1];
-    for (int k = 1; k < 4; k++) {
-        x0 = c[2 * k] < x0 ? c[2 * k] : x0;
-        x1 = c[2 * k] > x1 ? c[2 * k] : x1;
-        y0 = c[2 * k + 1] < y0 ? c[2 * k + 1] : y0;
-        y1 = c[2 * k + 1] > y1 ? c[2 * k + 1] : y1;
-    }
+    double x0, x1, y0, y1;
+    quad_box(c, &x0, &y0, &x1, &y1);
     if (!(x0 == x0 && x1 == x1 && y0 == y0 && y1 == y1))
         return;
     x0 -= margin + 1.0; y0 -= margin + 1.0; x1 += margin + 1.0; y1 += margin + 1.0;
@@ -418,8 +437,7 @@ static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const P
                 double x1 = fx + nx[k] * half[k] * smax, y1 = fy + ny[k] * half[k] * smax;
                 if (x0 >= 0.0 && x1 >= 0.0 && y0 >= 0.0 && y1 >= 0.0 && x0 < w - 1 && x1 < w - 1 && y0 < h - 1
                     && y1 < h - 1) {
-                    /* the whole profile inside the frame: no clamping, and the bilinear weights in
-                     * 16-bit fixed point (1/65536 px; cv2.remap's are 1/32), integer arithmetic only */
+                    /* the whole profile inside the frame: no clamping (sample_fixed) */
                     double sx = nx[k] * half[k] * 65536.0, sy = ny[k] * half[k] * 65536.0;
                     double bx = fx * 65536.0, by = fy * 65536.0;
                     /* evenly spaced samples (linspace, as every caller's): stepped in fixed point,
@@ -430,11 +448,7 @@ static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const P
                     for (Py_ssize_t a = 0; a < p; a++) {
                         long long X = uniform ? X0 + a * dX : (long long)(bx + sx * s[a]);
                         long long Y = uniform ? Y0 + a * dY : (long long)(by + sy * s[a]);
-                        long long ax = X & 0xFFFF, ay = Y & 0xFFFF;
-                        const unsigned char *r0 = img + (Y >> 16) * stride + (X >> 16), *r1 = r0 + stride;
-                        long long top = ((long long)r0[0] << 16) + ax * (r0[1] - r0[0]);
-                        long long bottom = ((long long)r1[0] << 16) + ax * (r1[1] - r1[0]);
-                        v[a] = (double)((top << 16) + ay * (bottom - top)) * (1.0 / 4294967296.0);
+                        v[a] = sample_fixed(img, stride, X, Y);
                     }
                 } else {
                     for (Py_ssize_t a = 0; a < p; a++)
@@ -779,13 +793,8 @@ static PyObject *code(PyObject *self, PyObject *args)
         /* the samples lie inside the quad (convex weights): a quad inside the frame with a pixel to
          * spare is read without clamping, in 16-bit fixed point as measure_faces reads profiles
          * (sample()'s checks were two thirds of this call) */
-        double x0 = q[0], x1 = q[0], y0 = q[1], y1 = q[1];
-        for (int k = 1; k < 4; k++) {
-            x0 = q[2 * k] < x0 ? q[2 * k] : x0;
-            x1 = q[2 * k] > x1 ? q[2 * k] : x1;
-            y0 = q[2 * k + 1] < y0 ? q[2 * k + 1] : y0;
-            y1 = q[2 * k + 1] > y1 ? q[2 * k + 1] : y1;
-        }
+        double x0, x1, y0, y1;
+        quad_box(q, &x0, &y0, &x1, &y1);
         int inside = x0 >= 0.0 && y0 >= 0.0 && x1 < (double)(w - 1) && y1 < (double)(h - 1);
         for (Py_ssize_t c = 0; c < cells; c++) {
             double sum = 0.0;
@@ -794,12 +803,7 @@ static PyObject *code(PyObject *self, PyObject *args)
                 double x = wt[0] * q[0] + wt[1] * q[2] + wt[2] * q[4] + wt[3] * q[6];
                 double y = wt[0] * q[1] + wt[1] * q[3] + wt[2] * q[5] + wt[3] * q[7];
                 if (inside) {
-                    long long X = (long long)(x * 65536.0), Y = (long long)(y * 65536.0);
-                    long long ax = X & 0xFFFF, ay = Y & 0xFFFF;
-                    const unsigned char *r0 = img + (Y >> 16) * stride + (X >> 16), *r1 = r0 + stride;
-                    long long top = ((long long)r0[0] << 16) + ax * (r0[1] - r0[0]);
-                    long long bottom = ((long long)r1[0] << 16) + ax * (r1[1] - r1[0]);
-                    sum += (double)((top << 16) + ay * (bottom - top)) * (1.0 / 4294967296.0);
+                    sum += sample_fixed(img, stride, (long long)(x * 65536.0), (long long)(y * 65536.0));
                 } else {
                     sum += sample(img, stride, w, h, x, y);
                 }
@@ -1781,14 +1785,18 @@ static PyObject *deskew(PyObject *self, PyObject *args)
  * False when a is singular or nearly so, its product with the answer 1e-6 off the identity (the
  * caller's pseudo-inverse answers).
  * np.linalg.inv's wrapper costs ~15-40 us a call on this 6x6, the arithmetic ~1 us. */
+static int in_and_out(PyObject *args, Py_buffer *v)
+{
+    /* the (input, output) buffer pair of the one-array kernels: C-contiguous, the second writable */
+    PyObject *o[2];
+    static const int writable[2] = {0, 1};
+    return PyArg_ParseTuple(args, "OO", &o[0], &o[1]) && get_all(o, v, writable, 2);
+}
+
 static PyObject *inverse6(PyObject *self, PyObject *args)
 {
-    PyObject *o[2];
-    if (!PyArg_ParseTuple(args, "OO", &o[0], &o[1]))
-        return NULL;
     Py_buffer v[2];
-    int writable[2] = {0, 1};
-    if (!get_all(o, v, writable, 2))
+    if (!in_and_out(args, v))
         return NULL;
     const Py_ssize_t bytes[2] = {288, 288};
     if (!sized(v, bytes, 2, "inverse6: a (6, 6), out (6, 6)"))
@@ -1863,12 +1871,8 @@ static PyObject *rotations(PyObject *self, PyObject *args)
  * (detect.foreshortening and the trackers' face-size checks: ~8 array calls a use in numpy) */
 static PyObject *sides(PyObject *self, PyObject *args)
 {
-    PyObject *o[2];
-    if (!PyArg_ParseTuple(args, "OO", &o[0], &o[1]))
-        return NULL;
     Py_buffer v[2];
-    int writable[2] = {0, 1};
-    if (!get_all(o, v, writable, 2))
+    if (!in_and_out(args, v))
         return NULL;
     Py_ssize_t n = v[1].len / 32;
     const Py_ssize_t bytes[2] = {64 * n, 32 * n};

@@ -48,10 +48,10 @@ class TrackerOptions:
     search: str = "predict"  # "predict" (windows from each object's motion, vision/search.py) | "full" (every frame)
     blur_gamma: float = 0.5  # motion.blur_gamma: blur allowed in one exposure, in grid cells (too_fast)
     # a lost limb is searched for over this many frames at 1296x972, in proportion to the frame's area
-    # elsewhere (one tile of the frame each, every other frame the tile where it was last, vision/search.py):
-    # 24 cost 0.6x as much a tile as 12 (the tile's ArUco grows with its pixels) and on the bench scene found
-    # the returning wrists as fast (all 7 returns within 2 frames, at the tile where they left)
-    acquire_tiles: int = 24
+    # elsewhere (one tile of the frame each, every other frame the tile where it was last, vision/search.py).
+    # 24 cost 0.6x as much a tile (the tile's ArUco grows with its pixels), but the sweep's 48 frames cost the
+    # dim-fast-small scenes tracking (96.2 % against 98.3 %, bench/bench_accuracy.py)
+    acquire_tiles: int = 12
     acquire_decimate: int = 2
     # re-find every face seen last frame from its predicted corners (a coarse wide edge pass, two of
     # the usual width and the code check, for all faces in one batch, no ArUco) before any window

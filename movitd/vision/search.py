@@ -208,7 +208,7 @@ def merge_windows(windows: list[Window]) -> list[Window]:
 class Search:
     """Finds the configured markers in windows and in the acquisition tile of this frame."""
 
-    def __init__(self, detector: MarkerDetector, image_size: tuple[int, int], decimate: int = 2, tiles: int = 24):
+    def __init__(self, detector: MarkerDetector, image_size: tuple[int, int], decimate: int = 2, tiles: int = 12):
         self.detector = detector
         self.size = image_size
         self.decimate = decimate
@@ -218,8 +218,8 @@ class Search:
         self.smallest_face_px: float | None = None
         w, h = image_size
         # as many tiles as make each about as many pixels as `tiles` make of a 1296x972 frame (fewer at
-        # 640x480: its tiles of 24 kept a returning limb waiting a sweep of 48 frames, tracked 91 % against
-        # 99 % with 6, on the bench scene)
+        # 640x480: 12 tiles there kept a returning limb waiting a 24-frame sweep, tracked 95.9 % against
+        # 99.3 % with 3, on bench/bench_speed.py's scene)
         count = max(1, round(tiles * w * h / (ACQUIRE_TILES_AT[0] * ACQUIRE_TILES_AT[1])))
         overlap = round(ACQUIRE_TILE_OVERLAP_PX * w / ACQUIRE_TILES_AT[0])
         rows = max(1, round(math.sqrt(count * h / w)))

@@ -167,6 +167,7 @@ class PoseSolver:
         self._kc = self.k.take(FOCAL_CENTRE)  # the kernel's intrinsics
         self.method = method  # "movit" | "prototype" (SOLVEPNP_ITERATIVE, one face)
         self._prior: dict[str, tuple[Pose, int]] = {}
+        self._stacked: dict[tuple, np.ndarray] = {}  # (object, face ids...) -> their object corners (4 per face)
 
     def reset(self) -> None:
         self._prior.clear()
@@ -217,7 +218,11 @@ class PoseSolver:
     def _bracelet(self, model: RigidModel, detections: list[Detection], prior: Pose | None,
                   near: np.ndarray | None = None) -> ObjectPose | None:
         faces = [model.face(d.id) for d in detections]
-        obj = np.concatenate([f.corners for f in faces])
+        key = (model.name,) + tuple(d.id for d in detections)
+        obj = self._stacked.get(key)
+        if obj is None:  # the faces' object corners stacked once per set of faces (a bracelet shows a few)
+            obj = self._stacked[key] = np.concatenate([f.corners for f in faces])
+            obj.flags.writeable = False  # shared by every fit of these faces
         img = np.concatenate([d.ideal for d in detections])
         if prior is not None and len(faces) > 1:
             # tracked, and two faces settle the ambiguity: the last pose is already in the right basin,

@@ -10,7 +10,7 @@
    Receiver in this process. Sender and receiver share CLOCK_MONOTONIC, so capture->receive is
    measured directly.
 
-    python bench/bench_streaming.py [--frames 3000] [--e2e-frames 150]
+    python bench/bench_streaming.py [--frames 3000] [--e2e-frames 600]
 
 Every row runs twice: back to back (hot caches; the serial/file writer threads then compete for
 the GIL and a flooded serial queue drops) and paced at one call per millisecond (the sleep is
@@ -180,7 +180,7 @@ def end_to_end(n: int) -> dict:
     rx_sock.settimeout(3.0)
     port = rx_sock.getsockname()[1]
     cfg = config.parse(
-        "camera: {backend: synthetic, mode: [1296, 972], fps: 30, synthetic: {seed: 1, realtime: true}}\n"
+        "camera: {backend: synthetic, mode: [1296, 972], fps: 40, synthetic: {seed: 1, realtime: true}}\n"
         "markers:\n  reference: {id: 0, size_mm: 60}\n"
         f"outputs: [{{type: udp, host: 127.0.0.1, port: {port}, format: binary}}]\n")
     service = Service(cfg)
@@ -212,7 +212,10 @@ def percentiles(values: list[float]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=3000, help="frames per cost row")
-    ap.add_argument("--e2e-frames", type=int, default=150, help="frames for the end-to-end latency")
+    # the figures are of the last 256 frames (the receiver's window): of 150, they were the service's first
+    # seconds, its first whole-frame search and the simulated camera filling its frame cache (p95 72 ms, against
+    # 8 ms after)
+    ap.add_argument("--e2e-frames", type=int, default=600, help="frames for the end-to-end latency (at 40 fps)")
     args = ap.parse_args()
 
     rows = cost_table(args.frames)

@@ -182,12 +182,10 @@ class Tracker:
         k, dist = self.calibration.camera_matrix, self.calibration.dist_coeffs
         seen, predicted, static = self._predicted_corners(t, self._refind_ids) if self.options.refind else ([], None, set())
         ids, corners = list(seen), [predicted] if seen else []
-        predictions = {}
+        predictions = {}  # each object's predicted pose, where one was asked for (Track.prediction: ~7 us)
         for model in self.markers.objects:
             track = self._tracks[model.name]
-            p = track.prediction(t)
-            predictions[model.name] = p
-            if p is None or not self.options.refind or model.faces[0].id not in self._refind_ids:
+            if not self.options.refind or model.faces[0].id not in self._refind_ids:
                 continue
             moving = track.filter.updates >= 2  # the filter has a velocity: its pose predicts a face better than a still copy
             if len(model.faces) == 1 and not (moving and model.faces[0].id in static):
@@ -200,6 +198,9 @@ class Tracker:
                 shown = [f.id for f in model.faces if f.id in seen]
                 if len(shown) >= 2 and not any(i in static for i in shown):
                     continue
+            p = predictions[model.name] = track.prediction(t)
+            if p is None:
+                continue
             new_ids, new_corners = facing_faces(self._outlines[model.name], p[0], p[1], k, dist, FACING_DEG,
                                                 self.detector.lens)
             new_corners = self.shutter.skew(new_corners, model.name)  # the pose is of the middle row's instant
@@ -240,7 +241,7 @@ class Tracker:
             # none re-found: where the faces it showed last frame were predicted
             around = corners_window(predicted_all[[ids.index(i) for i in expected]], FACE_WINDOW_PAD_FACES,
                                     self.calibration.size) if expected else None
-            predicted_pose = predictions[model.name]
+            predicted_pose = predictions[model.name] if model.name in predictions else track.prediction(t)
             w = None if predicted_pose is None else object_window(
                 self._outlines[model.name], predicted_pose[0], predicted_pose[1], k, dist, predicted_pose[2],
                 self.calibration.size)

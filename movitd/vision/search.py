@@ -11,11 +11,12 @@ scaled down where faces are large (ArUco only needs a face ~WINDOW_FACE_PX wide 
 identify it; the corners are then re-measured at full resolution by the edge refinement).
 
 Objects not being tracked are (re)acquired by a reduced full-frame search: the frame decimated
-(as far as the smallest face seen allows), cut into `tiles` overlapping tiles, one tile per frame
-in turn, so that no single frame pays for a whole search and a marker that comes back is found
-within `tiles` frames. While the reference is lost (no position is valid anyway) the whole
-decimated frame is searched every frame. Nothing of this runs while every configured object is
-tracked.
+(as far as the smallest face seen allows), cut into overlapping tiles (12 at 1296x972, as many
+by area at other sizes), one tile per frame in turn and every other one the tile where a lost object
+was last, so that no single frame pays for a whole search and a marker that comes back is found
+within a sweep. An object whose window found none of its faces is left to this search until it is
+seen again. While the reference is lost (no position is valid anyway) the whole decimated frame is
+searched every frame. Nothing of this runs while every configured object is tracked.
 """
 
 from __future__ import annotations

@@ -371,7 +371,7 @@ def test_a_window_cut_to_a_sliver_by_the_frame_edge_finds_nothing_and_loses_no_f
 def test_the_kernels_facing_faces_are_numpys_within_the_lens_tables_accuracy(monkeypatch):
     import cv2
     from movitd.vision import edges, search
-    from movitd.vision.geometry import Pose, bracelet_model
+    from movitd.vision.geometry import bracelet_model
     if edges.compiled is None:
         pytest.skip("vision/_kernels.c is not built here")
     outline = search.Outline.of(bracelet_model("w", (1, 2, 3, 4, 5), 32))

@@ -5,6 +5,9 @@ toys, highlights, light falloff) at gain `--gain` and exposure `--exposure-us`, 
 the reference in view, at 1296x972 and 640x480. Both methods see the very same frames in the same
 run, and are scored against the renderer's truth as bench/bench_tracking.py scores them.
 
+Also: movitd's frames by what they searched beyond the re-find (nothing, an acquisition tile, a
+window, the whole frame) and their cost: what its p95 is made of.
+
 Methods: movitd as installed, "numpy" (movitd with its compiled kernel, vision/_kernels.c, switched
 off: what a machine without a C compiler runs) and the prototype's method.
 
@@ -118,6 +121,7 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
     ms = {m: [] for m in METHODS}
     calls = {m: 0.0 for m in METHODS}
     stages: dict[str, float] = {}
+    kinds: list[str] = []  # movitd's frames by what they searched (search_kinds), in ms["movitd"]'s order
     for seed in range(seeds):
         cfg, cal, renderer, markers, trackers = scene(seed, size, gain, exposure_us, distances[seed % len(distances)])
         # the frames rendered first, then each method over all of them in turn: one method's working
@@ -142,6 +146,9 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
                             scores[m].add(record, truth, eligible, dt)
                 passes.append(times)
             ms[m] += list(np.min(np.array(passes), axis=0))
+            if m == "movitd":
+                kinds += search_kinds(scene(seed, size, gain, exposure_us, distances[seed % len(distances)])[4][m],
+                                      [frame for frame, _, _ in recorded])
         # Python-level calls per frame: a second pass over the same frames under cProfile
         for m in METHODS:
             tracker = scene(seed, size, gain, exposure_us, distances[seed % len(distances)])[4][m]
@@ -156,7 +163,27 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
             if m == "movitd":
                 for stage, share in stage_shares(st).items():
                     stages[stage] = stages.get(stage, 0.0) + share / seeds
-    return scores, ms, calls, stages
+    return scores, ms, calls, stages, kinds
+
+
+KINDS = ("plain", "tile", "window", "whole frame")
+
+
+def search_kinds(tracker: Tracker, frames: list[Frame]) -> list[str]:
+    """What each frame searched beyond the re-find (a pass of its own, untimed: the spy costs calls):
+    nothing ("plain"), an acquisition tile, a window (with or without a tile), or the whole frame."""
+    out = []
+    find = tracker.search.find
+
+    def spy(gray, windows, acquire, whole=False, **kw):
+        out[-1] = "whole frame" if whole else "window" if windows else "tile" if acquire else out[-1]
+        return find(gray, windows, acquire, whole, **kw)
+
+    tracker.search.find = spy
+    for frame in frames:
+        out.append("plain")
+        tracker.process(frame)
+    return out
 
 
 STAGES = {  # (file name, function) -> where movitd's per-frame time goes
@@ -266,10 +293,12 @@ def main() -> None:
     print("|----------|-----------|--------|--------|---------|--------|-----------|------------|-------------|")
     p95 = {}
     shares: dict = {}
+    by_kind: dict = {}
     for size in ((1296, 972), (640, 480)):
-        scores, ms, calls, stages = accuracy_and_cost(a.seeds, a.frames, size, a.gain, a.exposure_us, distances,
-                                                      a.repeat)
+        scores, ms, calls, stages, kinds = accuracy_and_cost(a.seeds, a.frames, size, a.gain, a.exposure_us,
+                                                             distances, a.repeat)
         shares[size] = stages
+        by_kind[size] = kinds, ms["movitd"]
         for m in METHODS:
             s, t = scores[m], np.array(ms[m])
             e = np.array(s.errors) if s.errors else np.array([np.nan])
@@ -283,6 +312,15 @@ def main() -> None:
         n95 = np.percentile(ms["prototype"], 95) / np.percentile(ms["numpy"], 95)
         print(f"| {size[0]}x{size[1]:<4} | ratio     | prototype/movitd: p50 {r50:.1f}x, p95 {r95:.1f}x "
               f"(without the kernel: p50 {n50:.1f}x, p95 {n95:.1f}x) |")
+    print()
+    print("what sets movitd's p95: its frames by what they searched beyond the re-find, ms/frame (the costliest "
+          f"5 % at 1296x972 are {int(round(0.05 * len(by_kind[(1296, 972)][0])))} frames)")
+    for size, (kinds, t) in by_kind.items():
+        row = []
+        for kind in KINDS:
+            v = np.array([x for k, x in zip(kinds, t) if k == kind])
+            row.append(f"{kind} {len(v)}" + (f" (p50 {np.median(v):.2f}, max {v.max():.2f})" if len(v) else ""))
+        print(f"  {size[0]}x{size[1]}: " + "; ".join(row))
     print()
     print("where movitd's time goes (share of Tracker.process under cProfile; the rest is the pipeline's own glue):")
     for stage in STAGES:

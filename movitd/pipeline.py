@@ -94,7 +94,6 @@ class Tracker:
         self._bracelet_turn = {m.name: i for i, m in enumerate(markers.bracelets)}
         self._lost: set[str] = set()  # objects being searched for by the acquisition sweep
         self._fruitless: set[str] = set()  # objects whose window found none of their faces, until seen again
-        self._models = {m.name: m for m in markers.objects}
         self._edge_on: set[int] = set()  # this frame's faces seen nearly edge-on (_detect)
         self._cam_prev: tuple[int | None, dict[str, tuple]] = (None, {})  # last frame's camera-frame positions
         self._min_face_mm = min(f.size for m in markers.objects for f in m.faces)
@@ -290,7 +289,7 @@ class Tracker:
         # limbs whose window found nothing (limbs only: with the singles too, the real video had a frame
         # where every position jumped, reference 901 frame 90, tests/test_real_aruco.py)
         self._fruitless |= {name for name in windows if name in self._bracelet_turn
-                            and not any(f.id in by_id for f in self._models[name].faces)}
+                            and not any(i in by_id for i in self._outlines[name].ids)}
         if self.options.refind:  # only the re-find reads last frames' corners
             self._remember_corners(found, t)
         if found:

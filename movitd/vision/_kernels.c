@@ -494,7 +494,7 @@ static int measure_faces(const Image *im, const double *q, Py_ssize_t n, const P
                 const double *v = prof + e * p;
                 double contrast = bright[e] - dark[e];
                 double inv = 1.0 / (contrast > 1e-6 ? contrast : 1.0);
-                /* the trapezoid rule: every sample, less half of the two ends (a loop the compiler vectorizes) */
+                /* the trapezoid rule: every sample, less half of the two ends after the loop (no branch in it) */
                 double area = 0.0, d0 = dark[e];
                 for (Py_ssize_t a = 0; a < p; a++) {
                     double f = (v[a] - d0) * inv;
@@ -1781,10 +1781,6 @@ static PyObject *deskew(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
-/* inverse6(a, out): out <- a⁻¹ for one 6x6 matrix (a fit's JᵀJ), by solve6 against each unit vector;
- * False when a is singular or nearly so, its product with the answer 1e-6 off the identity (the
- * caller's pseudo-inverse answers).
- * np.linalg.inv's wrapper costs ~15-40 us a call on this 6x6, the arithmetic ~1 us. */
 static int in_and_out(PyObject *args, Py_buffer *v)
 {
     /* the (input, output) buffer pair of the one-array kernels: C-contiguous, the second writable */
@@ -1793,6 +1789,10 @@ static int in_and_out(PyObject *args, Py_buffer *v)
     return PyArg_ParseTuple(args, "OO", &o[0], &o[1]) && get_all(o, v, writable, 2);
 }
 
+/* inverse6(a, out): out <- a⁻¹ for one 6x6 matrix (a fit's JᵀJ), by solve6 against each unit vector;
+ * False when a is singular or nearly so, its product with the answer 1e-6 off the identity (the
+ * caller's pseudo-inverse answers).
+ * np.linalg.inv's wrapper costs ~15-40 us a call on this 6x6, the arithmetic ~1 us. */
 static PyObject *inverse6(PyObject *self, PyObject *args)
 {
     Py_buffer v[2];

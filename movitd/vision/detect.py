@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from ..calibration import CameraCalibration
-from .edges import FOCAL_CENTRE, NEXT, EdgeFit, EdgeProfiles, LensMap, compiled, quad_sides, rows_contiguous, track_passes
+from .edges import NEXT, EdgeFit, EdgeProfiles, LensMap, compiled, quad_sides, rows_contiguous, track_passes
 
 
 REFINE_MAX_MOVE_Q = 1.0 / 3.0  # grid cells a refined corner may move from the (grown) ArUco corner
@@ -133,9 +133,9 @@ class MarkerDetector:
         self._cell_weights = np.ascontiguousarray(np.stack([(1 - cu) * (1 - cv), cu * (1 - cv), cu * cv, (1 - cu) * cv],
                                                            axis=1))
         self._k = calibration.camera_matrix
-        self._kc = self._k.take(FOCAL_CENTRE)  # the kernel's intrinsics
         self._dist = calibration.dist_coeffs
         self.lens = LensMap(self._k, self._dist, calibration.size)
+        self._kc = self.lens.kc  # the kernel's intrinsics
         m, p = options.samples_per_edge, 17
         along = np.linspace(0.15, 0.85, m)  # along each edge, clear of the corners
         # across each edge, in units of the half-width

@@ -218,11 +218,7 @@ class PoseSolver:
     def _bracelet(self, model: RigidModel, detections: list[Detection], prior: Pose | None,
                   near: np.ndarray | None = None) -> ObjectPose | None:
         faces = [model.face(d.id) for d in detections]
-        key = (model.name,) + tuple(d.id for d in detections)
-        obj = self._stacked.get(key)
-        if obj is None:  # the faces' object corners stacked once per set of faces (a bracelet shows a few)
-            obj = self._stacked[key] = np.concatenate([f.corners for f in faces])
-            obj.flags.writeable = False  # shared by every fit of these faces
+        obj = self._object_corners(model, faces)
         img = np.concatenate([d.ideal for d in detections])
         if prior is not None and len(faces) > 1:
             # tracked, and two faces settle the ambiguity: the last pose is already in the right basin,
@@ -264,7 +260,7 @@ class PoseSolver:
             worst = int(np.argmax(per_face))
             if per_face[worst] > FACE_OUTLIER_PX:
                 used = [i for i in used if i != worst]
-                obj = np.concatenate([faces[i].corners for i in used])
+                obj = self._object_corners(model, [faces[i] for i in used])
                 img = np.concatenate([detections[i].ideal for i in used])
                 pose, residuals = refine_lm(obj, img, self.k, pose, FULL_LM, info, self._kc)
         err = math.sqrt(float(residuals @ residuals) / len(residuals))
@@ -273,6 +269,15 @@ class PoseSolver:
         if len(used) == 1 and view_angle_deg(faces[used[0]], pose) > MAX_SINGLE_FACE_VIEW_DEG:
             return None
         return ObjectPose(pose, err, tuple(detections[i].id for i in used), info, obj)
+
+    def _object_corners(self, model: RigidModel, faces: list[Face]) -> np.ndarray:
+        """The faces' object-frame corners stacked (4 per face), once per set of faces (a bracelet shows a few)."""
+        key = (model.name, *(f.id for f in faces))
+        obj = self._stacked.get(key)
+        if obj is None:
+            obj = self._stacked[key] = np.concatenate([f.corners for f in faces])
+            obj.flags.writeable = False  # shared by every fit of these faces
+        return obj
 
     def _prototype(self, model: RigidModel, detections: list[Detection]) -> ObjectPose | None:
         """The dissertation's method: SOLVEPNP_ITERATIVE on one marker (the largest in view)."""

@@ -93,10 +93,12 @@ class Tracker:
         # each bracelet's turn in that (a reference body's faces are looked for every frame)
         self._bracelet_turn = {m.name: i for i, m in enumerate(markers.bracelets)}
         self._lost: set[str] = set()  # objects being searched for by the acquisition sweep
+        self._exited: set[str] = set()  # ... of them those lost at the frame's border: they left the view
         self._fruitless: set[str] = set()  # objects whose window found none of their faces, until seen again
         self._edge_on: set[int] = set()  # this frame's faces seen nearly edge-on (_detect)
         self._cam_prev: tuple[int | None, dict[str, tuple]] = (None, {})  # last frame's camera-frame positions
         self._min_face_mm = min(f.size for m in markers.objects for f in m.faces)
+        self._largest_face_mm = {m.name: max(f.size for f in m.faces) for m in markers.objects}
         # faces re-found from their predictions: all of them
         self._refind_ids = frozenset(f.id for m in markers.objects for f in m.faces)
         # for the live view (markers and reference axes): the last processed frame's detections and
@@ -116,6 +118,7 @@ class Tracker:
         self._corners.clear()
         self._unposed.clear()
         self._lost.clear()
+        self._exited.clear()
         self._fruitless.clear()
         self._last_t = None
         self._cam_prev = (None, {})
@@ -263,10 +266,18 @@ class Tracker:
             if w is None:
                 acquire = True
                 if model.name not in self._lost and track.filter.started:
-                    # just lost: every other acquisition looks where it was last (Search.focus)
-                    self._lost.add(model.name)
+                    # just lost: every other acquisition looks where it was last (Search.focus); lost
+                    # at the border, it left the view, and while every object lost did, only the border
+                    # is searched for a while
                     uv, _ = cv2.projectPoints(np.array([track.filter.x]), _ZERO3, _ZERO3, k, dist)
-                    self.search.focus(*uv.ravel())
+                    x, y = uv.ravel().tolist()
+                    face_px = float(k[0, 0]) * self._largest_face_mm[model.name] / max(track.filter.x[2], 1.0)
+                    w_px, h_px = self.calibration.size
+                    if min(x, y, w_px - 1.0 - x, h_px - 1.0 - y) <= face_px:
+                        self._exited.add(model.name)
+                    out = self._lost <= self._exited and model.name in self._exited
+                    self._lost.add(model.name)
+                    self.search.focus(x, y, face_px if out else None)
             else:
                 windows[model.name] = w
                 acquire = acquire or not track.found_last
@@ -362,6 +373,7 @@ class Tracker:
             track.missed()
         else:
             self._lost.discard(model.name)
+            self._exited.discard(model.name)
             self._fruitless.discard(model.name)
             if not self._lost:
                 self.search.focus(None)

@@ -399,3 +399,99 @@ def test_a_configured_decimation_of_three_is_taken_as_two():
     search = Search(MarkerDetector("DICT_4X4_50", {0, 1}, CAL), CAL.size, decimate=3)
     _, ids, found_at = search._acquire(gray, whole=False)  # no face seen yet: the configured decimation
     assert found_at == 2.0 and ids == []
+
+
+def test_an_object_lost_at_the_border_is_looked_for_on_the_border_alone_for_a_while():
+    from movitd.vision.detect import MarkerDetector
+    from movitd.vision.search import BORDER_DEPTH_FACES, BORDER_SEARCH_FRAMES, Search
+    w, h = CAL.size
+    face = 50.0
+    search = Search(MarkerDetector("DICT_4X4_50", {0, 1}, CAL), CAL.size)
+    search.focus(w - 20.0, 15.0, face)  # a wrist that left the view at the top-right corner
+    assert search.on_border
+    pieces = list(search._border.pieces)
+    boxes = [search.next_box() for _ in range(BORDER_SEARCH_FRAMES)]
+    exit_box = boxes[0]
+    assert exit_box[0] <= w - 20 < exit_box[2] and exit_box[1] <= 15 < exit_box[3]
+    assert all(b == exit_box for b in boxes[0::2])  # every other frame: where it left
+    depth = BORDER_DEPTH_FACES * face
+    tile = (search.tiles[0][2] - search.tiles[0][0]) * (search.tiles[0][3] - search.tiles[0][1])
+    for x0, y0, x1, y1 in boxes:
+        assert y1 <= depth or y0 >= h - depth or x1 <= depth or x0 >= w - depth or (x0, y0, x1, y1) == exit_box
+        assert (x1 - x0) * (y1 - y0) < 0.6 * tile
+    assert set(boxes[1::2]) == set(pieces[:len(boxes[1::2])])
+    # the pieces cover the border's band, so that a face coming back anywhere is wholly in one of them
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        edge = rng.integers(4)
+        a = rng.uniform(0, (w if edge < 2 else h) - face)
+        b = rng.uniform(0, depth - face)
+        fx, fy = {0: (a, b), 1: (a, h - face - b), 2: (b, a), 3: (w - face - b, a)}[edge]
+        assert any(x0 <= fx and fx + face <= x1 and y0 <= fy and fy + face <= y1 for x0, y0, x1, y1 in pieces)
+    # then the sweep again, the exit's tile first
+    assert not search.on_border and search.next_box() in search.tiles
+
+
+def test_an_object_lost_inside_the_frame_is_looked_for_by_the_sweep():
+    from movitd.vision.detect import MarkerDetector
+    from movitd.vision.search import Search
+    search = Search(MarkerDetector("DICT_4X4_50", {0, 1}, CAL), CAL.size)
+    search.focus(600.0, 480.0, 50.0)  # under the body, say
+    assert not search.on_border
+    assert all(search.next_box() in search.tiles for _ in range(30))
+
+
+def test_a_wrist_that_swings_out_of_view_is_searched_for_on_the_border_and_found_when_back():
+    # the bench's scene (bench/bench_speed.py): the camera close enough that the wrists swing out of view
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from bench_tracking import visible_objects
+
+    cfg = config.parse("""\
+camera: {backend: synthetic, mode: [1296, 972], fps: 40, exposure_us: 2500, gain: 6,
+         synthetic: {seed: 0, distance_mm: 375, speed_mm_s: 304}}
+markers:
+  reference: {id: 0, size_mm: 60}
+""")
+    renderer, markers = Renderer(cfg, CAL), marker_set(cfg.markers)
+    tracker = Tracker(markers, "DICT_4X4_50", CAL)
+    boxes = []
+    next_box = tracker.search.next_box
+
+    def spy(whole=False):
+        boxes.append((frame, tracker.search.on_border, whole))
+        return next_box(whole)
+
+    tracker.search.next_box = spy
+    out = back = None
+    for frame in range(24):
+        image, truth = renderer.render(frame / 40, 2500, 6.0, t_ns=frame * FRAME_NS)
+        record = tracker.process(Frame(image, frame, frame * FRAME_NS, 2500, 6.0))
+        in_view = visible_objects(renderer, markers, truth, CAL.size)["left_wrist"]
+        if out is None and "left_wrist" in tracker._lost:
+            out = frame
+        if out is not None and back is None and in_view:
+            back = frame
+        if back is not None and record.limbs["left_wrist"].valid:
+            break
+    assert out is not None and back is not None, "the left wrist leaves the view and comes back in this scene"
+    assert frame - back <= 1  # found again the frame it is back, or the next
+    searched = [b for b in boxes if out <= b[0] < frame]
+    assert len(searched) >= 8 and all(on_border for _, on_border, _ in searched)
+
+
+def test_a_quad_on_the_frames_border_is_not_refined():
+    # ArUco takes a face the border cuts; its edges cannot be measured across, and mending its corners
+    # cost 1-2 ms a face on the bench scene for nothing better
+    from movitd.vision.detect import MarkerDetector
+    detector = MarkerDetector("DICT_4X4_50", {0, 1}, CAL)
+    gray = np.full((972, 1296), 128, np.uint8)
+    refined = []
+    detector._refine_edges = lambda g, q, ids, found_at: refined.append(ids) or []
+    detector.track = lambda g, q, ids: refined.append(ids) or []
+    on_border = np.array([[[0.0, 100.0], [50.0, 100.0], [50.0, 150.0], [0.0, 150.0]]])
+    inside = on_border + [5.0, 0.0]
+    assert detector.refine(gray, on_border, [1], np.array([2.0])) == [] and refined == []
+    assert detector.refine(gray, np.concatenate([on_border, inside]), [1, 0], np.array([2.0, 2.0])) == []
+    assert refined == [[0], [0]]  # the face inside the frame alone, re-found then refined

@@ -42,6 +42,7 @@ TRACK_MIN_SIDE_PX = 20.0
 # edges' profiles lie in the blur, its corners came out 1-1.4 px off at 73-81 degrees, and the
 # bracelet fitted over it moved ~8 mm as it turned away (a speed spike, tests/test_motion.py)
 MIN_FORESHORTENING = 0.4
+BORDER_PX = 1.0  # a search's quad this near the frame's border is a face the border cuts (_measurable)
 # the threshold offset (grey levels) on a frame decimated by 2 or 3: its box filter halves the noise,
 # and at the usual 10 its texture still made many contours; at 15 the acquisition's tiles of the
 # bench scenes cost 0.66x as much (101 against 152 us a call) and found the same markers, while on
@@ -215,6 +216,9 @@ class MarkerDetector:
         if not marker_ids:
             return []
         if self.options.refine == "edges" and not self.options.aruco_defaults:
+            quads, marker_ids, found_at = self._measurable(gray, quads, marker_ids, found_at)
+            if not marker_ids:
+                return []
             if found_at is None:
                 return self._refine_edges(gray, quads, marker_ids, None)
             confirmed = self.track(gray, _grown(quads, found_at), marker_ids)
@@ -225,6 +229,20 @@ class MarkerDetector:
             return confirmed
         ideal = self._undistort(quads)
         return [Detection(marker_ids[i], quads[i], ideal[i]) for i in range(len(marker_ids))]
+
+    def _measurable(self, gray: np.ndarray, quads: np.ndarray, marker_ids: list[int],
+                    found_at: np.ndarray | None) -> tuple[np.ndarray, list[int], np.ndarray | None]:
+        """The quads whose edges can be measured across: ArUco takes a face touching the frame's
+        border (minDistanceToBorder 0), but a profile reaching past it measures nothing there, and
+        the corners' checks then send it to their mend, which found nothing better (on the bench
+        scene four such faces, of wrists leaving the frame, cost 1-2 ms each, one frame in 60)."""
+        h, w = gray.shape[:2]
+        lo, hi = quads.min(axis=1).tolist(), quads.max(axis=1).tolist()
+        keep = [i for i, (a, b) in enumerate(zip(lo, hi)) if a[0] >= BORDER_PX and a[1] >= BORDER_PX
+                and b[0] <= w - 1 - BORDER_PX and b[1] <= h - 1 - BORDER_PX]
+        if len(keep) == len(marker_ids):
+            return quads, marker_ids, found_at
+        return quads[keep], [marker_ids[i] for i in keep], None if found_at is None else found_at[keep]
 
     def track(self, gray: np.ndarray, predicted: np.ndarray, marker_ids: list[int]) -> list[Detection]:
         """Markers re-found from their predicted corners (n, 4, 2 image pixels) without ArUco, all in one batch.

@@ -14,8 +14,12 @@ Objects not being tracked are (re)acquired by a reduced full-frame search: the f
 (as far as the smallest face seen allows), cut into overlapping tiles (12 at 1296x972, as many
 by area at other sizes), one tile per frame in turn and every other one the tile where a lost object
 was last, so that no single frame pays for a whole search and a marker that comes back is found
-within a sweep. An object whose window found none of its faces is left to this search until it is
-seen again. While the reference is lost (no position is valid anyway) the whole decimated frame is
+within a sweep. An object lost at the frame's border has left the view, and can only come back
+through the border: for BORDER_SEARCH_FRAMES the acquisition then searches only there, every other
+frame around where it left and between them the border's band a piece at a time (a third of a
+tile's cost each; on the bench scene the wrists swing out of view for most of its frames, and come
+back within a face of where they left). An object whose window found none of its faces is left to
+this search until it is seen again. While the reference is lost (no position is valid anyway) the whole decimated frame is
 searched every frame. Nothing of this runs while every configured object is tracked.
 """
 
@@ -49,6 +53,13 @@ ACQUIRE_MAX_FACE_PX = 400.0
 # 30-66 px on the bench scene; the tiles are for limbs: the reference, larger, is searched for on the whole frame)
 ACQUIRE_TILE_OVERLAP_PX = 110
 ACQUIRE_TILES_AT = (1296, 972)  # `tiles` is the count at this size, and in proportion to the frame's area elsewhere
+# an object that left the view (lost within a face of the frame's border): its exit window reaches this
+# many of its faces from where it left; the border's band is as deep as a face wholly in view, turned any
+# way, plus a frame's motion; and after this many acquisitions (1 s at 40 fps) without it, the tile sweep
+# takes over (it may come back from anywhere: from under a blanket, or around the body out of view)
+BORDER_EXIT_FACES = 2.5
+BORDER_DEPTH_FACES = 2.0
+BORDER_SEARCH_FRAMES = 40
 
 
 @dataclass(frozen=True)
@@ -228,16 +239,21 @@ class Search:
         self.tiles = [(x0, y0, x1, y1) for y0, y1 in _spans(h, rows, overlap) for x0, x1 in _spans(w, cols, overlap)]
         self._focus: int | None = None
         self._on_focus = True
+        self._border: _Border | None = None
 
     def reset(self) -> None:
         self._tile = 0
         self._focus = None
+        self._border = None
         self.smallest_face_px = None
 
-    def focus(self, x: float | None, y: float | None = None) -> None:
+    def focus(self, x: float | None, y: float | None = None, face_px: float | None = None) -> None:
         """Every other acquisition looks at the tile around (x, y) (clamped into the frame), where a
-        just-lost object was last: a limb that left the frame or went under the body comes back
-        there. None: back to the plain sweep."""
+        just-lost object was last: a limb that went under the body comes back there. With its face
+        size `face_px`, an object lost within a face of the border has left the view there: the
+        acquisition searches the border alone for a while (BORDER_SEARCH_FRAMES). None: back to the
+        plain sweep."""
+        self._border = None
         if x is None:
             self._focus = None
             return
@@ -245,6 +261,13 @@ class Search:
         x, y = min(max(x, 0.0), w - 1.0), min(max(y, 0.0), h - 1.0)
         centre = [abs((x0 + x1) / 2 - x) + abs((y0 + y1) / 2 - y) for x0, y0, x1, y1 in self.tiles]
         self._focus = int(np.argmin(centre))
+        if face_px is not None and min(x, y, w - 1.0 - x, h - 1.0 - y) <= face_px:
+            self._border = _Border.around(x, y, face_px, self.size)
+
+    @property
+    def on_border(self) -> bool:
+        """Whether the acquisition is searching the border alone (an object left the view)."""
+        return self._border is not None
 
     def find(self, gray: np.ndarray, windows: list[Window], acquire: bool, whole: bool = False,
              known: set[int] | frozenset[int] = frozenset()) -> list[Detection]:
@@ -306,17 +329,28 @@ class Search:
             q = _to_frame(q, scale, w.x0, w.y0)
         return q, ids, 1.0 / scale
 
+    def next_box(self, whole: bool = False) -> tuple[int, int, int, int]:
+        """Where the acquisition looks this frame (x0, y0, x1, y1), and on to the next: the whole
+        frame, a piece of the border while an object is out of view, or the sweep's next tile
+        (every other one the focus's)."""
+        if whole:
+            return 0, 0, self.size[0], self.size[1]
+        if self._border is not None:
+            box = self._border.next()
+            if self._border.left == 0:
+                self._border = None  # not back through the border: the sweep, every other tile the exit's
+            return box
+        if self._focus is not None and self._on_focus:
+            self._on_focus = False
+            return self.tiles[self._focus]
+        box = self.tiles[self._tile]
+        self._tile = (self._tile + 1) % len(self.tiles)
+        self._on_focus = True
+        return box
+
     def _acquire(self, gray: np.ndarray, whole: bool) -> tuple[np.ndarray, list[int], float]:
         """One tile of the decimated frame (the next call takes the next tile), or all of it."""
-        if whole:
-            x0, y0, x1, y1 = 0, 0, gray.shape[1], gray.shape[0]
-        elif self._focus is not None and self._on_focus:
-            x0, y0, x1, y1 = self.tiles[self._focus]
-            self._on_focus = False
-        else:
-            x0, y0, x1, y1 = self.tiles[self._tile]
-            self._tile = (self._tile + 1) % len(self.tiles)
-            self._on_focus = True
+        x0, y0, x1, y1 = self.next_box(whole)
         d = self.decimate
         if self.smallest_face_px is not None:
             # halved while the smallest face seen stays ACQUIRE_DECIMATED_FACE_PX wide at half size
@@ -333,6 +367,44 @@ class Search:
         if ids:
             q = _to_frame(q, 1.0 / d, x0, y0)
         return q, ids, float(d)
+
+
+class _Border:
+    """The acquisition's schedule while an object is out of view: every other frame the window around
+    where it left, between them the pieces of the border's band in turn, for BORDER_SEARCH_FRAMES."""
+
+    def __init__(self, exit_box: tuple[int, int, int, int], pieces: list[tuple[int, int, int, int]]):
+        self.exit_box = exit_box
+        self.pieces = pieces
+        self.left = BORDER_SEARCH_FRAMES
+        self._piece = 0
+        self._on_exit = True
+
+    @classmethod
+    def around(cls, x: float, y: float, face_px: float, size: tuple[int, int]) -> "_Border":
+        w, h = size
+        r = BORDER_EXIT_FACES * face_px
+        exit_box = (max(int(x - r), 0), max(int(y - r), 0), min(int(x + r) + 1, w), min(int(y + r) + 1, h))
+        depth = min(max(int(BORDER_DEPTH_FACES * face_px), 16), h // 2, w // 2)
+        # pieces as long as the exit window is wide, overlapping by a face turned any way (one that
+        # straddles a cut is wholly in one of them)
+        overlap = int(1.5 * face_px)
+        pieces = []
+        for length, edge in ((w, "top"), (w, "bottom"), (h, "left"), (h, "right")):
+            count = max(1, math.ceil(length / (2 * r)))
+            for a, b in _spans(length, count, overlap):
+                pieces.append({"top": (a, 0, b, depth), "bottom": (a, h - depth, b, h),
+                               "left": (0, a, depth, b), "right": (w - depth, a, w, b)}[edge])
+        return cls(exit_box, pieces)
+
+    def next(self) -> tuple[int, int, int, int]:
+        self.left -= 1
+        self._on_exit = not self._on_exit
+        if not self._on_exit:
+            return self.exit_box
+        box = self.pieces[self._piece]
+        self._piece = (self._piece + 1) % len(self.pieces)
+        return box
 
 
 _ZERO3 = np.zeros(3)

@@ -267,15 +267,16 @@ class Tracker:
                 acquire = True
                 if model.name not in self._lost and track.filter.started:
                     # just lost: every other acquisition looks where it was last (Search.focus); lost
-                    # at the border, it left the view, and while every object lost did, only the border
-                    # is searched for a while
+                    # at the border, it left the view, and when every object not tracked did (one never
+                    # found yet may be anywhere), only the border is searched for a while
                     uv, _ = cv2.projectPoints(np.array([track.filter.x]), _ZERO3, _ZERO3, k, dist)
                     x, y = uv.ravel().tolist()
                     face_px = float(k[0, 0]) * self._largest_face_mm[model.name] / max(track.filter.x[2], 1.0)
                     w_px, h_px = self.calibration.size
                     if min(x, y, w_px - 1.0 - x, h_px - 1.0 - y) <= face_px:
                         self._exited.add(model.name)
-                    out = self._lost <= self._exited and model.name in self._exited
+                    out = model.name in self._exited and all(
+                        self._tracks[o.name].found_last or o.name in self._exited for o in self.markers.objects)
                     self._lost.add(model.name)
                     self.search.focus(x, y, face_px if out else None)
             else:

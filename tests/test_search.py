@@ -410,16 +410,18 @@ def test_an_object_lost_at_the_border_is_looked_for_on_the_border_alone_for_a_wh
     search.focus(w - 20.0, 15.0, face)  # a wrist that left the view at the top-right corner
     assert search.on_border
     pieces = list(search._border.pieces)
-    boxes = [search.next_box() for _ in range(BORDER_SEARCH_FRAMES)]
-    exit_box = boxes[0]
+    frames = [search.next_boxes() for _ in range(BORDER_SEARCH_FRAMES)]
+    exit_box = frames[0][0]
     assert exit_box[0] <= w - 20 < exit_box[2] and exit_box[1] <= 15 < exit_box[3]
-    assert all(b == exit_box for b in boxes[0::2])  # every other frame: where it left
+    assert all(boxes[0] == exit_box for boxes in frames)  # every frame: where it left
+    assert [len(boxes) for boxes in frames] == [2, 1] * (BORDER_SEARCH_FRAMES // 2)  # every other: a piece too
     depth = BORDER_DEPTH_FACES * face
     tile = (search.tiles[0][2] - search.tiles[0][0]) * (search.tiles[0][3] - search.tiles[0][1])
-    for x0, y0, x1, y1 in boxes:
-        assert y1 <= depth or y0 >= h - depth or x1 <= depth or x0 >= w - depth or (x0, y0, x1, y1) == exit_box
-        assert (x1 - x0) * (y1 - y0) < 0.6 * tile
-    assert set(boxes[1::2]) == set(pieces[:len(boxes[1::2])])
+    for boxes in frames:
+        for x0, y0, x1, y1 in boxes:
+            assert y1 <= depth or y0 >= h - depth or x1 <= depth or x0 >= w - depth or (x0, y0, x1, y1) == exit_box
+            assert (x1 - x0) * (y1 - y0) < 0.6 * tile
+    assert [boxes[1] for boxes in frames[0::2]] == pieces[:len(frames[0::2])]  # the pieces in turn
     # the pieces cover the border's band, so that a face coming back anywhere is wholly in one of them
     rng = np.random.default_rng(0)
     for _ in range(500):
@@ -429,7 +431,7 @@ def test_an_object_lost_at_the_border_is_looked_for_on_the_border_alone_for_a_wh
         fx, fy = {0: (a, b), 1: (a, h - face - b), 2: (b, a), 3: (w - face - b, a)}[edge]
         assert any(x0 <= fx and fx + face <= x1 and y0 <= fy and fy + face <= y1 for x0, y0, x1, y1 in pieces)
     # then the sweep again, the exit's tile first
-    assert not search.on_border and search.next_box() in search.tiles
+    assert not search.on_border and search.next_boxes() == [search.tiles[search._focus]]
 
 
 def test_an_object_lost_inside_the_frame_is_looked_for_by_the_sweep():
@@ -438,7 +440,7 @@ def test_an_object_lost_inside_the_frame_is_looked_for_by_the_sweep():
     search = Search(MarkerDetector("DICT_4X4_50", {0, 1}, CAL), CAL.size)
     search.focus(600.0, 480.0, 50.0)  # under the body, say
     assert not search.on_border
-    assert all(search.next_box() in search.tiles for _ in range(30))
+    assert all(len(boxes) == 1 and boxes[0] in search.tiles for boxes in (search.next_boxes() for _ in range(30)))
 
 
 def test_a_wrist_that_swings_out_of_view_is_searched_for_on_the_border_and_found_when_back():
@@ -457,13 +459,13 @@ markers:
     renderer, markers = Renderer(cfg, CAL), marker_set(cfg.markers)
     tracker = Tracker(markers, "DICT_4X4_50", CAL)
     boxes = []
-    next_box = tracker.search.next_box
+    next_boxes = tracker.search.next_boxes
 
     def spy(whole=False):
         boxes.append((frame, tracker.search.on_border, whole))
-        return next_box(whole)
+        return next_boxes(whole)
 
-    tracker.search.next_box = spy
+    tracker.search.next_boxes = spy
     out = back = None
     for frame in range(24):
         image, truth = renderer.render(frame / 40, 2500, 6.0, t_ns=frame * FRAME_NS)

@@ -15,10 +15,10 @@ Objects not being tracked are (re)acquired by a reduced full-frame search: the f
 by area at other sizes), one tile per frame in turn and every other one the tile where a lost object
 was last, so that no single frame pays for a whole search and a marker that comes back is found
 within a sweep. An object lost at the frame's border has left the view, and can only come back
-through the border: for BORDER_SEARCH_FRAMES the acquisition then searches only there, every other
-frame around where it left and between them the border's band a piece at a time (a third of a
-tile's cost each; on the bench scene the wrists swing out of view for most of its frames, and come
-back within a face of where they left). An object whose window found none of its faces is left to
+through the border: for BORDER_SEARCH_FRAMES the acquisition then searches only there, around where
+it left, and every other frame a piece of the border's band too (each a third of a tile's cost; on
+the bench scene the wrists swing out of view for most of its frames, and come back within a face of
+where they left). An object whose window found none of its faces is left to
 this search until it is seen again. While the reference is lost (no position is valid anyway) the whole decimated frame is
 searched every frame. Nothing of this runs while every configured object is tracked.
 """
@@ -329,56 +329,62 @@ class Search:
             q = _to_frame(q, scale, w.x0, w.y0)
         return q, ids, 1.0 / scale
 
-    def next_box(self, whole: bool = False) -> tuple[int, int, int, int]:
-        """Where the acquisition looks this frame (x0, y0, x1, y1), and on to the next: the whole
-        frame, a piece of the border while an object is out of view, or the sweep's next tile
-        (every other one the focus's)."""
+    def next_boxes(self, whole: bool = False) -> list[tuple[int, int, int, int]]:
+        """Where the acquisition looks this frame (x0, y0, x1, y1 each), and on to the next: the whole
+        frame; while an object is out of view, around where it left and every other frame a piece of
+        the border too; or the sweep's next tile (every other one the focus's)."""
         if whole:
-            return 0, 0, self.size[0], self.size[1]
+            return [(0, 0, self.size[0], self.size[1])]
         if self._border is not None:
-            box = self._border.next()
+            boxes = self._border.next()
             if self._border.left == 0:
                 self._border = None  # not back through the border: the sweep, every other tile the exit's
-            return box
+            return boxes
         if self._focus is not None and self._on_focus:
             self._on_focus = False
-            return self.tiles[self._focus]
+            return [self.tiles[self._focus]]
         box = self.tiles[self._tile]
         self._tile = (self._tile + 1) % len(self.tiles)
         self._on_focus = True
-        return box
+        return [box]
 
     def _acquire(self, gray: np.ndarray, whole: bool) -> tuple[np.ndarray, list[int], float]:
-        """One tile of the decimated frame (the next call takes the next tile), or all of it."""
-        x0, y0, x1, y1 = self.next_box(whole)
+        """One tile of the decimated frame (the next call takes the next tile), all of it, or the
+        border's boxes (next_boxes)."""
         d = self.decimate
         if self.smallest_face_px is not None:
             # halved while the smallest face seen stays ACQUIRE_DECIMATED_FACE_PX wide at half size
             d = int(self.smallest_face_px / ACQUIRE_DECIMATED_FACE_PX)
         d = _power_of_two(min(d, ACQUIRE_MAX_DECIMATE))  # what _decimate takes (a configured 3 too)
-        crop = gray[y0:y1, x0:x1]
-        if d > 1:
-            crop = _decimate(crop, d)
         perimeter = (4.0 * ACQUIRE_MIN_FACE_PX / d, 4.0 * ACQUIRE_MAX_FACE_PX / d)
         # halved, the faces are ~20-30 px: the single 25 px threshold pass of the windows finds
         # them (all 9 of a cluttered frame's, at 0.57x the two passes' cost), at the higher offset
         # a box-filtered image allows (detect.DECIMATED_THRESHOLD_OFFSET)
-        q, ids = self.detector.quads(crop, perimeter, "tuned" if d == 1 else "window" if whole else "decimated")
-        if ids:
-            q = _to_frame(q, 1.0 / d, x0, y0)
-        return q, ids, float(d)
+        thresholds = "tuned" if d == 1 else "window" if whole else "decimated"
+        quads, ids = [], []
+        for x0, y0, x1, y1 in self.next_boxes(whole):
+            crop = gray[y0:y1, x0:x1]
+            if d > 1:
+                crop = _decimate(crop, d)
+            q, i = self.detector.quads(crop, perimeter, thresholds)
+            if i:
+                quads.append(_to_frame(q, 1.0 / d, x0, y0))
+                ids += i
+        return (np.concatenate(quads) if len(quads) > 1 else quads[0]) if ids else _NO_CORNERS, ids, float(d)
 
 
 class _Border:
-    """The acquisition's schedule while an object is out of view: every other frame the window around
-    where it left, between them the pieces of the border's band in turn, for BORDER_SEARCH_FRAMES."""
+    """The acquisition's schedule while an object is out of view: every frame the window around where
+    it left, and every other frame one of the pieces of the border's band in turn too, for
+    BORDER_SEARCH_FRAMES. (The window every other frame alone found a returning wrist a frame late in
+    3 of its 7 returns at 640x480, where the sweep's 3 tiles had seen it at once.)"""
 
     def __init__(self, exit_box: tuple[int, int, int, int], pieces: list[tuple[int, int, int, int]]):
         self.exit_box = exit_box
         self.pieces = pieces
         self.left = BORDER_SEARCH_FRAMES
         self._piece = 0
-        self._on_exit = True
+        self._with_piece = False
 
     @classmethod
     def around(cls, x: float, y: float, face_px: float, size: tuple[int, int]) -> "_Border":
@@ -397,14 +403,14 @@ class _Border:
                                "left": (0, a, depth, b), "right": (w - depth, a, w, b)}[edge])
         return cls(exit_box, pieces)
 
-    def next(self) -> tuple[int, int, int, int]:
+    def next(self) -> list[tuple[int, int, int, int]]:
         self.left -= 1
-        self._on_exit = not self._on_exit
-        if not self._on_exit:
-            return self.exit_box
+        self._with_piece = not self._with_piece
+        if not self._with_piece:
+            return [self.exit_box]
         box = self.pieces[self._piece]
         self._piece = (self._piece + 1) % len(self.pieces)
-        return box
+        return [self.exit_box, box]
 
 
 _ZERO3 = np.zeros(3)

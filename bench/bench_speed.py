@@ -5,8 +5,8 @@ toys, highlights, light falloff) at gain `--gain` and exposure `--exposure-us`, 
 the reference in view, at 1296x972 and 640x480. Both methods see the very same frames in the same
 run, and are scored against the renderer's truth as bench/bench_tracking.py scores them.
 
-Also: movitd's frames by what they searched beyond the re-find (nothing, an acquisition tile, a
-window, the whole frame) and their cost: what its p95 is made of.
+Also: movitd's frames by what they searched beyond the re-find (nothing, an acquisition tile, the
+border while a limb is out of view, a window, the whole frame) and their cost: what its p95 is made of.
 
 Methods: movitd as installed, "numpy" (movitd with its compiled kernel, vision/_kernels.c, switched
 off: what a machine without a C compiler runs) and the prototype's method.
@@ -166,17 +166,19 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
     return scores, ms, calls, stages, kinds
 
 
-KINDS = ("plain", "tile", "window", "whole frame")
+KINDS = ("plain", "tile", "border", "window", "whole frame")
 
 
 def search_kinds(tracker: Tracker, frames: list[Frame]) -> list[str]:
     """What each frame searched beyond the re-find (a pass of its own, untimed: the spy costs calls):
-    nothing ("plain"), an acquisition tile, a window (with or without a tile), or the whole frame."""
+    nothing ("plain"), an acquisition tile, the border (a limb out of view), a window (with or
+    without an acquisition), or the whole frame."""
     out = []
     find = tracker.search.find
 
     def spy(gray, windows, acquire, whole=False, **kw):
-        out[-1] = "whole frame" if whole else "window" if windows else "tile" if acquire else out[-1]
+        acquisition = "border" if tracker.search.on_border else "tile"
+        out[-1] = "whole frame" if whole else "window" if windows else acquisition if acquire else out[-1]
         return find(gray, windows, acquire, whole, **kw)
 
     tracker.search.find = spy
@@ -188,9 +190,9 @@ def search_kinds(tracker: Tracker, frames: list[Frame]) -> list[str]:
 
 STAGES = {  # (file name, function) -> where movitd's per-frame time goes
     "re-find from predicted corners (detect.py track)": ("detect.py", "track"),
-    "ArUco in windows and acquisition tiles": ("detect.py", "quads"),
+    "ArUco in windows and the acquisition": ("detect.py", "quads"),
     "corner refinement and checks after ArUco": ("detect.py", "refine"),
-    "acquisition tiles (ArUco included)": ("search.py", "_acquire"),
+    "acquisition, tiles or border (ArUco included)": ("search.py", "_acquire"),
     "pose: bracelets and singles (pose.py)": ("pose.py", "solve"),
     "reference over time (reference.py)": ("reference.py", "update"),
     "sigma_mm (uncertainty.py)": ("uncertainty.py", "object_sigmas_mm"),

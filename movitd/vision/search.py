@@ -18,9 +18,9 @@ within a sweep. An object lost at the frame's border has left the view, and can 
 through the border: for BORDER_SEARCH_FRAMES the acquisition then searches only there, around where
 it left, and every other frame a piece of the border's band too (each a third of a tile's cost; on
 the bench scene the wrists swing out of view for most of its frames, and come back within a face of
-where they left). An object whose window found none of its faces is left to
-this search until it is seen again. While the reference is lost (no position is valid anyway) the whole decimated frame is
-searched every frame. Nothing of this runs while every configured object is tracked.
+where they left). An object whose window found none of its faces is left to this search until it
+is seen again. While the reference is lost (no position is valid anyway) the whole decimated frame
+is searched every frame. Nothing of this runs while every configured object is tracked.
 """
 
 from __future__ import annotations

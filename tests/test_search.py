@@ -483,17 +483,19 @@ markers:
     assert len(searched) >= 8 and all(on_border for _, on_border, _ in searched)
 
 
-def test_a_quad_on_the_frames_border_is_not_refined():
-    # ArUco takes a face the border cuts; its edges cannot be measured across, and mending its corners
-    # cost 1-2 ms a face on the bench scene for nothing better
+def test_a_face_the_frames_border_cuts_is_not_mended():
+    # ArUco takes a face the border cuts; its edges cannot be measured across there, and mending its
+    # corners cost 1-2 ms a face on the bench scene for nothing better: one that fails the corner
+    # checks is dropped at once (one that passes them is kept: the real video's reference needs them)
     from movitd.vision.detect import MarkerDetector
     detector = MarkerDetector("DICT_4X4_50", {0, 1}, CAL)
-    gray = np.full((972, 1296), 128, np.uint8)
-    refined = []
-    detector._refine_edges = lambda g, q, ids, found_at: refined.append(ids) or []
-    detector.track = lambda g, q, ids: refined.append(ids) or []
-    on_border = np.array([[[0.0, 100.0], [50.0, 100.0], [50.0, 150.0], [0.0, 150.0]]])
-    inside = on_border + [5.0, 0.0]
-    assert detector.refine(gray, on_border, [1], np.array([2.0])) == [] and refined == []
-    assert detector.refine(gray, np.concatenate([on_border, inside]), [1, 0], np.array([2.0, 2.0])) == []
-    assert refined == [[0], [0]]  # the face inside the frame alone, re-found then refined
+    gray = np.full((972, 1296), 200, np.uint8)
+    gray[100:160, 0:60] = gray[100:160, 300:360] = 30  # two black squares, one cut by the border
+    quads = np.array([[[0.0, 100.0], [59.5, 100.0], [59.5, 159.5], [0.0, 159.5]]])
+    quads = np.concatenate([quads, quads + [300.0, 0.0]])
+    assert len(detector.refine(gray, quads, [1, 0], np.array([2.0, 2.0]))) == 2  # both pass the checks
+    detector.square_fits_px = lambda q: np.full(len(q), 99.0)  # now neither is a square's view
+    mended = []
+    detector._mend = lambda g, fit, i, *a: mended.append(i)
+    assert detector.refine(gray, quads, [1, 0], np.array([2.0, 2.0])) == []
+    assert mended == [1]  # the face inside the frame alone

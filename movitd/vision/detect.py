@@ -42,7 +42,7 @@ TRACK_MIN_SIDE_PX = 20.0
 # edges' profiles lie in the blur, its corners came out 1-1.4 px off at 73-81 degrees, and the
 # bracelet fitted over it moved ~8 mm as it turned away (a speed spike, tests/test_motion.py)
 MIN_FORESHORTENING = 0.4
-BORDER_PX = 1.0  # a search's quad this near the frame's border is a face the border cuts (_measurable)
+BORDER_PX = 1.0  # a quad this near the frame's border is a face the border cuts (_cut_by_border)
 # the threshold offset (grey levels) on a frame decimated by 2 or 3: its box filter halves the noise,
 # and at the usual 10 its texture still made many contours; at 15 the acquisition's tiles of the
 # bench scenes cost 0.66x as much (101 against 152 us a call) and found the same markers, while on
@@ -216,9 +216,6 @@ class MarkerDetector:
         if not marker_ids:
             return []
         if self.options.refine == "edges" and not self.options.aruco_defaults:
-            quads, marker_ids, found_at = self._measurable(gray, quads, marker_ids, found_at)
-            if not marker_ids:
-                return []
             if found_at is None:
                 return self._refine_edges(gray, quads, marker_ids, None)
             confirmed = self.track(gray, _grown(quads, found_at), marker_ids)
@@ -230,19 +227,13 @@ class MarkerDetector:
         ideal = self._undistort(quads)
         return [Detection(marker_ids[i], quads[i], ideal[i]) for i in range(len(marker_ids))]
 
-    def _measurable(self, gray: np.ndarray, quads: np.ndarray, marker_ids: list[int],
-                    found_at: np.ndarray | None) -> tuple[np.ndarray, list[int], np.ndarray | None]:
-        """The quads whose edges can be measured across: ArUco takes a face touching the frame's
-        border (minDistanceToBorder 0), but a profile reaching past it measures nothing there, and
-        the corners' checks then send it to their mend, which found nothing better (on the bench
-        scene four such faces, of wrists leaving the frame, cost 1-2 ms each, one frame in 60)."""
+    def _cut_by_border(self, gray: np.ndarray, quads: np.ndarray) -> list[bool]:
+        """Per quad: does it touch the frame's border? ArUco takes such a face (minDistanceToBorder 0),
+        but a profile reaching past the border measures nothing there."""
         h, w = gray.shape[:2]
         lo, hi = quads.min(axis=1).tolist(), quads.max(axis=1).tolist()
-        keep = [i for i, (a, b) in enumerate(zip(lo, hi)) if a[0] >= BORDER_PX and a[1] >= BORDER_PX
-                and b[0] <= w - 1 - BORDER_PX and b[1] <= h - 1 - BORDER_PX]
-        if len(keep) == len(marker_ids):
-            return quads, marker_ids, found_at
-        return quads[keep], [marker_ids[i] for i in keep], None if found_at is None else found_at[keep]
+        return [a[0] < BORDER_PX or a[1] < BORDER_PX or b[0] > w - 1 - BORDER_PX or b[1] > h - 1 - BORDER_PX
+                for a, b in zip(lo, hi)]
 
     def track(self, gray: np.ndarray, predicted: np.ndarray, marker_ids: list[int]) -> list[Detection]:
         """Markers re-found from their predicted corners (n, 4, 2 image pixels) without ArUco, all in one batch.
@@ -368,10 +359,16 @@ class MarkerDetector:
         scattered = fit.edge_rms_px().max(axis=1) > EDGE_SCATTER_PX
         limit = np.maximum(FIT_LIMIT_MIN_PX, FIT_LIMIT_REL * side)
         errs = self.square_fits_px(ideal_pts).tolist()
+        cut = self._cut_by_border(gray, quads)
         out = []
         for i, marker_id in enumerate(marker_ids):
             ideal, s, image, err = ideal_pts[i], float(sigma[i]), image_pts[i], errs[i]
             if moved[i] or scattered[i] or err > limit[i]:
+                if cut[i]:
+                    # a face the border cuts: its mend (1-2 ms a face) found nothing better for the wrists
+                    # leaving the bench scene's frame. (On the real video, not mending them lost its
+                    # reference in 2 of 870 frames; dropping every such face, checks passed or not, in 10)
+                    continue
                 # a refinement that moved but fits a square and has straight edges only has ArUco's
                 # corners to compete with; the full set of alternatives is for a corner in doubt
                 only_aruco = not scattered[i] and err <= limit[i]

@@ -499,3 +499,22 @@ def test_a_face_the_frames_border_cuts_is_not_mended():
     detector._mend = lambda g, fit, i, *a: mended.append(i)
     assert detector.refine(gray, quads, [1, 0], np.array([2.0, 2.0])) == []
     assert mended == [1]  # the face inside the frame alone
+
+
+def test_the_acquisition_leaves_a_face_the_border_cuts_until_it_is_wholly_in_view():
+    # a wrist's face on its way out or in: refining it cost 0.3-1 ms for corners its edges cannot give
+    import cv2
+    from movitd.vision.detect import MarkerDetector
+    from movitd.vision.search import Search
+    aruco = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
+    gray = np.full((972, 1296), 220, np.uint8)
+    gray[20:80, 0:60] = cv2.aruco.generateImageMarker(aruco, 1, 60)  # its white border beyond the frame
+    detector = MarkerDetector("DICT_4X4_50", {0, 1}, CAL)
+    search = Search(detector, CAL.size)
+    search.focus(10.0, 50.0, 60.0)  # a wrist that left there
+    assert detector.quads(gray)[1] == [1]  # ArUco sees it
+    assert search._acquire(gray, whole=False)[1] == []  # the acquisition waits
+    assert search._acquire(gray, whole=True)[1] == [1]  # the whole-frame search (the reference lost) does not
+    gray[:] = 220
+    gray[20:80, 8:68] = cv2.aruco.generateImageMarker(aruco, 1, 60)  # wholly in view, white border and all
+    assert search._acquire(gray, whole=False)[1] == [1]

@@ -42,7 +42,7 @@ TRACK_MIN_SIDE_PX = 20.0
 # edges' profiles lie in the blur, its corners came out 1-1.4 px off at 73-81 degrees, and the
 # bracelet fitted over it moved ~8 mm as it turned away (a speed spike, tests/test_motion.py)
 MIN_FORESHORTENING = 0.4
-BORDER_PX = 1.0  # a quad this near the frame's border is a face the border cuts (_cut_by_border)
+BORDER_PX = 1.0  # a quad this near the frame's border is a face the border cuts (cut_by_border)
 # the threshold offset (grey levels) on a frame decimated by 2 or 3: its box filter halves the noise,
 # and at the usual 10 its texture still made many contours; at 15 the acquisition's tiles of the
 # bench scenes cost 0.66x as much (101 against 152 us a call) and found the same markers, while on
@@ -227,7 +227,7 @@ class MarkerDetector:
         ideal = self._undistort(quads)
         return [Detection(marker_ids[i], quads[i], ideal[i]) for i in range(len(marker_ids))]
 
-    def _cut_by_border(self, gray: np.ndarray, quads: np.ndarray) -> list[bool]:
+    def cut_by_border(self, gray: np.ndarray, quads: np.ndarray) -> list[bool]:
         """Per quad: does it touch the frame's border? ArUco takes such a face (minDistanceToBorder 0),
         but a profile reaching past the border measures nothing there."""
         h, w = gray.shape[:2]
@@ -359,7 +359,7 @@ class MarkerDetector:
         scattered = fit.edge_rms_px().max(axis=1) > EDGE_SCATTER_PX
         limit = np.maximum(FIT_LIMIT_MIN_PX, FIT_LIMIT_REL * side)
         errs = self.square_fits_px(ideal_pts).tolist()
-        cut = self._cut_by_border(gray, quads)
+        cut = self.cut_by_border(gray, quads)
         out = []
         for i, marker_id in enumerate(marker_ids):
             ideal, s, image, err = ideal_pts[i], float(sigma[i]), image_pts[i], errs[i]

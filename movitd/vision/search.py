@@ -368,7 +368,14 @@ class Search:
                 crop = _decimate(crop, d)
             q, i = self.detector.quads(crop, perimeter, thresholds)
             if i:
-                quads.append(_to_frame(q, 1.0 / d, x0, y0))
+                q = _to_frame(q, 1.0 / d, x0, y0)
+                if not whole:
+                    # a face the frame's border cuts waits until it is wholly in view, a frame or two as
+                    # it comes in: its edges cannot be measured across the border, and refining it cost
+                    # 0.3-1 ms on the bench scene, mostly for a wrist's face on its way out
+                    keep = [k for k, cut in enumerate(self.detector.cut_by_border(gray, q)) if not cut]
+                    q, i = q[keep], [i[k] for k in keep]
+                quads.append(q)
                 ids += i
         return (np.concatenate(quads) if len(quads) > 1 else quads[0]) if ids else _NO_CORNERS, ids, float(d)
 

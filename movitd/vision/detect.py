@@ -268,7 +268,7 @@ class MarkerDetector:
             image, ideal, st = track_passes(gray, predicted, self._coarse, PREDICTED_HALFWIDTH_Q,
                                             self._max_half_px(PREDICTED_HALFWIDTH_Q), self._fine, hq,
                                             self._max_half_px(hq), 2, self.lens, self._corner_gain)
-            coarse_kept, kept, edge_rms, move, side, sigma = st.T
+            rows = st.tolist()
         else:
             fit, ideal0, image0 = self._pass(gray, predicted, self._undistort(predicted), PREDICTED_HALFWIDTH_Q,
                                              coarse=True, plane=False)
@@ -280,18 +280,22 @@ class MarkerDetector:
             move = np.sqrt(((image - image0) ** 2).sum(axis=2)).max(axis=1)
             kept, edge_rms = fit.w.sum(axis=-1).min(axis=-1), fit.edge_rms_px().max(axis=1)
             sigma = fit.corner_sigma_px(self._corner_gain)
-        ok = ((coarse_kept >= 3) & (kept >= 4) & (edge_rms <= EDGE_SCATTER_PX)
-              & (move <= TRACK_MAX_MOVE_Q * side / self._cells) & (side >= TRACK_MIN_SIDE_PX))
-        if not ok.any():
+            rows = np.stack([coarse_kept, kept, edge_rms, move, side, sigma], axis=1).tolist()
+        # per face (coarse_kept, kept, edge_rms, move, side, sigma), checked in plain floats: a dozen
+        # faces, or one a search found, cost less so than in numpy's calls (a track() of one face 59 against
+        # 87 us, of five 154 against 190)
+        move_q = TRACK_MAX_MOVE_Q / self._cells
+        ok = [r[0] >= 3 and r[1] >= 4 and r[2] <= EDGE_SCATTER_PX and r[3] <= move_q * r[4] and r[4] >= TRACK_MIN_SIDE_PX
+              for r in rows]
+        if not any(ok):
             return []
-        ok &= self.code_matches(gray, image, marker_ids)
-        good = ok.nonzero()[0].tolist()
+        good = [i for i, (o, c) in enumerate(zip(ok, self.code_matches(gray, image, marker_ids).tolist())) if o and c]
         checked = [i for i in good if marker_ids[i] in self.square_checked]
         if checked:
-            square = self.square_fits_px(ideal[checked]) <= np.maximum(FIT_LIMIT_MIN_PX, FIT_LIMIT_REL * side[checked])
-            dropped = {i for i, fits in zip(checked, square.tolist()) if not fits}
+            fits = self.square_fits_px(ideal[checked]).tolist()
+            dropped = {i for i, err in zip(checked, fits) if not err <= max(FIT_LIMIT_MIN_PX, FIT_LIMIT_REL * rows[i][4])}
             good = [i for i in good if i not in dropped]
-        sigmas = sigma.tolist()
+        sigmas = [r[5] for r in rows]
         return [Detection(marker_ids[i], image[i], ideal[i], sigmas[i]) for i in good]
 
     def code_matches(self, gray: np.ndarray, quads: np.ndarray, marker_ids: list[int]) -> np.ndarray:

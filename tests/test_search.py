@@ -518,3 +518,20 @@ def test_the_acquisition_leaves_a_face_the_border_cuts_until_it_is_wholly_in_vie
     gray[:] = 220
     gray[20:80, 8:68] = cv2.aruco.generateImageMarker(aruco, 1, 60)  # wholly in view, white border and all
     assert search._acquire(gray, whole=False)[1] == [1]
+
+
+def test_a_limbs_window_is_searched_halved_as_the_acquisition_is():
+    # a bracelet's crisp faces are found halved (at a third of the cost, full-size 0.33-0.46 ms a
+    # window on the bench scene); a reference's soft ones are not (the real video's 23 px faces)
+    import cv2
+    from movitd.vision.detect import MarkerDetector
+    from movitd.vision.search import Search
+    gray = np.full((972, 1296), 220, np.uint8)
+    gray[400:454, 600:654] = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), 1, 54)
+    search = Search(MarkerDetector("DICT_4X4_50", {0, 1}, CAL), CAL.size)
+    limb = Window(540, 340, 714, 514, 50.0, 56.0, limb=True)
+    _, ids, found_at = search._in_window(gray, limb)
+    assert ids == [1] and found_at == 2.0
+    _, ids, found_at = search._in_window(gray, Window(540, 340, 714, 514, 50.0, 56.0))
+    assert ids == [1] and found_at == 1.0
+    assert not limb.union(Window(0, 0, 10, 10, 50.0, 56.0)).limb  # merged with a reference's window: not a limb's

@@ -8,7 +8,9 @@ model projected at the predicted pose, so a bracelet face turning into view is i
 ArUco's perimeter limits set
 from the predicted face size so that texture contours are dropped early, and with the window
 scaled down where faces are large (ArUco only needs a face ~WINDOW_FACE_PX wide to find and
-identify it; the corners are then re-measured at full resolution by the edge refinement).
+identify it; the corners are then re-measured at full resolution by the edge refinement), a
+limb's halved as far as the acquisition's tiles are (its crisp faces are found so at a third of the
+cost; the real video's soft reference faces were not).
 
 Objects not being tracked are (re)acquired by a reduced full-frame search: the frame decimated
 (as far as the smallest face seen allows), cut into overlapping tiles (12 at 1296x972, as many
@@ -72,6 +74,7 @@ class Window:
     y1: int
     face_min_px: float
     face_max_px: float
+    limb: bool = False  # a bracelet's: searched halved as the acquisition's tiles are (_in_window)
 
     @property
     def area(self) -> int:
@@ -82,7 +85,8 @@ class Window:
 
     def union(self, o: "Window") -> "Window":
         return Window(min(self.x0, o.x0), min(self.y0, o.y0), max(self.x1, o.x1), max(self.y1, o.y1),
-                      min(self.face_min_px, o.face_min_px), max(self.face_max_px, o.face_max_px))
+                      min(self.face_min_px, o.face_min_px), max(self.face_max_px, o.face_max_px),
+                      self.limb and o.limb)
 
 
 @dataclass(frozen=True)
@@ -316,13 +320,17 @@ class Search:
         # a decimation by a power of two (_decimate) down to WINDOW_FACE_PX faces, keeping the smallest
         # face at MIN_SCALED_FACE_PX or more
         d = _power_of_two(min(w.face_max_px / WINDOW_FACE_PX, max(w.face_min_px, 1.0) / MIN_SCALED_FACE_PX))
+        if w.limb and thresholds == "window":
+            d = max(d, _power_of_two(min(w.face_min_px / ACQUIRE_DECIMATED_FACE_PX, ACQUIRE_MAX_DECIMATE)))
         scale = 1.0
         if d >= 2:
             scale = 1.0 / d
             crop = _decimate(crop, d)
         perimeter = (PERIMETER_RANGE[0] * 4.0 * w.face_min_px * scale,
                      PERIMETER_RANGE[1] * 4.0 * w.face_max_px * scale)
-        if thresholds == "window" and w.face_min_px * scale < SMALL_FACE_PX:
+        if w.limb and thresholds == "window" and d > 1:
+            thresholds = "decimated"
+        elif thresholds == "window" and w.face_min_px * scale < SMALL_FACE_PX:
             thresholds = "tuned"  # small faces in dim light need the 5 px pass too
         q, ids = self.detector.quads(crop, perimeter, thresholds)
         if ids:

@@ -391,8 +391,8 @@ class Search:
 class _Border:
     """The acquisition's schedule while an object is out of view: every frame the window around where
     it left, and every other frame one of the pieces of the border's band in turn too, for
-    BORDER_SEARCH_FRAMES. (The window every other frame alone found a returning wrist a frame late in
-    3 of its 7 returns at 640x480, where the sweep's 3 tiles had seen it at once.)"""
+    BORDER_SEARCH_FRAMES. (Searched only every other frame, the exit window found a returning wrist a
+    frame late in 3 of its 7 returns at 640x480, where the sweep's 3 tiles had seen it at once.)"""
 
     def __init__(self, exit_box: tuple[int, int, int, int], pieces: list[tuple[int, int, int, int]]):
         self.exit_box = exit_box

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -280,7 +280,9 @@ class Tracker:
                     self._lost.add(model.name)
                     self.search.focus(x, y, face_px if out else None)
             else:
-                windows[model.name] = w if model.name not in self._bracelet_turn else replace(w, limb=True)
+                # (a limb's searched halved: Window's own constructor, dataclasses.replace costs ~10 us)
+                windows[model.name] = w if model.name not in self._bracelet_turn else Window(
+                    w.x0, w.y0, w.x1, w.y1, w.face_min_px, w.face_max_px, True)
                 acquire = acquire or not track.found_last
         by_id = {d.id: d for d in direct}
         if windows or acquire:

@@ -264,7 +264,7 @@ class Search:
         w, h = self.size
         x, y = min(max(x, 0.0), w - 1.0), min(max(y, 0.0), h - 1.0)
         centre = [abs((x0 + x1) / 2 - x) + abs((y0 + y1) / 2 - y) for x0, y0, x1, y1 in self.tiles]
-        self._focus = int(np.argmin(centre))
+        self._focus = centre.index(min(centre))
         if face_px is not None and min(x, y, w - 1.0 - x, h - 1.0 - y) <= face_px:
             self._border = _Border.around(x, y, face_px, self.size)
 
@@ -410,12 +410,10 @@ class _Border:
         # pieces as long as the exit window is wide, overlapping by a face turned any way (one that
         # straddles a cut is wholly in one of them)
         overlap = int(1.5 * face_px)
-        pieces = []
-        for length, edge in ((w, "top"), (w, "bottom"), (h, "left"), (h, "right")):
-            count = max(1, math.ceil(length / (2 * r)))
-            for a, b in _spans(length, count, overlap):
-                pieces.append({"top": (a, 0, b, depth), "bottom": (a, h - depth, b, h),
-                               "left": (0, a, depth, b), "right": (w - depth, a, w, b)}[edge])
+        across = _spans(w, max(1, math.ceil(w / (2 * r))), overlap)
+        down = _spans(h, max(1, math.ceil(h / (2 * r))), overlap)
+        pieces = ([(a, 0, b, depth) for a, b in across] + [(a, h - depth, b, h) for a, b in across]
+                  + [(0, a, depth, b) for a, b in down] + [(w - depth, a, w, b) for a, b in down])
         return cls(exit_box, pieces)
 
     def next(self) -> list[tuple[int, int, int, int]]:

@@ -280,7 +280,7 @@ class Tracker:
                     self._lost.add(model.name)
                     self.search.focus(x, y, face_px if out else None)
             else:
-                # (a limb's searched halved: Window's own constructor, dataclasses.replace costs ~10 us)
+                # a limb's window is searched halved (Window's own constructor: dataclasses.replace costs ~10 us)
                 windows[model.name] = w if model.name not in self._bracelet_turn else Window(
                     w.x0, w.y0, w.x1, w.y1, w.face_min_px, w.face_max_px, True)
                 acquire = acquire or not track.found_last

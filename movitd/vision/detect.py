@@ -281,8 +281,8 @@ class MarkerDetector:
             kept, edge_rms = fit.w.sum(axis=-1).min(axis=-1), fit.edge_rms_px().max(axis=1)
             sigma = fit.corner_sigma_px(self._corner_gain)
             rows = np.stack([coarse_kept, kept, edge_rms, move, side, sigma], axis=1).tolist()
-        # per face (coarse_kept, kept, edge_rms, move, side, sigma), checked in plain floats: a dozen
-        # faces, or one a search found, cost less so than in numpy's calls (a track() of one face 59 against
+        # per face (coarse_kept, kept, edge_rms, move, side, sigma), checked in plain floats: for a dozen
+        # faces, or the one a search found, cheaper than numpy's calls (a track() of one face 59 against
         # 87 us, of five 154 against 190)
         move_q = TRACK_MAX_MOVE_Q / self._cells
         ok = [r[0] >= 3 and r[1] >= 4 and r[2] <= EDGE_SCATTER_PX and r[3] <= move_q * r[4] and r[4] >= TRACK_MIN_SIDE_PX

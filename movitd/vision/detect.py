@@ -363,12 +363,11 @@ class MarkerDetector:
         scattered = fit.edge_rms_px().max(axis=1) > EDGE_SCATTER_PX
         limit = np.maximum(FIT_LIMIT_MIN_PX, FIT_LIMIT_REL * side)
         errs = self.square_fits_px(ideal_pts).tolist()
-        cut = self.cut_by_border(gray, quads)
         out = []
         for i, marker_id in enumerate(marker_ids):
             ideal, s, image, err = ideal_pts[i], float(sigma[i]), image_pts[i], errs[i]
             if moved[i] or scattered[i] or err > limit[i]:
-                if cut[i]:
+                if self.cut_by_border(gray, quads[i:i + 1])[0]:
                     # a face the border cuts: its mend (1-2 ms a face) found nothing better for the wrists
                     # leaving the bench scene's frame. (On the real video, not mending them lost its
                     # reference in 2 of 870 frames; dropping every such face, checks passed or not, in 10)

@@ -272,8 +272,7 @@ class Tracker:
                     uv, _ = cv2.projectPoints(np.array([track.filter.x]), _ZERO3, _ZERO3, k, dist)
                     x, y = uv.ravel().tolist()
                     face_px = float(k[0, 0]) * self._largest_face_mm[model.name] / max(track.filter.x[2], 1.0)
-                    w_px, h_px = self.calibration.size
-                    if min(x, y, w_px - 1.0 - x, h_px - 1.0 - y) <= face_px:
+                    if self.search.left_view(x, y, face_px):
                         self._exited.add(model.name)
                     out = model.name in self._exited and all(
                         self._tracks[o.name].found_last or o.name in self._exited for o in self.markers.objects)

@@ -265,8 +265,14 @@ class Search:
         x, y = min(max(x, 0.0), w - 1.0), min(max(y, 0.0), h - 1.0)
         centre = [abs((x0 + x1) / 2 - x) + abs((y0 + y1) / 2 - y) for x0, y0, x1, y1 in self.tiles]
         self._focus = centre.index(min(centre))
-        if face_px is not None and min(x, y, w - 1.0 - x, h - 1.0 - y) <= face_px:
+        if face_px is not None and self.left_view(x, y, face_px):
             self._border = _Border.around(x, y, face_px, self.size)
+
+    def left_view(self, x: float, y: float, face_px: float) -> bool:
+        """Whether an object last at (x, y), faces face_px wide, was lost at the frame's border (within
+        a face of it, or beyond): it has left the view there."""
+        w, h = self.size
+        return min(x, y, w - 1.0 - x, h - 1.0 - y) <= face_px
 
     @property
     def on_border(self) -> bool:

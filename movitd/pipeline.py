@@ -192,6 +192,8 @@ class Tracker:
             moving = track.filter.updates >= 2  # the filter has a velocity: its pose predicts a face better than a still copy
             if len(model.faces) == 1 and not (moving and model.faces[0].id in static):
                 continue
+            if model.name in self._exited:
+                continue
             turn = self._bracelet_turn.get(model.name)
             if turn is not None and self._turn % len(self._bracelet_turn) != turn:
                 # faces turning into view are looked for on one bracelet a frame in turn (each every
@@ -240,29 +242,29 @@ class Tracker:
                 # such windows were 43 of 59, and without them the limbs came out more accurate:
                 # 2.26 mm mean instead of 2.29, the largest error on the normal scene 6.7 mm instead of 14.2)
                 continue
-            # none re-found: where the faces it showed last frame were predicted
-            around = corners_window(predicted_all[[ids.index(i) for i in expected]], FACE_WINDOW_PAD_FACES,
-                                    self.calibration.size) if expected else None
-            predicted_pose = predictions[model.name] if model.name in predictions else track.prediction(t)
-            w = None if predicted_pose is None else object_window(
-                self._outlines[model.name], predicted_pose[0], predicted_pose[1], k, dist, predicted_pose[2],
-                self.calibration.size)
-            if around is not None:
-                # none of the faces it showed last frame re-found: the window also covers where their
-                # corners were predicted (on a handheld camera's jerk the pose's prediction fell short of
-                # the reference's face on the real video, where the corners' parabola did not)
-                w = around if w is None else w.union(around)
-            unposed = self._unposed.get(model.name)
-            if w is None and unposed is not None and t - unposed[0] <= UNPOSED_MAX_NS:
-                # seen last frame without a pose (a reference not yet accepted, a face too oblique):
-                # look around where its faces were
-                w = detection_window(unposed[1], UNPOSED_PAD_FACES, self.calibration.size)
-                acquire = True
-            if w is not None and model.name in self._fruitless:
-                # a window found none of its faces since it was last seen: it has left the view or turned away
-                # (on the bench scene 7 of 16 windows were such, a wrist leaving the frame searched for
-                # four frames in a row in growing windows); the acquisition looks where it was last
-                w = None
+            w = None
+            # a window found none of its faces since it was last seen: it has left the view or turned away
+            # (on the bench scene 7 of 16 windows were such, a wrist leaving the frame searched for
+            # four frames in a row in growing windows); the acquisition looks where it was last
+            if model.name not in self._fruitless:
+                # none re-found: where the faces it showed last frame were predicted
+                around = corners_window(predicted_all[[ids.index(i) for i in expected]], FACE_WINDOW_PAD_FACES,
+                                        self.calibration.size) if expected else None
+                predicted_pose = predictions[model.name] if model.name in predictions else track.prediction(t)
+                w = None if predicted_pose is None else object_window(
+                    self._outlines[model.name], predicted_pose[0], predicted_pose[1], k, dist, predicted_pose[2],
+                    self.calibration.size, self.detector.lens)
+                if around is not None:
+                    # none of the faces it showed last frame re-found: the window also covers where their
+                    # corners were predicted (on a handheld camera's jerk the pose's prediction fell short of
+                    # the reference's face on the real video, where the corners' parabola did not)
+                    w = around if w is None else w.union(around)
+                unposed = self._unposed.get(model.name)
+                if w is None and unposed is not None and t - unposed[0] <= UNPOSED_MAX_NS:
+                    # seen last frame without a pose (a reference not yet accepted, a face too oblique):
+                    # look around where its faces were
+                    w = detection_window(unposed[1], UNPOSED_PAD_FACES, self.calibration.size)
+                    acquire = True
             if w is None:
                 acquire = True
                 if model.name not in self._lost and track.filter.started:

@@ -108,22 +108,38 @@ class Outline:
 
 
 def object_window(outline: Outline, R: np.ndarray, t: np.ndarray, camera_matrix: np.ndarray,
-                  dist_coeffs: np.ndarray, pad_mm: float, image_size: tuple[int, int]) -> Window | None:
+                  dist_coeffs: np.ndarray, pad_mm: float, image_size: tuple[int, int],
+                  lens: LensMap | None = None) -> Window | None:
     """The window around an object at pose (R, t), grown by pad_mm (at its depth) and by half a face
     on a bracelet (a face turning into view) or a quarter on a flat marker (its white border and some);
-    None when no face of it can be seen in the frame there."""
-    cam = outline.corners @ R.T + t
-    if cam[:, 2].min() <= 1.0:
-        return None
-    depth = (outline.centres @ R.T + t).tolist()
-    uv, _ = cv2.projectPoints(cam, _ZERO3, _ZERO3, camera_matrix, dist_coeffs)
+    None when no face of it can be seen in the frame there.
+
+    With `lens` and the kernel, projected as facing_faces does (two kernel calls: 14 against 60 us
+    here, projectPoints and numpy's calls)."""
+    n = len(outline.ids)
+    if _kernel_projects(lens, camera_matrix):
+        R, t = np.ascontiguousarray(R, np.float64), np.ascontiguousarray(t, np.float64)
+        uv, toward = np.empty((n, 4, 2)), np.empty(n, np.uint8)
+        _facing(outline, R, t, 0.0, camera_matrix, lens, uv, toward)  # turned toward the camera
+        turned = toward.tolist()
+        if _facing(outline, R, t, -2.0, camera_matrix, lens, uv, toward) < n:  # every face's corners
+            return None  # a face behind the camera
+        z = (outline.centres @ R[2] + t[2]).tolist()
+    else:
+        cam = outline.corners @ R.T + t
+        if cam[:, 2].min() <= 1.0:
+            return None
+        depth = (outline.centres @ R.T + t).tolist()
+        normals = (outline.normals @ R.T).tolist()
+        turned = [-(m[0] * d[0] + m[1] * d[1] + m[2] * d[2]) > 0.0 for m, d in zip(normals, depth)]
+        z = [d[2] for d in depth]
+        uv, _ = cv2.projectPoints(cam, _ZERO3, _ZERO3, camera_matrix, dist_coeffs)
     # (a bracelet's 20 corners: plain floats cost less than numpy's calls, ~40 of them here before)
-    xs, ys = uv[:, 0, 0].tolist(), uv[:, 0, 1].tolist()
     quads = uv.reshape(-1, 4, 2)
     lo, hi = quads.min(axis=1).tolist(), quads.max(axis=1).tolist()
     fx = float(camera_matrix[0, 0])
-    faces = [fx * s / d[2] for s, d in zip(outline.sizes.tolist(), depth)]
-    pad = fx * pad_mm / min(d[2] for d in depth) + (0.5 if len(faces) > 1 else 0.25) * max(faces)
+    faces = [fx * s / d for s, d in zip(outline.sizes.tolist(), z)]
+    pad = fx * pad_mm / min(z) + (0.5 if len(faces) > 1 else 0.25) * max(faces)
     w, h = image_size
     # a face is only found wholly inside the frame (ArUco needs all of it): when no face turned
     # toward the camera is predicted there, the object has left the frame and the acquisition's
@@ -131,20 +147,30 @@ def object_window(outline: Outline, R: np.ndarray, t: np.ndarray, camera_matrix:
     # a third of the windows were such, and found nothing; the motion pad, growing with every frame
     # unseen, would keep them open). Predicted within a quarter face of the border, 3 of 16 windows
     # on the bench scene were for faces then really straddling it
-    normals = (outline.normals @ R.T).tolist()
-    for n, d, a, b in zip(normals, depth, lo, hi):
-        if -(n[0] * d[0] + n[1] * d[1] + n[2] * d[2]) > 0.0 and a[0] >= 0.0 and a[1] >= 0.0 and b[0] <= w - 1 \
-                and b[1] <= h - 1:
-            break
-    else:
+    if not any(k and a[0] >= 0.0 and a[1] >= 0.0 and b[0] <= w - 1 and b[1] <= h - 1
+               for k, a, b in zip(turned, lo, hi)):
         return None
-    x0 = max(int(min(xs) - pad), 0)
-    y0 = max(int(min(ys) - pad), 0)
-    x1 = min(int(max(xs) + pad) + 1, w)
-    y1 = min(int(max(ys) + pad) + 1, h)
+    x0 = max(int(min(a[0] for a in lo) - pad), 0)
+    y0 = max(int(min(a[1] for a in lo) - pad), 0)
+    x1 = min(int(max(b[0] for b in hi) + pad) + 1, w)
+    y1 = min(int(max(b[1] for b in hi) + pad) + 1, h)
     if x1 - x0 < 8 or y1 - y0 < 8:
         return None  # outside the frame
     return Window(x0, y0, x1, y1, min(faces), max(faces))
+
+
+def _kernel_projects(lens: LensMap | None, camera_matrix: np.ndarray) -> bool:
+    """Whether the kernel's projection through the lens's table applies (no skew in the camera matrix)."""
+    return compiled is not None and lens is not None and camera_matrix[0, 1] == 0.0
+
+
+def _facing(outline: Outline, R: np.ndarray, t: np.ndarray, cos_min: float, camera_matrix: np.ndarray,
+            lens: LensMap, uv: np.ndarray, mask: np.ndarray) -> int:
+    """The kernel: which faces are turned toward the camera beyond cos_min (mask) and their corners in
+    the image (uv, those faces' only); how many."""
+    return compiled.facing(outline.centres, outline.normals, outline.corners, R, t, cos_min,
+                           lens.kc if lens.k is camera_matrix else camera_matrix.take(FOCAL_CENTRE),
+                           None if lens.identity else lens.to_image, lens.pad, float(lens.step), uv, mask)
 
 
 def facing_faces(outline: Outline, R: np.ndarray, t, camera_matrix: np.ndarray, dist_coeffs: np.ndarray,
@@ -156,13 +182,10 @@ def facing_faces(outline: Outline, R: np.ndarray, t, camera_matrix: np.ndarray, 
     corners within 0.005 px inside the frame, tests/test_search.py)."""
     t = np.ascontiguousarray(t, dtype=np.float64)
     cos_min = math.cos(math.radians(max_view_deg))
-    if compiled is not None and lens is not None and camera_matrix[0, 1] == 0.0:
+    if _kernel_projects(lens, camera_matrix):
         n = len(outline.ids)
         uv, mask = np.empty((n, 4, 2)), np.empty(n, np.uint8)
-        if not compiled.facing(outline.centres, outline.normals, outline.corners, np.ascontiguousarray(R, np.float64),
-                               t, cos_min, lens.kc if lens.k is camera_matrix else camera_matrix.take(FOCAL_CENTRE),
-                               None if lens.identity else lens.to_image,
-                               lens.pad, float(lens.step), uv, mask):
+        if not _facing(outline, np.ascontiguousarray(R, np.float64), t, cos_min, camera_matrix, lens, uv, mask):
             return [], _NO_CORNERS
         facing = [i for i, m in enumerate(mask.tolist()) if m]
         if len(facing) == n:

@@ -16,6 +16,7 @@ import numpy as np
 from .calibration import CameraCalibration
 from .camera.base import Frame
 from .records import NOT_SEEN, FrameRecord, MarkerPose, ObjectState, ReferenceState
+from .vision.appearance import Appearances
 from .vision.detect import MIN_FORESHORTENING, Detection, DetectorOptions, MarkerDetector
 from .vision.edges import quad_sides
 from .vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
@@ -88,6 +89,7 @@ class Tracker:
         self._unposed: dict[str, tuple[int, list[Detection]]] = {}  # seen last frame, but with no pose to predict from
         self.search = Search(self.detector, calibration.size, options.acquire_decimate, options.acquire_tiles)
         self._corners: dict[int, list[tuple[int, np.ndarray]]] = {}  # marker id -> its last (t, corners), oldest first
+        self._appearances = Appearances(self.detector.cells)  # faces seen once whose object has no velocity
         self._last_t: int | None = None
         self._turn = 0  # whose faces turning into view are looked for this frame (_detect)
         # each bracelet's turn in that (a reference body's faces are looked for every frame)
@@ -116,6 +118,7 @@ class Tracker:
             track.reset()
         self.search.reset()
         self._corners.clear()
+        self._appearances.clear()
         self._unposed.clear()
         self._lost.clear()
         self._exited.clear()
@@ -183,6 +186,12 @@ class Tracker:
             return self.detector.detect(image)
         k, dist = self.calibration.camera_matrix, self.calibration.dist_coeffs
         seen, predicted, static = self._predicted_corners(t, self._refind_ids) if self.options.refind else ([], None, set())
+        for j, i in enumerate(seen):
+            # seen once, of an object with no velocity: where its appearance went (vision/appearance.py)
+            if i in static and self._tracks[self._owner[i][0].name].filter.updates < 2:
+                moved = self._appearances.moved(image, self._last_t, i, predicted[j])
+                if moved is not None:
+                    predicted[j] = moved
         ids, corners = list(seen), [predicted] if seen else []
         predictions = {}  # each object's predicted pose, where one was asked for (Track.prediction: ~7 us)
         for model in self.markers.objects:
@@ -307,6 +316,9 @@ class Tracker:
                             and not any(i in by_id for i in self._outlines[name].ids)}
         if self.options.refind:  # only the re-find reads last frames' corners
             self._remember_corners(found, t)
+            # faces of objects that will have no velocity next frame (one sighting after a gap, or the first)
+            self._appearances.remember(image, t, [(d.id, d.image) for d in found if not self._tracks[
+                self._owner[d.id][0].name].alive(t)])
         if found:
             # the smallest configured face at the scale of the farthest marker found (its longest
             # side: a face seen obliquely is foreshortened across, not along, the turn)

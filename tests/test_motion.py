@@ -70,6 +70,19 @@ def test_a_track_predicts_for_a_tenth_of_a_second_then_gives_up():
     assert track.prediction(FRAME_NS + 150_000_000) is None
 
 
+def test_an_object_seen_again_after_a_gap_starts_without_a_velocity():
+    # a limb that left the view for a second: its old velocity says nothing of now, and one update
+    # over the gap would make a velocity up from the distance it moved meanwhile
+    track = Track()
+    track.seen(0, np.eye(3), (0.0, 0.0, 400.0))
+    track.seen(FRAME_NS, np.eye(3), (7.6, 0.0, 400.0))
+    assert track.filter.speed_mm_s == pytest.approx(304.0, rel=0.3)
+    back = FRAME_NS + 1_000_000_000
+    track.seen(back, np.eye(3), (-200.0, 90.0, 420.0))
+    assert track.filter.updates == 1 and track.filter.speed_mm_s is None
+    assert track.prediction(back + FRAME_NS)[1] == pytest.approx((-200.0, 90.0, 420.0))
+
+
 def _about_z(deg):
     c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

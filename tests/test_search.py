@@ -392,6 +392,31 @@ def test_the_kernels_facing_faces_are_numpys_within_the_lens_tables_accuracy(mon
     assert shown > 200
 
 
+def test_the_kernels_object_window_is_numpys(monkeypatch):
+    import cv2
+    from movitd.vision import edges, search
+    from movitd.vision.geometry import bracelet_model
+    if edges.compiled is None:
+        pytest.skip("vision/_kernels.c is not built here")
+    outline = search.Outline.of(bracelet_model("w", (1, 2, 3, 4, 5), 32))
+    lens = edges.LensMap(CAL.camera_matrix, CAL.dist_coeffs, CAL.size)
+    rng = np.random.default_rng(6)
+    windows = 0
+    for _ in range(300):
+        R = cv2.Rodrigues(rng.normal(size=3))[0]
+        t = (rng.uniform(-150, 150), rng.uniform(-120, 120), rng.uniform(300, 700))  # near enough the view
+        w = search.object_window(outline, R, t, CAL.camera_matrix, CAL.dist_coeffs, 10.0, CAL.size, lens)
+        with monkeypatch.context() as m:
+            m.setattr(search, "compiled", None)
+            w_np = search.object_window(outline, R, t, CAL.camera_matrix, CAL.dist_coeffs, 10.0, CAL.size, lens)
+        assert (w is None) == (w_np is None)
+        if w is not None:
+            windows += 1
+            assert max(abs(w.x0 - w_np.x0), abs(w.y0 - w_np.y0), abs(w.x1 - w_np.x1), abs(w.y1 - w_np.y1)) <= 1
+            assert (w.face_min_px, w.face_max_px) == pytest.approx((w_np.face_min_px, w_np.face_max_px))
+    assert windows > 150
+
+
 def test_a_configured_decimation_of_three_is_taken_as_two():
     from movitd.vision.detect import MarkerDetector
     from movitd.vision.search import Search
@@ -535,3 +560,41 @@ def test_a_limbs_window_is_searched_halved_as_the_acquisition_is():
     _, ids, found_at = search._in_window(gray, Window(540, 340, 714, 514, 50.0, 56.0))
     assert ids == [1] and found_at == 1.0
     assert not limb.union(Window(0, 0, 10, 10, 50.0, 56.0)).limb  # merged with a reference's window: not a limb's
+
+
+def test_a_wrist_back_in_view_is_re_found_the_next_frame_where_its_face_moved(monkeypatch):
+    # the bench's scene again: the left wrist comes back in at frame 17, its face moving 1-2 grid cells
+    # a frame. Seen once, its object with no velocity yet, the face is followed by its appearance
+    # (vision/appearance.py) and re-found from there: no window search for it
+    cfg = config.parse("""\
+camera: {backend: synthetic, mode: [1296, 972], fps: 40, exposure_us: 2500, gain: 6,
+         synthetic: {seed: 0, distance_mm: 375, speed_mm_s: 304}}
+markers:
+  reference: {id: 0, size_mm: 60}
+""")
+    renderer, markers = Renderer(cfg, CAL), marker_set(cfg.markers)
+    wrist = {f.id for f in next(m for m in markers.objects if m.name == "left_wrist").faces}
+
+    def refound_after_return(follow: bool) -> bool:
+        tracker = Tracker(markers, "DICT_4X4_50", CAL)
+        if not follow:
+            monkeypatch.setattr(tracker._appearances, "moved", lambda *a: None)
+        direct = []
+        track = tracker.detector.track
+        tracker.detector.track = lambda g, p, ids: direct.append(track(g, p, ids)) or direct[-1]
+        back, lost_at = None, set()
+        for frame in range(30):
+            image, _ = renderer.render(frame / 40, 2500, 6.0, t_ns=frame * FRAME_NS)
+            direct.clear()
+            record = tracker.process(Frame(image, frame, frame * FRAME_NS, 2500, 6.0))
+            if back is not None:
+                # the first track() of a frame is the re-find of last frame's faces
+                return bool(direct) and any(d.id in wrist for d in direct[0]) and record.limbs["left_wrist"].valid
+            if frame > 5 and "left_wrist" not in tracker._lost and frame - 1 in lost_at:
+                back = frame
+            if "left_wrist" in tracker._lost:
+                lost_at.add(frame)
+        raise AssertionError("the left wrist leaves the view and comes back in this scene")
+
+    assert refound_after_return(follow=True)
+    assert not refound_after_return(follow=False)  # left where it was, the re-find misses it

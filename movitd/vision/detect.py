@@ -227,6 +227,11 @@ class MarkerDetector:
         ideal = self._undistort(quads)
         return [Detection(marker_ids[i], quads[i], ideal[i]) for i in range(len(marker_ids))]
 
+    @property
+    def cells(self) -> int:
+        """Grid cells across a face's black square (6 for MoViT's 4x4 code)."""
+        return self._cells
+
     def cut_by_border(self, gray: np.ndarray, quads: np.ndarray) -> list[bool]:
         """Per quad: does it touch the frame's border? ArUco takes such a face (minDistanceToBorder 0),
         but a profile reaching past the border measures nothing there."""

@@ -132,6 +132,10 @@ class Track:
     def seen(self, t_ns: int, R, t) -> None:
         f = self.filter
         t = t.tolist() if hasattr(t, "tolist") else [float(x) for x in t]  # plain floats from here on
+        if f.t_ns is not None and t_ns - f.t_ns > COAST_NS:
+            # back after a gap (a limb that left the view for a second): the velocity it had then says
+            # nothing of now, and one update over the gap would make it up from the distance moved
+            f.reset()
         if f.updates >= 2 and t_ns > f.t_ns:
             p = f.predict(t_ns)
             e2 = (t[0] - p[0]) ** 2 + (t[1] - p[1]) ** 2 + (t[2] - p[2]) ** 2

@@ -240,6 +240,7 @@ class Tracker:
         got = {d.id for d in direct}
         windows: dict[str, Window] = {}
         acquire = False
+        lost_now = False  # an object lost this frame (its exit is this frame's extra work)
         for model in self.markers.objects:
             track = self._tracks[model.name]
             # faces seen last frame and still findable (square enough, detect.MIN_FORESHORTENING, and inside)
@@ -289,6 +290,7 @@ class Tracker:
                         self._tracks[o.name].found_last or o.name in self._exited for o in self.markers.objects)
                     self._lost.add(model.name)
                     self.search.focus(x, y, face_px if out else None)
+                    lost_now = True
             else:
                 # a limb's window is searched halved (Window's own constructor: dataclasses.replace costs ~10 us)
                 windows[model.name] = w if model.name not in self._bracelet_turn else Window(
@@ -301,8 +303,10 @@ class Tracker:
             # the real video's reference out of the window its motion predicted, frames 92-93)
             ref_lost = (not self._tracks[self.markers.reference.name].found_last
                         and not any(i in got for i in self.markers.reference.ids))
+            # a frame with windows to search, or an object to give up, has no time to spare for the
+            # border's band (Search.next_boxes): its piece waits a frame
             for d in self.search.find(image, list(windows.values()), acquire, whole=ref_lost or not windows and not direct,
-                                      known=got):
+                                      known=got, spare=not lost_now):
                 by_id.setdefault(d.id, d)
         ref = self.markers.reference
         ref_window = windows.get(ref.name)

@@ -459,6 +459,35 @@ def test_an_object_lost_at_the_border_is_looked_for_on_the_border_alone_for_a_wh
     assert not search.on_border and search.next_boxes() == [search.tiles[search._focus]]
 
 
+def test_the_borders_piece_waits_for_a_frame_with_time_to_spare():
+    # a frame with a window, an object just given up, or a face found in the exit's box already has
+    # its extra work: the band's piece due is searched next frame, none skipped
+    import cv2
+    from movitd.vision.detect import MarkerDetector
+    from movitd.vision.search import Search
+    w, h = CAL.size
+    detector = MarkerDetector("DICT_4X4_50", {0, 1}, CAL)
+    search = Search(detector, CAL.size)
+    search.focus(w - 20.0, 15.0, 50.0)
+    pieces = list(search._border.pieces)
+    assert search.next_boxes(spare=False) == [search._border.exit_box]
+    assert search.next_boxes()[1:] == [pieces[0]]  # the piece that was due
+    assert len(search.next_boxes()) == 1 and search.next_boxes()[1:] == [pieces[1]]
+    # the exit's box finds a face: the piece due is left for the next frame
+    gray = np.full((h, w), 220, np.uint8)
+    gray[20:80, w - 90:w - 30] = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), 1, 60)
+    searched = []
+    quads = detector.quads
+    detector.quads = lambda crop, *a: searched.append(crop.shape) or quads(crop, *a)
+    search.next_boxes()  # (the exit's box alone)
+    assert search._acquire(gray, whole=False)[1] == [1] and len(searched) == 1
+    gray[:] = 220
+    searched.clear()
+    assert search._acquire(gray, whole=False)[1] == [] and len(searched) == 2  # the exit's box and pieces[2]
+    assert search.next_boxes()[1:] == []
+    assert search.next_boxes()[1:] == [pieces[3]]
+
+
 def test_an_object_lost_inside_the_frame_is_looked_for_by_the_sweep():
     from movitd.vision.detect import MarkerDetector
     from movitd.vision.search import Search
@@ -486,9 +515,9 @@ markers:
     boxes = []
     next_boxes = tracker.search.next_boxes
 
-    def spy(whole=False):
+    def spy(whole=False, spare=True):
         boxes.append((frame, tracker.search.on_border, whole))
-        return next_boxes(whole)
+        return next_boxes(whole, spare)
 
     tracker.search.next_boxes = spy
     out = back = None

@@ -303,10 +303,11 @@ class Search:
         return self._border is not None
 
     def find(self, gray: np.ndarray, windows: list[Window], acquire: bool, whole: bool = False,
-             known: set[int] | frozenset[int] = frozenset()) -> list[Detection]:
+             known: set[int] | frozenset[int] = frozenset(), spare: bool = True) -> list[Detection]:
         """Markers in the windows, plus one acquisition tile when `acquire` (the whole decimated frame
         when `whole`: nothing is tracked, so there is no window to pay for). Markers in `known`
-        (found already this frame) are not refined again."""
+        (found already this frame) are not refined again. `spare`: the frame has time to spare for
+        the border's next piece (see next_boxes)."""
         quads: list[np.ndarray] = []
         ids: list[int] = []
         grow: list[float] = []
@@ -317,7 +318,7 @@ class Search:
             ids += [i[k] for k in keep]
             grow += [g] * len(keep)
         if acquire:
-            q, i, g = self._acquire(gray, whole)
+            q, i, g = self._acquire(gray, whole, spare and not windows)
             seen = set(ids) | set(known)
             keep = [k for k, marker_id in enumerate(i) if marker_id not in seen]
             quads.append(q[keep])
@@ -366,14 +367,15 @@ class Search:
             q = _to_frame(q, scale, w.x0, w.y0)
         return q, ids, 1.0 / scale
 
-    def next_boxes(self, whole: bool = False) -> list[tuple[int, int, int, int]]:
+    def next_boxes(self, whole: bool = False, spare: bool = True) -> list[tuple[int, int, int, int]]:
         """Where the acquisition looks this frame (x0, y0, x1, y1 each), and on to the next: the whole
         frame; while an object is out of view, around where it left and every other frame a piece of
-        the border too; or the sweep's next tile (every other one the focus's)."""
+        the border too (not on a frame without time to spare: `spare` False, the piece waits for the
+        next frame); or the sweep's next tile (every other one the focus's)."""
         if whole:
             return [(0, 0, self.size[0], self.size[1])]
         if self._border is not None:
-            boxes = self._border.next()
+            boxes = self._border.next(spare)
             if self._border.left == 0:
                 self._border = None  # not back through the border: the sweep, every other tile the exit's
             return boxes
@@ -385,9 +387,10 @@ class Search:
         self._on_focus = True
         return [box]
 
-    def _acquire(self, gray: np.ndarray, whole: bool) -> tuple[np.ndarray, list[int], float]:
+    def _acquire(self, gray: np.ndarray, whole: bool, spare: bool = True) -> tuple[np.ndarray, list[int], float]:
         """One tile of the decimated frame (the next call takes the next tile), all of it, or the
-        border's boxes (next_boxes)."""
+        border's boxes (next_boxes; once the exit's box has found a face, the piece waits for the next
+        frame: the face's refine and its object's pose from scratch are this frame's spare time)."""
         d = self.decimate
         if self.smallest_face_px is not None:
             # halved while the smallest face seen stays ACQUIRE_DECIMATED_FACE_PX wide at half size
@@ -399,7 +402,11 @@ class Search:
         # a box-filtered image allows (detect.DECIMATED_THRESHOLD_OFFSET)
         thresholds = "tuned" if d == 1 else "window" if whole else "decimated"
         quads, ids = [], []
-        for x0, y0, x1, y1 in self.next_boxes(whole):
+        border = self._border
+        for x0, y0, x1, y1 in self.next_boxes(whole, spare):
+            if ids and border is not None:
+                border.postpone()
+                break
             crop = gray[y0:y1, x0:x1]
             if d > 1:
                 crop = _decimate(crop, d)
@@ -445,14 +452,23 @@ class _Border:
                   + [(0, a, depth, b) for a, b in down] + [(w - depth, a, w, b) for a, b in down])
         return cls(exit_box, pieces)
 
-    def next(self) -> list[tuple[int, int, int, int]]:
+    def next(self, spare: bool = True) -> list[tuple[int, int, int, int]]:
+        """This frame's boxes; without time to spare, the exit's alone, and the piece due comes next frame."""
         self.left -= 1
+        if not spare:
+            return [self.exit_box]
         self._with_piece = not self._with_piece
         if not self._with_piece:
             return [self.exit_box]
         box = self.pieces[self._piece]
         self._piece = (self._piece + 1) % len(self.pieces)
         return [self.exit_box, box]
+
+    def postpone(self) -> None:
+        """The piece next() just gave was not searched: it comes next frame."""
+        if self._with_piece:
+            self._piece = (self._piece - 1) % len(self.pieces)
+            self._with_piece = False
 
 
 _ZERO3 = np.zeros(3)

@@ -10,7 +10,6 @@ import math
 import time
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from .calibration import CameraCalibration
@@ -35,7 +34,6 @@ FACE_WINDOW_PAD_FACES = 0.75  # a face not re-found is searched this many face s
 FACING_DEG = 70.0  # a tracked bracelet's faces turned this far toward the camera are re-found from its predicted pose
 
 
-_ZERO3 = np.zeros(3)
 
 
 class FrameSizeError(ValueError):
@@ -281,8 +279,7 @@ class Tracker:
                     # just lost: every other acquisition looks where it was last (Search.focus); lost
                     # at the border, it left the view, and when every object not tracked did (one never
                     # found yet may be anywhere), only the border is searched for a while
-                    uv, _ = cv2.projectPoints(np.array([track.filter.x]), _ZERO3, _ZERO3, k, dist)
-                    x, y = uv.ravel().tolist()
+                    x, y = self._image_point(track.filter.x)
                     face_px = float(k[0, 0]) * self._largest_face_mm[model.name] / max(track.filter.x[2], 1.0)
                     if self.search.left_view(x, y, face_px):
                         self._exited.add(model.name)
@@ -334,6 +331,16 @@ class Tracker:
         else:
             self._edge_on = set()
         return found
+
+    def _image_point(self, p: list[float]) -> tuple[float, float]:
+        """Where a camera-frame point (mm) is in the image: through the lens's table (cv2.projectPoints
+        costs ~8 us a call for one point, the table ~3)."""
+        k = self.calibration.camera_matrix
+        z = max(p[2], 1.0)
+        u = float(k[0, 0]) * p[0] / z + float(k[0, 1]) * p[1] / z + float(k[0, 2])
+        v = float(k[1, 1]) * p[1] / z + float(k[1, 2])
+        x, y = self.detector.lens.distort(np.array([u, v])).tolist()
+        return x, y
 
     def _predicted_corners(self, t: int, among: set[int] | frozenset[int]) -> tuple[list[int], np.ndarray, set[int]]:
         """Faces seen in the last frame and where their corners will be now, and those of them with no

@@ -11,6 +11,8 @@ a face) finds where it went, and the re-find starts from there.
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
@@ -26,7 +28,8 @@ class Appearances:
 
     def __init__(self, cells: int):
         self.cells = cells  # grid cells across a face's black square
-        self._seen: dict[int, tuple[int, int, int, int, np.ndarray]] = {}  # marker id -> (t, x0, y0, d, decimated by d)
+        # marker id -> (t, x0, y0, d, its pixels decimated by d, how far to look for it in pixels)
+        self._seen: dict[int, tuple[int, int, int, int, np.ndarray, int]] = {}
 
     def clear(self) -> None:
         self._seen.clear()
@@ -36,13 +39,15 @@ class Appearances:
         self._seen = {}
         h, w = gray.shape[:2]
         for marker_id, corners in faces:
-            (x0, y0), (x1, y1) = corners.min(axis=0).tolist(), corners.max(axis=0).tolist()
-            d = _power_of_two(max(x1 - x0, y1 - y0) / (self.cells * MATCH_CELL_PX))
+            c = corners.tolist()  # (four corners: plain floats cost less than numpy's calls)
+            side = max(math.hypot(c[k][0] - c[k - 1][0], c[k][1] - c[k - 1][1]) for k in range(4))
+            d = _power_of_two(side / (self.cells * MATCH_CELL_PX))
             # on multiples of d, so that the template and the search region share a grid
-            x0, y0 = max(int(x0) // d * d, 0), max(int(y0) // d * d, 0)
-            x1, y1 = min(int(x1) + 2, w), min(int(y1) + 2, h)
+            x0, y0 = max(int(min(p[0] for p in c)) // d * d, 0), max(int(min(p[1] for p in c)) // d * d, 0)
+            x1, y1 = min(int(max(p[0] for p in c)) + 2, w), min(int(max(p[1] for p in c)) + 2, h)
             if x1 - x0 >= 4 * d and y1 - y0 >= 4 * d:
-                self._seen[marker_id] = (t, x0, y0, d, _decimate(gray[y0:y1, x0:x1], d))
+                reach = int(MATCH_REACH_CELLS * side / self.cells) // d * d + d
+                self._seen[marker_id] = (t, x0, y0, d, _decimate(gray[y0:y1, x0:x1], d), reach)
 
     def moved(self, gray: np.ndarray, t_last: int, marker_id: int, corners: np.ndarray) -> np.ndarray | None:
         """The face's corners (4, 2) at t_last moved to where its appearance is in `gray`, or None
@@ -50,9 +55,7 @@ class Appearances:
         seen = self._seen.get(marker_id)
         if seen is None or seen[0] != t_last:
             return None
-        _, x0, y0, d, template = seen
-        side = float(np.sqrt(((corners - corners[[1, 2, 3, 0]]) ** 2).sum(axis=1)).max())
-        reach = int(MATCH_REACH_CELLS * side / self.cells) // d * d + d
+        _, x0, y0, d, template, reach = seen
         h, w = gray.shape[:2]
         th, tw = template.shape
         rx0, ry0 = max(x0 - reach, 0), max(y0 - reach, 0)

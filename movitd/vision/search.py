@@ -27,6 +27,7 @@ is searched every frame. Nothing of this runs while every configured object is t
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -430,9 +431,10 @@ class _Border:
     BORDER_SEARCH_FRAMES. (Searched only every other frame, the exit window found a returning wrist a
     frame late in 3 of its 7 returns at 640x480, where the sweep's 3 tiles had seen it at once.)"""
 
-    def __init__(self, exit_box: tuple[int, int, int, int], pieces: list[tuple[int, int, int, int]]):
+    def __init__(self, exit_box: tuple[int, int, int, int], face_px: float, size: tuple[int, int]):
         self.exit_box = exit_box
-        self.pieces = pieces
+        self.face_px = face_px
+        self.size = size
         self.left = BORDER_SEARCH_FRAMES
         self._piece = 0
         self._with_piece = False
@@ -441,16 +443,21 @@ class _Border:
     def around(cls, x: float, y: float, face_px: float, size: tuple[int, int]) -> "_Border":
         w, h = size
         r = BORDER_EXIT_FACES * face_px
-        exit_box = (max(int(x - r), 0), max(int(y - r), 0), min(int(x + r) + 1, w), min(int(y + r) + 1, h))
+        return cls((max(int(x - r), 0), max(int(y - r), 0), min(int(x + r) + 1, w), min(int(y + r) + 1, h)), face_px, size)
+
+    @functools.cached_property
+    def pieces(self) -> list[tuple[int, int, int, int]]:
+        """The band along the four edges, BORDER_DEPTH_FACES deep, in pieces as long as the exit's box is
+        wide, overlapping by a face turned any way (one that straddles a cut is wholly in one of them).
+        Built when first asked for: the frame the object is given up has no piece (it has no time to spare)."""
+        (w, h), face_px = self.size, self.face_px
+        r = BORDER_EXIT_FACES * face_px
         depth = min(max(int(BORDER_DEPTH_FACES * face_px), 16), h // 2, w // 2)
-        # pieces as long as the exit window is wide, overlapping by a face turned any way (one that
-        # straddles a cut is wholly in one of them)
         overlap = int(1.5 * face_px)
         across = _spans(w, max(1, math.ceil(w / (2 * r))), overlap)
         down = _spans(h, max(1, math.ceil(h / (2 * r))), overlap)
-        pieces = ([(a, 0, b, depth) for a, b in across] + [(a, h - depth, b, h) for a, b in across]
-                  + [(0, a, depth, b) for a, b in down] + [(w - depth, a, w, b) for a, b in down])
-        return cls(exit_box, pieces)
+        return ([(a, 0, b, depth) for a, b in across] + [(a, h - depth, b, h) for a, b in across]
+                + [(0, a, depth, b) for a, b in down] + [(w - depth, a, w, b) for a, b in down])
 
     def next(self, spare: bool = True) -> list[tuple[int, int, int, int]]:
         """This frame's boxes; without time to spare, the exit's alone, and the piece due comes next frame."""

@@ -227,14 +227,23 @@ class Tracker:
         # the frame (ArUco needs the whole face inside; on the bench scene whose wrists leave the
         # frame half the windows were for such faces)
         unfindable = set()
+        beyond = set()  # of them those predicted more than a grid cell outside: on the bench scene none of 263 was re-found
         if ids:
             w, h = self.calibration.size
             # (a dozen faces: plain floats cost less than numpy's calls)
             lo, hi = predicted_all.min(axis=1).tolist(), predicted_all.max(axis=1).tolist()
-            unfindable = {ids[i] for i, s in enumerate(quad_sides(predicted_all).tolist())
-                          if lo[i][0] < 0.0 or lo[i][1] < 0.0 or hi[i][0] > w - 1.0 or hi[i][1] > h - 1.0
-                          or not min(s) >= MIN_FORESHORTENING * max(s)}
-        direct = self.detector.track(image, predicted_all, ids) if ids else []
+            cells = self.detector.cells
+            for i, s in enumerate(quad_sides(predicted_all).tolist()):
+                over = max(-lo[i][0], -lo[i][1], hi[i][0] - (w - 1.0), hi[i][1] - (h - 1.0))
+                if over > 0.0 or not min(s) >= MIN_FORESHORTENING * max(s):
+                    unfindable.add(ids[i])
+                    if over * cells > max(s):
+                        beyond.add(i)
+        if beyond:
+            keep = [i for i in range(len(ids)) if i not in beyond]
+            direct = self.detector.track(image, predicted_all[keep], [ids[i] for i in keep]) if keep else []
+        else:
+            direct = self.detector.track(image, predicted_all, ids) if ids else []
         got = {d.id for d in direct}
         windows: dict[str, Window] = {}
         acquire = False

@@ -337,15 +337,19 @@ def test_no_window_is_searched_for_a_face_predicted_partly_outside_the_frame(mon
     tracker = Tracker(markers, "DICT_4X4_50", CAL)
     w, h = CAL.size
     partly_outside = lambda quads: bool(((quads < 0) | (quads > (w - 1, h - 1))).any())
-    windowed, predicted_out = [], 0
+    # more than a grid cell (a sixth of the black square) outside: no edge of it is left to re-find
+    side = lambda q: float(np.linalg.norm(q - np.roll(q, 1, axis=0), axis=1).max())
+    beyond = lambda q: max(-q.min(axis=0).min(), (q.max(axis=0) - (w - 1, h - 1)).max()) > side(q) / 6
+    windowed, predicted_out, predicted_beyond = [], 0, 0
     corners_window = pipeline.corners_window
     monkeypatch.setattr(pipeline, "corners_window",
                         lambda quads, *a: (windowed.append(partly_outside(quads)), corners_window(quads, *a))[1])
     track = tracker.detector.track
 
     def spy(gray, predicted, ids, *a):
-        nonlocal predicted_out
+        nonlocal predicted_out, predicted_beyond
         predicted_out += sum(partly_outside(q) for q in predicted)
+        predicted_beyond += sum(beyond(q) for q in predicted)
         return track(gray, predicted, ids, *a)
 
     tracker.detector.track = spy
@@ -354,7 +358,8 @@ def test_no_window_is_searched_for_a_face_predicted_partly_outside_the_frame(mon
         shifted = np.full_like(image, 128)
         shifted[:, :w - 12 * i] = image[:, 12 * i:]
         tracker.process(Frame(shifted, i, i * FRAME_NS, 4000, 2.0))
-    assert predicted_out >= 5  # faces were predicted across the border
+    assert predicted_out >= 5  # faces were predicted across the border and re-found while they may be
+    assert predicted_beyond == 0  # but not once they are past it
     assert not any(windowed)
 
 

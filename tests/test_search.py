@@ -26,6 +26,17 @@ def scene(seed=0, background="clean"):
     return Renderer(cfg, CAL), marker_set(cfg.markers)
 
 
+def bench_scene():
+    """bench/bench_speed.py's scene, seed 0: the camera close enough that the wrists swing out of view."""
+    cfg = config.parse("""\
+camera: {backend: synthetic, mode: [1296, 972], fps: 40, exposure_us: 2500, gain: 6,
+         synthetic: {seed: 0, distance_mm: 375, speed_mm_s: 304}}
+markers:
+  reference: {id: 0, size_mm: 60}
+""")
+    return Renderer(cfg, CAL), marker_set(cfg.markers)
+
+
 def inside(w: Window, corners: np.ndarray) -> bool:
     return bool(np.all(corners[:, 0] >= w.x0) and np.all(corners[:, 0] < w.x1)
                 and np.all(corners[:, 1] >= w.y0) and np.all(corners[:, 1] < w.y1))
@@ -373,23 +384,39 @@ def test_a_window_cut_to_a_sliver_by_the_frame_edge_finds_nothing_and_loses_no_f
     assert search.find(gray, [Window(1295, 0, 1296, 600, 30.0, 30.0)], acquire=False) == []
 
 
-def test_the_kernels_facing_faces_are_numpys_within_the_lens_tables_accuracy(monkeypatch):
-    import cv2
+def _bracelet_outline_and_lens():
     from movitd.vision import edges, search
     from movitd.vision.geometry import bracelet_model
     if edges.compiled is None:
         pytest.skip("vision/_kernels.c is not built here")
-    outline = search.Outline.of(bracelet_model("w", (1, 2, 3, 4, 5), 32))
-    lens = edges.LensMap(CAL.camera_matrix, CAL.dist_coeffs, CAL.size)
-    rng = np.random.default_rng(5)
-    shown = 0
-    for _ in range(200):
+    return search.Outline.of(bracelet_model("w", (1, 2, 3, 4, 5), 32)), edges.LensMap(CAL.camera_matrix, CAL.dist_coeffs, CAL.size)
+
+
+def _random_poses(seed: int, count: int, x_mm: float, y_mm: float):
+    """count random (R, t): any rotation, 300-700 mm away, within x_mm, y_mm of the optical axis."""
+    import cv2
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
         R = cv2.Rodrigues(rng.normal(size=3))[0]
-        t = np.array([rng.uniform(-250, 250), rng.uniform(-180, 180), rng.uniform(300, 700)])
-        ids, uv = search.facing_faces(outline, R, t, CAL.camera_matrix, CAL.dist_coeffs, 70.0, lens)
-        with monkeypatch.context() as m:
-            m.setattr(search, "compiled", None)
-            ids_np, uv_np = search.facing_faces(outline, R, t, CAL.camera_matrix, CAL.dist_coeffs, 70.0, lens)
+        yield R, np.array([rng.uniform(-x_mm, x_mm), rng.uniform(-y_mm, y_mm), rng.uniform(300, 700)])
+
+
+def _kernel_and_numpy(monkeypatch, fn, *args):
+    """fn(*args) with the kernel, and without it."""
+    from movitd.vision import search
+    out = fn(*args)
+    with monkeypatch.context() as m:
+        m.setattr(search, "compiled", None)
+        return out, fn(*args)
+
+
+def test_the_kernels_facing_faces_are_numpys_within_the_lens_tables_accuracy(monkeypatch):
+    from movitd.vision import search
+    outline, lens = _bracelet_outline_and_lens()
+    shown = 0
+    for R, t in _random_poses(5, 200, 250, 180):
+        (ids, uv), (ids_np, uv_np) = _kernel_and_numpy(monkeypatch, search.facing_faces, outline, R, t,
+                                                       CAL.camera_matrix, CAL.dist_coeffs, 70.0, lens)
         assert ids == ids_np
         inside = ((uv_np >= 0) & (uv_np < CAL.size)).all(axis=(1, 2))
         assert np.abs(uv - uv_np)[inside].max(initial=0.0) < 0.005
@@ -398,22 +425,12 @@ def test_the_kernels_facing_faces_are_numpys_within_the_lens_tables_accuracy(mon
 
 
 def test_the_kernels_object_window_is_numpys(monkeypatch):
-    import cv2
-    from movitd.vision import edges, search
-    from movitd.vision.geometry import bracelet_model
-    if edges.compiled is None:
-        pytest.skip("vision/_kernels.c is not built here")
-    outline = search.Outline.of(bracelet_model("w", (1, 2, 3, 4, 5), 32))
-    lens = edges.LensMap(CAL.camera_matrix, CAL.dist_coeffs, CAL.size)
-    rng = np.random.default_rng(6)
+    from movitd.vision import search
+    outline, lens = _bracelet_outline_and_lens()
     windows = 0
-    for _ in range(300):
-        R = cv2.Rodrigues(rng.normal(size=3))[0]
-        t = (rng.uniform(-150, 150), rng.uniform(-120, 120), rng.uniform(300, 700))  # near enough the view
-        w = search.object_window(outline, R, t, CAL.camera_matrix, CAL.dist_coeffs, 10.0, CAL.size, lens)
-        with monkeypatch.context() as m:
-            m.setattr(search, "compiled", None)
-            w_np = search.object_window(outline, R, t, CAL.camera_matrix, CAL.dist_coeffs, 10.0, CAL.size, lens)
+    for R, t in _random_poses(6, 300, 150, 120):  # near enough the view that most have a window
+        w, w_np = _kernel_and_numpy(monkeypatch, search.object_window, outline, R, t, CAL.camera_matrix,
+                                    CAL.dist_coeffs, 10.0, CAL.size, lens)
         assert (w is None) == (w_np is None)
         if w is not None:
             windows += 1
@@ -509,13 +526,7 @@ def test_a_wrist_that_swings_out_of_view_is_searched_for_on_the_border_and_found
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
     from bench_tracking import visible_objects
 
-    cfg = config.parse("""\
-camera: {backend: synthetic, mode: [1296, 972], fps: 40, exposure_us: 2500, gain: 6,
-         synthetic: {seed: 0, distance_mm: 375, speed_mm_s: 304}}
-markers:
-  reference: {id: 0, size_mm: 60}
-""")
-    renderer, markers = Renderer(cfg, CAL), marker_set(cfg.markers)
+    renderer, markers = bench_scene()
     tracker = Tracker(markers, "DICT_4X4_50", CAL)
     boxes = []
     next_boxes = tracker.search.next_boxes
@@ -600,13 +611,7 @@ def test_a_wrist_back_in_view_is_re_found_the_next_frame_where_its_face_moved(mo
     # the bench's scene again: the left wrist comes back in at frame 17, its face moving 1-2 grid cells
     # a frame. Seen once, its object with no velocity yet, the face is followed by its appearance
     # (vision/appearance.py) and re-found from there: no window search for it
-    cfg = config.parse("""\
-camera: {backend: synthetic, mode: [1296, 972], fps: 40, exposure_us: 2500, gain: 6,
-         synthetic: {seed: 0, distance_mm: 375, speed_mm_s: 304}}
-markers:
-  reference: {id: 0, size_mm: 60}
-""")
-    renderer, markers = Renderer(cfg, CAL), marker_set(cfg.markers)
+    renderer, markers = bench_scene()
     wrist = {f.id for f in next(m for m in markers.objects if m.name == "left_wrist").faces}
 
     def refound_after_return(follow: bool) -> bool:

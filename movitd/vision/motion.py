@@ -86,11 +86,11 @@ class ConstantVelocity:
         pvv = self.pvv + q * dt
         s = pxx + r
         kx, kv = pxx / s, pxv / s
-        for i in range(3):
-            xp = self.x[i] + self.v[i] * dt
-            innovation = float(position[i]) - xp
-            self.x[i] = xp + kx * innovation
-            self.v[i] = self.v[i] + kv * innovation
+        (x0, x1, x2), (v0, v1, v2) = self.x, self.v  # (three axes written out: a loop's indexing costs more here)
+        p0, p1, p2 = x0 + v0 * dt, x1 + v1 * dt, x2 + v2 * dt
+        i0, i1, i2 = float(position[0]) - p0, float(position[1]) - p1, float(position[2]) - p2
+        self.x = [p0 + kx * i0, p1 + kx * i1, p2 + kx * i2]
+        self.v = [v0 + kv * i0, v1 + kv * i1, v2 + kv * i2]
         self.pxx, self.pxv, self.pvv = (1.0 - kx) * pxx, (1.0 - kx) * pxv, pvv - kv * pxv
         self.t_ns = t_ns
         self.updates += 1

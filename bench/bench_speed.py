@@ -23,6 +23,8 @@ measured here: there is no Pi on this machine).
     taskset -c 0 python3 bench/bench_speed.py [--seeds 2] [--frames 120] [--gain 6] [--exposure-us 2500] [--repeat 3]
 
 The script also pins itself to one core (sched_setaffinity) and sets cv2.setNumThreads(1).
+The frames it holds are left out of the garbage collector's scans (gc.freeze), as the daemon leaves
+out what its start-up made; `--no-freeze` keeps them in.
 Cost is the tracking thread's CPU time (time.thread_time): on a machine shared with other work,
 wall time also counts the time the core spent on someone else. The frames are rendered first and
 each method then runs over all of them in turn (interleaved per frame, the prototype's full-frame
@@ -34,6 +36,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import cProfile
+import gc
 import os
 import pstats
 import sys
@@ -116,7 +119,8 @@ def frames(renderer: Renderer, n: int, exposure_us: int, gain: float, hidden: tu
 
 
 def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, exposure_us: int,
-                      distances: list[float], repeat: int = 1) -> tuple[dict[str, Score], dict[str, list[float]], dict[str, float]]:
+                      distances: list[float], repeat: int = 1,
+                      freeze: bool = True) -> tuple[dict[str, Score], dict[str, list[float]], dict[str, float]]:
     scores = {m: Score() for m in METHODS}
     ms = {m: [] for m in METHODS}
     calls = {m: 0.0 for m in METHODS}
@@ -128,6 +132,11 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
         # set does not evict another's from the caches between frames, as it would not on the robot
         recorded = [(frame, truth, visible_objects(renderer, markers, truth, cal.size))
                     for frame, truth in frames(renderer, n, exposure_us, gain)]
+        if freeze:
+            # what is here now the collector no longer scans, as the daemon leaves out what its start-up
+            # made (service.py): the frames held here are this bench's, and with them scanned a full
+            # collection lands on some frame's time (p95 ~10 % higher at 1296x972)
+            gc.freeze()
         for m, tracker in trackers.items():
             # --repeat: more passes, each with a fresh tracker; a frame's cost is its least over them
             # (what the machine's other work added is gone; the work itself is the same every pass)
@@ -149,6 +158,7 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
             if m == "movitd":
                 kinds += search_kinds(scene(seed, size, gain, exposure_us, distances[seed % len(distances)])[4][m],
                                       [frame for frame, _, _ in recorded])
+        gc.unfreeze()
         # Python-level calls per frame: a second pass over the same frames under cProfile
         for m in METHODS:
             tracker = scene(seed, size, gain, exposure_us, distances[seed % len(distances)])[4][m]
@@ -281,6 +291,8 @@ def main() -> None:
     ap.add_argument("--distances", default="375,450")
     ap.add_argument("--repeat", type=int, default=1,
                     help="passes per method over the same frames; each frame's cost is its least (a noisy machine)")
+    ap.add_argument("--no-freeze", action="store_true",
+                    help="the collector also scans the frames this bench holds (the daemon never has them)")
     a = ap.parse_args()
     one_core()
     distances = [float(d) for d in a.distances.split(",")]
@@ -290,6 +302,7 @@ def main() -> None:
     print(f"one core (cv2 threads {cv2.getNumThreads()}, affinity {sorted(os.sched_getaffinity(0))}), "
           f"cluttered scene, gain {a.gain}, exposure {a.exposure_us} us, {a.seeds} seeds x {a.frames} frames"
           f"{f', least of {a.repeat} passes a frame' if a.repeat > 1 else ''}, "
+          f"{'the held frames scanned by the collector' if a.no_freeze else 'the held frames left out of the collector (gc.freeze)'}, "
           f"reference at {a.distances} mm")
     print("| size     | method    | p50 ms | p95 ms | mean mm | p95 mm | tracked % | outliers % | calls/frame |")
     print("|----------|-----------|--------|--------|---------|--------|-----------|------------|-------------|")
@@ -298,7 +311,7 @@ def main() -> None:
     by_kind: dict = {}
     for size in ((1296, 972), (640, 480)):
         scores, ms, calls, stages, kinds = accuracy_and_cost(a.seeds, a.frames, size, a.gain, a.exposure_us,
-                                                             distances, a.repeat)
+                                                             distances, a.repeat, not a.no_freeze)
         shares[size] = stages
         by_kind[size] = kinds, ms["movitd"]
         for m in METHODS:

@@ -11,6 +11,7 @@ running session to check the config file again, and only a config that passes ev
 
 from __future__ import annotations
 
+import gc
 import logging
 import queue
 import time
@@ -200,6 +201,10 @@ class Service:
         self.capture.start()
         exit_code = 0
         last_status = last_frame = time.monotonic()
+        # what start-up made (modules, lens tables, models: ~34k objects) is never garbage: left out of the
+        # collector's scans, a full collection takes ~0 instead of ~10 ms on x86 (on a Pi 3 ~10x that,
+        # several frames' stall at 40 fps); what frames make is collected as before
+        gc.freeze()
         try:
             while not self._stopping:
                 if self._reload_requested and self._reload():
@@ -257,6 +262,7 @@ class Service:
                     self._status_line(now - last_status)
                     last_status = now
         finally:
+            gc.unfreeze()  # a reload's next session freezes its own; this one's may then be collected
             if self.next_setup is None:
                 self.notifier.stopping()
             else:  # systemd waits for READY=1 from the next session

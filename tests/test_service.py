@@ -562,3 +562,15 @@ def test_the_tracker_is_told_the_cameras_rolling_shutter():
     base = "markers: {dictionary: DICT_4X4_50, reference: {id: 0, size_mm: 60}, bracelets: {}}\n"
     service = Service(config.parse(base + "camera: {backend: synthetic}\n"))
     assert service.tracker.shutter.row_time_s == 0.0
+
+
+def test_what_start_up_made_is_left_out_of_the_collectors_scans_while_tracking():
+    # a full collection over start-up's ~34k objects took ~10 ms on x86, a few frames' stall on a Pi 3
+    import gc
+    frozen = []
+    service = grey_service(GreyCamera(range(5)), Recording())
+    process = service.tracker.process
+    service.tracker.process = lambda frame: frozen.append(gc.get_freeze_count()) or process(frame)
+    assert service.run() == 0
+    assert len(frozen) == 5 and min(frozen) > 1000
+    assert gc.get_freeze_count() == 0  # the session is over: its objects may be collected again

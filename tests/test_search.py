@@ -510,6 +510,23 @@ def test_the_borders_piece_waits_for_a_frame_with_time_to_spare():
     assert search.next_boxes()[1:] == [pieces[3]]
 
 
+def test_the_border_looks_for_faces_of_about_the_size_of_those_that_left():
+    from movitd.vision.detect import MarkerDetector
+    from movitd.vision.search import Search
+    detector = MarkerDetector("DICT_4X4_50", {0, 1}, CAL)
+    search = Search(detector, CAL.size)
+    asked = []
+    detector.quads = lambda crop, perimeter, *a: asked.append(perimeter) or (np.zeros((0, 4, 2)), [])
+    gray = np.full((CAL.size[1], CAL.size[0]), 200, np.uint8)
+    search.focus(CAL.size[0] - 20.0, 15.0, 50.0)  # 50 px faces left at the top-right corner
+    search._acquire(gray, whole=False)
+    assert asked and all(p == (50.0, 200.0) for p in asked)  # halved: 25 px faces, perimeters 50-200 px
+    search.focus(600.0, 480.0, 50.0)  # lost inside: the sweep looks for any face
+    asked.clear()
+    search._acquire(gray, whole=False)
+    assert asked[0][0] < 30 and asked[0][1] > 300
+
+
 def test_an_object_lost_inside_the_frame_is_looked_for_by_the_sweep():
     from movitd.vision.detect import MarkerDetector
     from movitd.vision.search import Search

@@ -398,6 +398,11 @@ class Search:
             d = int(self.smallest_face_px / ACQUIRE_DECIMATED_FACE_PX)
         d = _power_of_two(min(d, ACQUIRE_MAX_DECIMATE))  # what _decimate takes (a configured 3 too)
         perimeter = (4.0 * ACQUIRE_MIN_FACE_PX / d, 4.0 * ACQUIRE_MAX_FACE_PX / d)
+        if self._border is not None and not whole:
+            # the border looks for the faces that left, half to twice their size then (ArUco spends less
+            # on the clutter's contours: ~80 against ~100 us on the bench scene's exit boxes)
+            face = self._border.face_px
+            perimeter = (max(perimeter[0], 2.0 * face / d), min(perimeter[1], 8.0 * face / d))
         # halved, the faces are ~20-30 px: the single 25 px threshold pass of the windows finds
         # them (all 9 of a cluttered frame's, at 0.57x the two passes' cost), at the higher offset
         # a box-filtered image allows (detect.DECIMATED_THRESHOLD_OFFSET)

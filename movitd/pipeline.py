@@ -34,8 +34,6 @@ FACE_WINDOW_PAD_FACES = 0.75  # a face not re-found is searched this many face s
 FACING_DEG = 70.0  # a tracked bracelet's faces turned this far toward the camera are re-found from its predicted pose
 
 
-
-
 class FrameSizeError(ValueError):
     """Frames of another size than the calibration: a set-up mistake, not a bad frame."""
 
@@ -200,7 +198,7 @@ class Tracker:
             if len(model.faces) == 1 and not (moving and model.faces[0].id in static):
                 continue
             if model.name in self._exited:
-                continue
+                continue  # it left the view: its faces are predicted on beyond the border
             turn = self._bracelet_turn.get(model.name)
             if turn is not None and self._turn % len(self._bracelet_turn) != turn:
                 # faces turning into view are looked for on one bracelet a frame in turn (each every

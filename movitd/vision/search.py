@@ -115,8 +115,8 @@ def object_window(outline: Outline, R: np.ndarray, t: np.ndarray, camera_matrix:
     on a bracelet (a face turning into view) or a quarter on a flat marker (its white border and some);
     None when no face of it can be seen in the frame there.
 
-    With `lens` and the kernel, projected as facing_faces does (two kernel calls: 14 against 60 us
-    here, projectPoints and numpy's calls)."""
+    With `lens` and the kernel, projected as facing_faces does (two kernel calls: 23 against 48 us a
+    bracelet here, projectPoints and numpy's calls)."""
     n = len(outline.ids)
     if _kernel_projects(lens, camera_matrix):
         R, t = np.ascontiguousarray(R, np.float64), np.ascontiguousarray(t, np.float64)

@@ -5,8 +5,8 @@ about half a grid cell of them. A face seen in one frame has no image velocity, 
 object has none either (just found again: a limb coming back into view, or the first frames), its
 prediction is where it was. A limb coming back in moves 1-2 cells a frame on the bench scene
 (bench/bench_speed.py), so every such face needed a window search, 0.3-0.8 ms with ArUco and the
-full corner checks. Matching the face's last appearance (cv2.matchTemplate on halved pixels, ~60 us
-a face) finds where it went, and the re-find starts from there.
+full corner checks. Matching the face's last appearance (cv2.matchTemplate, decimated to keep 2 px
+a cell, ~50 us a face) finds where it went, and the re-find starts from there.
 """
 
 from __future__ import annotations

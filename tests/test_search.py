@@ -508,6 +508,12 @@ def test_the_borders_piece_waits_for_a_frame_with_time_to_spare():
     assert search._acquire(gray, whole=False)[1] == [] and len(searched) == 2  # the exit's box and pieces[2]
     assert search.next_boxes()[1:] == []
     assert search.next_boxes()[1:] == [pieces[3]]
+    # a face tracked already (another limb's, the reference's) in the exit's box postpones nothing
+    gray[20:80, w - 90:w - 30] = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), 1, 60)
+    search.next_boxes()
+    searched.clear()
+    assert search._acquire(gray, whole=False, known={1})[1] == [1] and len(searched) == 2
+    assert search.next_boxes()[1:] == []
 
 
 def test_the_border_looks_for_faces_of_about_the_size_of_those_that_left():

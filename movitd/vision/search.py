@@ -319,8 +319,8 @@ class Search:
             ids += [i[k] for k in keep]
             grow += [g] * len(keep)
         if acquire:
-            q, i, g = self._acquire(gray, whole, spare and not windows)
             seen = set(ids) | set(known)
+            q, i, g = self._acquire(gray, whole, spare and not windows, seen)
             keep = [k for k, marker_id in enumerate(i) if marker_id not in seen]
             quads.append(q[keep])
             ids += [i[k] for k in keep]
@@ -388,10 +388,12 @@ class Search:
         self._on_focus = True
         return [box]
 
-    def _acquire(self, gray: np.ndarray, whole: bool, spare: bool = True) -> tuple[np.ndarray, list[int], float]:
+    def _acquire(self, gray: np.ndarray, whole: bool, spare: bool = True,
+                 known: set[int] | frozenset[int] = frozenset()) -> tuple[np.ndarray, list[int], float]:
         """One tile of the decimated frame (the next call takes the next tile), all of it, or the
-        border's boxes (next_boxes; once the exit's box has found a face, the piece waits for the next
-        frame: the face's refine and its object's pose from scratch are this frame's spare time)."""
+        border's boxes (next_boxes; once the exit's box has found a face not `known` already, the
+        piece waits for the next frame: the face's refine and its object's pose from scratch are this
+        frame's spare time. A tracked face in the exit's box postpones nothing)."""
         d = self.decimate
         if self.smallest_face_px is not None:
             # halved while the smallest face seen stays ACQUIRE_DECIMATED_FACE_PX wide at half size
@@ -410,7 +412,7 @@ class Search:
         quads, ids = [], []
         border = self._border
         for x0, y0, x1, y1 in self.next_boxes(whole, spare):
-            if ids and border is not None:
+            if border is not None and any(i not in known for i in ids):
                 border.postpone()
                 break
             crop = gray[y0:y1, x0:x1]

@@ -182,9 +182,10 @@ class Tracker:
             return self.detector.detect(image)
         k, dist = self.calibration.camera_matrix, self.calibration.dist_coeffs
         seen, predicted, static = self._predicted_corners(t, self._refind_ids) if self.options.refind else ([], None, set())
-        for j, i in enumerate(seen):
+        for i in static:
             # seen once, of an object with no velocity: where its appearance went (vision/appearance.py)
-            if i in static and self._tracks[self._owner[i][0].name].filter.updates < 2:
+            if self._tracks[self._owner[i][0].name].filter.updates < 2:
+                j = seen.index(i)
                 moved = self._appearances.moved(image, self._last_t, i, predicted[j])
                 if moved is not None:
                     predicted[j] = moved

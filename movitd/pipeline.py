@@ -226,7 +226,7 @@ class Tracker:
         # the frame (ArUco needs the whole face inside; on the bench scene whose wrists leave the
         # frame half the windows were for such faces)
         unfindable = set()
-        beyond = set()  # of them those predicted more than a grid cell outside: on the bench scene none of 263 was re-found
+        beyond = set()  # of them, those predicted more than a grid cell outside (none of 263 on the bench was re-found)
         if ids:
             w, h = self.calibration.size
             # (a dozen faces: plain floats cost less than numpy's calls)

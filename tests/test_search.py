@@ -389,7 +389,8 @@ def _bracelet_outline_and_lens():
     from movitd.vision.geometry import bracelet_model
     if edges.compiled is None:
         pytest.skip("vision/_kernels.c is not built here")
-    return search.Outline.of(bracelet_model("w", (1, 2, 3, 4, 5), 32)), edges.LensMap(CAL.camera_matrix, CAL.dist_coeffs, CAL.size)
+    outline = search.Outline.of(bracelet_model("w", (1, 2, 3, 4, 5), 32))
+    return outline, edges.LensMap(CAL.camera_matrix, CAL.dist_coeffs, CAL.size)
 
 
 def _random_poses(seed: int, count: int, x_mm: float, y_mm: float):
@@ -497,7 +498,8 @@ def test_the_borders_piece_waits_for_a_frame_with_time_to_spare():
     assert len(search.next_boxes()) == 1 and search.next_boxes()[1:] == [pieces[1]]
     # the exit's box finds a face: the piece due is left for the next frame
     gray = np.full((h, w), 220, np.uint8)
-    gray[20:80, w - 90:w - 30] = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), 1, 60)
+    face = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), 1, 60)
+    gray[20:80, w - 90:w - 30] = face
     searched = []
     quads = detector.quads
     detector.quads = lambda crop, *a: searched.append(crop.shape) or quads(crop, *a)
@@ -509,7 +511,7 @@ def test_the_borders_piece_waits_for_a_frame_with_time_to_spare():
     assert search.next_boxes()[1:] == []
     assert search.next_boxes()[1:] == [pieces[3]]
     # a face tracked already (another limb's, the reference's) in the exit's box postpones nothing
-    gray[20:80, w - 90:w - 30] = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), 1, 60)
+    gray[20:80, w - 90:w - 30] = face
     search.next_boxes()
     searched.clear()
     assert search._acquire(gray, whole=False, known={1})[1] == [1] and len(searched) == 2

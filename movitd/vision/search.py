@@ -450,7 +450,8 @@ class _Border:
     def around(cls, x: float, y: float, face_px: float, size: tuple[int, int]) -> "_Border":
         w, h = size
         r = BORDER_EXIT_FACES * face_px
-        return cls((max(int(x - r), 0), max(int(y - r), 0), min(int(x + r) + 1, w), min(int(y + r) + 1, h)), face_px, size)
+        exit_box = (max(int(x - r), 0), max(int(y - r), 0), min(int(x + r) + 1, w), min(int(y + r) + 1, h))
+        return cls(exit_box, face_px, size)
 
     @functools.cached_property
     def pieces(self) -> list[tuple[int, int, int, int]]:

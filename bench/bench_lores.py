@@ -12,7 +12,7 @@ as the ISP does (rows padded to a 1344-byte stride), in one run and one core:
 - full-frame ArUco vs. the half-size frame (what decimated acquisition buys: H1 already does it);
 - the cv2.resize that lores would replace: whole frame and one acquisition tile (what lores saves);
 - an acquisition tile decimated by 2, 3 and 4 (one resize, and by 4 also in two halvings as
-  search._decimate does it): the resize, ArUco on it with the decimated tiles' threshold setting,
+  search.decimated does it): the resize, ArUco on it with the decimated tiles' threshold setting,
   and the configured ids found.
 
     taskset -c 0 python3 bench/bench_lores.py [--frames 12]
@@ -35,7 +35,7 @@ from movitd.calibration import nominal_ov5647  # noqa: E402
 from movitd.camera import make_camera  # noqa: E402
 from movitd.vision.detect import MarkerDetector  # noqa: E402
 from movitd.vision.geometry import marker_set  # noqa: E402
-from movitd.vision.search import ACQUIRE_MAX_FACE_PX, ACQUIRE_MIN_FACE_PX, Search, _decimate  # noqa: E402
+from movitd.vision.search import ACQUIRE_MAX_FACE_PX, ACQUIRE_MIN_FACE_PX, Search, decimated  # noqa: E402
 
 SCENE = """\
 camera: {{backend: synthetic, mode: [1296, 972], fps: 40, exposure_us: 4000, gain: 2.0,
@@ -120,7 +120,7 @@ def main() -> int:
                                                                   "decimated"))
                         rows[f"quads_by{d}"].append(ms)
                         tile_ids[d] += len(i)
-                    rows["tile_by4_halvings"].append(timed(lambda: _decimate(band, 4))[0])
+                    rows["tile_by4_halvings"].append(timed(lambda: decimated(band, 4))[0])
         finally:
             cam.close()
 
@@ -145,7 +145,7 @@ def main() -> int:
     for d, resize, quads in ((2, "tile_by2", "quads_by2"), (3, "tile_by3", "quads_by3"), (4, "tile_by4", "quads_by4")):
         print(f"| acquisition tile decimated by {d} (its threshold setting): resize {p50(resize):.3f} + ArUco {p50(quads):.3f} ms, "
               f"{tile_ids[d]} ids found over the tiles | {p50(resize) + p50(quads):.3f} | 1 |")
-    print(f"| acquisition tile by 4 in two halvings (search._decimate) | {p50('tile_by4_halvings'):.3f} | 1 |")
+    print(f"| acquisition tile by 4 in two halvings (search.decimated) | {p50('tile_by4_halvings'):.3f} | 1 |")
     band = p50("resize_band_even") + p50("quads_band_half")
     print(f"\nview vs padded-copy detector ratio {p50('quads_copy') / p50('quads_view'):.2f} "
           f"(1.0: the detector takes the strided view as it is)")

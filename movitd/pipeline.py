@@ -17,7 +17,7 @@ from .camera.base import Frame
 from .records import NOT_SEEN, FrameRecord, MarkerPose, ObjectState, ReferenceState
 from .vision.appearance import Appearances
 from .vision.detect import MIN_FORESHORTENING, Detection, DetectorOptions, MarkerDetector
-from .vision.edges import quad_sides
+from .vision.edges import past_border_px, quad_sides
 from .vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
 from .vision.motion import Track, blur_speed_limit_mm_s
 from .vision.pose import PoseSolver, rvec_of
@@ -228,21 +228,18 @@ class Tracker:
         unfindable = set()
         beyond = set()  # of them, those predicted more than a grid cell outside (none of 263 on the bench was re-found)
         if ids:
-            w, h = self.calibration.size
             # (a dozen faces: plain floats cost less than numpy's calls)
-            lo, hi = predicted_all.min(axis=1).tolist(), predicted_all.max(axis=1).tolist()
+            past = past_border_px(predicted_all.min(axis=1).tolist(), predicted_all.max(axis=1).tolist(),
+                                  self.calibration.size)
             cells = self.detector.cells
-            for i, s in enumerate(quad_sides(predicted_all).tolist()):
-                over = max(-lo[i][0], -lo[i][1], hi[i][0] - (w - 1.0), hi[i][1] - (h - 1.0))
+            for i, (s, over) in enumerate(zip(quad_sides(predicted_all).tolist(), past)):
                 if over > 0.0 or not min(s) >= MIN_FORESHORTENING * max(s):
                     unfindable.add(ids[i])
                     if over * cells > max(s):
                         beyond.add(i)
-        if beyond:
-            keep = [i for i in range(len(ids)) if i not in beyond]
-            direct = self.detector.track(image, predicted_all[keep], [ids[i] for i in keep]) if keep else []
-        else:
-            direct = self.detector.track(image, predicted_all, ids) if ids else []
+        keep = [i for i in range(len(ids)) if i not in beyond]
+        direct = self.detector.track(image, predicted_all[keep] if beyond else predicted_all,
+                                     [ids[i] for i in keep]) if keep else []
         got = {d.id for d in direct}
         windows: dict[str, Window] = {}
         acquire = False

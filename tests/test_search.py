@@ -266,24 +266,24 @@ markers:
 
 def test_decimation_takes_whole_cells_only():
     import cv2
-    from movitd.vision.search import _decimate
+    from movitd.vision.search import decimated
     crop = np.random.default_rng(0).integers(0, 256, (405, 1297), dtype=np.uint8)  # odd: a partial cell each way
-    out = _decimate(crop, 2)
+    out = decimated(crop, 2)
     assert out.shape == (202, 648)
     assert np.array_equal(out, cv2.resize(crop[:404, :1296], (648, 202), interpolation=cv2.INTER_AREA))
     assert int(out[0, 0]) == (int(crop[0, 0]) + int(crop[0, 1]) + int(crop[1, 0]) + int(crop[1, 1]) + 2) // 4
 
 
 def test_decimation_by_four_is_a_four_by_four_box_in_two_halvings():
-    from movitd.vision.search import _decimate, _power_of_two
+    from movitd.vision.search import decimated, power_of_two
     crop = np.random.default_rng(1).integers(0, 256, (403, 1298), dtype=np.uint8)
-    out = _decimate(crop, 4)
+    out = decimated(crop, 4)
     assert out.shape == (100, 324)
     box = crop[:400, :1296].reshape(100, 4, 324, 4).mean(axis=(1, 3))
     assert np.abs(out - box).max() <= 1.0  # two roundings
     with pytest.raises(ValueError):
-        _decimate(crop, 3)  # by 3 INTER_AREA has no fast path: the callers round down (_power_of_two)
-    assert [_power_of_two(d) for d in (0.4, 1, 1.9, 2, 3.7, 4, 7, 8.5)] == [1, 1, 1, 2, 2, 4, 4, 8]
+        decimated(crop, 3)  # by 3 INTER_AREA has no fast path: the callers round down (power_of_two)
+    assert [power_of_two(d) for d in (0.4, 1, 1.9, 2, 3.7, 4, 7, 8.5)] == [1, 1, 1, 2, 2, 4, 4, 8]
 
 
 def test_the_tracker_keeps_the_last_frames_detections_and_reference_pose_for_the_live_view():

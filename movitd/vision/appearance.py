@@ -16,7 +16,7 @@ import math
 import cv2
 import numpy as np
 
-from .search import _decimate, _power_of_two
+from .search import decimated, power_of_two
 
 MATCH_REACH_CELLS = 2.5  # how far a face is looked for around where it was (the re-find catches half a cell more)
 MATCH_MIN_SCORE = 0.6  # normalized correlation below this: no match, the face keeps its last corners
@@ -41,13 +41,13 @@ class Appearances:
         for marker_id, corners in faces:
             c = corners.tolist()  # (four corners: plain floats cost less than numpy's calls)
             side = max(math.hypot(c[k][0] - c[k - 1][0], c[k][1] - c[k - 1][1]) for k in range(4))
-            d = _power_of_two(side / (self.cells * MATCH_CELL_PX))
+            d = power_of_two(side / (self.cells * MATCH_CELL_PX))
             # on multiples of d, so that the template and the search region share a grid
             x0, y0 = max(int(min(p[0] for p in c)) // d * d, 0), max(int(min(p[1] for p in c)) // d * d, 0)
             x1, y1 = min(int(max(p[0] for p in c)) + 2, w), min(int(max(p[1] for p in c)) + 2, h)
             if x1 - x0 >= 4 * d and y1 - y0 >= 4 * d:
                 reach = int(MATCH_REACH_CELLS * side / self.cells) // d * d + d
-                self._seen[marker_id] = (t, x0, y0, d, _decimate(gray[y0:y1, x0:x1], d), reach)
+                self._seen[marker_id] = (t, x0, y0, d, decimated(gray[y0:y1, x0:x1], d), reach)
 
     def moved(self, gray: np.ndarray, t_last: int, marker_id: int, corners: np.ndarray) -> np.ndarray | None:
         """The face's corners (4, 2) at t_last moved to where its appearance is in `gray`, or None
@@ -62,7 +62,7 @@ class Appearances:
         rx1, ry1 = min(x0 + tw * d + reach, w), min(y0 + th * d + reach, h)
         if (rx1 - rx0) // d < tw or (ry1 - ry0) // d < th:
             return None
-        score = cv2.matchTemplate(_decimate(gray[ry0:ry1, rx0:rx1], d), template, cv2.TM_CCOEFF_NORMED)
+        score = cv2.matchTemplate(decimated(gray[ry0:ry1, rx0:rx1], d), template, cv2.TM_CCOEFF_NORMED)
         _, best, _, (bx, by) = cv2.minMaxLoc(score)
         if not best >= MATCH_MIN_SCORE:
             return None

@@ -20,7 +20,8 @@ import cv2
 import numpy as np
 
 from ..calibration import CameraCalibration
-from .edges import NEXT, EdgeFit, EdgeProfiles, LensMap, compiled, quad_sides, rows_contiguous, track_passes
+from .edges import (NEXT, EdgeFit, EdgeProfiles, LensMap, compiled, past_border_px, quad_sides, rows_contiguous,
+                    track_passes)
 
 
 REFINE_MAX_MOVE_Q = 1.0 / 3.0  # grid cells a refined corner may move from the (grown) ArUco corner
@@ -235,10 +236,8 @@ class MarkerDetector:
     def cut_by_border(self, gray: np.ndarray, quads: np.ndarray) -> list[bool]:
         """Per quad: does it touch the frame's border? ArUco takes such a face (minDistanceToBorder 0),
         but a profile reaching past the border measures nothing there."""
-        h, w = gray.shape[:2]
-        lo, hi = quads.min(axis=1).tolist(), quads.max(axis=1).tolist()
-        return [a[0] < BORDER_PX or a[1] < BORDER_PX or b[0] > w - 1 - BORDER_PX or b[1] > h - 1 - BORDER_PX
-                for a, b in zip(lo, hi)]
+        past = past_border_px(quads.min(axis=1).tolist(), quads.max(axis=1).tolist(), gray.shape[1::-1])
+        return [p > -BORDER_PX for p in past]
 
     def track(self, gray: np.ndarray, predicted: np.ndarray, marker_ids: list[int]) -> list[Detection]:
         """Markers re-found from their predicted corners (n, 4, 2 image pixels) without ArUco, all in one batch.

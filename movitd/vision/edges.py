@@ -279,6 +279,14 @@ def quad_sides(quads: np.ndarray) -> np.ndarray:
     return np.sqrt(((quads - quads[:, NEXT]) ** 2).sum(axis=2))
 
 
+def past_border_px(lo: list[list[float]], hi: list[list[float]], size: tuple[int, int]) -> list[float]:
+    """Per quad, from its corners' least (lo) and greatest (hi) x and y in plain floats: how far its
+    farthest corner lies past the frame's border, px (negative: that far inside). One test of the
+    frame's edge for the re-find, the windows and the faces the border cuts."""
+    w, h = size[0] - 1.0, size[1] - 1.0
+    return [max(-a[0], -a[1], b[0] - w, b[1] - h) for a, b in zip(lo, hi)]
+
+
 def rows_contiguous(gray: np.ndarray) -> np.ndarray:
     """The frame as the kernel reads it: rows of adjacent pixels (a padded Y plane's row stride is
     kept; only a frame whose pixels are not adjacent, a channel view, is copied)."""

@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 
 from .detect import Detection, MarkerDetector
-from .edges import FOCAL_CENTRE, LensMap, compiled
+from .edges import FOCAL_CENTRE, LensMap, compiled, past_border_px
 from .geometry import RigidModel
 
 WINDOW_FACE_PX = 40.0  # windows are scaled down so that their largest face is about this wide
@@ -148,8 +148,7 @@ def object_window(outline: Outline, R: np.ndarray, t: np.ndarray, camera_matrix:
     # a third of the windows were such, and found nothing; the motion pad, growing with every frame
     # unseen, would keep them open). Predicted within a quarter face of the border, 3 of 16 windows
     # on the bench scene were for faces then really straddling it
-    if not any(k and a[0] >= 0.0 and a[1] >= 0.0 and b[0] <= w - 1 and b[1] <= h - 1
-               for k, a, b in zip(turned, lo, hi)):
+    if not any(k and p <= 0.0 for k, p in zip(turned, past_border_px(lo, hi, image_size))):
         return None
     x0 = max(int(min(a[0] for a in lo) - pad), 0)
     y0 = max(int(min(a[1] for a in lo) - pad), 0)
@@ -348,15 +347,15 @@ class Search:
             # a sliver (a window cut by the frame's edge) holds no face it could find; OpenCV would
             # refuse to decimate an empty crop and lose the frame
             return _NO_CORNERS, [], 1.0
-        # a decimation by a power of two (_decimate) down to WINDOW_FACE_PX faces, keeping the smallest
+        # a decimation by a power of two (decimated) down to WINDOW_FACE_PX faces, keeping the smallest
         # face at MIN_SCALED_FACE_PX or more
-        d = _power_of_two(min(w.face_max_px / WINDOW_FACE_PX, max(w.face_min_px, 1.0) / MIN_SCALED_FACE_PX))
+        d = power_of_two(min(w.face_max_px / WINDOW_FACE_PX, max(w.face_min_px, 1.0) / MIN_SCALED_FACE_PX))
         if w.limb and thresholds == "window":
-            d = max(d, _power_of_two(min(w.face_min_px / ACQUIRE_DECIMATED_FACE_PX, ACQUIRE_MAX_DECIMATE)))
+            d = max(d, power_of_two(min(w.face_min_px / ACQUIRE_DECIMATED_FACE_PX, ACQUIRE_MAX_DECIMATE)))
         scale = 1.0
         if d >= 2:
             scale = 1.0 / d
-            crop = _decimate(crop, d)
+            crop = decimated(crop, d)
         perimeter = (PERIMETER_RANGE[0] * 4.0 * w.face_min_px * scale,
                      PERIMETER_RANGE[1] * 4.0 * w.face_max_px * scale)
         if w.limb and thresholds == "window" and d > 1:
@@ -398,7 +397,7 @@ class Search:
         if self.smallest_face_px is not None:
             # halved while the smallest face seen stays ACQUIRE_DECIMATED_FACE_PX wide at half size
             d = int(self.smallest_face_px / ACQUIRE_DECIMATED_FACE_PX)
-        d = _power_of_two(min(d, ACQUIRE_MAX_DECIMATE))  # what _decimate takes (a configured 3 too)
+        d = power_of_two(min(d, ACQUIRE_MAX_DECIMATE))  # what decimated takes (a configured 3 too)
         perimeter = (4.0 * ACQUIRE_MIN_FACE_PX / d, 4.0 * ACQUIRE_MAX_FACE_PX / d)
         if self._border is not None and not whole:
             # the border looks for the faces that left, half to twice their size then (ArUco spends less
@@ -417,7 +416,7 @@ class Search:
                 break
             crop = gray[y0:y1, x0:x1]
             if d > 1:
-                crop = _decimate(crop, d)
+                crop = decimated(crop, d)
             q, i = self.detector.quads(crop, perimeter, thresholds)
             if i:
                 q = _to_frame(q, 1.0 / d, x0, y0)
@@ -498,12 +497,12 @@ def _spans(length: int, count: int, overlap: int) -> list[tuple[int, int]]:
             for i in range(count)]
 
 
-def _power_of_two(d: float) -> int:
-    """The largest power of two not above d (1 below 2): what _decimate takes."""
+def power_of_two(d: float) -> int:
+    """The largest power of two not above d (1 below 2): what decimated takes."""
     return 1 << max(int(d), 1).bit_length() - 1
 
 
-def _decimate(crop: np.ndarray, d: int) -> np.ndarray:
+def decimated(crop: np.ndarray, d: int) -> np.ndarray:
     """`crop` shrunk by d, a power of two, as a d x d box filter: halved (INTER_AREA by 2) that many times.
 
     Halving is INTER_AREA's SIMD path: on an acquisition tile by 4 in two halvings 0.020 ms against

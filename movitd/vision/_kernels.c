@@ -46,12 +46,22 @@ typedef struct {
     const float *table;  /* (rows, cols, 2) displacement, NULL: no lens */
     Py_ssize_t rows, cols;
     double pad, step;
+    double inv_step;  /* 1 / step when that is exact (a power of two, LensMap's 2), else 0 */
 } Lens;
 
 static void lens_apply(const Lens *lens, double *x, double *y)
 {
     /* pts += the table's displacement, bilinear, clamped at the table's border (LensMap._lookup) */
-    double u = (*x + lens->pad) / lens->step, v = (*y + lens->pad) / lens->step;
+    /* a product by an exact reciprocal is the quotient to the bit, and a division's latency was a
+     * third of this function's, which every edge point of every pass goes through */
+    double u, v;
+    if (lens->inv_step != 0.0) {
+        u = (*x + lens->pad) * lens->inv_step;
+        v = (*y + lens->pad) * lens->inv_step;
+    } else {
+        u = (*x + lens->pad) / lens->step;
+        v = (*y + lens->pad) / lens->step;
+    }
     if (u != u || v != v)
         return;  /* NaN stays NaN */
     u = u < -1.0 ? -1.0 : (u > (double)lens->cols ? (double)lens->cols : u);
@@ -114,6 +124,8 @@ static int get_lens(PyObject *obj, double pad, double step, Py_buffer *view, Len
     lens->table = NULL;
     lens->pad = pad;
     lens->step = step;
+    int e;
+    lens->inv_step = frexp(step, &e) == 0.5 ? 1.0 / step : 0.0;
     if (obj == Py_None)
         return 0;
     if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_ND) < 0)
@@ -152,10 +164,10 @@ static PyObject *lookup(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
-static double select_kth(double *v, Py_ssize_t n, Py_ssize_t k)
+static double select_kth_hoare(double *v, Py_ssize_t n, Py_ssize_t k)
 {
-    /* the k-th smallest of v (v is reordered): Hoare's quickselect, O(n) where qsort was O(n log n)
-     * behind a function pointer (a fifth of a fine pass's time) */
+    /* the k-th smallest of v (v is reordered): Hoare's quickselect. Kept for values with a NaN,
+     * which select_kth's partitions cannot order (median() sends those here, as before) */
     Py_ssize_t lo = 0, hi = n - 1;
     while (lo < hi) {
         double pivot = v[(lo + hi) / 2];
@@ -172,6 +184,56 @@ static double select_kth(double *v, Py_ssize_t n, Py_ssize_t k)
         if (k <= j) hi = j;
         else if (k >= i) lo = i;
         else break;
+    }
+    return v[k];
+}
+
+#define SELECT_SMALL 6  /* a range this short is insertion-sorted */
+
+static double select_kth(double *v, Py_ssize_t n, Py_ssize_t k)
+{
+    /* the k-th smallest of v, no NaN among them (v is reordered; everything left of k ends no larger
+     * than v[k], as after Hoare's). Each partition is branchless -- every element swapped into place
+     * by a conditional step, below the pivot first, then equal to it -- because the data-dependent
+     * branches of Hoare's mispredicted on every other element: medians of 12 edge distances and 48
+     * levels were a fifth of the re-find's kernel time, and this takes 0.55x (12) to 0.3x (48) of it */
+    Py_ssize_t lo = 0, hi = n;
+    while (hi - lo > SELECT_SMALL) {
+        double a = v[lo], b = v[lo + (hi - lo) / 2], c = v[hi - 1];
+        double below = a < b ? a : b, above = a < b ? b : a;
+        double pivot = c < below ? below : (c > above ? above : c);  /* the median of three: one of v */
+        Py_ssize_t s = lo;
+        for (Py_ssize_t i = lo; i < hi; i++) {
+            double x = v[i];
+            Py_ssize_t lt = x < pivot;
+            v[i] = v[s];
+            v[s] = x;
+            s += lt;
+        }
+        if (k < s) {
+            hi = s;
+            continue;
+        }
+        Py_ssize_t e = s;  /* [s, e): equal to the pivot, at least the pivot itself */
+        for (Py_ssize_t i = s; i < hi; i++) {
+            double x = v[i];
+            Py_ssize_t le = x <= pivot;
+            v[i] = v[e];
+            v[e] = x;
+            e += le;
+        }
+        if (k < e)
+            return pivot;
+        lo = e;
+    }
+    for (Py_ssize_t i = lo + 1; i < hi; i++) {
+        double x = v[i];
+        Py_ssize_t j = i;
+        while (j > lo && v[j - 1] > x) {
+            v[j] = v[j - 1];
+            j--;
+        }
+        v[j] = x;
     }
     return v[k];
 }
@@ -193,7 +255,10 @@ static double median(double *v, Py_ssize_t n)
      * After select_kth nothing left of k is larger than v[k], so the lower middle is the largest
      * there (qsort here was 7 % of a frame's edge work) */
     Py_ssize_t k = n / 2;
-    double upper = select_kth(v, n, k);
+    int finite = 1;
+    for (Py_ssize_t i = 0; i < n; i++)
+        finite &= v[i] == v[i];
+    double upper = finite ? select_kth(v, n, k) : select_kth_hoare(v, n, k);
     if (n % 2)
         return upper;
     double lower = v[0];

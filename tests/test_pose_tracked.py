@@ -139,3 +139,42 @@ def test_a_head_on_square_centred_on_the_principal_point_gets_its_pose(monkeypat
     monkeypatch.setattr(pose, "compiled", unsolved)
     cands = pose.ippe_candidates(50.0, ideal, k)
     assert cands and abs(cands[0][1].t[2] - 500.0) < 1e-3
+
+
+def test_one_face_of_a_tracked_bracelet_gets_the_same_pose_from_the_kernel_as_from_python(monkeypatch):
+    # the kernel's one call (PoseSolver._one_face) against the Python path it stands for: the same
+    # candidates, the same disambiguation by the prior, the same short LM and view check; over faces
+    # head-on (their two IPPE poses alike: the prior decides) to past MAX_SINGLE_FACE_VIEW_DEG (no pose),
+    # with priors near the truth and others turned 25 degrees off
+    from movitd.vision import pose
+    if pose.compiled is None:
+        pytest.skip("the compiled kernel is not built (CI requires it: test_the_kernel_is_built_in_ci)")
+    rng = np.random.default_rng(5)
+    model = bracelet_model("left_wrist", (1, 2, 3, 4, 5), 32.0)
+    kernel, python = PoseSolver(K), PoseSolver(K)
+    monkeypatch.setattr(python, "_one_face", lambda *a: pose._UNSOLVED)
+    outcomes = {"pose": 0, "none": 0}
+    for i in range(300):
+        truth = Pose(_rot(rng.normal(0, 1, 3), rng.uniform(0, 180)), np.array([rng.uniform(-150, 150),
+                                                                                rng.uniform(-100, 100),
+                                                                                rng.uniform(250, 900)]))
+        facing = [(-(truth.R @ f.normal) @ (truth.R @ f.centre + truth.t), f.id) for f in model.faces]
+        cos, face_id = max(facing)
+        if cos <= 0.05:
+            continue
+        prior = Pose(_rot(rng.normal(0, 1, 3), rng.choice([0.5, 3.0, 25.0])) @ truth.R,
+                     truth.t + rng.normal(0, 5.0, 3))
+        dets = _detections(model, truth, [face_id], rng.choice([0.0, 0.3, 1.5]), rng)
+        for solver in (kernel, python):
+            solver._prior[model.name] = (prior, 0)
+        a = kernel.solve(model, dets, 1_000_000)
+        b = python.solve(model, dets, 1_000_000)
+        assert (a is None) == (b is None)
+        outcomes["none" if a is None else "pose"] += 1
+        if a is not None:
+            assert np.abs(a.pose.R - b.pose.R).max() < 1e-9
+            assert np.abs(a.pose.t - b.pose.t).max() < 1e-6  # mm
+            assert abs(a.reproj_px - b.reproj_px) < 1e-9
+            assert a.faces == b.faces == (face_id,)
+            np.testing.assert_allclose(a.info, b.info, rtol=1e-9, atol=1e-6)
+    assert outcomes["pose"] > 100 and outcomes["none"] > 5  # both answers were exercised

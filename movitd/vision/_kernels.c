@@ -1777,6 +1777,97 @@ static PyObject *flat_fits(PyObject *self, PyObject *args)
     return PyLong_FromLong(finite);
 }
 
+/* one_face(ideal (4, 2), k, size, face R, centre, normal, obj (4, 3), prior R, prior t, ratio, iterations,
+ *          R (3, 3) out, t (3,) out, info (6, 6) out, out (2,) out): PoseSolver._bracelet's path for one
+ * face of a tracked bracelet in one call -- both IPPE poses of the face carried to the bracelet (scored
+ * by their per-corner RMS, IPPE's own error x sqrt 2), the prior scored by its RMS over the same corners,
+ * the candidates within `ratio` of the best (no lower than 0.05 px) and of them the one turned least from
+ * the prior, a short Gauss-Newton from it, and `out` the fit's RMS and the face's view angle (deg).
+ * Returns 1, or 0 where IPPE gave no two finite poses or a score is NaN (the caller's Python path:
+ * its cv2 fallbacks and its sort are the reference there). */
+static PyObject *one_face(PyObject *self, PyObject *args)
+{
+    PyObject *o[12];
+    double size, ratio;
+    int iterations;
+    if (!PyArg_ParseTuple(args, "OOdOOOOOOdiOOOO", &o[0], &o[1], &size, &o[2], &o[3], &o[4], &o[5], &o[6], &o[7],
+                          &ratio, &iterations, &o[8], &o[9], &o[10], &o[11]))
+        return NULL;
+    Py_buffer v[12];
+    int writable[12] = {0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1};
+    if (!get_all(o, v, writable, 12))
+        return NULL;
+    const Py_ssize_t bytes[12] = {64, 32, 72, 24, 24, 96, 72, 24, 72, 24, 288, 16};
+    if (!sized(v, bytes, 12, "one_face: ideal (4, 2), k, face R, centre, normal, obj (4, 3), prior R, prior t, "
+                             "R (3, 3), t (3,), info (6, 6), out (2,)"))
+        return NULL;
+    const double *uv = (const double *)v[0].buf, *k = (const double *)v[1].buf, *FR = (const double *)v[2].buf;
+    const double *fc = (const double *)v[3].buf, *fn = (const double *)v[4].buf, *X = (const double *)v[5].buf;
+    const double *pR = (const double *)v[6].buf, *pt = (const double *)v[7].buf;
+    double *R = (double *)v[8].buf, *t = (double *)v[9].buf, *info = (double *)v[10].buf, *out = (double *)v[11].buf;
+    double Rm[18], tm[6], err[2], FT[9], cR[27], ct[9], score[3], res[4];
+    long solved = 0;
+    ippe_one(uv, k, size, Rm, tm, err);
+    if (isfinite(err[0]) && isfinite(err[1])) {
+        transpose(FR, FT, 3, 3);
+        for (int i = 0; i < 2; i++) {
+            /* face_to_object: R_marker face_Rᵀ, t_marker - R centre */
+            matmul(Rm + 9 * i, FT, cR + 9 * i, 3, 3, 3);
+            double rc[3];
+            rigid(cR + 9 * i, NULL, fc, rc);
+            for (int r = 0; r < 3; r++)
+                ct[3 * i + r] = tm[3 * i + r] - rc[r];
+            score[i] = sqrt(2.0) * err[i];  /* IPPE's error is per coordinate (pose.IPPE_TO_RMS) */
+        }
+        memcpy(cR + 18, pR, 9 * sizeof(double));
+        memcpy(ct + 6, pt, 3 * sizeof(double));
+        cost_and_normal(X, uv, 4, k, pR, pt, NULL, NULL, res);
+        score[2] = sqrt((res[0] * res[0] + res[1] * res[1] + res[2] * res[2] + res[3] * res[3]) / 4.0);
+        if (score[2] == score[2]) {
+            /* best first, ties in the order given (Python's stable sort) */
+            int order[3] = {0, 1, 2};
+            for (int a = 1; a < 3; a++)
+                for (int b = a; b > 0 && score[order[b]] < score[order[b - 1]]; b--) {
+                    int tmp = order[b]; order[b] = order[b - 1]; order[b - 1] = tmp;
+                }
+            double e0 = score[order[0]], limit = ratio * (e0 > 0.05 ? e0 : 0.05);
+            int chosen = -1;
+            double best = INFINITY;
+            for (int a = 0; a < 3; a++) {
+                int i = order[a];
+                if (!(score[i] < limit))
+                    continue;
+                /* pose.angle_deg to the prior: trace(aᵀb) */
+                double tr = 0.0;
+                for (int j = 0; j < 9; j++)
+                    tr += cR[9 * i + j] * pR[j];
+                double c = (tr - 1.0) / 2.0;
+                double angle = acos(c < -1.0 ? -1.0 : (c > 1.0 ? 1.0 : c));
+                if (chosen < 0 || angle < best) {
+                    chosen = i;
+                    best = angle;
+                }
+            }
+            if (chosen < 0)
+                chosen = order[0];
+            memcpy(R, cR + 9 * chosen, 9 * sizeof(double));
+            memcpy(t, ct + 3 * chosen, 3 * sizeof(double));
+            gauss_newton(X, uv, 4, k, R, t, iterations, res, info);
+            out[0] = sqrt((res[0] * res[0] + res[1] * res[1] + res[2] * res[2] + res[3] * res[3]) / 4.0);
+            /* pose.view_angle_deg: the face's outward normal against its line of sight */
+            double nrm[3], ctr[3];
+            rigid(R, NULL, fn, nrm);
+            rigid(R, t, fc, ctr);
+            double cv = -(nrm[0] * ctr[0] + nrm[1] * ctr[1] + nrm[2] * ctr[2])
+                        / sqrt(ctr[0] * ctr[0] + ctr[1] * ctr[1] + ctr[2] * ctr[2]);
+            out[1] = acos(cv < -1.0 ? -1.0 : (cv > 1.0 ? 1.0 : cv)) * (180.0 / M_PI);
+            solved = 1;
+        }
+    }
+    release_all(v, 12);
+    return PyLong_FromLong(solved);
+}
+
 /* deskew(now (n,4,2), rows (n,4), ideal1 (m1,4,2), rows1 (m1,4), k1 (n,) int64, dt1, ideal2 (m2,4,2),
  *        rows2 (m2,4), k2 (n,) int64, dt2, mid, row_time, out (n,4,2), velocity (n,2), gain (n,)):
  * RollingShutter.correct's corners. Face i was seen in the frame dt1 s before (as its row k1[i]
@@ -1967,6 +2058,7 @@ static PyMethodDef methods[] = {
     {"fit", fit, METH_VARARGS, "Lines through edge points with one round of outlier rejection (see vision/edges.py)."},
     {"facing", facing, METH_VARARGS, "The faces of an object turned toward the camera and their image corners (see vision/search.py)."},
     {"smooth_step", smooth_step, METH_VARARGS, "The reference filter's step (see vision/reference.py)."},
+    {"one_face", one_face, METH_VARARGS, "A tracked bracelet's pose from one face (see vision/pose.py)."},
     {"flat_fits", flat_fits, METH_VARARGS, "The reference's two candidate fits from one flat face (see vision/reference.py)."},
     {"deskew", deskew, METH_VARARGS, "Corners carried to the middle row's instant (see vision/shutter.py)."},
     {"inverse6", inverse6, METH_VARARGS, "The inverse of one 6x6 matrix (see vision/uncertainty.py)."},

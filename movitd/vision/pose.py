@@ -37,6 +37,9 @@ IPPE_TO_RMS = math.sqrt(2.0)  # cv2's IPPE error is the RMS per coordinate; _rms
 PRIOR_MAX_AGE_NS = 500_000_000
 
 
+_UNSOLVED = object()  # PoseSolver._one_face: no answer from the kernel, the Python path decides
+
+
 @dataclass(frozen=True)
 class ObjectPose:
     pose: Pose  # object -> camera
@@ -168,6 +171,8 @@ class PoseSolver:
         self.method = method  # "movit" | "prototype" (SOLVEPNP_ITERATIVE, one face)
         self._prior: dict[str, tuple[Pose, int]] = {}
         self._stacked: dict[tuple, np.ndarray] = {}  # (object, face ids...) -> their object corners (4 per face)
+        self._face_arrays: dict[int, tuple[np.ndarray, ...]] = {}  # face id -> rotation, centre, normal (_one_face)
+        self._out2 = np.empty(2)  # _one_face's RMS and view angle
 
     def reset(self) -> None:
         self._prior.clear()
@@ -234,6 +239,10 @@ class PoseSolver:
                 ssr += a * a + b * b + c * c + d * d
             if pose.t[2] > 0 and worst <= 4 * TRACKED_FIT_PX:
                 return ObjectPose(pose, math.sqrt(ssr / len(r)), tuple(d.id for d in detections), info, obj)
+        if len(faces) == 1 and prior is not None and compiled is not None and self.k[0, 1] == 0.0:
+            solved = self._one_face(faces[0], detections[0], obj, prior)
+            if solved is not _UNSOLVED:
+                return solved
         # candidates: both IPPE solutions of every face, carried to the bracelet frame, and the prior
         if len(faces) == 1:
             # one face: IPPE's own error is its fit over these very corners (per coordinate, so x sqrt 2)
@@ -269,6 +278,26 @@ class PoseSolver:
         if len(used) == 1 and view_angle_deg(faces[used[0]], pose) > MAX_SINGLE_FACE_VIEW_DEG:
             return None
         return ObjectPose(pose, err, tuple(detections[i].id for i in used), info, obj)
+
+    def _one_face(self, face: Face, det: Detection, obj: np.ndarray, prior: Pose) -> "ObjectPose | None | object":
+        """The path below for one face of a tracked bracelet, in one kernel call: its IPPE poses carried
+        to the bracelet and the prior scored over its corners, the disambiguation, the short LM and the
+        view angle (~10 against ~95 us in Python: a bracelet shows one face in a third of its frames on
+        the bench frames, tests/test_pose_tracked.py holds the two paths to each other). _UNSOLVED where
+        IPPE gave no two finite poses: the Python path, whose cv2 fallbacks answer then."""
+        arrays = self._face_arrays.get(face.id)
+        if arrays is None:
+            arrays = self._face_arrays[face.id] = tuple(np.ascontiguousarray(a, np.float64)
+                                                        for a in (face.rotation, face.centre, face.normal))
+        R, t, info, out = np.empty((3, 3)), np.empty(3), np.empty((6, 6)), self._out2
+        if not compiled.one_face(np.ascontiguousarray(det.ideal, np.float64), self._kc, float(face.size), *arrays, obj,
+                                 np.ascontiguousarray(prior.R, np.float64), np.ascontiguousarray(prior.t, np.float64),
+                                 AMBIGUITY_RATIO, int(NEAR_SEED_LM[1]), R, t, info, out):
+            return _UNSOLVED
+        err, view = out.tolist()
+        if t[2] <= 0 or view > MAX_SINGLE_FACE_VIEW_DEG:
+            return None
+        return ObjectPose(Pose(R, t), err, (det.id,), info, obj)
 
     def _object_corners(self, model: RigidModel, faces: list[Face]) -> np.ndarray:
         """The faces' object-frame corners stacked (4 per face), once per set of faces (a bracelet shows a few)."""

@@ -137,13 +137,16 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
             # made (service.py): the frames held here are this bench's, and with them scanned a full
             # collection lands on some frame's time (p95 ~10 % higher at 1296x972)
             gc.freeze()
-        for m, tracker in trackers.items():
-            # --repeat: more passes, each with a fresh tracker; a frame's cost is its least over them
-            # (what the machine's other work added is gone; the work itself is the same every pass)
-            passes = []
-            for k in range(repeat):
-                if k:
-                    tracker = scene(seed, size, gain, exposure_us, distances[seed % len(distances)])[4][m]
+        # --repeat: more passes, each with a fresh tracker; a frame's cost is its least over them (what
+        # the machine's other work added is gone; the work itself is the same every pass). The passes
+        # take turns between the methods: a slow spell of the machine (a VM's neighbours: seconds long)
+        # then falls on one of a method's passes, not on all of them, whichever method it is (back to
+        # back, movitd's three passes over a seed took ~0.4 s, and one such spell raised all of them)
+        passes: dict[str, list[list[float]]] = {m: [] for m in trackers}
+        for k in range(repeat):
+            for m in trackers:
+                tracker = trackers[m] if k == 0 else scene(seed, size, gain, exposure_us,
+                                                           distances[seed % len(distances)])[4][m]
                 times = []
                 with kernel(m):
                     for frame, truth, eligible in recorded:
@@ -153,11 +156,11 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
                         times.append(1e3 * dt)
                         if k == 0:
                             scores[m].add(record, truth, eligible, dt)
-                passes.append(times)
-            ms[m] += list(np.min(np.array(passes), axis=0))
-            if m == "movitd":
-                kinds += search_kinds(scene(seed, size, gain, exposure_us, distances[seed % len(distances)])[4][m],
-                                      [frame for frame, _, _ in recorded])
+                passes[m].append(times)
+        for m in trackers:
+            ms[m] += list(np.min(np.array(passes[m]), axis=0))
+        kinds += search_kinds(scene(seed, size, gain, exposure_us, distances[seed % len(distances)])[4]["movitd"],
+                              [frame for frame, _, _ in recorded])
         gc.unfreeze()
         # Python-level calls per frame: a second pass over the same frames under cProfile
         for m in METHODS:

@@ -178,3 +178,52 @@ def test_one_face_of_a_tracked_bracelet_gets_the_same_pose_from_the_kernel_as_fr
             assert a.faces == b.faces == (face_id,)
             np.testing.assert_allclose(a.info, b.info, rtol=1e-9, atol=1e-6)
     assert outcomes["pose"] > 100 and outcomes["none"] > 5  # both answers were exercised
+
+
+def test_a_bracelet_without_a_prior_that_holds_gets_the_same_pose_from_the_kernel_as_from_python(monkeypatch):
+    # PoseSolver._search (one kernel call) against the Python candidate search it stands for: a bracelet
+    # back in view (no prior) on one face or several, and a tracked one whose prior no longer fits
+    # (turned 40 degrees off, the tracked refinement fails); some with a misdetected face the search
+    # must drop, some seen too obliquely on their one face to be posed
+    from movitd.vision import pose
+    if pose.compiled is None:
+        pytest.skip("the compiled kernel is not built (CI requires it: test_the_kernel_is_built_in_ci)")
+    rng = np.random.default_rng(6)
+    model = bracelet_model("left_wrist", (1, 2, 3, 4, 5), 32.0)
+    kernel, python = PoseSolver(K), PoseSolver(K)
+    monkeypatch.setattr(python, "_search", lambda *a: pose._UNSOLVED)
+    seen = {"one face": 0, "faces": 0, "a face dropped": 0, "no pose": 0}
+    for i in range(400):
+        truth = Pose(_rot(rng.normal(0, 1, 3), rng.uniform(0, 180)), np.array([rng.uniform(-150, 150),
+                                                                                rng.uniform(-100, 100),
+                                                                                rng.uniform(250, 900)]))
+        view = [f.id for f in model.faces if -(truth.R @ f.normal) @ (truth.R @ f.centre + truth.t) > 0]
+        if not view:
+            continue
+        ids = view[:int(rng.integers(1, len(view) + 1))]
+        dets = _detections(model, truth, ids, rng.choice([0.0, 0.3, 1.5]), rng)
+        if len(dets) > 2 and i % 3 == 0:
+            bad = dets[1]
+            dets[1] = Detection(bad.id, bad.image + 12.0, bad.ideal + 12.0)  # a misdetected face
+        prior = None if len(dets) == 1 or i % 2 else Pose(_rot(rng.normal(0, 1, 3), 40.0) @ truth.R, truth.t)
+        for solver in (kernel, python):
+            solver.reset()
+            if prior is not None:
+                solver._prior[model.name] = (prior, 0)
+        a = kernel.solve(model, dets, 1_000_000)
+        b = python.solve(model, dets, 1_000_000)
+        assert (a is None) == (b is None)
+        if a is None:
+            seen["no pose"] += 1
+            continue
+        seen["one face" if len(dets) == 1 else "faces"] += 1
+        seen["a face dropped"] += len(a.faces) < len(dets)
+        assert a.faces == b.faces
+        # (the same candidate and steps: the two differ where the short refinement from IPPE has not
+        # converged, by what rounding does to its seed)
+        assert np.abs(a.pose.R - b.pose.R).max() < 1e-7
+        assert np.abs(a.pose.t - b.pose.t).max() < 1e-4  # mm
+        assert abs(a.reproj_px - b.reproj_px) < 1e-7
+        assert np.abs(a.info - b.info).max() < 1e-6 * np.abs(b.info).max()  # (JᵀJ at those poses)
+        assert a.corners.shape == b.corners.shape and np.array_equal(a.corners, b.corners)
+    assert all(v >= 5 for v in seen.values()), seen  # every branch was exercised

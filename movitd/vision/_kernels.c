@@ -1777,6 +1777,57 @@ static PyObject *flat_fits(PyObject *self, PyObject *args)
     return PyLong_FromLong(finite);
 }
 
+static int carried_ippe(const double *uv, const double *k, double size, const double *FR, const double *fc,
+                        double *R, double *t, double *err)
+{
+    /* both IPPE poses of one face carried to its object (pose.face_to_object: R_marker face_Rᵀ,
+     * t_marker - R centre), R (2, 3, 3), t (2, 3), err (2) IPPE's own (per coordinate), best first;
+     * 0 where either is not finite (the callers' Python paths then go to cv2) */
+    double Rm[18], tm[6], FT[9];
+    ippe_one(uv, k, size, Rm, tm, err);
+    if (!(isfinite(err[0]) && isfinite(err[1])))
+        return 0;
+    transpose(FR, FT, 3, 3);
+    for (int i = 0; i < 2; i++) {
+        matmul(Rm + 9 * i, FT, R + 9 * i, 3, 3, 3);
+        double rc[3];
+        rigid(R + 9 * i, NULL, fc, rc);
+        for (int r = 0; r < 3; r++)
+            t[3 * i + r] = tm[3 * i + r] - rc[r];
+    }
+    return 1;
+}
+
+static double rms_of(const double *res, Py_ssize_t n)
+{
+    /* the RMS of n distances, summed in order */
+    double ss = 0.0;
+    for (Py_ssize_t i = 0; i < n; i++)
+        ss += res[i] * res[i];
+    return sqrt(ss / (double)n);
+}
+
+static double view_deg(const double *R, const double *t, const double *normal, const double *centre)
+{
+    /* pose.view_angle_deg: a face's outward normal against its line of sight */
+    double nrm[3], ctr[3];
+    rigid(R, NULL, normal, nrm);
+    rigid(R, t, centre, ctr);
+    double c = -(nrm[0] * ctr[0] + nrm[1] * ctr[1] + nrm[2] * ctr[2]) / sqrt(ctr[0] * ctr[0] + ctr[1] * ctr[1] + ctr[2] * ctr[2]);
+    return acos(c < -1.0 ? -1.0 : (c > 1.0 ? 1.0 : c)) * (180.0 / M_PI);
+}
+
+static void stable_order(const double *score, int n, int *order)
+{
+    /* indices by ascending score, ties in the order given (Python's sort) */
+    for (int a = 0; a < n; a++) {
+        order[a] = a;
+        for (int b = a; b > 0 && score[order[b]] < score[order[b - 1]]; b--) {
+            int tmp = order[b]; order[b] = order[b - 1]; order[b - 1] = tmp;
+        }
+    }
+}
+
 /* one_face(ideal (4, 2), k, size, face R, centre, normal, obj (4, 3), prior R, prior t, ratio, iterations,
  *          R (3, 3) out, t (3,) out, info (6, 6) out, out (2,) out): PoseSolver._bracelet's path for one
  * face of a tracked bracelet in one call -- both IPPE poses of the face carried to the bracelet (scored
@@ -1805,31 +1856,18 @@ static PyObject *one_face(PyObject *self, PyObject *args)
     const double *fc = (const double *)v[3].buf, *fn = (const double *)v[4].buf, *X = (const double *)v[5].buf;
     const double *pR = (const double *)v[6].buf, *pt = (const double *)v[7].buf;
     double *R = (double *)v[8].buf, *t = (double *)v[9].buf, *info = (double *)v[10].buf, *out = (double *)v[11].buf;
-    double Rm[18], tm[6], err[2], FT[9], cR[27], ct[9], score[3], res[4];
+    double err[2], cR[27], ct[9], score[3], res[4];
     long solved = 0;
-    ippe_one(uv, k, size, Rm, tm, err);
-    if (isfinite(err[0]) && isfinite(err[1])) {
-        transpose(FR, FT, 3, 3);
-        for (int i = 0; i < 2; i++) {
-            /* face_to_object: R_marker face_Rᵀ, t_marker - R centre */
-            matmul(Rm + 9 * i, FT, cR + 9 * i, 3, 3, 3);
-            double rc[3];
-            rigid(cR + 9 * i, NULL, fc, rc);
-            for (int r = 0; r < 3; r++)
-                ct[3 * i + r] = tm[3 * i + r] - rc[r];
-            score[i] = sqrt(2.0) * err[i];  /* IPPE's error is per coordinate (pose.IPPE_TO_RMS) */
-        }
+    if (carried_ippe(uv, k, size, FR, fc, cR, ct, err)) {
+        score[0] = sqrt(2.0) * err[0];  /* IPPE's error is per coordinate (pose.IPPE_TO_RMS) */
+        score[1] = sqrt(2.0) * err[1];
         memcpy(cR + 18, pR, 9 * sizeof(double));
         memcpy(ct + 6, pt, 3 * sizeof(double));
         cost_and_normal(X, uv, 4, k, pR, pt, NULL, NULL, res);
-        score[2] = sqrt((res[0] * res[0] + res[1] * res[1] + res[2] * res[2] + res[3] * res[3]) / 4.0);
+        score[2] = rms_of(res, 4);
         if (score[2] == score[2]) {
-            /* best first, ties in the order given (Python's stable sort) */
-            int order[3] = {0, 1, 2};
-            for (int a = 1; a < 3; a++)
-                for (int b = a; b > 0 && score[order[b]] < score[order[b - 1]]; b--) {
-                    int tmp = order[b]; order[b] = order[b - 1]; order[b - 1] = tmp;
-                }
+            int order[3];
+            stable_order(score, 3, order);
             double e0 = score[order[0]], limit = ratio * (e0 > 0.05 ? e0 : 0.05);
             int chosen = -1;
             double best = INFINITY;
@@ -1853,18 +1891,133 @@ static PyObject *one_face(PyObject *self, PyObject *args)
             memcpy(R, cR + 9 * chosen, 9 * sizeof(double));
             memcpy(t, ct + 3 * chosen, 3 * sizeof(double));
             gauss_newton(X, uv, 4, k, R, t, iterations, res, info);
-            out[0] = sqrt((res[0] * res[0] + res[1] * res[1] + res[2] * res[2] + res[3] * res[3]) / 4.0);
-            /* pose.view_angle_deg: the face's outward normal against its line of sight */
-            double nrm[3], ctr[3];
-            rigid(R, NULL, fn, nrm);
-            rigid(R, t, fc, ctr);
-            double cv = -(nrm[0] * ctr[0] + nrm[1] * ctr[1] + nrm[2] * ctr[2])
-                        / sqrt(ctr[0] * ctr[0] + ctr[1] * ctr[1] + ctr[2] * ctr[2]);
-            out[1] = acos(cv < -1.0 ? -1.0 : (cv > 1.0 ? 1.0 : cv)) * (180.0 / M_PI);
+            out[0] = rms_of(res, 4);
+            out[1] = view_deg(R, t, fn, fc);
             solved = 1;
         }
     }
     release_all(v, 12);
+    return PyLong_FromLong(solved);
+}
+
+#define SEARCH_MAX_FACES 16
+
+/* bracelet_search(ideal (n, 4, 2), k, sizes (n,), face Rs (n, 3, 3), centres (n, 3), normals (n, 3),
+ *                 obj (4n, 3), prior R (3, 3) or None, prior t (3,) or None, near_iterations, iterations,
+ *                 outlier_px, R (3, 3) out, t (3,) out, info (6, 6) out, out (3,) out):
+ * PoseSolver._bracelet's candidate search in one call, for a bracelet with no prior that held (none
+ * within PRIOR_MAX_AGE_NS: a wrist back in view; or the tracked fit missed a face). One face: its
+ * IPPE poses carried to the bracelet, the better (IPPE's error x sqrt 2, stable order) refined for
+ * `near_iterations`. More: every face's two IPPE poses carried to the bracelet, after the prior
+ * when there is one, each scored by its RMS over all the corners; the best refined for `iterations`,
+ * then the face whose corners sit furthest off (their mean distance) dropped when beyond
+ * `outlier_px` and the rest refined again. `out`: the RMS over the corners kept, the view angle (deg)
+ * of the first face kept, and the index of the face dropped (-1: none). Returns 1, or 0 where a face's
+ * IPPE gave no two finite poses, a score is NaN or there are more than SEARCH_MAX_FACES faces (the
+ * caller's Python path: its cv2 fallbacks and its sort are the reference there). */
+static PyObject *bracelet_search(PyObject *self, PyObject *args)
+{
+    PyObject *o[13];
+    int near_iterations, iterations;
+    double outlier_px;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOiidOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8],
+                          &near_iterations, &iterations, &outlier_px, &o[9], &o[10], &o[11], &o[12]))
+        return NULL;
+    int prior = o[7] != Py_None && o[8] != Py_None;
+    PyObject *objs[13];
+    int writable[13] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1};
+    int count = 0, slot[13];
+    for (int i = 0; i < 13; i++) {
+        slot[i] = -1;
+        if ((i == 7 || i == 8) && !prior)
+            continue;
+        slot[i] = count;
+        writable[count] = i >= 9;
+        objs[count++] = o[i];
+    }
+    Py_buffer v[13];
+    if (!get_all(objs, v, writable, count))
+        return NULL;
+    Py_ssize_t n = v[slot[0]].len / 64;
+    const Py_ssize_t bytes[13] = {64 * n, 32, 8 * n, 72 * n, 24 * n, 24 * n, 96 * n, 72, 24, 72, 24, 288, 24};
+    Py_ssize_t want[13];
+    for (int i = 0; i < 13; i++)
+        if (slot[i] >= 0)
+            want[slot[i]] = bytes[i];
+    if (!sized(v, want, count, "bracelet_search: ideal (n, 4, 2), k, sizes (n,), face Rs (n, 3, 3), centres (n, 3), "
+                               "normals (n, 3), obj (4n, 3), prior R, prior t, R (3, 3), t (3,), info (6, 6), out (3,)"))
+        return NULL;
+    const double *uv = (const double *)v[slot[0]].buf, *k = (const double *)v[slot[1]].buf;
+    const double *sizes = (const double *)v[slot[2]].buf, *FR = (const double *)v[slot[3]].buf;
+    const double *fc = (const double *)v[slot[4]].buf, *fn = (const double *)v[slot[5]].buf;
+    const double *X = (const double *)v[slot[6]].buf;
+    const double *pR = prior ? (const double *)v[slot[7]].buf : NULL, *pt = prior ? (const double *)v[slot[8]].buf : NULL;
+    double *R = (double *)v[slot[9]].buf, *t = (double *)v[slot[10]].buf, *info = (double *)v[slot[11]].buf;
+    double *out = (double *)v[slot[12]].buf;
+    long solved = 0;
+    if (n >= 1 && n <= SEARCH_MAX_FACES && !(n == 1 && prior)) {
+        /* the candidates: the prior first, then each face's two, as the Python path lists them */
+        double cR[9 * (2 * SEARCH_MAX_FACES + 1)], ct[3 * (2 * SEARCH_MAX_FACES + 1)], score[2 * SEARCH_MAX_FACES + 1];
+        double res[4 * SEARCH_MAX_FACES], err[2];
+        int m = 0, finite = 1;
+        if (prior) {
+            memcpy(cR, pR, 9 * sizeof(double));
+            memcpy(ct, pt, 3 * sizeof(double));
+            m = 1;
+        }
+        for (Py_ssize_t f = 0; f < n && finite; f++) {
+            finite = carried_ippe(uv + 8 * f, k, sizes[f], FR + 9 * f, fc + 3 * f, cR + 9 * m, ct + 3 * m, err);
+            if (n == 1) {
+                score[m] = sqrt(2.0) * err[0];  /* one face: IPPE's own error over these corners (IPPE_TO_RMS) */
+                score[m + 1] = sqrt(2.0) * err[1];
+            }
+            m += 2;
+        }
+        for (int c = 0; c < m && finite && n > 1; c++) {
+            cost_and_normal(X, uv, 4 * n, k, cR + 9 * c, ct + 3 * c, NULL, NULL, res);
+            score[c] = rms_of(res, 4 * n);
+            finite &= score[c] == score[c];
+        }
+        if (finite) {
+            int order[2 * SEARCH_MAX_FACES + 1];
+            stable_order(score, m, order);
+            memcpy(R, cR + 9 * order[0], 9 * sizeof(double));
+            memcpy(t, ct + 3 * order[0], 3 * sizeof(double));
+            gauss_newton(X, uv, 4 * n, k, R, t, n == 1 ? near_iterations : iterations, res, info);
+            Py_ssize_t kept = n, dropped = -1;
+            if (n > 1) {
+                /* the face whose corners sit furthest off (the first such), dropped beyond outlier_px */
+                double worst = -INFINITY;
+                for (Py_ssize_t f = 0; f < n; f++) {
+                    double mean = (res[4 * f] + res[4 * f + 1] + res[4 * f + 2] + res[4 * f + 3]) * 0.25;
+                    if (mean > worst) {
+                        worst = mean;
+                        dropped = f;
+                    }
+                }
+                if (worst > outlier_px) {
+                    double X2[12 * SEARCH_MAX_FACES], uv2[8 * SEARCH_MAX_FACES];
+                    for (Py_ssize_t f = 0, j = 0; f < n; f++) {
+                        if (f == dropped)
+                            continue;
+                        memcpy(X2 + 12 * j, X + 12 * f, 12 * sizeof(double));
+                        memcpy(uv2 + 8 * j, uv + 8 * f, 8 * sizeof(double));
+                        j++;
+                    }
+                    kept = n - 1;
+                    gauss_newton(X2, uv2, 4 * kept, k, R, t, iterations, res, info);
+                } else {
+                    dropped = -1;
+                }
+            }
+            Py_ssize_t first = dropped == 0 ? 1 : 0;
+            out[0] = rms_of(res, 4 * kept);
+            out[1] = view_deg(R, t, fn + 3 * first, fc + 3 * first);
+            out[2] = (double)dropped;
+            solved = 1;
+        }
+    }
+    release_all(v, count);
     return PyLong_FromLong(solved);
 }
 
@@ -2058,6 +2211,7 @@ static PyMethodDef methods[] = {
     {"fit", fit, METH_VARARGS, "Lines through edge points with one round of outlier rejection (see vision/edges.py)."},
     {"facing", facing, METH_VARARGS, "The faces of an object turned toward the camera and their image corners (see vision/search.py)."},
     {"smooth_step", smooth_step, METH_VARARGS, "The reference filter's step (see vision/reference.py)."},
+    {"bracelet_search", bracelet_search, METH_VARARGS, "A bracelet's pose from its faces' IPPE candidates (see vision/pose.py)."},
     {"one_face", one_face, METH_VARARGS, "A tracked bracelet's pose from one face (see vision/pose.py)."},
     {"flat_fits", flat_fits, METH_VARARGS, "The reference's two candidate fits from one flat face (see vision/reference.py)."},
     {"deskew", deskew, METH_VARARGS, "Corners carried to the middle row's instant (see vision/shutter.py)."},

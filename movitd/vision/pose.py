@@ -173,6 +173,9 @@ class PoseSolver:
         self._stacked: dict[tuple, np.ndarray] = {}  # (object, face ids...) -> their object corners (4 per face)
         self._face_arrays: dict[int, tuple[np.ndarray, ...]] = {}  # face id -> rotation, centre, normal (_one_face)
         self._out2 = np.empty(2)  # _one_face's RMS and view angle
+        # (object, face ids...) -> their sizes, rotations, centres and normals stacked (_search)
+        self._stacked_faces: dict[tuple, tuple[np.ndarray, ...]] = {}
+        self._out3 = np.empty(3)  # _search's RMS, view angle and the face dropped
 
     def reset(self) -> None:
         self._prior.clear()
@@ -243,6 +246,10 @@ class PoseSolver:
             solved = self._one_face(faces[0], detections[0], obj, prior)
             if solved is not _UNSOLVED:
                 return solved
+        if compiled is not None and self.k[0, 1] == 0.0 and not (len(faces) == 1 and prior is not None):
+            solved = self._search(model, faces, detections, obj, img, prior)
+            if solved is not _UNSOLVED:
+                return solved
         # candidates: both IPPE solutions of every face, carried to the bracelet frame, and the prior
         if len(faces) == 1:
             # one face: IPPE's own error is its fit over these very corners (per coordinate, so x sqrt 2)
@@ -298,6 +305,33 @@ class PoseSolver:
         if t[2] <= 0 or view > MAX_SINGLE_FACE_VIEW_DEG:
             return None
         return ObjectPose(Pose(R, t), err, (det.id,), info, obj)
+
+    def _search(self, model: RigidModel, faces: list[Face], detections: list[Detection], obj: np.ndarray,
+                img: np.ndarray, prior: Pose | None) -> "ObjectPose | None | object":
+        """The candidate search below in one kernel call, for a bracelet whose prior did not hold or is
+        gone (a wrist back in view: 83 us for one face, 192 for two, in Python on the bench frames, the
+        frames that end its returns): its faces' IPPE poses and the prior scored, the best refined, a
+        face that disagrees dropped and the rest refined again (tests/test_pose_tracked.py holds the two
+        paths to each other). _UNSOLVED where a face's IPPE gave no two finite poses: the Python path."""
+        key = (model.name, *(f.id for f in faces))
+        arrays = self._stacked_faces.get(key)
+        if arrays is None:
+            arrays = self._stacked_faces[key] = (
+                np.array([f.size for f in faces], np.float64), np.array([f.rotation for f in faces], np.float64),
+                np.array([f.centre for f in faces], np.float64), np.array([f.normal for f in faces], np.float64))
+        R, t, info, out = np.empty((3, 3)), np.empty(3), np.empty((6, 6)), self._out3
+        if not compiled.bracelet_search(np.ascontiguousarray(img, np.float64), self._kc, *arrays, obj,
+                                        None if prior is None else np.ascontiguousarray(prior.R, np.float64),
+                                        None if prior is None else np.ascontiguousarray(prior.t, np.float64),
+                                        int(NEAR_SEED_LM[1]), int(FULL_LM[1]), FACE_OUTLIER_PX, R, t, info, out):
+            return _UNSOLVED
+        err, view, dropped = out.tolist()
+        used = [i for i in range(len(faces)) if i != int(dropped)]
+        if len(used) < len(faces):
+            obj = self._object_corners(model, [faces[i] for i in used])
+        if t[2] <= 0 or (len(used) == 1 and view > MAX_SINGLE_FACE_VIEW_DEG):
+            return None
+        return ObjectPose(Pose(R, t), err, tuple(detections[i].id for i in used), info, obj)
 
     def _object_corners(self, model: RigidModel, faces: list[Face]) -> np.ndarray:
         """The faces' object-frame corners stacked (4 per face), once per set of faces (a bracelet shows a few)."""

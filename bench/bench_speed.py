@@ -126,24 +126,26 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
     calls = {m: 0.0 for m in METHODS}
     stages: dict[str, float] = {}
     kinds: list[str] = []  # movitd's frames by what they searched (search_kinds), in ms["movitd"]'s order
+    held = []  # per seed: its trackers and its frames, rendered first
     for seed in range(seeds):
         cfg, cal, renderer, markers, trackers = scene(seed, size, gain, exposure_us, distances[seed % len(distances)])
         # the frames rendered first, then each method over all of them in turn: one method's working
         # set does not evict another's from the caches between frames, as it would not on the robot
-        recorded = [(frame, truth, visible_objects(renderer, markers, truth, cal.size))
-                    for frame, truth in frames(renderer, n, exposure_us, gain)]
-        if freeze:
-            # what is here now the collector no longer scans, as the daemon leaves out what its start-up
-            # made (service.py): the frames held here are this bench's, and with them scanned a full
-            # collection lands on some frame's time (p95 ~10 % higher at 1296x972)
-            gc.freeze()
-        # --repeat: more passes, each with a fresh tracker; a frame's cost is its least over them (what
-        # the machine's other work added is gone; the work itself is the same every pass). The passes
-        # take turns between the methods: a slow spell of the machine (a VM's neighbours: seconds long)
-        # then falls on one of a method's passes, not on all of them, whichever method it is (back to
-        # back, movitd's three passes over a seed took ~0.4 s, and one such spell raised all of them)
-        passes: dict[str, list[list[float]]] = {m: [] for m in trackers}
-        for k in range(repeat):
+        held.append((seed, trackers, [(frame, truth, visible_objects(renderer, markers, truth, cal.size))
+                                      for frame, truth in frames(renderer, n, exposure_us, gain)]))
+    if freeze:
+        # what is here now the collector no longer scans, as the daemon leaves out what its start-up
+        # made (service.py): the frames held here are this bench's, and with them scanned a full
+        # collection lands on some frame's time (p95 ~10 % higher at 1296x972)
+        gc.freeze()
+    # --repeat: more passes, each with a fresh tracker; a frame's cost is its least over them (what the
+    # machine's other work added is gone; the work itself is the same every pass). The passes take turns
+    # between the seeds and the methods, a method's passes over a seed ~10 s apart: a slow spell of the
+    # machine (a VM's neighbours, seconds long) then falls on one of them, not on all, whichever method
+    # it is (back to back, movitd's three passes over a seed took ~0.4 s, and one spell raised them all)
+    passes: dict[tuple[int, str], list[list[float]]] = {(seed, m): [] for seed, trackers, _ in held for m in trackers}
+    for k in range(repeat):
+        for seed, trackers, recorded in held:
             for m in trackers:
                 tracker = trackers[m] if k == 0 else scene(seed, size, gain, exposure_us,
                                                            distances[seed % len(distances)])[4][m]
@@ -156,12 +158,14 @@ def accuracy_and_cost(seeds: int, n: int, size: tuple[int, int], gain: float, ex
                         times.append(1e3 * dt)
                         if k == 0:
                             scores[m].add(record, truth, eligible, dt)
-                passes[m].append(times)
+                passes[(seed, m)].append(times)
+    for seed, trackers, recorded in held:
         for m in trackers:
-            ms[m] += list(np.min(np.array(passes[m]), axis=0))
+            ms[m] += list(np.min(np.array(passes[(seed, m)]), axis=0))
         kinds += search_kinds(scene(seed, size, gain, exposure_us, distances[seed % len(distances)])[4]["movitd"],
                               [frame for frame, _, _ in recorded])
-        gc.unfreeze()
+    gc.unfreeze()
+    for seed, _, recorded in held:
         # Python-level calls per frame: a second pass over the same frames under cProfile
         for m in METHODS:
             tracker = scene(seed, size, gain, exposure_us, distances[seed % len(distances)])[4][m]

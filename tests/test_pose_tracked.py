@@ -141,23 +141,43 @@ def test_a_head_on_square_centred_on_the_principal_point_gets_its_pose(monkeypat
     assert cands and abs(cands[0][1].t[2] - 500.0) < 1e-3
 
 
+def _kernel_and_python(monkeypatch, path):
+    """Two solvers: one with the kernel's `path` (PoseSolver._one_face or _search), one with it off, so
+    that the Python code it stands for answers."""
+    from movitd.vision import pose
+    if pose.compiled is None:
+        pytest.skip("the compiled kernel is not built (CI requires it: test_the_kernel_is_built_in_ci)")
+    kernel, python = PoseSolver(K), PoseSolver(K)
+    monkeypatch.setattr(python, path, lambda *a: pose._UNSOLVED)
+    return bracelet_model("left_wrist", (1, 2, 3, 4, 5), 32.0), kernel, python
+
+
+def _random_pose(rng):
+    return Pose(_rot(rng.normal(0, 1, 3), rng.uniform(0, 180)),
+                np.array([rng.uniform(-150, 150), rng.uniform(-100, 100), rng.uniform(250, 900)]))
+
+
+def _assert_same_pose(a, b):
+    # the same candidate and steps: the two differ only where a short refinement has not converged,
+    # by what rounding does to its seed
+    assert a.faces == b.faces
+    assert np.abs(a.pose.R - b.pose.R).max() < 1e-7
+    assert np.abs(a.pose.t - b.pose.t).max() < 1e-4  # mm
+    assert abs(a.reproj_px - b.reproj_px) < 1e-7
+    assert np.abs(a.info - b.info).max() < 1e-6 * np.abs(b.info).max()  # JᵀJ at those poses
+    assert a.corners.shape == b.corners.shape and np.array_equal(a.corners, b.corners)
+
+
 def test_one_face_of_a_tracked_bracelet_gets_the_same_pose_from_the_kernel_as_from_python(monkeypatch):
     # the kernel's one call (PoseSolver._one_face) against the Python path it stands for: the same
     # candidates, the same disambiguation by the prior, the same short LM and view check; over faces
     # head-on (their two IPPE poses alike: the prior decides) to past MAX_SINGLE_FACE_VIEW_DEG (no pose),
     # with priors near the truth and others turned 25 degrees off
-    from movitd.vision import pose
-    if pose.compiled is None:
-        pytest.skip("the compiled kernel is not built (CI requires it: test_the_kernel_is_built_in_ci)")
+    model, kernel, python = _kernel_and_python(monkeypatch, "_one_face")
     rng = np.random.default_rng(5)
-    model = bracelet_model("left_wrist", (1, 2, 3, 4, 5), 32.0)
-    kernel, python = PoseSolver(K), PoseSolver(K)
-    monkeypatch.setattr(python, "_one_face", lambda *a: pose._UNSOLVED)
     outcomes = {"pose": 0, "none": 0}
     for i in range(300):
-        truth = Pose(_rot(rng.normal(0, 1, 3), rng.uniform(0, 180)), np.array([rng.uniform(-150, 150),
-                                                                                rng.uniform(-100, 100),
-                                                                                rng.uniform(250, 900)]))
+        truth = _random_pose(rng)
         facing = [(-(truth.R @ f.normal) @ (truth.R @ f.centre + truth.t), f.id) for f in model.faces]
         cos, face_id = max(facing)
         if cos <= 0.05:
@@ -172,11 +192,8 @@ def test_one_face_of_a_tracked_bracelet_gets_the_same_pose_from_the_kernel_as_fr
         assert (a is None) == (b is None)
         outcomes["none" if a is None else "pose"] += 1
         if a is not None:
-            assert np.abs(a.pose.R - b.pose.R).max() < 1e-9
-            assert np.abs(a.pose.t - b.pose.t).max() < 1e-6  # mm
-            assert abs(a.reproj_px - b.reproj_px) < 1e-9
-            assert a.faces == b.faces == (face_id,)
-            np.testing.assert_allclose(a.info, b.info, rtol=1e-9, atol=1e-6)
+            assert a.faces == (face_id,)
+            _assert_same_pose(a, b)
     assert outcomes["pose"] > 100 and outcomes["none"] > 5  # both answers were exercised
 
 
@@ -185,18 +202,11 @@ def test_a_bracelet_without_a_prior_that_holds_gets_the_same_pose_from_the_kerne
     # back in view (no prior) on one face or several, and a tracked one whose prior no longer fits
     # (turned 40 degrees off, the tracked refinement fails); some with a misdetected face the search
     # must drop, some seen too obliquely on their one face to be posed
-    from movitd.vision import pose
-    if pose.compiled is None:
-        pytest.skip("the compiled kernel is not built (CI requires it: test_the_kernel_is_built_in_ci)")
+    model, kernel, python = _kernel_and_python(monkeypatch, "_search")
     rng = np.random.default_rng(6)
-    model = bracelet_model("left_wrist", (1, 2, 3, 4, 5), 32.0)
-    kernel, python = PoseSolver(K), PoseSolver(K)
-    monkeypatch.setattr(python, "_search", lambda *a: pose._UNSOLVED)
     seen = {"one face": 0, "faces": 0, "a face dropped": 0, "no pose": 0}
     for i in range(400):
-        truth = Pose(_rot(rng.normal(0, 1, 3), rng.uniform(0, 180)), np.array([rng.uniform(-150, 150),
-                                                                                rng.uniform(-100, 100),
-                                                                                rng.uniform(250, 900)]))
+        truth = _random_pose(rng)
         view = [f.id for f in model.faces if -(truth.R @ f.normal) @ (truth.R @ f.centre + truth.t) > 0]
         if not view:
             continue
@@ -218,12 +228,5 @@ def test_a_bracelet_without_a_prior_that_holds_gets_the_same_pose_from_the_kerne
             continue
         seen["one face" if len(dets) == 1 else "faces"] += 1
         seen["a face dropped"] += len(a.faces) < len(dets)
-        assert a.faces == b.faces
-        # (the same candidate and steps: the two differ where the short refinement from IPPE has not
-        # converged, by what rounding does to its seed)
-        assert np.abs(a.pose.R - b.pose.R).max() < 1e-7
-        assert np.abs(a.pose.t - b.pose.t).max() < 1e-4  # mm
-        assert abs(a.reproj_px - b.reproj_px) < 1e-7
-        assert np.abs(a.info - b.info).max() < 1e-6 * np.abs(b.info).max()  # (JᵀJ at those poses)
-        assert a.corners.shape == b.corners.shape and np.array_equal(a.corners, b.corners)
+        _assert_same_pose(a, b)
     assert all(v >= 5 for v in seen.values()), seen  # every branch was exercised

@@ -37,7 +37,7 @@ IPPE_TO_RMS = math.sqrt(2.0)  # cv2's IPPE error is the RMS per coordinate; _rms
 PRIOR_MAX_AGE_NS = 500_000_000
 
 
-_UNSOLVED = object()  # PoseSolver._one_face: no answer from the kernel, the Python path decides
+_UNSOLVED = object()  # PoseSolver._one_face, _search: no answer from the kernel, the Python path decides
 
 
 @dataclass(frozen=True)
@@ -171,11 +171,9 @@ class PoseSolver:
         self.method = method  # "movit" | "prototype" (SOLVEPNP_ITERATIVE, one face)
         self._prior: dict[str, tuple[Pose, int]] = {}
         self._stacked: dict[tuple, np.ndarray] = {}  # (object, face ids...) -> their object corners (4 per face)
-        self._face_arrays: dict[int, tuple[np.ndarray, ...]] = {}  # face id -> rotation, centre, normal (_one_face)
-        self._out2 = np.empty(2)  # _one_face's RMS and view angle
-        # (object, face ids...) -> their sizes, rotations, centres and normals stacked (_search)
+        # (object, face ids...) -> their sizes, rotations, centres and normals stacked (the kernel's paths)
         self._stacked_faces: dict[tuple, tuple[np.ndarray, ...]] = {}
-        self._out3 = np.empty(3)  # _search's RMS, view angle and the face dropped
+        self._out = np.empty(3)  # _one_face's RMS and view angle, _search's and the face it dropped
 
     def reset(self) -> None:
         self._prior.clear()
@@ -242,12 +240,10 @@ class PoseSolver:
                 ssr += a * a + b * b + c * c + d * d
             if pose.t[2] > 0 and worst <= 4 * TRACKED_FIT_PX:
                 return ObjectPose(pose, math.sqrt(ssr / len(r)), tuple(d.id for d in detections), info, obj)
-        if len(faces) == 1 and prior is not None and compiled is not None and self.k[0, 1] == 0.0:
-            solved = self._one_face(faces[0], detections[0], obj, prior)
-            if solved is not _UNSOLVED:
-                return solved
-        if compiled is not None and self.k[0, 1] == 0.0 and not (len(faces) == 1 and prior is not None):
-            solved = self._search(model, faces, detections, obj, img, prior)
+        if compiled is not None and self.k[0, 1] == 0.0:
+            # the candidate paths below, one kernel call each
+            solved = (self._one_face(model, faces[0], detections[0], obj, prior) if len(faces) == 1 and prior is not None
+                      else self._search(model, faces, detections, obj, img, prior))
             if solved is not _UNSOLVED:
                 return solved
         # candidates: both IPPE solutions of every face, carried to the bracelet frame, and the prior
@@ -286,18 +282,17 @@ class PoseSolver:
             return None
         return ObjectPose(pose, err, tuple(detections[i].id for i in used), info, obj)
 
-    def _one_face(self, face: Face, det: Detection, obj: np.ndarray, prior: Pose) -> "ObjectPose | None | object":
+    def _one_face(self, model: RigidModel, face: Face, det: Detection, obj: np.ndarray,
+                  prior: Pose) -> "ObjectPose | None | object":
         """The path below for one face of a tracked bracelet, in one kernel call: its IPPE poses carried
         to the bracelet and the prior scored over its corners, the disambiguation, the short LM and the
         view angle (~10 against ~95 us in Python: a bracelet shows one face in a third of its frames on
         the bench frames, tests/test_pose_tracked.py holds the two paths to each other). _UNSOLVED where
         IPPE gave no two finite poses: the Python path, whose cv2 fallbacks answer then."""
-        arrays = self._face_arrays.get(face.id)
-        if arrays is None:
-            arrays = self._face_arrays[face.id] = tuple(np.ascontiguousarray(a, np.float64)
-                                                        for a in (face.rotation, face.centre, face.normal))
-        R, t, info, out = np.empty((3, 3)), np.empty(3), np.empty((6, 6)), self._out2
-        if not compiled.one_face(np.ascontiguousarray(det.ideal, np.float64), self._kc, float(face.size), *arrays, obj,
+        _, rotation, centre, normal = self._face_stack(model, [face])
+        R, t, info, out = np.empty((3, 3)), np.empty(3), np.empty((6, 6)), self._out[:2]
+        if not compiled.one_face(np.ascontiguousarray(det.ideal, np.float64), self._kc, float(face.size), rotation,
+                                 centre, normal, obj,
                                  np.ascontiguousarray(prior.R, np.float64), np.ascontiguousarray(prior.t, np.float64),
                                  AMBIGUITY_RATIO, int(NEAR_SEED_LM[1]), R, t, info, out):
             return _UNSOLVED
@@ -313,14 +308,8 @@ class PoseSolver:
         frames that end its returns): its faces' IPPE poses and the prior scored, the best refined, a
         face that disagrees dropped and the rest refined again (tests/test_pose_tracked.py holds the two
         paths to each other). _UNSOLVED where a face's IPPE gave no two finite poses: the Python path."""
-        key = (model.name, *(f.id for f in faces))
-        arrays = self._stacked_faces.get(key)
-        if arrays is None:
-            arrays = self._stacked_faces[key] = (
-                np.array([f.size for f in faces], np.float64), np.array([f.rotation for f in faces], np.float64),
-                np.array([f.centre for f in faces], np.float64), np.array([f.normal for f in faces], np.float64))
-        R, t, info, out = np.empty((3, 3)), np.empty(3), np.empty((6, 6)), self._out3
-        if not compiled.bracelet_search(np.ascontiguousarray(img, np.float64), self._kc, *arrays, obj,
+        R, t, info, out = np.empty((3, 3)), np.empty(3), np.empty((6, 6)), self._out
+        if not compiled.bracelet_search(np.ascontiguousarray(img, np.float64), self._kc, *self._face_stack(model, faces), obj,
                                         None if prior is None else np.ascontiguousarray(prior.R, np.float64),
                                         None if prior is None else np.ascontiguousarray(prior.t, np.float64),
                                         int(NEAR_SEED_LM[1]), int(FULL_LM[1]), FACE_OUTLIER_PX, R, t, info, out):
@@ -332,6 +321,16 @@ class PoseSolver:
         if t[2] <= 0 or (len(used) == 1 and view > MAX_SINGLE_FACE_VIEW_DEG):
             return None
         return ObjectPose(Pose(R, t), err, tuple(detections[i].id for i in used), info, obj)
+
+    def _face_stack(self, model: RigidModel, faces: list[Face]) -> tuple[np.ndarray, ...]:
+        """The faces' sizes, rotations, centres and normals stacked as the kernel reads them, once per set."""
+        key = (model.name, *(f.id for f in faces))
+        arrays = self._stacked_faces.get(key)
+        if arrays is None:
+            arrays = self._stacked_faces[key] = (
+                np.array([f.size for f in faces], np.float64), np.array([f.rotation for f in faces], np.float64),
+                np.array([f.centre for f in faces], np.float64), np.array([f.normal for f in faces], np.float64))
+        return arrays
 
     def _object_corners(self, model: RigidModel, faces: list[Face]) -> np.ndarray:
         """The faces' object-frame corners stacked (4 per face), once per set of faces (a bracelet shows a few)."""

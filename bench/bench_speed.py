@@ -29,6 +29,9 @@ Cost is the tracking thread's CPU time (time.thread_time): on a machine shared w
 wall time also counts the time the core spent on someone else. The frames are rendered first and
 each method then runs over all of them in turn (interleaved per frame, the prototype's full-frame
 search evicted movitd's working set from the caches every frame, which the robot never sees).
+With `--repeat`, a frame's cost is its least over the passes, and the passes take turns between
+the seeds and the methods: a slow spell of a shared machine, seconds long, lands on one pass of a
+method's, not on all of them.
 """
 
 from __future__ import annotations

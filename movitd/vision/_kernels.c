@@ -8,8 +8,9 @@
  * cv2.solvePnPRefineLM does: a bracelet's 8 corners cost 52-76 us there (~23 us an iteration) and
  * 5 us here, called from Python (tests/test_pose_tracked.py holds the two to each other).
  * `one_face` and `bracelet_search` are PoseSolver._bracelet's candidate paths (IPPE per face, the
- * scores, the choice, the refinement) in one call each: in Python their dozens of small numpy calls
- * cost 80-190 us a bracelet, ten times the arithmetic (the same test file holds them to Python's).
+ * scores, the choice, the refinement) in one call each: in Python, dozens of small numpy calls, a
+ * bracelet's solve took 83-192 us, through them 25-80 (medians on bench/bench_speed.py's frames; the
+ * same test file holds them to Python's).
  *
  * Buffers only (no numpy headers): the caller passes C-contiguous float64 arrays and allocates
  * the outputs.

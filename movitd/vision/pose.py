@@ -242,7 +242,8 @@ class PoseSolver:
                 return ObjectPose(pose, math.sqrt(ssr / len(r)), tuple(d.id for d in detections), info, obj)
         if compiled is not None and self.k[0, 1] == 0.0:
             # the candidate paths below, one kernel call each
-            solved = (self._one_face(model, faces[0], detections[0], obj, prior) if len(faces) == 1 and prior is not None
+            one = len(faces) == 1 and prior is not None
+            solved = (self._one_face(model, faces[0], detections[0], obj, prior) if one
                       else self._search(model, faces, detections, obj, img, prior))
             if solved is not _UNSOLVED:
                 return solved
@@ -286,9 +287,9 @@ class PoseSolver:
                   prior: Pose) -> "ObjectPose | None | object":
         """The path below for one face of a tracked bracelet, in one kernel call: its IPPE poses carried
         to the bracelet and the prior scored over its corners, the disambiguation, the short LM and the
-        view angle (~10 against ~95 us in Python: a bracelet shows one face in a third of its frames on
-        the bench frames, tests/test_pose_tracked.py holds the two paths to each other). _UNSOLVED where
-        IPPE gave no two finite poses: the Python path, whose cv2 fallbacks answer then."""
+        view angle (the bracelet's solve 25 against 97 us, median on bench_speed's frames, where a bracelet
+        shows one face in a third of its frames; tests/test_pose_tracked.py holds the two paths to each
+        other). _UNSOLVED where IPPE gave no two finite poses: the Python path, whose cv2 fallbacks answer then."""
         _, rotation, centre, normal = self._face_stack(model, [face])
         R, t, info, out = np.empty((3, 3)), np.empty(3), np.empty((6, 6)), self._out[:2]
         if not compiled.one_face(np.ascontiguousarray(det.ideal, np.float64), self._kc, float(face.size), rotation,
@@ -304,12 +305,14 @@ class PoseSolver:
     def _search(self, model: RigidModel, faces: list[Face], detections: list[Detection], obj: np.ndarray,
                 img: np.ndarray, prior: Pose | None) -> "ObjectPose | None | object":
         """The candidate search below in one kernel call, for a bracelet whose prior did not hold or is
-        gone (a wrist back in view: 83 us for one face, 192 for two, in Python on the bench frames, the
-        frames that end its returns): its faces' IPPE poses and the prior scored, the best refined, a
-        face that disagrees dropped and the rest refined again (tests/test_pose_tracked.py holds the two
-        paths to each other). _UNSOLVED where a face's IPPE gave no two finite poses: the Python path."""
+        gone (a wrist back in view, the frames that end its returns: the solve on one face 50 against 83
+        us, on two 80 against 192, medians on bench_speed's frames): its faces' IPPE poses and the prior
+        scored, the best refined, a face that disagrees dropped and the rest refined again
+        (tests/test_pose_tracked.py holds the two paths to each other). _UNSOLVED where a face's IPPE
+        gave no two finite poses: the Python path."""
         R, t, info, out = np.empty((3, 3)), np.empty(3), np.empty((6, 6)), self._out
-        if not compiled.bracelet_search(np.ascontiguousarray(img, np.float64), self._kc, *self._face_stack(model, faces), obj,
+        stack = self._face_stack(model, faces)
+        if not compiled.bracelet_search(np.ascontiguousarray(img, np.float64), self._kc, *stack, obj,
                                         None if prior is None else np.ascontiguousarray(prior.R, np.float64),
                                         None if prior is None else np.ascontiguousarray(prior.t, np.float64),
                                         int(NEAR_SEED_LM[1]), int(FULL_LM[1]), FACE_OUTLIER_PX, R, t, info, out):

@@ -1928,9 +1928,8 @@ static PyObject *bracelet_search(PyObject *self, PyObject *args)
                           &near_iterations, &iterations, &outlier_px, &o[9], &o[10], &o[11], &o[12]))
         return NULL;
     int prior = o[7] != Py_None && o[8] != Py_None;
-    PyObject *objs[13];
-    int writable[13] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1};
-    int count = 0, slot[13];
+    PyObject *objs[13];  /* the arguments given (the prior's two left out when None), their slots in v */
+    int writable[13], count = 0, slot[13];
     for (int i = 0; i < 13; i++) {
         slot[i] = -1;
         if ((i == 7 || i == 8) && !prior)

@@ -1727,67 +1727,14 @@ static PyObject *smooth_step(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
-/* flat_fits(ideal (4,2), k, size, face_R (3,3), face_c (3,), obj (4,3), max_view_cos, iterations, R (2,3,3),
- *           t (2,3), res (2,4), info (2,6,6), ok (2,) uint8): the reference's two candidates from one flat
- * face (ReferenceTracker._candidates and _fit): both IPPE poses carried to the object frame, each that
- * faces the camera within the view limit refined `iterations` Gauss-Newton steps over the face's
- * corners; ok[i] when IPPE gave a finite pose i that faces the camera. Returns how many IPPE poses were
- * finite (fewer than 2: the caller's cv2 path). */
-static PyObject *flat_fits(PyObject *self, PyObject *args)
-{
-    PyObject *o[11];
-    double size, max_view_cos;
-    int iterations;
-    if (!PyArg_ParseTuple(args, "OOdOOOdiOOOOO", &o[0], &o[1], &size, &o[2], &o[3], &o[4], &max_view_cos, &iterations,
-                          &o[5], &o[6], &o[7], &o[8], &o[9]))
-        return NULL;
-    Py_buffer v[10];
-    int writable[10] = {0, 0, 0, 0, 0, 1, 1, 1, 1, 1};
-    if (!get_all(o, v, writable, 10))
-        return NULL;
-    const Py_ssize_t bytes[10] = {64, 32, 72, 24, 96, 144, 48, 64, 576, 2};
-    if (!sized(v, bytes, 10, "flat_fits: ideal (4, 2), k, face R, centre, obj (4, 3), R (2, 3, 3), t (2, 3), "
-                             "res (2, 4), info (2, 6, 6), ok (2,) uint8"))
-        return NULL;
-    const double *uv = (const double *)v[0].buf, *k = (const double *)v[1].buf, *FR = (const double *)v[2].buf;
-    const double *fc = (const double *)v[3].buf, *X = (const double *)v[4].buf;
-    double *R = (double *)v[5].buf, *t = (double *)v[6].buf, *res = (double *)v[7].buf, *info = (double *)v[8].buf;
-    unsigned char *ok = (unsigned char *)v[9].buf;
-    double Rm[18], tm[6], err[2], FT[9];
-    long finite = 0;
-    ippe_one(uv, k, size, Rm, tm, err);
-    transpose(FR, FT, 3, 3);
-    for (int i = 0; i < 2; i++) {
-        double *Ri = R + 9 * i, *ti = t + 3 * i;
-        ok[i] = 0;
-        if (!isfinite(err[i]))
-            continue;  /* IPPE's NaN (or inf): the caller's cv2 path */
-        finite++;
-        matmul(Rm + 9 * i, FT, Ri, 3, 3, 3);  /* object -> camera: R_marker face_Rᵀ, t_marker - R centre */
-        double rc[3];
-        rigid(Ri, NULL, fc, rc);
-        for (int r = 0; r < 3; r++)
-            ti[r] = tm[3 * i + r] - rc[r];
-        /* the face's outward normal (the marker's z) against its line of sight (pose.view_angle_deg) */
-        const double *m = Rm + 9 * i, *c = tm + 3 * i;
-        double dist = sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]);
-        double cosv = -(m[2] * c[0] + m[5] * c[1] + m[8] * c[2]) / (dist > 0.0 ? dist : 1.0);
-        if (!(cosv > max_view_cos))
-            continue;
-        gauss_newton(X, uv, 4, k, Ri, ti, iterations, res + 4 * i, info + 36 * i);
-        ok[i] = 1;
-    }
-    release_all(v, 10);
-    return PyLong_FromLong(finite);
-}
-
 static int carried_ippe(const double *uv, const double *k, double size, const double *FR, const double *fc,
-                        double *R, double *t, double *err)
+                        double *R, double *t, double *err, double *Rm, double *tm)
 {
     /* both IPPE poses of one face carried to its object (pose.face_to_object: R_marker face_Rᵀ,
-     * t_marker - R centre), R (2, 3, 3), t (2, 3), err (2) IPPE's own (per coordinate), best first;
-     * 0 where either is not finite (the callers' Python paths then go to cv2) */
-    double Rm[18], tm[6], FT[9];
+     * t_marker - R centre), R (2, 3, 3), t (2, 3), err (2) IPPE's own (per coordinate), best first,
+     * and the marker's own poses in Rm (2, 3, 3), tm (2, 3); 0 where either is not finite (the
+     * callers' Python paths then go to cv2) */
+    double FT[9];
     ippe_one(uv, k, size, Rm, tm, err);
     if (!(isfinite(err[0]) && isfinite(err[1])))
         return 0;
@@ -1832,6 +1779,50 @@ static void stable_order(const double *score, int n, int *order)
     }
 }
 
+/* flat_fits(ideal (4,2), k, size, face_R (3,3), face_c (3,), obj (4,3), max_view_cos, iterations, R (2,3,3),
+ *           t (2,3), res (2,4), info (2,6,6), ok (2,) uint8): the reference's two candidates from one flat
+ * face (ReferenceTracker._candidates and _fit): both IPPE poses carried to the object frame, each that
+ * faces the camera within the view limit refined `iterations` Gauss-Newton steps over the face's
+ * corners; ok[i] when pose i faces the camera. Returns 2, or 0 when IPPE did not give two finite poses
+ * (the caller's cv2 path). */
+static PyObject *flat_fits(PyObject *self, PyObject *args)
+{
+    PyObject *o[11];
+    double size, max_view_cos;
+    int iterations;
+    if (!PyArg_ParseTuple(args, "OOdOOOdiOOOOO", &o[0], &o[1], &size, &o[2], &o[3], &o[4], &max_view_cos, &iterations,
+                          &o[5], &o[6], &o[7], &o[8], &o[9]))
+        return NULL;
+    Py_buffer v[10];
+    int writable[10] = {0, 0, 0, 0, 0, 1, 1, 1, 1, 1};
+    if (!get_all(o, v, writable, 10))
+        return NULL;
+    const Py_ssize_t bytes[10] = {64, 32, 72, 24, 96, 144, 48, 64, 576, 2};
+    if (!sized(v, bytes, 10, "flat_fits: ideal (4, 2), k, face R, centre, obj (4, 3), R (2, 3, 3), t (2, 3), "
+                             "res (2, 4), info (2, 6, 6), ok (2,) uint8"))
+        return NULL;
+    const double *uv = (const double *)v[0].buf, *k = (const double *)v[1].buf, *FR = (const double *)v[2].buf;
+    const double *fc = (const double *)v[3].buf, *X = (const double *)v[4].buf;
+    double *R = (double *)v[5].buf, *t = (double *)v[6].buf, *res = (double *)v[7].buf, *info = (double *)v[8].buf;
+    unsigned char *ok = (unsigned char *)v[9].buf;
+    double Rm[18], tm[6], err[2];
+    ok[0] = ok[1] = 0;
+    long finite = carried_ippe(uv, k, size, FR, fc, R, t, err, Rm, tm) ? 2 : 0;  /* else the caller's cv2 path */
+    for (int i = 0; i < finite; i++) {
+        double *Ri = R + 9 * i, *ti = t + 3 * i;
+        /* the face's outward normal (the marker's z) against its line of sight (pose.view_angle_deg) */
+        const double *m = Rm + 9 * i, *c = tm + 3 * i;
+        double dist = sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]);
+        double cosv = -(m[2] * c[0] + m[5] * c[1] + m[8] * c[2]) / (dist > 0.0 ? dist : 1.0);
+        if (!(cosv > max_view_cos))
+            continue;
+        gauss_newton(X, uv, 4, k, Ri, ti, iterations, res + 4 * i, info + 36 * i);
+        ok[i] = 1;
+    }
+    release_all(v, 10);
+    return PyLong_FromLong(finite);
+}
+
 /* one_face(ideal (4, 2), k, size, face R, centre, normal, obj (4, 3), prior R, prior t, ratio, iterations,
  *          R (3, 3) out, t (3,) out, info (6, 6) out, out (2,) out): PoseSolver._bracelet's path for one
  * face of a tracked bracelet in one call -- both IPPE poses of the face carried to the bracelet (scored
@@ -1860,9 +1851,9 @@ static PyObject *one_face(PyObject *self, PyObject *args)
     const double *fc = (const double *)v[3].buf, *fn = (const double *)v[4].buf, *X = (const double *)v[5].buf;
     const double *pR = (const double *)v[6].buf, *pt = (const double *)v[7].buf;
     double *R = (double *)v[8].buf, *t = (double *)v[9].buf, *info = (double *)v[10].buf, *out = (double *)v[11].buf;
-    double err[2], cR[27], ct[9], score[3], res[4];
+    double err[2], cR[27], ct[9], score[3], res[4], Rm[18], tm[6];
     long solved = 0;
-    if (carried_ippe(uv, k, size, FR, fc, cR, ct, err)) {
+    if (carried_ippe(uv, k, size, FR, fc, cR, ct, err, Rm, tm)) {
         score[0] = sqrt(2.0) * err[0];  /* IPPE's error is per coordinate (pose.IPPE_TO_RMS) */
         score[1] = sqrt(2.0) * err[1];
         memcpy(cR + 18, pR, 9 * sizeof(double));
@@ -1961,7 +1952,7 @@ static PyObject *bracelet_search(PyObject *self, PyObject *args)
     if (n >= 1 && n <= SEARCH_MAX_FACES && !(n == 1 && prior)) {
         /* the candidates: the prior first, then each face's two, as the Python path lists them */
         double cR[9 * (2 * SEARCH_MAX_FACES + 1)], ct[3 * (2 * SEARCH_MAX_FACES + 1)], score[2 * SEARCH_MAX_FACES + 1];
-        double res[4 * SEARCH_MAX_FACES], err[2];
+        double res[4 * SEARCH_MAX_FACES], err[2], Rm[18], tm[6];
         int m = 0, finite = 1;
         if (prior) {
             memcpy(cR, pR, 9 * sizeof(double));
@@ -1969,7 +1960,7 @@ static PyObject *bracelet_search(PyObject *self, PyObject *args)
             m = 1;
         }
         for (Py_ssize_t f = 0; f < n && finite; f++) {
-            finite = carried_ippe(uv + 8 * f, k, sizes[f], FR + 9 * f, fc + 3 * f, cR + 9 * m, ct + 3 * m, err);
+            finite = carried_ippe(uv + 8 * f, k, sizes[f], FR + 9 * f, fc + 3 * f, cR + 9 * m, ct + 3 * m, err, Rm, tm);
             if (n == 1) {
                 score[m] = sqrt(2.0) * err[0];  /* one face: IPPE's own error over these corners (IPPE_TO_RMS) */
                 score[m + 1] = sqrt(2.0) * err[1];

@@ -170,9 +170,8 @@ class PoseSolver:
         self._kc = self.k.take(FOCAL_CENTRE)  # the kernel's intrinsics
         self.method = method  # "movit" | "prototype" (SOLVEPNP_ITERATIVE, one face)
         self._prior: dict[str, tuple[Pose, int]] = {}
-        self._stacked: dict[tuple, np.ndarray] = {}  # (object, face ids...) -> their object corners (4 per face)
-        # (object, face ids...) -> their sizes, rotations, centres and normals stacked (the kernel's paths)
-        self._stacked_faces: dict[tuple, tuple[np.ndarray, ...]] = {}
+        # (object, face ids...) -> their object corners (4 per face), sizes, rotations, centres and normals
+        self._stacked: dict[tuple, tuple[np.ndarray, ...]] = {}
         self._out = np.empty(3)  # _one_face's RMS and view angle, _search's and the face it dropped
 
     def reset(self) -> None:
@@ -290,7 +289,7 @@ class PoseSolver:
         view angle (the bracelet's solve 25 against 97 us, median on bench_speed's frames, where a bracelet
         shows one face in a third of its frames; tests/test_pose_tracked.py holds the two paths to each
         other). _UNSOLVED where IPPE gave no two finite poses: the Python path, whose cv2 fallbacks answer then."""
-        _, rotation, centre, normal = self._face_stack(model, [face])
+        _, _, rotation, centre, normal = self._stack(model, [face])
         R, t, info, out = np.empty((3, 3)), np.empty(3), np.empty((6, 6)), self._out[:2]
         if not compiled.one_face(np.ascontiguousarray(det.ideal, np.float64), self._kc, float(face.size), rotation,
                                  centre, normal, obj,
@@ -311,8 +310,8 @@ class PoseSolver:
         (tests/test_pose_tracked.py holds the two paths to each other). _UNSOLVED where a face's IPPE
         gave no two finite poses: the Python path."""
         R, t, info, out = np.empty((3, 3)), np.empty(3), np.empty((6, 6)), self._out
-        stack = self._face_stack(model, faces)
-        if not compiled.bracelet_search(np.ascontiguousarray(img, np.float64), self._kc, *stack, obj,
+        _, *faces_stacked = self._stack(model, faces)
+        if not compiled.bracelet_search(np.ascontiguousarray(img, np.float64), self._kc, *faces_stacked, obj,
                                         None if prior is None else np.ascontiguousarray(prior.R, np.float64),
                                         None if prior is None else np.ascontiguousarray(prior.t, np.float64),
                                         int(NEAR_SEED_LM[1]), int(FULL_LM[1]), FACE_OUTLIER_PX, R, t, info, out):
@@ -325,24 +324,23 @@ class PoseSolver:
             return None
         return ObjectPose(Pose(R, t), err, tuple(detections[i].id for i in used), info, obj)
 
-    def _face_stack(self, model: RigidModel, faces: list[Face]) -> tuple[np.ndarray, ...]:
-        """The faces' sizes, rotations, centres and normals stacked as the kernel reads them, once per set."""
+    def _stack(self, model: RigidModel, faces: list[Face]) -> tuple[np.ndarray, ...]:
+        """The faces' object-frame corners (4 per face), sizes, rotations, centres and normals, each stacked
+        as the fits and the kernel read them, once per set of faces (a bracelet shows a few)."""
         key = (model.name, *(f.id for f in faces))
-        arrays = self._stacked_faces.get(key)
+        arrays = self._stacked.get(key)
         if arrays is None:
-            arrays = self._stacked_faces[key] = (
-                np.array([f.size for f in faces], np.float64), np.array([f.rotation for f in faces], np.float64),
-                np.array([f.centre for f in faces], np.float64), np.array([f.normal for f in faces], np.float64))
+            arrays = self._stacked[key] = (
+                np.concatenate([f.corners for f in faces]), np.array([f.size for f in faces], np.float64),
+                np.array([f.rotation for f in faces], np.float64), np.array([f.centre for f in faces], np.float64),
+                np.array([f.normal for f in faces], np.float64))
+            for a in arrays:
+                a.flags.writeable = False  # shared by every fit of these faces
         return arrays
 
     def _object_corners(self, model: RigidModel, faces: list[Face]) -> np.ndarray:
-        """The faces' object-frame corners stacked (4 per face), once per set of faces (a bracelet shows a few)."""
-        key = (model.name, *(f.id for f in faces))
-        obj = self._stacked.get(key)
-        if obj is None:
-            obj = self._stacked[key] = np.concatenate([f.corners for f in faces])
-            obj.flags.writeable = False  # shared by every fit of these faces
-        return obj
+        """The faces' object-frame corners stacked, 4 per face (_stack)."""
+        return self._stack(model, faces)[0]
 
     def _prototype(self, model: RigidModel, detections: list[Detection]) -> ObjectPose | None:
         """The dissertation's method: SOLVEPNP_ITERATIVE on one marker (the largest in view)."""

@@ -98,7 +98,7 @@ def visible_objects(renderer: Renderer, markers, truth, size: tuple[int, int],
     corners = renderer.true_corners(truth)
     covered = truth.covered
     return {m.name: any(truth.face_view_deg[m.name][f.id] < VISIBLE_DEG and _in_image(corners[f.id], size)
-                        and covered.get(f.id, 0.0) < covered_max for f in m.faces)
+                        and covered.get(f.id, 0.0) < covered_max and f.id not in truth.hidden_ids for f in m.faces)
             for m in markers.objects}
 
 

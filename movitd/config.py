@@ -99,7 +99,7 @@ class SyntheticConfig:
     focus_mm: float | None = field(default=None, metadata=check(_positive))  # lens focus distance; None = distance_mm
     aperture_mm: float = field(default=1.24, metadata=check(_non_negative))  # entrance pupil (OV5647: 3.6 mm f/2.9); 0 = no defocus
     background: Literal["cluttered", "clean"] = "cluttered"  # textured floor, robot frame, toys, light falloff; clean = plain mottled grey (unit tests)
-    scenario: Literal["normal", "clutter-touching", "dim-fast-small", "reference-occluded"] = "normal"  # hard material for benches (movitd/sim/scenarios.py)
+    scenario: Literal["normal", "clutter-touching", "dim-fast-small", "reference-occluded", "limb-hidden"] = "normal"  # hard material for benches (movitd/sim/scenarios.py)
     hide_markers_s: tuple[float, float] | None = field(default=None, metadata=check(
         lambda v: None if 0 <= v[0] < v[1] else f"must be [start_s, end_s] with 0 <= start < end, got {list(v)}"))  # every marker covered in this window of scene time
     cache_mb: float = field(default=48.0, metadata=check(_non_negative))  # realtime: frames rendered once and replayed forward and back; 0 = render every frame live

@@ -283,6 +283,7 @@ class Renderer:
         cw, ch = self.optics.canvas_size
         w, h = calibration.size
         self._canvas = np.empty((ch, cw), np.float32)
+        self._frame_t_s = 0.0  # the frame being rendered (render_radiance)
         self._acc = np.empty((ch, cw), np.float32)
         self._scratch = np.empty((ch, cw), np.float32)
         self._distorted = np.empty((h, w), np.float32)
@@ -376,7 +377,7 @@ class Renderer:
                 radius = float(np.linalg.norm(model.faces[0].centre[:2]))
                 a, b = pose.apply(np.array([[0.0, 0.0, -h + 0.5], [0.0, 0.0, -h - 14.0]]))
                 self._segment(canvas, origin, a, b, radius, radius, 0.07)
-        if not draw_markers:
+        if not draw_markers or self.scene.limb_hidden(limb.slot, self._frame_t_s):
             return
         faces = []
         for name, pose in limb.bracelets.items():
@@ -432,6 +433,7 @@ class Renderer:
         The returned array is the renderer's own buffer, overwritten by the next call.
         """
         n = self.sc.blur_samples if blur_samples is None else blur_samples
+        self._frame_t_s = t_s  # limb-hidden decides per frame, not per sub-exposure (_draw_distal)
         mid = self.scene.state(t_s)
         canvas = self._canvas
         np.copyto(canvas, self.background.base)

@@ -9,6 +9,9 @@
   (`Scenario.exposure_us`, `.gain`; `camera_settings` applies them to a Config for a bench).
 - `reference-occluded`: every 3 s the reference is partly or wholly covered: a hand-sized blob
   over one corner (0.4 s), a blanket over all of it (0.4 s), a strap over one side's borders (0.4 s).
+- `limb-hidden`: limbs tucked under the body inside the view: every 4 s the left wrist's bracelet is
+  hidden for 2 s (0.25-2.25 s), the right ankle's for 1 s (1.0-2.0 s) and the right wrist's for 1 s
+  (2.6-3.6 s). The limb itself is still drawn; its bracelet's faces are not (`SceneTruth.hidden_ids`).
 
 Scene keys left unset (None) in the config take the scenario's values; keys that are set win.
 The truth of every frame says what was covered (`SceneTruth.covered`, `.hidden_ids`).
@@ -32,6 +35,11 @@ class Scenario:
     occluding: bool = False  # the reference covered part of the time
     exposure_us: int | None = None  # the camera setting the scenario is made for (None: the planner's)
     gain: float | None = None
+    # (limb slot, start_s, end_s) within every HIDDEN_PERIOD_S: the bracelet on that limb is not drawn
+    hidden_limbs: tuple[tuple[str, float, float], ...] = ()
+
+
+HIDDEN_PERIOD_S = 4.0
 
 
 SCENARIOS: dict[str, Scenario] = {
@@ -40,6 +48,8 @@ SCENARIOS: dict[str, Scenario] = {
     "dim-fast-small": Scenario("dim-fast-small", distance_mm=1000.0, illumination=0.35, speed_mm_s=400.0,
                                exposure_us=2500, gain=8.0),
     "reference-occluded": Scenario("reference-occluded", occluding=True),
+    "limb-hidden": Scenario("limb-hidden", hidden_limbs=(("left_wrist", 0.25, 2.25), ("right_ankle", 1.0, 2.0),
+                                                         ("right_wrist", 2.6, 3.6))),
 }
 
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..config import SyntheticConfig
 from ..vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame, square_corners
-from .scenarios import SCENARIOS, resolve
+from .scenarios import HIDDEN_PERIOD_S, SCENARIOS, resolve
 
 DESIGN_SPEED_MM_S = 304.0  # 95th-percentile wrist speed of infants on the SIPPC robot (section 2.4)
 
@@ -265,6 +265,11 @@ class Scene:
         w = self.sc.hide_markers_s
         return w is not None and w[0] <= t_s < w[1]
 
+    def limb_hidden(self, slot: str, t_s: float) -> bool:
+        """limb-hidden: whether the bracelet on limb `slot` is tucked under the body at `t_s`."""
+        phase = t_s % HIDDEN_PERIOD_S
+        return any(s == slot and start <= phase < end for s, start, end in self.scenario.hidden_limbs)
+
     def patch_points(self, patch: Patch, lift_mm: float = 0.0) -> np.ndarray:
         """A patch's outline in B (lifted `lift_mm` towards the camera, out of the face)."""
         f = self.markers.reference.faces[patch.face]
@@ -464,6 +469,9 @@ class Scene:
         covered = self._covered(t_s, st.body, {"reference": st.reference, **objects}) if markers_drawn else {}
         if markers_drawn:
             hidden = frozenset(i for i, share in covered.items() if share >= 0.999)
+            if self.scenario.hidden_limbs:
+                hidden |= {f.id for limb in st.limbs if self.limb_hidden(limb.slot, t_s)
+                           for name in limb.bracelets for f in models[name].faces}
         else:
             hidden = frozenset(f.id for m in self.markers.objects for f in m.faces)
         return SceneTruth(

@@ -22,7 +22,8 @@ from .vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
 from .vision.motion import Track, blur_speed_limit_mm_s
 from .vision.pose import PoseSolver, rvec_of
 from .vision.reference import ReferenceEstimate, ReferenceOptions, ReferenceTracker, view_moved
-from .vision.search import Outline, Search, Window, corners_window, detection_window, facing_faces, object_window
+from .vision.search import (ACQUIRE_MIN_FACE_PX, Outline, Search, Window, corners_window, detection_window, facing_faces,
+                            merge_windows, object_window)
 from .vision.shutter import RollingShutter
 from .vision.uncertainty import calibration_floor_px, corner_sigma_px, object_sigmas_mm, pose_covariance
 
@@ -30,8 +31,15 @@ from .vision.uncertainty import calibration_floor_px, corner_sigma_px, object_si
 UNPOSED_MAX_NS = 60_000_000  # an unposed sighting guides the next frame or two (40 fps)
 UNPOSED_PAD_FACES = 1.5
 PREV_FRAME_MAX_NS = 100_000_000  # the frame before, for judging a held reference against the view
+# this many of the objects the last frame held, and at least this share of them, gone at once: the
+# view jumped (a hand-held camera's jerk, the next photo of a folder), and the whole frame is searched
+SCATTERED_MIN = 3
+SCATTERED_SHARE = 0.25
 FACE_WINDOW_PAD_FACES = 0.75  # a face not re-found is searched this many face sides around its predicted corners
-FACING_DEG = 70.0  # a tracked bracelet's faces turned this far toward the camera are re-found from its predicted pose
+# a face of a tracked object that the re-find missed is looked for in a window of its own while its
+# shortest predicted side is at least this share of its longest (~78 degrees from the camera)
+FACE_WINDOW_MIN_FORESHORTENING = 0.2
+FACING_DEG = 85.0  # a tracked bracelet's faces turned this far toward the camera are re-found from its predicted pose (the default detector read faces at 70-84 degrees that 70 left out)
 
 
 class FrameSizeError(ValueError):
@@ -87,9 +95,7 @@ class Tracker:
         self._corners: dict[int, list[tuple[int, np.ndarray]]] = {}  # marker id -> its last (t, corners), oldest first
         self._appearances = Appearances(self.detector.cells)  # faces seen once whose object has no velocity
         self._last_t: int | None = None
-        self._turn = 0  # whose faces turning into view are looked for this frame (_detect)
-        # each bracelet's turn in that (a reference body's faces are looked for every frame)
-        self._bracelet_turn = {m.name: i for i, m in enumerate(markers.bracelets)}
+        self._bracelets = frozenset(m.name for m in markers.bracelets)
         self._lost: set[str] = set()  # objects being searched for by the acquisition sweep
         self._exited: set[str] = set()  # ... of them those lost at the frame's border: they left the view
         self._fruitless: set[str] = set()  # objects whose window found none of their faces, until seen again
@@ -200,14 +206,9 @@ class Tracker:
                 continue
             if model.name in self._exited:
                 continue  # it left the view: its faces are predicted on beyond the border
-            turn = self._bracelet_turn.get(model.name)
-            if turn is not None and self._turn % len(self._bracelet_turn) != turn:
-                # faces turning into view are looked for on one bracelet a frame in turn (each every
-                # ~100 ms at 40 fps; the projection costs ~30 us a bracelet), and on any that needs it:
-                # one face or none re-found to hold its pose, or a face with no image motion yet
-                shown = [f.id for f in model.faces if f.id in seen]
-                if len(shown) >= 2 and not any(i in static for i in shown):
-                    continue
+            # every bracelet's faces turning into view are looked for every frame: one looked for in
+            # turn, a bracelet every fourth frame, missed 46 of the 65 square faces the default
+            # detector found and movitd did not on bench_speed's scene (the projection: ~30 us a bracelet)
             p = predictions[model.name] = track.prediction(t)
             if p is None:
                 continue
@@ -220,7 +221,6 @@ class Tracker:
                     corners.append(new_corners[j:j + 1])
                 elif moving and i in static:
                     corners[0][seen.index(i)] = new_corners[j]
-        self._turn += 1
         predicted_all = np.concatenate(corners) if ids else None
         # faces no search can find this frame: turned nearly edge-on, or predicted partly outside
         # the frame (ArUco needs the whole face inside; on the bench scene whose wrists leave the
@@ -242,7 +242,8 @@ class Tracker:
                                      [ids[i] for i in keep]) if keep else []
         got = {d.id for d in direct}
         windows: dict[str, Window] = {}
-        acquire = False
+        face_windows = self._face_windows(ids, predicted_all, got, beyond) if ids else []
+        acquire = whole = False
         lost_now = False  # an object lost this frame (its exit is this frame's extra work)
         for model in self.markers.objects:
             track = self._tracks[model.name]
@@ -295,11 +296,11 @@ class Tracker:
                     lost_now = True
             else:
                 # a limb's window is searched halved (Window's own constructor: dataclasses.replace costs ~10 us)
-                windows[model.name] = w if model.name not in self._bracelet_turn else Window(
+                windows[model.name] = w if model.name not in self._bracelets else Window(
                     w.x0, w.y0, w.x1, w.y1, w.face_min_px, w.face_max_px, True)
                 acquire = acquire or not track.found_last
         by_id = {d.id: d for d in direct}
-        if windows or acquire:
+        if windows or face_windows or acquire:
             # without the reference no position is valid: while it is lost (missed last frame, and not
             # re-found now), search all of the frame, beside its window (a hand-held camera's jerk carried
             # the real video's reference out of the window its motion predicted, frames 92-93)
@@ -307,18 +308,29 @@ class Tracker:
                         and not any(i in got for i in self.markers.reference.ids))
             # a frame with windows to search, or an object to give up, has no time to spare for the
             # border's band (Search.next_boxes): its piece waits a frame
-            for d in self.search.find(image, list(windows.values()), acquire, whole=ref_lost or not windows and not direct,
-                                      known=got, spare=not lost_now):
+            whole = ref_lost or not windows and not direct
+            for d in self.search.find(image, list(windows.values()) + face_windows, acquire,
+                                      whole=whole, known=got, spare=not lost_now):
                 by_id.setdefault(d.id, d)
-        ref = self.markers.reference
-        ref_window = windows.get(ref.name)
-        if ref_window is not None and not any(i in by_id for i in ref.ids):
-            for d in self.search.find_again(image, ref_window):
-                by_id[d.id] = d
+        # a flat marker's window (the reference, a single) that found none of its faces: a second look
+        # with ArUco's own threshold passes (tightly spaced markers, printed boards: the window's single
+        # 25 px pass found 2 of 14 markers of a chessboard board whose markers touch at their corners)
+        again = [w for name, w in windows.items() if name not in self._bracelets
+                 and not any(i in by_id for i in self._outlines[name].ids)]
+        for w in merge_windows(again):
+            for d in self.search.find_again(image, w):
+                by_id.setdefault(d.id, d)
+        # most of what the last frame held is gone at once (the camera jerked, a photo of another view):
+        # the whole frame is searched now rather than each object left to the tile sweep
+        held = [m.name for m in self.markers.objects if self._tracks[m.name].found_last]
+        gone = sum(1 for name in held if not any(i in by_id for i in self._outlines[name].ids))
+        if gone >= SCATTERED_MIN and SCATTERED_SHARE * len(held) <= gone and not (acquire and whole):
+            for d in self.search.find(image, [], True, whole=True, known=set(by_id)):
+                by_id.setdefault(d.id, d)
         found = list(by_id.values())
         # limbs whose window found nothing (limbs only: with the singles too, the real video had a frame
         # where every position jumped, reference 901 frame 90, tests/test_real_aruco.py)
-        self._fruitless |= {name for name in windows if name in self._bracelet_turn
+        self._fruitless |= {name for name in windows if name in self._bracelets
                             and not any(i in by_id for i in self._outlines[name].ids)}
         if self.options.refind:  # only the re-find reads last frames' corners
             self._remember_corners(found, t)
@@ -336,6 +348,26 @@ class Tracker:
         else:
             self._edge_on = set()
         return found
+
+    def _face_windows(self, ids: list[int], predicted: np.ndarray, got: set[int], beyond: set[int]) -> list[Window]:
+        """Windows around the faces of objects held by other faces that the re-find did not confirm
+        (turned far, small, blurred), when predicted wholly inside the frame and large enough for
+        ArUco: the tracker must find every face a full-frame detector would, not just enough of them
+        to hold the pose (the pose fit still leaves out the edge-on ones, _state)."""
+        held = {self._owner[i][0].name for i in got}
+        missed = [j for j, i in enumerate(ids) if i not in got and j not in beyond and self._owner[i][0].name in held]
+        if not missed:
+            return []
+        quads = predicted[missed]
+        inside = past_border_px(quads.min(axis=1).tolist(), quads.max(axis=1).tolist(), self.calibration.size)
+        sides = quad_sides(quads).tolist()
+        keep = [k for k, (over, s) in enumerate(zip(inside, sides))
+                if over <= 0.0 and max(s) >= ACQUIRE_MIN_FACE_PX and min(s) >= FACE_WINDOW_MIN_FORESHORTENING * max(s)]
+        if not keep:
+            return []
+        windows = [corners_window(quads[k:k + 1], FACE_WINDOW_PAD_FACES, self.calibration.size) for k in keep]
+        return [Window(w.x0, w.y0, w.x1, w.y1, min(sides[k]), max(sides[k]))
+                for k, w in zip(keep, windows) if w is not None]
 
     def _image_point(self, p: list[float]) -> tuple[float, float]:
         """Where a camera-frame point (mm) is in the image: through the lens's table (cv2.projectPoints

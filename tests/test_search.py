@@ -101,10 +101,10 @@ def test_windows_are_a_fraction_of_the_frame():
         image, _ = renderer.render(frame / 40, 4000, 2.0, t_ns=frame * FRAME_NS)
         tracker.process(Frame(image, frame, frame * FRAME_NS, 4000, 2.0))
     assert calls[0] == (True, True)  # nothing tracked yet: the whole (decimated) frame
-    # once tracked, faces are re-found from their predicted corners: most frames search no window
-    # at all, and the windows that do run cover a fraction of the frame
+    # once tracked, faces are re-found from their predicted corners: the windows that still run are
+    # mostly single faces' the re-find did not confirm (turned far), each a few percent of the frame
     later = [area for frame, area in areas if frame >= 5]
-    assert len(later) <= 5
+    assert np.median(later) < 0.03 * CAL.size[0] * CAL.size[1]
     assert all(area < 0.35 * CAL.size[0] * CAL.size[1] for area in later)
 
 
@@ -116,7 +116,7 @@ def test_a_limb_its_window_did_not_find_is_left_to_the_acquisition_until_seen_ag
     find = tracker.search.find
 
     def spy(gray, ws, acquire, whole=False, **kw):
-        windows[frame] = len(ws)
+        windows.setdefault(frame, len(ws))  # the windows' search (a whole frame's may follow: all vanished at once)
         return find(gray, ws, acquire, whole, **kw)
 
     tracker.search.find = spy
@@ -445,8 +445,40 @@ def test_a_configured_decimation_of_three_is_taken_as_two():
     from movitd.vision.search import Search
     gray = np.random.default_rng(4).integers(0, 256, (972, 1296), dtype=np.uint8)
     search = Search(MarkerDetector("DICT_4X4_50", {0, 1}, CAL), CAL.size, decimate=3)
-    _, ids, found_at = search._acquire(gray, whole=False)  # no face seen yet: the configured decimation
+    search.smallest_face_px = 200.0  # faces large enough for any decimation: the configured one
+    _, ids, found_at = search._acquire(gray, whole=False)
     assert found_at == 2.0 and ids == []
+
+
+def test_with_no_face_seen_yet_the_acquisition_runs_at_full_size_with_arucos_own_thresholds():
+    # halved, the ChArUco photos' 20 mm markers were 5 of the 17 OpenCV's default detector finds
+    from movitd.vision.detect import MarkerDetector
+    from movitd.vision.search import Search
+    detector = MarkerDetector("DICT_4X4_50", {0, 1}, CAL)
+    search = Search(detector, CAL.size)
+    asked = []
+    detector.quads = lambda crop, perimeter, thresholds="tuned": asked.append((crop.shape, thresholds)) or (
+        np.zeros((0, 4, 2)), [])
+    gray = np.full((CAL.size[1], CAL.size[0]), 200, np.uint8)
+    _, _, found_at = search._acquire(gray, whole=True)
+    assert found_at == 1.0 and asked == [((CAL.size[1], CAL.size[0]), "stock")]
+
+
+def test_halved_acquisitions_that_keep_finding_nothing_take_a_turn_at_full_size():
+    # touching or tightly spaced markers merge when halved: a fruitless sweep is followed by one at full size
+    from movitd.vision.detect import MarkerDetector
+    from movitd.vision.search import Search
+    detector = MarkerDetector("DICT_4X4_50", {0, 1}, CAL)
+    search = Search(detector, CAL.size)
+    search.smallest_face_px = 60.0
+    detector.quads = lambda crop, perimeter, thresholds="tuned": (np.zeros((0, 4, 2)), [])
+    gray = np.full((CAL.size[1], CAL.size[0]), 200, np.uint8)
+    sweep = len(search.tiles)
+    assert [search._acquire(gray, whole=False)[2] for _ in range(sweep)] == [2.0] * sweep
+    assert [search._acquire(gray, whole=False)[2] for _ in range(sweep)] == [1.0] * sweep
+    assert search._acquire(gray, whole=False)[2] == 2.0  # and back: the full size found nothing either
+    # the whole frame (the reference lost) takes turns frame by frame
+    assert [search._acquire(gray, whole=True)[2] for _ in range(4)] == [2.0, 1.0, 2.0, 1.0]
 
 
 def test_an_object_lost_at_the_border_is_looked_for_on_the_border_alone_for_a_while():
@@ -526,6 +558,7 @@ def test_the_border_looks_for_faces_of_about_the_size_of_those_that_left():
     asked = []
     detector.quads = lambda crop, perimeter, *a: asked.append(perimeter) or (np.zeros((0, 4, 2)), [])
     gray = np.full((CAL.size[1], CAL.size[0]), 200, np.uint8)
+    search.smallest_face_px = 50.0
     search.focus(CAL.size[0] - 20.0, 15.0, 50.0)  # 50 px faces left at the top-right corner
     search._acquire(gray, whole=False)
     assert asked and all(p == (50.0, 200.0) for p in asked)  # halved: 25 px faces, perimeters 50-200 px

@@ -267,12 +267,17 @@ class Search:
         self._focus: int | None = None
         self._on_focus = True
         self._border: _Border | None = None
+        self._fruitless = 0  # acquisitions in a row that found nothing new (_found)
+        self._full_turn = False  # this turn of the acquisition runs at full size (decimation)
+        # the last acquisition's boxes and decimation, for the bench and the tests
+        self.last_acquisition: tuple[list[tuple[int, int, int, int]], int] = ([], 1)
 
     def reset(self) -> None:
         self._tile = 0
         self._focus = None
         self._border = None
         self.smallest_face_px = None
+        self._fruitless, self._full_turn = 0, False
 
     def focus(self, x: float | None, y: float | None = None, face_px: float | None = None) -> None:
         """Every other acquisition looks at the tile around (x, y) (clamped into the frame), where a
@@ -393,11 +398,7 @@ class Search:
         border's boxes (next_boxes; once the exit's box has found a face not `known` already, the
         piece waits for the next frame: the face's refine and its object's pose from scratch are this
         frame's spare time. A tracked face in the exit's box postpones nothing)."""
-        d = self.decimate
-        if self.smallest_face_px is not None:
-            # halved while the smallest face seen stays ACQUIRE_DECIMATED_FACE_PX wide at half size
-            d = int(self.smallest_face_px / ACQUIRE_DECIMATED_FACE_PX)
-        d = power_of_two(min(d, ACQUIRE_MAX_DECIMATE))  # what decimated takes (a configured 3 too)
+        d = self.decimation(whole)
         perimeter = (4.0 * ACQUIRE_MIN_FACE_PX / d, 4.0 * ACQUIRE_MAX_FACE_PX / d)
         if self._border is not None and not whole:
             # the border looks for the faces that left, half to twice their size then (ArUco spends less
@@ -407,10 +408,15 @@ class Search:
         # halved, the faces are ~20-30 px: the single 25 px threshold pass of the windows finds
         # them (all 9 of a cluttered frame's, at 0.57x the two passes' cost), at the higher offset
         # a box-filtered image allows (detect.DECIMATED_THRESHOLD_OFFSET)
-        thresholds = "tuned" if d == 1 else "window" if whole else "decimated"
+        # at full size, the whole frame and the turns that follow fruitless halved ones take OpenCV's
+        # own threshold passes: they find every marker its default detector finds (touching corners
+        # included, which the tuned 5/25 px passes missed on a printed chessboard board)
+        thresholds = ("stock" if whole or self._full_turn else "tuned") if d == 1 else \
+            "window" if whole else "decimated"
         quads, ids = [], []
         border = self._border
-        for x0, y0, x1, y1 in self.next_boxes(whole, spare):
+        self.last_acquisition = (self.next_boxes(whole, spare), d)
+        for x0, y0, x1, y1 in self.last_acquisition[0]:
             if border is not None and any(i not in known for i in ids):
                 border.postpone()
                 break
@@ -428,7 +434,30 @@ class Search:
                     q, i = q[keep], [i[k] for k in keep]
                 quads.append(q)
                 ids += i
+        self._found(d, whole, any(i not in known for i in ids))
         return (np.concatenate(quads) if len(quads) > 1 else quads[0]) if ids else _NO_CORNERS, ids, float(d)
+
+    def decimation(self, whole: bool) -> int:
+        """How far this acquisition shrinks the frame: halved only while the smallest face expected
+        (the farthest face seen, at the smallest configured size) stays ACQUIRE_DECIMATED_FACE_PX
+        wide, never with no face seen yet (the whole frame at full size: halved, ChArUco photos' 20 mm
+        markers were 5 of 17 found), and at full size on every other turn while halved searches
+        keep finding nothing (touching and tightly spaced markers merge when halved)."""
+        if self.smallest_face_px is None or self._full_turn:
+            return 1
+        d = min(self.decimate, int(self.smallest_face_px / ACQUIRE_DECIMATED_FACE_PX), ACQUIRE_MAX_DECIMATE)
+        return power_of_two(d)  # what decimated takes (a configured 3 too)
+
+    def _found(self, d: int, whole: bool, anything: bool) -> None:
+        """Count fruitless acquisitions: after a whole frame, or a sweep of tiles, that found nothing
+        new at one resolution, the next goes at the other (full size, then halved again)."""
+        if anything:
+            self._fruitless, self._full_turn = 0, False
+            return
+        self._fruitless += 1
+        if self._fruitless >= (1 if whole else len(self.tiles)):
+            self._fruitless = 0
+            self._full_turn = not self._full_turn and d > 1
 
 
 class _Border:

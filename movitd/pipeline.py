@@ -66,6 +66,9 @@ class TrackerOptions:
     # unknown, a webcam's): every face's corners are carried to the middle row's instant (vision/shutter.py).
     # 0 unless told: frames are taken as they come
     row_time_s: float | None = 0.0
+    # the acquisition's sweep over the tiles on a thread of its own (vision/behind.py): the live daemon's.
+    # False: inline, the same result every run (movitd track, the tests, the benches' default)
+    acquire_behind: bool = False
 
 
 class Tracker:
@@ -91,7 +94,8 @@ class Tracker:
         self._tracks = {m.name: Track(turns=len(m.faces) > 1) for m in markers.objects}
         self._outlines = {m.name: Outline.of(m) for m in markers.objects}
         self._unposed: dict[str, tuple[int, list[Detection]]] = {}  # seen last frame, but with no pose to predict from
-        self.search = Search(self.detector, calibration.size, options.acquire_decimate, options.acquire_tiles)
+        self.search = Search(self.detector, calibration.size, options.acquire_decimate, options.acquire_tiles,
+                             options.acquire_behind)
         self._corners: dict[int, list[tuple[int, np.ndarray]]] = {}  # marker id -> its last (t, corners), oldest first
         self._appearances = Appearances(self.detector.cells)  # faces seen once whose object has no velocity
         self._last_t: int | None = None

@@ -464,21 +464,21 @@ def test_with_no_face_seen_yet_the_acquisition_runs_at_full_size_with_arucos_own
     assert found_at == 1.0 and asked == [((CAL.size[1], CAL.size[0]), "stock")]
 
 
-def test_halved_acquisitions_that_keep_finding_nothing_take_a_turn_at_full_size():
-    # touching or tightly spaced markers merge when halved: a fruitless sweep is followed by one at full size
+def test_a_whole_frame_that_keeps_finding_nothing_halved_takes_turns_at_full_size():
+    # touching or tightly spaced markers merge when halved: a fruitless halved whole frame (the reference
+    # lost) is followed by one at full size; the tiles inline stay halved (their cost lasts while a limb hides)
     from movitd.vision.detect import MarkerDetector
     from movitd.vision.search import Search
     detector = MarkerDetector("DICT_4X4_50", {0, 1}, CAL)
     search = Search(detector, CAL.size)
     search.smallest_face_px = 60.0
-    detector.quads = lambda crop, perimeter, thresholds="tuned": (np.zeros((0, 4, 2)), [])
+    asked = []
+    detector.quads = lambda crop, perimeter, thresholds="tuned": asked.append(thresholds) or (np.zeros((0, 4, 2)), [])
     gray = np.full((CAL.size[1], CAL.size[0]), 200, np.uint8)
-    sweep = len(search.tiles)
-    assert [search._acquire(gray, whole=False)[2] for _ in range(sweep)] == [2.0] * sweep
-    assert [search._acquire(gray, whole=False)[2] for _ in range(sweep)] == [1.0] * sweep
-    assert search._acquire(gray, whole=False)[2] == 2.0  # and back: the full size found nothing either
-    # the whole frame (the reference lost) takes turns frame by frame
     assert [search._acquire(gray, whole=True)[2] for _ in range(4)] == [2.0, 1.0, 2.0, 1.0]
+    assert asked == ["window", "stock", "window", "stock"]
+    sweep = len(search.tiles)
+    assert [search._acquire(gray, whole=False)[2] for _ in range(2 * sweep)] == [2.0] * 2 * sweep
 
 
 def test_an_object_lost_at_the_border_is_looked_for_on_the_border_alone_for_a_while():

@@ -14,6 +14,7 @@ distortion) and `image` (in the distorted frame, for reporting).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import cv2
@@ -152,6 +153,15 @@ class MarkerDetector:
         """Every configured marker in the whole frame (the full search: slow on cluttered frames)."""
         quads, marker_ids = self.quads(gray)
         return self.refine(gray, quads, marker_ids)
+
+    def for_thread(self) -> "MarkerDetector":
+        """A detector for another thread: its own ArUco detector and parameters (quads() sets them
+        per call), everything else shared and read-only."""
+        other = copy.copy(self)
+        other._params = _detector_parameters(self.options)
+        other._scratch = _detector_parameters(self.options)
+        other._aruco = cv2.aruco.ArucoDetector(self._aruco.getDictionary(), other._params)
+        return other
 
     def quads(self, image: np.ndarray, perimeter_px: tuple[float, float] | None = None,
               thresholds: str = "tuned") -> tuple[np.ndarray, list[int]]:

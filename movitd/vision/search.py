@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .behind import BehindSearch
 from .detect import Detection, MarkerDetector
 from .edges import FOCAL_CENTRE, LensMap, compiled, past_border_px
 from .geometry import RigidModel
@@ -63,6 +64,9 @@ ACQUIRE_TILES_AT = (1296, 972)  # `tiles` is the count at this size, and in prop
 BORDER_EXIT_FACES = 2.5
 BORDER_DEPTH_FACES = 2.0
 BORDER_SEARCH_FRAMES = 40
+# a find of the sweep behind is looked for again this many face sides around where it was: the
+# object moved in the frames the sweep took (a limb at 1.3 m/s moves ~1.5 faces in 2 frames at 40 fps)
+CARRY_PAD_FACES = 2.0
 
 
 @dataclass(frozen=True)
@@ -247,8 +251,11 @@ def merge_windows(windows: list[Window]) -> list[Window]:
 class Search:
     """Finds the configured markers in windows and in the acquisition tile of this frame."""
 
-    def __init__(self, detector: MarkerDetector, image_size: tuple[int, int], decimate: int = 2, tiles: int = 12):
+    def __init__(self, detector: MarkerDetector, image_size: tuple[int, int], decimate: int = 2, tiles: int = 12,
+                 behind: bool = False):
         self.detector = detector
+        # the sweep over the tiles on a thread of its own (vision/behind.py), or inline (deterministic)
+        self.behind = BehindSearch(detector, decimated) if behind else None
         self.size = image_size
         self.decimate = decimate
         self._tile = 0
@@ -267,7 +274,6 @@ class Search:
         self._focus: int | None = None
         self._on_focus = True
         self._border: _Border | None = None
-        self._fruitless = 0  # acquisitions in a row that found nothing new (_found)
         self._full_turn = False  # this turn of the acquisition runs at full size (decimation)
         # the last acquisition's boxes and decimation, for the bench and the tests
         self.last_acquisition: tuple[list[tuple[int, int, int, int]], int] = ([], 1)
@@ -277,7 +283,9 @@ class Search:
         self._focus = None
         self._border = None
         self.smallest_face_px = None
-        self._fruitless, self._full_turn = 0, False
+        self._full_turn = False
+        if self.behind is not None:
+            self.behind.take()  # what it found belongs to the frames before
 
     def focus(self, x: float | None, y: float | None = None, face_px: float | None = None) -> None:
         """Every other acquisition looks at the tile around (x, y) (clamped into the frame), where a
@@ -316,6 +324,9 @@ class Search:
         quads: list[np.ndarray] = []
         ids: list[int] = []
         grow: list[float] = []
+        if acquire and self.behind is not None and not whole and self._border is None:
+            # the sweep runs behind; what it found is looked for again here, in this frame
+            windows, acquire = list(windows) + self._carried(gray, known), False
         for w in merge_windows(windows):
             q, i, g = self._in_window(gray, w)
             keep = [k for k, marker_id in enumerate(i) if marker_id not in known]
@@ -399,20 +410,12 @@ class Search:
         piece waits for the next frame: the face's refine and its object's pose from scratch are this
         frame's spare time. A tracked face in the exit's box postpones nothing)."""
         d = self.decimation(whole)
-        perimeter = (4.0 * ACQUIRE_MIN_FACE_PX / d, 4.0 * ACQUIRE_MAX_FACE_PX / d)
+        perimeter, thresholds = self._settings(d, whole, whole and self._full_turn)
         if self._border is not None and not whole:
             # the border looks for the faces that left, half to twice their size then (ArUco spends less
             # on the clutter's contours: ~80 against ~100 us on the bench scene's exit boxes)
             face = self._border.face_px
             perimeter = (max(perimeter[0], 2.0 * face / d), min(perimeter[1], 8.0 * face / d))
-        # halved, the faces are ~20-30 px: the single 25 px threshold pass of the windows finds
-        # them (all 9 of a cluttered frame's, at 0.57x the two passes' cost), at the higher offset
-        # a box-filtered image allows (detect.DECIMATED_THRESHOLD_OFFSET)
-        # at full size, the whole frame and the turns that follow fruitless halved ones take OpenCV's
-        # own threshold passes: they find every marker its default detector finds (touching corners
-        # included, which the tuned 5/25 px passes missed on a printed chessboard board)
-        thresholds = ("stock" if whole or self._full_turn else "tuned") if d == 1 else \
-            "window" if whole else "decimated"
         quads, ids = [], []
         border = self._border
         self.last_acquisition = (self.next_boxes(whole, spare), d)
@@ -434,30 +437,70 @@ class Search:
                     q, i = q[keep], [i[k] for k in keep]
                 quads.append(q)
                 ids += i
-        self._found(d, whole, any(i not in known for i in ids))
+        if whole:
+            # (the tiles inline stay halved: a sweep at full size cost 3-4x a tile a frame for as long as
+            # a limb stayed hidden; behind, where it costs the tracking loop nothing, they take turns too)
+            self._found(d, any(i not in known for i in ids))
         return (np.concatenate(quads) if len(quads) > 1 else quads[0]) if ids else _NO_CORNERS, ids, float(d)
 
-    def decimation(self, whole: bool) -> int:
+    def _settings(self, d: int, whole: bool, turn: bool) -> tuple[tuple[float, float], str]:
+        """ArUco's perimeter limits and threshold passes for an acquisition decimated by d (`turn`: a
+        turn at full size after fruitless halved ones)."""
+        perimeter = (4.0 * ACQUIRE_MIN_FACE_PX / d, 4.0 * ACQUIRE_MAX_FACE_PX / d)
+        # halved, the faces are ~20-30 px: the single 25 px threshold pass of the windows finds
+        # them (all 9 of a cluttered frame's, at 0.57x the two passes' cost), at the higher offset
+        # a box-filtered image allows (detect.DECIMATED_THRESHOLD_OFFSET)
+        # at full size, the whole frame and the turns that follow fruitless halved ones take OpenCV's
+        # own threshold passes: they find every marker its default detector finds (touching corners
+        # included, which the tuned 5/25 px passes missed on a printed chessboard board)
+        if d == 1:
+            return perimeter, "stock" if whole or turn else "tuned"
+        return perimeter, "window" if whole else "decimated"
+
+    def sweep(self) -> list[tuple[int, int, int, int]]:
+        """Every tile, the focus's first (where a just-lost object was last): the sweep behind."""
+        if self._focus is None:
+            return list(self.tiles)
+        return [self.tiles[self._focus]] + [t for i, t in enumerate(self.tiles) if i != self._focus]
+
+    def _carried(self, gray: np.ndarray, known: set[int] | frozenset[int]) -> list[Window]:
+        """The sweep behind: a new one over this frame once the last is done, and windows in this
+        frame around what the finished ones found that this frame has not (the objects moved since:
+        CARRY_PAD_FACES around)."""
+        finds, done = self.behind.take()
+        for d, anything in done:
+            self._found(d, anything)
+        if not self.behind.busy:
+            d = self.decimation(True)
+            boxes = self.sweep()
+            if self.behind.submit(gray, boxes, d, *self._settings(d, False, self._full_turn)):
+                self.last_acquisition = (boxes, d)
+        out = []
+        for quads, ids in finds:
+            for k, marker_id in enumerate(ids):
+                if marker_id in known:
+                    continue  # tracked: re-found this frame already
+                w = corners_window(quads[k:k + 1], CARRY_PAD_FACES, self.size)
+                if w is not None:
+                    out.append(w)
+        return out
+
+    def decimation(self, alternate: bool) -> int:
         """How far this acquisition shrinks the frame: halved only while the smallest face expected
         (the farthest face seen, at the smallest configured size) stays ACQUIRE_DECIMATED_FACE_PX
         wide, never with no face seen yet (the whole frame at full size: halved, ChArUco photos' 20 mm
-        markers were 5 of 17 found), and at full size on every other turn while halved searches
-        keep finding nothing (touching and tightly spaced markers merge when halved)."""
-        if self.smallest_face_px is None or self._full_turn:
+        markers were 5 of 17 found), and, for the whole frame and the sweep behind (`alternate`), at
+        full size on every other turn while halved ones keep finding nothing (touching and tightly
+        spaced markers merge when halved)."""
+        if self.smallest_face_px is None or alternate and self._full_turn:
             return 1
         d = min(self.decimate, int(self.smallest_face_px / ACQUIRE_DECIMATED_FACE_PX), ACQUIRE_MAX_DECIMATE)
         return power_of_two(d)  # what decimated takes (a configured 3 too)
 
-    def _found(self, d: int, whole: bool, anything: bool) -> None:
-        """Count fruitless acquisitions: after a whole frame, or a sweep of tiles, that found nothing
-        new at one resolution, the next goes at the other (full size, then halved again)."""
-        if anything:
-            self._fruitless, self._full_turn = 0, False
-            return
-        self._fruitless += 1
-        if self._fruitless >= (1 if whole else len(self.tiles)):
-            self._fruitless = 0
-            self._full_turn = not self._full_turn and d > 1
+    def _found(self, d: int, anything: bool) -> None:
+        """After a whole frame, or a sweep behind, that found nothing new at one resolution, the next
+        goes at the other (full size, then halved again)."""
+        self._full_turn = not anything and not self._full_turn and d > 1
 
 
 class _Border:

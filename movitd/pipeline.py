@@ -22,8 +22,8 @@ from .vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
 from .vision.motion import Track, blur_speed_limit_mm_s
 from .vision.pose import PoseSolver, rvec_of
 from .vision.reference import ReferenceEstimate, ReferenceOptions, ReferenceTracker, view_moved
-from .vision.search import (ACQUIRE_MIN_FACE_PX, Outline, Search, Window, corners_window, detection_window, facing_faces,
-                            merge_windows, object_window)
+from .vision.search import (ACQUIRE_MIN_FACE_PX, Acquisition, Outline, Search, SearchPlan, Window, corners_window,
+                            detection_window, facing_faces, merge_windows, object_window)
 from .vision.shutter import RollingShutter
 from .vision.uncertainty import calibration_floor_px, corner_sigma_px, object_sigmas_mm, pose_covariance
 
@@ -113,6 +113,7 @@ class Tracker:
         # the reference pose its positions were taken in (None: no reference, or the prototype's)
         self.last_detections: list[Detection] = []
         self.last_reference_pose: Pose | None = None
+        self.last_plan = SearchPlan()  # what the last frame searched (the benches', the tests')
         self._face_mm = {marker_id: face.size for marker_id, (_, face) in owner.items()}  # black-square size, mm
 
     def reset(self) -> None:
@@ -133,6 +134,7 @@ class Tracker:
         self._cam_prev = (None, {})
         self.last_detections = []
         self.last_reference_pose = None
+        self.last_plan = SearchPlan()
 
     def process(self, frame: Frame) -> FrameRecord:
         if frame.image.shape[1::-1] != tuple(self.calibration.size):
@@ -304,6 +306,7 @@ class Tracker:
                     w.x0, w.y0, w.x1, w.y1, w.face_min_px, w.face_max_px, True)
                 acquire = acquire or not track.found_last
         by_id = {d.id: d for d in direct}
+        acquisition = Acquisition()
         if windows or face_windows or acquire:
             # without the reference no position is valid: while it is lost (missed last frame, and not
             # re-found now), search all of the frame, beside its window (a hand-held camera's jerk carried
@@ -316,6 +319,7 @@ class Tracker:
             for d in self.search.find(image, list(windows.values()) + face_windows, acquire,
                                       whole=whole, known=got, spare=not lost_now):
                 by_id.setdefault(d.id, d)
+            acquisition = self.search.last_acquisition
         # a flat marker's window (the reference, a single) that found none of its faces: a second look
         # with ArUco's own threshold passes (tightly spaced markers, printed boards: the window's single
         # 25 px pass found 2 of 14 markers of a chessboard board whose markers touch at their corners)
@@ -328,10 +332,13 @@ class Tracker:
         # the whole frame is searched now rather than each object left to the tile sweep
         held = [m.name for m in self.markers.objects if self._tracks[m.name].found_last]
         gone = sum(1 for name in held if not any(i in by_id for i in self._outlines[name].ids))
-        if gone >= SCATTERED_MIN and SCATTERED_SHARE * len(held) <= gone and not (acquire and whole):
+        jumped = gone >= SCATTERED_MIN and SCATTERED_SHARE * len(held) <= gone and not (acquire and whole)
+        if jumped:
             for d in self.search.find(image, [], True, whole=True, known=set(by_id)):
                 by_id.setdefault(d.id, d)
         found = list(by_id.values())
+        self.last_plan = SearchPlan(tuple(ids[i] for i in keep), tuple(sorted(got)), tuple(face_windows),
+                                    tuple(windows.items()), tuple(again), acquisition, jumped)
         # limbs whose window found nothing (limbs only: with the singles too, the real video had a frame
         # where every position jumped, reference 901 frame 90, tests/test_real_aruco.py)
         self._fruitless |= {name for name in windows if name in self._bracelets

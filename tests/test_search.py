@@ -695,3 +695,32 @@ def test_a_wrist_back_in_view_is_re_found_the_next_frame_where_its_face_moved(mo
 
     assert refound_after_return(follow=True)
     assert not refound_after_return(follow=False)  # left where it was, the re-find misses it
+
+
+def test_each_frames_search_plan_says_what_it_searched():
+    # the limb-hidden scene: the left wrist's bracelet under the body from 0.25 s (frame 10)
+    cfg = config.parse("camera: {backend: synthetic, mode: [1296, 972], exposure_us: 2500, gain: 6,\n"
+                       "         synthetic: {seed: 0, scenario: limb-hidden}}\n"
+                       "markers: {dictionary: DICT_4X4_50, reference: {id: 0, size_mm: 60}}\n")
+    markers = marker_set(cfg.markers)
+    renderer = Renderer(cfg, CAL)
+    tracker = Tracker(markers, "DICT_4X4_50", CAL)
+    plans = []
+    for i in range(40):
+        image, _ = renderer.render(i / 40, 2500, 6.0, t_ns=i * FRAME_NS)
+        tracker.process(Frame(image, i, i * FRAME_NS, 2500, 6.0))
+        plans.append(tracker.last_plan)
+    # nothing tracked yet: the whole frame at full size
+    assert plans[0].acquisition.kind == "whole" and plans[0].acquisition.decimation == 1 and not plans[0].refind
+    # all tracked: every visible face re-found, nothing acquired
+    assert all(p.acquisition.kind == "none" and p.refind and set(p.confirmed) <= set(p.refind) for p in plans[3:9])
+    # the wrist hidden inside the view: one halved tile a frame, every other one where it went
+    hidden = plans[14:40]
+    assert all(p.acquisition.kind == "tiles" and len(p.acquisition.boxes) == 1 and p.acquisition.decimation == 2
+               for p in hidden)
+    focus = hidden[0].acquisition.boxes if hidden[0].acquisition.boxes[0] == hidden[2].acquisition.boxes[0] \
+        else hidden[1].acquisition.boxes
+    assert sum(p.acquisition.boxes == focus for p in hidden) >= len(hidden) // 2
+    # and none of the wrist's faces is predicted for the re-find while it is lost
+    wrist = {f.id for m in markers.bracelets if m.name == "left_wrist" for f in m.faces}
+    assert not any(wrist & set(p.refind) for p in hidden)

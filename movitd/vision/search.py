@@ -94,6 +94,38 @@ class Window:
                       self.limb and o.limb)
 
 
+Box = tuple[int, int, int, int]  # x0, y0, x1, y1
+
+
+@dataclass(frozen=True)
+class Acquisition:
+    """Where a frame's acquisition looked: `kind` "none", "tiles" (the sweep's tile, inline),
+    "border" (an object left the view there), "whole" (nothing tracked, the reference lost, or the
+    view jumped) or "behind" (a sweep handed to its thread this frame, or still under way there);
+    the boxes searched or handed over, and their decimation."""
+
+    kind: str = "none"
+    boxes: tuple[Box, ...] = ()
+    decimation: int = 1
+
+
+@dataclass(frozen=True)
+class SearchPlan:
+    """What one frame searched, in the order it ran (Tracker.last_plan): the faces re-found from
+    their predicted corners and those confirmed, windows around faces of held objects the re-find
+    missed, windows around objects none of whose faces it confirmed, the flat markers' windows
+    searched again with ArUco's own passes, the acquisition, and whether the view jumped (most of
+    what the last frame held gone at once: the whole frame searched again)."""
+
+    refind: tuple[int, ...] = ()
+    confirmed: tuple[int, ...] = ()
+    face_windows: tuple[Window, ...] = ()
+    windows: tuple[tuple[str, Window], ...] = ()
+    second_looks: tuple[Window, ...] = ()
+    acquisition: Acquisition = Acquisition()
+    jumped: bool = False
+
+
 @dataclass(frozen=True)
 class Outline:
     """A model's face corners (4n, 3), face centres (n, 3), black-square sizes (n,), outward normals
@@ -275,8 +307,7 @@ class Search:
         self._on_focus = True
         self._border: _Border | None = None
         self._full_turn = False  # this turn of the acquisition runs at full size (decimation)
-        # the last acquisition's boxes and decimation, for the bench and the tests
-        self.last_acquisition: tuple[list[tuple[int, int, int, int]], int] = ([], 1)
+        self.last_acquisition = Acquisition()  # the last find()'s (SearchPlan)
 
     def reset(self) -> None:
         self._tile = 0
@@ -324,6 +355,7 @@ class Search:
         quads: list[np.ndarray] = []
         ids: list[int] = []
         grow: list[float] = []
+        self.last_acquisition = Acquisition()
         if acquire and self.behind is not None and not whole and self._border is None:
             # the sweep runs behind; what it found is looked for again here, in this frame
             windows, acquire = list(windows) + self._carried(gray, known), False
@@ -418,8 +450,9 @@ class Search:
             perimeter = (max(perimeter[0], 2.0 * face / d), min(perimeter[1], 8.0 * face / d))
         quads, ids = [], []
         border = self._border
-        self.last_acquisition = (self.next_boxes(whole, spare), d)
-        for x0, y0, x1, y1 in self.last_acquisition[0]:
+        kind = "whole" if whole else "border" if border is not None else "tiles"
+        self.last_acquisition = Acquisition(kind, tuple(self.next_boxes(whole, spare)), d)
+        for x0, y0, x1, y1 in self.last_acquisition.boxes:
             if border is not None and any(i not in known for i in ids):
                 border.postpone()
                 break
@@ -457,7 +490,7 @@ class Search:
             return perimeter, "stock" if whole or turn else "tuned"
         return perimeter, "window" if whole else "decimated"
 
-    def sweep(self) -> list[tuple[int, int, int, int]]:
+    def sweep(self) -> list[Box]:
         """Every tile, the focus's first (where a just-lost object was last): the sweep behind."""
         if self._focus is None:
             return list(self.tiles)
@@ -470,11 +503,12 @@ class Search:
         finds, done = self.behind.take()
         for d, anything in done:
             self._found(d, anything)
+        self.last_acquisition = Acquisition("behind")  # under way
         if not self.behind.busy:
             d = self.decimation(True)
             boxes = self.sweep()
             if self.behind.submit(gray, boxes, d, *self._settings(d, False, self._full_turn)):
-                self.last_acquisition = (boxes, d)
+                self.last_acquisition = Acquisition("behind", tuple(boxes), d)
         out = []
         for quads, ids in finds:
             for k, marker_id in enumerate(ids):

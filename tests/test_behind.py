@@ -13,6 +13,7 @@ from movitd.vision import behind
 from movitd.vision.detect import MarkerDetector
 from movitd.vision.geometry import Pose
 from movitd.vision.search import Search
+from streaming_helpers import wait_for
 
 CAL = nominal_ov5647((1296, 972))
 
@@ -24,21 +25,12 @@ def marker_frame(x_mm=60.0, y_mm=-40.0):
     return img.image, img.corners_px
 
 
-def until(condition, timeout_s=10.0):
-    end = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > end:
-            return False
-        time.sleep(0.01)
-    return True
-
-
 def test_what_the_sweep_behind_finds_is_looked_for_again_in_the_current_frame():
     gray, corners = marker_frame()
     search = Search(MarkerDetector("DICT_4X4_50", {3}, CAL), CAL.size, behind=True)
     search.smallest_face_px = 40.0
     found = []
-    assert until(lambda: found.extend(search.find(gray, [], acquire=True)) or found)
+    assert wait_for(lambda: found.extend(search.find(gray, [], acquire=True)) or found)
     assert [d.id for d in found] == [3]
     assert np.abs(found[0].image - corners).max() < 0.5  # measured in this frame, at full resolution
 
@@ -56,7 +48,7 @@ def test_the_tracking_loop_never_waits_for_the_sweep():
         assert search.find(gray, [], acquire=True) == []  # returns while the worker is still busy
     assert search.behind.busy and search.behind.jobs == 0
     release.set()
-    assert until(lambda: search.behind.jobs >= 1)
+    assert wait_for(lambda: search.behind.jobs >= 1)
 
 
 def test_the_worker_thread_ends_when_idle_and_comes_back_on_demand(monkeypatch):
@@ -67,7 +59,7 @@ def test_the_worker_thread_ends_when_idle_and_comes_back_on_demand(monkeypatch):
     workers = lambda: [t for t in threading.enumerate() if t.name == "movitd-acquire"]
     search.find(gray, [], acquire=True)
     assert workers()
-    assert until(lambda: not search.behind.busy and not workers())
+    assert wait_for(lambda: not search.behind.busy and not workers())
     search.find(gray, [], acquire=True)
     assert workers()
 

@@ -36,6 +36,7 @@ PREV_FRAME_MAX_NS = 100_000_000  # the frame before, for judging a held referenc
 SCATTERED_MIN = 3
 SCATTERED_SHARE = 0.25
 FACE_WINDOW_PAD_FACES = 0.75  # a face not re-found is searched this many face sides around its predicted corners
+LOST_SLOW_S = 1.0  # every object searched for lost this long: the inline acquisition runs every other frame
 # a face of a tracked object that the re-find missed is looked for in a window of its own while its
 # shortest predicted side is at least this share of its longest (~78 degrees from the camera)
 FACE_WINDOW_MIN_FORESHORTENING = 0.2
@@ -100,9 +101,10 @@ class Tracker:
         self._appearances = Appearances(self.detector.cells)  # faces seen once whose object has no velocity
         self._last_t: int | None = None
         self._bracelets = frozenset(m.name for m in markers.bracelets)
-        self._lost: set[str] = set()  # objects being searched for by the acquisition sweep
+        self._lost: dict[str, int] = {}  # objects being searched for by the acquisition sweep -> since when (ns)
         self._exited: set[str] = set()  # ... of them those lost at the frame's border: they left the view
         self._fruitless: set[str] = set()  # objects whose window found none of their faces, until seen again
+        self._rested = False  # the acquisition skipped the last frame (_resting)
         self._edge_on: set[int] = set()  # this frame's faces seen nearly edge-on (_detect)
         self._cam_prev: tuple[int | None, dict[str, tuple]] = (None, {})  # last frame's camera-frame positions
         self._min_face_mm = min(f.size for m in markers.objects for f in m.faces)
@@ -130,6 +132,7 @@ class Tracker:
         self._lost.clear()
         self._exited.clear()
         self._fruitless.clear()
+        self._rested = False
         self._last_t = None
         self._cam_prev = (None, {})
         self.last_detections = []
@@ -297,7 +300,7 @@ class Tracker:
                         self._exited.add(model.name)
                     out = model.name in self._exited and all(
                         self._tracks[o.name].found_last or o.name in self._exited for o in self.markers.objects)
-                    self._lost.add(model.name)
+                    self._lost[model.name] = t
                     self.search.focus(x, y, face_px if out else None)
                     lost_now = True
             else:
@@ -307,6 +310,8 @@ class Tracker:
                 acquire = acquire or not track.found_last
         by_id = {d.id: d for d in direct}
         acquisition = Acquisition()
+        if acquire and not windows and self._resting(t):
+            acquire = False  # every object searched for has stayed away a while: this frame rests
         if windows or face_windows or acquire:
             # without the reference no position is valid: while it is lost (missed last frame, and not
             # re-found now), search all of the frame, beside its window (a hand-held camera's jerk carried
@@ -359,6 +364,20 @@ class Tracker:
         else:
             self._edge_on = set()
         return found
+
+    def _resting(self, t: int) -> bool:
+        """Whether the acquisition inline skips this frame: every object it searches for has been lost
+        for LOST_SLOW_S or more (a limb tucked under the body for long), and it ran last frame. Its
+        sweep then takes twice as long, and a limb that shows a face again waits a frame more on
+        average (bench/bench_acquisition.py); the reference and the sweep behind never rest."""
+        if self.search.behind is not None or not self._lost or self.markers.reference.name in self._lost:
+            self._rested = False
+            return False
+        if any(t - since < LOST_SLOW_S * 1e9 for since in self._lost.values()):
+            self._rested = False
+            return False
+        self._rested = not self._rested
+        return self._rested
 
     def _face_windows(self, ids: list[int], predicted: np.ndarray, got: set[int], beyond: set[int]) -> list[Window]:
         """Windows around the faces of objects held by other faces that the re-find did not confirm
@@ -447,7 +466,7 @@ class Tracker:
         if pose is None:
             track.missed()
         else:
-            self._lost.discard(model.name)
+            self._lost.pop(model.name, None)
             self._exited.discard(model.name)
             self._fruitless.discard(model.name)
             if not self._lost:

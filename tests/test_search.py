@@ -705,10 +705,10 @@ def test_each_frames_search_plan_says_what_it_searched():
     markers = marker_set(cfg.markers)
     renderer = Renderer(cfg, CAL)
     tracker = Tracker(markers, "DICT_4X4_50", CAL)
-    plans = []
-    for i in range(40):
+    plans, valid = [], []
+    for i in range(90):
         image, _ = renderer.render(i / 40, 2500, 6.0, t_ns=i * FRAME_NS)
-        tracker.process(Frame(image, i, i * FRAME_NS, 2500, 6.0))
+        valid.append(tracker.process(Frame(image, i, i * FRAME_NS, 2500, 6.0)).limbs["left_wrist"].valid)
         plans.append(tracker.last_plan)
     # nothing tracked yet: the whole frame at full size
     assert plans[0].acquisition.kind == "whole" and plans[0].acquisition.decimation == 1 and not plans[0].refind
@@ -724,3 +724,6 @@ def test_each_frames_search_plan_says_what_it_searched():
     # and none of the wrist's faces is predicted for the re-find while it is lost
     wrist = {f.id for m in markers.bracelets if m.name == "left_wrist" for f in m.faces}
     assert not any(wrist & set(p.refind) for p in hidden)
+    # the right ankle back (2.0 s, frame 80), only the wrist away, for over LOST_SLOW_S: every other frame rests
+    assert [p.acquisition.kind for p in plans[84:88]] in (["tiles", "none"] * 2, ["none", "tiles"] * 2)
+    assert not any(valid[20:90])

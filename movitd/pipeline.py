@@ -40,7 +40,9 @@ LOST_SLOW_S = 1.0  # every object searched for lost this long: the inline acquis
 # a face of a tracked object that the re-find missed is looked for in a window of its own while its
 # shortest predicted side is at least this share of its longest (~78 degrees from the camera)
 FACE_WINDOW_MIN_FORESHORTENING = 0.2
-FACING_DEG = 85.0  # a tracked bracelet's faces turned this far toward the camera are re-found from its predicted pose (the default detector read faces at 70-84 degrees that 70 left out)
+# a tracked bracelet's faces turned this far toward the camera are re-found from its predicted pose (the
+# default detector read faces at 70-84 degrees that 70 left out)
+FACING_DEG = 85.0
 
 
 class FrameSizeError(ValueError):
@@ -370,7 +372,9 @@ class Tracker:
         for LOST_SLOW_S or more (a limb tucked under the body for long), and it ran last frame. Its
         sweep then takes twice as long, and a limb that shows a face again waits a frame more on
         average (bench/bench_acquisition.py); the reference and the sweep behind never rest."""
-        if self.search.behind is not None or not self._lost or self.markers.reference.name in self._lost:
+        reference = self.markers.reference.name
+        if (self.search.behind is not None or not self._lost or reference in self._lost
+                or not self._tracks[reference].found_last):
             self._rested = False
             return False
         if any(t - since < LOST_SLOW_S * 1e9 for since in self._lost.values()):

@@ -28,3 +28,77 @@ def wait_for(condition, seconds=60.0):
     while not condition() and time.monotonic() < end:
         time.sleep(0.02)
     return condition()
+
+
+class DaemonProcess:
+    """`python -m movitd ARGS...` in a subprocess, its stderr collected line by line."""
+
+    def __init__(self, *args, env=None, stdout=None):
+        import os
+        import subprocess
+        import sys
+        import threading
+        self.started = time.monotonic()
+        self.p = subprocess.Popen([sys.executable, "-m", "movitd", *map(str, args)],
+                                  stdout=stdout if stdout is not None else subprocess.DEVNULL,
+                                  stderr=subprocess.PIPE, text=True, env={**os.environ, **(env or {})})
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self):
+        for line in self.p.stderr:
+            self.lines.append(line.rstrip("\n"))
+
+    def wait_for(self, text, seconds=60.0, after=0):
+        """True once a stderr line (from line `after` on) contains `text`; False if it exits first or times out."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and self.p.poll() is None:
+            if any(text in line for line in self.lines[after:]):
+                return True
+            time.sleep(0.02)
+        return any(text in line for line in self.lines[after:])
+
+    def stderr(self):
+        self._reader.join(5) if self.p.poll() is not None else None
+        return "\n".join(self.lines)
+
+    def stop(self, sig=None):
+        import signal
+        if self.p.poll() is None:
+            self.p.send_signal(sig or signal.SIGKILL)
+        self.p.wait(20)
+        self._reader.join(5)
+        return self.p.returncode
+
+
+class UdpCollector:
+    """A real UDP receiver on loopback that keeps every JSON message it is sent, in arrival order."""
+
+    def __init__(self):
+        import socket
+        import threading
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.port = self.sock.getsockname()[1]
+        self.messages: list[dict] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(65536)
+            except OSError:
+                continue
+            self.messages.append(json.loads(data))
+
+    def frames(self):
+        return [m for m in self.messages if m["class"] == "FRAME"]
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(2)
+        self.sock.close()

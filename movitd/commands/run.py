@@ -10,25 +10,45 @@ import argparse
 import logging
 import signal
 
+from ..instance import InstanceLock, InstanceLocked, lock_keys, runtime_dir
 from ..notify import Notifier
 from ..service import SETUP_ERRORS, Daemon, Setup
+from .args import positive_int
 
 log = logging.getLogger("movitd")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default="/etc/movitd/movitd.yaml", help="config file (YAML)")
-    parser.add_argument("--frames", type=int, default=None, help="stop after this many frames")
+    parser.add_argument("--frames", type=positive_int, default=None, help="stop after this many frames")
+    parser.add_argument("--lock-dir", default=None,
+                        help="where the one-instance locks go (default: systemd's RuntimeDirectory, "
+                             "/run/movitd as root, else $XDG_RUNTIME_DIR/movitd)")
 
 
 def main(args: argparse.Namespace) -> int:
     notifier = Notifier.from_environment()
     try:
-        daemon = Daemon(Setup.load(args.config), notifier)
+        setup = Setup.load(args.config)
     except SETUP_ERRORS as e:
         log.error("%s", e)
         notifier.status(f"config error: {e}")
         return 2
+    # before anything opens: a second daemon must not touch the camera or the robot's link
+    lock = InstanceLock(args.lock_dir or runtime_dir(), lock_keys(setup.cfg))
+    try:
+        lock.acquire()
+    except (InstanceLocked, OSError) as e:
+        log.error("%s", e)
+        notifier.status(f"not started: {e}")
+        return 2
+    try:
+        return _run(Daemon(setup, notifier), notifier, args)
+    finally:
+        lock.release()
+
+
+def _run(daemon: Daemon, notifier: Notifier, args: argparse.Namespace) -> int:
     # the handlers only set flags: one that took a lock could deadlock against the code it interrupted
     signal.signal(signal.SIGTERM, lambda *_: daemon.stop())
     signal.signal(signal.SIGINT, lambda *_: daemon.stop())

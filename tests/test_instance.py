@@ -1,0 +1,82 @@
+"""One daemon per robot: a second `movitd run` on the same config or link exits 2 at once, naming the first."""
+
+import time
+
+import pytest
+
+from service_helpers import DaemonProcess, UdpCollector, wait_for
+
+from movitd.instance import InstanceLock, InstanceLocked, LockKey, runtime_dir
+
+
+def udp_config(path, port):
+    path.write_text("camera: {backend: synthetic, mode: [640, 480], fps: 30, synthetic: {seed: 2, background: clean}}\n"
+                    "markers:\n  reference: {id: 0, size_mm: 60}\n"
+                    f"outputs:\n  - {{type: udp, host: 127.0.0.1, port: {port}, format: json}}\n"
+                    "health: {enabled: false}\n")
+    return path
+
+
+@pytest.fixture
+def receiver():
+    rx = UdpCollector()
+    yield rx
+    rx.close()
+
+
+def assert_one_stream(messages):
+    """What the robot must see: one session, every msg_seq once and in order, frame numbers rising."""
+    sessions = {m["session"] for m in messages if m["class"] == "HELLO"}
+    assert len(sessions) == 1, sessions
+    seqs = [m["msg_seq"] for m in messages]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "msg_seq interleaved or lost"
+    frames = [m["seq"] for m in messages if m["class"] == "FRAME"]
+    assert frames == sorted(frames) and len(set(frames)) == len(frames)
+
+
+def test_a_second_daemon_on_the_same_config_exits_2_within_2_s_naming_the_first(tmp_path, receiver):
+    cfg = udp_config(tmp_path / "movitd.yaml", receiver.port)
+    first = DaemonProcess("run", "--config", cfg, "--lock-dir", tmp_path / "run")
+    try:
+        assert wait_for(lambda: len(receiver.frames()) >= 20), first.stderr()
+        t0 = time.monotonic()
+        second = DaemonProcess("run", "--config", cfg, "--lock-dir", tmp_path / "run")
+        code = second.p.wait(10)
+        took = time.monotonic() - t0
+        assert code == 2, second.stderr()
+        assert took < 2.0, f"{took:.2f} s"
+        assert f"pid {first.p.pid}" in second.stderr() and "already runs config" in second.stderr()
+        assert "Traceback" not in second.stderr()
+        n = len(receiver.frames())
+        assert wait_for(lambda: len(receiver.frames()) >= n + 20), first.stderr()
+        assert first.p.poll() is None
+    finally:
+        first.stop()
+    assert_one_stream(receiver.messages)
+
+
+def test_another_config_aimed_at_the_same_receiver_is_refused_too(tmp_path, receiver):
+    first = DaemonProcess("run", "--config", udp_config(tmp_path / "a.yaml", receiver.port), "--lock-dir", tmp_path)
+    try:
+        assert wait_for(lambda: len(receiver.frames()) >= 5), first.stderr()
+        (tmp_path / "b").mkdir()
+        second = DaemonProcess("run", "--config", udp_config(tmp_path / "b" / "b.yaml", receiver.port),
+                               "--lock-dir", tmp_path)
+        assert second.p.wait(10) == 2
+        assert f"pid {first.p.pid}" in second.stderr() and f"udp 127.0.0.1:{receiver.port}" in second.stderr()
+    finally:
+        first.stop()
+    assert_one_stream(receiver.messages)
+
+
+def test_the_lock_is_free_again_once_its_holder_is_gone(tmp_path):
+    key = [LockKey("x.lock", "config x")]
+    held = InstanceLock(tmp_path, key).acquire()
+    with pytest.raises(InstanceLocked, match=r"pid \d+"):
+        InstanceLock(tmp_path, key).acquire()
+    held.release()
+    InstanceLock(tmp_path, key).acquire().release()
+
+
+def test_systemd_runtime_directory_is_where_the_locks_go():
+    assert str(runtime_dir({"RUNTIME_DIRECTORY": "/run/movitd"})) == "/run/movitd"

@@ -236,6 +236,7 @@ class HealthConfig:
     port: int = field(default=8080, metadata=check(_port))
     token_file: Path | None = None  # a bearer token every request must carry; readable by the service user only
     reference_timeout_s: float = field(default=2.0, metadata=check(_positive))  # /healthz: reference seen within this
+    output_timeout_s: float = field(default=2.0, metadata=check(_positive))  # /healthz: each udp/serial output delivered within this
 
 
 @dataclass(frozen=True)

@@ -36,6 +36,8 @@ from .vision.geometry import MarkerSet, marker_set
 
 log = logging.getLogger("movitd")
 
+OUTPUT_CHECK_S = 0.5  # how often the loop looks at its outputs' delivery (a few float compares)
+
 
 @dataclass
 class LoopStats:
@@ -162,6 +164,7 @@ class Service:
         self.streamer = streamer if streamer is not None else Streamer(cfg, first_msg_seq=first_msg_seq)
         self.queue = FrameQueue(depth=1)  # always the newest frame: latency over completeness
         self.board = StatusBoard(cfg, self.calibration)  # what the health endpoint reads
+        self.board.watch_outputs(self.streamer.deliveries())
         self.health = HealthServer(cfg.health, self.board, self.streamer) if cfg.health.enabled else None
         self.capture = Capture(self.camera, self.queue, on_state=self._camera_state)
         self.frames = 0  # processed this session
@@ -176,6 +179,9 @@ class Service:
         self._camera_lost = False
         self._camera_error = ""  # the capture thread's last failure since the last frame
         self._state = "starting"
+        self._interval_t0 = time.monotonic()
+        self._degraded: tuple[str, ...] = ()  # the outputs systemd was last told deliver nothing
+        self._outputs_checked = 0.0
 
     def _camera_state(self, state: str, detail: str) -> None:
         # called from the capture thread: only record it, the loop reports it (the board's fields are plain stores)
@@ -258,6 +264,8 @@ class Service:
                 elif not self._camera_lost and now - last_frame >= self.cfg.camera.timeout_s and self._camera_stuck():
                     self._lost(now - last_frame)
                 self.streamer.tick()
+                if now - self._outputs_checked >= OUTPUT_CHECK_S:
+                    self._check_outputs(now)
                 if now - last_status >= self.cfg.status.interval_s:
                     self._status_line(now - last_status)
                     last_status = now
@@ -292,8 +300,29 @@ class Service:
         """A STATUS to the receivers and to systemd: with the interval's numbers for a tracking state."""
         self._state = state
         self.streamer.status(state, detail)
-        self.notifier.status(self.interval.summary(state, seconds) if seconds is not None
+        self._systemd_status(self.interval.summary(state, seconds) if seconds is not None
                              else f"{state}: {detail}" if detail else state)
+
+    def _systemd_status(self, text: str) -> None:
+        """systemd's STATUS line; while an output delivers nothing that comes first, whatever else is said."""
+        problems = self.board.output_problems() if self._degraded else []
+        self.notifier.status(f"degraded: {'; '.join(problems)} | {text}" if problems else text)
+
+    def _check_outputs(self, now: float) -> None:
+        """Twice a second: an output that stopped delivering (or started again) is said at once, not at the next status line."""
+        self._outputs_checked = now
+        problems = self.board.output_problems(now)
+        failing = tuple(name for name, d in self.board.outputs if d.problem(self.cfg.health.output_timeout_s, now))
+        if failing == self._degraded:
+            return
+        for name in set(self._degraded) - set(failing):
+            log.info("output %s delivers again", name)
+        for line in problems:
+            if not any(line.startswith(f"output {name} ") for name in self._degraded):
+                log.warning("%s", line)
+        self._degraded = failing
+        self._systemd_status(self.interval.summary(self._state, max(now - self._interval_t0, 1e-3))
+                             if self.interval.tally.frames else self._state)
 
     def _camera_stuck(self) -> bool:
         """Not a camera still opening for the first time (a simulator builds its scene, libcamera probes)."""
@@ -318,6 +347,7 @@ class Service:
             self.next_setup = Setup.load(source)
         except SETUP_ERRORS as e:
             log.error("SIGHUP: %s; keeping the running config", e)
+            self.board.on_reload(False, f"refused: {e}; the running config was kept")
             return False
         log.info("SIGHUP: %s checked; restarting the session with it", source)
         return True
@@ -339,8 +369,9 @@ class Service:
     def _status_line(self, seconds: float, to_systemd: bool = True) -> None:
         log.info("%s, camera %s", self.interval.line(seconds), self.capture.stats.state)
         if to_systemd and self.interval.tally.frames and not self._camera_lost:
-            self.notifier.status(self.interval.summary(self._state, seconds))
+            self._systemd_status(self.interval.summary(self._state, seconds))
         self.interval = LoopStats()
+        self._interval_t0 = time.monotonic()
         self._skipped_before = self.board.skipped
 
     @property
@@ -373,6 +404,7 @@ class Daemon:
 
     def run(self, max_frames: int | None = None) -> int:
         setup, previous = self.setup, None
+        reload_error = ""
         msg_seq = 0  # msg_seq counts the process's messages: each session continues it (protocol.md §7)
         while True:
             try:
@@ -381,9 +413,15 @@ class Daemon:
                 if previous is None:
                     raise
                 log.error("reload: %s; going back to the previous config", e)
+                reload_error = f"refused: {e}; back on the previous config"
                 setup, previous = previous, None
                 continue
             self.service = service
+            if previous is not None:
+                service.board.on_reload(True, f"accepted: {setup.cfg.source} (session {service.streamer.session:08x})")
+            elif reload_error:
+                service.board.on_reload(False, reload_error)
+            reload_error = ""
             if self._stopping:  # a signal came while the session was being built
                 service.stop()
             code = service.run(max_frames)

@@ -27,6 +27,7 @@ from .camera.base import Frame
 from .config import Config
 from .protocol import config_digest
 from .records import FrameRecord
+from .stream import digest_source
 
 WINDOW_S = 10.0  # tracked % is over this window
 FPS_WINDOW_S = 2.0  # achieved frame rate is over this window
@@ -86,7 +87,9 @@ class StatusBoard:
         self.clock = clock
         self.t_start = clock()
         self.version = __version__
-        self.config_digest = config_digest(dataclasses.asdict(cfg.markers))  # the one HELLO carries
+        self.config_digest = config_digest(digest_source(cfg.markers))  # the markers' digest, the one HELLO carries
+        # every key of the running config (camera, exposure, gain, outputs, ...): changes with any edit that took
+        self.running_config = config_digest({k: v for k, v in dataclasses.asdict(cfg).items() if k != "source"})
         self.limbs = tuple(cfg.markers.bracelets)
         self.singles = tuple(cfg.markers.singles)
         self.objects = self.limbs + self.singles  # bit k+1 of a frame's mask
@@ -112,6 +115,16 @@ class StatusBoard:
         self._last_view_t = -1e9
         self._view_version = 0
         self._slots = _ImageSlots()
+        self.outputs: list[tuple[str, Any]] = []  # (name, sinks.base.Delivery) health requires
+        self.reload: dict | None = None  # the last SIGHUP: accepted or refused, when, why
+
+    def watch_outputs(self, outputs: list[tuple[str, Any]]) -> None:
+        """The outputs that must deliver for "healthy" (Streamer.deliveries)."""
+        self.outputs = list(outputs)
+
+    def on_reload(self, accepted: bool, detail: str) -> None:
+        """A SIGHUP's outcome, for `movitd status`: a refused config must not pass unseen."""
+        self.reload = {"accepted": accepted, "detail": detail, "t": self.clock(), "wall": time.time()}
 
     # --- the tracking thread's calls ---
 
@@ -179,23 +192,54 @@ class StatusBoard:
         return out_t, out_m, out_ms
 
     def health(self) -> tuple[bool, str]:
-        """(healthy, reason): frames flow and the reference was seen recently."""
+        """(healthy, reason): every required output delivers, frames flow, the reference was seen recently."""
+        problems = self.output_problems()
+        camera = self._camera_problem()
+        if camera:
+            problems.append(camera)
+        return (False, "; ".join(problems)) if problems else (True, "ok")
+
+    def output_problems(self, now: float | None = None) -> list[str]:
+        """One line per required output that delivered nothing for health.output_timeout_s: which, since when, why."""
+        now = self.clock() if now is None else now
+        out = []
+        for name, delivery in self.outputs:
+            p = delivery.problem(self.cfg.health.output_timeout_s, now)
+            if p is not None:
+                since, why = p
+                wall = time.strftime("%H:%M:%S", time.localtime(time.time() - (now - since)))
+                what = "since start" if delivery.last_ok is None else f"since {wall}"
+                out.append(f"output {name} delivered nothing {what} ({now - since:.1f} s): {why}")
+        return out
+
+    def _camera_problem(self) -> str:
         now = self.clock()
         if self.camera_state in ("failed", "ended", "stopped"):
             detail = f": {self.camera_detail}" if self.camera_detail else ""
-            return False, f"camera {self.camera_state}{detail}"
+            return f"camera {self.camera_state}{detail}"
         if self.last_frame_t is None:
-            return False, f"no frame yet (camera {self.camera_state}, {now - self.t_start:.1f} s since start)"
+            return f"no frame yet (camera {self.camera_state}, {now - self.t_start:.1f} s since start)"
         stale = now - self.last_frame_t
         if stale > self.cfg.camera.timeout_s:
-            return False, f"no frame for {stale:.1f} s (camera {self.camera_state})"
+            return f"no frame for {stale:.1f} s (camera {self.camera_state})"
         limit = self.cfg.health.reference_timeout_s
         if self.last_reference_t is None:
-            return False, "reference marker not seen since start"
+            return "reference marker not seen since start"
         ref_age = now - self.last_reference_t
         if ref_age > limit:
-            return False, f"reference marker not seen for {ref_age:.1f} s (limit {limit:g} s)"
-        return True, "ok"
+            return f"reference marker not seen for {ref_age:.1f} s (limit {limit:g} s)"
+        return ""
+
+    def outputs_summary(self, now: float) -> dict[str, dict]:
+        """Per required output: delivering or not, for how long, why (the /status document's `outputs`)."""
+        out = {}
+        for name, d in self.outputs:
+            p = d.problem(self.cfg.health.output_timeout_s, now)
+            out[name] = {"required": True, "delivering": p is None,
+                         "last_delivered_s": None if d.last_ok is None else round(now - d.last_ok, 3),
+                         "since_s": None if p is None else round(now - p[0], 1),
+                         "reason": "" if p is None else p[1]}
+        return out
 
     def summary(self, streamer_stats: dict | None = None) -> dict:
         """The /status document (JSON-able)."""
@@ -227,6 +271,8 @@ class StatusBoard:
             "uptime_s": round(now - self.t_start, 1),
             "version": self.version,
             "config_digest": self.config_digest,
+            "running_config": self.running_config,
+            "config_file": None if self.cfg.source is None else str(self.cfg.source),
             "frames": self.frames,
             "window_s": WINDOW_S,
             "frames_in_window": n,
@@ -249,6 +295,11 @@ class StatusBoard:
                               "max": round(ms_sorted[-1], 2) if ms_sorted else None},
             "latency_ms": None if self.latency_ms is None else round(self.latency_ms, 2),
             "sinks": sink_counters(streamer_stats),
+            "outputs": self.outputs_summary(now),
+            "reload": None if self.reload is None else {
+                "accepted": self.reload["accepted"], "detail": self.reload["detail"],
+                "ago_s": round(now - self.reload["t"], 1),
+                "at": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(self.reload["wall"]))},
             "streamer": None if streamer_stats is None else
             {k: v for k, v in streamer_stats.items() if k != "sinks"},
         }
@@ -257,6 +308,8 @@ class StatusBoard:
         """One word for a person: camera trouble first, then what the last frames say."""
         if self.camera_state in ("failed", "ended", "stopped"):
             return f"camera-{self.camera_state}"
+        if self.output_problems():
+            return "degraded"
         if record is None:
             return "starting"
         if not ok:

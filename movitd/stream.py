@@ -24,7 +24,7 @@ from .config import Config, MarkersConfig
 from .protocol import Encoder, Heartbeat, Hello, Status, config_digest, load_key
 from .records import FrameRecord
 from .sinks import make_sinks
-from .sinks.base import RateLimitedLog, Sink
+from .sinks.base import Delivery, RateLimitedLog, Sink
 
 log = logging.getLogger(__name__)
 
@@ -115,13 +115,24 @@ class Streamer:
             self._errors += 1
             self._log.warning("status", f"STATUS failed: {e!r}")
 
+    def sink_names(self) -> list[str]:
+        """Each sink's description, numbered where two are alike: the names status and health use."""
+        names: list[str] = []
+        for s in self.sinks:
+            name, i = s.description, 2
+            while name in names:
+                name, i = f"{s.description} #{i}", i + 1
+            names.append(name)
+        return names
+
+    def deliveries(self) -> list[tuple[str, Delivery]]:
+        """The outputs health requires to deliver (the gesture computer's links: udp and serial)."""
+        return [(name, s.delivery) for name, s in zip(self.sink_names(), self.sinks)
+                if getattr(s, "required", False) and isinstance(getattr(s, "delivery", None), Delivery)]
+
     def stats(self) -> dict:
         sinks: dict[str, dict] = {}
-        for s in self.sinks:
-            name = s.description
-            i = 2
-            while name in sinks:
-                name, i = f"{s.description} #{i}", i + 1
+        for name, s in zip(self.sink_names(), self.sinks):
             try:
                 sinks[name] = s.stats()
             except Exception as e:

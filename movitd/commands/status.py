@@ -52,8 +52,9 @@ def _num(v: object, fmt: str = "{:.1f}", unit: str = "") -> str:
 def format_summary(s: dict) -> str:
     """A few lines that say whether it tracks, and if not, why."""
     cam, ref, pms = s["camera"], s["reference"], s["processing_ms"]
+    running = f", running config {s['running_config']}" if s.get("running_config") else ""
     lines = [f"movitd {s['version']}: {s['state']}, {'healthy' if s['healthy'] else 'NOT HEALTHY: ' + s['reason']}"
-             f" (up {_num(s['uptime_s'], '{:.0f}', ' s')}, config {s['config_digest']})",
+             f" (up {_num(s['uptime_s'], '{:.0f}', ' s')}, markers {s['config_digest']}{running})",
              f"camera     {cam['backend']} {cam['mode'][0]}x{cam['mode'][1]} {cam['state']}, "
              f"{_num(cam['fps'])} of {_num(cam['fps_configured'], '{:g}')} fps, exposure {_num(cam['exposure_us'], '{}', ' us')}, "
              f"gain {_num(cam['gain'], '{:.2f}')}, dropped {cam['dropped_frames']}, skipped {cam['skipped_frames']}",
@@ -66,8 +67,15 @@ def format_summary(s: dict) -> str:
                 for name, o in objects.items()))
     lines.append(f"processing p50 {_num(pms['p50'], '{:.1f}', ' ms')}, p95 {_num(pms['p95'], '{:.1f}', ' ms')}, "
                  f"latency {_num(s['latency_ms'], '{:.1f}', ' ms')}")
+    outputs = s.get("outputs") or {}
     for name, c in s["sinks"].items():
-        lines.append(f"output     {name}: sent {c['sent']}, failed {c['failed']}, dropped {c['dropped']}")
+        o = outputs.get(name)
+        state = "" if o is None else ", delivering" if o["delivering"] else \
+            f", DELIVERS NOTHING for {_num(o['since_s'], '{:.1f}', ' s')}: {o['reason']}"
+        lines.append(f"output     {name}: sent {c['sent']}, failed {c['failed']}, dropped {c['dropped']}{state}")
+    r = s.get("reload")
+    if r:
+        lines.append(f"reload     {r['at']} ({_num(r['ago_s'], '{:.0f}', ' s')} ago): {r['detail']}")
     pi = s.get("pi") or {}
     if pi.get("cpu_temp_c") is not None or pi.get("throttled"):
         thr = pi.get("throttled")

@@ -67,6 +67,52 @@ class RateLimitedLog:
             self.logger.info("%s", message)
 
 
+class Delivery:
+    """Whether an output gets its messages through to the receiver: what health reports per output.
+
+    The sink calls `ok` for each message that left and `failed` for each that did not, two stores
+    each (O(1) per message, no lock: the health thread reads plain floats). A success counts as a
+    delivery only once successes have run `quiet_s` without a failure: UDP to a port nobody listens on has every
+    other send accepted (the kernel reports the ICMP refusal on the next one), which delivers
+    nothing. So a run of successes counts from its `quiet_s`-th second on: its first datagram,
+    taken before the refusal came back, was never proof of a receiver."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic, quiet_s: float = 1.0):
+        self.clock = clock
+        self.quiet_s = quiet_s
+        self.started = clock()
+        self.last_ok: float | None = None
+        self.last_fail: float | None = None
+        self.reason = ""
+        self._clean_since: float | None = None  # the first success after the last failure
+
+    def ok(self) -> None:
+        now = self.clock()
+        pending = self._clean_since
+        if pending is None:
+            self._clean_since = now
+        elif now - pending >= self.quiet_s:
+            self.last_ok = now
+
+    def failed(self, reason: str) -> None:
+        self.reason = reason
+        self.last_fail = self.clock()
+        self._clean_since = None
+
+    def problem(self, timeout_s: float, now: float | None = None) -> tuple[float, str] | None:
+        """None while delivering; else (since when nothing was delivered, monotonic s; why).
+
+        Not delivering = a failure since the last delivery, and that delivery (or the start) more
+        than `timeout_s` ago. An output that was sent nothing is not blamed (the loop's own
+        health says why nothing was sent)."""
+        now = self.clock() if now is None else now
+        last_ok, last_fail = self.last_ok, self.last_fail
+        since = self.started if last_ok is None else last_ok
+        if last_fail is None or last_fail < since or now - since < timeout_s:
+            return None
+        return since, self.reason
+
+
 class QueuedWriter:
     """A bounded queue drained by one daemon thread: `put` never blocks, the oldest item is dropped.
 

@@ -16,7 +16,7 @@ import serial
 from ..backoff import Backoff
 from ..config import SerialOutput
 from ..protocol import serial_frame
-from .base import QueuedWriter, RateLimitedLog
+from .base import Delivery, QueuedWriter, RateLimitedLog
 
 log = logging.getLogger(__name__)
 
@@ -26,6 +26,7 @@ BACKOFF_MAX_S = 5.0
 
 class SerialSink:
     format = "binary"
+    required = True  # the gesture computer's link: health is degraded while it delivers nothing
 
     def __init__(self, cfg: SerialOutput, write_timeout_s: float | None = None, serial_factory=serial.Serial):
         self.cfg = cfg
@@ -34,6 +35,7 @@ class SerialSink:
         self.write_timeout_s = write_timeout_s if write_timeout_s is not None else max(0.05, cfg.queue * 100 * 10 / cfg.baud)
         self._factory = serial_factory
         self._log = RateLimitedLog(log)
+        self.delivery = Delivery()
         self._port: serial.Serial | None = None
         self._connected = threading.Event()
         self._stop = threading.Event()
@@ -48,6 +50,7 @@ class SerialSink:
     def send(self, message: bytes) -> None:
         if not self._connected.is_set():
             self.counters["dropped_disconnected"] += 1  # the writer thread keeps trying to reopen
+            self.delivery.failed(self.delivery.reason or "port not open yet")
             return
         self._writer.put(serial_frame(message))
 
@@ -70,6 +73,7 @@ class SerialSink:
             delay = self._backoff.next()
             self._log.warning("open", f"{self.description}: cannot open: {e}; retrying in {delay:.1f} s "
                               f"(back-off up to {BACKOFF_MAX_S:g} s), messages dropped meanwhile")
+            self.delivery.failed(f"cannot open: {e}")
             self._stop.wait(delay)
             return False
         self._port = port
@@ -94,13 +98,16 @@ class SerialSink:
             self._resync = True
             self._log.warning("timeout", f"{self.description}: write timed out (reader too slow or line stalled); "
                               "message dropped")
+            self.delivery.failed("write timed out: nobody reads the line, or it stalled")
             return
         except (serial.SerialException, OSError) as e:
             self.counters["errors"] += 1
             self._log.warning("lost", f"{self.description}: port lost: {e}; reopening")
+            self.delivery.failed(f"port lost: {e}")
             self._drop_port()
             return
         self._resync = False
+        self.delivery.ok()
         self.counters["sent"] += 1
         self.counters["bytes"] += n or len(data)
 

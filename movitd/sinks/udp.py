@@ -2,6 +2,14 @@
 
 The socket is non-blocking and a failed send only bumps a counter: the gesture computer being
 off, a cable out or a full socket buffer must never slow the tracking loop.
+
+What counts as delivered (`Delivery`, what health reports): UDP has no acknowledgement, so a
+datagram the kernel accepted, on a unicast socket connected to the receiver, with no ICMP error
+coming back. On loopback, or to a host that answers a closed port with ICMP "port unreachable"
+(every stock Linux, Windows, macOS), a receiver that is not listening shows as ECONNREFUSED on
+the next send; a host that is down shows as EHOSTUNREACH once ARP gives up (~3 s). A firewall
+that drops datagrams silently cannot be seen from here: the receiver sees it (no messages,
+`msg_seq` gaps). Broadcast and multicast outputs report only what the kernel accepted.
 """
 
 from __future__ import annotations
@@ -13,7 +21,7 @@ import socket
 import time
 
 from ..config import UdpOutput
-from .base import RateLimitedLog
+from .base import Delivery, RateLimitedLog
 
 log = logging.getLogger(__name__)
 
@@ -21,6 +29,8 @@ RETRY_S = 2.0  # how often to retry resolving/connecting after a failure
 
 
 class UdpSink:
+    required = True  # a link to the gesture computer: health is degraded while it delivers nothing
+
     def __init__(self, cfg: UdpOutput, clock=time.monotonic):
         self.cfg = cfg
         self.format = cfg.format
@@ -29,6 +39,7 @@ class UdpSink:
         kind = "multicast" if self.multicast else "broadcast" if cfg.broadcast else "unicast"
         self.description = f"udp {cfg.host}:{cfg.port} {cfg.format} ({kind})"
         self._log = RateLimitedLog(log)
+        self.delivery = Delivery(clock)
         self.counters = {"sent": 0, "bytes": 0, "errors": 0, "refused": 0, "unreachable": 0, "would_block": 0,
                          "not_ready": 0}
         self._sock: socket.socket | None = None
@@ -60,6 +71,7 @@ class UdpSink:
         except OSError as e:
             self.counters["errors"] += 1
             self._log.warning("open", f"{self.description}: cannot open: {e}; retrying every {RETRY_S:g} s")
+            self.delivery.failed(f"cannot open: {e}")
             self._retry_at = self.clock() + RETRY_S
             return
         self._sock, self._addr = sock, addr
@@ -70,6 +82,7 @@ class UdpSink:
         if sock is None:
             if self.clock() < self._retry_at:
                 self.counters["not_ready"] += 1
+                self.delivery.failed(self.delivery.reason or "socket not open")
                 return
             self._open()
             sock = self._sock
@@ -84,16 +97,21 @@ class UdpSink:
         except BlockingIOError:
             self.counters["would_block"] += 1
             self._log.warning("block", f"{self.description}: socket buffer full, message dropped")
+            self.delivery.failed("socket buffer full (the network cannot take the rate)")
         except ConnectionRefusedError:
             self.counters["refused"] += 1
             self._log.warning("refused", f"{self.description}: receiver refused (nobody listening?)")
+            self.delivery.failed(f"refused: nobody listens on {self.cfg.host} port {self.cfg.port} "
+                                 "(ICMP port unreachable)")
         except OSError as e:
             key = "unreachable" if e.errno in (errno.ENETUNREACH, errno.EHOSTUNREACH, errno.ENETDOWN) else "errors"
             self.counters[key] += 1
             self._log.warning(key, f"{self.description}: send failed: {e}")
+            self.delivery.failed(f"send failed: {e.strerror or e}")
         else:
             self.counters["sent"] += 1
             self.counters["bytes"] += len(message)
+            self.delivery.ok()
             self._log.recovered("refused", f"{self.description}: receiver back", quiet_s=RETRY_S)
 
     def stats(self) -> dict:

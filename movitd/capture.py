@@ -117,10 +117,14 @@ class Capture:
                 log.info("camera open: %s", self.camera.description)
                 self._set_state("streaming", self.camera.description)
                 self._backoff.reset()
-                base = next_seq  # frame numbers go on across reopens: one session, one sequence
+                offset = None  # frame numbers go on across reopens: one session, one sequence
                 while not self._stop.is_set():
                     frame = self.camera.read()
-                    frame.seq += base
+                    if offset is None:
+                        # a camera that numbers from 0 again after a reopen is moved on to the next number;
+                        # one that goes on with its own numbers (a recording resumed) keeps them, gaps and all
+                        offset = next_seq - frame.seq if frame.seq < next_seq else 0
+                    frame.seq += offset
                     next_seq = frame.seq + 1
                     self.stats.frames += 1
                     self.queue.put(frame)

@@ -93,11 +93,11 @@ def test_missing_or_empty_sources_are_camera_errors(tmp_path):
         ImageFolderCamera(CameraConfig(backend="images", path=tmp_path / "x.txt"), 0).open()
 
 
-def test_unreadable_image_is_a_camera_error_naming_it(tmp_path):
+def test_an_unreadable_image_is_skipped_and_a_folder_of_nothing_else_ends_naming_it(tmp_path):
     (tmp_path / "broken.png").write_bytes(b"not a png")
     cam = ImageFolderCamera(CameraConfig(backend="images", path=tmp_path), 0, realtime=False)
     cam.open()
-    with pytest.raises(CameraError, match="broken.png"):
+    with pytest.raises(EndOfStream, match="broken.png"):
         cam.read()
 
 

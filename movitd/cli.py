@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
+import os
 import sys
 
 from . import __version__, logs
@@ -38,12 +40,35 @@ def main(argv: list[str] | None = None) -> int:
         if name == chosen:
             module = importlib.import_module(module_name)
             module.configure(p)
-    args = parser.parse_args(argv)
-    logs.setup(verbose=args.verbose)
     try:
+        args = parser.parse_args(argv)
+        logs.setup(verbose=args.verbose)
         return int(module.main(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        return _stdout_closed(chosen)
+    except Exception as e:  # a bug, not bad input: one line for a person, the traceback with -v
+        verbose = "-v" in argv or "--verbose" in argv
+        if verbose:
+            logging.getLogger("movitd").exception("internal error")
+        print(f"movitd {chosen or ''}: internal error: {type(e).__name__}: {e}"
+              f"{'' if verbose else ' (run with -v for the traceback; please report it)'}", file=sys.stderr)
+        return 70  # EX_SOFTWARE
+
+
+def _stdout_closed(command: str | None) -> int:
+    """The reader went away (`movitd status --json | head`): say so once, and let the exit flush nothing."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # Python's exit would flush into the closed pipe again
+    except (OSError, ValueError):
+        pass
+    try:
+        print(f"movitd {command or ''}: output closed before everything was written (broken pipe)", file=sys.stderr)
+    except OSError:
+        pass
+    return 1
 
 
 if __name__ == "__main__":

@@ -260,11 +260,24 @@ def _reason(text: str) -> str:
 def udp_socket(port: int, group: str | None = None, interface: str = "0.0.0.0", bind: str = "") -> socket.socket:
     """A bound UDP socket; with `group`, joined to that multicast group on `interface` (an IP)."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    sock.bind((bind or (group if group else ""), port))
-    if group:
-        mreq = socket.inet_aton(group) + socket.inet_aton(interface)
-        sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        address = bind or (group if group else "")
+        try:
+            sock.bind((address, port))
+        except OSError as e:  # "Address already in use" must say which
+            raise OSError(e.errno, f"cannot listen on UDP port {port}{f' of {address}' if address else ''}: "
+                                   f"{e.strerror or e}") from None
+        if group:
+            try:
+                mreq = socket.inet_aton(group) + socket.inet_aton(interface)
+                sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
+            except OSError as e:
+                raise OSError(e.errno, f"cannot join multicast group {group} on interface {interface}: "
+                                       f"{e.strerror or e}") from None
+    except BaseException:
+        sock.close()
+        raise
     return sock
 
 
@@ -291,17 +304,26 @@ def udp_messages(port: int | None = None, group: str | None = None, interface: s
 
 def serial_messages(device: str, baud: int = 115200, receiver: Receiver | None = None,
                     timeout_s: float | None = None, reopen: bool = True) -> Iterator[Received]:
-    """Decoded messages from a serial line (COBS frames); reopens a vanished port with back-off."""
+    """Decoded messages from a serial line (COBS frames); reopens a vanished port with back-off.
+
+    A device that is not there at the first open, or that this user may not open, is a mistake to
+    fix, not to wait for (FileNotFoundError / PermissionError); one that vanishes later (a USB
+    adapter pulled) is waited for."""
     import serial  # only the serial path needs pyserial
 
     rx = receiver or Receiver()
     backoff = Backoff(0.1, 5.0)
     silent_since = time.monotonic()
+    opened = False
     while True:
         try:
+            if not opened:
+                _check_device(device)
             port = serial.Serial(device, baud, timeout=0.05)
+            opened = True
         except (serial.SerialException, OSError) as e:
-            if not reopen or timeout_s is not None and time.monotonic() - silent_since > timeout_s:
+            if not reopen or not opened and isinstance(e, (FileNotFoundError, PermissionError)) \
+                    or timeout_s is not None and time.monotonic() - silent_since > timeout_s:
                 raise
             delay = backoff.next()
             log.warning("%s: cannot open: %s; retrying in %.1f s", device, e, delay)
@@ -332,3 +354,14 @@ def serial_messages(device: str, baud: int = 115200, receiver: Receiver | None =
             log.warning("%s: lost: %s; reopening", device, e)
         finally:
             port.close()
+
+
+def _check_device(device: str) -> None:
+    """Raise FileNotFoundError / PermissionError, with what to do, for a device that cannot be opened as given."""
+    import os
+    if not os.path.exists(device):
+        raise FileNotFoundError(2, f"{device}: no such device (is the adapter plugged in? "
+                                   f"ls /dev/serial/by-id/ lists the serial devices there are)")
+    if not os.access(device, os.R_OK):
+        raise PermissionError(13, f"{device}: not readable by this user (add it to the dialout group, "
+                                  f"or run as root)")

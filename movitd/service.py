@@ -14,14 +14,16 @@ from __future__ import annotations
 import gc
 import logging
 import queue
+import stat
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from . import calibration as calib
 from . import config as config_mod
 from .camera import make_camera, row_time_s
 from .capture import Capture, FrameQueue
-from .config import Config
+from .config import Config, SerialOutput
 from .exposure import ExposurePlan, plan_exposure
 from .health import HealthServer, HealthServerError
 from .health.server import read_token
@@ -130,6 +132,7 @@ class Setup:
     def of(cls, cfg: Config) -> "Setup":
         """Raises one of SETUP_ERRORS with a message that names the mistake."""
         calibration = calib.for_camera(cfg.camera.calibration, cfg.camera.mode)
+        check_permanent(cfg)
         markers = marker_set(cfg.markers)
         exposure = plan_exposure(cfg, markers)
         if cfg.auth.key_file is not None:
@@ -141,6 +144,33 @@ class Setup:
     @classmethod
     def load(cls, path) -> "Setup":
         return cls.of(config_mod.load(path))
+
+
+def check_permanent(cfg: Config) -> None:
+    """Faults no retry can mend, found before anything opens: each is a ValueError saying the fix.
+
+    What is retried instead (transient): a camera that fails or is not there yet, a serial device
+    node missing from an existing folder (a USB adapter not plugged in yet), a receiver that is
+    down, a network that is not up, a full disk."""
+    where = f"{cfg.source}: " if cfg.source is not None else ""
+    if cfg.camera.backend == "picamera2":
+        from .camera.base import CameraError
+        from .camera.picam import _import_picamera2
+        try:
+            _import_picamera2()
+        except CameraError as e:
+            raise ValueError(f"{where}camera.backend: picamera2: {e}") from None
+    if cfg.camera.backend == "images" and cfg.camera.path is not None and not Path(cfg.camera.path).exists():
+        raise ValueError(f"{where}camera.path: {cfg.camera.path} does not exist (a folder of frames or a video file)")
+    for i, out in enumerate(cfg.outputs):
+        if isinstance(out, SerialOutput):
+            path = Path(out.port)
+            if not path.parent.is_dir():
+                raise ValueError(f"{where}outputs[{i}].port: {out.port} cannot exist: there is no folder "
+                                 f"{path.parent} (serial lines are /dev/serial0, /dev/ttyUSB0, /dev/serial/by-id/...)")
+            if path.exists() and not stat.S_ISCHR(path.stat().st_mode):
+                raise ValueError(f"{where}outputs[{i}].port: {out.port} is not a serial device (not a character "
+                                 f"device); serial lines are /dev/serial0, /dev/ttyUSB0, /dev/serial/by-id/...")
 
 
 class Service:

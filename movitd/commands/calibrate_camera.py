@@ -9,14 +9,15 @@ from pathlib import Path
 import numpy as np
 
 from .. import calibration
+from .args import output_file, positive_int
 from ..calibrate_camera import MIN_CORNERS, BoardSpecError, TooFewViews, ViewResult, calibrate, parse_board
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("images", nargs="+", type=Path, help="photos of the board from different angles")
     parser.add_argument("--board", required=True, help="charuco:COLSxROWS:SQUARE_MM:MARKER_MM:DICT[:legacy]")
-    parser.add_argument("--output", "-o", required=True, type=Path, help="calibration file to write (YAML)")
-    parser.add_argument("--min-corners", type=int, default=MIN_CORNERS)
+    parser.add_argument("--output", "-o", required=True, type=output_file, help="calibration file to write (YAML)")
+    parser.add_argument("--min-corners", type=positive_int, default=MIN_CORNERS)
 
 
 def main(args: argparse.Namespace) -> int:

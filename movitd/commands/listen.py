@@ -11,22 +11,23 @@ from typing import Iterator
 
 from ..client import Received, Receiver, serial_messages, udp_messages
 from ..protocol import Frame, Heartbeat, Hello, Status, Tracked, load_key
+from .args import port, positive_float, positive_int
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     src = parser.add_mutually_exclusive_group(required=True)
-    src.add_argument("--udp", type=int, metavar="PORT", help="listen on this UDP port")
+    src.add_argument("--udp", type=port, metavar="PORT", help="listen on this UDP port")
     src.add_argument("--serial", metavar="DEV", help="read this serial device")
     parser.add_argument("--group", metavar="ADDR", help="UDP: join this multicast group")
     parser.add_argument("--interface", metavar="IP", default="0.0.0.0", help="UDP multicast: local interface IP")
-    parser.add_argument("--baud", type=int, default=115200, help="serial: baud rate (default 115200)")
+    parser.add_argument("--baud", type=positive_int, default=115200, help="serial: baud rate (default 115200)")
     parser.add_argument("--key-file", metavar="F", help="shared HMAC key; untagged or forged messages are dropped")
     parser.add_argument("--json", action="store_true", help="print each message as one JSON line")
     parser.add_argument("--quiet", action="store_true", help="only the summary line")
     parser.add_argument("--same-clock", action="store_true",
                         help="sender runs on this machine: also report capture->receive latency")
-    parser.add_argument("--count", type=int, metavar="N", help="exit after N frames")
-    parser.add_argument("--timeout", type=float, metavar="S", help="exit after S seconds without a message")
+    parser.add_argument("--count", type=positive_int, metavar="N", help="exit after N frames")
+    parser.add_argument("--timeout", type=positive_float, metavar="S", help="exit after S seconds without a message")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -44,8 +45,11 @@ def main(args: argparse.Namespace) -> int:
         else:
             source = serial_messages(args.serial, args.baud, receiver=rx, timeout_s=args.timeout)
         return _listen(source, rx, args)
+    except (FileNotFoundError, PermissionError) as e:  # a device or path to fix, not to wait for
+        print(f"movitd listen: {e.strerror or e}", file=sys.stderr)
+        return 2
     except OSError as e:
-        print(f"movitd listen: {e}", file=sys.stderr)
+        print(f"movitd listen: {e.strerror or e}", file=sys.stderr)
         return 1
     finally:
         print("summary " + json.dumps(rx.summary()), file=sys.stderr)

@@ -26,6 +26,7 @@ from ..calibration import CalibrationError
 from ..vision.geometry import bracelet_model, marker_set
 from ..predict import bracelets, requirements
 from ..predict.camera import ModelCamera, camera_for
+from .args import positive_float, positive_int
 from ..predict.kinematics import AGE_GROUPS, ModelInputError, limb_sizes, read_joint_csv
 from ..predict.montecarlo import ErrorStats, NoiseModel
 from ..predict.usecases import (DISSERTATION_SIZES_8Q_MM, axis_sizes, limb_to_camera, look_at, trajectory,
@@ -67,7 +68,7 @@ def _common(p: argparse.ArgumentParser, config_required: bool = False, plot: boo
                    help="sensor mode the calibration is scaled to (default: camera.mode, 1296x972)")
     p.add_argument("--noise-px", type=float, default=DEFAULT_NOISE_PX,
                    help=f"corner noise, 1 sigma per coordinate (default {DEFAULT_NOISE_PX}; the dissertation's OpenCV 3.1 corners ~0.5)")
-    p.add_argument("--n", type=int, default=1000, help="Monte Carlo trials per pose (default 1000)")
+    p.add_argument("--n", type=positive_int, default=1000, help="Monte Carlo trials per pose (default 1000)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--csv", type=Path, help="write the rows as CSV here")
     if plot:
@@ -101,10 +102,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--gamma", type=float, help="blur allowed in grid cells (default motion.blur_gamma, 0.5)")
     p = sub.add_parser("requirements", help="chapter 2's requirements against the configured set-up")
     _common(p, config_required=True, plot=False)
-    p.add_argument("--height-mm", type=float, default=450.0, help="camera above the infant's back (SIPPC-3: <= 470)")
-    p.add_argument("--max-error-fraction", type=float, default=0.1,
+    p.add_argument("--height-mm", type=positive_float, default=450.0, help="camera above the infant's back (SIPPC-3: <= 470)")
+    p.add_argument("--max-error-fraction", type=positive_float, default=0.1,
                    help="allowed p95 error of the smallest motion, as a fraction of it (default 0.1)")
-    p.add_argument("--speed-window-s", type=float, default=0.25)
+    p.add_argument("--speed-window-s", type=positive_float, default=0.25)
     sub.add_parser("bracelets", help="the bracelet geometry table per age group (hw/bracelets.md)")
 
 

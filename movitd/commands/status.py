@@ -9,11 +9,13 @@ import argparse
 import json
 import sys
 import urllib.error
+import urllib.parse
 import urllib.request
 from pathlib import Path
 
 from .. import config as config_mod
 from ..health.server import HealthServerError, read_token
+from .args import positive_float
 
 DEFAULT_CONFIG = "/etc/movitd/movitd.yaml"
 
@@ -23,7 +25,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None, help=f"config to take the address and token file from (default {DEFAULT_CONFIG} if present)")
     parser.add_argument("--token", help="bearer token (default: the config's health.token_file, if readable)")
     parser.add_argument("--json", action="store_true", help="print the /status document as it came")
-    parser.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for the answer")
+    parser.add_argument("--timeout", type=positive_float, default=3.0, help="seconds to wait for the answer")
 
 
 def _from_config(args: argparse.Namespace) -> tuple[str, str | None]:
@@ -42,7 +44,10 @@ def _from_config(args: argparse.Namespace) -> tuple[str, str | None]:
                 token = read_token(health.token_file)
             except HealthServerError:
                 token = None  # not readable by this user: the endpoint will say 401 if it needs one
-    return (url or "http://127.0.0.1:8080").rstrip("/"), token
+    url = (url or "http://127.0.0.1:8080").rstrip("/")
+    if urllib.parse.urlsplit(url).scheme not in ("http", "https") or not urllib.parse.urlsplit(url).netloc:
+        raise config_mod.ConfigError("--url", None, "", f"must be http://HOST:PORT, got {url!r}")
+    return url, token
 
 
 def _num(v: object, fmt: str = "{:.1f}", unit: str = "") -> str:
@@ -109,5 +114,14 @@ def main(args: argparse.Namespace) -> int:
     except ValueError:
         print(f"movitd status: {url}/status did not answer JSON", file=sys.stderr)
         return 3
-    print(json.dumps(doc, indent=1) if args.json else format_summary(doc))
-    return 0 if doc.get("healthy") else 1
+    if args.json:
+        print(json.dumps(doc, indent=1))
+    else:
+        try:
+            text = format_summary(doc)
+        except (KeyError, TypeError, IndexError, AttributeError) as e:
+            print(f"movitd status: {url}/status is not a movitd status document (no {e}); "
+                  f"is another service on that port?", file=sys.stderr)
+            return 3
+        print(text)
+    return 0 if isinstance(doc, dict) and doc.get("healthy") else 1

@@ -14,6 +14,7 @@ from .. import calibration as calib
 from .. import config as config_mod
 from ..camera.base import CameraError
 from ..offline import Summary, track
+from .args import output_file
 
 log = logging.getLogger("movitd.track")
 
@@ -21,7 +22,7 @@ log = logging.getLogger("movitd.track")
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", type=Path, help="a video file or a folder of images (sorted by name)")
     parser.add_argument("--config", required=True, help="config file (markers, calibration)")
-    parser.add_argument("--output", "-o", type=Path, help="write NDJSON here instead of stdout")
+    parser.add_argument("--output", "-o", type=output_file, help="write NDJSON here instead of stdout")
     parser.add_argument("--markers", action="store_true", help="include raw per-marker poses")
 
 
@@ -45,7 +46,11 @@ def main(args: argparse.Namespace) -> int:
     if not args.input.exists():
         log.error("%s: no such file or folder", args.input)
         return 2
-    out = open(args.output, "w", encoding="utf-8") if args.output else sys.stdout
+    try:
+        out = open(args.output, "w", encoding="utf-8") if args.output else sys.stdout
+    except OSError as e:
+        log.error("cannot write %s: %s", args.output, e.strerror or e)
+        return 2
     show_progress = sys.stderr.isatty()
     summary = Summary()
     t0 = time.perf_counter()

@@ -331,7 +331,7 @@ def _quantile(sorted_values: list[float], q: float) -> float | None:
 # sink counters differ by kind; these are the keys that mean "sent", "failed", "dropped" in each
 _SENT = ("sent", "written")
 _FAILED = ("errors", "write_timeouts", "unreachable", "refused")
-_DROPPED = ("dropped_queue", "dropped_disconnected", "would_block", "not_ready")  # a file sink's "lost" are its errors
+_DROPPED = ("dropped_queue", "dropped_disconnected", "dropped_no_hello", "would_block", "not_ready")  # a file sink's "lost" are its errors
 
 
 def sink_counters(streamer_stats: dict | None) -> dict[str, dict]:

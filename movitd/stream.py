@@ -47,6 +47,7 @@ class Streamer:
         self.authenticated = key is not None
         self.encoder = Encoder(self.limbs, self.singles, key)
         self._formats = tuple(sorted({s.format for s in self.sinks}))
+        self._asks_hello = tuple(s for s in self.sinks if hasattr(s, "wants_hello"))
         self._log = RateLimitedLog(log)
         self._first_msg_seq = self._msg_seq = first_msg_seq  # the process's count: a reload passes it on
         self._frames = 0
@@ -94,7 +95,8 @@ class Streamer:
             return
         try:
             now = self.clock()
-            if now - self._last_hello >= HELLO_INTERVAL_NS:
+            # a serial line that (re)connected takes nothing before a HELLO (sinks/serial.py)
+            if now - self._last_hello >= HELLO_INTERVAL_NS or any(s.wants_hello for s in self._asks_hello):
                 self._hello(now)
                 now = self.clock()  # the HEARTBEAT that may follow is encoded after the HELLO went out
             if now - self._last_tracked >= HEARTBEAT_INTERVAL_NS and now - self._last_heartbeat >= HEARTBEAT_INTERVAL_NS:

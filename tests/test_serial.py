@@ -142,12 +142,14 @@ def test_receiver_attached_mid_frame_resyncs_on_the_next_delimiter(pty):
     # the tail of a frame already on the line when the receiver starts listening
     rec = Recording()
     probe = serial_streamer(pty.a, recording=rec)
+    probe.start()  # a serial line carries no FRAME before its session's HELLO
     probe.frame(record(999))
-    reader.wait_messages(1)
+    reader.wait_messages(3)
     probe.close()
     reader.stop()
-    tail = bytes(reader.data)[37:]  # from the middle of that frame's COBS bytes
-    assert tail and tail[-1:] == b"\x00"
+    frame = bytes(reader.data).split(b"\x00")[3]  # delimiter, HELLO, STATUS starting, then that FRAME
+    tail = frame[36:] + b"\x00"  # from the middle of that frame's COBS bytes
+    assert len(frame) > 60
 
     reader = Reader(pty.b)
     with serial.Serial(pty.a, 115200) as raw:
@@ -229,11 +231,15 @@ def test_pty_closed_and_recreated_while_sending_reconnects(pty):
     pty.start()  # plugged back in: same device name, new pty
     reader = Reader(pty.b)
     assert sink.wait_open(6), sink.stats()
+    assert sink.wants_hello  # a new connection takes nothing before a HELLO
+    streamer.frame(record(i))  # held back, counted
+    streamer.tick()  # the loop's next turn sends it
+    i += 1
     first_after = i
     for _ in range(20):
         streamer.frame(record(i))
         i += 1
-    reader.wait_messages(20)
+    reader.wait_messages(21)
     stats = sink.stats()
     streamer.close()
     after = reader.stop()
@@ -243,6 +249,9 @@ def test_pty_closed_and_recreated_while_sending_reconnects(pty):
     seqs_after = [f.seq for f in (decode(m, names=LIMBS) for m in split(after) if m is not None) if isinstance(f, Frame)]
     assert seqs_before == list(range(20))
     assert seqs_after == list(range(first_after, first_after + 20))
+    first = decode(next(m for m in split(after) if m is not None), names=LIMBS)
+    assert isinstance(first, Hello) and first.session == streamer.session
+    assert stats["dropped_no_hello"] == 1
 
 
 def test_slow_reader_costs_bounded_drops_and_never_stalls_the_sender(pty):
@@ -287,15 +296,19 @@ def test_port_missing_at_start_is_reported_and_opened_when_it_appears(tmp_path, 
     streamer.frame(record(0))
     assert wait_for(lambda: "cannot open" in caplog.text)  # counted, then logged, by the writer thread
     assert not sink.stats()["connected"] and sink.stats()["errors"] >= 1
-    assert sink.stats()["dropped_disconnected"] == 3  # HELLO, STATUS starting, FRAME
+    stats = sink.stats()  # HELLO, STATUS starting, FRAME: waiting for the first open, or dropped
+    assert stats["dropped_disconnected"] + stats["queued"] + stats["dropped_queue"] == 3
     pair.start()
     try:
         reader = Reader(pair.b)
         assert sink.wait_open(20), sink.stats()
+        assert sink.wants_hello  # what waited is seconds old: dropped, and the line starts with a new HELLO
+        streamer.tick()
         streamer.frame(record(1))
-        reader.wait_messages(1)
+        reader.wait_messages(2)
         streamer.close()
         got = [decode(m, names=LIMBS) for m in split(reader.stop()) if m is not None]
+        assert isinstance(got[0], Hello)
         assert [m.seq for m in got if isinstance(m, Frame)] == [1]
     finally:
         pair.stop()

@@ -155,6 +155,15 @@ class QueuedWriter:
     def __len__(self) -> int:
         return len(self._queue)
 
+    def keep_if(self, first: Callable[[bytes], bool]) -> bool:
+        """Keep what waits if `first` holds for its oldest item, else drop it all (counted); True if kept."""
+        with self._cond:
+            if self._queue and first(self._queue[0]):
+                return True
+            self.dropped += len(self._queue)
+            self._queue.clear()
+            return False
+
     def _run(self) -> None:
         if self._idle is not None:
             self._idle()

@@ -4,24 +4,32 @@ The tracking loop only appends to a bounded queue (oldest dropped, counted). The
 owns the port: a missing device at boot or a USB adapter pulled mid-session is reported and
 reopened with exponential back-off (capped at 5 s) while new messages are dropped and counted,
 since positions from seconds ago are worse than none for a robot moving now.
+
+Every connection starts with the session's HELLO (docs/protocol.md §5): a receiver on the line
+alone must never see a FRAME it cannot name. What the session sent before the port first
+opened waits in the queue when it begins with the HELLO; otherwise (a reconnect, or a HELLO the
+queue dropped) the line takes nothing until the Streamer's next HELLO, which the sink asks for
+(`wants_hello`; the Streamer sends one at its next tick, a new number on every output).
 """
 
 from __future__ import annotations
 
 import logging
 import threading
+import time
 
 import serial
 
 from ..backoff import Backoff
 from ..config import SerialOutput
-from ..protocol import serial_frame
+from ..protocol import HELLO, serial_frame
 from .base import Delivery, QueuedWriter, RateLimitedLog
 
 log = logging.getLogger(__name__)
 
 BACKOFF_START_S = 0.1
 BACKOFF_MAX_S = 5.0
+FIRST_OPEN_S = 1.0  # what a session sends within this of the sink's start waits for the port's first open
 
 
 class SerialSink:
@@ -41,17 +49,31 @@ class SerialSink:
         self._stop = threading.Event()
         self._resync = False  # a write was cut short: start the next one with a delimiter
         self._backoff = Backoff(BACKOFF_START_S, BACKOFF_MAX_S)
-        self.counters = {"sent": 0, "bytes": 0, "dropped_disconnected": 0, "write_timeouts": 0, "errors": 0,
-                         "reconnects": 0}
+        self._ever_open = False
+        self._created = time.monotonic()
+        self._await_hello = False  # this connection has not had its HELLO yet: nothing else goes first
+        self.wants_hello = False  # read by the Streamer: send a HELLO now
+        self.counters = {"sent": 0, "bytes": 0, "dropped_disconnected": 0, "dropped_no_hello": 0,
+                         "write_timeouts": 0, "errors": 0, "reconnects": 0}
         self._writer = QueuedWriter(f"movitd-serial {cfg.port}", cfg.queue, self._write, idle=self._ensure_open,
                                    idle_s=0.1)
         self._writer.start()  # after the assignment: the thread uses self._writer
 
     def send(self, message: bytes) -> None:
+        is_hello = len(message) > 4 and message[4] == HELLO
         if not self._connected.is_set():
+            if not self._ever_open and time.monotonic() - self._created < FIRST_OPEN_S:
+                # the session's first messages, sent while the port opens: they wait for it
+                self._writer.put(serial_frame(message))
+                return
             self.counters["dropped_disconnected"] += 1  # the writer thread keeps trying to reopen
-            self.delivery.failed(self.delivery.reason or "port not open yet")
+            self.delivery.failed(self.delivery.reason or "port not open")
             return
+        if self._await_hello:
+            if not is_hello:
+                self.counters["dropped_no_hello"] += 1
+                return
+            self._await_hello = self.wants_hello = False
         self._writer.put(serial_frame(message))
 
     def wait_open(self, timeout_s: float) -> bool:
@@ -81,7 +103,12 @@ class SerialSink:
         self._resync = True
         if self.counters["errors"] or self.counters["reconnects"]:
             self.counters["reconnects"] += 1
-        self._writer.clear()
+        # what waits is fresh only before the first open, and only if the HELLO heads it
+        fresh = not self._ever_open and time.monotonic() - self._created < FIRST_OPEN_S
+        if not (fresh and self._writer.keep_if(_is_hello_frame)):
+            self._writer.clear()
+            self._await_hello = self.wants_hello = True
+        self._ever_open = True
         self._connected.set()
         self._log.recovered("open", f"{self.description}: open")
         log.info("%s: open", self.description)
@@ -128,3 +155,8 @@ class SerialSink:
         self._stop.set()
         self._writer.close()
         self._drop_port()
+
+
+def _is_hello_frame(frame: bytes) -> bool:
+    """A COBS frame of a HELLO: the type byte is the message's 5th (a HELLO's first run is longer than 5)."""
+    return len(frame) > 5 and frame[0] > 5 and frame[5] == HELLO

@@ -65,6 +65,13 @@ class SeqTracker:
         """Ahead of every number seen so far (or nothing seen yet)."""
         return self.highest is None or 0 < (seq - self.highest) & 0xFFFFFFFF < HALF
 
+    def within(self, seq: int) -> bool:
+        """Not newer than the highest seen and fewer than `window` behind it: a duplicate or a late arrival."""
+        if self.highest is None:
+            return False
+        behind = (self.highest - seq) & 0xFFFFFFFF
+        return behind < self.window
+
     def update(self, seq: int, restart_allowed: bool = True) -> str:
         """"new", "late", "duplicate", "restart" — or "replay" for a number far behind when restarts
         are not allowed (a receiver with a key), which leaves the books untouched."""
@@ -123,6 +130,9 @@ class Receiver:
         self.frames = 0
         self.frame_gaps = 0  # camera frames the daemon skipped (FRAME.seq gaps among in-order frames)
         self._last_frame_seq: int | None = None
+        self._last_frame_msg_seq = 0
+        self._received_at_frame = 0
+        self.stale_hellos = 0  # HELLOs of sessions that had ended: dropped
         self.rejected: collections.Counter[str] = collections.Counter()
         self.unknown = 0
         self.state: str | None = None
@@ -140,6 +150,12 @@ class Receiver:
         except ProtocolError as e:
             self.rejected[_reason(str(e))] += 1
             log.debug("rejected: %s", e)
+            return None
+        if isinstance(msg, Hello) and msg.session in self._past_sessions and \
+                (self.hello is None or msg.session != self.hello.session) and not self.seq.within(msg.msg_seq):
+            # an ended session's HELLO (a slower output's copy, or a replay) never moves the window: only
+            # one numbered within it is taken, as a late copy (docs/protocol.md §7.1), with or without a key
+            self.stale_hellos += 1
             return None
         if straggler:
             session = self._previous.session
@@ -165,9 +181,13 @@ class Receiver:
             if self.same_clock:
                 self.recv_latency_us.add((t_recv - msg.t_capture_ns) / 1000)
             if not late:
-                if self._last_frame_seq is not None and msg.seq > self._last_frame_seq + 1:
+                # a seq gap is frames the daemon dropped only if every message numbered between the two
+                # FRAMEs arrived; across link loss it is not known how many of them were FRAMEs (§7)
+                if self._last_frame_seq is not None and msg.seq > self._last_frame_seq + 1 and \
+                        (msg.msg_seq - self._last_frame_msg_seq) & 0xFFFFFFFF == self.seq.received - self._received_at_frame:
                     self.frame_gaps += msg.seq - self._last_frame_seq - 1
-                self._last_frame_seq = msg.seq
+                self._last_frame_seq, self._last_frame_msg_seq = msg.seq, msg.msg_seq
+                self._received_at_frame = self.seq.received
         elif isinstance(msg, (Status, Heartbeat)) and not late:  # a late one's state is already stale
             self.state = msg.state
         return Received(msg, t_recv, late, session)
@@ -182,8 +202,6 @@ class Receiver:
             if msg.digest != self.hello.digest:
                 self.digest_changes += 1
             self.hello = msg
-            return msg.session
-        if msg.session in self._past_sessions:  # an old session's HELLO arriving late
             return msg.session
         self.sessions += 1
         if self.seq.is_newer(msg.msg_seq):  # a reload (or the first HELLO heard)
@@ -211,7 +229,7 @@ class Receiver:
         s = self.seq
         d = {"received": s.received, "frames": self.frames, "sessions": self.sessions, "lost": s.lost,
              "reordered": s.reordered,
-             "duplicates": s.duplicates, "restarts": s.restarts, "loss_pct": round(100 * s.loss_fraction, 3),
+             "duplicates": s.duplicates, "restarts": s.restarts, "stale_hellos": self.stale_hellos, "loss_pct": round(100 * s.loss_fraction, 3),
              "frames_skipped_by_daemon": self.frame_gaps, "rejected": dict(self.rejected), "unknown": self.unknown,
              "state": self.state, "send_latency_us": self.send_latency_us.as_dict()}
         if self.same_clock:

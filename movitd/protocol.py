@@ -69,7 +69,8 @@ NO_REPROJ = 0xFF  # reprojection error not available; measured values saturate a
 NO_U16 = 0xFFFF  # sigma, speed, age not available; measured values saturate at 0xFFFE
 SIGMA_SCALE = 10.0  # binary sigma in 0.1 mm units (JSON rounds to the same steps)
 NO_POS = -0x8000  # INT16_MIN in x, y, z of an object that is not tracked: absurd if the flag is ignored
-MAX_MESSAGE = 1400  # stays inside one Ethernet datagram; receivers may reject larger
+MAX_MESSAGE = 1400  # one Ethernet datagram with room for IP/UDP headers: JSON FRAMEs above it are fragmented
+MAX_BINARY = 4096  # no binary message is longer (the daemon refuses a config that would need more)
 
 
 class ProtocolError(ValueError):
@@ -212,6 +213,33 @@ def _latencies_us(record: FrameRecord, t_sent_ns: int) -> tuple[int, int | None]
     if not record.t_processed_ns:
         return send, None
     return send, _u((record.t_processed_ns - record.t_capture_ns) / 1000, U32_MAX)
+
+
+def longest_messages(limbs: dict[str, Sequence[int]], singles: dict[str, int], key: bool = False,
+                     daemon: str = "movitd 0.0.0") -> dict[str, int]:
+    """The longest FRAME (JSON and binary) and HELLO (binary) a configuration can send, in bytes.
+
+    `limbs`: name -> the bracelet's face ids; `singles`: name -> id. The FRAME has every object
+    valid with every field at its widest within the ranges docs/protocol.md §3 states (positions
+    within the binary's ±3276.7 mm, sigma < 1000 mm, speed < 10000 mm/s, every face of a bracelet
+    used), every counter at 10 digits and a 19-digit timestamp. Binary sizes are exact."""
+    from .records import ObjectState, ReferenceState
+
+    def widest(ids: Sequence[int]) -> ObjectState:
+        return ObjectState(True, (-3276.7, -3276.7, -3276.7), tuple(ids), 12.34, sigma_mm=999.9,
+                           speed_mm_s=9999.0, too_fast=False)
+
+    record = FrameRecord(
+        seq=U32_MAX, t_capture_ns=10**18, exposure_us=99999, gain=16.125,
+        reference=ReferenceState(True, 12.34, held=False, age_ms=65534.0),
+        limbs={name: widest(ids) for name, ids in limbs.items()},
+        singles={name: widest((i,)) for name, i in singles.items()}, t_processed_ns=10**18 + U32_MAX * 1000)
+    enc = Encoder(tuple(limbs), tuple(singles), b"k" * 16 if key else None)
+    t_sent = 10**18 + U32_MAX * 1000
+    hello = Hello(U32_MAX, U32_MAX, t_sent, "0" * 16, 655.35, daemon, tuple(limbs), tuple(singles))
+    return {"frame_json": len(enc.frame_json(record, U32_MAX, t_sent)),
+            "frame_binary": len(enc.frame_binary(record, U32_MAX, t_sent)),
+            "hello_binary": len(enc.hello_binary(hello))}
 
 
 class Encoder:
@@ -629,7 +657,7 @@ def serial_frame(message: bytes) -> bytes:
 class Deframer:
     """Splits a serial byte stream into messages at 0x00; starting mid-frame costs one frame."""
 
-    def __init__(self, max_frame: int = MAX_MESSAGE + 16):
+    def __init__(self, max_frame: int = MAX_BINARY + MAX_BINARY // 254 + 2):
         self._buf = bytearray()
         self.max_frame = max_frame
         self.overruns = 0  # frames longer than max_frame (garbage or a lost delimiter)

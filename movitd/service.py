@@ -29,11 +29,11 @@ from .health import HealthServer, HealthServerError
 from .health.server import read_token
 from .notify import Notifier
 from .pipeline import FrameSizeError, Tracker, TrackerOptions
-from .protocol import load_key
+from .protocol import MAX_BINARY, load_key
 from .records import FrameRecord, Tally
 from .sinks.base import RateLimitedLog
 from .status import StatusBoard
-from .stream import Streamer
+from .stream import Streamer, message_sizes
 from .vision.geometry import MarkerSet, marker_set
 
 log = logging.getLogger("movitd")
@@ -134,6 +134,12 @@ class Setup:
         calibration = calib.for_camera(cfg.camera.calibration, cfg.camera.mode)
         check_permanent(cfg)
         markers = marker_set(cfg.markers)
+        sizes = message_sizes(cfg, cfg.auth.key_file is not None)
+        if max(sizes["frame_binary"], sizes["hello_binary"]) > MAX_BINARY:
+            raise ValueError(f"{cfg.source or 'config'}: markers: {len(cfg.markers.bracelets)} limbs and "
+                             f"{len(cfg.markers.singles)} singles make binary messages of up to "
+                             f"{max(sizes['frame_binary'], sizes['hello_binary'])} bytes, above the protocol's "
+                             f"{MAX_BINARY} (docs/protocol.md §5): fewer objects or shorter names")
         exposure = plan_exposure(cfg, markers)
         if cfg.auth.key_file is not None:
             load_key(cfg.auth.key_file)

@@ -20,8 +20,8 @@ import time
 from typing import Callable
 
 from . import __version__
-from .config import Config, MarkersConfig
-from .protocol import Encoder, Heartbeat, Hello, Status, config_digest, load_key
+from .config import Config, MarkersConfig, UdpOutput
+from .protocol import MAX_MESSAGE, Encoder, Heartbeat, Hello, Status, config_digest, load_key, longest_messages
 from .records import FrameRecord
 from .sinks import make_sinks
 from .sinks.base import Delivery, RateLimitedLog, Sink
@@ -48,6 +48,7 @@ class Streamer:
         self.encoder = Encoder(self.limbs, self.singles, key)
         self._formats = tuple(sorted({s.format for s in self.sinks}))
         self._asks_hello = tuple(s for s in self.sinks if hasattr(s, "wants_hello"))
+        self._warn_fragmented(cfg, key is not None)
         self._log = RateLimitedLog(log)
         self._first_msg_seq = self._msg_seq = first_msg_seq  # the process's count: a reload passes it on
         self._frames = 0
@@ -163,6 +164,19 @@ class Streamer:
 
     # --- internals ---
 
+    def _warn_fragmented(self, cfg: Config, keyed: bool) -> None:
+        """A JSON FRAME above one Ethernet datagram is sent in IP fragments: one lost fragment loses the frame."""
+        json_udp = [s for s in self.sinks if s.format == "json" and isinstance(getattr(s, "cfg", None), UdpOutput)]
+        if not json_udp:
+            return
+        sizes = message_sizes(cfg, keyed)
+        if sizes["frame_json"] > MAX_MESSAGE:
+            for s in json_udp:
+                log.warning("%s: JSON FRAMEs for %d limbs and %d singles can reach %d bytes, above %d (one "
+                            "Ethernet datagram): they travel in IP fragments and a lost fragment loses the frame; "
+                            "format: binary sends %d bytes (docs/protocol.md §3)", s.description, len(self.limbs),
+                            len(self.singles), sizes["frame_json"], MAX_MESSAGE, sizes["frame_binary"])
+
     def _next_seq(self) -> int:
         seq = self._msg_seq & 0xFFFFFFFF
         self._msg_seq += 1
@@ -189,6 +203,12 @@ class Streamer:
             except Exception as e:  # sinks promise not to raise; a bug in one must not starve the others
                 self._errors += 1
                 self._log.warning(f"sink {s.description}", f"{s.description}: send raised {e!r}")
+
+
+def message_sizes(cfg: Config, keyed: bool) -> dict[str, int]:
+    """The longest FRAME (JSON, binary) and HELLO (binary) this config can send (protocol.longest_messages)."""
+    return longest_messages({name: b.ids for name, b in cfg.markers.bracelets.items()},
+                            {name: m.id for name, m in cfg.markers.singles.items()}, keyed, f"movitd {__version__}")
 
 
 def _tracks_anything(record: FrameRecord) -> bool:

@@ -321,3 +321,32 @@ def test_listen_shows_uncertainty_speed_blur_and_a_held_reference():
     assert parts[0].endswith("ref held 75 ms")
     assert parts[1] == "left_wrist 1.0 -20.5 300.2 ±1.5 0 mm/s"
     assert parts[4] == "right_ankle 31.0 -17.5 300.2 ±4.5 300 mm/s FAST"
+
+
+def test_an_ended_sessions_hello_numbered_ahead_never_moves_the_window_even_with_a_key():
+    """A restart, then a replayed HELLO of the run before it (numbered far above the new run's):
+    it must not drag the window ahead and make the genuine messages look like replays."""
+    enc = Encoder(LIMBS, key=KEY)
+    rx = Receiver(key=KEY)
+    rx.feed(enc.hello_binary(hello(1, msg_seq=0)))
+    for i in range(1, 4000):
+        rx.feed(enc.frame_binary(record(i), i, 2_000_000_000))
+    rx.feed(enc.hello_binary(hello(2, msg_seq=0)))  # the process restarted: 0 again
+    for i in range(1, 10):
+        assert rx.feed(enc.frame_binary(record(i), i, 2_000_000_000)) is not None
+    assert rx.feed(enc.hello_binary(hello(1, msg_seq=3999))) is None  # replayed
+    assert rx.stale_hellos == 1 and rx.hello.session == 2
+    for i in range(10, 20):
+        assert rx.feed(enc.frame_binary(record(i), i, 2_000_000_000)) is not None
+    assert rx.seq.lost == 0 and rx.rejected["replay"] == 0
+
+
+def test_frame_seq_gaps_count_as_daemon_drops_only_where_no_message_was_lost_between():
+    enc = Encoder(LIMBS)
+    rx = Receiver()
+    rx.feed(enc.hello_binary(hello(1)))
+    rx.feed(enc.frame_binary(record(10), 1, 2_000_000_000))
+    rx.feed(enc.frame_binary(record(12), 2, 2_000_000_000))  # msg_seq consecutive: frame 11 was dropped by the daemon
+    assert rx.frame_gaps == 1
+    rx.feed(enc.frame_binary(record(15), 4, 2_000_000_000))  # msg 3 lost on the link: frames 13-14 unknown
+    assert rx.frame_gaps == 1 and rx.seq.lost == 1

@@ -169,12 +169,37 @@ def four_tracked_record() -> FrameRecord:
                        t_processed_ns=9_999_999_999_999_999 + 99_999_999)
 
 
-def test_json_frame_with_all_four_limbs_tracked_fits_in_900_bytes():
-    r = four_tracked_record()
-    line = p.Encoder(gv.LIMBS).frame_json(r, 99_999_999, r.t_capture_ns + 10**8)
-    assert len(line) == 837 and "it is 837 bytes" in SPEC
-    tagged = p.Encoder(gv.LIMBS, key=gv.KEY).frame_json(r, 99_999_999, r.t_capture_ns + 10**8)
-    assert len(tagged) == 837 + 42 <= p.MAX_MESSAGE
+def json_bound(limbs: dict, singles: dict, key: bool = False) -> int:
+    """docs/protocol.md §3's bound, as the text states it."""
+    def faces(ids):
+        return len(json.dumps(list(ids), separators=(",", ":")))
+    objects = [(n, faces(ids)) for n, ids in limbs.items()] + [(n, faces([i])) for n, i in singles.items()]
+    name = lambda n: len(json.dumps(n, ensure_ascii=False).encode()) - 2  # noqa: E731 (UTF-8 bytes as written)
+    return (259 + (12 if singles else 0) + (0 if limbs else 1) + sum(132 + name(n) + f for n, f in objects)
+            + (42 if key else 0))
+
+
+DEFAULT_LIMBS = {"left_wrist": (1, 2, 3, 4, 5), "right_wrist": (6, 7, 8, 9, 10),
+                 "left_ankle": (11, 12, 13, 14, 15), "right_ankle": (16, 17, 18, 19, 20)}
+TWELVE_SINGLES = {f"single_{i}": 30 + i for i in range(12)}
+
+
+@pytest.mark.parametrize("limbs, singles, key", [
+    (DEFAULT_LIMBS, {}, False), (DEFAULT_LIMBS, {}, True), (DEFAULT_LIMBS, TWELVE_SINGLES, False),
+    ({"arm": (1, 2, 3)}, {}, False), ({}, {"bär_🧸": 7}, False), ({"x" * 40: tuple(range(100, 115))}, {"s": 3}, True)])
+def test_the_json_frame_bound_of_the_spec_is_the_longest_frame_the_encoder_writes(limbs, singles, key):
+    sizes = p.longest_messages(limbs, singles, key)
+    assert sizes["frame_json"] == json_bound(limbs, singles, key)
+    assert sizes["frame_binary"] == 50 + 13 * (len(limbs) + len(singles)) + (16 if key else 0)
+
+
+def test_the_spec_states_the_sizes_it_claims():
+    assert p.longest_messages(DEFAULT_LIMBS, {})["frame_json"] == 884 and "**884 bytes**, 926 with HMAC" in SPEC
+    assert p.longest_messages(DEFAULT_LIMBS, TWELVE_SINGLES)["frame_json"] == 2626 and "reach 2626 bytes" in SPEC
+    assert p.longest_messages(DEFAULT_LIMBS, TWELVE_SINGLES)["frame_binary"] == 258 and "258 for" in SPEC
+    r = four_tracked_record()  # every 1.1 field long, within the stated ranges
+    assert len(p.Encoder(gv.LIMBS).frame_json(r, 99_999_999, r.t_capture_ns + 10**8)) <= json_bound(
+        dict.fromkeys(gv.LIMBS, (45, 46, 47)), {})
 
 
 # --- values at the edges ------------------------------------------------------------------------

@@ -476,3 +476,18 @@ def _frames_by_session(decoded):
             session = m.session
         elif isinstance(m, Frame):
             yield session, m
+
+
+def test_a_json_udp_output_whose_frames_exceed_one_datagram_is_told_at_start(caplog):
+    import logging
+
+    from movitd import config
+    from movitd.stream import Streamer
+    singles = "".join(f"    single_{i}: {{id: {30 + i}, size_mm: 30}}\n" for i in range(12))
+    cfg = config.parse("markers:\n  reference: {id: 0, size_mm: 60}\n  singles:\n" + singles +
+                       "outputs:\n  - {type: udp, host: 127.0.0.1, port: 9, format: json}\n"
+                       "  - {type: udp, host: 127.0.0.1, port: 9, format: binary}\n")
+    with caplog.at_level(logging.WARNING, logger="movitd.stream"):
+        Streamer(cfg).close()
+    warned = [r.getMessage() for r in caplog.records if "IP fragments" in r.getMessage()]
+    assert len(warned) == 1 and "2626 bytes" in warned[0] and "binary sends 258 bytes" in warned[0]

@@ -38,8 +38,10 @@ T_SENT_HELD = T0 + 93_000_000
 T_SENT = T0 + 19_500_000
 HELLO = Hello(msg_seq=0, session=0x1A2B3C4D, t_sent_ns=T0 - 1_000_000_000, digest="0123456789abcdef", fps=40.0,
               daemon="movitd 0.1.0", limbs=LIMBS, singles=())
-HEARTBEAT = Heartbeat(msg_seq=9, t_sent_ns=T0 + 1_000_000_000, state="nothing-tracked", frames=7)
-STATUS = Status(msg_seq=10, t_sent_ns=T0 + 1_100_000_000, state="camera-lost", detail="no frame for 2.0 s")
+# read in msg_seq order the send times never decrease (docs/protocol.md §1.1): 8 is sent at T0 + 41 ms,
+# these at 50 and 60 ms, and 11 at T0 + 93 ms
+HEARTBEAT = Heartbeat(msg_seq=9, t_sent_ns=T0 + 50_000_000, state="nothing-tracked", frames=7)
+STATUS = Status(msg_seq=10, t_sent_ns=T0 + 60_000_000, state="camera-lost", detail="no frame for 2.0 s")
 
 
 def vectors() -> dict[str, bytes]:

@@ -127,10 +127,14 @@ class Tracker:
     def process(self, frame: Frame) -> FrameRecord:
         if frame.image.shape[1::-1] != tuple(self.calibration.size):
             w, h = frame.image.shape[1], frame.image.shape[0]
-            raise FrameSizeError(
-                f"the camera delivers {w}x{h} frames but the calibration is for "
-                f"{self.calibration.size[0]}x{self.calibration.size[1]}: set camera.mode to [{w}, {h}] "
-                f"(a calibration of the same field of view is scaled to it)")
+            cw, ch = self.calibration.size
+            sx, sy = w / cw, h / ch
+            advice = (f"set camera.mode to [{w}, {h}] (a calibration of the same field of view is scaled to it)"
+                      if abs(sx - sy) <= 0.01 * max(sx, sy) else
+                      f"these frames have another aspect ratio ({w / h:.3f} against {cw / ch:.3f}), so no camera.mode "
+                      f"scales the calibration to them: calibrate this camera at {w}x{h} (movitd calibrate-camera) "
+                      f"and set camera.calibration and camera.mode [{w}, {h}]")
+            raise FrameSizeError(f"the camera delivers {w}x{h} frames but the calibration is for {cw}x{ch}: {advice}")
         detections = self.shutter.correct(self._detect(frame.image, frame.t_capture_ns), frame.t_capture_ns)
         self.last_detections = detections
         by_object: dict[str, list[Detection]] = {}

@@ -290,6 +290,20 @@ def test_frames_of_the_wrong_size_stop_the_service_once_with_the_fix(testdata, c
         in errors[0].getMessage()
 
 
+def test_frames_of_another_aspect_ratio_are_not_told_to_set_a_mode_that_cannot_work(tmp_path, caplog):
+    """800x450 against the OV5647's 4:3: no camera.mode scales a calibration to it (calibration.scaled refuses)."""
+    import cv2
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / f"{i:02d}.png"), np.full((450, 800), 128, np.uint8))
+    text = (f"camera: {{backend: images, path: {tmp_path}, fps: 100, exposure_us: 4000}}\n"
+            "markers:\n  reference: {id: 0, size_mm: 60}\n")
+    assert Service(config.parse(text)).run() == 2
+    message = next(r.getMessage() for r in caplog.records if r.levelname == "ERROR")
+    assert "delivers 800x450 frames but the calibration is for 1296x972" in message
+    assert "another aspect ratio" in message and "calibrate this camera at 800x450" in message
+    assert "set camera.mode to" not in message
+
+
 def test_the_status_line_reports_the_last_interval(testdata, caplog):
     import logging
     caplog.set_level(logging.INFO, logger="movitd")

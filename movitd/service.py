@@ -234,9 +234,9 @@ class Service:
 
     def run(self, max_frames: int | None = None) -> int:
         """Track until stopped; returns the process exit code."""
-        log.info("movitd starting: camera %s, exposure %d us (budget %.0f us), gain %.2f, %d outputs",
-                 self.camera.description, self.exposure.exposure_us, self.exposure.budget_us,
-                 self.exposure.gain, len(self.cfg.outputs))
+        log.info("movitd starting: camera %s, calibration %s, exposure %d us (budget %.0f us), gain %.2f, %d outputs",
+                 self.camera.description, self.calibration.source, self.exposure.exposure_us,
+                 self.exposure.budget_us, self.exposure.gain, len(self.cfg.outputs))
         self.notifier.status(f"starting: opening {self.camera.description}")
         self.streamer.start()
         self._start_health()

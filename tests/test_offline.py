@@ -133,3 +133,35 @@ def test_track_an_empty_folder_says_so_without_a_traceback(sheet, tmp_path):
     p = run_track(empty, "--config", sheet)
     assert p.returncode == 1
     assert "empty: no images" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_track_names_its_calibration_and_leaves_unknown_exposure_out(tmp_path):
+    """Without camera.exposure_us the recording's exposure and gain are unknown: no 0 and no 1.0 in the records."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import cv2
+    import numpy as np
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(frames / f"{i}.png"), np.full((480, 640), 100, np.uint8))
+    repo = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(repo)}
+    for extra, known in (("", False), ("camera: {exposure_us: 3000, gain: 4.0}\n", True)):
+        cfg = tmp_path / "m.yaml"
+        cfg.write_text(extra + "markers:\n  reference: {id: 0, size_mm: 60}\n")
+        p = subprocess.run([sys.executable, "-m", "movitd", "track", str(frames), "--config", str(cfg)],
+                           capture_output=True, text=True, env=env, timeout=60)
+        assert p.returncode == 0, p.stderr
+        records = [json.loads(line) for line in p.stdout.splitlines()]
+        assert len(records) == 3
+        assert "calibration: nominal OV5647 640x480" in p.stderr
+        if known:
+            assert all(r["exposure_us"] == 3000 and r["gain"] == 4.0 for r in records)
+        else:
+            assert all("exposure_us" not in r and "gain" not in r for r in records)
+            assert "no camera.calibration in the config" in p.stderr

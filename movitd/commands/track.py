@@ -13,7 +13,7 @@ from typing import IO
 from .. import calibration as calib
 from .. import config as config_mod
 from ..camera.base import CameraError
-from ..offline import Summary, track
+from ..offline import Summary, record_dict, track
 from .args import output_file
 
 log = logging.getLogger("movitd.track")
@@ -37,6 +37,16 @@ def _progress(stream: IO[str], n: int, total: int | None, t0: float) -> None:
     stream.flush()
 
 
+def _calibration(summary: Summary, cal: calib.CameraCalibration) -> None:
+    """Said before the first record: a missing calibration must not pass unseen (positions then rest on the nominal lens)."""
+    summary.calibration = str(cal.source)
+    if summary.calibration.startswith("nominal"):
+        log.warning("no camera.calibration in the config: measuring with the %s (datasheet lens, no distortion); "
+                    "positions are only as good as that guess", cal.source)
+    else:
+        log.info("calibration: %s", cal.source)
+
+
 def main(args: argparse.Namespace) -> int:
     try:
         cfg = config_mod.load(args.config, live_camera=False)  # frames come from INPUT, not the camera
@@ -55,8 +65,9 @@ def main(args: argparse.Namespace) -> int:
     summary = Summary()
     t0 = time.perf_counter()
     try:
-        for record in track(cfg, args.input, with_markers=args.markers, on_open=summary.expect):
-            out.write(json.dumps(record.to_dict(), separators=(",", ":")) + "\n")
+        for record in track(cfg, args.input, with_markers=args.markers, on_open=summary.expect,
+                            on_calibration=lambda cal: _calibration(summary, cal)):
+            out.write(json.dumps(record_dict(record, cfg), separators=(",", ":")) + "\n")
             summary.tally.add(record)
             if show_progress and summary.tally.frames % 10 == 0:
                 _progress(sys.stderr, summary.tally.frames, summary.total, t0)

@@ -271,7 +271,10 @@ def test_listen_prints_frames_as_json_and_a_summary(tmp_path):
     lines = [json.loads(line) for line in out.splitlines()]
     frames = [d for d in lines if d["class"] == "FRAME"]
     assert lines[0]["class"] == "HELLO" and len(frames) == 40
-    assert frames[0]["objects"]["left_wrist"]["valid"] is True
+    assert frames[0]["limbs"]["left_wrist"]["valid"] is True and "singles" not in frames[0]
+    assert set(frames[0]) >= {"msg_seq", "seq", "t_capture_ns", "exposure_us", "gain", "reference", "limbs",
+                              "latency_us"}  # the wire's JSON FRAME keys (docs/protocol.md §3)
+    assert frames[0]["limbs"]["left_wrist"]["n_faces"] == 2 and "pos_mm" in frames[0]["limbs"]["left_wrist"]
     assert "frames/s" in err and "loss 0.00%" in err and "dropped by the daemon 0" in err
     summary = json.loads(err.split("summary ", 1)[1])
     assert summary["frames"] == 40 and summary["lost"] == 0 and summary["hello"]["limbs"] == list(LIMBS)

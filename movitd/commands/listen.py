@@ -22,7 +22,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--interface", metavar="IP", default="0.0.0.0", help="UDP multicast: local interface IP")
     parser.add_argument("--baud", type=positive_int, default=115200, help="serial: baud rate (default 115200)")
     parser.add_argument("--key-file", metavar="F", help="shared HMAC key; untagged or forged messages are dropped")
-    parser.add_argument("--json", action="store_true", help="print each message as one JSON line")
+    parser.add_argument("--json", action="store_true",
+                        help="print each message as one JSON line, spelled as the wire's JSON (limbs, singles)")
     parser.add_argument("--quiet", action="store_true", help="only the summary line")
     parser.add_argument("--same-clock", action="store_true",
                         help="sender runs on this machine: also report capture->receive latency")
@@ -64,7 +65,7 @@ def _listen(source: Iterator[Received], rx: Receiver, args) -> int:
         if last_line is None:
             last_line, frames_at_line = time.monotonic(), rx.frames - isinstance(m, Frame)
         if not args.quiet:
-            out.write((json.dumps(_as_json(got)) if args.json else _as_text(got)) + "\n")
+            out.write((json.dumps(_as_json(got, rx)) if args.json else _as_text(got)) + "\n")
             out.flush()
         now = time.monotonic()
         if now - last_line >= 1.0:
@@ -89,12 +90,50 @@ def _live_line(rx: Receiver, rate: float) -> str:
             f"state {rx.state or '-'}")
 
 
-def _as_json(got: Received) -> dict:
-    d = dataclasses.asdict(got.message)
-    d = {"class": type(got.message).__name__.upper(), **d, "t_recv_ns": got.t_recv_ns, "late": got.late}
-    if isinstance(got.message, Frame):
-        d["objects"] = {name: dataclasses.asdict(t) for name, t in got.message.by_name().items()}
-        d.pop("names", None)
+def _as_json(got: Received, rx: Receiver) -> dict:
+    """The message as the wire's JSON spells it (docs/protocol.md §3), plus what the receiver adds
+    (`t_recv_ns`, `late`, `session`); a FRAME's objects under `limbs` and `singles` by name. A
+    binary FRAME carries how many faces a pose used, not their ids: `n_faces` in place of `faces`."""
+    m = got.message
+    extra = {"t_recv_ns": got.t_recv_ns, "late": got.late,
+             "session": None if got.session is None else f"{got.session:08x}"}
+    if not isinstance(m, Frame):
+        d = {k: v for k, v in dataclasses.asdict(m).items() if k not in ("authenticated", "major", "minor")}
+        if isinstance(m, Hello):
+            d.update(proto_major=m.major, proto_minor=m.minor, session=m.session)
+        return {"class": type(m).__name__.upper(), "v": 1, **d, **extra}
+    n_limbs = len(rx.hello.limbs) if rx.hello is not None and m.names == rx.hello.names else len(m.objects)
+    objects = list(m.by_name().items())
+    d = {"class": "FRAME", "v": 1, "msg_seq": m.msg_seq, "seq": m.seq, "t_capture_ns": m.t_capture_ns,
+         "exposure_us": m.exposure_us, "gain": m.gain, "reference": _tracked_json(m.reference, reference=True),
+         "limbs": {name: _tracked_json(t) for name, t in objects[:n_limbs]}}
+    if objects[n_limbs:]:
+        d["singles"] = {name: _tracked_json(t) for name, t in objects[n_limbs:]}
+    d["latency_us"] = m.send_latency_us
+    if m.proc_latency_us:
+        d["proc_us"] = m.proc_latency_us
+    return {**d, **extra}
+
+
+def _tracked_json(t: Tracked, reference: bool = False) -> dict:
+    if not t.valid:
+        return {"valid": False}
+    if reference:
+        d: dict = {"valid": True}
+        if t.reproj_px is not None:
+            d["reproj_px"] = t.reproj_px
+        d["held"] = t.held
+        if t.age_ms is not None:
+            d["age_ms"] = t.age_ms
+        return d
+    d = {"valid": True, "pos_mm": list(t.pos_mm) if t.pos_mm is not None else None, "n_faces": t.n_faces}
+    for key in ("reproj_px", "sigma_mm", "speed_mm_s"):
+        if getattr(t, key) is not None:
+            d[key] = getattr(t, key)
+    if t.speed_mm_s is not None or t.too_fast:
+        d["too_fast"] = t.too_fast
+    if t.clamped:
+        d["clamped"] = True
     return d
 
 

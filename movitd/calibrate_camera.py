@@ -14,8 +14,13 @@ from pathlib import Path
 import cv2
 
 from . import calibration
+from .camera.images import UnreadableFrame, read_gray
 
 MIN_CORNERS = 6  # fewer and the view's homography is barely determined
+ADVISED_VIEWS = 10  # hw/README.md asks for 10-20 views; fewer fit the lens to too little of the field
+# what a photo of the wrong board is searched for, to say which dictionary it shows
+OTHER_DICTIONARIES = ("DICT_4X4_50", "DICT_5X5_100", "DICT_6X6_250", "DICT_7X7_1000", "DICT_ARUCO_ORIGINAL",
+                      "DICT_APRILTAG_36h11")
 
 
 class BoardSpecError(ValueError):
@@ -83,9 +88,10 @@ def calibrate(paths: list[Path], spec: BoardSpec, min_corners: int = MIN_CORNERS
     object_points, image_points, views = [], [], []
     size: tuple[int, int] | None = None
     for path in paths:
-        gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        if gray is None:
-            views.append(ViewResult(path, 0, False, "cannot be read as an image"))
+        try:
+            gray = read_gray(path)
+        except UnreadableFrame as e:  # says which: truncated JPEG, not an image, unreadable file
+            views.append(ViewResult(path, 0, False, str(e).removeprefix(f"{path}: ")))
             continue
         view_size = (gray.shape[1], gray.shape[0])
         if size is not None and view_size != size:
@@ -94,7 +100,10 @@ def calibrate(paths: list[Path], spec: BoardSpec, min_corners: int = MIN_CORNERS
         corners, ids, _, _ = detector.detectBoard(gray)
         n = 0 if ids is None else len(ids)
         if n < min_corners:
-            views.append(ViewResult(path, n, False, f"only {n} board corners found (need {min_corners})"))
+            why = f"only {n} board corners found (need {min_corners})"
+            if n == 0:
+                why += _why_no_corners(gray, spec)
+            views.append(ViewResult(path, n, False, why))
             continue
         obj, img = board.matchImagePoints(corners, ids)
         size = view_size
@@ -106,3 +115,23 @@ def calibrate(paths: list[Path], spec: BoardSpec, min_corners: int = MIN_CORNERS
     rms, k, dist, _, _ = cv2.calibrateCamera(object_points, image_points, size, None, None)
     cal = calibration.CameraCalibration(k, dist.reshape(1, -1), size, float(rms), f"calibrate-camera {spec}")
     return cal, views
+
+
+def _why_no_corners(gray, spec: BoardSpec) -> str:
+    """A board with no corner found: markers of another dictionary, or none at all, said as such."""
+    own = _marker_count(gray, spec.dictionary)
+    if own:
+        return (f": {own} {spec.dictionary} markers seen but no chessboard corner between them "
+                f"(COLSxROWS {spec.cols}x{spec.rows} or the legacy layout wrong?)")
+    for name in OTHER_DICTIONARIES:
+        if name != spec.dictionary:
+            n = _marker_count(gray, name)
+            if n >= 2:
+                return f": no {spec.dictionary} marker, but {n} {name} markers: is the board {name}?"
+    return f": no {spec.dictionary} marker in the image (board out of view, blurred or too dark?)"
+
+
+def _marker_count(gray, dictionary: str) -> int:
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    _, ids, _ = cv2.aruco.ArucoDetector(d).detectMarkers(gray)
+    return 0 if ids is None else len(ids)

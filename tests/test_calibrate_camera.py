@@ -33,8 +33,9 @@ def test_calibrates_the_tutorial_photos_like_opencv_did(photos, tmp_path, capsys
     assert k[1, 1] == pytest.approx(ref[1, 1], rel=0.02)  # fy 461.3 vs 456.8
     assert k[0, 2] == pytest.approx(ref[0, 2], abs=3)  # cx 317.2 vs 317.7
     assert k[1, 2] == pytest.approx(ref[1, 2], abs=4)  # cy 275.6 vs 277.8
-    printed = capsys.readouterr().out
-    assert "4 views" in printed and "RMS 0.18" in printed
+    printed = capsys.readouterr()
+    assert "4 views" in printed.out and "RMS 0.18" in printed.out
+    assert "warning: only 4 views; hw/README.md asks for 10-20" in printed.err
 
 
 def test_view_without_the_board_is_rejected_by_name(photos, tmp_path):
@@ -53,10 +54,20 @@ def test_too_few_views_fails_and_lists_each(photos, tmp_path, capsys):
     assert "need at least 3 usable views" in capsys.readouterr().err
 
 
-def test_wrong_board_finds_no_corners(photos):
+def test_wrong_board_finds_no_corners_and_says_which_dictionary_the_photos_show(photos):
     with pytest.raises(TooFewViews) as e:
         calibrate(photos, parse_board("charuco:5x7:40:20:DICT_4X4_50"))
     assert all(not v.used for v in e.value.views)
+    assert all("no DICT_4X4_50 marker, but" in v.reason and "DICT_6X6_250 markers: is the board DICT_6X6_250?" in v.reason
+               for v in e.value.views), [v.reason for v in e.value.views]
+
+
+def test_a_truncated_jpeg_is_named_as_such(photos, tmp_path):
+    cut = tmp_path / "cut.jpg"
+    data = photos[0].read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    _, views = calibrate([*photos, cut], parse_board(BOARD))
+    assert views[-1].path == cut and not views[-1].used and views[-1].reason.startswith("truncated JPEG")
 
 
 @pytest.mark.parametrize("text", ["charuco:5x7:40:20", "aruco:5x7:40:20:DICT_6X6_250", "charuco:5by7:40:20:DICT_6X6_250",

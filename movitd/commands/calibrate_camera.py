@@ -10,7 +10,7 @@ import numpy as np
 
 from .. import calibration
 from .args import output_file, positive_int
-from ..calibrate_camera import MIN_CORNERS, BoardSpecError, TooFewViews, ViewResult, calibrate, parse_board
+from ..calibrate_camera import ADVISED_VIEWS, MIN_CORNERS, BoardSpecError, TooFewViews, ViewResult, calibrate, parse_board
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -43,6 +43,12 @@ def main(args: argparse.Namespace) -> int:
     print(f"fx {k[0, 0]:.1f}  fy {k[1, 1]:.1f}  cx {k[0, 2]:.1f}  cy {k[1, 2]:.1f}  "
           f"dist {np.array2string(cal.dist_coeffs.ravel(), precision=4)}")
     print(f"wrote {args.output}")
+    used = sum(v.used for v in views)
+    if used < ADVISED_VIEWS:
+        print(f"movitd calibrate-camera: warning: only {used} views; hw/README.md asks for {ADVISED_VIEWS}-20 "
+              f"(the board near every corner and edge of the frame, tilted up to ~45 degrees): with fewer the "
+              f"lens is fitted to a part of the field and the RMS looks better than the calibration is",
+              file=sys.stderr)
     return 0
 
 

@@ -177,7 +177,7 @@ def test_trajectory_reports_speed_and_the_exposure_limit_per_instant(tmp_path, c
     rows = ["t_s,theta1_deg,theta4_deg"] + [f"{x:.2f},{20 * np.sin(2 * np.pi * x):.4f},-10" for x in t]
     joints.write_text("\n".join(rows) + "\n")
     out = tmp_path / "traj.csv"
-    assert cli.main(["predict", "trajectory", str(joints), "--n", "20", "--csv", str(out)]) == 0
+    assert cli.main(["predict", "trajectory", str(joints), "--n", "20", "--csv", str(out), "--age-group", "9-11"]) == 0
     got = list(csv.DictReader(out.open()))
     assert len(got) == len(t)
     # eq 3.8 per row: gamma q / v with q of a 34 mm (9-11 month) wrist bracelet
@@ -188,6 +188,28 @@ def test_trajectory_reports_speed_and_the_exposure_limit_per_instant(tmp_path, c
     # the peak speed: the 9-11 month arm (145 + 107 mm, elbow 10 deg) swinging 20 deg at 1 Hz
     reach = np.hypot(145 + 107 * np.cos(np.radians(10)), 107 * np.sin(np.radians(10)))
     assert max(float(r["speed_mm_s"]) for r in got) == pytest.approx(reach * np.radians(20) * 2 * np.pi, rel=0.02)
+
+
+def test_trajectory_without_a_csv_runs_the_shipped_sample_on_the_default_bracelets_age(tmp_path, capsys):
+    """The shipped sample is the dissertation's forward arm propulsion: 74.6 mm of wrist on a 3-5-month arm,
+    the age the default 32 mm wrist bracelets fit (Table 5.2)."""
+    out = tmp_path / "traj.csv"
+    assert cli.main(["predict", "trajectory", "--n", "10", "--csv", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "joints-arm-forward-propulsion.csv; age group 3-5 months (from the default left_wrist bracelet, 32 mm)" \
+        in printed
+    got = list(csv.DictReader(out.open()))
+    ends = [np.array([float(r[k]) for k in ("x_mm", "y_mm", "z_mm")]) for r in (got[0], got[-1])]
+    assert np.linalg.norm(ends[1] - ends[0]) == pytest.approx(74.6, abs=0.1)  # Table 2.3
+    assert max(float(r["speed_mm_s"]) for r in got) < 304  # below the speed budget (section 2.4.3)
+
+
+def test_trajectory_takes_the_age_from_the_configs_wrist_bracelet(tmp_path, capsys):
+    cfg = tmp_path / "m.yaml"
+    cfg.write_text("markers:\n  reference: {id: 0, size_mm: 60}\n  bracelets:\n"
+                   "    left_wrist: {ids: [1, 2, 3, 4, 5], diameter_mm: 34}\n")
+    assert cli.main(["predict", "trajectory", "--config", str(cfg), "--n", "5"]) == 0
+    assert "age group 9-11 months (from the config's left_wrist bracelet, 34 mm)" in capsys.readouterr().out
 
 
 def test_bad_input_is_one_message_and_exit_2(tmp_path, capsys):

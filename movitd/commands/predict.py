@@ -2,7 +2,7 @@
 
     movitd predict sizes        [--camera c920|FILE] [--sizes-mm 26.7,53.3,80] [--distances-mm 200:1000:100]
     movitd predict map          --config CFG --object NAME [--camera-at X,Y,Z] [--look-at X,Y,Z] [--x A:B:STEP] [--y A:B:STEP]
-    movitd predict trajectory   JOINTS.csv [--config CFG] [--age-group 9-11] [--limb arm] [--root-at X,Y,Z] [--yaw-deg 45]
+    movitd predict trajectory   [JOINTS.csv] [--config CFG] [--age-group 3-5] [--limb arm] [--root-at X,Y,Z] [--yaw-deg 45]
     movitd predict requirements --config CFG [--height-mm 450]
     movitd predict bracelets    (the geometry table of hw/bracelets.md)
 
@@ -27,7 +27,8 @@ from ..vision.geometry import bracelet_model, marker_set
 from ..predict import bracelets, requirements
 from ..predict.camera import ModelCamera, camera_for
 from .args import positive_float, positive_int
-from ..predict.kinematics import AGE_GROUPS, ModelInputError, limb_sizes, read_joint_csv
+from ..config import default_bracelets
+from ..predict.kinematics import AGE_GROUPS, ModelInputError, age_group_for, limb_sizes, read_joint_csv
 from ..predict.montecarlo import ErrorStats, NoiseModel
 from ..predict.usecases import (DISSERTATION_SIZES_8Q_MM, axis_sizes, limb_to_camera, look_at, trajectory,
                                 workspace_map)
@@ -92,8 +93,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("trajectory", help="a bracelet on a limb moving through joint-angle samples (5.4.3), "
                                           "with its speed and eq 3.8's exposure limit")
     _common(p)
-    p.add_argument("joints", type=Path, help="CSV: t_s, theta1_deg, theta4_deg [, theta2_deg, theta3_deg, theta5_deg]")
-    p.add_argument("--age-group", default="9-11", help=f"Table 5.2 sizes: {', '.join(AGE_GROUPS)}")
+    p.add_argument("joints", type=Path, nargs="?", default=SAMPLE_JOINTS,
+                   help="CSV: t_s, theta1_deg, theta4_deg [, theta2_deg, theta3_deg, theta5_deg] (default: the "
+                        "shipped sample, the dissertation's forward arm propulsion, section 2.4.4)")
+    p.add_argument("--age-group", default=None,
+                   help=f"Table 5.2 sizes: {', '.join(AGE_GROUPS)} (default: the group whose wrist or ankle fits "
+                        f"the bracelet worn: --object's, the config's, or the default bracelets')")
     p.add_argument("--limb", choices=("arm", "leg"), default="arm")
     p.add_argument("--object", help="the config's bracelet to wear (default: a 5-face bracelet for the age group's limb)")
     p.add_argument("--root-at", type=lambda t: _floats(t, 3), default=(0.0, -150.0, 450.0),
@@ -107,6 +112,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                    help="allowed p95 error of the smallest motion, as a fraction of it (default 0.1)")
     p.add_argument("--speed-window-s", type=positive_float, default=0.25)
     sub.add_parser("bracelets", help="the bracelet geometry table per age group (hw/bracelets.md)")
+
+
+SAMPLE_JOINTS = Path(__file__).resolve().parents[1] / "shipped" / "joints-arm-forward-propulsion.csv"
 
 
 class _Bad(Exception):
@@ -233,9 +241,26 @@ def _map(args, cfg, cam, noise) -> int:
     return 0
 
 
+def _age_group(args, cfg) -> tuple[str, str]:
+    """(age group, why): stated, or from the diameter of the bracelet the limb wears."""
+    if args.age_group is not None:
+        return args.age_group, "given"
+    bracelets = cfg.markers.bracelets if cfg is not None else default_bracelets()
+    kind = "wrist" if args.limb == "arm" else "ankle"
+    name = args.object if args.object in bracelets else next((n for n in bracelets if kind in n), None)
+    if name is None:
+        return "3-5", f"no {kind} bracelet in the config: the smallest infants"
+    d = bracelets[name].diameter_mm
+    source = "the config's" if cfg is not None else "the default"
+    return age_group_for(d, args.limb), f"from {source} {name} bracelet, {d:g} mm"
+
+
 def _trajectory(args, cfg, cam, noise) -> int:
-    sizes = limb_sizes(args.age_group, args.limb)
+    age_group, why = _age_group(args, cfg)
+    args.age_group = age_group
+    sizes = limb_sizes(age_group, args.limb)
     samples = read_joint_csv(args.joints)
+    print(f"joints: {args.joints}; age group {age_group} months ({why})")
     if args.object:
         if cfg is None:
             raise _Bad("--object needs --config")

@@ -37,6 +37,12 @@ class LimbSizes:
     diameter: float  # wrist / ankle
 
 
+def age_group_for(diameter_mm: float, limb: str) -> str:
+    """The Table 5.2 age group whose wrist (arm) or ankle (leg) is nearest a bracelet's diameter."""
+    key = "wrist" if limb == "arm" else "ankle"
+    return min(AGE_GROUPS, key=lambda g: (abs(INFANT_SIZES[g][key] - diameter_mm), g))
+
+
 def limb_sizes(age_group: str, limb: str) -> LimbSizes:
     """Table 5.2 for `limb` "arm" or "leg"."""
     if age_group not in INFANT_SIZES:
@@ -135,7 +141,8 @@ def read_joint_csv(path: str | Path) -> list[JointSample]:
     p = Path(path)
     try:
         with p.open(newline="") as fh:
-            reader = csv.DictReader(fh)
+            # '#' lines before the header say where the numbers come from
+            reader = csv.DictReader(line for line in fh if not line.lstrip().startswith("#"))
             header = [h.strip() for h in (reader.fieldnames or [])]
             missing = [c for c in JOINT_COLUMNS if c not in header]
             if missing:

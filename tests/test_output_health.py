@@ -1,6 +1,7 @@
 """Healthy means the robot gets its data: a required output that delivers nothing turns /healthz to 503
 and `movitd status` to exit 1, naming the output, since when and why; it is healthy again once it delivers."""
 
+import signal
 import socket
 import subprocess
 import sys
@@ -155,3 +156,38 @@ def test_systemd_status_says_degraded_naming_the_output(tmp_path):
     finally:
         d.stop()
         sock.close()
+
+
+def test_status_shows_a_refused_reload_and_a_digest_that_follows_every_key(tmp_path, running):
+    rx, http = UdpCollector(), free_port()
+    try:
+        cfg = config(tmp_path / "m.yaml", f"  - {{type: udp, host: 127.0.0.1, port: {rx.port}}}\n", http)
+        d = running(cfg)
+        assert wait_for(lambda: healthz(http)[0] == 200), d.stderr()
+        before = json_status(http)
+        good = cfg.read_text()
+        cfg.write_text(good + "motion: {max_speed_mm_s: -3}\n")  # fails its checks
+        d.p.send_signal(signal.SIGHUP)
+        assert wait_for(lambda: (json_status(http).get("reload") or {}).get("accepted") is False, 30), d.stderr()
+        s = status(http)
+        assert "reload" in s.stdout and "refused" in s.stdout and "max_speed_mm_s" in s.stdout, s.stdout
+        assert json_status(http)["running_config"] == before["running_config"]  # still the old config
+
+        cfg.write_text(good.replace("camera: {", "camera: {gain: 3.5, "))  # only the gain changes
+        d.p.send_signal(signal.SIGHUP)
+        assert wait_for(lambda: (json_status(http).get("reload") or {}).get("accepted") is True, 30), d.stderr()
+        after = json_status(http)
+        assert after["running_config"] != before["running_config"]
+        assert after["config_digest"] == before["config_digest"]  # the markers' (HELLO's) digest is unchanged
+        assert "accepted" in status(http).stdout
+    finally:
+        rx.close()
+
+
+def json_status(port):
+    import json
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/status", timeout=2) as r:
+            return json.loads(r.read())
+    except OSError:
+        return {}

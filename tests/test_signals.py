@@ -4,12 +4,11 @@ import json
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
 
-from service_helpers import wait_for
+from service_helpers import DaemonProcess, wait_for
 
 
 def config_text(sessions, interval_s=0.5, fps=30):
@@ -19,33 +18,11 @@ def config_text(sessions, interval_s=0.5, fps=30):
             "status: {interval_s: %g}\n") % (fps, sessions, interval_s)
 
 
-class Daemon:
-    """`movitd run` in a subprocess, its stderr collected line by line."""
+class Daemon(DaemonProcess):
+    """`movitd run --config CFG` in a subprocess, its stderr collected line by line."""
 
     def __init__(self, cfg):
-        self.p = subprocess.Popen([sys.executable, "-m", "movitd", "run", "--config", str(cfg)],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self):
-        for line in self.p.stderr:
-            self.lines.append(line.rstrip("\n"))
-
-    def wait_for(self, text, seconds=60.0, after=0):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end and self.p.poll() is None:
-            if any(text in line for line in self.lines[after:]):
-                return True
-            time.sleep(0.02)
-        return any(text in line for line in self.lines[after:])
-
-    def stop(self):
-        if self.p.poll() is None:
-            self.p.kill()
-        self.p.wait(10)
-        self._reader.join(5)
+        super().__init__("run", "--config", cfg)
 
 
 @pytest.fixture

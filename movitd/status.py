@@ -279,6 +279,7 @@ class StatusBoard:
             "camera": {
                 "backend": self.cfg.camera.backend, "state": self.camera_state, "detail": self.camera_detail,
                 "mode": [w, h], "fps": round(fps, 2), "fps_configured": self.cfg.camera.fps,
+                "calibration": str(self.calibration.source),
                 "exposure_us": self.exposure_us, "gain": None if self.gain is None else round(self.gain, 3),
                 "dropped_frames": self.dropped, "skipped_frames": self.skipped,
                 "last_frame_s": age(self.last_frame_t),

@@ -62,7 +62,8 @@ def format_summary(s: dict) -> str:
              f" (up {_num(s['uptime_s'], '{:.0f}', ' s')}, markers {s['config_digest']}{running})",
              f"camera     {cam['backend']} {cam['mode'][0]}x{cam['mode'][1]} {cam['state']}, "
              f"{_num(cam['fps'])} of {_num(cam['fps_configured'], '{:g}')} fps, exposure {_num(cam['exposure_us'], '{}', ' us')}, "
-             f"gain {_num(cam['gain'], '{:.2f}')}, dropped {cam['dropped_frames']}, skipped {cam['skipped_frames']}",
+             f"gain {_num(cam['gain'], '{:.2f}')}, dropped {cam['dropped_frames']}, skipped {cam['skipped_frames']}"
+             + (f", calibration {cam['calibration']}" if cam.get("calibration") else ""),
              f"reference  {'seen' if ref['valid'] else 'NOT SEEN'}, {_num(ref['tracked_pct'], '{:.0f}', ' %')} of 10 s, "
              f"last seen {_num(ref['last_seen_s'], '{:.1f}', ' s')} ago"]
     for kind, objects in (("limbs", s["limbs"]), ("singles", s["singles"])):

@@ -72,3 +72,12 @@ def test_the_status_page_shows_the_camera_view_and_the_numbers_in_chromium(tmp_p
     assert np.count_nonzero((g - r > 80) & (g - b > 80)) > 50, "the tracked limbs' green labels are drawn"
     text_area = image[60:560, 830:1270]
     assert np.count_nonzero(text_area > 150) > 500, "the numbers are beside the view"
+
+
+def test_a_limb_name_under_the_numbers_box_moves_below_it():
+    from movitd.health.view import place_label
+    box = (0, 0, 260, 100)
+    x, y = place_label((40, 50), (80, 12), box, (1296, 972))
+    assert y - 12 - 3 >= 100  # its own dark box starts below the numbers box
+    assert place_label((600, 400), (80, 12), box, (1296, 972)) == (608, 392)  # elsewhere: right of its cross
+    assert place_label((1290, 400), (80, 12), box, (1296, 972))[0] == 1290 - 8 - 80  # at the right edge: left of it

@@ -89,6 +89,7 @@ class Overlay:
         legend = [(f"frame {record.seq}  exp {record.exposure_us} us  gain {record.gain:.2f}  "
                    f"ref {'ok' if record.reference.valid else 'NOT SEEN'}",
                    _GOOD if record.reference.valid else _NO_REF)]
+        labels = []  # drawn after the legend, clear of it: the numbers box must not hide a limb's name
         for objects in (record.limbs, record.singles):
             for name, o in objects.items():
                 if o.cam_pos_mm is not None and o.cam_pos_mm[2] > 0:
@@ -96,9 +97,7 @@ class Overlay:
                     p = self._project(np.asarray(o.cam_pos_mm, dtype=np.float64), zero, zero, scale)[0]
                     at = (int(round(p[0])), int(round(p[1])))
                     cv2.drawMarker(img, at, colour, cv2.MARKER_CROSS, 14, 2, cv2.LINE_AA)
-                    (tw, _), _ = cv2.getTextSize(name, font, 0.5, lw)
-                    x = at[0] + 8 if at[0] + 8 + tw < img.shape[1] else at[0] - 8 - tw  # keep it in the picture
-                    _label(img, name, (x, at[1] - 8), colour)
+                    labels.append((name, at, colour))
                 if o.valid and o.pos_mm is not None:
                     x, y, z = o.pos_mm
                     legend.append((f"{name}: {x:.0f} {y:.0f} {z:.0f} mm", _GOOD))
@@ -107,20 +106,39 @@ class Overlay:
                 else:
                     legend.append((f"{name}: not seen", _OTHER))
         y = 18
+        legend_w = 0
         for text, colour in legend:
-            _label(img, text, (8, y), colour)
+            legend_w = max(legend_w, _label(img, text, (8, y), colour))
             y += 18
+        legend_box = (0, 0, 8 + legend_w + 4, y - 18 + 8)
+        for name, at, colour in labels:
+            (tw, th), _ = cv2.getTextSize(name, font, 0.5, 1)
+            _label(img, name, place_label(at, (tw, th), legend_box, img.shape[1::-1]), colour)
         return img
 
 
-def _label(img: np.ndarray, text: str, at: tuple[int, int], colour: tuple[int, int, int]) -> None:
+def place_label(at: tuple[int, int], size: tuple[int, int], avoid: tuple[int, int, int, int],
+                frame: tuple[int, int]) -> tuple[int, int]:
+    """Where a marker's name goes: right of its cross (left at the frame's right edge), moved below
+    `avoid` (x0, y0, x1, y1: the numbers box) when it would fall on it."""
+    tw, th = size
+    x = at[0] + 8 if at[0] + 8 + tw < frame[0] else at[0] - 8 - tw  # keep it in the picture
+    y = at[1] - 8
+    x0, y0, x1, y1 = avoid
+    if x - 2 < x1 and x + tw + 2 > x0 and y - th - 3 < y1 and y + 3 > y0:
+        y = y1 + th + 4
+    return x, y
+
+
+def _label(img: np.ndarray, text: str, at: tuple[int, int], colour: tuple[int, int, int]) -> int:
     """Text on a dark box, readable on any floor (an outline drawn thicker would be wider: Hershey
-    glyphs advance with the thickness)."""
+    glyphs advance with the thickness). Returns the text's width."""
     font = cv2.FONT_HERSHEY_SIMPLEX
     (w, h), base = cv2.getTextSize(text, font, 0.5, 1)
     x, y = at
     cv2.rectangle(img, (x - 2, y - h - 3), (x + w + 2, y + base), (0, 0, 0), -1)
     cv2.putText(img, text, (x, y), font, 0.5, colour, 1, cv2.LINE_AA)
+    return w
 
 
 class LiveView:

@@ -70,6 +70,8 @@ def test_udp_into_a_port_nobody_listens_on_is_503_naming_it_and_healthy_once_a_r
     s = status(http)
     assert s.returncode == 1 and f"udp 127.0.0.1:{udp}" in s.stdout and "DELIVERS NOTHING" in s.stdout, s.stdout
     assert d.wait_for("delivered nothing since start"), d.stderr()  # said in the log (and to systemd's STATUS)
+    with urllib.request.urlopen(f"http://127.0.0.1:{http}/", timeout=5) as r:  # the set-up page says why too
+        assert "DELIVERS NOTHING for" in r.read().decode()
 
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", udp))

@@ -20,6 +20,15 @@ def _fmt(v: object, unit: str = "") -> str:
     return f"{v}{unit}"
 
 
+def _sink_text(c: dict, o: dict | None) -> str:
+    """An output's counters and, for one health requires, whether it delivers (and if not, why). The
+    page's script (_SCRIPT) writes the same text."""
+    text = f"sent {c['sent']}, failed {c['failed']}, dropped {c['dropped']}"
+    if o is None:
+        return text
+    return text + (", delivering" if o["delivering"] else f", DELIVERS NOTHING for {_fmt(o['since_s'], ' s')}: {o['reason']}")
+
+
 def _rows(status: dict) -> str:
     cam, ref, pms = status["camera"], status["reference"], status["processing_ms"]
     pi = status.get("pi") or {}
@@ -38,14 +47,17 @@ def _rows(status: dict) -> str:
     ]
     for name, o in list(status["limbs"].items()) + list(status["singles"].items()):
         rows.append((name, f"obj-{name}", f"{_fmt(o['tracked_pct'], ' %')} of 10 s, last {_fmt(o['last_seen_s'], ' s')} ago"))
+    outputs = status.get("outputs") or {}
     for name, c in status["sinks"].items():
-        rows.append((name, f"sink-{name}", f"sent {c['sent']}, failed {c['failed']}, dropped {c['dropped']}"))
+        rows.append((name, f"sink-{name}", _sink_text(c, outputs.get(name))))
+    reload = status.get("reload")
+    rows.append(("last reload", "reload", "–" if not reload else f"{reload['at']}: {reload['detail']}"))
     rows.append(("CPU temperature", "cpu_temp", _fmt(pi.get("cpu_temp_c"), " °C")))
     if thr is not None:
         now = [k for k in ("under_voltage", "arm_freq_capped", "throttled", "soft_temp_limit") if thr.get(k)]
         rows.append(("throttling", "throttled", f"{thr['raw']}: {', '.join(now) if now else 'none now'}"))
     rows.append(("uptime / version", "uptime", f"{_fmt(status['uptime_s'], ' s')}, movitd {status['version']}, "
-                                               f"config {status['config_digest']}"))
+                                               f"markers {status['config_digest']}, config {status.get('running_config')}"))
     return "\n".join(f'<tr><th>{html.escape(label)}</th><td data-key="{html.escape(key)}">{html.escape(str(value))}</td></tr>'
                      for label, key, value in rows)
 
@@ -70,9 +82,14 @@ async function poll() {
     set("reference", `${ref.valid ? "seen" : "NOT SEEN"}, ${f1(ref.tracked_pct)} % of 10 s, last ${f1(ref.last_seen_s)} s ago`);
     for (const [n, o] of Object.entries({...s.limbs, ...s.singles}))
       set("obj-" + n, `${f1(o.tracked_pct)} % of 10 s, last ${f1(o.last_seen_s)} s ago`);
-    for (const [n, k] of Object.entries(s.sinks)) set("sink-" + n, `sent ${k.sent}, failed ${k.failed}, dropped ${k.dropped}`);
+    for (const [n, k] of Object.entries(s.sinks)) {
+      const o = (s.outputs || {})[n];
+      set("sink-" + n, `sent ${k.sent}, failed ${k.failed}, dropped ${k.dropped}` +
+          (!o ? "" : o.delivering ? ", delivering" : `, DELIVERS NOTHING for ${f1(o.since_s)} s: ${o.reason}`));
+    }
+    set("reload", s.reload ? `${s.reload.at}: ${s.reload.detail}` : "–");
     if (s.pi) set("cpu_temp", s.pi.cpu_temp_c === null ? "–" : `${f1(s.pi.cpu_temp_c)} °C`);
-    set("uptime", `${f1(s.uptime_s)} s, movitd ${s.version}, config ${s.config_digest}`);
+    set("uptime", `${f1(s.uptime_s)} s, movitd ${s.version}, markers ${s.config_digest}, config ${s.running_config}`);
     document.getElementById("updated").textContent = new Date().toLocaleTimeString();
     document.body.dataset.polls = String(Number(document.body.dataset.polls || 0) + 1);
   } catch (e) { document.getElementById("updated").textContent = "no answer: " + e; }

@@ -23,9 +23,10 @@ import socket
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
+from typing import TYPE_CHECKING, Mapping
 
-from .config import Config, SerialOutput, UdpOutput
+if TYPE_CHECKING:  # the config module pulls in OpenCV: the config lock is taken before that import
+    from .config import Config
 
 SYSTEM_DIR = Path("/run/movitd")
 
@@ -53,12 +54,16 @@ class LockKey:
     what: str
 
 
-def lock_keys(cfg: Config) -> list[LockKey]:
-    """The config file itself, then every UDP target and serial line it sends to."""
+def config_key(path: str | os.PathLike) -> LockKey:
+    """The lock of one config file (any path that leads to it)."""
+    real = os.path.realpath(path)
+    return LockKey(f"config-{_short_hash(real)}.lock", f"config {real}")
+
+
+def output_keys(cfg: "Config") -> list[LockKey]:
+    """Every UDP target and serial line a config sends to."""
+    from .config import SerialOutput, UdpOutput
     keys = []
-    if cfg.source is not None:
-        path = os.path.realpath(cfg.source)
-        keys.append(LockKey(f"config-{_short_hash(path)}.lock", f"config {path}"))
     for out in cfg.outputs:
         if isinstance(out, UdpOutput):
             host = _numeric_host(out.host)
@@ -72,9 +77,12 @@ def lock_keys(cfg: Config) -> list[LockKey]:
 class InstanceLock:
     """The held locks; `release` (or the process's end) lets another daemon have them."""
 
-    def __init__(self, directory: Path, keys: list[LockKey]):
+    def __init__(self, directory: Path, keys: list[LockKey], probe: tuple[Path, ...] = ()):
+        """`probe`: other runtime directories whose holders count too (a user without write access to
+        /run/movitd still finds the service's locks there)."""
         self.directory = Path(directory)
         self.keys = keys
+        self.probe = tuple(Path(p) for p in probe if Path(p) != Path(directory))
         self._fds: list[int] = []
 
     def acquire(self) -> "InstanceLock":
@@ -86,6 +94,8 @@ class InstanceLock:
                                    f"(give a writable one with --lock-dir)") from None
         try:
             for key in self.keys:
+                for other in self.probe:
+                    _check_free(other / key.name, key)
                 self._fds.append(self._take(key))
         except BaseException:
             self.release()
@@ -98,18 +108,7 @@ class InstanceLock:
             fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         except PermissionError:  # another user's lock file: a read-only descriptor can still be flocked
             fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as e:
-            holder = _read_pid(fd)
-            os.close(fd)
-            if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise
-            who = f"pid {holder}" if holder else "another process"
-            raise InstanceLocked(
-                f"another movitd ({who}) already runs {key.what} (lock {path}); two daemons would "
-                f"interleave their frames on the robot's link. Stop it first (systemctl stop movitd, "
-                f"or kill {holder or 'it'}), or give this one its own config and outputs") from None
+        _flock_or_raise(fd, path, key)
         try:  # ours: say who holds it
             os.ftruncate(fd, 0)
             os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
@@ -124,6 +123,32 @@ class InstanceLock:
             except OSError:
                 pass
         self._fds.clear()
+
+
+def _check_free(path: Path, key: LockKey) -> None:
+    """Raise InstanceLocked if another process holds `path` (taken and let go at once if not)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+    except OSError:
+        return  # no such lock there: nobody holds it
+    _flock_or_raise(fd, path, key)
+    os.close(fd)  # closing lets go of the probe's lock
+
+
+def _flock_or_raise(fd: int, path: Path, key: LockKey) -> None:
+    """flock `fd` exclusively, or close it and raise InstanceLocked naming the holder's pid."""
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as e:
+        holder = _read_pid(fd)
+        os.close(fd)
+        if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            raise
+        who = f"pid {holder}" if holder else "another process"
+        raise InstanceLocked(
+            f"another movitd ({who}) already runs {key.what} (lock {path}); two daemons would "
+            f"interleave their frames on the robot's link. Stop it first (systemctl stop movitd, "
+            f"or kill {holder or 'it'}), or give this one its own config and outputs") from None
 
 
 def _read_pid(fd: int) -> int | None:

@@ -80,3 +80,13 @@ def test_the_lock_is_free_again_once_its_holder_is_gone(tmp_path):
 
 def test_systemd_runtime_directory_is_where_the_locks_go():
     assert str(runtime_dir({"RUNTIME_DIRECTORY": "/run/movitd"})) == "/run/movitd"
+
+
+def test_a_daemon_locking_elsewhere_still_finds_the_services_locks(tmp_path):
+    """A user without write access to /run/movitd locks in its own runtime dir, but probes the service's."""
+    key = [LockKey("config-x.lock", "config x")]
+    service = InstanceLock(tmp_path / "run-movitd", key).acquire()
+    with pytest.raises(InstanceLocked, match=r"pid \d+"):
+        InstanceLock(tmp_path / "xdg", key, probe=(tmp_path / "run-movitd",)).acquire()
+    service.release()
+    InstanceLock(tmp_path / "xdg", key, probe=(tmp_path / "run-movitd",)).acquire().release()

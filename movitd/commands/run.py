@@ -10,9 +10,8 @@ import argparse
 import logging
 import signal
 
-from ..instance import InstanceLock, InstanceLocked, lock_keys, runtime_dir
+from ..instance import SYSTEM_DIR, InstanceLock, InstanceLocked, config_key, output_keys, runtime_dir
 from ..notify import Notifier
-from ..service import SETUP_ERRORS, Daemon, Setup
 from .args import positive_int
 
 log = logging.getLogger("movitd")
@@ -27,35 +26,49 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    # the config's lock first, before OpenCV and the config are even loaded: a second daemon on the
+    # same config is told at once; the locks of the outputs follow once the config says what they are
+    probe = () if args.lock_dir else (SYSTEM_DIR,)  # a user who cannot write /run/movitd still finds its locks
+    lock_dir = args.lock_dir or runtime_dir()
     notifier = Notifier.from_environment()
-    try:
-        setup = Setup.load(args.config)
-    except SETUP_ERRORS as e:
-        log.error("%s", e)
-        notifier.status(f"config error: {e}")
+    locks = [InstanceLock(lock_dir, [config_key(args.config)], probe)]
+    if not _acquire(locks[0], notifier):
         return 2
-    # before anything opens: a second daemon must not touch the camera or the robot's link
-    lock = InstanceLock(args.lock_dir or runtime_dir(), lock_keys(setup.cfg))
+    try:
+        from ..service import SETUP_ERRORS, Daemon, Setup
+        try:
+            setup = Setup.load(args.config)
+        except SETUP_ERRORS as e:
+            log.error("%s", e)
+            notifier.status(f"config error: {e}")
+            return 2
+        locks.append(InstanceLock(lock_dir, output_keys(setup.cfg), probe))
+        if not _acquire(locks[1], notifier):
+            return 2
+        return _run(Daemon(setup, notifier), notifier, args, SETUP_ERRORS)
+    finally:
+        for lock in locks:
+            lock.release()
+
+
+def _acquire(lock: InstanceLock, notifier: Notifier) -> bool:
     try:
         lock.acquire()
     except (InstanceLocked, OSError) as e:
         log.error("%s", e)
         notifier.status(f"not started: {e}")
-        return 2
-    try:
-        return _run(Daemon(setup, notifier), notifier, args)
-    finally:
-        lock.release()
+        return False
+    return True
 
 
-def _run(daemon: Daemon, notifier: Notifier, args: argparse.Namespace) -> int:
+def _run(daemon, notifier: Notifier, args: argparse.Namespace, setup_errors: tuple) -> int:
     # the handlers only set flags: one that took a lock could deadlock against the code it interrupted
     signal.signal(signal.SIGTERM, lambda *_: daemon.stop())
     signal.signal(signal.SIGINT, lambda *_: daemon.stop())
     signal.signal(signal.SIGHUP, lambda *_: daemon.reload())
     try:
         return daemon.run(max_frames=args.frames)
-    except SETUP_ERRORS as e:  # the camera backend could not be built
+    except setup_errors as e:  # the camera backend could not be built
         log.error("%s", e)
         notifier.status(f"error: {e}")
         return 2

@@ -104,6 +104,28 @@ def test_golden_hello_heartbeat_status_decode():
     assert p.decode(GOLDEN["status"]) == gv.STATUS
 
 
+def test_golden_vectors_in_msg_seq_order_never_go_back_in_time_and_the_spec_does_the_sums():
+    """§1.1: the send times of a process never decrease in msg_seq order; the text quotes each one."""
+    names = ("hello", "frame_tracked", "frame_nothing_tracked", "heartbeat", "status", "frame_reference_held")
+    messages = sorted((p.decode(GOLDEN[n]) for n in names), key=lambda m: m.msg_seq)
+    times = [m.t_sent_ns for m in messages]  # a FRAME's: t_capture_ns + 1000 * send_latency_us
+    assert [m.msg_seq for m in messages] == [0, 7, 8, 9, 10, 11]
+    assert times == sorted(times)
+    assert "send times, in `msg_seq` order 0, 7, 8, 9, 10, 11, are " + ", ".join(
+        str(t) for t in times[:1]) in " ".join(SPEC.split())
+    for t in times:
+        assert str(t) in SPEC
+
+
+@pytest.mark.parametrize("value, text", [(20.25, "20.2"), (20.35, "20.4"), (-123.45, "-123.4"), (-118.04, "-118.0")])
+def test_the_json_position_rule_of_the_spec(value, text):
+    """§2.3: JSON writes round(x * 10) / 10, the binary's integer over ten, as the shortest decimal."""
+    r = FrameRecord(1, 5_000, 1, 1.0, ReferenceState(True), {"a": ObjectState(True, (value, 0.0, 0.0), (1,), 0.5)})
+    line = p.Encoder(("a",)).frame_json(r, 1, 6_000).decode()
+    assert f'"pos_mm":[{text},0.0,0.0]' in line
+    assert f"→ `{text}`" in SPEC or f"| {text} |" in SPEC
+
+
 def test_golden_json_frame_decodes_like_the_binary_one_within_quantisation():
     j = p.decode(GOLDEN_JSON[0])
     b = p.decode(GOLDEN["frame_tracked"], names=gv.LIMBS)

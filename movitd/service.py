@@ -213,7 +213,7 @@ class Service:
         self._camera_events: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()
         self._skipped_before = 0  # the board's seq-gap count when the status interval began
         self._camera_lost = False
-        self._camera_error = ""  # the capture thread's last failure since the last frame
+        self._camera_error = ""  # the capture thread's last failure since the camera last opened
         self._state = "starting"
         self._interval_t0 = time.monotonic()
         self._degraded: tuple[str, ...] = ()  # the outputs systemd was last told deliver nothing
@@ -269,7 +269,7 @@ class Service:
                                             self.tracker.last_reference_pose)
                         self.board.on_dropped(self.queue.dropped)
                         self.interval.dropped = self.board.skipped - self._skipped_before
-                        self._camera_lost, self._camera_error = False, ""
+                        self._camera_lost = False
                         announce = self._tracking.update(tracking_state(record))
                         if announce is not None:
                             self._announce(announce, "", now - last_status)
@@ -396,6 +396,9 @@ class Service:
                 # frames decide between tracking / no-reference / nothing-tracked
                 self.tracker.reset()
                 self._tracking.reset()
+                # cleared here, not by the next frame: a frame queued before a failure may be tracked
+                # after the failure was reported, and must not erase why the camera is about to be lost
+                self._camera_error = ""
             elif state in ("ended", "stopped"):
                 self._tracking.reset()
                 self._announce("source-ended" if state == "ended" else "stopped", detail)

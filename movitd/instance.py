@@ -31,8 +31,9 @@ if TYPE_CHECKING:  # the config module pulls in OpenCV: the config lock is taken
 SYSTEM_DIR = Path("/run/movitd")
 
 
-class InstanceLocked(RuntimeError):
-    """Another process holds one of this daemon's locks."""
+class InstanceLocked(ValueError):
+    """Another process holds one of this daemon's locks (a ValueError: like a config mistake, a set-up
+    that cannot run, so a SIGHUP bringing it is refused like one)."""
 
 
 def runtime_dir(env: Mapping[str, str] = os.environ) -> Path:
@@ -83,7 +84,7 @@ class InstanceLock:
         self.directory = Path(directory)
         self.keys = keys
         self.probe = tuple(Path(p) for p in probe if Path(p) != Path(directory))
-        self._fds: list[int] = []
+        self._fds: dict[str, int] = {}  # lock file name -> its descriptor, while held
 
     def acquire(self) -> "InstanceLock":
         """Take every lock or none; raises InstanceLocked naming the holder, OSError for an unusable dir."""
@@ -92,15 +93,32 @@ class InstanceLock:
         except OSError as e:
             raise OSError(e.errno, f"lock directory {self.directory}: {e.strerror} "
                                    f"(give a writable one with --lock-dir)") from None
+        self.hold(self.keys)
+        return self
+
+    def hold(self, keys: list[LockKey]) -> None:
+        """Take those of `keys` not held yet (a reload's new outputs): all of them, or none of the new ones."""
+        taken = []
         try:
-            for key in self.keys:
+            for key in keys:
+                if key.name in self._fds:
+                    continue
                 for other in self.probe:
                     _check_free(other / key.name, key)
-                self._fds.append(self._take(key))
+                self._fds[key.name] = self._take(key)
+                taken.append(key.name)
         except BaseException:
-            self.release()
+            for name in taken:
+                os.close(self._fds.pop(name))
             raise
-        return self
+        self.keys = list({k.name: k for k in [*self.keys, *keys]}.values())
+
+    def keep_only(self, keys: list[LockKey]) -> None:
+        """Let go of the locks not in `keys` (outputs a reload removed), for another daemon to have."""
+        wanted = {k.name for k in keys}
+        for name in [n for n in self._fds if n not in wanted]:
+            os.close(self._fds.pop(name))
+        self.keys = [k for k in self.keys if k.name in wanted]
 
     def _take(self, key: LockKey) -> int:
         path = self.directory / key.name
@@ -117,7 +135,7 @@ class InstanceLock:
         return fd
 
     def release(self) -> None:
-        for fd in self._fds:
+        for fd in self._fds.values():
             try:
                 os.close(fd)
             except OSError:

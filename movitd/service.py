@@ -17,6 +17,7 @@ import queue
 import stat
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 from pathlib import Path
 
 from . import calibration as calib
@@ -183,7 +184,8 @@ class Service:
     """One config, one streaming session: camera -> tracker -> streamer until stopped, ended or reloaded."""
 
     def __init__(self, cfg: Config, streamer: Streamer | None = None, notifier: Notifier | None = None,
-                 setup: Setup | None = None, first_msg_seq: int = 0):
+                 setup: Setup | None = None, first_msg_seq: int = 0,
+                 claim: Callable[[Config], None] = lambda cfg: None):
         setup = setup if setup is not None else Setup.of(cfg)
         self.cfg = cfg = setup.cfg
         self.calibration = setup.calibration
@@ -206,6 +208,7 @@ class Service:
         self.frames = 0  # processed this session
         self.interval = LoopStats()  # since the last status line
         self.next_setup: Setup | None = None  # a reloaded config the Daemon runs next
+        self._claim = claim  # takes a reloaded config's outputs for this daemon (instance.py), or raises
         self._stopping = False  # plain flags: set from signal handlers, which must take no lock
         self._reload_requested = False
         self._tracking = StateDebounce()
@@ -380,7 +383,9 @@ class Service:
             log.warning("SIGHUP: this config was not read from a file; nothing to reload")
             return False
         try:
-            self.next_setup = Setup.load(source)
+            setup = Setup.load(source)
+            self._claim(setup.cfg)  # a link another movitd feeds refuses the config like a mistake would
+            self.next_setup = setup
         except SETUP_ERRORS as e:
             log.error("SIGHUP: %s; keeping the running config", e)
             self.board.on_reload(False, f"refused: {e}; the running config was kept")
@@ -422,9 +427,13 @@ class Service:
 class Daemon:
     """`movitd run`: sessions one after another, for as long as SIGHUPs bring configs that pass."""
 
-    def __init__(self, setup: Setup, notifier: Notifier):
+    def __init__(self, setup: Setup, notifier: Notifier, claim: Callable[[Config], None] = lambda cfg: None,
+                 settled: Callable[[Config], None] = lambda cfg: None):
+        """`claim(cfg)`: take a reloaded config's outputs for this daemon or raise (a SETUP_ERROR);
+        `settled(cfg)`: the session of `cfg` runs, what no session uses may go."""
         self.setup = setup
         self.notifier = notifier
+        self.claim, self.settled = claim, settled
         self.service: Service | None = None
         self._stopping = False
 
@@ -447,7 +456,8 @@ class Daemon:
         msg_seq = 0  # msg_seq counts the process's messages: each session continues it (protocol.md §7)
         while True:
             try:
-                service = Service(setup.cfg, notifier=self.notifier, setup=setup, first_msg_seq=msg_seq)
+                service = Service(setup.cfg, notifier=self.notifier, setup=setup, first_msg_seq=msg_seq,
+                                  claim=self.claim)
             except SETUP_ERRORS as e:  # e.g. a camera backend that cannot be built
                 if previous is None:
                     raise
@@ -456,6 +466,7 @@ class Daemon:
                 setup, previous = previous, None
                 continue
             self.service = service
+            self.settled(setup.cfg)
             if previous is not None:
                 service.board.on_reload(True, f"accepted: {setup.cfg.source} (session {service.streamer.session:08x})")
             elif reload_error:

@@ -90,3 +90,39 @@ def test_a_daemon_locking_elsewhere_still_finds_the_services_locks(tmp_path):
         InstanceLock(tmp_path / "xdg", key, probe=(tmp_path / "run-movitd",)).acquire()
     service.release()
     InstanceLock(tmp_path / "xdg", key, probe=(tmp_path / "run-movitd",)).acquire().release()
+
+
+def test_a_reload_onto_another_daemons_receiver_is_refused_and_a_dropped_output_is_let_go(tmp_path):
+    import signal
+    rx1, rx2, rx3 = UdpCollector(), UdpCollector(), UdpCollector()
+    run = tmp_path / "run"
+    a_cfg, b_cfg = tmp_path / "a.yaml", tmp_path / "b" / "b.yaml"
+    b_cfg.parent.mkdir()
+    a = DaemonProcess("run", "--config", udp_config(a_cfg, rx1.port), "--lock-dir", run)
+    b = DaemonProcess("run", "--config", udp_config(b_cfg, rx2.port), "--lock-dir", run)
+    try:
+        assert wait_for(lambda: len(rx1.frames()) >= 5 and len(rx2.frames()) >= 5), a.stderr() + b.stderr()
+        udp_config(b_cfg, rx1.port)  # B's config now aims at A's receiver
+        mark = len(b.lines)
+        b.p.send_signal(signal.SIGHUP)
+        assert b.wait_for("keeping the running config", after=mark), b.stderr()
+        assert f"pid {a.p.pid}" in "\n".join(b.lines[mark:]) and f"udp 127.0.0.1:{rx1.port}" in b.stderr()
+        n2 = len(rx2.frames())
+        assert wait_for(lambda: len(rx2.frames()) >= n2 + 10), "B goes on feeding its own receiver"
+
+        udp_config(a_cfg, rx3.port)  # A moves to a third receiver: its lock on the first is let go
+        mark_a = len(a.lines)
+        a.p.send_signal(signal.SIGHUP)
+        assert a.wait_for("restarting the session with it", after=mark_a), a.stderr()
+        assert wait_for(lambda: len(rx3.frames()) >= 5), a.stderr()
+        mark = len(b.lines)
+        b.p.send_signal(signal.SIGHUP)
+        assert b.wait_for("restarting the session with it", after=mark), b.stderr()
+        n1 = len(rx1.frames())
+        assert wait_for(lambda: len(rx1.frames()) >= n1 + 5), b.stderr()
+    finally:
+        a.stop()
+        b.stop()
+        for rx in (rx1, rx2, rx3):
+            rx.close()
+    assert_one_stream(rx2.messages)

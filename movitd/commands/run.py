@@ -42,10 +42,15 @@ def main(args: argparse.Namespace) -> int:
             log.error("%s", e)
             notifier.status(f"config error: {e}")
             return 2
-        locks.append(InstanceLock(lock_dir, output_keys(setup.cfg), probe))
-        if not _acquire(locks[1], notifier):
+        outputs = InstanceLock(lock_dir, output_keys(setup.cfg), probe)
+        locks.append(outputs)
+        if not _acquire(outputs, notifier):
             return 2
-        return _run(Daemon(setup, notifier), notifier, args, SETUP_ERRORS)
+        # a SIGHUP's config takes its new outputs' locks before it is accepted; once its session
+        # runs, the outputs it dropped are let go
+        daemon = Daemon(setup, notifier, claim=lambda cfg: outputs.hold(output_keys(cfg)),
+                        settled=lambda cfg: outputs.keep_only(output_keys(cfg)))
+        return _run(daemon, notifier, args, SETUP_ERRORS)
     finally:
         for lock in locks:
             lock.release()

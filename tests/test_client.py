@@ -271,6 +271,8 @@ def test_listen_prints_frames_as_json_and_a_summary(tmp_path):
     lines = [json.loads(line) for line in out.splitlines()]
     frames = [d for d in lines if d["class"] == "FRAME"]
     assert lines[0]["class"] == "HELLO" and len(frames) == 40
+    assert isinstance(lines[0]["session"], int) and lines[0]["limbs"] == list(LIMBS)  # as the wire's HELLO
+    assert frames[0]["rx_session"] == f"{lines[0]['session']:08x}"
     assert frames[0]["limbs"]["left_wrist"]["valid"] is True and "singles" not in frames[0]
     assert set(frames[0]) >= {"msg_seq", "seq", "t_capture_ns", "exposure_us", "gain", "reference", "limbs",
                               "latency_us"}  # the wire's JSON FRAME keys (docs/protocol.md §3)

@@ -92,11 +92,11 @@ def _live_line(rx: Receiver, rate: float) -> str:
 
 def _as_json(got: Received, rx: Receiver) -> dict:
     """The message as the wire's JSON spells it (docs/protocol.md §3), plus what the receiver adds
-    (`t_recv_ns`, `late`, `session`); a FRAME's objects under `limbs` and `singles` by name. A
+    (`t_recv_ns`, `late`, `rx_session`); a FRAME's objects under `limbs` and `singles` by name. A
     binary FRAME carries how many faces a pose used, not their ids: `n_faces` in place of `faces`."""
     m = got.message
-    extra = {"t_recv_ns": got.t_recv_ns, "late": got.late,
-             "session": None if got.session is None else f"{got.session:08x}"}
+    extra = {"t_recv_ns": got.t_recv_ns, "late": got.late,  # the session the receiver files it under:
+             "rx_session": None if got.session is None else f"{got.session:08x}"}
     if not isinstance(m, Frame):
         d = {k: v for k, v in dataclasses.asdict(m).items() if k not in ("authenticated", "major", "minor")}
         if isinstance(m, Hello):

@@ -17,8 +17,8 @@ import queue
 import stat
 import time
 from dataclasses import dataclass, field
-from typing import Callable
 from pathlib import Path
+from typing import Callable
 
 from . import calibration as calib
 from . import config as config_mod

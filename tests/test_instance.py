@@ -126,3 +126,19 @@ def test_a_reload_onto_another_daemons_receiver_is_refused_and_a_dropped_output_
         for rx in (rx1, rx2, rx3):
             rx.close()
     assert_one_stream(rx2.messages)
+
+
+def test_under_systemd_the_lock_is_in_its_runtime_directory_where_a_daemon_by_hand_finds_it(tmp_path, receiver):
+    """systemd's RuntimeDirectory=movitd gives the service RUNTIME_DIRECTORY=/run/movitd; root by hand
+    locks in /run/movitd too (here both are a temporary folder)."""
+    run = tmp_path / "run-movitd"
+    cfg = udp_config(tmp_path / "movitd.yaml", receiver.port)
+    service = DaemonProcess("run", "--config", cfg, env={"RUNTIME_DIRECTORY": str(run)})
+    try:
+        assert wait_for(lambda: len(receiver.frames()) >= 5), service.stderr()
+        assert (run / next(p.name for p in run.iterdir() if p.name.startswith("config-"))).read_text().strip() \
+            == str(service.p.pid)
+        by_hand = DaemonProcess("run", "--config", cfg, "--lock-dir", run)
+        assert by_hand.p.wait(10) == 2 and f"pid {service.p.pid}" in by_hand.stderr()
+    finally:
+        service.stop()

@@ -65,6 +65,13 @@ class SeqTracker:
         """Ahead of every number seen so far (or nothing seen yet)."""
         return self.highest is None or 0 < (seq - self.highest) & 0xFFFFFFFF < HALF
 
+    def within(self, seq: int) -> bool:
+        """Not newer than the highest seen and fewer than `window` behind it: a duplicate or a late arrival."""
+        if self.highest is None:
+            return False
+        behind = (self.highest - seq) & 0xFFFFFFFF
+        return behind < self.window
+
     def update(self, seq: int, restart_allowed: bool = True) -> str:
         """"new", "late", "duplicate", "restart" — or "replay" for a number far behind when restarts
         are not allowed (a receiver with a key), which leaves the books untouched."""
@@ -123,6 +130,9 @@ class Receiver:
         self.frames = 0
         self.frame_gaps = 0  # camera frames the daemon skipped (FRAME.seq gaps among in-order frames)
         self._last_frame_seq: int | None = None
+        self._last_frame_msg_seq = 0
+        self._received_at_frame = 0
+        self.stale_hellos = 0  # HELLOs of sessions that had ended: dropped
         self.rejected: collections.Counter[str] = collections.Counter()
         self.unknown = 0
         self.state: str | None = None
@@ -140,6 +150,12 @@ class Receiver:
         except ProtocolError as e:
             self.rejected[_reason(str(e))] += 1
             log.debug("rejected: %s", e)
+            return None
+        if isinstance(msg, Hello) and msg.session in self._past_sessions and \
+                (self.hello is None or msg.session != self.hello.session) and not self.seq.within(msg.msg_seq):
+            # an ended session's HELLO (a slower output's copy, or a replay) never moves the window: only
+            # one numbered within it is taken, as a late copy (docs/protocol.md §7.1), with or without a key
+            self.stale_hellos += 1
             return None
         if straggler:
             session = self._previous.session
@@ -165,9 +181,13 @@ class Receiver:
             if self.same_clock:
                 self.recv_latency_us.add((t_recv - msg.t_capture_ns) / 1000)
             if not late:
-                if self._last_frame_seq is not None and msg.seq > self._last_frame_seq + 1:
+                # a seq gap is frames the daemon dropped only if every message numbered between the two
+                # FRAMEs arrived; across link loss it is not known how many of them were FRAMEs (§7)
+                if self._last_frame_seq is not None and msg.seq > self._last_frame_seq + 1 and \
+                        (msg.msg_seq - self._last_frame_msg_seq) & 0xFFFFFFFF == self.seq.received - self._received_at_frame:
                     self.frame_gaps += msg.seq - self._last_frame_seq - 1
-                self._last_frame_seq = msg.seq
+                self._last_frame_seq, self._last_frame_msg_seq = msg.seq, msg.msg_seq
+                self._received_at_frame = self.seq.received
         elif isinstance(msg, (Status, Heartbeat)) and not late:  # a late one's state is already stale
             self.state = msg.state
         return Received(msg, t_recv, late, session)
@@ -182,8 +202,6 @@ class Receiver:
             if msg.digest != self.hello.digest:
                 self.digest_changes += 1
             self.hello = msg
-            return msg.session
-        if msg.session in self._past_sessions:  # an old session's HELLO arriving late
             return msg.session
         self.sessions += 1
         if self.seq.is_newer(msg.msg_seq):  # a reload (or the first HELLO heard)
@@ -211,7 +229,7 @@ class Receiver:
         s = self.seq
         d = {"received": s.received, "frames": self.frames, "sessions": self.sessions, "lost": s.lost,
              "reordered": s.reordered,
-             "duplicates": s.duplicates, "restarts": s.restarts, "loss_pct": round(100 * s.loss_fraction, 3),
+             "duplicates": s.duplicates, "restarts": s.restarts, "stale_hellos": self.stale_hellos, "loss_pct": round(100 * s.loss_fraction, 3),
              "frames_skipped_by_daemon": self.frame_gaps, "rejected": dict(self.rejected), "unknown": self.unknown,
              "state": self.state, "send_latency_us": self.send_latency_us.as_dict()}
         if self.same_clock:
@@ -260,11 +278,24 @@ def _reason(text: str) -> str:
 def udp_socket(port: int, group: str | None = None, interface: str = "0.0.0.0", bind: str = "") -> socket.socket:
     """A bound UDP socket; with `group`, joined to that multicast group on `interface` (an IP)."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    sock.bind((bind or (group if group else ""), port))
-    if group:
-        mreq = socket.inet_aton(group) + socket.inet_aton(interface)
-        sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        address = bind or (group if group else "")
+        try:
+            sock.bind((address, port))
+        except OSError as e:  # "Address already in use" must say which
+            raise OSError(e.errno, f"cannot listen on UDP port {port}{f' of {address}' if address else ''}: "
+                                   f"{e.strerror or e}") from None
+        if group:
+            try:
+                mreq = socket.inet_aton(group) + socket.inet_aton(interface)
+                sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
+            except OSError as e:
+                raise OSError(e.errno, f"cannot join multicast group {group} on interface {interface}: "
+                                       f"{e.strerror or e}") from None
+    except BaseException:
+        sock.close()
+        raise
     return sock
 
 
@@ -291,17 +322,26 @@ def udp_messages(port: int | None = None, group: str | None = None, interface: s
 
 def serial_messages(device: str, baud: int = 115200, receiver: Receiver | None = None,
                     timeout_s: float | None = None, reopen: bool = True) -> Iterator[Received]:
-    """Decoded messages from a serial line (COBS frames); reopens a vanished port with back-off."""
+    """Decoded messages from a serial line (COBS frames); reopens a vanished port with back-off.
+
+    A device that is not there at the first open, or that this user may not open, is a mistake to
+    fix, not to wait for (FileNotFoundError / PermissionError); one that vanishes later (a USB
+    adapter pulled) is waited for."""
     import serial  # only the serial path needs pyserial
 
     rx = receiver or Receiver()
     backoff = Backoff(0.1, 5.0)
     silent_since = time.monotonic()
+    opened = False
     while True:
         try:
+            if not opened:
+                _check_device(device)
             port = serial.Serial(device, baud, timeout=0.05)
+            opened = True
         except (serial.SerialException, OSError) as e:
-            if not reopen or timeout_s is not None and time.monotonic() - silent_since > timeout_s:
+            if not reopen or not opened and isinstance(e, (FileNotFoundError, PermissionError)) \
+                    or timeout_s is not None and time.monotonic() - silent_since > timeout_s:
                 raise
             delay = backoff.next()
             log.warning("%s: cannot open: %s; retrying in %.1f s", device, e, delay)
@@ -332,3 +372,14 @@ def serial_messages(device: str, baud: int = 115200, receiver: Receiver | None =
             log.warning("%s: lost: %s; reopening", device, e)
         finally:
             port.close()
+
+
+def _check_device(device: str) -> None:
+    """Raise FileNotFoundError / PermissionError, with what to do, for a device that cannot be opened as given."""
+    import os
+    if not os.path.exists(device):
+        raise FileNotFoundError(2, f"{device}: no such device (is the adapter plugged in? "
+                                   f"ls /dev/serial/by-id/ lists the serial devices there are)")
+    if not os.access(device, os.R_OK):
+        raise PermissionError(13, f"{device}: not readable by this user (add it to the dialout group, "
+                                  f"or run as root)")

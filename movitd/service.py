@@ -14,27 +14,32 @@ from __future__ import annotations
 import gc
 import logging
 import queue
+import stat
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
 
 from . import calibration as calib
 from . import config as config_mod
 from .camera import make_camera, row_time_s
 from .capture import Capture, FrameQueue
-from .config import Config
+from .config import Config, SerialOutput
 from .exposure import ExposurePlan, plan_exposure
 from .health import HealthServer, HealthServerError
 from .health.server import read_token
 from .notify import Notifier
 from .pipeline import FrameSizeError, Tracker, TrackerOptions
-from .protocol import load_key
+from .protocol import MAX_BINARY, load_key
 from .records import FrameRecord, Tally
 from .sinks.base import RateLimitedLog
 from .status import StatusBoard
-from .stream import Streamer
+from .stream import Streamer, message_sizes
 from .vision.geometry import MarkerSet, marker_set
 
 log = logging.getLogger("movitd")
+
+OUTPUT_CHECK_S = 0.5  # how often the loop looks at its outputs' delivery (a few float compares)
 
 
 @dataclass
@@ -128,7 +133,14 @@ class Setup:
     def of(cls, cfg: Config) -> "Setup":
         """Raises one of SETUP_ERRORS with a message that names the mistake."""
         calibration = calib.for_camera(cfg.camera.calibration, cfg.camera.mode)
+        check_permanent(cfg)
         markers = marker_set(cfg.markers)
+        sizes = message_sizes(cfg, cfg.auth.key_file is not None)
+        if max(sizes["frame_binary"], sizes["hello_binary"]) > MAX_BINARY:
+            raise ValueError(f"{cfg.source or 'config'}: markers: {len(cfg.markers.bracelets)} limbs and "
+                             f"{len(cfg.markers.singles)} singles make binary messages of up to "
+                             f"{max(sizes['frame_binary'], sizes['hello_binary'])} bytes, above the protocol's "
+                             f"{MAX_BINARY} (docs/protocol.md §5): fewer objects or shorter names")
         exposure = plan_exposure(cfg, markers)
         if cfg.auth.key_file is not None:
             load_key(cfg.auth.key_file)
@@ -141,11 +153,39 @@ class Setup:
         return cls.of(config_mod.load(path))
 
 
+def check_permanent(cfg: Config) -> None:
+    """Faults no retry can mend, found before anything opens: each is a ValueError saying the fix.
+
+    What is retried instead (transient): a camera that fails or is not there yet, a serial device
+    node missing from an existing folder (a USB adapter not plugged in yet), a receiver that is
+    down, a network that is not up, a full disk."""
+    where = f"{cfg.source}: " if cfg.source is not None else ""
+    if cfg.camera.backend == "picamera2":
+        from .camera.base import CameraError
+        from .camera.picam import _import_picamera2
+        try:
+            _import_picamera2()
+        except CameraError as e:
+            raise ValueError(f"{where}camera.backend: picamera2: {e}") from None
+    if cfg.camera.backend == "images" and cfg.camera.path is not None and not Path(cfg.camera.path).exists():
+        raise ValueError(f"{where}camera.path: {cfg.camera.path} does not exist (a folder of frames or a video file)")
+    for i, out in enumerate(cfg.outputs):
+        if isinstance(out, SerialOutput):
+            path = Path(out.port)
+            if not path.parent.is_dir():
+                raise ValueError(f"{where}outputs[{i}].port: {out.port} cannot exist: there is no folder "
+                                 f"{path.parent} (serial lines are /dev/serial0, /dev/ttyUSB0, /dev/serial/by-id/...)")
+            if path.exists() and not stat.S_ISCHR(path.stat().st_mode):
+                raise ValueError(f"{where}outputs[{i}].port: {out.port} is not a serial device (not a character "
+                                 f"device); serial lines are /dev/serial0, /dev/ttyUSB0, /dev/serial/by-id/...")
+
+
 class Service:
     """One config, one streaming session: camera -> tracker -> streamer until stopped, ended or reloaded."""
 
     def __init__(self, cfg: Config, streamer: Streamer | None = None, notifier: Notifier | None = None,
-                 setup: Setup | None = None, first_msg_seq: int = 0):
+                 setup: Setup | None = None, first_msg_seq: int = 0,
+                 claim: Callable[[Config], None] = lambda cfg: None):
         setup = setup if setup is not None else Setup.of(cfg)
         self.cfg = cfg = setup.cfg
         self.calibration = setup.calibration
@@ -162,11 +202,13 @@ class Service:
         self.streamer = streamer if streamer is not None else Streamer(cfg, first_msg_seq=first_msg_seq)
         self.queue = FrameQueue(depth=1)  # always the newest frame: latency over completeness
         self.board = StatusBoard(cfg, self.calibration)  # what the health endpoint reads
+        self.board.watch_outputs(self.streamer.deliveries())
         self.health = HealthServer(cfg.health, self.board, self.streamer) if cfg.health.enabled else None
         self.capture = Capture(self.camera, self.queue, on_state=self._camera_state)
         self.frames = 0  # processed this session
         self.interval = LoopStats()  # since the last status line
         self.next_setup: Setup | None = None  # a reloaded config the Daemon runs next
+        self._claim = claim  # takes a reloaded config's outputs for this daemon (instance.py), or raises
         self._stopping = False  # plain flags: set from signal handlers, which must take no lock
         self._reload_requested = False
         self._tracking = StateDebounce()
@@ -174,8 +216,11 @@ class Service:
         self._camera_events: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()
         self._skipped_before = 0  # the board's seq-gap count when the status interval began
         self._camera_lost = False
-        self._camera_error = ""  # the capture thread's last failure since the last frame
+        self._camera_error = ""  # the capture thread's last failure since the camera last opened
         self._state = "starting"
+        self._interval_t0 = time.monotonic()
+        self._degraded: tuple[str, ...] = ()  # the outputs systemd was last told deliver nothing
+        self._outputs_checked = 0.0
 
     def _camera_state(self, state: str, detail: str) -> None:
         # called from the capture thread: only record it, the loop reports it (the board's fields are plain stores)
@@ -192,9 +237,9 @@ class Service:
 
     def run(self, max_frames: int | None = None) -> int:
         """Track until stopped; returns the process exit code."""
-        log.info("movitd starting: camera %s, exposure %d us (budget %.0f us), gain %.2f, %d outputs",
-                 self.camera.description, self.exposure.exposure_us, self.exposure.budget_us,
-                 self.exposure.gain, len(self.cfg.outputs))
+        log.info("movitd starting: camera %s, calibration %s, exposure %d us (budget %.0f us), gain %.2f, %d outputs",
+                 self.camera.description, self.calibration.source, self.exposure.exposure_us,
+                 self.exposure.budget_us, self.exposure.gain, len(self.cfg.outputs))
         self.notifier.status(f"starting: opening {self.camera.description}")
         self.streamer.start()
         self._start_health()
@@ -227,7 +272,7 @@ class Service:
                                             self.tracker.last_reference_pose)
                         self.board.on_dropped(self.queue.dropped)
                         self.interval.dropped = self.board.skipped - self._skipped_before
-                        self._camera_lost, self._camera_error = False, ""
+                        self._camera_lost = False
                         announce = self._tracking.update(tracking_state(record))
                         if announce is not None:
                             self._announce(announce, "", now - last_status)
@@ -258,6 +303,8 @@ class Service:
                 elif not self._camera_lost and now - last_frame >= self.cfg.camera.timeout_s and self._camera_stuck():
                     self._lost(now - last_frame)
                 self.streamer.tick()
+                if now - self._outputs_checked >= OUTPUT_CHECK_S:
+                    self._check_outputs(now)
                 if now - last_status >= self.cfg.status.interval_s:
                     self._status_line(now - last_status)
                     last_status = now
@@ -292,8 +339,29 @@ class Service:
         """A STATUS to the receivers and to systemd: with the interval's numbers for a tracking state."""
         self._state = state
         self.streamer.status(state, detail)
-        self.notifier.status(self.interval.summary(state, seconds) if seconds is not None
+        self._systemd_status(self.interval.summary(state, seconds) if seconds is not None
                              else f"{state}: {detail}" if detail else state)
+
+    def _systemd_status(self, text: str) -> None:
+        """systemd's STATUS line; while an output delivers nothing that comes first, whatever else is said."""
+        problems = self.board.output_problems() if self._degraded else []
+        self.notifier.status(f"degraded: {'; '.join(problems)} | {text}" if problems else text)
+
+    def _check_outputs(self, now: float) -> None:
+        """Twice a second: an output that stopped delivering (or started again) is said at once, not at the next status line."""
+        self._outputs_checked = now
+        problems = self.board.output_problems(now)
+        failing = tuple(name for name, d in self.board.outputs if d.problem(self.cfg.health.output_timeout_s, now))
+        if failing == self._degraded:
+            return
+        for name in set(self._degraded) - set(failing):
+            log.info("output %s delivers again", name)
+        for line in problems:
+            if not any(line.startswith(f"output {name} ") for name in self._degraded):
+                log.warning("%s", line)
+        self._degraded = failing
+        self._systemd_status(self.interval.summary(self._state, max(now - self._interval_t0, 1e-3))
+                             if self.interval.tally.frames else self._state)
 
     def _camera_stuck(self) -> bool:
         """Not a camera still opening for the first time (a simulator builds its scene, libcamera probes)."""
@@ -315,9 +383,12 @@ class Service:
             log.warning("SIGHUP: this config was not read from a file; nothing to reload")
             return False
         try:
-            self.next_setup = Setup.load(source)
+            setup = Setup.load(source)
+            self._claim(setup.cfg)  # a link another movitd feeds refuses the config like a mistake would
+            self.next_setup = setup
         except SETUP_ERRORS as e:
             log.error("SIGHUP: %s; keeping the running config", e)
+            self.board.on_reload(False, f"refused: {e}; the running config was kept")
             return False
         log.info("SIGHUP: %s checked; restarting the session with it", source)
         return True
@@ -330,6 +401,9 @@ class Service:
                 # frames decide between tracking / no-reference / nothing-tracked
                 self.tracker.reset()
                 self._tracking.reset()
+                # cleared here, not by the next frame: a frame queued before a failure may be tracked
+                # after the failure was reported, and must not erase why the camera is about to be lost
+                self._camera_error = ""
             elif state in ("ended", "stopped"):
                 self._tracking.reset()
                 self._announce("source-ended" if state == "ended" else "stopped", detail)
@@ -339,8 +413,9 @@ class Service:
     def _status_line(self, seconds: float, to_systemd: bool = True) -> None:
         log.info("%s, camera %s", self.interval.line(seconds), self.capture.stats.state)
         if to_systemd and self.interval.tally.frames and not self._camera_lost:
-            self.notifier.status(self.interval.summary(self._state, seconds))
+            self._systemd_status(self.interval.summary(self._state, seconds))
         self.interval = LoopStats()
+        self._interval_t0 = time.monotonic()
         self._skipped_before = self.board.skipped
 
     @property
@@ -352,9 +427,13 @@ class Service:
 class Daemon:
     """`movitd run`: sessions one after another, for as long as SIGHUPs bring configs that pass."""
 
-    def __init__(self, setup: Setup, notifier: Notifier):
+    def __init__(self, setup: Setup, notifier: Notifier, claim: Callable[[Config], None] = lambda cfg: None,
+                 settled: Callable[[Config], None] = lambda cfg: None):
+        """`claim(cfg)`: take a reloaded config's outputs for this daemon or raise (a SETUP_ERROR);
+        `settled(cfg)`: the session of `cfg` runs, what no session uses may go."""
         self.setup = setup
         self.notifier = notifier
+        self.claim, self.settled = claim, settled
         self.service: Service | None = None
         self._stopping = False
 
@@ -373,17 +452,26 @@ class Daemon:
 
     def run(self, max_frames: int | None = None) -> int:
         setup, previous = self.setup, None
+        reload_error = ""
         msg_seq = 0  # msg_seq counts the process's messages: each session continues it (protocol.md §7)
         while True:
             try:
-                service = Service(setup.cfg, notifier=self.notifier, setup=setup, first_msg_seq=msg_seq)
+                service = Service(setup.cfg, notifier=self.notifier, setup=setup, first_msg_seq=msg_seq,
+                                  claim=self.claim)
             except SETUP_ERRORS as e:  # e.g. a camera backend that cannot be built
                 if previous is None:
                     raise
                 log.error("reload: %s; going back to the previous config", e)
+                reload_error = f"refused: {e}; back on the previous config"
                 setup, previous = previous, None
                 continue
             self.service = service
+            self.settled(setup.cfg)
+            if previous is not None:
+                service.board.on_reload(True, f"accepted: {setup.cfg.source} (session {service.streamer.session:08x})")
+            elif reload_error:
+                service.board.on_reload(False, reload_error)
+            reload_error = ""
             if self._stopping:  # a signal came while the session was being built
                 service.stop()
             code = service.run(max_frames)

@@ -20,11 +20,11 @@ import time
 from typing import Callable
 
 from . import __version__
-from .config import Config, MarkersConfig
-from .protocol import Encoder, Heartbeat, Hello, Status, config_digest, load_key
+from .config import Config, MarkersConfig, UdpOutput
+from .protocol import MAX_MESSAGE, Encoder, Heartbeat, Hello, Status, config_digest, load_key, longest_messages
 from .records import FrameRecord
 from .sinks import make_sinks
-from .sinks.base import RateLimitedLog, Sink
+from .sinks.base import Delivery, RateLimitedLog, Sink
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +47,8 @@ class Streamer:
         self.authenticated = key is not None
         self.encoder = Encoder(self.limbs, self.singles, key)
         self._formats = tuple(sorted({s.format for s in self.sinks}))
+        self._asks_hello = tuple(s for s in self.sinks if hasattr(s, "wants_hello"))
+        self._warn_fragmented(cfg, key is not None)
         self._log = RateLimitedLog(log)
         self._first_msg_seq = self._msg_seq = first_msg_seq  # the process's count: a reload passes it on
         self._frames = 0
@@ -94,7 +96,8 @@ class Streamer:
             return
         try:
             now = self.clock()
-            if now - self._last_hello >= HELLO_INTERVAL_NS:
+            # a serial line that (re)connected takes nothing before a HELLO (sinks/serial.py)
+            if now - self._last_hello >= HELLO_INTERVAL_NS or any(s.wants_hello for s in self._asks_hello):
                 self._hello(now)
                 now = self.clock()  # the HEARTBEAT that may follow is encoded after the HELLO went out
             if now - self._last_tracked >= HEARTBEAT_INTERVAL_NS and now - self._last_heartbeat >= HEARTBEAT_INTERVAL_NS:
@@ -115,13 +118,24 @@ class Streamer:
             self._errors += 1
             self._log.warning("status", f"STATUS failed: {e!r}")
 
+    def sink_names(self) -> list[str]:
+        """Each sink's description, numbered where two are alike: the names status and health use."""
+        names: list[str] = []
+        for s in self.sinks:
+            name, i = s.description, 2
+            while name in names:
+                name, i = f"{s.description} #{i}", i + 1
+            names.append(name)
+        return names
+
+    def deliveries(self) -> list[tuple[str, Delivery]]:
+        """The outputs health requires to deliver (the gesture computer's links: udp and serial)."""
+        return [(name, s.delivery) for name, s in zip(self.sink_names(), self.sinks)
+                if getattr(s, "required", False) and isinstance(getattr(s, "delivery", None), Delivery)]
+
     def stats(self) -> dict:
         sinks: dict[str, dict] = {}
-        for s in self.sinks:
-            name = s.description
-            i = 2
-            while name in sinks:
-                name, i = f"{s.description} #{i}", i + 1
+        for name, s in zip(self.sink_names(), self.sinks):
             try:
                 sinks[name] = s.stats()
             except Exception as e:
@@ -150,6 +164,19 @@ class Streamer:
 
     # --- internals ---
 
+    def _warn_fragmented(self, cfg: Config, keyed: bool) -> None:
+        """A JSON FRAME above one Ethernet datagram is sent in IP fragments: one lost fragment loses the frame."""
+        json_udp = [s for s in self.sinks if s.format == "json" and isinstance(getattr(s, "cfg", None), UdpOutput)]
+        if not json_udp:
+            return
+        sizes = message_sizes(cfg, keyed)
+        if sizes["frame_json"] > MAX_MESSAGE:
+            for s in json_udp:
+                log.warning("%s: JSON FRAMEs for %d limbs and %d singles can reach %d bytes, above %d (one "
+                            "Ethernet datagram): they travel in IP fragments and a lost fragment loses the frame; "
+                            "format: binary sends %d bytes (docs/protocol.md §3)", s.description, len(self.limbs),
+                            len(self.singles), sizes["frame_json"], MAX_MESSAGE, sizes["frame_binary"])
+
     def _next_seq(self) -> int:
         seq = self._msg_seq & 0xFFFFFFFF
         self._msg_seq += 1
@@ -176,6 +203,12 @@ class Streamer:
             except Exception as e:  # sinks promise not to raise; a bug in one must not starve the others
                 self._errors += 1
                 self._log.warning(f"sink {s.description}", f"{s.description}: send raised {e!r}")
+
+
+def message_sizes(cfg: Config, keyed: bool) -> dict[str, int]:
+    """The longest FRAME (JSON, binary) and HELLO (binary) this config can send (protocol.longest_messages)."""
+    return longest_messages({name: b.ids for name, b in cfg.markers.bracelets.items()},
+                            {name: m.id for name, m in cfg.markers.singles.items()}, keyed, f"movitd {__version__}")
 
 
 def _tracks_anything(record: FrameRecord) -> bool:

@@ -104,6 +104,28 @@ def test_golden_hello_heartbeat_status_decode():
     assert p.decode(GOLDEN["status"]) == gv.STATUS
 
 
+def test_golden_vectors_in_msg_seq_order_never_go_back_in_time_and_the_spec_does_the_sums():
+    """§1.1: the send times of a process never decrease in msg_seq order; the text quotes each one."""
+    names = ("hello", "frame_tracked", "frame_nothing_tracked", "heartbeat", "status", "frame_reference_held")
+    messages = sorted((p.decode(GOLDEN[n]) for n in names), key=lambda m: m.msg_seq)
+    times = [m.t_sent_ns for m in messages]  # a FRAME's: t_capture_ns + 1000 * send_latency_us
+    assert [m.msg_seq for m in messages] == [0, 7, 8, 9, 10, 11]
+    assert times == sorted(times)
+    assert "send times, in `msg_seq` order 0, 7, 8, 9, 10, 11, are " + ", ".join(
+        str(t) for t in times[:1]) in " ".join(SPEC.split())
+    for t in times:
+        assert str(t) in SPEC
+
+
+@pytest.mark.parametrize("value, text", [(20.25, "20.2"), (20.35, "20.4"), (-123.45, "-123.4"), (-118.04, "-118.0")])
+def test_the_json_position_rule_of_the_spec(value, text):
+    """§2.3: JSON writes round(x * 10) / 10, the binary's integer over ten, as the shortest decimal."""
+    r = FrameRecord(1, 5_000, 1, 1.0, ReferenceState(True), {"a": ObjectState(True, (value, 0.0, 0.0), (1,), 0.5)})
+    line = p.Encoder(("a",)).frame_json(r, 1, 6_000).decode()
+    assert f'"pos_mm":[{text},0.0,0.0]' in line
+    assert f"→ `{text}`" in SPEC or f"| {text} |" in SPEC
+
+
 def test_golden_json_frame_decodes_like_the_binary_one_within_quantisation():
     j = p.decode(GOLDEN_JSON[0])
     b = p.decode(GOLDEN["frame_tracked"], names=gv.LIMBS)
@@ -169,12 +191,37 @@ def four_tracked_record() -> FrameRecord:
                        t_processed_ns=9_999_999_999_999_999 + 99_999_999)
 
 
-def test_json_frame_with_all_four_limbs_tracked_fits_in_900_bytes():
-    r = four_tracked_record()
-    line = p.Encoder(gv.LIMBS).frame_json(r, 99_999_999, r.t_capture_ns + 10**8)
-    assert len(line) == 837 and "it is 837 bytes" in SPEC
-    tagged = p.Encoder(gv.LIMBS, key=gv.KEY).frame_json(r, 99_999_999, r.t_capture_ns + 10**8)
-    assert len(tagged) == 837 + 42 <= p.MAX_MESSAGE
+def json_bound(limbs: dict, singles: dict, key: bool = False) -> int:
+    """docs/protocol.md §3's bound, as the text states it."""
+    def faces(ids):
+        return len(json.dumps(list(ids), separators=(",", ":")))
+    objects = [(n, faces(ids)) for n, ids in limbs.items()] + [(n, faces([i])) for n, i in singles.items()]
+    name = lambda n: len(json.dumps(n, ensure_ascii=False).encode()) - 2  # noqa: E731 (UTF-8 bytes as written)
+    return (259 + (12 if singles else 0) + (0 if limbs else 1) + sum(132 + name(n) + f for n, f in objects)
+            + (42 if key else 0))
+
+
+DEFAULT_LIMBS = {"left_wrist": (1, 2, 3, 4, 5), "right_wrist": (6, 7, 8, 9, 10),
+                 "left_ankle": (11, 12, 13, 14, 15), "right_ankle": (16, 17, 18, 19, 20)}
+TWELVE_SINGLES = {f"single_{i}": 30 + i for i in range(12)}
+
+
+@pytest.mark.parametrize("limbs, singles, key", [
+    (DEFAULT_LIMBS, {}, False), (DEFAULT_LIMBS, {}, True), (DEFAULT_LIMBS, TWELVE_SINGLES, False),
+    ({"arm": (1, 2, 3)}, {}, False), ({}, {"bär_🧸": 7}, False), ({"x" * 40: tuple(range(100, 115))}, {"s": 3}, True)])
+def test_the_json_frame_bound_of_the_spec_is_the_longest_frame_the_encoder_writes(limbs, singles, key):
+    sizes = p.longest_messages(limbs, singles, key)
+    assert sizes["frame_json"] == json_bound(limbs, singles, key)
+    assert sizes["frame_binary"] == 50 + 13 * (len(limbs) + len(singles)) + (16 if key else 0)
+
+
+def test_the_spec_states_the_sizes_it_claims():
+    assert p.longest_messages(DEFAULT_LIMBS, {})["frame_json"] == 884 and "**884 bytes**, 926 with HMAC" in SPEC
+    assert p.longest_messages(DEFAULT_LIMBS, TWELVE_SINGLES)["frame_json"] == 2626 and "reach 2626 bytes" in SPEC
+    assert p.longest_messages(DEFAULT_LIMBS, TWELVE_SINGLES)["frame_binary"] == 258 and "258 for" in SPEC
+    r = four_tracked_record()  # every 1.1 field long, within the stated ranges
+    assert len(p.Encoder(gv.LIMBS).frame_json(r, 99_999_999, r.t_capture_ns + 10**8)) <= json_bound(
+        dict.fromkeys(gv.LIMBS, (45, 46, 47)), {})
 
 
 # --- values at the edges ------------------------------------------------------------------------

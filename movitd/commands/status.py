@@ -9,11 +9,13 @@ import argparse
 import json
 import sys
 import urllib.error
+import urllib.parse
 import urllib.request
 from pathlib import Path
 
 from .. import config as config_mod
 from ..health.server import HealthServerError, read_token
+from .args import positive_float
 
 DEFAULT_CONFIG = "/etc/movitd/movitd.yaml"
 
@@ -23,7 +25,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None, help=f"config to take the address and token file from (default {DEFAULT_CONFIG} if present)")
     parser.add_argument("--token", help="bearer token (default: the config's health.token_file, if readable)")
     parser.add_argument("--json", action="store_true", help="print the /status document as it came")
-    parser.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for the answer")
+    parser.add_argument("--timeout", type=positive_float, default=3.0, help="seconds to wait for the answer")
 
 
 def _from_config(args: argparse.Namespace) -> tuple[str, str | None]:
@@ -42,7 +44,10 @@ def _from_config(args: argparse.Namespace) -> tuple[str, str | None]:
                 token = read_token(health.token_file)
             except HealthServerError:
                 token = None  # not readable by this user: the endpoint will say 401 if it needs one
-    return (url or "http://127.0.0.1:8080").rstrip("/"), token
+    url = (url or "http://127.0.0.1:8080").rstrip("/")
+    if urllib.parse.urlsplit(url).scheme not in ("http", "https") or not urllib.parse.urlsplit(url).netloc:
+        raise config_mod.ConfigError("--url", None, "", f"must be http://HOST:PORT, got {url!r}")
+    return url, token
 
 
 def _num(v: object, fmt: str = "{:.1f}", unit: str = "") -> str:
@@ -52,11 +57,13 @@ def _num(v: object, fmt: str = "{:.1f}", unit: str = "") -> str:
 def format_summary(s: dict) -> str:
     """A few lines that say whether it tracks, and if not, why."""
     cam, ref, pms = s["camera"], s["reference"], s["processing_ms"]
+    running = f", running config {s['running_config']}" if s.get("running_config") else ""
     lines = [f"movitd {s['version']}: {s['state']}, {'healthy' if s['healthy'] else 'NOT HEALTHY: ' + s['reason']}"
-             f" (up {_num(s['uptime_s'], '{:.0f}', ' s')}, config {s['config_digest']})",
+             f" (up {_num(s['uptime_s'], '{:.0f}', ' s')}, markers {s['config_digest']}{running})",
              f"camera     {cam['backend']} {cam['mode'][0]}x{cam['mode'][1]} {cam['state']}, "
              f"{_num(cam['fps'])} of {_num(cam['fps_configured'], '{:g}')} fps, exposure {_num(cam['exposure_us'], '{}', ' us')}, "
-             f"gain {_num(cam['gain'], '{:.2f}')}, dropped {cam['dropped_frames']}, skipped {cam['skipped_frames']}",
+             f"gain {_num(cam['gain'], '{:.2f}')}, dropped {cam['dropped_frames']}, skipped {cam['skipped_frames']}"
+             + (f", calibration {cam['calibration']}" if cam.get("calibration") else ""),
              f"reference  {'seen' if ref['valid'] else 'NOT SEEN'}, {_num(ref['tracked_pct'], '{:.0f}', ' %')} of 10 s, "
              f"last seen {_num(ref['last_seen_s'], '{:.1f}', ' s')} ago"]
     for kind, objects in (("limbs", s["limbs"]), ("singles", s["singles"])):
@@ -66,8 +73,15 @@ def format_summary(s: dict) -> str:
                 for name, o in objects.items()))
     lines.append(f"processing p50 {_num(pms['p50'], '{:.1f}', ' ms')}, p95 {_num(pms['p95'], '{:.1f}', ' ms')}, "
                  f"latency {_num(s['latency_ms'], '{:.1f}', ' ms')}")
+    outputs = s.get("outputs") or {}
     for name, c in s["sinks"].items():
-        lines.append(f"output     {name}: sent {c['sent']}, failed {c['failed']}, dropped {c['dropped']}")
+        o = outputs.get(name)
+        state = "" if o is None else ", delivering" if o["delivering"] else \
+            f", DELIVERS NOTHING for {_num(o['since_s'], '{:.1f}', ' s')}: {o['reason']}"
+        lines.append(f"output     {name}: sent {c['sent']}, failed {c['failed']}, dropped {c['dropped']}{state}")
+    r = s.get("reload")
+    if r:
+        lines.append(f"reload     {r['at']} ({_num(r['ago_s'], '{:.0f}', ' s')} ago): {r['detail']}")
     pi = s.get("pi") or {}
     if pi.get("cpu_temp_c") is not None or pi.get("throttled"):
         thr = pi.get("throttled")
@@ -101,5 +115,14 @@ def main(args: argparse.Namespace) -> int:
     except ValueError:
         print(f"movitd status: {url}/status did not answer JSON", file=sys.stderr)
         return 3
-    print(json.dumps(doc, indent=1) if args.json else format_summary(doc))
-    return 0 if doc.get("healthy") else 1
+    if args.json:
+        print(json.dumps(doc, indent=1))
+    else:
+        try:
+            text = format_summary(doc)
+        except (KeyError, TypeError, IndexError, AttributeError) as e:
+            print(f"movitd status: {url}/status is not a movitd status document (no {e}); "
+                  f"is another service on that port?", file=sys.stderr)
+            return 3
+        print(text)
+    return 0 if isinstance(doc, dict) and doc.get("healthy") else 1

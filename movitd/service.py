@@ -195,7 +195,9 @@ class Service:
             log.warning("exposure: %s", warning)
         self.notifier = notifier if notifier is not None else Notifier(None, None)
         self.tracker = Tracker(self.markers, cfg.markers.dictionary, self.calibration,
-                               TrackerOptions(blur_gamma=cfg.motion.blur_gamma, row_time_s=row_time_s(cfg)))
+                               TrackerOptions(blur_gamma=cfg.motion.blur_gamma, row_time_s=row_time_s(cfg),
+                                              # the acquisition's sweep beside the loop, never waited for
+                                              acquire_behind=True))
         self.camera = make_camera(cfg, self.calibration, self.exposure.exposure_us)
         self.camera.set_exposure(self.exposure.exposure_us, self.exposure.gain)  # the plan's gain, clipped
         # last: nothing opened before can fail; msg_seq goes on from the session a reload replaced

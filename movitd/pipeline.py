@@ -22,8 +22,8 @@ from .vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
 from .vision.motion import Track, blur_speed_limit_mm_s
 from .vision.pose import PoseSolver, rvec_of
 from .vision.reference import ReferenceEstimate, ReferenceOptions, ReferenceTracker, view_moved
-from .vision.search import (ACQUIRE_MIN_FACE_PX, Acquisition, Outline, Search, SearchPlan, Window, corners_window,
-                            detection_window, facing_faces, merge_windows, object_window)
+from .vision.search import (ACQUIRE_MIN_FACE_PX, Acquisition, Outline, Pursuit, Search, SearchPlan, Window,
+                            corners_window, detection_window, facing_faces, merge_windows, object_window)
 from .vision.shutter import RollingShutter
 from .vision.uncertainty import calibration_floor_px, corner_sigma_px, object_sigmas_mm, pose_covariance
 
@@ -36,7 +36,6 @@ PREV_FRAME_MAX_NS = 100_000_000  # the frame before, for judging a held referenc
 SCATTERED_MIN = 3
 SCATTERED_SHARE = 0.25
 FACE_WINDOW_PAD_FACES = 0.75  # a face not re-found is searched this many face sides around its predicted corners
-LOST_SLOW_S = 1.0  # every object searched for lost this long: the inline acquisition runs every other frame
 # a face of a tracked object that the re-find missed is looked for in a window of its own while its
 # shortest predicted side is at least this share of its longest (~78 degrees from the camera)
 FACE_WINDOW_MIN_FORESHORTENING = 0.2
@@ -103,10 +102,7 @@ class Tracker:
         self._appearances = Appearances(self.detector.cells)  # faces seen once whose object has no velocity
         self._last_t: int | None = None
         self._bracelets = frozenset(m.name for m in markers.bracelets)
-        self._lost: dict[str, int] = {}  # objects being searched for by the acquisition sweep -> since when (ns)
-        self._exited: set[str] = set()  # ... of them those lost at the frame's border: they left the view
-        self._fruitless: set[str] = set()  # objects whose window found none of their faces, until seen again
-        self._rested = False  # the acquisition skipped the last frame (_resting)
+        self.pursuit = Pursuit()  # which objects the acquisition is after, and how
         self._edge_on: set[int] = set()  # this frame's faces seen nearly edge-on (_detect)
         self._cam_prev: tuple[int | None, dict[str, tuple]] = (None, {})  # last frame's camera-frame positions
         self._min_face_mm = min(f.size for m in markers.objects for f in m.faces)
@@ -131,10 +127,7 @@ class Tracker:
         self._corners.clear()
         self._appearances.clear()
         self._unposed.clear()
-        self._lost.clear()
-        self._exited.clear()
-        self._fruitless.clear()
-        self._rested = False
+        self.pursuit.reset()
         self._last_t = None
         self._cam_prev = (None, {})
         self.last_detections = []
@@ -202,6 +195,7 @@ class Tracker:
         if self.options.method == "prototype" or self.options.search == "full":
             return self.detector.detect(image)
         k, dist = self.calibration.camera_matrix, self.calibration.dist_coeffs
+        pursuit = self.pursuit
         seen, predicted, static = self._predicted_corners(t, self._refind_ids) if self.options.refind else ([], None, set())
         for i in static:
             # seen once, of an object with no velocity: where its appearance went (vision/appearance.py)
@@ -219,7 +213,7 @@ class Tracker:
             moving = track.filter.updates >= 2  # the filter has a velocity: its pose predicts a face better than a still copy
             if len(model.faces) == 1 and not (moving and model.faces[0].id in static):
                 continue
-            if model.name in self._exited:
+            if model.name in pursuit.exited:
                 continue  # it left the view: its faces are predicted on beyond the border
             # every bracelet's faces turning into view are looked for every frame: one looked for in
             # turn, a bracelet every fourth frame, missed 46 of the 65 square faces the default
@@ -275,7 +269,7 @@ class Tracker:
             # a window found none of its faces since it was last seen: it has left the view or turned away
             # (on the bench scene 7 of 16 windows were such, a wrist leaving the frame searched for
             # four frames in a row in growing windows); the acquisition looks where it was last
-            if model.name not in self._fruitless:
+            if model.name not in pursuit.fruitless:
                 # none re-found: where the faces it showed last frame were predicted
                 around = corners_window(predicted_all[[ids.index(i) for i in expected]], FACE_WINDOW_PAD_FACES,
                                         self.calibration.size) if expected else None
@@ -296,17 +290,17 @@ class Tracker:
                     acquire = True
             if w is None:
                 acquire = True
-                if model.name not in self._lost and track.filter.started:
+                if model.name not in pursuit.lost and track.filter.started:
                     # just lost: every other acquisition looks where it was last (Search.focus); lost
                     # at the border, it left the view, and when every object not tracked did (one never
                     # found yet may be anywhere), only the border is searched for a while
                     x, y = self._image_point(track.filter.x)
                     face_px = float(k[0, 0]) * self._largest_face_mm[model.name] / max(track.filter.x[2], 1.0)
                     if self.search.left_view(x, y, face_px):
-                        self._exited.add(model.name)
-                    out = model.name in self._exited and all(
-                        self._tracks[o.name].found_last or o.name in self._exited for o in self.markers.objects)
-                    self._lost[model.name] = t
+                        pursuit.exited.add(model.name)
+                    out = model.name in pursuit.exited and all(
+                        self._tracks[o.name].found_last or o.name in pursuit.exited for o in self.markers.objects)
+                    pursuit.lost[model.name] = t
                     self.search.focus(x, y, face_px if out else None)
                     lost_now = True
             else:
@@ -316,8 +310,10 @@ class Tracker:
                 acquire = acquire or not track.found_last
         by_id = {d.id: d for d in direct}
         acquisition = Acquisition()
-        if acquire and not windows and self._resting(t):
-            acquire = False  # every object searched for has stayed away a while: this frame rests
+        ref_name = self.markers.reference.name
+        if (acquire and not windows and self.search.behind is None
+                and pursuit.resting(t, ref_name, self._tracks[ref_name].found_last)):
+            acquire = False  # every object searched for has stayed away a while: this frame rests (not behind)
         if windows or face_windows or acquire:
             # without the reference no position is valid: while it is lost (missed last frame, and not
             # re-found now), search all of the frame, beside its window (a hand-held camera's jerk carried
@@ -352,7 +348,7 @@ class Tracker:
                                     tuple(windows.items()), tuple(again), acquisition, jumped)
         # limbs whose window found nothing (limbs only: with the singles too, the real video had a frame
         # where every position jumped, reference 901 frame 90, tests/test_real_aruco.py)
-        self._fruitless |= {name for name in windows if name in self._bracelets
+        pursuit.fruitless |= {name for name in windows if name in self._bracelets
                             and not any(i in by_id for i in self._outlines[name].ids)}
         if self.options.refind:  # only the re-find reads last frames' corners
             self._remember_corners(found, t)
@@ -370,22 +366,6 @@ class Tracker:
         else:
             self._edge_on = set()
         return found
-
-    def _resting(self, t: int) -> bool:
-        """Whether the acquisition inline skips this frame: every object it searches for has been lost
-        for LOST_SLOW_S or more (a limb tucked under the body for long), and it ran last frame. Its
-        sweep then takes twice as long, and a limb that shows a face again waits a frame more on
-        average (bench/bench_acquisition.py); the reference and the sweep behind never rest."""
-        reference = self.markers.reference.name
-        if (self.search.behind is not None or not self._lost or reference in self._lost
-                or not self._tracks[reference].found_last):
-            self._rested = False
-            return False
-        if any(t - since < LOST_SLOW_S * 1e9 for since in self._lost.values()):
-            self._rested = False
-            return False
-        self._rested = not self._rested
-        return self._rested
 
     def _face_windows(self, ids: list[int], predicted: np.ndarray, got: set[int], beyond: set[int]) -> list[Window]:
         """Windows around the faces of objects held by other faces that the re-find did not confirm
@@ -474,10 +454,7 @@ class Tracker:
         if pose is None:
             track.missed()
         else:
-            self._lost.pop(model.name, None)
-            self._exited.discard(model.name)
-            self._fruitless.discard(model.name)
-            if not self._lost:
+            if self.pursuit.seen(model.name):
                 self.search.focus(None)
             track.seen(t, pose.R, pose.t)
             self._unposed.pop(model.name, None)

@@ -599,7 +599,7 @@ def test_a_wrist_that_swings_out_of_view_is_searched_for_on_the_border_and_found
         image, truth = renderer.render(frame / 40, 2500, 6.0, t_ns=frame * FRAME_NS)
         record = tracker.process(Frame(image, frame, frame * FRAME_NS, 2500, 6.0))
         in_view = visible_objects(renderer, markers, truth, CAL.size)["left_wrist"]
-        if out is None and "left_wrist" in tracker._lost:
+        if out is None and "left_wrist" in tracker.pursuit.lost:
             out = frame
         if out is not None and back is None and in_view:
             back = frame
@@ -687,9 +687,9 @@ def test_a_wrist_back_in_view_is_re_found_the_next_frame_where_its_face_moved(mo
             if back is not None:
                 # the first track() of a frame is the re-find of last frame's faces
                 return bool(direct) and any(d.id in wrist for d in direct[0]) and record.limbs["left_wrist"].valid
-            if frame > 5 and "left_wrist" not in tracker._lost and frame - 1 in lost_at:
+            if frame > 5 and "left_wrist" not in tracker.pursuit.lost and frame - 1 in lost_at:
                 back = frame
-            if "left_wrist" in tracker._lost:
+            if "left_wrist" in tracker.pursuit.lost:
                 lost_at.add(frame)
         raise AssertionError("the left wrist leaves the view and comes back in this scene")
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -124,6 +124,50 @@ class SearchPlan:
     second_looks: tuple[Window, ...] = ()
     acquisition: Acquisition = Acquisition()
     jumped: bool = False
+
+
+# every object searched for lost this long: the inline acquisition runs every other frame
+LOST_SLOW_S = 1.0
+
+
+@dataclass
+class Pursuit:
+    """Which objects the acquisition is after, and how: the search policy's state over frames.
+
+    `lost`: objects the sweep looks for, since when (ns); `exited`: of them, those lost at the
+    frame's border (they left the view, and come back through it); `fruitless`: limbs whose window
+    found none of their faces, left to the acquisition until seen again; `rested`: the inline
+    acquisition skipped the last frame (resting)."""
+
+    lost: dict[str, int] = field(default_factory=dict)
+    exited: set[str] = field(default_factory=set)
+    fruitless: set[str] = field(default_factory=set)
+    rested: bool = False
+
+    def reset(self) -> None:
+        self.lost.clear()
+        self.exited.clear()
+        self.fruitless.clear()
+        self.rested = False
+
+    def seen(self, name: str) -> bool:
+        """`name` found again; whether the acquisition is after nothing now."""
+        self.lost.pop(name, None)
+        self.exited.discard(name)
+        self.fruitless.discard(name)
+        return not self.lost
+
+    def resting(self, t: int, reference: str, reference_held: bool) -> bool:
+        """Whether the inline acquisition skips this frame: every object it searches for has been lost
+        for LOST_SLOW_S or more (a limb tucked under the body for long), the reference is held, and it
+        ran last frame. Its sweep then takes twice as long, and a limb that shows a face again waits a
+        frame more on average (bench/bench_acquisition.py)."""
+        if (not self.lost or reference in self.lost or not reference_held
+                or any(t - since < LOST_SLOW_S * 1e9 for since in self.lost.values())):
+            self.rested = False
+            return False
+        self.rested = not self.rested
+        return self.rested
 
 
 @dataclass(frozen=True)

@@ -175,7 +175,7 @@ def test_the_kernel_refuses_profiles_it_cannot_measure():
     quads = np.array([[[10.0, 10.0], [30.0, 10.0], [30.0, 30.0], [10.0, 30.0]]])
     for along, across in ((np.array([0.5]), np.array([0.0])), (np.zeros(0), np.linspace(-1, 1, 5))):
         with pytest.raises(ValueError):
-            edges.compiled.measure(gray, quads, along, across, 0.35, 12.0, 6, 4.0, 20.0, 0.8, None, 0.0, 2.0,
+            edges.compiled.measure(gray, quads, (along, across, 6), (0.35, 12.0), edges.LEVELS, (None, None, 0.0, 2.0),
                                    np.empty((1, 4, len(along), 2)), np.empty((1, 4, len(along)), np.bool_), True)
 
 

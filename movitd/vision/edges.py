@@ -50,6 +50,8 @@ class LensMap:
         self.identity = not bool(np.any(self.dist != 0))
         self.step = step
         self.pad = 0.0
+        # the kernel's lens argument: (to_ideal, to_image, pad, step), tables None for no lens
+        self.tables: tuple = (None, None, self.pad, float(step))
         if self.identity:
             return
         w, h = image_size
@@ -63,6 +65,7 @@ class LensMap:
         shape = (len(ys), len(xs), 2)
         self.to_ideal = (self._undistort_exact(grid) - grid).reshape(shape).astype(np.float32)
         self.to_image = (self._distort_exact(grid) - grid).reshape(shape).astype(np.float32)
+        self.tables = (self.to_ideal, self.to_image, self.pad, float(step))
 
     def _undistort_exact(self, pts: np.ndarray) -> np.ndarray:
         out = undistort_points(pts.reshape(-1, 1, 2), self.k, self.dist,
@@ -91,6 +94,8 @@ class LensMap:
         """Ideal pixels (..., 2) -> distorted frame pixels."""
         return pts.copy() if self.identity else self._lookup(self.to_image, pts)
 
+
+LEVELS = (MARKER_PLATEAU_MIN_Q_PX, MIN_CONTRAST, MAX_OFFSET)  # the kernel's (plateau_min_q, min_contrast, max_offset)
 
 PLANE_REJECT = 3.0  # plane_levels: robust sigmas (1.4826 x the median absolute residual)
 PLANE_MIN_LIMIT = 0.5  # grey levels
@@ -131,6 +136,7 @@ class EdgeProfiles:
         self.along = np.asarray(along, np.float64)
         self.across = np.asarray(across, np.float64)
         self.cells = cells
+        self.pattern = (self.along, self.across, cells)  # the kernel's profiles argument
         p = len(self.across)
         k = max(2, p // 6)
         # one matmul gives both plateaus of every profile: the mean of its first and last k samples
@@ -215,10 +221,8 @@ class EdgeProfiles:
         good = np.empty((n, 4, m), np.bool_)
         gray = rows_contiguous(gray)
         # the lens table is applied to each edge point inside the same call
-        compiled.measure(gray, np.ascontiguousarray(image_pts, np.float64), self.along, self.across,
-                         float(halfwidth_q), float(max_half_px), self.cells, MARKER_PLATEAU_MIN_Q_PX, MIN_CONTRAST,
-                         MAX_OFFSET, None if lens.identity else lens.to_ideal, lens.pad, float(lens.step), pts, good,
-                         bool(plane))
+        compiled.measure(gray, np.ascontiguousarray(image_pts, np.float64), self.pattern,
+                         (float(halfwidth_q), float(max_half_px)), LEVELS, lens.tables, pts, good, bool(plane))
         return pts, good
 
     def corners_pass(self, gray: np.ndarray, image_pts: np.ndarray, fallback: np.ndarray, halfwidth_q: float,
@@ -236,12 +240,9 @@ class EdgeProfiles:
         c, d, w, r = np.empty((n, 4, 2)), np.empty((n, 4, 2)), np.empty((n, 4, m)), np.empty((n, 4, m))
         ideal, image = np.empty((n, 4, 2)), np.empty((n, 4, 2))
         gray = rows_contiguous(gray)
-        identity = lens.identity
         compiled.refine_pass(gray, np.ascontiguousarray(image_pts, np.float64), np.ascontiguousarray(fallback, np.float64),
-                             self.along, self.across, float(halfwidth_q), float(max_half_px), self.cells,
-                             MARKER_PLATEAU_MIN_Q_PX, MIN_CONTRAST, MAX_OFFSET, None if identity else lens.to_ideal,
-                             None if identity else lens.to_image, lens.pad, float(lens.step), pts, good, c, d, w, r,
-                             ideal, image, bool(plane))
+                             self.pattern, (float(halfwidth_q), float(max_half_px)), LEVELS, lens.tables,
+                             (pts, good, c, d, w, r, ideal, image), bool(plane))
         return EdgeFit.of(pts, c, d, w, r), ideal, image
 
 
@@ -257,12 +258,9 @@ def track_passes(gray: np.ndarray, quads: np.ndarray, coarse: "EdgeProfiles", co
     array reductions on the bench scene)."""
     n = len(quads)
     image, ideal, stats = np.empty((n, 4, 2)), np.empty((n, 4, 2)), np.empty((n, 6))
-    identity = lens.identity
-    compiled.track_passes(rows_contiguous(gray), np.ascontiguousarray(quads, np.float64), coarse.along, coarse.across,
-                          float(coarse_hq), float(coarse_max_px), fine.along, fine.across, float(fine_hq),
-                          float(fine_max_px), int(passes), coarse.cells, MARKER_PLATEAU_MIN_Q_PX, MIN_CONTRAST,
-                          MAX_OFFSET, None if identity else lens.to_ideal, None if identity else lens.to_image,
-                          lens.pad, float(lens.step), float(corner_gain), SIGMA_FLOOR_PX, image, ideal, stats)
+    compiled.track_passes(rows_contiguous(gray), np.ascontiguousarray(quads, np.float64), coarse.pattern,
+                          (float(coarse_hq), float(coarse_max_px)), fine.pattern, (float(fine_hq), float(fine_max_px)),
+                          int(passes), LEVELS, lens.tables, (float(corner_gain), SIGMA_FLOOR_PX), (image, ideal, stats))
     return image, ideal, stats
 
 

@@ -161,11 +161,21 @@ def _deskew(now: np.ndarray, rows: np.ndarray, ideal1: np.ndarray, rows1: np.nda
     three, the line through two), each at its own row's time, at the middle row's instant (time 0);
     k1, k2: each face's row in the frames dt1 and dt2 s before (-1: not seen there); `velocity` each
     face's over its last two sightings (0 for one not seen before); `gain` the weights' noise gain."""
-    two = k1 >= 0
-    three = two & (k2 >= 0)
+    # a face's row in a frame before, where it is one of that frame's (the kernel's test: an earlier
+    # frame with no faces, or a row past its last, is no sighting, not an IndexError)
+    two = (k1 >= 0) & (k1 < len(ideal1))
+    three = two & (k2 >= 0) & (k2 < len(ideal2))
+    if not two.any():
+        out[:] = now
+        velocity[:] = 0.0
+        gain[:] = 1.0
+        return
     t0 = (rows - mid) * row_time
     p1, t1 = ideal1[np.where(two, k1, 0)], -dt1 + (rows1[np.where(two, k1, 0)] - mid) * row_time
-    p2, t2 = ideal2[np.where(three, k2, 0)], -dt2 + (rows2[np.where(three, k2, 0)] - mid) * row_time
+    if len(ideal2):
+        p2, t2 = ideal2[np.where(three, k2, 0)], -dt2 + (rows2[np.where(three, k2, 0)] - mid) * row_time
+    else:  # no third sighting of any face: the parabola's terms are not used
+        p2, t2 = p1, t1 - 1.0
     with np.errstate(divide="ignore", invalid="ignore"):
         w_line = t0 / (t0 - t1)
         line = now + w_line[..., None] * (p1 - now)

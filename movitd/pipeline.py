@@ -17,7 +17,7 @@ from .camera.base import Frame
 from .records import NOT_SEEN, FrameRecord, MarkerPose, ObjectState, ReferenceState
 from .vision.appearance import Appearances
 from .vision.detect import MIN_FORESHORTENING, Detection, DetectorOptions, MarkerDetector
-from .vision.edges import past_border_px, quad_sides
+from .vision.edges import KernelInputError, past_border_px, quad_sides
 from .vision.geometry import MarkerSet, Pose, RigidModel, in_reference_frame
 from .vision.motion import Track, blur_speed_limit_mm_s
 from .vision.pose import PoseSolver, rvec_of
@@ -104,6 +104,7 @@ class Tracker:
         self.last_detections: list[Detection] = []
         self.last_reference_pose: Pose | None = None
         self._face_mm = {marker_id: face.size for marker_id, (_, face) in owner.items()}  # black-square size, mm
+        self.rejected_frames = 0  # frames dropped because the compiled kernel refused an input (process)
 
     def reset(self) -> None:
         """Forget the previous frame's poses (a new session, or a camera that was reopened)."""
@@ -125,6 +126,22 @@ class Tracker:
         self.last_reference_pose = None
 
     def process(self, frame: Frame) -> FrameRecord:
+        """The frame's record. A frame one of whose inputs the compiled kernel refuses (a NaN or a size
+        its arithmetic cannot take: a prediction gone wrong) is dropped rather than crash the loop: its
+        record sees nothing and says `rejected`, `rejected_frames` counts it, and tracking starts
+        afresh from the next frame (the state the frame left half-updated is not trusted)."""
+        try:
+            return self._process(frame)
+        except KernelInputError:
+            self.rejected_frames += 1
+            self.reset()
+            return FrameRecord(seq=frame.seq, t_capture_ns=frame.t_capture_ns, exposure_us=frame.exposure_us,
+                               gain=frame.gain, reference=ReferenceState(False),
+                               limbs={m.name: NOT_SEEN for m in self.markers.bracelets},
+                               singles={m.name: NOT_SEEN for m in self.markers.singles},
+                               t_processed_ns=time.monotonic_ns(), rejected=True)
+
+    def _process(self, frame: Frame) -> FrameRecord:
         if frame.image.shape[1::-1] != tuple(self.calibration.size):
             w, h = frame.image.shape[1], frame.image.shape[0]
             raise FrameSizeError(

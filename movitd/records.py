@@ -60,6 +60,7 @@ class FrameRecord:
     singles: dict[str, ObjectState] = field(default_factory=dict)
     markers: tuple[MarkerPose, ...] | None = None
     t_processed_ns: int = 0  # CLOCK_MONOTONIC, when the pose was ready
+    rejected: bool = False  # dropped: the compiled kernel refused one of this frame's inputs (a record of nothing seen)
 
     def to_dict(self) -> dict:
         """The JSON FRAME message body (gpsd style: a `class` and a protocol version)."""

@@ -108,6 +108,7 @@ class StatusBoard:
         self.camera_since = self.t_start
         self.dropped = 0  # frames the hand-over queue dropped (the loop was busy)
         self.skipped = 0  # gaps in frame numbers: frames that never reached tracking (the dropped among them)
+        self.rejected = 0  # frames tracking dropped: the compiled kernel refused one of their inputs (FrameRecord.rejected)
         self._last_seq: int | None = None
         self._last_view_t = -1e9
         self._view_version = 0
@@ -134,6 +135,7 @@ class StatusBoard:
         if self._last_seq is not None and record.seq > self._last_seq + 1:
             self.skipped += record.seq - self._last_seq - 1
         self._last_seq = record.seq
+        self.rejected += record.rejected
         self.exposure_us, self.gain = frame.exposure_us, frame.gain
         if record.t_processed_ns:
             self.latency_ms = (record.t_processed_ns - record.t_capture_ns) / 1e6
@@ -234,7 +236,7 @@ class StatusBoard:
                 "backend": self.cfg.camera.backend, "state": self.camera_state, "detail": self.camera_detail,
                 "mode": [w, h], "fps": round(fps, 2), "fps_configured": self.cfg.camera.fps,
                 "exposure_us": self.exposure_us, "gain": None if self.gain is None else round(self.gain, 3),
-                "dropped_frames": self.dropped, "skipped_frames": self.skipped,
+                "dropped_frames": self.dropped, "skipped_frames": self.skipped, "rejected_frames": self.rejected,
                 "last_frame_s": age(self.last_frame_t),
             },
             "reference": {

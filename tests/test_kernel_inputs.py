@@ -242,3 +242,40 @@ def test_the_numpy_deskew_copies_faces_when_the_frame_before_had_none():
         print("OK")
     """)
     assert "OK" in out
+
+
+def test_a_frame_the_kernel_refuses_is_dropped_counted_and_tracking_goes_on(monkeypatch):
+    # the safety net behind the checks: whatever input of a frame the kernel refuses, the loop
+    # does not die; the frame's record sees nothing, says `rejected`, and /status counts it
+    from movitd import config
+    from movitd.camera.base import Frame
+    from movitd.calibration import nominal_ov5647
+    from movitd.pipeline import Tracker
+    from movitd.sim.render import Renderer
+    from movitd.status import StatusBoard
+    from movitd.vision import detect
+    from movitd.vision.geometry import marker_set
+
+    cfg = config.parse("camera: {backend: synthetic, mode: [640, 480], synthetic: {seed: 1, background: clean}}\n"
+                       "markers: {dictionary: DICT_4X4_50, reference: {id: 0, size_mm: 60}}\n")
+    cal = nominal_ov5647(cfg.camera.mode)
+    renderer, tracker = Renderer(cfg, cal), Tracker(marker_set(cfg.markers), "DICT_4X4_50", cal)
+    board = StatusBoard(cfg, cal)
+    frames = [Frame(*renderer.render(i / 40, 4000, 2.0, t_ns=i * 25_000_000)[:1], i, i * 25_000_000, 4000, 2.0)
+              for i in range(8)]
+    real = detect.MarkerDetector.code_matches
+
+    def poisoned(self, gray, quads, marker_ids):  # a prediction gone NaN, past the kernel's per-face handling
+        return real(self, gray[:0], quads, marker_ids)
+
+    records = []
+    for i, frame in enumerate(frames):
+        with monkeypatch.context() as m:
+            if i == 3:
+                m.setattr(detect.MarkerDetector, "code_matches", poisoned)
+            records.append(tracker.process(frame))
+        board.on_frame(frame, records[-1], 1.0)
+    assert records[3].rejected and not records[3].reference.valid
+    assert not any(o.valid for o in records[3].limbs.values())
+    assert tracker.rejected_frames == 1 and board.summary()["camera"]["rejected_frames"] == 1
+    assert records[2].reference.valid and records[-1].reference.valid  # tracking went on

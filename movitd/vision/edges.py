@@ -22,6 +22,15 @@ try:  # the same arithmetic compiled (setup.py builds it when a C compiler is th
 except ImportError:  # pragma: no cover - exercised where the extension is not built
     compiled = None
 
+
+class _NoKernel(Exception):
+    """Stands for the kernel's InputError where it is not built (then nothing raises it)."""
+
+
+# what the kernel raises for an argument its arithmetic cannot take (a ValueError naming it): the
+# tracker drops that frame and counts it (pipeline.Tracker.process)
+KernelInputError = compiled.InputError if compiled is not None else _NoKernel
+
 MARKER_PLATEAU_MIN_Q_PX = 4.0  # grid cell size from which a marker's levels come from all its profiles (not each its own)
 MIN_CONTRAST = 20.0  # grey levels between a profile's plateaus for its edge to count
 MAX_OFFSET = 0.8  # an edge further out on its profile (in half-widths) is not measured by it

@@ -24,22 +24,22 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import kernel_build  # noqa: E402  (the sanitizer build, when MOVITD_KERNEL_DIR names one)
 import kernel_fuzz  # noqa: E402
-from hypothesis import HealthCheck, given, seed, settings  # noqa: E402
+import numpy as np  # noqa: E402
 
 PIPELINE_SHAPED = ("measure", "refine_pass", "track_passes", "code")
 
 
 def fuzz(kernel, entry: str, cases: int, bad: float, rng_seed: int) -> tuple[Counter, float]:
+    """`cases` calls of one entry point. The cases are tests/kernel_fuzz.py's, each drawn from a seed of
+    its own: the same generator the hypothesis test drives, without hypothesis's per-case cost (here
+    nothing is shrunk: a crash under the sanitizers is reported with its stack by the sanitizer)."""
     outcomes: Counter = Counter()
-
-    @seed(rng_seed)
-    @settings(max_examples=cases, deadline=None, database=None, suppress_health_check=list(HealthCheck))
-    @given(kernel_fuzz.calls(entry, bad))
-    def one(case):
-        outcomes[kernel_fuzz.call(kernel, case)] += 1
-
+    seeds = np.random.default_rng([rng_seed, sorted(kernel_fuzz.ENTRIES).index(entry), int(bad * 100)])
+    make = kernel_fuzz.ENTRIES[entry]
     t0 = time.perf_counter()
-    one()
+    for _ in range(cases):
+        s = int(seeds.integers(0, 2 ** 32 - 1))
+        outcomes[kernel_fuzz.call(kernel, make(kernel_fuzz.Gen(lambda _strategy: s, bad)))] += 1
     return outcomes, time.perf_counter() - t0
 
 

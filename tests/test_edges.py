@@ -13,7 +13,7 @@ from movitd.vision.detect import MarkerDetector
 from movitd.vision.geometry import Pose
 
 CAL = nominal_ov5647((1296, 972))
-needs_kernel = pytest.mark.skipif(edges.compiled is None, reason="vision/_kernels.c is not built here (no C compiler?)")
+needs_kernel = pytest.mark.skipif(edges.compiled is None, reason="the compiled kernel (vision/kernels/) is not built here (no C compiler?)")
 
 
 @pytest.fixture
@@ -27,7 +27,7 @@ def test_the_kernel_is_built_in_ci():
     # the daemon runs either way, but ~2x slower per frame without it: CI (.ci/run sets
     # MOVITD_REQUIRE_KERNEL) must not lose it unnoticed
     if os.environ.get("MOVITD_REQUIRE_KERNEL") or os.environ.get("CI"):
-        assert edges.compiled is not None, "vision/_kernels.c was not built (a compiler or Python.h missing?)"
+        assert edges.compiled is not None, "the compiled kernel (vision/kernels/) was not built (a compiler or Python.h missing?)"
 
 
 @pytest.mark.parametrize("path", ["kernel", "numpy"])
@@ -35,7 +35,7 @@ def test_lens_tables_agree_with_opencv_within_a_thousandth_of_a_pixel(path, requ
     if path == "numpy":
         request.getfixturevalue("numpy_only")
     elif edges.compiled is None:
-        pytest.skip("vision/_kernels.c is not built here")
+        pytest.skip("the compiled kernel (vision/kernels/) is not built here")
     lens = edges.LensMap(CAL.camera_matrix, CAL.dist_coeffs, CAL.size)
     pts = np.random.default_rng(1).uniform([0, 0], CAL.size, (2000, 2))
     exact = undistort_points(pts.reshape(-1, 1, 2), CAL.camera_matrix, CAL.dist_coeffs,

@@ -176,7 +176,7 @@ def test_the_turns_rotation_helpers_are_opencvs_rodrigues():
         np.testing.assert_allclose(_rotation_vector(R.tolist()), cv2.Rodrigues(R)[0].ravel(), atol=1e-9)
 
 
-@pytest.mark.skipif(motion.compiled is None, reason="vision/_kernels.c is not built here (no C compiler?)")
+@pytest.mark.skipif(motion.compiled is None, reason="the compiled kernel (vision/kernels/) is not built here (no C compiler?)")
 def test_the_kernels_turns_are_the_plain_float_ones(monkeypatch):
     rng = np.random.default_rng(8)
     for _ in range(20):

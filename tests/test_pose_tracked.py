@@ -71,7 +71,7 @@ def test_a_face_far_off_the_tracked_pose_still_goes_through_the_outlier_check():
 
 
 @pytest.mark.skipif(__import__("movitd.vision.edges", fromlist=["compiled"]).compiled is None,
-                    reason="vision/_kernels.c is not built here (no C compiler?)")
+                    reason="the compiled kernel (vision/kernels/) is not built here (no C compiler?)")
 def test_the_compiled_refinement_ends_where_opencvs_lm_ends(monkeypatch):
     import cv2
     from movitd.vision import pose

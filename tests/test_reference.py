@@ -250,7 +250,7 @@ def test_the_kernels_filter_step_is_the_numpy_step(monkeypatch):
     # corners, run through the filter with the kernel's step and with numpy's: the same poses and covariances
     from movitd.vision import edges, reference
     if edges.compiled is None:
-        pytest.skip("vision/_kernels.c is not built here")
+        pytest.skip("the compiled kernel (vision/kernels/) is not built here")
     model = single_model("reference", "reference", 0, 60.0)
 
     def run():
@@ -285,7 +285,7 @@ def test_the_kernels_candidates_from_one_face_are_the_python_paths(monkeypatch, 
     # object frame, checked for facing and refined, in one kernel call or in Python: the same fits
     from movitd.vision import edges, reference
     if edges.compiled is None:
-        pytest.skip("vision/_kernels.c is not built here")
+        pytest.skip("the compiled kernel (vision/kernels/) is not built here")
     model = single_model("reference", "reference", 0, 60.0) if layout == "flat" else tent_model("reference", (0, 1), 40.0, 110.0)
     rng = np.random.default_rng(12)
     compared = 0

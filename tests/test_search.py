@@ -388,7 +388,7 @@ def _bracelet_outline_and_lens():
     from movitd.vision import edges, search
     from movitd.vision.geometry import bracelet_model
     if edges.compiled is None:
-        pytest.skip("vision/_kernels.c is not built here")
+        pytest.skip("the compiled kernel (vision/kernels/) is not built here")
     outline = search.Outline.of(bracelet_model("w", (1, 2, 3, 4, 5), 32))
     return outline, edges.LensMap(CAL.camera_matrix, CAL.dist_coeffs, CAL.size)
 

@@ -128,7 +128,7 @@ def test_a_face_turning_into_view_moves_with_its_bracelets_other_faces():
 def test_the_kernels_deskew_is_the_numpy_one():
     from movitd.vision import edges, shutter
     if edges.compiled is None:
-        pytest.skip("vision/_kernels.c is not built here")
+        pytest.skip("the compiled kernel (vision/kernels/) is not built here")
     rng = np.random.default_rng(5)
     n, m1, m2 = 7, 5, 4
     now, ideal1, ideal2 = (rng.uniform(0, 1296, (k, 4, 2)) for k in (n, m1, m2))

@@ -188,7 +188,7 @@ def test_the_calibrations_rms_is_a_per_coordinate_floor():
 def test_the_kernels_sigmas_are_the_numpy_algebras(monkeypatch):
     from movitd.vision import edges, uncertainty
     if edges.compiled is None:
-        pytest.skip("vision/_kernels.c is not built here")
+        pytest.skip("the compiled kernel (vision/kernels/) is not built here")
     rng = np.random.default_rng(7)
     faces = [np.concatenate([f.corners for f in BRACELET.faces[:k]]) for k in (1, 2, 3, 1)]
     poses = [Pose(rot(rng.normal(size=3), rng.uniform(20, 80)), np.array([rng.uniform(-150, 150),

@@ -1,7 +1,7 @@
 """Sub-pixel edges of a marker's black square, and the lines and corners they give.
 
 Every corner movitd reports comes from here: profiles across each of a quad's four edges are
-sampled in one call (vision/_kernels.c, or one cv2.remap without it), the edge's place on each profile is read off the area between its dark and
+sampled in one call (the compiled kernel, vision/kernels/, or one cv2.remap without it), the edge's place on each profile is read off the area between its dark and
 bright plateaus (unbiased under any symmetric blur), lines are fitted to those edge points in
 undistorted pixels and intersected.
 
@@ -110,6 +110,30 @@ PLANE_REJECT = 3.0  # plane_levels: robust sigmas (1.4826 x the median absolute 
 PLANE_MIN_LIMIT = 0.5  # grey levels
 
 
+def bilinear(gray: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The frame at (x, y) by bilinear interpolation in float64, the pixel indices clamped to the frame
+    (cv2.BORDER_REPLICATE): the kernel's sample(), NaN where x or y is NaN."""
+    h, w = gray.shape
+    x, y = np.clip(x, -1.0, w), np.clip(y, -1.0, h)
+    x0, y0 = np.floor(x), np.floor(y)
+    ax, ay = x - x0, y - y0
+    with np.errstate(invalid="ignore"):  # a NaN place: any index, and NaN weights make the value NaN
+        xi, yi = np.nan_to_num(x0).astype(np.intp), np.nan_to_num(y0).astype(np.intp)
+    # the four taps as offsets into the rows (a camera's Y plane may pad them): one gather each
+    rows = np.lib.stride_tricks.as_strided(gray, ((h - 1) * gray.strides[0] + w,), (1,)) if gray.strides[1] == 1 \
+        else np.ascontiguousarray(gray).reshape(-1)
+    stride = gray.strides[0] if gray.strides[1] == 1 else w
+    xa, ya = np.clip(xi, 0, w - 1), np.clip(yi, 0, h - 1)
+    i00 = ya * stride + xa
+    i01 = i00 + (xi + 1 < w) * (xi >= 0)
+    i10 = i00 + stride * ((yi + 1 < h) * (yi >= 0))
+    i11 = i10 + (i01 - i00)
+    g00, g01 = rows.take(i00).astype(np.float64), rows.take(i01).astype(np.float64)
+    g10, g11 = rows.take(i10).astype(np.float64), rows.take(i11).astype(np.float64)
+    top = g00 + ax * (g01 - g00)
+    return top + ay * (g10 + ax * (g11 - g10) - top)
+
+
 def plane_levels(levels: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """levels (2, k, N) at positions x, y (k, N) -> a plane through each row, robustly: twice the values
     within PLANE_REJECT robust sigmas (1.4826 x the median absolute residual) of the last estimate
@@ -155,8 +179,8 @@ class EdgeProfiles:
         # trapezoid weights, in half-width units
         ds = float(self.across[1] - self.across[0])
         self._trapezoid = np.full(p, ds, np.float32)
-        self._trapezoid[[0, -1]] = 0.5 * ds
         self._across32 = self.across.astype(np.float32)
+        self._trapezoid[[0, -1]] = 0.5 * ds
 
     def measure(self, gray: np.ndarray, image_pts: np.ndarray, halfwidth_q: float, max_half_px: float,
                 lens: LensMap, plane: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -182,10 +206,19 @@ class EdgeProfiles:
         half = np.clip(halfwidth_q * q, 1.5, max_half_px)  # (n, 4) px
         fx = ax[..., None] + ex[..., None] * self.along  # (n, 4, m): the profiles' feet on the edge
         fy = ay[..., None] + ey[..., None] * self.along
-        mx = (fx.astype(np.float32)[..., None] + (nx * half).astype(np.float32)[:, :, None, None] * self._across32)
-        my = (fy.astype(np.float32)[..., None] + (ny * half).astype(np.float32)[:, :, None, None] * self._across32)
-        prof = cv2.remap(gray, mx.reshape(n * 4 * m, -1), my.reshape(n * 4 * m, -1), cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+        if plane:
+            # the pass that measures the corners samples exactly, as the kernel does: cv2.remap's 1/32 px
+            # weights and float32 places left a profile's ends a grey level or two off, and where the
+            # levels' plane then kept other ends than the kernel's, edges came out up to 0.12 px apart
+            # (tests/test_kernel_agreement.py; bilinear costs ~4x remap's call, so only here)
+            mx = fx[..., None] + (nx * half)[:, :, None, None] * self.across
+            my = fy[..., None] + (ny * half)[:, :, None, None] * self.across
+            prof = bilinear(gray, mx.reshape(n * 4 * m, -1), my.reshape(n * 4 * m, -1))
+        else:
+            mx = fx.astype(np.float32)[..., None] + (nx * half).astype(np.float32)[:, :, None, None] * self._across32
+            my = fy.astype(np.float32)[..., None] + (ny * half).astype(np.float32)[:, :, None, None] * self._across32
+            prof = cv2.remap(gray, mx.reshape(n * 4 * m, -1), my.reshape(n * 4 * m, -1), cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
         ends = (prof @ self._ends).T  # (2, n*4*m): dark, bright
         broken = ~np.isfinite(nx * half) | ~np.isfinite(ny * half)  # (n, 4): an edge of no length has no profiles
         if broken.any():  # (remap reads something at a NaN place; the kernel reads NaN there)

@@ -1,12 +1,12 @@
 """Instructions per frame of the tracker, for valgrind's callgrind: the same frames, before and after a change.
 
 Runs the movitd tracker over the first `--frames` frames of one scene of bench/golden_records.py's
-frame cache (made by it first). Startup (imports, the tracker, loading the frames) costs the same
-with 0 frames, so per frame is (Ir(N) - Ir(0)) / N:
+frame cache (made by it first). The frames run inside one call of libc's qsort (a ctypes callback:
+it sorts two numbers), so callgrind can count them alone, without the start-up's 8 G instructions:
 
-    valgrind --tool=callgrind --callgrind-out-file=/tmp/cg.N python3 bench/callgrind_frames.py --frames 30
-    valgrind --tool=callgrind --callgrind-out-file=/tmp/cg.0 python3 bench/callgrind_frames.py --frames 0
-    callgrind_annotate /tmp/cg.N | head   # "PROGRAM TOTALS"
+    PYTHONHASHSEED=0 valgrind --tool=callgrind --collect-atstart=no --toggle-collect=qsort \
+        --callgrind-out-file=/tmp/cg.out python3 bench/callgrind_frames.py --frames 30
+    grep ^summary /tmp/cg.out   # instructions over the frames; / 30 a frame
 """
 
 from __future__ import annotations
@@ -17,6 +17,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this tree's movitd
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import ctypes  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
@@ -36,8 +38,17 @@ def main() -> None:
     seed = int(a.scene.split("_")[1])
     _, _, _, _, trackers = scene(seed, (w, h), 6.0, 2500, (375.0, 450.0)[seed % 2])
     tracker = trackers["movitd"]
-    for i in range(a.frames):
-        tracker.process(Frame(np.ascontiguousarray(images[i]), i, int(i / FPS * 1e9), 2500, 6.0))
+    frames = [Frame(np.ascontiguousarray(images[i]), i, int(i / FPS * 1e9), 2500, 6.0) for i in range(a.frames)]
+
+    def run(_a, _b) -> int:
+        for frame in frames:
+            tracker.process(frame)
+        return 0
+
+    libc = ctypes.CDLL(None)
+    compare = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p)(run)
+    two = (ctypes.c_int * 2)(2, 1)
+    libc.qsort(two, 2, ctypes.sizeof(ctypes.c_int), compare)  # one comparison: the frames
 
 
 if __name__ == "__main__":

@@ -220,7 +220,7 @@ int check_finite(Args *a, const char *name, double value)
 {
     if (isfinite(value))
         return 1;
-    return input_error(a, name, "not finite (%R)", PyFloat_FromDouble(value));
+    return input_error(a, name, value != value ? "not finite (NaN)" : "not finite (an infinity)");
 }
 
 int check_range(Args *a, const char *name, double value, double lo, double hi)

@@ -3,7 +3,7 @@
 A refactor of the compiled kernel (vision/_kernels.c and what it was split into) must change no
 record. This renders bench_speed's scenes (both sizes, its seeds and distances, the OV5647's
 rolling shutter) once into a frame cache, runs the movitd tracker over them and writes each
-record's repr (full float precision, `t_processed_ns` left out) one a line:
+record's fields (their repr: full float precision; `t_processed_ns` left out) one a line:
 
     python3 bench/golden_records.py --out before.txt [--frames-cache /tmp/frames.npz]
     python3 bench/golden_records.py --out after.txt --frames-cache /tmp/frames.npz
@@ -50,7 +50,11 @@ def records(cache: dict[str, np.ndarray], gain: float, exposure_us: int, distanc
         for i, image in enumerate(images):
             t_ns = int(i / FPS * 1e9)
             r = tracker.process(Frame(image, i, t_ns, exposure_us, gain))
-            lines.append(f"{key} {i} {dataclasses.replace(r, t_processed_ns=0)!r}")
+            fields = dataclasses.asdict(r)
+            del fields["t_processed_ns"]
+            if not fields.get("rejected", True):
+                del fields["rejected"]  # (a field the records before it did not have, False on all of them)
+            lines.append(f"{key} {i} {fields!r}")
     return lines
 
 

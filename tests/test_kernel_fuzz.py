@@ -38,3 +38,11 @@ def test_an_entry_point_never_crashes_whatever_it_is_given(entry):
 
 def test_every_entry_point_is_fuzzed():
     assert set(kernel_fuzz.ENTRIES) == {n for n in dir(edges.compiled) if not n.startswith("_") and n != "InputError"}
+
+
+def test_the_sanitizer_build_is_the_one_under_test_when_asked():
+    # .ci/run's sanitizer step sets MOVITD_KERNEL_DIR: the fuzz must not quietly run the package's build
+    where = os.environ.get("MOVITD_KERNEL_DIR")
+    if not where:
+        pytest.skip("MOVITD_KERNEL_DIR not set: the package's build is under test")
+    assert os.path.realpath(edges.compiled.__file__).startswith(os.path.realpath(where))

@@ -1,7 +1,7 @@
 """Instructions per frame of the tracker, for valgrind's callgrind: the same frames, before and after a change.
 
 Runs the movitd tracker over the first `--frames` frames of one scene of bench/golden_records.py's
-frame cache (made by it first). The frames run inside one call of libc's qsort (a ctypes callback:
+frame cache (made by it first). The frames run inside one call of libc's qsort (a ctypes callback, inside glibc's qsort_r, which qsort jumps to:
 it sorts two numbers), so callgrind can count them alone, without the start-up's 8 G instructions:
 
     PYTHONHASHSEED=0 valgrind --tool=callgrind --collect-atstart=no --toggle-collect=qsort \

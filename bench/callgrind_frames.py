@@ -1,10 +1,11 @@
 """Instructions per frame of the tracker, for valgrind's callgrind: the same frames, before and after a change.
 
 Runs the movitd tracker over the first `--frames` frames of one scene of bench/golden_records.py's
-frame cache (made by it first). The frames run inside one call of libc's qsort (a ctypes callback, inside glibc's qsort_r, which qsort jumps to:
-it sorts two numbers), so callgrind can count them alone, without the start-up's 8 G instructions:
+frame cache (made by it first). The frames run inside one call of libc's qsort (a ctypes callback:
+it sorts two numbers), so callgrind can count them alone, without the start-up's 8 G instructions
+(toggled on qsort_r, which glibc's qsort jumps to: on qsort itself callgrind sees it left at once):
 
-    PYTHONHASHSEED=0 valgrind --tool=callgrind --collect-atstart=no --toggle-collect=qsort \
+    PYTHONHASHSEED=0 valgrind --tool=callgrind --collect-atstart=no --toggle-collect=qsort_r \
         --callgrind-out-file=/tmp/cg.out python3 bench/callgrind_frames.py --frames 30
     grep ^summary /tmp/cg.out   # instructions over the frames; / 30 a frame
 """

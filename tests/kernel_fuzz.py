@@ -79,7 +79,8 @@ class Gen:
         if optional and self.chance(0.2):
             return None
         if dtype == np.float64 or dtype == np.float32:
-            a = self.values(kind, shape).astype(dtype)
+            with np.errstate(all="ignore"):  # a special value past float32's range is an infinity there
+                a = self.values(kind, shape).astype(dtype)
         elif dtype == np.bool_:
             a = self.rng.random(shape) < 0.5
         elif dtype == np.int64:
@@ -96,7 +97,9 @@ class Gen:
         how = self.rng.choice(["dtype", "shape", "empty", "misaligned", "strided", "readonly", "none", "list",
                                "alias", "scalar", "huge"])
         if how == "dtype":
-            return a.astype([np.float32, np.int64, np.int32, np.uint8, np.bool_, np.float64, np.complex128][int(self.rng.integers(0, 7))])
+            with np.errstate(all="ignore"):
+                return a.astype([np.float32, np.int64, np.int32, np.uint8, np.bool_, np.float64,
+                                 np.complex128][int(self.rng.integers(0, 7))])
         if how == "shape":
             return np.resize(a, tuple(max(0, s + int(self.rng.integers(-1, 2))) for s in a.shape) if a.ndim else (2,)).astype(a.dtype) \
                 if self.chance(0.5) else a.reshape(-1) if a.ndim > 1 else a.reshape(1, -1)

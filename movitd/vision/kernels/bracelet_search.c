@@ -8,8 +8,6 @@
  * poses are data: a NaN among them gives 0 ("not solved": the caller's Python path) or no face. */
 #include "kernels.h"
 
-void lens_points(const Lens *lens, double *pts, Py_ssize_t count);
-
 #define SEARCH_MAX_FACES 16
 
 static void stable_order(const double *score, int n, int *order)

@@ -41,12 +41,14 @@ PyObject *code(PyObject *self, PyObject *args)
     if (cells < 1 || S % cells)
         return input_error(&a, "expect", "%zd cells for %zd samples: not a whole number per cell", cells, S), NULL;
     const double *WT = cdbl(&a, 2);
+    int convex = 1;  /* (no branch in the loop: it runs on every call, over the same detector's weights) */
     for (Py_ssize_t s = 0; s < S; s++) {
         const double *wt = WT + 4 * s;
         double sum = wt[0] + wt[1] + wt[2] + wt[3];
-        if (!(wt[0] >= 0.0 && wt[1] >= 0.0 && wt[2] >= 0.0 && wt[3] >= 0.0 && fabs(sum - 1.0) <= 1e-9))
-            return input_error(&a, "weights", "sample %zd not a convex combination of the corners", s), NULL;
+        convex &= (wt[0] >= 0.0) & (wt[1] >= 0.0) & (wt[2] >= 0.0) & (wt[3] >= 0.0) & (fabs(sum - 1.0) <= 1e-9);
     }
+    if (!convex)
+        return input_error(&a, "weights", "not every sample a convex combination of the corners"), NULL;
     const Image im = image_of(&a, 0);
     const unsigned char *img = im.img, *E = u8(&a, 3);
     Py_ssize_t h = im.h, w = im.w, stride = im.stride;

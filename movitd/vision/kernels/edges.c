@@ -19,49 +19,6 @@
 #define MAX_HALF_PX 1e6
 #define MAX_PASSES 16
 
-void lens_apply(const Lens *lens, double *x, double *y)
-{
-    /* pts += the table's displacement, bilinear, clamped at the table's border (LensMap._lookup) */
-    /* a product by an exact reciprocal is the quotient to the bit, and a division's latency was a
-     * third of this function's, which every edge point of every pass goes through */
-    double u, v;
-    if (lens->inv_step != 0.0) {
-        u = (*x + lens->pad) * lens->inv_step;
-        v = (*y + lens->pad) * lens->inv_step;
-    } else {
-        u = (*x + lens->pad) / lens->step;
-        v = (*y + lens->pad) / lens->step;
-    }
-    if (u != u || v != v)
-        return;  /* NaN stays NaN */
-    u = u < -1.0 ? -1.0 : (u > (double)lens->cols ? (double)lens->cols : u);
-    v = v < -1.0 ? -1.0 : (v > (double)lens->rows ? (double)lens->rows : v);
-    Py_ssize_t u0 = (Py_ssize_t)u, v0 = (Py_ssize_t)v;
-    u0 -= u < (double)u0;
-    v0 -= v < (double)v0;
-    double au = u - (double)u0, av = v - (double)v0;
-    Py_ssize_t u1 = u0 + 1, v1 = v0 + 1;
-    if (u0 < 0) u0 = 0; else if (u0 >= lens->cols) u0 = lens->cols - 1;
-    if (u1 < 0) u1 = 0; else if (u1 >= lens->cols) u1 = lens->cols - 1;
-    if (v0 < 0) v0 = 0; else if (v0 >= lens->rows) v0 = lens->rows - 1;
-    if (v1 < 0) v1 = 0; else if (v1 >= lens->rows) v1 = lens->rows - 1;
-    const float *t = lens->table;
-    for (int c = 0; c < 2; c++) {
-        double a = t[(v0 * lens->cols + u0) * 2 + c], b = t[(v0 * lens->cols + u1) * 2 + c];
-        double d = t[(v1 * lens->cols + u0) * 2 + c], e = t[(v1 * lens->cols + u1) * 2 + c];
-        double top = a + au * (b - a), bottom = d + au * (e - d);
-        if (c == 0) *x += top + av * (bottom - top); else *y += top + av * (bottom - top);
-    }
-}
-
-void lens_points(const Lens *lens, double *pts, Py_ssize_t count)
-{
-    /* `count` points (x, y) moved in place by the lens table (none: left as they are) */
-    if (lens->table)
-        for (Py_ssize_t i = 0; i < count; i++)
-            lens_apply(lens, pts + 2 * i, pts + 2 * i + 1);
-}
-
 static double select_kth_hoare(double *v, Py_ssize_t n, Py_ssize_t k)
 {
     /* the k-th smallest of v (v is reordered): Hoare's quickselect. Kept for values with a NaN,

@@ -13,7 +13,7 @@ from movitd.vision.detect import MarkerDetector
 from movitd.vision.geometry import Pose
 
 CAL = nominal_ov5647((1296, 972))
-needs_kernel = pytest.mark.skipif(edges.compiled is None, reason="vision/_kernels.c is not built here (no C compiler?)")
+needs_kernel = pytest.mark.skipif(edges.compiled is None, reason="the compiled kernel (vision/kernels/) is not built here (no C compiler?)")
 
 
 @pytest.fixture
@@ -27,7 +27,7 @@ def test_the_kernel_is_built_in_ci():
     # the daemon runs either way, but ~2x slower per frame without it: CI (.ci/run sets
     # MOVITD_REQUIRE_KERNEL) must not lose it unnoticed
     if os.environ.get("MOVITD_REQUIRE_KERNEL") or os.environ.get("CI"):
-        assert edges.compiled is not None, "vision/_kernels.c was not built (a compiler or Python.h missing?)"
+        assert edges.compiled is not None, "the compiled kernel (vision/kernels/) was not built (a compiler or Python.h missing?)"
 
 
 @pytest.mark.parametrize("path", ["kernel", "numpy"])
@@ -35,7 +35,7 @@ def test_lens_tables_agree_with_opencv_within_a_thousandth_of_a_pixel(path, requ
     if path == "numpy":
         request.getfixturevalue("numpy_only")
     elif edges.compiled is None:
-        pytest.skip("vision/_kernels.c is not built here")
+        pytest.skip("the compiled kernel (vision/kernels/) is not built here")
     lens = edges.LensMap(CAL.camera_matrix, CAL.dist_coeffs, CAL.size)
     pts = np.random.default_rng(1).uniform([0, 0], CAL.size, (2000, 2))
     exact = undistort_points(pts.reshape(-1, 1, 2), CAL.camera_matrix, CAL.dist_coeffs,
@@ -175,7 +175,7 @@ def test_the_kernel_refuses_profiles_it_cannot_measure():
     quads = np.array([[[10.0, 10.0], [30.0, 10.0], [30.0, 30.0], [10.0, 30.0]]])
     for along, across in ((np.array([0.5]), np.array([0.0])), (np.zeros(0), np.linspace(-1, 1, 5))):
         with pytest.raises(ValueError):
-            edges.compiled.measure(gray, quads, along, across, 0.35, 12.0, 6, 4.0, 20.0, 0.8, None, 0.0, 2.0,
+            edges.compiled.measure(gray, quads, (along, across, 6), (0.35, 12.0), edges.LEVELS, (None, None, 0.0, 2.0),
                                    np.empty((1, 4, len(along), 2)), np.empty((1, 4, len(along)), np.bool_), True)
 
 

@@ -1,7 +1,7 @@
 """Sub-pixel edges of a marker's black square, and the lines and corners they give.
 
 Every corner movitd reports comes from here: profiles across each of a quad's four edges are
-sampled in one call (vision/_kernels.c, or one cv2.remap without it), the edge's place on each profile is read off the area between its dark and
+sampled in one call (the compiled kernel, vision/kernels/, or one cv2.remap without it), the edge's place on each profile is read off the area between its dark and
 bright plateaus (unbiased under any symmetric blur), lines are fitted to those edge points in
 undistorted pixels and intersected.
 
@@ -21,6 +21,15 @@ try:  # the same arithmetic compiled (setup.py builds it when a C compiler is th
     from . import _kernels as compiled
 except ImportError:  # pragma: no cover - exercised where the extension is not built
     compiled = None
+
+
+class _NoKernel(Exception):
+    """Stands for the kernel's InputError where it is not built (then nothing raises it)."""
+
+
+# what the kernel raises for an argument its arithmetic cannot take (a ValueError naming it): the
+# tracker drops that frame and counts it (pipeline.Tracker.process)
+KernelInputError = compiled.InputError if compiled is not None else _NoKernel
 
 MARKER_PLATEAU_MIN_Q_PX = 4.0  # grid cell size from which a marker's levels come from all its profiles (not each its own)
 MIN_CONTRAST = 20.0  # grey levels between a profile's plateaus for its edge to count
@@ -50,6 +59,8 @@ class LensMap:
         self.identity = not bool(np.any(self.dist != 0))
         self.step = step
         self.pad = 0.0
+        # the kernel's lens argument: (to_ideal, to_image, pad, step), tables None for no lens
+        self.tables: tuple = (None, None, self.pad, float(step))
         if self.identity:
             return
         w, h = image_size
@@ -63,6 +74,7 @@ class LensMap:
         shape = (len(ys), len(xs), 2)
         self.to_ideal = (self._undistort_exact(grid) - grid).reshape(shape).astype(np.float32)
         self.to_image = (self._distort_exact(grid) - grid).reshape(shape).astype(np.float32)
+        self.tables = (self.to_ideal, self.to_image, self.pad, float(step))
 
     def _undistort_exact(self, pts: np.ndarray) -> np.ndarray:
         out = undistort_points(pts.reshape(-1, 1, 2), self.k, self.dist,
@@ -92,8 +104,34 @@ class LensMap:
         return pts.copy() if self.identity else self._lookup(self.to_image, pts)
 
 
+LEVELS = (MARKER_PLATEAU_MIN_Q_PX, MIN_CONTRAST, MAX_OFFSET)  # the kernel's (plateau_min_q, min_contrast, max_offset)
+
 PLANE_REJECT = 3.0  # plane_levels: robust sigmas (1.4826 x the median absolute residual)
 PLANE_MIN_LIMIT = 0.5  # grey levels
+
+
+def bilinear(gray: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The frame at (x, y) by bilinear interpolation in float64, the pixel indices clamped to the frame
+    (cv2.BORDER_REPLICATE): the kernel's sample(), NaN where x or y is NaN."""
+    h, w = gray.shape
+    x, y = np.clip(x, -1.0, w), np.clip(y, -1.0, h)
+    x0, y0 = np.floor(x), np.floor(y)
+    ax, ay = x - x0, y - y0
+    with np.errstate(invalid="ignore"):  # a NaN place: any index, and NaN weights make the value NaN
+        xi, yi = np.nan_to_num(x0).astype(np.intp), np.nan_to_num(y0).astype(np.intp)
+    # the four taps as offsets into the rows (a camera's Y plane may pad them): one gather each
+    rows = np.lib.stride_tricks.as_strided(gray, ((h - 1) * gray.strides[0] + w,), (1,)) if gray.strides[1] == 1 \
+        else np.ascontiguousarray(gray).reshape(-1)
+    stride = gray.strides[0] if gray.strides[1] == 1 else w
+    xa, ya = np.clip(xi, 0, w - 1), np.clip(yi, 0, h - 1)
+    i00 = ya * stride + xa
+    i01 = i00 + (xi + 1 < w) * (xi >= 0)
+    i10 = i00 + stride * ((yi + 1 < h) * (yi >= 0))
+    i11 = i10 + (i01 - i00)
+    g00, g01 = rows.take(i00).astype(np.float64), rows.take(i01).astype(np.float64)
+    g10, g11 = rows.take(i10).astype(np.float64), rows.take(i11).astype(np.float64)
+    top = g00 + ax * (g01 - g00)
+    return top + ay * (g10 + ax * (g11 - g10) - top)
 
 
 def plane_levels(levels: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -131,6 +169,7 @@ class EdgeProfiles:
         self.along = np.asarray(along, np.float64)
         self.across = np.asarray(across, np.float64)
         self.cells = cells
+        self.pattern = (self.along, self.across, cells)  # the kernel's profiles argument
         p = len(self.across)
         k = max(2, p // 6)
         # one matmul gives both plateaus of every profile: the mean of its first and last k samples
@@ -140,8 +179,8 @@ class EdgeProfiles:
         # trapezoid weights, in half-width units
         ds = float(self.across[1] - self.across[0])
         self._trapezoid = np.full(p, ds, np.float32)
-        self._trapezoid[[0, -1]] = 0.5 * ds
         self._across32 = self.across.astype(np.float32)
+        self._trapezoid[[0, -1]] = 0.5 * ds
 
     def measure(self, gray: np.ndarray, image_pts: np.ndarray, halfwidth_q: float, max_half_px: float,
                 lens: LensMap, plane: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -167,10 +206,19 @@ class EdgeProfiles:
         half = np.clip(halfwidth_q * q, 1.5, max_half_px)  # (n, 4) px
         fx = ax[..., None] + ex[..., None] * self.along  # (n, 4, m): the profiles' feet on the edge
         fy = ay[..., None] + ey[..., None] * self.along
-        mx = (fx.astype(np.float32)[..., None] + (nx * half).astype(np.float32)[:, :, None, None] * self._across32)
-        my = (fy.astype(np.float32)[..., None] + (ny * half).astype(np.float32)[:, :, None, None] * self._across32)
-        prof = cv2.remap(gray, mx.reshape(n * 4 * m, -1), my.reshape(n * 4 * m, -1), cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+        if plane:
+            # the pass that measures the corners samples exactly, as the kernel does: cv2.remap's 1/32 px
+            # weights and float32 places left a profile's ends a grey level or two off, and where the
+            # levels' plane then kept other ends than the kernel's, edges came out up to 0.12 px apart
+            # (tests/test_kernel_agreement.py; bilinear costs ~4x remap's call, so only here)
+            mx = fx[..., None] + (nx * half)[:, :, None, None] * self.across
+            my = fy[..., None] + (ny * half)[:, :, None, None] * self.across
+            prof = bilinear(gray, mx.reshape(n * 4 * m, -1), my.reshape(n * 4 * m, -1))
+        else:
+            mx = fx.astype(np.float32)[..., None] + (nx * half).astype(np.float32)[:, :, None, None] * self._across32
+            my = fy.astype(np.float32)[..., None] + (ny * half).astype(np.float32)[:, :, None, None] * self._across32
+            prof = cv2.remap(gray, mx.reshape(n * 4 * m, -1), my.reshape(n * 4 * m, -1), cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
         ends = (prof @ self._ends).T  # (2, n*4*m): dark, bright
         broken = ~np.isfinite(nx * half) | ~np.isfinite(ny * half)  # (n, 4): an edge of no length has no profiles
         if broken.any():  # (remap reads something at a NaN place; the kernel reads NaN there)
@@ -215,10 +263,8 @@ class EdgeProfiles:
         good = np.empty((n, 4, m), np.bool_)
         gray = rows_contiguous(gray)
         # the lens table is applied to each edge point inside the same call
-        compiled.measure(gray, np.ascontiguousarray(image_pts, np.float64), self.along, self.across,
-                         float(halfwidth_q), float(max_half_px), self.cells, MARKER_PLATEAU_MIN_Q_PX, MIN_CONTRAST,
-                         MAX_OFFSET, None if lens.identity else lens.to_ideal, lens.pad, float(lens.step), pts, good,
-                         bool(plane))
+        compiled.measure(gray, np.ascontiguousarray(image_pts, np.float64), self.pattern,
+                         (float(halfwidth_q), float(max_half_px)), LEVELS, lens.tables, pts, good, bool(plane))
         return pts, good
 
     def corners_pass(self, gray: np.ndarray, image_pts: np.ndarray, fallback: np.ndarray, halfwidth_q: float,
@@ -236,12 +282,9 @@ class EdgeProfiles:
         c, d, w, r = np.empty((n, 4, 2)), np.empty((n, 4, 2)), np.empty((n, 4, m)), np.empty((n, 4, m))
         ideal, image = np.empty((n, 4, 2)), np.empty((n, 4, 2))
         gray = rows_contiguous(gray)
-        identity = lens.identity
         compiled.refine_pass(gray, np.ascontiguousarray(image_pts, np.float64), np.ascontiguousarray(fallback, np.float64),
-                             self.along, self.across, float(halfwidth_q), float(max_half_px), self.cells,
-                             MARKER_PLATEAU_MIN_Q_PX, MIN_CONTRAST, MAX_OFFSET, None if identity else lens.to_ideal,
-                             None if identity else lens.to_image, lens.pad, float(lens.step), pts, good, c, d, w, r,
-                             ideal, image, bool(plane))
+                             self.pattern, (float(halfwidth_q), float(max_half_px)), LEVELS, lens.tables,
+                             (pts, good, c, d, w, r, ideal, image), bool(plane))
         return EdgeFit.of(pts, c, d, w, r), ideal, image
 
 
@@ -257,12 +300,9 @@ def track_passes(gray: np.ndarray, quads: np.ndarray, coarse: "EdgeProfiles", co
     array reductions on the bench scene)."""
     n = len(quads)
     image, ideal, stats = np.empty((n, 4, 2)), np.empty((n, 4, 2)), np.empty((n, 6))
-    identity = lens.identity
-    compiled.track_passes(rows_contiguous(gray), np.ascontiguousarray(quads, np.float64), coarse.along, coarse.across,
-                          float(coarse_hq), float(coarse_max_px), fine.along, fine.across, float(fine_hq),
-                          float(fine_max_px), int(passes), coarse.cells, MARKER_PLATEAU_MIN_Q_PX, MIN_CONTRAST,
-                          MAX_OFFSET, None if identity else lens.to_ideal, None if identity else lens.to_image,
-                          lens.pad, float(lens.step), float(corner_gain), SIGMA_FLOOR_PX, image, ideal, stats)
+    compiled.track_passes(rows_contiguous(gray), np.ascontiguousarray(quads, np.float64), coarse.pattern,
+                          (float(coarse_hq), float(coarse_max_px)), fine.pattern, (float(fine_hq), float(fine_max_px)),
+                          int(passes), LEVELS, lens.tables, (float(corner_gain), SIGMA_FLOOR_PX), (image, ideal, stats))
     return image, ideal, stats
 
 

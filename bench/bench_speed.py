@@ -8,7 +8,7 @@ run, and are scored against the renderer's truth as bench/bench_tracking.py scor
 Also: movitd's frames by what they searched beyond the re-find (nothing, an acquisition tile, the
 border while a limb is out of view, a window, the whole frame) and their cost: what its p95 is made of.
 
-Methods: movitd as installed, "numpy" (movitd with its compiled kernel, vision/_kernels.c, switched
+Methods: movitd as installed, "numpy" (movitd with its compiled kernel, vision/kernels/, switched
 off: what a machine without a C compiler runs) and the prototype's method.
 
 It prints, per resolution: ms/frame p50/p95 of the methods and the prototype/movitd ratio; accuracy (mean, p95,
@@ -68,7 +68,7 @@ markers:
   dictionary: DICT_4X4_50
   reference: {{id: 0, size_mm: 60}}
 {singles}"""
-METHODS = ("movitd", "numpy", "prototype")  # numpy: movitd with its compiled kernel (vision/_kernels.c) switched off
+METHODS = ("movitd", "numpy", "prototype")  # numpy: movitd with its compiled kernel (vision/kernels/) switched off
 KERNEL_MODULES = ("movitd.vision.edges", "movitd.vision.detect", "movitd.vision.pose", "movitd.vision.search",
                   "movitd.vision.uncertainty")
 PI3_FACTORS = (10.0, 20.0)  # issue #7: a Pi 3 core is ~10-20x slower than a current x86 core for this work
@@ -307,7 +307,7 @@ def main() -> None:
     one_core()
     distances = [float(d) for d in a.distances.split(",")]
     from movitd.vision import edges
-    print(f"compiled kernel (vision/_kernels.c): {'built' if edges.compiled is not None else 'NOT BUILT'}; "
+    print(f"compiled kernel (vision/kernels/): {'built' if edges.compiled is not None else 'NOT BUILT'}; "
           f"'numpy' is movitd with it switched off")
     print(f"one core (cv2 threads {cv2.getNumThreads()}, affinity {sorted(os.sched_getaffinity(0))}), "
           f"cluttered scene, gain {a.gain}, exposure {a.exposure_us} us, {a.seeds} seeds x {a.frames} frames"

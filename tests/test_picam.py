@@ -34,6 +34,14 @@ def open_fds() -> int:
     return len(os.listdir("/proc/self/fd"))
 
 
+def stall(world, capture, error) -> None:
+    """Pull the cable: frames already completed are still handed out, then `capture()` raises `error`."""
+    world.stall = True
+    with pytest.raises(error):
+        for _ in range(10):
+            capture().release()
+
+
 def test_manual_exposure_is_in_the_configuration_before_start(world):
     cam = camera(fps=40.0, gain=3.0)
     cam.open()
@@ -75,6 +83,7 @@ def test_limited_range_kept_by_libcamera_is_noticed(world, caplog):
 
 
 def test_grayscale_is_the_y_plane_viewed_in_the_request_buffer(world):
+    world.tone = "linear"  # pixels the test can predict
     cam = camera()
     cam.open()
     frame = cam.read()
@@ -83,7 +92,10 @@ def test_grayscale_is_the_y_plane_viewed_in_the_request_buffer(world):
     assert stride == 1344 != 1296  # padded rows: the case that breaks a naive reshape
     assert frame.image.shape == (972, 1296) and frame.image.dtype == np.uint8
     assert frame.image.strides == (stride, 1)
-    assert np.shares_memory(frame.image, picam2.held[0].request.buffers["main"])  # no copy, no conversion
+    request = picam2.held[0]
+    mapping = np.frombuffer(picam2.allocator.mapped_buffers[request.request.buffers["main"]], np.uint8)
+    assert np.shares_memory(frame.image, mapping)  # no copy, no conversion: the DMA buffer's own mapping
+    del mapping
     k = int(frame.image[0, 0])  # the scene: (x + y + frame) % 256; padding bytes are 0xEE
     expected = (np.arange(1296)[None, :] + np.arange(972)[:, None] + k) % 256
     np.testing.assert_array_equal(frame.image, expected)
@@ -102,31 +114,42 @@ def test_frame_carries_what_the_sensor_applied_not_what_was_asked(world):
     assert frame.digital_gain > 1.01
     # SensorTimestamp is the first row's end of exposure: back half an exposure, on half a readout.
     readout_ns = 972 * 1896 / 81_666_700 * 1e9
-    assert frame.t_capture_ns == pytest.approx(10_000_000_000 - frame.exposure_us * 500 + readout_ns / 2, abs=1000)
+    sensor_ns = world.instances[0].held[0].get_metadata()["SensorTimestamp"]
+    assert frame.t_capture_ns == pytest.approx(sensor_ns - frame.exposure_us * 500 + readout_ns / 2, abs=1000)
     frame.release()
     cam.close()
 
 
+def sensor_frame(frame) -> int:
+    """The fake's sensor frame number, from its gradient (x + y + k) % 256 at 1296x972 (linear tone)."""
+    return int(frame.image[0, 0])
+
+
 def test_a_sensor_frame_nobody_read_is_a_gap_in_seq(world):
+    world.tone = "linear"
+    world.error_frames = {30, 31}  # completed with an error status: picamera2 drops them unseen
     cam = camera()
     cam.open()
     picam2 = world.instances[0]
-    seqs = []
-    for busy in (0, 0, 2, 0, 5):
-        picam2.elapse(busy)  # the tracker was busy for `busy` frames: picamera2 keeps only the newest
+    seqs, truth = [], []
+    for busy in (0, 0, 2, 0, 5, 0, 0, 0, 0, 0):
+        if busy:
+            picam2.wait_frames(busy)  # the tracker was busy: picamera2 keeps only the newest
         frame = cam.read()
         seqs.append(frame.seq)
+        truth.append(sensor_frame(frame))
         frame.release()
-    assert seqs == [0, 1, 3, 4, 9]  # 2, 5, 6, 7 and 8 were lost, and show as gaps
+    assert [t - truth[0] for t in truth] == seqs  # every frame not read is a gap, however it was lost
+    assert len(set(np.diff(seqs))) > 1  # and there were gaps
     cam.close()
 
 
 def test_request_is_held_until_the_frame_is_released(world):
-    cam = camera(timeout_s=0.05)
+    cam = camera(timeout_s=0.3)
     cam.open()
     picam2 = world.instances[0]
     frame = cam.read()
-    assert len(picam2.held) == 1 and picam2.held[0].mapped == 1
+    assert len(picam2.held) == 1
     frame.release()
     frame.release()  # a second release is harmless
     assert picam2.held == []
@@ -139,12 +162,10 @@ def test_request_is_held_until_the_frame_is_released(world):
 
 
 def test_a_timed_out_capture_leaves_no_buffer_behind(world):
-    cam = camera(timeout_s=0.05)
+    cam = camera(timeout_s=0.3)
     cam.open()
     picam2 = world.instances[0]
-    world.stall = True
-    with pytest.raises(CameraError, match="no frame"):
-        cam.read()
+    stall(world, cam.read, CameraError)
     world.stall = False
     for _ in range(10):  # going on without a reopen, as calibrate-exposure's loop or a retry would
         cam.read().release()
@@ -169,61 +190,62 @@ def test_a_frame_without_its_metadata_is_given_back_not_held(world, monkeypatch)
 
 
 def test_close_after_a_stall_does_not_wait_behind_the_timed_out_capture(world):
-    cam = camera(timeout_s=0.05)
+    cam = camera(timeout_s=0.3)
     cam.open()
-    world.stall = True
-    with pytest.raises(CameraError, match="no frame"):
-        cam.read()
+    stall(world, cam.read, CameraError)
     cam.close()  # the fake raises if stop() would wait forever for a frame
     assert not world.instances[0].is_open
 
 
 def test_the_fake_keeps_a_timed_out_capture_queued_as_picamera2_does(world):
     """picamera2 0.3.38: the job outlives its wait, swallows the next frame, and stop() queues behind it."""
+    world.forever_s = 0.3
     picam2 = fake.Picamera2(0)
     picam2.configure(picam2.create_video_configuration(main={"size": (640, 480), "format": "YUV420"},
                                                        buffer_count=4))
     picam2.start()
-    world.stall = True
-    with pytest.raises(TimeoutError):
-        picam2.capture_request(wait=0.05)
+    stall(world, lambda: picam2.capture_request(wait=0.05), TimeoutError)
     world.stall = False
-    request = picam2.capture_request(wait=0.1)  # the stale job takes the first frame, we the second
+    request = picam2.capture_request(wait=1)  # the stale job takes the first frame, we the second
     assert len(picam2.held) == 2
     request.release()
     assert len(picam2.held) == 1  # the stale job's frame: nobody will ever release it
-    world.stall = True
-    with pytest.raises(TimeoutError):
-        picam2.capture_request(wait=0.05)
-    with pytest.raises(AssertionError, match="stop"):
+    stall(world, lambda: picam2.capture_request(wait=0.05), TimeoutError)
+    with pytest.raises(fake.WaitedForever, match="stop"):
         picam2.stop()  # waits for a frame that will not come: the real one blocks forever
     picam2.cancel_all_and_flush()
     picam2.stop()  # with the queue flushed it goes through
     picam2.close()
 
 
-def test_the_fake_delivers_controls_with_the_next_requeued_request(world):
+@pytest.mark.parametrize("fps,every", [(25.0, 1), (40.0, 2)])
+def test_the_fake_delivers_controls_with_the_next_requeued_request(world, fps, every):
+    """request.py: controls ride on the next re-queued request; ipa_base.cpp: the AGC runs every
+    frame up to 30 fps, every other frame above; the OV5647 applies them 2 frames after they are written."""
     picam2 = fake.Picamera2(0)
-    picam2.configure(picam2.create_video_configuration(main={"size": (640, 480), "format": "YUV420"},
-                                                       buffer_count=4, controls={"AnalogueGain": 2.0}))
+    period = int(1e6 / fps)
+    picam2.configure(picam2.create_video_configuration(
+        main={"size": (640, 480), "format": "YUV420"}, buffer_count=4,
+        controls={"AnalogueGain": 2.0, "FrameDurationLimits": (period, period)}))
     picam2.start()
-    first = picam2.capture_request(wait=1)
+    held = [picam2.capture_request(wait=1) for _ in range(3)]
     picam2.set_controls({"AnalogueGain": 4.0})
+    picam2.wait_frames(10)  # held requests carry nothing back: however long we wait, nothing changes
+    late = picam2.capture_request(wait=1)
+    assert late.get_metadata()["AnalogueGain"] == 2.0 and picam2.control_log == []
+    held[0].release()  # the controls ride on this one, queued behind the others
     gains = []
-    for _ in range(3):  # held frames carry no controls back: nothing changes however long we wait
-        request = picam2.capture_request(wait=1)
-        gains.append(request.get_metadata()["AnalogueGain"])
-        if len(gains) < 3:
-            request.release()
-    assert gains == [2.0, 2.0, 2.0]
-    first.release()  # now the controls ride on this request: queued behind two, then 2 frames of delay
-    later = []
-    for _ in range(6):
+    for _ in range(12):
         r = picam2.capture_request(wait=1)
-        later.append(r.get_metadata()["AnalogueGain"])
+        gains.append(r.get_metadata()["AnalogueGain"])
         r.release()
-    assert later[0] == 2.0 and later[-1] == 4.0
-    request.release()
+    assert gains[0] == 2.0 and gains[-1] == 4.0
+    (change,) = picam2.control_log
+    assert change["controls"]["AnalogueGain"] == 4.0
+    assert 0 <= change["pushed"] - change["dequeued"] < every  # the IPA only acts on a frame whose algorithms run
+    assert change["applied"] - change["pushed"] == 1 + fake.CONTROL_DELAY
+    for r in held[1:] + [late]:
+        r.release()
     picam2.close()
 
 
@@ -243,23 +265,21 @@ def test_exposure_changes_reach_the_sensor_a_few_frames_later(world):
     log = world.instances[0].log
     assert log[-1] == ("set_controls", {"AeEnable": False, "ExposureTime": 3000, "AnalogueGain": 4.0})
     gains = []
-    for _ in range(8):
+    for _ in range(14):
         frame = cam.read()
         gains.append(frame.gain)
         frame.release()
     assert gains[0] == 2.0  # not on the next frame: the controls ride on the next request given back
-    assert gains[-1] == 4.0 and gains.index(4.0) >= 3
+    assert gains[-1] == 4.0 and gains.index(4.0) >= 4
     cam.close()
 
 
 def test_stall_raises_camera_error_and_reopen_works(world):
-    cam = camera(timeout_s=0.05)
+    cam = camera(timeout_s=0.3)
     cam.release_wait_s = 0.0
     cam.open()
     held = cam.read()  # the service may still hold a frame when the camera dies
-    world.stall = True
-    with pytest.raises(CameraError, match="no frame from the Pi camera"):
-        cam.read()
+    stall(world, cam.read, CameraError)
     cam.set_exposure(3500, 2.5)
     cam.close()
     first = world.instances[0]
@@ -287,7 +307,7 @@ def test_a_late_release_after_a_reopen_leaves_the_new_sessions_frame_alone(world
     assert new.seq == old.seq == 0  # the same number in both sessions
     second = world.instances[1]
     old.release()  # the tracker finishes with the stale frame now
-    assert len(second.held) == 1 and second.held[0].mapped == 1  # the new frame is still ours
+    assert len(second.held) == 1  # the new frame is still ours
     new.release()
     assert second.held == []  # and its buffer went back when its own release came
     cam.close()

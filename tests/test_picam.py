@@ -8,6 +8,7 @@ import sys
 import threading
 import time
 
+import cv2
 import numpy as np
 import pytest
 
@@ -17,6 +18,7 @@ from movitd.camera.modes import ModeError, select_mode
 from movitd.camera.picam import LIMITED_RANGE, PiCamera
 from movitd.capture import Capture, FrameQueue
 from movitd.config import CameraConfig
+from movitd.vision.appearance import Appearances
 
 LINE_US = 23.216  # 1296x972 row time
 
@@ -420,3 +422,144 @@ def test_close_waits_for_the_frame_the_tracker_is_still_reading(world, caplog):
     assert done == [1]
     assert "still held" not in caplog.text
     assert world.instances[0].held == []
+
+
+def small_face_scene(size=(1296, 972)):
+    """A textured floor with one 4x4 ArUco face 18 px across: remembered undecimated (d = 1)."""
+    w, h = size
+    rng = np.random.default_rng(5)
+    scene = cv2.GaussianBlur(rng.integers(40, 200, (h, w), dtype=np.uint8), (0, 0), 3)
+    face = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), 7, 18)
+    x, y = w // 2, h // 2
+    scene[y - 3:y + 21, x - 3:x + 21] = 230
+    scene[y:y + 18, x:x + 18] = face
+    return scene, np.array([[x, y], [x + 18, y], [x + 18, y + 18], [x, y + 18]], np.float64) - 0.5
+
+
+def test_a_face_remembered_from_a_frame_keeps_its_look_after_the_frame_is_released(world):
+    """The appearance template must not be a view of the camera buffer, which the ISP refills."""
+    world.scene, corners = small_face_scene()
+    cam = camera()
+    cam.open()
+    appearances = Appearances(cells=6)
+    frame = cam.read()
+    appearances.remember(frame.image, 1, [(7, corners)])
+    frame.release()  # the buffer goes back to the ISP (the fake scribbles 0xEE over it at once)
+    for _ in range(3):
+        later = cam.read()  # the same scene: the face has not moved
+        moved = appearances.moved(later.image, 1, 7, corners)
+        later.release()
+        assert moved is not None and np.abs(moved - corners).max() == 0
+    cam.close()
+
+
+def test_a_released_frame_no_longer_holds_the_camera_buffer(world):
+    gc.collect()
+    before = fake.open_mappings()
+    cam = camera()
+    cam.open()
+    frame = cam.read()
+    frame.release()
+    assert frame.image is None  # a Frame left in a loop's local can no longer pin (or read) the buffer
+    cam.close()
+    gc.collect()
+    assert fake.open_mappings() == before
+
+
+def test_a_hundred_reopens_leave_no_buffer_mapped_and_no_fd_open(world):
+    """Every close gives the DMA buffers back whole: no view of one outlives its release."""
+    world.scene, corners = small_face_scene((640, 480))
+    cam = camera(mode=(640, 480), fps=30.0)
+    appearances = Appearances(cells=6)  # the tracker's: it lives across camera reopens
+    gc.collect()
+    fds, mapped = open_fds(), fake.open_mappings()
+    counts = []
+    for i in range(100):
+        cam.open()
+        frame = cam.read()  # as the capture thread and the tracking loop do, `frame` outlives the close
+        appearances.remember(frame.image, i, [(7, corners)])
+        frame.release()
+        cam.close()
+        world.instances.clear()  # the test keeps no Picamera2 alive itself
+        if i % 10 == 9:
+            gc.collect()
+            counts.append((open_fds() - fds, fake.open_mappings() - mapped))
+    assert counts == [(0, 0)] * 10  # open fds and mapped buffers flat
+    assert getattr(world, "del_errors", []) == []
+
+
+def test_an_init_that_fails_after_acquiring_the_camera_leaks_no_fd(world):
+    """picamera2: close() raises KeyError in _cm.cleanup before it closes the notify pipe."""
+    cam = camera()
+    gc.collect()
+    before = open_fds()
+    for _ in range(50):
+        world.fail_after_acquire = 1
+        with pytest.raises(CameraError, match="cannot open Pi camera"):
+            cam.open()
+    gc.collect()
+    assert open_fds() == before
+    cam.open()  # and the camera was given back: the next open acquires it
+    cam.close()
+
+
+def test_no_raw_stream_is_allocated(world):
+    cam = camera()
+    cam.open()
+    picam2 = world.instances[0]
+    assert picam2.camera_configuration()["raw"] is None  # picamera2's default raw={} costs 4 buffers of CMA
+    assert list(picam2.allocator.frame_buffers) == ["main"]
+    assert picam2.camera_configuration()["sensor"]["output_size"] == (1296, 972)  # the mode is still chosen
+    cam.close()
+
+
+def test_the_numpy_fix_keeps_the_opencv_pin(monkeypatch, tmp_path):
+    """The advice must not pull OpenCV 4.11, which pyproject's [pi] extra excludes."""
+    import tomllib
+    from pathlib import Path
+    extras = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    pin = next(r for r in extras["pi"] if r.startswith("opencv-python-headless"))
+    fake.install_numpy_mismatch(monkeypatch, tmp_path)
+    with pytest.raises(CameraError) as e:
+        camera().open()
+    assert f"'{pin}'" in str(e.value) and "'numpy<2'" in str(e.value)
+
+
+def patch_on_floor(floor: int, size=(640, 480)) -> tuple[np.ndarray, np.ndarray]:
+    """A dark grey square (a black square's print, 30 of 255) on a plain floor."""
+    w, h = size
+    scene = np.full((h, w), floor, np.uint8)
+    scene[h // 2 - 20:h // 2 + 20, w // 2 - 20:w // 2 + 20] = 30
+    return scene, scene == 30
+
+
+def test_adaptive_contrast_is_tuned_off_so_a_level_does_not_depend_on_the_rest_of_the_view(world):
+    """ov5647.json enables rpi.contrast's histogram stretch; movitd's tuning turns it off."""
+    levels = []
+    for floor in (20, 240):  # the same square on a dark, then a bright floor
+        world.scene, patch = patch_on_floor(floor)
+        cam = camera(mode=(640, 480), fps=30.0)
+        cam.open()
+        picam2 = world.instances[-1]
+        assert fake.Picamera2.find_tuning_algo(picam2.tuning, "rpi.contrast")["ce_enable"] == 0
+        frame = cam.read()
+        levels.append(float(frame.image[patch].mean()))
+        frame.release()
+        cam.close()
+    assert levels[0] == levels[1]
+
+
+def test_the_fake_stretches_the_tone_curve_by_the_histogram_with_the_stock_tuning(world):
+    """contrast.cpp: with ce_enable 1 the same square comes out at another level on another floor."""
+    levels = []
+    for floor in (20, 240):
+        world.scene, patch = patch_on_floor(floor)
+        picam2 = fake.Picamera2(0)  # no tuning: the stock ov5647.json
+        picam2.configure(picam2.create_video_configuration(main={"size": (640, 480), "format": "YUV420"},
+                                                           buffer_count=4))
+        picam2.start()
+        request = picam2.capture_request(wait=1)
+        levels.append(float(request.make_array("main")[:480, :640][patch].mean()))
+        request.release()
+        picam2.close()
+    assert levels[0] - levels[1] >= 3  # the dark floor's stretch lifts it

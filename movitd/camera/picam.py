@@ -6,11 +6,25 @@ of the YUV420 main stream, viewed in place in the camera's buffer (rows are padd
 stride): no conversion, no copy. The request stays checked out until `Frame.release()`, and what
 the sensor applied (exposure, analogue and digital gain, timestamp) is read from its metadata.
 
+The buffer is a DMA buffer picamera2 mmaps once per configure (allocators/dmaallocator.py). Once
+released it goes back to the ISP, which overwrites it, so `release()` also takes the image out of
+its Frame: whatever must outlive the frame is copied before. A numpy view that outlives the camera
+would also make picamera2's `mmap.close()` raise BufferError in `DmaAllocator.__del__` at close,
+skipping the close of every buffer's fd (CMA memory lost at each reopen).
+
+The tone curve is kept fixed: the stock ov5647.json stretches it by each frame's histogram
+(rpi.contrast ce_enable 1), so a marker's level would move with the rest of the view; movitd
+hands picamera2 that tuning with ce_enable 0 (its gamma curve unchanged).
+
 What picamera2 0.3.38 does by itself and movitd has to undo or work around:
 - `create_video_configuration` picks Rec709 (limited range, Y in 16..235) for 1280x720 and up,
   SMPTE170M (also limited) below; we ask for full-range sYCC and check what libcamera kept.
 - `Picamera2.__init__` opens a pipe before it looks for the camera and leaks it when none is
-  there; we ask `global_camera_info()` first and close the pipe of a construction that failed.
+  there, or when it fails after acquiring the camera (close() then raises KeyError in
+  `_cm.cleanup`, the camera never having been added); we ask `global_camera_info()` first and
+  close the pipe of a construction that failed.
+- `create_video_configuration`'s default `raw={}` allocates a raw stream's buffers movitd never
+  reads (4 x 1.6 MB of CMA at 1296x972); we pass `raw=None` (the sensor mode comes from `sensor`).
 - `capture_request(wait=...)` that times out leaves its job queued to swallow the next frame,
   with nobody to release it; we cancel it (`cancel_all_and_flush`) and give back whatever it got.
 - libcamera's request sequence counts requests, not sensor frames (a frame that found no request
@@ -41,6 +55,7 @@ from .modes import select_mode
 log = logging.getLogger(__name__)
 
 BUFFERS = 4  # one being processed, one completed waiting, two being filled
+PI_OPENCV = "opencv-python-headless>=4.8,!=4.11.*,<4.12"  # pyproject's [pi] pin: numpy 1.x, and not 4.11
 FLUSH_WAIT_S = 0.5  # after cancelling a timed-out capture: how long its late result may take to land
 FULL_RANGE, LIMITED_RANGE = (0, 255), (16, 235)
 
@@ -57,10 +72,11 @@ def to_monotonic_ns(sensor_ns: int) -> int:
 class _Held:
     """One checked-out request: released once, by whoever comes first (the tracker or close())."""
 
-    __slots__ = ("owner", "request", "mapped", "done")
+    __slots__ = ("owner", "request", "mapped", "done", "frame")
 
     def __init__(self, owner: PiCamera, request: Any, mapped: Any) -> None:
         self.owner, self.request, self.mapped, self.done = owner, request, mapped, False
+        self.frame: Frame | None = None
 
     def release(self) -> None:
         with self.owner._lock:
@@ -68,10 +84,14 @@ class _Held:
                 return  # released already (by close(), or twice): never touch another frame
             self.done = True
             self.owner._held.discard(self)
-        try:
-            self.mapped.__exit__(None, None, None)
+        if self.frame is not None:
+            self.frame.image = None  # a Frame left in a local must not pin (or read) a buffer given back
+            self.frame = None
+        request, mapped, self.request, self.mapped = self.request, self.mapped, None, None
+        try:  # (and drop them: the Frame's release() keeps this object, which must not keep the allocator)
+            mapped.__exit__(None, None, None)
         finally:
-            self.request.release()
+            request.release()
 
 
 class PiCamera:
@@ -106,7 +126,7 @@ class PiCamera:
         if self.camera_num >= len(cameras):
             raise CameraError(f"no Pi camera {self.camera_num} found ({len(cameras)} connected): check the "
                               f"ribbon cable and `rpicam-hello --list-cameras`")
-        cam = _construct(Picamera2, self.camera_num)
+        cam = _construct(Picamera2, self.camera_num, _fixed_tone_tuning(Picamera2))
         try:
             model = cam.camera_properties.get("Model")
             if model != "ov5647":
@@ -117,6 +137,7 @@ class PiCamera:
                 colour_space=libcamera.ColorSpace.Sycc(),  # full-range Y; the video default is limited
                 controls=self._controls(self.exposure_us, self.gain) | {"FrameDurationLimits": self._frame_us()},
                 buffer_count=BUFFERS,
+                raw=None,
                 sensor={"output_size": (w, h), "bit_depth": 10},
             )
             cam.configure(config)
@@ -189,14 +210,22 @@ class PiCamera:
             request.release()
             raise CameraError(f"Pi camera frame unreadable: {e!r}") from e
         held = _Held(self, request, mapped)
+        t_mid = to_monotonic_ns(sensor_ns) - exposure_us * 500 + int(self.mode.readout_us * 500)
+        frame = held.frame = Frame(y_plane, self._sensor_seq(sensor_ns, md.get("FrameDuration")), t_mid,
+                                   exposure_us, gain, None, held.release,
+                                   digital_gain=float(md.get("DigitalGain", 1.0)))
         with self._lock:
             self._held.add(held)
-        t_mid = to_monotonic_ns(sensor_ns) - exposure_us * 500 + int(self.mode.readout_us * 500)
-        return Frame(y_plane, self._sensor_seq(sensor_ns, md.get("FrameDuration")), t_mid, exposure_us,
-                     gain, None, held.release, digital_gain=float(md.get("DigitalGain", 1.0)))
+        return frame
 
     def set_exposure(self, exposure_us: int, gain: float) -> None:
-        """Sent with the next request given back, applied ~2 frames after that; kept for reopens."""
+        """Kept for reopens; reaches the sensor several frames later (frames carry what was applied).
+
+        The controls ride on the next request given back, which queues behind the others (4
+        buffers); the IPA takes them when that request meets a frame, acts on them at its next
+        algorithm run (every other frame above 30 fps) and the OV5647 applies them 2 frames after
+        they are written: 7-9 frames at 40 fps by our reading of picamera2 and libcamera.
+        """
         self.exposure_us, self.gain = int(exposure_us), float(gain)
         if self._cam is not None:
             try:
@@ -259,27 +288,38 @@ def _import_picamera2() -> tuple[Any, Any, Any]:
             f"its picamera2 and simplejpeg against Bookworm's numpy 1.24, and numpy 2 is binary "
             f"incompatible (picamera2 issues #1088, #1211). A pip in the venv pulled numpy 2 (opencv-python-"
             f"headless >= 4.12 needs it). Fix: /opt/movitd/venv/bin/pip install 'numpy<2' "
-            f"'opencv-python-headless<4.12' (what movitd's [pi] extra pins; see hw/README.md)") from None
+            f"'{PI_OPENCV}' (what movitd's [pi] extra pins; see hw/README.md)") from None
     return Picamera2, MappedArray, libcamera
 
 
-def _construct(Picamera2: Any, camera_num: int) -> Any:
-    """`Picamera2(camera_num)`, without the notify pipe a failed __init__ leaves open.
+def _fixed_tone_tuning(Picamera2: Any) -> dict | None:
+    """The stock OV5647 tuning with rpi.contrast's adaptive stretch off, or None (stock) if unreadable."""
+    try:
+        tuning = Picamera2.load_tuning_file("ov5647.json")
+        Picamera2.find_tuning_algo(tuning, "rpi.contrast")["ce_enable"] = 0
+    except Exception as e:  # an unknown layout: run with the stock tuning rather than not at all
+        log.warning("cannot turn off the OV5647 tuning's adaptive contrast (%s): levels follow the view", e)
+        return None
+    return tuning
 
-    picamera2 opens the pipe first; if the camera is then missing or busy, `is_open` stays False
-    and close() returns early, so nothing ever closes it: one fd per retry. Only in that case
-    (close() will never run its own cleanup) do we close the two ends here.
+
+def _construct(Picamera2: Any, camera_num: int, tuning: dict | None = None) -> Any:
+    """`Picamera2(camera_num, tuning=...)`, without the notify pipe a failed __init__ leaves open.
+
+    picamera2 opens the pipe first. If the camera is then missing or busy, `is_open` stays False
+    and close() returns early; if it fails after acquiring the camera, close() raises KeyError
+    (the camera was never added to its CameraManager) before it reaches the pipe. Either way
+    nothing closes it: one or two fds per retry. We close whatever of it is still open.
     """
     cam = Picamera2.__new__(Picamera2)
     try:
-        cam.__init__(camera_num)
+        cam.__init__(camera_num, tuning=tuning)
     except Exception as e:
         if getattr(cam, "is_open", False):
-            _quietly_close(cam)  # got as far as opening: its own close() frees the pipe
-        else:
-            reader, writer = getattr(cam, "notifymeread", None), getattr(cam, "notifyme_w", None)
-            if reader is not None:
-                reader.close()
+            _quietly_close(cam)  # got as far as acquiring: give the camera back
+        reader, writer = getattr(cam, "notifymeread", None), getattr(cam, "notifyme_w", None)
+        if reader is not None and not reader.closed:  # close() closes both ends, the reader first
+            reader.close()
             if writer is not None:
                 os.close(writer)
         raise CameraError(f"cannot open Pi camera {camera_num}: {e} "

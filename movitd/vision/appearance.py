@@ -47,7 +47,10 @@ class Appearances:
             x1, y1 = min(int(max(p[0] for p in c)) + 2, w), min(int(max(p[1] for p in c)) + 2, h)
             if x1 - x0 >= 4 * d and y1 - y0 >= 4 * d:
                 reach = int(MATCH_REACH_CELLS * side / self.cells) // d * d + d
-                self._seen[marker_id] = (t, x0, y0, d, decimated(gray[y0:y1, x0:x1], d), reach)
+                template = decimated(gray[y0:y1, x0:x1], d)
+                if d == 1:  # a view of the frame, whose camera buffer is refilled once released: keep a copy
+                    template = template.copy()
+                self._seen[marker_id] = (t, x0, y0, d, template, reach)
 
     def moved(self, gray: np.ndarray, t_last: int, marker_id: int, corners: np.ndarray) -> np.ndarray | None:
         """The face's corners (4, 2) at t_last moved to where its appearance is in `gray`, or None

@@ -1198,6 +1198,8 @@ def install(monkeypatch) -> World:
     global WORLD
     WORLD = World()
     _ACQUIRED.clear()
+    for leftover in _CM.cameras.values():  # a camera an earlier test left open: no close at exit
+        atexit.unregister(leftover.close)
     _CM.cameras.clear()
     _MMAPS[:] = [m for m in _MMAPS if not m.closed]
     module = types.ModuleType("picamera2")

@@ -2,8 +2,12 @@
 
 The exposure is fixed by the motion-blur budget (exposure.py); what is left to tune is the
 analogue gain. This command sets the budgeted exposure, then walks the gain over live frames
-until the markers' white border is bright but not clipped and well above their black square,
-measured on the markers themselves (on scene brightness while none is in view). Levels are on
+until the markers' white border sits within 3 % of WHITE_TARGET without clipping, measured on the
+markers themselves (on scene brightness while none is in view). Each setting is measured only on
+frames that show it: the Pi's sensor applies new controls 7-9 frames after they are sent, so each
+step waits until the frame's own metadata reads back the exposure x gain asked (capped). The
+walk measures through whatever tone curve the camera has (the Pi's gamma is far from linear):
+once the target is bracketed it interpolates between measured points in log gain. Levels are on
 the full 0..255 scale whatever range the camera's Y uses (a limited-range 16..235 Y is rescaled,
 and its clipping is judged where it clips). It then
 checks the detection rate for a few seconds at that setting, prints a short report, and with
@@ -29,9 +33,11 @@ from .vision.geometry import marker_set
 WHITE_LOW, WHITE_HIGH, WHITE_TARGET = 170.0, 235.0, 205.0  # 8-bit full-range level of the white border
 CLIPPED_LEVEL, CLIPPED_MAX = 250, 0.01  # at most 1 % of white samples at or above 250 (full range)
 MIN_CONTRAST = 0.35  # (white - black) / 255 below this is poor
-MAX_STEPS = 10
-GAMMA_Y = 2.2  # Y is gamma-encoded: brightness ~ gain^(1/2.2)
-SETTLE_FRAMES = 6  # controls reach the sensor a few frames after they are sent
+TARGET_TOLERANCE = 0.03  # settled: the white border within 3 % of WHITE_TARGET
+MAX_STEPS = 12
+GAMMA_Y = 2.2  # Y is gamma-encoded: brightness ~ gain^(1/2.2), for the first guess only
+SETTLE_CAP_FRAMES = 30  # a camera that never reads the setting back is measured after this many frames
+READ_BACK_TOLERANCE = 0.005  # exposure x analogue x digital gain as asked, up to the ISP's rounding
 MEASURE_FRAMES = 2
 
 
@@ -115,6 +121,18 @@ class LevelMeter:
 
 
 @dataclass
+class Step:
+    """One gain tried: how many frames passed before one showed it, and what was measured on it."""
+
+    gain: float
+    waited_frames: int  # frames read after the setting was sent until one read it back (or the cap)
+    read_back: bool  # False: no frame showed the setting within SETTLE_CAP_FRAMES; measured anyway
+    exposure_us: int  # as applied, on the frames measured
+    digital_gain: float
+    levels: Levels
+
+
+@dataclass
 class Result:
     exposure_us: int  # as the sensor applied it
     gain: float
@@ -123,6 +141,7 @@ class Result:
     detection_rate: float
     frames: int
     warnings: list[str]
+    steps: list[Step] = dataclasses.field(default_factory=list)
 
 
 def _frames(camera: Camera, n: int):
@@ -134,19 +153,27 @@ def _frames(camera: Camera, n: int):
             frame.release()
 
 
-def _measure_at(camera: Camera, meter: LevelMeter, exposure_us: int,
-                gain: float) -> tuple[Levels, int, float, float]:
-    """Set the gain, wait for the sensor to apply it (read back), average a few frames."""
+def _shows(frame, exposure_us: int, gain: float) -> bool:
+    """The frame was taken at the exposure x gain asked (the ISP's digital gain makes up the sensor's rounding)."""
+    asked = exposure_us * gain
+    return abs(frame.exposure_us * frame.gain * frame.digital_gain - asked) <= READ_BACK_TOLERANCE * asked
+
+
+def _measure_at(camera: Camera, meter: LevelMeter, exposure_us: int, gain: float) -> Step:
+    """Set the gain, wait until a frame reads it back (at most SETTLE_CAP_FRAMES), average a few frames."""
     camera.set_exposure(exposure_us, gain)
     seen: list[Levels] = []
-    skipped = 0
-    applied = (exposure_us, gain, 1.0)
-    for frame in _frames(camera, SETTLE_FRAMES + MEASURE_FRAMES):
-        applied = (frame.exposure_us, frame.gain, frame.digital_gain)
-        settled = abs(frame.gain - gain) <= max(0.04 * gain, 1 / 16)
-        if not (settled or seen) and skipped < SETTLE_FRAMES:  # sources that cannot change gain go on after the wait
-            skipped += 1
-            continue
+    waited, read_back = 0, False
+    applied = (exposure_us, 1.0)
+    for frame in _frames(camera, SETTLE_CAP_FRAMES + MEASURE_FRAMES):
+        if not seen:
+            read_back = _shows(frame, exposure_us, gain)
+            if not read_back and waited < SETTLE_CAP_FRAMES:
+                waited += 1
+                continue
+        elif read_back and not _shows(frame, exposure_us, gain):
+            continue  # (a source that changed again under us: not this setting)
+        applied = (frame.exposure_us, frame.digital_gain)
         seen.append(meter.measure(frame.image))
         if len(seen) == MEASURE_FRAMES:
             break
@@ -154,50 +181,63 @@ def _measure_at(camera: Camera, meter: LevelMeter, exposure_us: int,
     levels = Levels(float(np.mean([s.white for s in on])), float(np.mean([s.black for s in on])),
                     float(np.mean([s.clipped for s in on])), on[0].on_markers,
                     int(round(np.mean([s.markers for s in on]))))
-    return levels, applied[0], applied[1], applied[2]
+    return Step(gain, waited, read_back, applied[0], applied[1], levels)
+
+
+def _next_gain(steps: list[Step], min_gain: float, max_gain: float) -> float:
+    """The next gain to try, from every step so far: interpolated in log gain once the target is bracketed."""
+    def bright(s: Step) -> bool:
+        return s.levels.white > WHITE_TARGET or s.levels.clipped > CLIPPED_MAX
+    dark = [s for s in steps if not bright(s)]
+    light = [s for s in steps if bright(s)]
+    last = steps[-1]
+    if dark and light:
+        lo = max(dark, key=lambda s: s.gain)
+        hi = min(light, key=lambda s: s.gain)
+        a, b = math.log(lo.gain), math.log(hi.gain)
+        if hi.levels.white >= CLIPPED_LEVEL or hi.levels.white <= lo.levels.white:
+            return math.exp((a + b) / 2)  # clipped: its level says nothing about how far over it is
+        f = (WHITE_TARGET - lo.levels.white) / (hi.levels.white - lo.levels.white)
+        return math.exp(a + min(max(f, 0.1), 0.9) * (b - a))  # kept inside the bracket
+    if bright(last) and last.levels.white >= CLIPPED_LEVEL:
+        return max(last.gain / 2, min_gain)
+    # one side only: Y is gamma-encoded (about 1/2.2), so brightness moves roughly as gain^0.45
+    ratio = (WHITE_TARGET / max(last.levels.white, 1.0)) ** GAMMA_Y
+    return float(min(max(last.gain * min(max(ratio, 1 / 4), 4), min_gain), max_gain))
 
 
 def tune_gain(camera: Camera, meter: LevelMeter, exposure_us: int, start_gain: float,
-              min_gain: float, max_gain: float) -> tuple[float, Levels, int, float, list[str]]:
-    """Walk the gain until the white border sits in [WHITE_LOW, WHITE_HIGH] without clipping."""
+              min_gain: float, max_gain: float) -> tuple[list[Step], list[str]]:
+    """Walk the gain until the white border is within TARGET_TOLERANCE of WHITE_TARGET, unclipped."""
     gain = min(max(start_gain, min_gain), max_gain)
-    lo, hi = min_gain, max_gain  # bracket: too dark at lo, too bright at hi (once seen)
-    dark_seen = bright_seen = False
     warnings: list[str] = []
-    levels, applied_exposure, _, digital = _measure_at(camera, meter, exposure_us, gain)
+    steps = [_measure_at(camera, meter, exposure_us, gain)]
     for _ in range(MAX_STEPS):
-        too_bright = levels.white > WHITE_HIGH or levels.clipped > CLIPPED_MAX
-        too_dark = levels.white < WHITE_LOW
+        levels = steps[-1].levels
+        too_bright = levels.clipped > CLIPPED_MAX or levels.white > WHITE_TARGET * (1 + TARGET_TOLERANCE)
+        too_dark = levels.white < WHITE_TARGET * (1 - TARGET_TOLERANCE)
         if not (too_bright or too_dark):
             break
-        if too_dark:
-            lo, dark_seen = gain, True
-            if gain >= max_gain:
-                what = "white border" if levels.on_markers else "scene (99th percentile)"
-                warnings.append(
-                    f"still too dark at the sensor's maximum gain {max_gain:.1f}: {what} at {levels.white:.0f}, "
-                    f"want {WHITE_LOW:.0f}..{WHITE_HIGH:.0f}. Add light on the scene, use bigger markers or a "
-                    f"lower motion.max_speed_mm_s so the exposure ({exposure_us / 1000:.2f} ms) can be longer")
-                break
-        else:
-            hi, bright_seen = gain, True
-            if gain <= min_gain:
-                warnings.append(f"the white border clips at the minimum gain {min_gain:g}: the scene is brighter "
-                                f"than needed; a shorter exposure (camera.exposure_us) would also cut blur")
-                break
-        if dark_seen and bright_seen:
-            new = math.sqrt(lo * hi)
-        else:
-            # Y is gamma-encoded (about 1/2.2), so brightness moves roughly as gain^0.45.
-            ratio = (WHITE_TARGET / max(levels.white, 1.0)) ** GAMMA_Y
-            new = gain * min(max(ratio, 1 / 4), 4)
-            if too_bright and levels.white >= CLIPPED_LEVEL:
-                new = gain / 2  # clipped: the level says nothing about how far over it is
-        gain = float(min(max(new, min_gain), max_gain))
-        levels, applied_exposure, _, digital = _measure_at(camera, meter, exposure_us, gain)
+        if too_dark and gain >= max_gain:
+            what = "white border" if levels.on_markers else "scene (99th percentile)"
+            warnings.append(
+                f"still too dark at the sensor's maximum gain {max_gain:.1f}: {what} at {levels.white:.0f}, "
+                f"want {WHITE_LOW:.0f}..{WHITE_HIGH:.0f}. Add light on the scene, use bigger markers or a "
+                f"lower motion.max_speed_mm_s so the exposure ({exposure_us / 1000:.2f} ms) can be longer")
+            break
+        if too_bright and gain <= min_gain:
+            warnings.append(f"the white border clips at the minimum gain {min_gain:g}: the scene is brighter "
+                            f"than needed; a shorter exposure (camera.exposure_us) would also cut blur")
+            break
+        gain = float(min(max(_next_gain(steps, min_gain, max_gain), min_gain), max_gain))
+        steps.append(_measure_at(camera, meter, exposure_us, gain))
     else:
-        warnings.append(f"gain did not settle in {MAX_STEPS} steps (white {levels.white:.0f}); lighting may be changing")
-    return gain, levels, applied_exposure, digital, warnings
+        warnings.append(f"gain did not settle in {MAX_STEPS} steps (white {steps[-1].levels.white:.0f}); "
+                        f"lighting may be changing")
+    if not all(s.read_back for s in steps):
+        warnings.append(f"the camera never read back some settings within {SETTLE_CAP_FRAMES} frames: "
+                        f"those were measured anyway (see the gain walk)")
+    return steps, warnings
 
 
 def detection_rate(camera: Camera, meter: LevelMeter, n_frames: int) -> float:
@@ -219,8 +259,10 @@ def run(cfg: config.Config, seconds: float) -> tuple[Result, object]:
     try:
         y_range = getattr(camera, "y_range", (0, 255))  # the Pi camera knows it once open
         meter = LevelMeter(cfg, y_range)
-        gain, levels, applied_exposure, digital, warnings = tune_gain(
+        steps, warnings = tune_gain(
             camera, meter, plan.exposure_us, plan.gain, plan.limits.min_gain, plan.limits.max_gain)
+        last = steps[-1]
+        gain, levels, applied_exposure, digital = last.gain, last.levels, last.exposure_us, last.digital_gain
         n = max(1, int(round(seconds * cfg.camera.fps)))
         rate = detection_rate(camera, meter, n)
     finally:
@@ -235,7 +277,7 @@ def run(cfg: config.Config, seconds: float) -> tuple[Result, object]:
     if y_range != (0, 255):
         warnings.append(f"the camera delivers limited-range Y ({y_range[0]}..{y_range[1]}); levels above are "
                         f"rescaled to 0..255, and detection sees less contrast than it could")
-    return Result(applied_exposure, round(gain, 3), levels, digital, rate, n, warnings), plan
+    return Result(applied_exposure, round(gain, 3), levels, digital, rate, n, warnings, steps), plan
 
 
 def report(cfg: config.Config, result: Result, plan) -> str:
@@ -249,8 +291,13 @@ def report(cfg: config.Config, result: Result, plan) -> str:
          f"clipped {100 * lv.clipped:.1f} % ({lv.markers} markers)") if lv.on_markers else
         f"levels     scene 99th percentile {lv.white:.0f} (no marker in view)",
         f"detection  {100 * result.detection_rate:.0f} % of {result.frames} frames had a configured marker",
-        "motion limit at this exposure (blur <= gamma x q):",
+        "gain walk (frames waited until the camera's metadata read the setting back):",
     ]
+    for step in result.steps:
+        what = "white border" if step.levels.on_markers else "scene"
+        late = "" if step.read_back else f" (never read back: measured anyway)"
+        lines.append(f"  gain {step.gain:5.2f}: {what} {step.levels.white:5.1f} after {step.waited_frames} frames{late}")
+    lines += ["motion limit at this exposure (blur <= gamma x q):"]
     for obj in marker_set(cfg.markers).objects:
         size = min(f.size for f in obj.faces)
         lines.append(f"  {obj.name:<14} {size:5.1f} mm squares: "

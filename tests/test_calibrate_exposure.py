@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 
 from movitd import calibrate_exposure, cli, config
@@ -153,3 +154,80 @@ def test_on_the_pi_camera_the_report_gives_the_digital_gain(monkeypatch, tmp_pat
     text = calibrate_exposure.report(cfg, result, plan)
     assert f"x {result.digital_gain:.3f} digital" in text
     assert not result.levels.on_markers and WHITE_LOW <= result.levels.white <= WHITE_HIGH
+
+
+def pi_scene(size=(1296, 972)):
+    """Reference marker 0 (DICT_4X4_50) printed on paper, 120 px across its black square, on a grey floor."""
+    w, h = size
+    rng = np.random.default_rng(11)
+    scene = cv2.GaussianBlur(rng.integers(50, 130, (h, w), dtype=np.uint8), (0, 0), 4)
+    marker = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), 0, 120)
+    x, y = w // 2 - 60, h // 2 - 60
+    scene[y - 40:y + 160, x - 40:x + 160] = 225  # paper: the white border and more
+    scene[y:y + 120, x:x + 120] = np.where(marker > 0, 225, 18)  # printed black is not 0
+    return scene
+
+
+PI_MARKERS = """\
+markers:
+  reference: {id: 0, size_mm: 60}
+camera:
+  backend: picamera2
+  mode: [1296, 972]
+  fps: 40
+  gain: 1.0
+"""
+
+
+@pytest.fixture
+def pi_camera(monkeypatch, tmp_path):
+    """The fake Pi camera at 40 fps, the Pi's tone curve, a marker in view; returns the config."""
+    from fakes import picamera2 as fake
+    world = fake.install(monkeypatch)
+    world.scene = pi_scene()
+    world.scene_gain = 0.5  # a dim room: the gain has to climb
+    path = tmp_path / "movitd.yaml"
+    path.write_text(PI_MARKERS)
+    return config.load(path)
+
+
+def test_calibration_measures_only_frames_that_show_the_gain_it_asked_for(pi_camera, monkeypatch):
+    """New controls reach the sensor 7-9 frames after they are sent: a frame before that is stale."""
+    from movitd.camera.picam import PiCamera
+    asked, shown, measured = [], {}, []
+    set_exposure, read, measure = PiCamera.set_exposure, PiCamera.read, LevelMeter.measure
+
+    def spy_set(self, exposure_us, gain):
+        asked.append(exposure_us * gain)
+        set_exposure(self, exposure_us, gain)
+
+    def spy_read(self):
+        frame = read(self)
+        shown[id(frame.image)] = frame.exposure_us * frame.gain * frame.digital_gain
+        return frame
+
+    def spy_measure(self, image):
+        measured.append((asked[-1], shown[id(image)]))
+        return measure(self, image)
+    monkeypatch.setattr(PiCamera, "set_exposure", spy_set)
+    monkeypatch.setattr(PiCamera, "read", spy_read)
+    monkeypatch.setattr(LevelMeter, "measure", spy_measure)
+    calibrate_exposure.run(pi_camera, seconds=0.1)
+    assert len(measured) >= 4 and len(asked) >= 2
+    stale = [(a, s) for a, s in measured if s != pytest.approx(a, rel=1e-3)]
+    assert stale == []  # exposure x analogue x digital gain as asked, on every frame measured
+
+
+def test_calibration_on_the_pi_settles_within_3_percent_of_its_target_and_says_how_long_it_waited(pi_camera):
+    result, plan = calibrate_exposure.run(pi_camera, seconds=0.1)
+    assert result.levels.on_markers
+    assert abs(result.levels.white - calibrate_exposure.WHITE_TARGET) <= 0.03 * calibrate_exposure.WHITE_TARGET
+    assert not any("did not settle" in w for w in result.warnings)
+    text = calibrate_exposure.report(pi_camera, result, plan)
+    steps = [line for line in text.splitlines() if line.startswith("  gain ")]
+    assert len(steps) == len(result.steps) >= 2
+    assert result.steps[0].waited_frames == 0  # the camera opened at the first gain tried
+    for step, line in zip(result.steps, steps):
+        assert f"after {step.waited_frames} frames" in line and step.read_back
+    assert min(s.waited_frames for s in result.steps[1:]) >= 4  # each later one takes several frames to arrive
+    assert max(s.waited_frames for s in result.steps) < calibrate_exposure.SETTLE_CAP_FRAMES

@@ -129,5 +129,5 @@ def test_the_unit_is_a_watched_notify_service_that_never_gives_up_for_good():
     assert s["ProtectSystem"] == ["strict"] and s["ProtectHome"] == ["yes"] and s["NoNewPrivileges"] == ["yes"]
     assert "PrivateDevices" not in s, "it would hide the camera"
     allowed = {v.split()[0] for v in s["DeviceAllow"]}
-    assert {"char-video4linux", "char-media", "char-dma_heap", "char-vchiq", "char-ttyS", "char-ttyAMA"} <= allowed
+    assert {"char-video4linux", "char-media", "char-dma_heap", "/dev/vchiq", "char-ttyS", "char-ttyAMA"} <= allowed
     assert s["StateDirectory"] == ["movitd"]

@@ -563,3 +563,51 @@ def test_the_fake_stretches_the_tone_curve_by_the_histogram_with_the_stock_tunin
         request.release()
         picam2.close()
     assert levels[0] - levels[1] >= 3  # the dark floor's stretch lifts it
+
+
+def test_after_a_frontend_timeout_frames_come_back_only_through_a_reopen(world):
+    """pipeline_base.cpp cameraTimeout: the queued requests are cancelled; the capture thread reopens."""
+    world.frontend_timeout_s = 0.2
+    cam = camera(timeout_s=0.3)
+    q = FrameQueue(depth=2)
+    cap = Capture(cam, q, backoff_s=(0.01, 0.05))
+    cap.start()
+    assert q.get(2.0) is not None
+    world.stall = True
+    end = time.monotonic() + 5
+    while cap.stats.failures < 1 and time.monotonic() < end:
+        frame = q.get(0.05)
+        if frame is not None:
+            frame.release()
+    first = world.instances[0]
+    world.stall = False
+    got = 0
+    end = time.monotonic() + 5
+    while got < 5 and time.monotonic() < end:
+        frame = q.get(0.1)
+        if frame is not None:
+            got += 1
+            frame.release()
+    cap.stop()
+    assert got == 5 and cap.stats.reopens >= 1
+    assert first.camera is None and first.held == []  # the dead session was closed, its buffers back
+
+
+def test_the_fake_cancels_the_queue_on_a_frontend_timeout_and_drops_startup_frames(world):
+    world.frontend_timeout_s = 0.1
+    picam2 = fake.Picamera2(0)
+    picam2.configure(picam2.create_video_configuration(main={"size": (640, 480), "format": "YUV420"},
+                                                       buffer_count=4))
+    picam2.start()
+    picam2.capture_request(wait=1).release()
+    assert picam2.camera.completed - picam2.frames >= world.startup_frames  # completed, never seen
+    stall(world, lambda: picam2.capture_request(wait=0.05), TimeoutError)
+    time.sleep(0.3)
+    world.stall = False
+    with pytest.raises(TimeoutError):
+        picam2.capture_request(wait=0.2)  # no request left queued: nothing comes until stop and start
+    picam2.cancel_all_and_flush()
+    picam2.stop()
+    picam2.start()
+    picam2.capture_request(wait=1).release()
+    picam2.close()

@@ -168,15 +168,7 @@ def pi_scene(size=(1296, 972)):
     return scene
 
 
-PI_MARKERS = """\
-markers:
-  reference: {id: 0, size_mm: 60}
-camera:
-  backend: picamera2
-  mode: [1296, 972]
-  fps: 40
-  gain: 1.0
-"""
+PI_MARKERS = PI_CONFIG.replace("mode: [640, 480]", "mode: [1296, 972]").replace("fps: 30", "fps: 40")
 
 
 @pytest.fixture

@@ -36,6 +36,15 @@ def open_fds() -> int:
     return len(os.listdir("/proc/self/fd"))
 
 
+def started_picamera2(**config) -> fake.Picamera2:
+    """The fake used directly, as an application would: 640x480 YUV420, 4 buffers, started."""
+    picam2 = fake.Picamera2(0)
+    picam2.configure(picam2.create_video_configuration(main={"size": (640, 480), "format": "YUV420"},
+                                                       buffer_count=4, **config))
+    picam2.start()
+    return picam2
+
+
 def stall(world, capture, error) -> None:
     """Pull the cable: frames already completed are still handed out, then `capture()` raises `error`."""
     world.stall = True
@@ -202,10 +211,7 @@ def test_close_after_a_stall_does_not_wait_behind_the_timed_out_capture(world):
 def test_the_fake_keeps_a_timed_out_capture_queued_as_picamera2_does(world):
     """picamera2 0.3.38: the job outlives its wait, swallows the next frame, and stop() queues behind it."""
     world.forever_s = 0.3
-    picam2 = fake.Picamera2(0)
-    picam2.configure(picam2.create_video_configuration(main={"size": (640, 480), "format": "YUV420"},
-                                                       buffer_count=4))
-    picam2.start()
+    picam2 = started_picamera2()
     stall(world, lambda: picam2.capture_request(wait=0.05), TimeoutError)
     world.stall = False
     request = picam2.capture_request(wait=1)  # the stale job takes the first frame, we the second
@@ -224,12 +230,8 @@ def test_the_fake_keeps_a_timed_out_capture_queued_as_picamera2_does(world):
 def test_the_fake_delivers_controls_with_the_next_requeued_request(world, fps, every):
     """request.py: controls ride on the next re-queued request; ipa_base.cpp: the AGC runs every
     frame up to 30 fps, every other frame above; the OV5647 applies them 2 frames after they are written."""
-    picam2 = fake.Picamera2(0)
     period = int(1e6 / fps)
-    picam2.configure(picam2.create_video_configuration(
-        main={"size": (640, 480), "format": "YUV420"}, buffer_count=4,
-        controls={"AnalogueGain": 2.0, "FrameDurationLimits": (period, period)}))
-    picam2.start()
+    picam2 = started_picamera2(controls={"AnalogueGain": 2.0, "FrameDurationLimits": (period, period)})
     held = [picam2.capture_request(wait=1) for _ in range(3)]
     picam2.set_controls({"AnalogueGain": 4.0})
     picam2.wait_frames(10)  # held requests carry nothing back: however long we wait, nothing changes
@@ -554,10 +556,7 @@ def test_the_fake_stretches_the_tone_curve_by_the_histogram_with_the_stock_tunin
     levels = []
     for floor in (20, 240):
         world.scene, patch = patch_on_floor(floor)
-        picam2 = fake.Picamera2(0)  # no tuning: the stock ov5647.json
-        picam2.configure(picam2.create_video_configuration(main={"size": (640, 480), "format": "YUV420"},
-                                                           buffer_count=4))
-        picam2.start()
+        picam2 = started_picamera2()  # no tuning: the stock ov5647.json
         request = picam2.capture_request(wait=1)
         levels.append(float(request.make_array("main")[:480, :640][patch].mean()))
         request.release()
@@ -595,10 +594,7 @@ def test_after_a_frontend_timeout_frames_come_back_only_through_a_reopen(world):
 
 def test_the_fake_cancels_the_queue_on_a_frontend_timeout_and_drops_startup_frames(world):
     world.frontend_timeout_s = 0.1
-    picam2 = fake.Picamera2(0)
-    picam2.configure(picam2.create_video_configuration(main={"size": (640, 480), "format": "YUV420"},
-                                                       buffer_count=4))
-    picam2.start()
+    picam2 = started_picamera2()
     picam2.capture_request(wait=1).release()
     assert picam2.camera.completed - picam2.frames >= world.startup_frames  # completed, never seen
     stall(world, lambda: picam2.capture_request(wait=0.05), TimeoutError)

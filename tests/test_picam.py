@@ -607,3 +607,13 @@ def test_the_fake_cancels_the_queue_on_a_frontend_timeout_and_drops_startup_fram
     picam2.start()
     picam2.capture_request(wait=1).release()
     picam2.close()
+
+
+@pytest.mark.parametrize("size,shortest_us", [((1296, 972), 92), ((2592, 1944), 130)])
+def test_the_fake_reports_the_configured_modes_shortest_exposure(world, size, shortest_us):
+    """4 rows of the mode: 4 x 23.2 us at 1296x972, 4 x 32.5 us at full resolution."""
+    picam2 = fake.Picamera2(0)
+    picam2.configure(picam2.create_video_configuration(main={"size": size, "format": "YUV420"}, buffer_count=2,
+                                                       sensor={"output_size": size}))
+    assert picam2.camera_controls["ExposureTime"][0] == shortest_us
+    picam2.close()

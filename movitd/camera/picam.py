@@ -287,7 +287,7 @@ def _import_picamera2() -> tuple[Any, Any, Any]:
             f"picamera2 cannot be imported under numpy {numpy.__version__} ({e}): Raspberry Pi OS builds "
             f"its picamera2 and simplejpeg against Bookworm's numpy 1.24, and numpy 2 is binary "
             f"incompatible (picamera2 issues #1088, #1211). A pip in the venv pulled numpy 2 (opencv-python-"
-            f"headless >= 4.12 needs it). Fix: /opt/movitd/venv/bin/pip install 'numpy<2' "
+            f"headless >= 4.12 needs it). Fix: sudo /opt/movitd/venv/bin/pip install 'numpy<2' "
             f"'{PI_OPENCV}' (what movitd's [pi] extra pins; see hw/README.md)") from None
     return Picamera2, MappedArray, libcamera
 

@@ -617,3 +617,23 @@ def test_the_fake_reports_the_configured_modes_shortest_exposure(world, size, sh
                                                        sensor={"output_size": size}))
     assert picam2.camera_controls["ExposureTime"][0] == shortest_us
     picam2.close()
+
+
+def test_timeouts_racing_the_frames_leave_no_buffer_behind(world):
+    """A capture given up just as its frame lands (on picamera2's own thread) is given back, never kept."""
+    world.frame_wall_s = 0.01
+    cam = camera(mode=(640, 480), fps=30.0, timeout_s=0.006)
+    cam.open()
+    picam2 = world.instances[0]
+    outcomes = []
+    for _ in range(80):
+        try:
+            cam.read().release()
+            outcomes.append("frame")
+        except CameraError:
+            outcomes.append("timeout")
+    assert {"frame", "timeout"} <= set(outcomes)  # both happened: the race was run
+    time.sleep(0.05)
+    assert picam2.held == [] and picam2._job_list == []
+    cam.read().release()  # and the camera still delivers
+    cam.close()

@@ -185,7 +185,7 @@ def test_the_pi_camera_that_stalls_or_vanishes_is_reopened_by_the_capture_thread
     from movitd.config import CameraConfig
 
     world = fake.install(monkeypatch)
-    cam = PiCamera(CameraConfig(backend="picamera2", timeout_s=0.05), 4780)
+    cam = PiCamera(CameraConfig(backend="picamera2", timeout_s=0.5), 4780)  # start-up frames take ~0.1 s on a Pi
     states = []
     q = FrameQueue(depth=1)
     cap = Capture(cam, q, on_state=lambda s, d: states.append(s), backoff_s=(0.02, 0.1))

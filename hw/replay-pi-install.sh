@@ -42,7 +42,7 @@ echo apt > $d/picamera2-0.3.27.dist-info/INSTALLER
 SH
 $IN sh /stub-picamera2.sh
 # picamera2 is a stub here and libcamera absent: the README's check line is run without them
-sed -i 's/import numpy, picamera2, libcamera, /import numpy, /' "$ROOT/pi-install.sh"
+sed -i -e 's/import numpy, picamera2, libcamera, /import numpy, /' -e "s/'picamera2 ok, numpy'/'numpy'/" "$ROOT/pi-install.sh"
 $IN sh /pi-install.sh
 $IN /opt/movitd/venv/bin/pip list 2>/dev/null | grep -i -E '^(systemd-python|numpy|opencv|picamera2|movitd) '
 $IN /opt/movitd/venv/bin/python -c "import movitd.vision._kernels, systemd.journal, cv2; print('movitd, its kernel, systemd and cv2 import')"

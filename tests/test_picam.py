@@ -8,6 +8,7 @@ import sys
 import threading
 import time
 
+import cv2
 import numpy as np
 import pytest
 
@@ -17,6 +18,7 @@ from movitd.camera.modes import ModeError, select_mode
 from movitd.camera.picam import LIMITED_RANGE, PiCamera
 from movitd.capture import Capture, FrameQueue
 from movitd.config import CameraConfig
+from movitd.vision.appearance import Appearances
 
 LINE_US = 23.216  # 1296x972 row time
 
@@ -32,6 +34,23 @@ def camera(**kw) -> PiCamera:
 
 def open_fds() -> int:
     return len(os.listdir("/proc/self/fd"))
+
+
+def started_picamera2(**config) -> fake.Picamera2:
+    """The fake used directly, as an application would: 640x480 YUV420, 4 buffers, started."""
+    picam2 = fake.Picamera2(0)
+    picam2.configure(picam2.create_video_configuration(main={"size": (640, 480), "format": "YUV420"},
+                                                       buffer_count=4, **config))
+    picam2.start()
+    return picam2
+
+
+def stall(world, capture, error) -> None:
+    """Pull the cable: frames already completed are still handed out, then `capture()` raises `error`."""
+    world.stall = True
+    with pytest.raises(error):
+        for _ in range(10):
+            capture().release()
 
 
 def test_manual_exposure_is_in_the_configuration_before_start(world):
@@ -75,6 +94,7 @@ def test_limited_range_kept_by_libcamera_is_noticed(world, caplog):
 
 
 def test_grayscale_is_the_y_plane_viewed_in_the_request_buffer(world):
+    world.tone = "linear"  # pixels the test can predict
     cam = camera()
     cam.open()
     frame = cam.read()
@@ -83,7 +103,10 @@ def test_grayscale_is_the_y_plane_viewed_in_the_request_buffer(world):
     assert stride == 1344 != 1296  # padded rows: the case that breaks a naive reshape
     assert frame.image.shape == (972, 1296) and frame.image.dtype == np.uint8
     assert frame.image.strides == (stride, 1)
-    assert np.shares_memory(frame.image, picam2.held[0].request.buffers["main"])  # no copy, no conversion
+    request = picam2.held[0]
+    mapping = np.frombuffer(picam2.allocator.mapped_buffers[request.request.buffers["main"]], np.uint8)
+    assert np.shares_memory(frame.image, mapping)  # no copy, no conversion: the DMA buffer's own mapping
+    del mapping
     k = int(frame.image[0, 0])  # the scene: (x + y + frame) % 256; padding bytes are 0xEE
     expected = (np.arange(1296)[None, :] + np.arange(972)[:, None] + k) % 256
     np.testing.assert_array_equal(frame.image, expected)
@@ -102,31 +125,42 @@ def test_frame_carries_what_the_sensor_applied_not_what_was_asked(world):
     assert frame.digital_gain > 1.01
     # SensorTimestamp is the first row's end of exposure: back half an exposure, on half a readout.
     readout_ns = 972 * 1896 / 81_666_700 * 1e9
-    assert frame.t_capture_ns == pytest.approx(10_000_000_000 - frame.exposure_us * 500 + readout_ns / 2, abs=1000)
+    sensor_ns = world.instances[0].held[0].get_metadata()["SensorTimestamp"]
+    assert frame.t_capture_ns == pytest.approx(sensor_ns - frame.exposure_us * 500 + readout_ns / 2, abs=1000)
     frame.release()
     cam.close()
 
 
+def sensor_frame(frame) -> int:
+    """The fake's sensor frame number, from its gradient (x + y + k) % 256 at 1296x972 (linear tone)."""
+    return int(frame.image[0, 0])
+
+
 def test_a_sensor_frame_nobody_read_is_a_gap_in_seq(world):
+    world.tone = "linear"
+    world.error_frames = {30, 31}  # completed with an error status: picamera2 drops them unseen
     cam = camera()
     cam.open()
     picam2 = world.instances[0]
-    seqs = []
-    for busy in (0, 0, 2, 0, 5):
-        picam2.elapse(busy)  # the tracker was busy for `busy` frames: picamera2 keeps only the newest
+    seqs, truth = [], []
+    for busy in (0, 0, 2, 0, 5, 0, 0, 0, 0, 0):
+        if busy:
+            picam2.wait_frames(busy)  # the tracker was busy: picamera2 keeps only the newest
         frame = cam.read()
         seqs.append(frame.seq)
+        truth.append(sensor_frame(frame))
         frame.release()
-    assert seqs == [0, 1, 3, 4, 9]  # 2, 5, 6, 7 and 8 were lost, and show as gaps
+    assert [t - truth[0] for t in truth] == seqs  # every frame not read is a gap, however it was lost
+    assert len(set(np.diff(seqs))) > 1  # and there were gaps
     cam.close()
 
 
 def test_request_is_held_until_the_frame_is_released(world):
-    cam = camera(timeout_s=0.05)
+    cam = camera(timeout_s=0.3)
     cam.open()
     picam2 = world.instances[0]
     frame = cam.read()
-    assert len(picam2.held) == 1 and picam2.held[0].mapped == 1
+    assert len(picam2.held) == 1
     frame.release()
     frame.release()  # a second release is harmless
     assert picam2.held == []
@@ -139,12 +173,10 @@ def test_request_is_held_until_the_frame_is_released(world):
 
 
 def test_a_timed_out_capture_leaves_no_buffer_behind(world):
-    cam = camera(timeout_s=0.05)
+    cam = camera(timeout_s=0.3)
     cam.open()
     picam2 = world.instances[0]
-    world.stall = True
-    with pytest.raises(CameraError, match="no frame"):
-        cam.read()
+    stall(world, cam.read, CameraError)
     world.stall = False
     for _ in range(10):  # going on without a reopen, as calibrate-exposure's loop or a retry would
         cam.read().release()
@@ -169,61 +201,55 @@ def test_a_frame_without_its_metadata_is_given_back_not_held(world, monkeypatch)
 
 
 def test_close_after_a_stall_does_not_wait_behind_the_timed_out_capture(world):
-    cam = camera(timeout_s=0.05)
+    cam = camera(timeout_s=0.3)
     cam.open()
-    world.stall = True
-    with pytest.raises(CameraError, match="no frame"):
-        cam.read()
+    stall(world, cam.read, CameraError)
     cam.close()  # the fake raises if stop() would wait forever for a frame
     assert not world.instances[0].is_open
 
 
 def test_the_fake_keeps_a_timed_out_capture_queued_as_picamera2_does(world):
     """picamera2 0.3.38: the job outlives its wait, swallows the next frame, and stop() queues behind it."""
-    picam2 = fake.Picamera2(0)
-    picam2.configure(picam2.create_video_configuration(main={"size": (640, 480), "format": "YUV420"},
-                                                       buffer_count=4))
-    picam2.start()
-    world.stall = True
-    with pytest.raises(TimeoutError):
-        picam2.capture_request(wait=0.05)
+    world.forever_s = 0.3
+    picam2 = started_picamera2()
+    stall(world, lambda: picam2.capture_request(wait=0.05), TimeoutError)
     world.stall = False
-    request = picam2.capture_request(wait=0.1)  # the stale job takes the first frame, we the second
+    request = picam2.capture_request(wait=1)  # the stale job takes the first frame, we the second
     assert len(picam2.held) == 2
     request.release()
     assert len(picam2.held) == 1  # the stale job's frame: nobody will ever release it
-    world.stall = True
-    with pytest.raises(TimeoutError):
-        picam2.capture_request(wait=0.05)
-    with pytest.raises(AssertionError, match="stop"):
+    stall(world, lambda: picam2.capture_request(wait=0.05), TimeoutError)
+    with pytest.raises(fake.WaitedForever, match="stop"):
         picam2.stop()  # waits for a frame that will not come: the real one blocks forever
     picam2.cancel_all_and_flush()
     picam2.stop()  # with the queue flushed it goes through
     picam2.close()
 
 
-def test_the_fake_delivers_controls_with_the_next_requeued_request(world):
-    picam2 = fake.Picamera2(0)
-    picam2.configure(picam2.create_video_configuration(main={"size": (640, 480), "format": "YUV420"},
-                                                       buffer_count=4, controls={"AnalogueGain": 2.0}))
-    picam2.start()
-    first = picam2.capture_request(wait=1)
+@pytest.mark.parametrize("fps,every", [(25.0, 1), (40.0, 2)])
+def test_the_fake_delivers_controls_with_the_next_requeued_request(world, fps, every):
+    """request.py: controls ride on the next re-queued request; ipa_base.cpp: the AGC runs every
+    frame up to 30 fps, every other frame above; the OV5647 applies them 2 frames after they are written."""
+    period = int(1e6 / fps)
+    picam2 = started_picamera2(controls={"AnalogueGain": 2.0, "FrameDurationLimits": (period, period)})
+    held = [picam2.capture_request(wait=1) for _ in range(3)]
     picam2.set_controls({"AnalogueGain": 4.0})
+    picam2.wait_frames(10)  # held requests carry nothing back: however long we wait, nothing changes
+    late = picam2.capture_request(wait=1)
+    assert late.get_metadata()["AnalogueGain"] == 2.0 and picam2.control_log == []
+    held[0].release()  # the controls ride on this one, queued behind the others
     gains = []
-    for _ in range(3):  # held frames carry no controls back: nothing changes however long we wait
-        request = picam2.capture_request(wait=1)
-        gains.append(request.get_metadata()["AnalogueGain"])
-        if len(gains) < 3:
-            request.release()
-    assert gains == [2.0, 2.0, 2.0]
-    first.release()  # now the controls ride on this request: queued behind two, then 2 frames of delay
-    later = []
-    for _ in range(6):
+    for _ in range(12):
         r = picam2.capture_request(wait=1)
-        later.append(r.get_metadata()["AnalogueGain"])
+        gains.append(r.get_metadata()["AnalogueGain"])
         r.release()
-    assert later[0] == 2.0 and later[-1] == 4.0
-    request.release()
+    assert gains[0] == 2.0 and gains[-1] == 4.0
+    (change,) = picam2.control_log
+    assert change["controls"]["AnalogueGain"] == 4.0
+    assert 0 <= change["pushed"] - change["dequeued"] < every  # the IPA only acts on a frame whose algorithms run
+    assert change["applied"] - change["pushed"] == 1 + fake.CONTROL_DELAY
+    for r in held[1:] + [late]:
+        r.release()
     picam2.close()
 
 
@@ -243,23 +269,21 @@ def test_exposure_changes_reach_the_sensor_a_few_frames_later(world):
     log = world.instances[0].log
     assert log[-1] == ("set_controls", {"AeEnable": False, "ExposureTime": 3000, "AnalogueGain": 4.0})
     gains = []
-    for _ in range(8):
+    for _ in range(14):
         frame = cam.read()
         gains.append(frame.gain)
         frame.release()
     assert gains[0] == 2.0  # not on the next frame: the controls ride on the next request given back
-    assert gains[-1] == 4.0 and gains.index(4.0) >= 3
+    assert gains[-1] == 4.0 and gains.index(4.0) >= 4
     cam.close()
 
 
 def test_stall_raises_camera_error_and_reopen_works(world):
-    cam = camera(timeout_s=0.05)
+    cam = camera(timeout_s=0.3)
     cam.release_wait_s = 0.0
     cam.open()
     held = cam.read()  # the service may still hold a frame when the camera dies
-    world.stall = True
-    with pytest.raises(CameraError, match="no frame from the Pi camera"):
-        cam.read()
+    stall(world, cam.read, CameraError)
     cam.set_exposure(3500, 2.5)
     cam.close()
     first = world.instances[0]
@@ -287,7 +311,7 @@ def test_a_late_release_after_a_reopen_leaves_the_new_sessions_frame_alone(world
     assert new.seq == old.seq == 0  # the same number in both sessions
     second = world.instances[1]
     old.release()  # the tracker finishes with the stale frame now
-    assert len(second.held) == 1 and second.held[0].mapped == 1  # the new frame is still ours
+    assert len(second.held) == 1  # the new frame is still ours
     new.release()
     assert second.held == []  # and its buffer went back when its own release came
     cam.close()
@@ -400,3 +424,216 @@ def test_close_waits_for_the_frame_the_tracker_is_still_reading(world, caplog):
     assert done == [1]
     assert "still held" not in caplog.text
     assert world.instances[0].held == []
+
+
+def small_face_scene(size=(1296, 972)):
+    """A textured floor with one 4x4 ArUco face 18 px across: remembered undecimated (d = 1)."""
+    w, h = size
+    rng = np.random.default_rng(5)
+    scene = cv2.GaussianBlur(rng.integers(40, 200, (h, w), dtype=np.uint8), (0, 0), 3)
+    face = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), 7, 18)
+    x, y = w // 2, h // 2
+    scene[y - 3:y + 21, x - 3:x + 21] = 230
+    scene[y:y + 18, x:x + 18] = face
+    return scene, np.array([[x, y], [x + 18, y], [x + 18, y + 18], [x, y + 18]], np.float64) - 0.5
+
+
+def test_a_face_remembered_from_a_frame_keeps_its_look_after_the_frame_is_released(world):
+    """The appearance template must not be a view of the camera buffer, which the ISP refills."""
+    world.scene, corners = small_face_scene()
+    cam = camera()
+    cam.open()
+    appearances = Appearances(cells=6)
+    frame = cam.read()
+    appearances.remember(frame.image, 1, [(7, corners)])
+    frame.release()  # the buffer goes back to the ISP (the fake scribbles 0xEE over it at once)
+    for _ in range(3):
+        later = cam.read()  # the same scene: the face has not moved
+        moved = appearances.moved(later.image, 1, 7, corners)
+        later.release()
+        assert moved is not None and np.abs(moved - corners).max() == 0
+    cam.close()
+
+
+def test_a_released_frame_no_longer_holds_the_camera_buffer(world):
+    gc.collect()
+    before = fake.open_mappings()
+    cam = camera()
+    cam.open()
+    frame = cam.read()
+    frame.release()
+    assert frame.image is None  # a Frame left in a loop's local can no longer pin (or read) the buffer
+    cam.close()
+    gc.collect()
+    assert fake.open_mappings() == before
+
+
+def test_a_hundred_reopens_leave_no_buffer_mapped_and_no_fd_open(world):
+    """Every close gives the DMA buffers back whole: no view of one outlives its release."""
+    world.scene, corners = small_face_scene((640, 480))
+    cam = camera(mode=(640, 480), fps=30.0)
+    appearances = Appearances(cells=6)  # the tracker's: it lives across camera reopens
+    gc.collect()
+    fds, mapped = open_fds(), fake.open_mappings()
+    counts = []
+    for i in range(100):
+        cam.open()
+        frame = cam.read()  # as the capture thread and the tracking loop do, `frame` outlives the close
+        appearances.remember(frame.image, i, [(7, corners)])
+        frame.release()
+        cam.close()
+        world.instances.clear()  # the test keeps no Picamera2 alive itself
+        if i % 10 == 9:
+            gc.collect()
+            counts.append((open_fds() - fds, fake.open_mappings() - mapped))
+    assert counts == [(0, 0)] * 10  # open fds and mapped buffers flat
+    assert getattr(world, "del_errors", []) == []
+
+
+def test_an_init_that_fails_after_acquiring_the_camera_leaks_no_fd(world):
+    """picamera2: close() raises KeyError in _cm.cleanup before it closes the notify pipe."""
+    cam = camera()
+    gc.collect()
+    before = open_fds()
+    for _ in range(50):
+        world.fail_after_acquire = 1
+        with pytest.raises(CameraError, match="cannot open Pi camera"):
+            cam.open()
+    gc.collect()
+    assert open_fds() == before
+    cam.open()  # and the camera was given back: the next open acquires it
+    cam.close()
+
+
+def test_no_raw_stream_is_allocated(world):
+    cam = camera()
+    cam.open()
+    picam2 = world.instances[0]
+    assert picam2.camera_configuration()["raw"] is None  # picamera2's default raw={} costs 4 buffers of CMA
+    assert list(picam2.allocator.frame_buffers) == ["main"]
+    assert picam2.camera_configuration()["sensor"]["output_size"] == (1296, 972)  # the mode is still chosen
+    cam.close()
+
+
+def test_the_numpy_fix_keeps_the_opencv_pin(monkeypatch, tmp_path):
+    """The advice must not pull OpenCV 4.11, which pyproject's [pi] extra excludes."""
+    import tomllib
+    from pathlib import Path
+    extras = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    pin = next(r for r in extras["pi"] if r.startswith("opencv-python-headless"))
+    fake.install_numpy_mismatch(monkeypatch, tmp_path)
+    with pytest.raises(CameraError) as e:
+        camera().open()
+    assert f"'{pin}'" in str(e.value) and "'numpy<2'" in str(e.value)
+
+
+def patch_on_floor(floor: int, size=(640, 480)) -> tuple[np.ndarray, np.ndarray]:
+    """A dark grey square (a black square's print, 30 of 255) on a plain floor."""
+    w, h = size
+    scene = np.full((h, w), floor, np.uint8)
+    scene[h // 2 - 20:h // 2 + 20, w // 2 - 20:w // 2 + 20] = 30
+    return scene, scene == 30
+
+
+def test_adaptive_contrast_is_tuned_off_so_a_level_does_not_depend_on_the_rest_of_the_view(world):
+    """ov5647.json enables rpi.contrast's histogram stretch; movitd's tuning turns it off."""
+    levels = []
+    for floor in (20, 240):  # the same square on a dark, then a bright floor
+        world.scene, patch = patch_on_floor(floor)
+        cam = camera(mode=(640, 480), fps=30.0)
+        cam.open()
+        picam2 = world.instances[-1]
+        assert fake.Picamera2.find_tuning_algo(picam2.tuning, "rpi.contrast")["ce_enable"] == 0
+        frame = cam.read()
+        levels.append(float(frame.image[patch].mean()))
+        frame.release()
+        cam.close()
+    assert levels[0] == levels[1]
+
+
+def test_the_fake_stretches_the_tone_curve_by_the_histogram_with_the_stock_tuning(world):
+    """contrast.cpp: with ce_enable 1 the same square comes out at another level on another floor."""
+    levels = []
+    for floor in (20, 240):
+        world.scene, patch = patch_on_floor(floor)
+        picam2 = started_picamera2()  # no tuning: the stock ov5647.json
+        request = picam2.capture_request(wait=1)
+        levels.append(float(request.make_array("main")[:480, :640][patch].mean()))
+        request.release()
+        picam2.close()
+    assert levels[0] - levels[1] >= 3  # the dark floor's stretch lifts it
+
+
+def test_after_a_frontend_timeout_frames_come_back_only_through_a_reopen(world):
+    """pipeline_base.cpp cameraTimeout: the queued requests are cancelled; the capture thread reopens."""
+    world.frontend_timeout_s = 0.2
+    cam = camera(timeout_s=0.3)
+    q = FrameQueue(depth=2)
+    cap = Capture(cam, q, backoff_s=(0.01, 0.05))
+    cap.start()
+    assert q.get(2.0) is not None
+    world.stall = True
+    end = time.monotonic() + 5
+    while cap.stats.failures < 1 and time.monotonic() < end:
+        frame = q.get(0.05)
+        if frame is not None:
+            frame.release()
+    first = world.instances[0]
+    world.stall = False
+    got = 0
+    end = time.monotonic() + 5
+    while got < 5 and time.monotonic() < end:
+        frame = q.get(0.1)
+        if frame is not None:
+            got += 1
+            frame.release()
+    cap.stop()
+    assert got == 5 and cap.stats.reopens >= 1
+    assert first.camera is None and first.held == []  # the dead session was closed, its buffers back
+
+
+def test_the_fake_cancels_the_queue_on_a_frontend_timeout_and_drops_startup_frames(world):
+    world.frontend_timeout_s = 0.1
+    picam2 = started_picamera2()
+    picam2.capture_request(wait=1).release()
+    assert picam2.camera.completed - picam2.frames >= world.startup_frames  # completed, never seen
+    stall(world, lambda: picam2.capture_request(wait=0.05), TimeoutError)
+    time.sleep(0.3)
+    world.stall = False
+    with pytest.raises(TimeoutError):
+        picam2.capture_request(wait=0.2)  # no request left queued: nothing comes until stop and start
+    picam2.cancel_all_and_flush()
+    picam2.stop()
+    picam2.start()
+    picam2.capture_request(wait=1).release()
+    picam2.close()
+
+
+@pytest.mark.parametrize("size,shortest_us", [((1296, 972), 92), ((2592, 1944), 130)])
+def test_the_fake_reports_the_configured_modes_shortest_exposure(world, size, shortest_us):
+    """4 rows of the mode: 4 x 23.2 us at 1296x972, 4 x 32.5 us at full resolution."""
+    picam2 = fake.Picamera2(0)
+    picam2.configure(picam2.create_video_configuration(main={"size": size, "format": "YUV420"}, buffer_count=2,
+                                                       sensor={"output_size": size}))
+    assert picam2.camera_controls["ExposureTime"][0] == shortest_us
+    picam2.close()
+
+
+def test_timeouts_racing_the_frames_leave_no_buffer_behind(world):
+    """A capture given up just as its frame lands (on picamera2's own thread) is given back, never kept."""
+    world.frame_wall_s = 0.01
+    cam = camera(mode=(640, 480), fps=30.0, timeout_s=0.006)
+    cam.open()
+    picam2 = world.instances[0]
+    outcomes = []
+    for _ in range(80):
+        try:
+            cam.read().release()
+            outcomes.append("frame")
+        except CameraError:
+            outcomes.append("timeout")
+    assert {"frame", "timeout"} <= set(outcomes)  # both happened: the race was run
+    time.sleep(0.05)
+    assert picam2.held == [] and picam2._job_list == []
+    cam.read().release()  # and the camera still delivers
+    cam.close()

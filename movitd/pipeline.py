@@ -401,7 +401,9 @@ class Tracker:
         if not keep:
             return []
         windows = [corners_window(quads[k:k + 1], FACE_WINDOW_PAD_FACES, self.calibration.size) for k in keep]
-        return [Window(w.x0, w.y0, w.x1, w.y1, min(sides[k]), max(sides[k]))
+        # sized by the face's longest side: its shortest is foreshortened, and would ask for the
+        # small faces' two threshold passes where the one of a face that size finds it
+        return [Window(w.x0, w.y0, w.x1, w.y1, max(sides[k]), max(sides[k]))
                 for k, w in zip(keep, windows) if w is not None]
 
     def _image_point(self, p: list[float]) -> tuple[float, float]:

@@ -1,0 +1,235 @@
+"""Mutation testing of the modules the robot depends on: do the tests catch small, realistic bugs?
+
+Two sets of mutants, each run against the test files relevant to its module (TESTS below: a
+per-module selection keeps a run short), in a copy of the working tree so that the tree itself is
+never touched:
+
+- the tool's: mutmut's mutation operators (mutmut 2.5.1, `pip install mutmut==2.5.1` into the
+  venv; not a CI dependency, this is too slow for CI). Its own list of mutants per module is
+  generated with mutmut's library (`mutmut.list_mutations`) and each is applied with
+  `mutmut.mutate_file`; this script runs the tests per mutant, so that it can sample (`--sample N`
+  per module, seeded) and give each module its own tests. Without `--sample` every mutant runs.
+- `--hand`: the patch files in bench/mutants/ (one hand-made bug each), applied with `git apply`.
+
+A mutant is killed when its tests fail, survives when they pass, and times out when they run over
+3x the unmutated run plus 15 s; a timeout is not counted as killed in the score (killed / run).
+
+    nice -n 19 .venv/bin/python bench/mutation.py --modules protocol,client --sample 20
+    nice -n 19 .venv/bin/python bench/mutation.py --hand
+
+prints a table: module, mutants (generated), run, killed, survived, timeout, score; with `--out`,
+every mutant's result as JSON (the survivors' changed lines too, to kill or explain).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import glob
+import json
+import os
+import random
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# module (movitd/<name>.py) -> the test files that speak for it; tests/test_boundaries_<stem>*.py join
+# each automatically (the stem: the module's file name, e.g. "udp" for sinks/udp)
+TESTS = {
+    "protocol": ["test_protocol.py", "test_client.py"],
+    "client": ["test_client.py", "test_udp.py"],
+    "config": ["test_config.py", "test_configedit.py"],
+    "notify": ["test_notify.py"],
+    "sinks/base": ["test_serial.py", "test_udp.py", "test_file_sink.py"],
+    "sinks/file": ["test_file_sink.py"],
+    "sinks/serial": ["test_serial.py"],
+    "sinks/udp": ["test_udp.py"],
+    "status": ["test_health.py"],
+    "health/server": ["test_health.py"],
+    "vision/reference": ["test_reference.py"],
+    "vision/pose": ["test_pose_tracked.py", "test_reference.py", "test_uncertainty.py"],
+    "vision/detect": ["test_corner_checks.py", "test_edges.py", "test_search.py"],
+    "vision/search": ["test_search.py"],
+}
+EXTRA = {"sinks/base": ["base", "serial", "udp", "file"], "status": ["status", "health"],
+         "health/server": ["health"], "protocol": ["protocol", "client"], "vision/pose": ["pose", "reference"]}
+# soak-like tests (seconds each, behaviour pinned by faster tests too): left out of mutant runs, so
+# a mutant only they would kill counts as a survivor
+DESELECT = [
+    "tests/test_health.py::test_fifty_concurrent_clients_and_pests_leave_the_tracking_rate_within_five_percent",
+    "tests/test_health.py::test_a_flood_of_requests_gets_no_more_than_the_servers_cpu_share",
+    "tests/test_notify.py::test_a_camera_out_for_3_s_is_reported_reopened_and_tracking_resumes_without_a_second_ready",
+]
+ORDER = list(TESTS)
+
+
+def test_files(module: str, tree: Path) -> list[str]:
+    stems = EXTRA.get(module, [module.rsplit("/", 1)[-1]])
+    new = sorted({p for s in stems for p in glob.glob(str(tree / "tests" / f"test_boundaries_{s}*.py"))})
+    # the targeted boundary tests first: with -x a killed mutant usually stops within a second
+    return [os.path.relpath(p, tree) for p in new] + [f"tests/{t}" for t in TESTS[module]]
+
+
+def copy_tree(dest: Path) -> None:
+    """The tracked and untracked (not ignored) files, and the built kernel, precompiled."""
+    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, check=True,
+                           capture_output=True, text=True).stdout.split()
+    files += [os.path.relpath(p, ROOT) for p in glob.glob(str(ROOT / "movitd" / "**" / "*.so"), recursive=True)]
+    for f in files:
+        src = ROOT / f
+        if src.is_file():
+            (dest / f).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / f)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", "movitd", "tests"], cwd=dest, check=True)
+
+
+def drop_pyc(tree: Path, source: str) -> None:
+    """A mutant keeps the file's size and often its mtime second: never let a stale .pyc stand in for it."""
+    src = tree / source
+    for p in (src.parent / "__pycache__").glob(src.stem + ".*.pyc"):
+        p.unlink()
+
+
+def run_tests(tree: Path, tests: list[str], timeout_s: float | None) -> tuple[str, float]:
+    env = {**os.environ, "PYTHONPATH": str(tree), "MOVITD_REQUIRE_KERNEL": "1", "PYTHONDONTWRITEBYTECODE": "1"}
+    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests,
+           *(a for d in DESELECT for a in ("--deselect", d))]
+    t0 = time.monotonic()
+    try:
+        # its own session: a timed-out run's children (daemons, socat) go with it
+        p = subprocess.Popen(cmd, cwd=tree, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             start_new_session=True)
+        rc = p.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, 9)
+        p.wait()
+        return "timeout", time.monotonic() - t0
+    return ("survived" if rc == 0 else "killed"), time.monotonic() - t0
+
+
+def baseline(tree: Path, tests: list[str], label: str) -> float:
+    status, seconds = run_tests(tree, tests, None)
+    if status != "survived":
+        raise SystemExit(f"{label}: the unmutated tests fail ({' '.join(tests)}); fix them first")
+    return 3.0 * seconds + 15.0
+
+
+def tool_mutants(tree: Path, module: str, sample: int | None, seed: int, log) -> dict:
+    import mutmut
+
+    source = f"movitd/{module}.py"
+    path = tree / source
+    with contextlib.chdir(tree):
+        ids = mutmut.list_mutations(mutmut.Context(filename=source))
+    chosen = sorted(random.Random(f"{seed}:{module}").sample(range(len(ids)), sample)) \
+        if sample is not None and sample < len(ids) else list(range(len(ids)))
+    tests = test_files(module, tree)
+    timeout_s = baseline(tree, tests, module)
+    original = path.read_text()
+    results = []
+    try:
+        for k in chosen:
+            mid = ids[k]
+            with contextlib.chdir(tree):
+                _, mutated = mutmut.mutate_file(False, mutmut.Context(filename=source, mutation_id=mid))
+            drop_pyc(tree, source)
+            status, seconds = run_tests(tree, tests, timeout_s)
+            path.write_text(original)
+            drop_pyc(tree, source)
+            line = mid.line_number
+            results.append({"line": line + 1, "before": original.split("\n")[line].strip(),
+                            "after": mutated.split("\n")[line].strip(), "status": status, "s": round(seconds, 1)})
+            log(f"{module}:{line + 1} {status} ({seconds:.1f} s): {results[-1]['after']}")
+    finally:
+        path.write_text(original)
+        drop_pyc(tree, source)
+    return {"module": module, "mutants": len(ids), "run": len(chosen), "tests": tests, "results": results}
+
+
+def hand_mutants(tree: Path, log) -> list[dict]:
+    rows: dict[str, dict] = {}
+    budgets: dict[str, float] = {}
+    for patch in sorted((ROOT / "bench" / "mutants").glob("*.patch")):
+        text = patch.read_text()
+        source = next(line[6:] for line in text.splitlines() if line.startswith("+++ b/"))
+        module = source[len("movitd/"):-len(".py")]
+        tests = test_files(module, tree)
+        if module not in budgets:
+            budgets[module] = baseline(tree, tests, module)
+        subprocess.run(["patch", "-s", "-p1", "-i", str(patch)], cwd=tree, check=True)
+        drop_pyc(tree, source)
+        try:
+            status, seconds = run_tests(tree, tests, budgets[module])
+        finally:
+            subprocess.run(["patch", "-s", "-R", "-p1", "-i", str(patch)], cwd=tree, check=True)
+            drop_pyc(tree, source)
+        row = rows.setdefault(module, {"module": module, "mutants": 0, "run": 0, "tests": tests, "results": []})
+        row["mutants"] += 1
+        row["run"] += 1
+        row["results"].append({"patch": patch.name, "why": text.splitlines()[0], "status": status,
+                               "s": round(seconds, 1)})
+        log(f"{patch.name}: {status} ({seconds:.1f} s)")
+    return list(rows.values())
+
+
+def table(rows: list[dict]) -> str:
+    lines = [f"{'module':18} {'mutants':>7} {'run':>5} {'killed':>6} {'survived':>8} {'timeout':>7} {'score':>6}"]
+    tot = {"mutants": 0, "run": 0, "killed": 0, "survived": 0, "timeout": 0}
+    for r in rows:
+        c = {s: sum(1 for x in r["results"] if x["status"] == s) for s in ("killed", "survived", "timeout")}
+        for k in ("mutants", "run"):
+            tot[k] += r[k]
+        for k, v in c.items():
+            tot[k] += v
+        n = len(r["results"])
+        lines.append(f"{r['module']:18} {r['mutants']:7} {n:5} {c['killed']:6} {c['survived']:8} {c['timeout']:7} "
+                     f"{100.0 * c['killed'] / n if n else 0:5.1f}%")
+    n = tot["killed"] + tot["survived"] + tot["timeout"]
+    lines.append(f"{'all':18} {tot['mutants']:7} {n:5} {tot['killed']:6} {tot['survived']:8} {tot['timeout']:7} "
+                 f"{100.0 * tot['killed'] / n if n else 0:5.1f}%")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--modules", default=",".join(ORDER), help="comma-separated, of: " + ", ".join(ORDER))
+    ap.add_argument("--sample", type=int, default=None, help="mutants per module, drawn at random (seeded)")
+    ap.add_argument("--seed", type=int, default=29)
+    ap.add_argument("--hand", action="store_true", help="the patches of bench/mutants/ instead of mutmut's")
+    ap.add_argument("--out", type=Path, help="every mutant's result as JSON")
+    args = ap.parse_args()
+    modules = [m.strip() for m in args.modules.split(",") if m.strip()]
+    unknown = [m for m in modules if m not in TESTS]
+    if unknown:
+        ap.error(f"unknown module(s) {unknown}; one of {ORDER}")
+
+    def log(msg: str) -> None:
+        print(msg, file=sys.stderr, flush=True)
+
+    with tempfile.TemporaryDirectory(prefix="movitd-mutation-") as tmp:
+        tree = Path(tmp)
+        copy_tree(tree)
+        rows = []
+        try:
+            if args.hand:
+                rows = hand_mutants(tree, log)
+            else:
+                for m in modules:
+                    rows.append(tool_mutants(tree, m, args.sample, args.seed, log))
+                    if args.out:  # as it goes: a long run stopped early keeps what it measured
+                        args.out.write_text(json.dumps(rows, indent=1))
+        finally:
+            if args.out:
+                args.out.write_text(json.dumps(rows, indent=1))
+    kind = "hand-made mutants (bench/mutants/)" if args.hand else \
+        f"mutmut 2.5.1 mutants{'' if args.sample is None else f', a seeded sample of {args.sample} per module (seed {args.seed})'}"
+    print(f"{kind}; score = killed / run\n{table(rows)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import time
 
 from movitd.config import FileOutput
 from movitd.protocol import Frame, Hello, decode
@@ -12,6 +11,16 @@ from movitd.sinks.file import FileSink
 from movitd.stream import Streamer
 
 from streaming_helpers import free_udp_port, make_config, record, wait_for
+
+
+class Clock:
+    """The sink's monotonic clock, moved by the test: a retry is due when the test says so."""
+
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
 
 
 def lines_of(paths) -> list[bytes]:
@@ -58,7 +67,8 @@ def test_close_writes_out_everything_queued(tmp_path):
 
 
 def test_disk_full_is_reported_counted_and_writing_resumes_when_space_returns(tmp_path, caplog):
-    sink = FileSink(FileOutput(type="file", path=tmp_path), session=3, retry_s=0.05)
+    clock = Clock()
+    sink = FileSink(FileOutput(type="file", path=tmp_path), session=3, retry_s=0.05, clock=clock)
     full = sink.part_path(0)
     full.symlink_to("/dev/full")  # every write(2) to it fails with ENOSPC, as on a full SD card
     for i in range(5):
@@ -66,7 +76,7 @@ def test_disk_full_is_reported_counted_and_writing_resumes_when_space_returns(tm
     assert wait_for(lambda: sink.stats()["lost"] == 5)
     assert "No space left on device" in caplog.text
     full.unlink()  # space again
-    time.sleep(0.1)
+    clock.t += 0.05  # the retry is due
     for i in range(5, 10):
         sink.send(b'{"n":%d}\n' % i)
     sink.close()
@@ -77,12 +87,13 @@ def test_disk_full_is_reported_counted_and_writing_resumes_when_space_returns(tm
 def test_folder_that_cannot_be_created_is_reported_not_raised(tmp_path, caplog):
     blocker = tmp_path / "not-a-folder"
     blocker.write_text("a file where the session folder should be")
-    sink = FileSink(FileOutput(type="file", path=blocker / "sessions"), session=4, retry_s=0.05)
+    clock = Clock()
+    sink = FileSink(FileOutput(type="file", path=blocker / "sessions"), session=4, retry_s=0.05, clock=clock)
     sink.send(b'{"n":0}\n')
     assert wait_for(lambda: sink.stats()["lost"] == 1)
     assert "cannot open" in caplog.text
     blocker.unlink()  # someone fixes it
-    time.sleep(0.1)
+    clock.t += 0.05  # the retry is due
     sink.send(b'{"n":1}\n')
     sink.close()
     assert lines_of(sink.files) == [b'{"n":1}\n']
@@ -120,7 +131,8 @@ def test_disk_full_while_reopening_does_not_stop_the_writer(tmp_path, monkeypatc
 
     import movitd.sinks.file as file_module
 
-    sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=64), session=1, retry_s=0.05)
+    clock = Clock()
+    sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=64), session=1, retry_s=0.05, clock=clock)
     part = sink.part_path(0)
     part.write_bytes(b'{"n":0}\n{"n":1, "cut')  # a line cut short by an earlier failure
 
@@ -144,7 +156,7 @@ def test_disk_full_while_reopening_does_not_stop_the_writer(tmp_path, monkeypatc
     sink.send(b'{"n":2}\n')  # the reopen's newline hits the full disk
     assert wait_for(lambda: sink.stats()["lost"] == 1)
     monkeypatch.setattr(file_module, "open", real_open, raising=False)  # space is back
-    time.sleep(0.1)  # longer than retry_s: the next line may try again
+    clock.t += 0.05  # retry_s later: the next line may try again
     for i in range(3, 6):
         sink.send(b'{"n":%d}\n' % i)
     assert wait_for(lambda: sink.stats()["written"] == 3)

@@ -1,0 +1,63 @@
+"""The session log at its edges: a file that reaches rotate_mb exactly, the byte beyond it, and the
+retry after a failed write (on a clock the test moves)."""
+
+from __future__ import annotations
+
+from movitd.config import FileOutput
+from movitd.sinks.file import FileSink
+
+from streaming_helpers import wait_for
+
+
+class Clock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_a_part_may_reach_rotate_mb_exactly_and_the_next_byte_starts_a_new_one(tmp_path):
+    sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=100 / 2**20), session=1)
+    assert sink.rotate_bytes == 100
+    sink.send(b"a" * 59 + b"\n")
+    sink.send(b"b" * 39 + b"\n")  # 60 + 40 = 100: exactly the limit, same part
+    sink.send(b"c\n")  # 102: a new part
+    sink.close()
+    assert [p.stat().st_size for p in sink.files] == [100, 2]
+    assert sink.stats()["rotations"] == 1 and sink.files[1].name.endswith("-001.ndjson")
+
+
+def test_a_line_longer_than_rotate_mb_gets_a_part_of_its_own_and_an_empty_part_is_never_left(tmp_path):
+    sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=10 / 2**20), session=1)
+    sink.send(b"x" * 30 + b"\n")  # into the empty first part: no rotation before it
+    sink.send(b"y\n")
+    sink.close()
+    assert [p.stat().st_size for p in sink.files] == [31, 2]
+
+
+def test_after_a_failed_write_lines_are_lost_without_a_retry_until_retry_s_has_passed(tmp_path):
+    clock = Clock()
+    sink = FileSink(FileOutput(type="file", path=tmp_path), session=2, retry_s=2.0, clock=clock)
+    sink.part_path(0).symlink_to("/dev/full")  # every write fails with ENOSPC
+    for i in range(3):
+        sink.send(b'{"n":%d}\n' % i)
+    assert wait_for(lambda: sink.stats()["lost"] == 3)
+    assert sink.stats()["errors"] == 1  # one failed write; the next two waited for the retry
+    clock.t += 1.99
+    sink.send(b'{"n":3}\n')
+    assert wait_for(lambda: sink.stats()["lost"] == 4)
+    assert sink.stats()["errors"] == 1
+    clock.t += 0.01
+    sink.send(b'{"n":4}\n')
+    assert wait_for(lambda: sink.stats()["lost"] == 5)
+    assert sink.stats()["errors"] == 2  # retried on time, and failed again
+    sink.close()
+    assert sink.stats()["written"] == 0
+
+
+def test_parts_are_named_by_session_in_8_hex_digits(tmp_path):
+    sink = FileSink(FileOutput(type="file", path=tmp_path), session=0x1_0000_00AB, wall_clock=lambda: 0.0)
+    assert sink.part_path(0).name == "movitd-19700101T000000Z-000000ab-000.ndjson"
+    assert sink.part_path(12).name.endswith("-012.ndjson")
+    sink.close()

@@ -37,6 +37,7 @@ from movitd.status import LiveFrame, StatusBoard
 from movitd.camera.base import Frame
 from movitd.stream import Streamer
 from movitd.vision.geometry import marker_set
+from streaming_helpers import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 FPS = 15.0  # well inside what a loaded 2-core machine renders and tracks at 648x486
@@ -396,7 +397,8 @@ def test_fifty_concurrent_clients_and_pests_leave_the_tracking_rate_within_five_
         baseline = loop.rate(5.0)  # 5 s windows: one frame more or less is 1.3 % at 15 fps
         clients = subprocess.Popen([sys.executable, str(CLIENTS), server.url, "6.0", "50", "--pests", "--nice", "10"],
                                    stdout=subprocess.PIPE, text=True)
-        time.sleep(0.5)  # the 50 are connecting
+        served = server.counters["requests"]
+        assert wait_for(lambda: server.counters["requests"] >= served + 50, 10), "the 50 are not connecting"
         loaded = loop.rate(5.0)
         out, _ = clients.communicate(timeout=60)
         result = json.loads(out)
@@ -423,11 +425,10 @@ def test_a_flood_of_requests_gets_no_more_than_the_servers_cpu_share():
         while server.counters["throttled_s"] == 0 and time.monotonic() - t0 < 30:  # the 50 ms burst used up
             codes.append(get(server.url + "/metrics")[0])
         codes += [get(server.url + "/metrics")[0] for _ in range(100)]  # and on, held back
-        time.sleep(0.3)  # the server thread's last accounting
-        wall = time.monotonic() - t0
-        cpu_s, held_s = server.counters["cpu_s"], server.counters["throttled_s"]
     finally:
-        server.stop()
+        server.stop()  # joins the server thread: its last accounting is done
+    wall = time.monotonic() - t0
+    cpu_s, held_s = server.counters["cpu_s"], server.counters["throttled_s"]
     assert set(codes) == {200}
     print(f"\n{len(codes)} requests in {wall:.1f} s: server CPU {cpu_s:.3f} s, held back {held_s:.2f} s")
     assert held_s > 0

@@ -12,7 +12,7 @@ from movitd import config
 from movitd.camera.base import CameraError, Frame
 from movitd.capture import Capture, FrameQueue
 from movitd.service import Service
-from service_helpers import Recording
+from service_helpers import Recording, wait_for
 
 
 def udp_receiver():
@@ -312,7 +312,7 @@ def test_sigterm_then_more_signals_stop_the_daemon_cleanly(tmp_path):
         cv2.imwrite(str(tmp_path / f"{i}.png"), np.full((480, 640), 100 + 50 * i, np.uint8))
     cfg = tmp_path / "movitd.yaml"
     cfg.write_text(f"camera: {{backend: images, path: {tmp_path}, loop: true, mode: [640, 480], fps: 200}}\n"
-                   "markers:\n  reference: {id: 0, size_mm: 60}\n")
+                   "markers:\n  reference: {id: 0, size_mm: 60}\nstatus: {interval_s: 0.1}\n")
     p = subprocess.Popen([sys.executable, "-m", "movitd", "run", "--config", str(cfg)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -320,7 +320,9 @@ def test_sigterm_then_more_signals_stop_the_daemon_cleanly(tmp_path):
         line = ""
         while "camera open" not in line and time.monotonic() < end:
             line = p.stderr.readline()
-        time.sleep(0.3)
+        while ", camera " not in line and time.monotonic() < end:  # a status line: the loop is tracking
+            line = p.stderr.readline()
+        assert ", camera " in line, "no status line from the tracking loop"
         for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGTERM):  # systemd, then an impatient operator
             p.send_signal(sig)
         assert p.wait(timeout=10) == 0
@@ -334,12 +336,15 @@ class ShortRecording:
 
     description = "three-frame recording"
 
+    ended = False  # the end was read
+
     def open(self):
         self.n = 0
 
     def read(self):
         if self.n == 3:
             from movitd.camera.base import EndOfStream
+            self.ended = True
             raise EndOfStream("end")
         self.n += 1
         return Frame(np.zeros((4, 4), np.uint8), self.n - 1, 0, 0, 1.0)
@@ -353,9 +358,10 @@ class ShortRecording:
 
 def test_the_last_frame_of_a_recording_still_reaches_the_tracker():
     q = FrameQueue(depth=1)
-    cap = Capture(ShortRecording(), q)
+    recording = ShortRecording()
+    cap = Capture(recording, q)
     cap.start()
-    time.sleep(0.2)  # the tracker is busy while the recording ends
+    assert wait_for(lambda: recording.ended, 10)  # the tracker is busy while the recording ends
     last = q.get(1.0)
     cap.stop()
     assert last is not None and last.seq == 2

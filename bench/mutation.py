@@ -16,6 +16,7 @@ A mutant is killed when its tests fail, survives when they pass, and times out w
 
     nice -n 19 .venv/bin/python bench/mutation.py --modules protocol,client --sample 20
     nice -n 19 .venv/bin/python bench/mutation.py --hand
+    nice -n 19 .venv/bin/python bench/mutation.py --rerun run1.json   # the survivors again, after new tests
 
 prints a table: module, mutants (generated), run, killed, survived, timeout, score; with `--out`,
 every mutant's result as JSON (the survivors' changed lines too, to kill or explain).
@@ -119,15 +120,22 @@ def baseline(tree: Path, tests: list[str], label: str) -> float:
     return 3.0 * seconds + 15.0
 
 
-def tool_mutants(tree: Path, module: str, sample: int | None, seed: int, log) -> dict:
+def tool_mutants(tree: Path, module: str, sample: int | None, seed: int, log, only: set | None = None) -> dict:
+    """`only`: (line, mutated line) pairs to run (the survivors of an earlier run), instead of a sample."""
     import mutmut
 
     source = f"movitd/{module}.py"
     path = tree / source
     with contextlib.chdir(tree):
         ids = mutmut.list_mutations(mutmut.Context(filename=source))
-    chosen = sorted(random.Random(f"{seed}:{module}").sample(range(len(ids)), sample)) \
-        if sample is not None and sample < len(ids) else list(range(len(ids)))
+    if only is not None:
+        text = path.read_text()
+        chosen = [k for k, mid in enumerate(ids)
+                  if (mid.line_number + 1, mutmut.mutate(mutmut.Context(source=text, filename=source, mutation_id=mid))[0]
+                      .split("\n")[mid.line_number].strip()) in only]
+    else:
+        chosen = sorted(random.Random(f"{seed}:{module}").sample(range(len(ids)), sample)) \
+            if sample is not None and sample < len(ids) else list(range(len(ids)))
     tests = test_files(module, tree)
     timeout_s = baseline(tree, tests, module)
     original = path.read_text()
@@ -202,6 +210,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=29)
     ap.add_argument("--hand", action="store_true", help="the patches of bench/mutants/ instead of mutmut's")
     ap.add_argument("--out", type=Path, help="every mutant's result as JSON")
+    ap.add_argument("--rerun", type=Path, help="an earlier run's --out: run its survivors (and timeouts) again")
     args = ap.parse_args()
     modules = [m.strip() for m in args.modules.split(",") if m.strip()]
     unknown = [m for m in modules if m not in TESTS]
@@ -219,15 +228,20 @@ def main() -> None:
             if args.hand:
                 rows = hand_mutants(tree, log)
             else:
+                again = None
+                if args.rerun:
+                    again = {r["module"]: {(x["line"], x["after"]) for x in r["results"] if x["status"] != "killed"}
+                             for r in json.loads(args.rerun.read_text())}
+                    modules = [m for m in modules if again.get(m)]
                 for m in modules:
-                    rows.append(tool_mutants(tree, m, args.sample, args.seed, log))
+                    rows.append(tool_mutants(tree, m, args.sample, args.seed, log, None if again is None else again[m]))
                     if args.out:  # as it goes: a long run stopped early keeps what it measured
                         args.out.write_text(json.dumps(rows, indent=1))
         finally:
             if args.out:
                 args.out.write_text(json.dumps(rows, indent=1))
-    kind = "hand-made mutants (bench/mutants/)" if args.hand else \
-        f"mutmut 2.5.1 mutants{'' if args.sample is None else f', a seeded sample of {args.sample} per module (seed {args.seed})'}"
+    kind = "hand-made mutants (bench/mutants/)" if args.hand else f"the survivors of {args.rerun}, again" if args.rerun \
+        else f"mutmut 2.5.1 mutants{'' if args.sample is None else f', a seeded sample of {args.sample} per module (seed {args.seed})'}"
     print(f"{kind}; score = killed / run\n{table(rows)}")
 
 

@@ -1,0 +1,117 @@
+"""The detector's thresholds, each just inside and just outside, on faces rendered in pixel space
+(no lens): a code with one wrong cell and with two, a contrast of 25 grey levels and of 24, a face
+foreshortened to 0.41 and to 0.39, one edge scattered beyond EDGE_SCATTER_PX, the frame's border."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from movitd.calibration import CameraCalibration
+from movitd.vision.detect import (BORDER_PX, CODE_MAX_WRONG_CELLS, CODE_MIN_CONTRAST, EDGE_SCATTER_PX,
+                                  MIN_FORESHORTENING, TRACK_MIN_SIDE_PX, MarkerDetector, foreshortening)
+
+W, H = 640, 480
+CAL = CameraCalibration(np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]]), np.zeros((1, 5)), (W, H))
+DICT = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
+SQUARE = np.array([[270.0, 190.0], [370.0, 190.0], [370.0, 290.0], [270.0, 290.0]])  # the black square, 100 px
+
+
+def render(corners: np.ndarray, marker_id: int = 3, white: int = 255, black: int = 0, flip=(), wavy_px: int = 0,
+           cell: int = 32) -> np.ndarray:
+    """A MoViT face (6-cell black square, 1q white border) warped onto `corners` (TL, TR, BR, BL of the
+    black square), lightly blurred. `flip`: (row, col) cells painted the other colour; `wavy_px`: the
+    top edge pushed in and out by that many pixels of the face, every half cell."""
+    code = cv2.aruco.generateImageMarker(DICT, marker_id, 6 * cell)
+    for r, c in flip:
+        code[r * cell:(r + 1) * cell, c * cell:(c + 1) * cell] ^= 255
+    face = np.full((8 * cell, 8 * cell), 255, np.uint8)
+    face[cell:7 * cell, cell:7 * cell] = code
+    for k, x0 in enumerate(range(cell, 7 * cell, cell // 2)) if wavy_px else ():
+        if k % 2:
+            face[cell - wavy_px:cell, x0:x0 + cell // 2] = 0
+        else:
+            face[cell:cell + wavy_px, x0:x0 + cell // 2] = 255
+    face = np.where(face > 127, white, black).astype(np.uint8)
+    src = np.float32([[cell, cell], [7 * cell, cell], [7 * cell, 7 * cell], [cell, 7 * cell]]) - 0.5
+    homography = cv2.getPerspectiveTransform(src, np.float32(corners))
+    img = np.full((H, W), (white + black) // 2, np.uint8)
+    warped = cv2.warpPerspective(face, homography, (W, H), flags=cv2.INTER_AREA)
+    inside = cv2.warpPerspective(np.full_like(face, 255), homography, (W, H), flags=cv2.INTER_NEAREST)
+    img[inside > 0] = warped[inside > 0]
+    return cv2.GaussianBlur(img, (0, 0), 0.8)
+
+
+@pytest.fixture(scope="module")
+def detector():
+    return MarkerDetector("DICT_4X4_50", {3}, CAL)
+
+
+def test_the_rendered_face_is_found_where_it_was_drawn(detector):
+    found = detector.detect(render(SQUARE))
+    assert [d.id for d in found] == [3] and np.abs(found[0].image - SQUARE).max() < 0.05
+
+
+def test_the_code_limits_are_one_wrong_cell_and_25_grey_levels():
+    assert (CODE_MAX_WRONG_CELLS, CODE_MIN_CONTRAST) == (1, 25.0)
+
+
+@pytest.mark.parametrize("flip, reads", [((), True), (((2, 2),), True), (((0, 2),), True),
+                                         (((2, 2), (3, 3)), False), (((0, 2), (2, 2)), False)])
+def test_a_code_with_one_wrong_cell_still_reads_and_with_two_does_not(detector, flip, reads):
+    """(0, 2) is a cell of the black border: it counts as a cell like the code's."""
+    assert detector.code_matches(render(SQUARE, flip=flip), SQUARE[None], [3]).tolist() == [reads]
+
+
+@pytest.mark.parametrize("white, black, reads", [(140, 115, True), (140, 116, False), (255, 0, True)])
+def test_a_code_needs_25_grey_levels_between_white_and_black(detector, white, black, reads):
+    assert detector.code_matches(render(SQUARE, white=white, black=black), SQUARE[None], [3]).tolist() == [reads]
+
+
+def test_a_code_is_read_as_its_own_id_only(detector):
+    other = MarkerDetector("DICT_4X4_50", {3, 4}, CAL)
+    img = render(SQUARE)
+    assert other.code_matches(img, np.stack([SQUARE, SQUARE]), [3, 4]).tolist() == [True, False]
+    assert detector.code_matches(img, SQUARE[None], [4]).tolist() == [False]  # not configured
+    assert detector.code_matches(img, SQUARE[None, [1, 2, 3, 0]], [3]).tolist() == [False]  # turned a quarter
+
+
+@pytest.mark.parametrize("ratio, refound", [(MIN_FORESHORTENING + 0.01, True), (MIN_FORESHORTENING - 0.01, False)])
+def test_track_refinds_a_face_foreshortened_to_0_41_and_leaves_one_at_0_39(detector, ratio, refound):
+    quad = np.array([[300.0, 190.0], [300.0 + 100 * ratio, 190.0], [300.0 + 100 * ratio, 290.0], [300.0, 290.0]])
+    assert foreshortening(quad[None]) == pytest.approx([ratio])
+    found = detector.track(render(quad), quad[None], [3])
+    assert len(found) == refound
+    if refound:
+        assert np.abs(found[0].image - quad).max() < 0.1
+
+
+@pytest.mark.parametrize("wavy_px, refound", [(0, True), (1, True), (2, False)])
+def test_track_leaves_a_face_with_one_scattered_edge_to_the_full_checks(detector, wavy_px, refound):
+    """One edge wavy, three straight: the check takes the worst edge, not the edges' mean."""
+    img = render(SQUARE, wavy_px=wavy_px)
+    assert len(detector.track(img, SQUARE[None], [3])) == refound
+    found = detector.detect(img)  # the full corner checks keep it, straight edges win
+    assert len(found) == 1 and np.abs(found[0].image - SQUARE).max() < 1.0
+
+
+@pytest.mark.parametrize("x0, cut", [(0.5, True), (1.0 - 1e-6, True), (1.0 + 1e-6, False), (5.0, False)])
+def test_a_face_within_a_pixel_of_the_frames_border_is_cut_by_it(detector, x0, cut):
+    quad = SQUARE + (x0 - SQUARE[:, 0].min()) * np.array([1.0, 0.0])
+    gray = np.zeros((H, W), np.uint8)
+    assert detector.cut_by_border(gray, quad[None]) == [cut]
+    right = SQUARE + (W - 1 - x0 - SQUARE[:, 0].max()) * np.array([1.0, 0.0])
+    assert detector.cut_by_border(gray, right[None]) == [cut]
+    assert BORDER_PX == 1.0
+
+
+def test_the_edge_scatter_limit_is_half_a_pixel():
+    assert EDGE_SCATTER_PX == 0.5
+
+
+@pytest.mark.parametrize("side_px, refound", [(TRACK_MIN_SIDE_PX + 2.0, True), (TRACK_MIN_SIDE_PX - 1.0, False)])
+def test_track_leaves_faces_under_20_px_to_the_windows(detector, side_px, refound):
+    quad = np.array([[300.0, 200.0], [300.0 + side_px, 200.0], [300.0 + side_px, 200.0 + side_px], [300.0, 200.0 + side_px]])
+    found = detector.track(render(quad), quad[None], [3])
+    assert len(found) == refound

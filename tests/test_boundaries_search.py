@@ -1,0 +1,100 @@
+"""The search's arithmetic at its edges: decimation by powers of two only, windows from corners
+(a face's side from its diagonal), merging, the tile count by area, the border as 'left the view'
+(within a face of any of the four edges), and the border's schedule of BORDER_SEARCH_FRAMES."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from movitd.calibration import CameraCalibration
+from movitd.vision.detect import MarkerDetector
+from movitd.vision.search import (BORDER_SEARCH_FRAMES, Search, Window, corners_window, decimated, merge_windows,
+                                  power_of_two)
+
+CAL = CameraCalibration(np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]]), np.zeros((1, 5)),
+                        (640, 480))
+
+
+def search(size=(640, 480), tiles: int = 12) -> Search:
+    return Search(MarkerDetector("DICT_4X4_50", {0, 1}, CAL), size, tiles=tiles)
+
+
+@pytest.mark.parametrize("d, p", [(0.3, 1), (1.0, 1), (1.6, 1), (1.99, 1), (2.0, 2), (3.9, 2), (4.0, 4), (7.99, 4), (8.0, 8)])
+def test_decimation_is_the_largest_power_of_two_not_above(d, p):
+    assert power_of_two(d) == p
+
+
+def test_decimating_is_a_box_mean_over_whole_cells_and_refuses_other_factors():
+    crop = np.arange(7 * 9, dtype=np.uint8).reshape(7, 9) * 3
+    half = decimated(crop, 2)
+    assert half.shape == (3, 4)
+    assert half[0, 0] == round(crop[:2, :2].mean()) and half[2, 3] == round(crop[4:6, 6:8].mean())
+    assert decimated(crop, 1) is crop
+    with pytest.raises(ValueError, match="power of two"):
+        decimated(crop, 3)
+
+
+def test_a_window_around_corners_is_pad_faces_sides_around_them_a_side_being_the_diagonal_over_root_2():
+    face = np.array([[[100.0, 100.0], [140.0, 100.0], [140.0, 140.0], [100.0, 140.0]]])  # 40 px, diagonal 56.6
+    w = corners_window(face, 1.0, (640, 480))
+    assert w.face_min_px == pytest.approx(40.0, rel=1e-3) and w.face_max_px == pytest.approx(40.0, rel=1e-3)
+    assert (w.x0, w.y0) == (59, 59) and (w.x1, w.y1) == (181, 181)  # a side of 40.0004: int() of 59.9996
+    assert corners_window(face, 0.0, (640, 480)) == Window(100, 100, 141, 141, w.face_min_px, w.face_max_px)
+
+
+def test_a_window_clipped_to_less_than_8_px_or_of_no_numbers_is_none():
+    outside = np.array([[[-60.0, 10.0], [-20.0, 10.0], [-20.0, 50.0], [-60.0, 50.0]]])
+    assert corners_window(outside, 0.0, (640, 480)) is None  # wholly left of the frame
+    assert corners_window(outside + [26.5, 0.0], 0.0, (640, 480)) is None  # up to x = 6.5: 7 px of the frame
+    assert corners_window(outside + [27.0, 0.0], 0.0, (640, 480)).x1 == 8  # up to x = 7: 8 px, kept
+    assert corners_window(np.full((1, 4, 2), np.nan), 1.0, (640, 480)) is None
+
+
+def test_windows_merge_when_their_union_is_smaller_than_the_two_and_only_touching_ones_stay_apart():
+    a, b = Window(0, 0, 100, 100, 20, 30), Window(50, 0, 150, 100, 10, 40)
+    assert merge_windows([a, b]) == [Window(0, 0, 150, 100, 10, 40)]
+    touching = Window(100, 0, 200, 100, 20, 30)
+    assert not a.overlaps(touching) and merge_windows([a, touching]) == [a, touching]
+    corner = Window(90, 90, 300, 300, 20, 30)  # overlap 10x10, union 300x300 > the two: apart
+    assert a.overlaps(corner) and merge_windows([a, corner]) == [a, corner]
+    assert a.union(b).limb is False and Window(0, 0, 1, 1, 1, 1, True).union(Window(0, 0, 1, 1, 1, 1, True)).limb
+
+
+@pytest.mark.parametrize("size", [(1296, 972), (640, 480), (1920, 1080), (320, 240)])
+def test_tiles_cover_the_frame_and_their_count_goes_with_its_area(size):
+    s = search(size)
+    covered = np.zeros(size[::-1], bool)
+    for x0, y0, x1, y1 in s.tiles:
+        covered[y0:y1, x0:x1] = True
+    assert covered.all()
+    assert len(s.tiles) == {(1296, 972): 12, (640, 480): 4, (1920, 1080): 21, (320, 240): 1}[size]  # today's grids
+
+
+@pytest.mark.parametrize("x, y, left", [(30.0, 200.0, True), (30.01, 200.0, False), (300.0, 30.0, True),
+                                        (300.0, 30.01, False), (609.0, 200.0, True), (608.99, 200.0, False),
+                                        (300.0, 449.0, True), (300.0, 448.99, False), (-5.0, 200.0, True)])
+def test_an_object_lost_within_a_face_of_any_edge_has_left_the_view(x, y, left):
+    assert search().left_view(x, y, 30.0) is left
+
+
+def test_the_border_alone_is_searched_for_border_search_frames_then_the_sweep_again():
+    s = search()
+    s.focus(5.0, 200.0, 30.0)
+    assert s.on_border
+    for _ in range(BORDER_SEARCH_FRAMES - 1):
+        s.next_boxes()
+        assert s.on_border
+    s.next_boxes()
+    assert not s.on_border
+    assert s.next_boxes() == [s.tiles[s._focus]]  # the exit's tile first, then the sweep
+
+
+def test_the_sweep_takes_the_tiles_in_turn_and_every_other_one_is_the_focus():
+    s = search((1296, 972))
+    assert [s.next_boxes()[0] for _ in range(12)] == s.tiles
+    s.focus(1200.0, 900.0)
+    assert not s.on_border
+    got = [s.next_boxes()[0] for _ in range(4)]
+    assert got[0] == got[2] == s.tiles[-1] and got[1] == s.tiles[0] and got[3] == s.tiles[1]
+    assert s.next_boxes(whole=True) == [(0, 0, 1296, 972)]

@@ -114,7 +114,11 @@ def test_markers_on_one_sheet_keep_their_distances_through_the_video(aruco):
     assert len(dist) == 15
     for pair, d in dist.items():
         assert len(d) > 60, pair
-        assert np.std(d) < 5.0, (pair, np.std(d))  # measured 2.7 mm median, 3.9 mm worst
+        assert np.std(d) < 5.0, (pair, np.std(d))  # the bar
+    # regression guards: today 2.03 mm median and 3.31 mm worst (2026-12-24), with 25 % margin
+    stds = [float(np.std(d)) for d in dist.values()]
+    assert np.median(stds) <= 2.6, sorted(stds)
+    assert max(stds) <= 4.2, sorted(stds)
 
 
 def test_positions_in_the_reference_frame_stay_constant_through_the_video(aruco):
@@ -135,6 +139,9 @@ def test_positions_in_the_reference_frame_stay_constant_through_the_video(aruco)
         # in-plane scatter comes from the 50 mm reference's own orientation noise at 100-190 mm
         assert np.all(p.std(axis=0)[:2] < 6.0), (name, p.std(axis=0))
         assert p.std(axis=0)[2] < 11.0, (name, p.std(axis=0))
+        # regression guards: today's worst 3.16 mm in-plane and 6.88 mm in z (2026-12-24), with 25 % margin
+        assert np.all(p.std(axis=0)[:2] <= 4.0), (name, p.std(axis=0))
+        assert p.std(axis=0)[2] <= 8.6, (name, p.std(axis=0))
         assert abs(np.median(p[:, 2])) < 10.0  # the sheet is flat: z ≈ 0 in the reference frame
 
 

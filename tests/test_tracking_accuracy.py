@@ -95,6 +95,13 @@ def test_limb_positions_meet_the_accuracy_bars_on_rendered_crawling():
     assert np.percentile(e, 95) <= 12.0
     assert np.mean(e > 37.3) <= 0.01
     assert min(tracked) >= 0.95
+    # regression guards beside the bars: today's figures (mean 0.44, p95 1.03, max 3.97 mm, tracked
+    # 99.6 % and 100 %, measured 2026-12-24) with a margin of about 2x, so a change that loses most of
+    # the margin to the bars fails here first
+    assert e.mean() <= 0.9, e.mean()
+    assert np.percentile(e, 95) <= 2.0, np.percentile(e, 95)
+    assert e.max() <= 8.0, e.max()
+    assert min(tracked) >= 0.99, tracked
 
 
 def test_the_prototype_method_is_scored_by_the_same_truth_and_is_worse():

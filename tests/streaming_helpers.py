@@ -62,6 +62,17 @@ class FakeClock:
         self.t += int(seconds * 1e9)
 
 
+class Seconds:
+    """time.monotonic stand-in in seconds, moved by the test (`clock.t += RETRY_S`): a retry is due when
+    the test says so, not after a sleep."""
+
+    def __init__(self, t: float = 1000.0):
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
 def wait_for(predicate, timeout_s: float = 20.0) -> bool:
     """Until `predicate` holds; a loaded machine may be slow, never wrong, so the bound is generous."""
     deadline = time.monotonic() + timeout_s

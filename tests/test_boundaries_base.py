@@ -8,19 +8,12 @@ import threading
 
 from movitd.sinks.base import QueuedWriter, RateLimitedLog
 
-from streaming_helpers import wait_for
+from streaming_helpers import Seconds, wait_for
 
-
-class Clock:
-    def __init__(self):
-        self.t = 0.0
-
-    def __call__(self) -> float:
-        return self.t
 
 
 def test_a_failure_is_logged_at_once_then_once_per_interval_with_the_count_suppressed(caplog):
-    clock = Clock()
+    clock = Seconds(0.0)
     rl = RateLimitedLog(logging.getLogger("t.rl"), interval_s=10.0, clock=clock)
     rl.warning("refused", "refused")
     for clock.t in (1.0, 5.0, 9.999):
@@ -37,7 +30,7 @@ def test_a_failure_is_logged_at_once_then_once_per_interval_with_the_count_suppr
 
 
 def test_a_recovery_is_logged_once_only_for_a_reported_failure_quiet_for_quiet_s(caplog):
-    clock = Clock()
+    clock = Seconds(0.0)
     caplog.set_level(logging.INFO, logger="t.rec")
     rl = RateLimitedLog(logging.getLogger("t.rec"), interval_s=10.0, clock=clock)
     rl.recovered("open", "open again")

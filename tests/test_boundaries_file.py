@@ -6,15 +6,8 @@ from __future__ import annotations
 from movitd.config import FileOutput
 from movitd.sinks.file import FileSink
 
-from streaming_helpers import wait_for
+from streaming_helpers import Seconds, wait_for
 
-
-class Clock:
-    def __init__(self):
-        self.t = 100.0
-
-    def __call__(self) -> float:
-        return self.t
 
 
 def test_a_part_may_reach_rotate_mb_exactly_and_the_next_byte_starts_a_new_one(tmp_path):
@@ -37,7 +30,7 @@ def test_a_line_longer_than_rotate_mb_gets_a_part_of_its_own_and_an_empty_part_i
 
 
 def test_after_a_failed_write_lines_are_lost_without_a_retry_until_retry_s_has_passed(tmp_path):
-    clock = Clock()
+    clock = Seconds()
     sink = FileSink(FileOutput(type="file", path=tmp_path), session=2, retry_s=2.0, clock=clock)
     sink.part_path(0).symlink_to("/dev/full")  # every write fails with ENOSPC
     for i in range(3):

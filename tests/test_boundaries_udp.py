@@ -11,17 +11,12 @@ import pytest
 from movitd.config import UdpOutput
 from movitd.sinks.udp import RETRY_S, UdpSink
 
+from streaming_helpers import Seconds
 
-class Clock:
-    def __init__(self, t: float = 1000.0):
-        self.t = t
-
-    def __call__(self) -> float:
-        return self.t
 
 
 def test_a_failed_open_is_retried_retry_s_after_the_failure_not_before():
-    clock = Clock(1000.0)
+    clock = Seconds(1000.0)
     # inet_aton refuses the interface: the open fails on this machine every time, at once
     sink = UdpSink(UdpOutput(type="udp", host="239.255.0.1", port=5005, interface="not-an-ip"), clock=clock)
     assert sink.stats()["errors"] == 1
@@ -63,7 +58,7 @@ def scripted(monkeypatch):
     (errno.ECONNREFUSED, "refused"), (errno.EAGAIN, "would_block"), (errno.EPERM, "errors"), (errno.EMSGSIZE, "errors"),
 ])
 def test_each_send_failure_is_counted_under_its_own_kind_alone(scripted, err, counter):
-    clock = Clock()
+    clock = Seconds()
     sink = UdpSink(UdpOutput(type="udp", host="127.0.0.1", port=scripted.getsockname()[1]), clock=clock)
     Scripted.script = [OSError(err, "scripted") if err not in (errno.ECONNREFUSED, errno.EAGAIN)
                        else (ConnectionRefusedError if err == errno.ECONNREFUSED else BlockingIOError)(err, "scripted")]

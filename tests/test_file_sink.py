@@ -10,17 +10,8 @@ from movitd.protocol import Frame, Hello, decode
 from movitd.sinks.file import FileSink
 from movitd.stream import Streamer
 
-from streaming_helpers import free_udp_port, make_config, record, wait_for
+from streaming_helpers import Seconds, free_udp_port, make_config, record, wait_for
 
-
-class Clock:
-    """The sink's monotonic clock, moved by the test: a retry is due when the test says so."""
-
-    def __init__(self):
-        self.t = 100.0
-
-    def __call__(self) -> float:
-        return self.t
 
 
 def lines_of(paths) -> list[bytes]:
@@ -67,7 +58,7 @@ def test_close_writes_out_everything_queued(tmp_path):
 
 
 def test_disk_full_is_reported_counted_and_writing_resumes_when_space_returns(tmp_path, caplog):
-    clock = Clock()
+    clock = Seconds()
     sink = FileSink(FileOutput(type="file", path=tmp_path), session=3, retry_s=0.05, clock=clock)
     full = sink.part_path(0)
     full.symlink_to("/dev/full")  # every write(2) to it fails with ENOSPC, as on a full SD card
@@ -87,7 +78,7 @@ def test_disk_full_is_reported_counted_and_writing_resumes_when_space_returns(tm
 def test_folder_that_cannot_be_created_is_reported_not_raised(tmp_path, caplog):
     blocker = tmp_path / "not-a-folder"
     blocker.write_text("a file where the session folder should be")
-    clock = Clock()
+    clock = Seconds()
     sink = FileSink(FileOutput(type="file", path=blocker / "sessions"), session=4, retry_s=0.05, clock=clock)
     sink.send(b'{"n":0}\n')
     assert wait_for(lambda: sink.stats()["lost"] == 1)
@@ -131,7 +122,7 @@ def test_disk_full_while_reopening_does_not_stop_the_writer(tmp_path, monkeypatc
 
     import movitd.sinks.file as file_module
 
-    clock = Clock()
+    clock = Seconds()
     sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=64), session=1, retry_s=0.05, clock=clock)
     part = sink.part_path(0)
     part.write_bytes(b'{"n":0}\n{"n":1, "cut')  # a line cut short by an earlier failure

@@ -54,7 +54,7 @@ TESTS = {
     "health/server": ["test_health.py"],
     "vision/reference": ["test_reference.py"],
     "vision/pose": ["test_pose_tracked.py", "test_reference.py", "test_uncertainty.py"],
-    "vision/detect": ["test_corner_checks.py", "test_edges.py", "test_search.py"],
+    "vision/detect": ["test_corner_checks.py", "test_edges.py"],  # (test_search.py too would cost 30-90 s a survivor)
     "vision/search": ["test_search.py"],
 }
 EXTRA = {"sinks/base": ["base", "serial", "udp", "file"], "status": ["status", "health"],

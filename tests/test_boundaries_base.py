@@ -100,11 +100,43 @@ def test_a_write_that_raises_does_not_stop_the_writer(caplog):
         w.put(item)
     assert wait_for(lambda: written == [b"a", b"b"])
     w.close()
-    assert "unexpected error; going on" in caplog.text
+    assert [r.getMessage() for r in caplog.records] == ["writer thread t: unexpected error; going on"]
+    assert caplog.records[0].exc_info[0] is RuntimeError
 
 
 def test_the_idle_call_runs_first_and_while_nothing_is_queued():
     calls = []
     w = QueuedWriter("t", 10, lambda item: None, idle=lambda: calls.append(1), idle_s=0.01).start()
     assert wait_for(lambda: len(calls) >= 3)
+    w.close()
+
+
+def test_a_warning_carries_a_traceback_only_when_asked_and_its_extra_fields(caplog):
+    rl = RateLimitedLog(logging.getLogger("t.extra"), clock=Seconds(0.0))
+    assert rl.interval_s == 10.0
+    rl.warning("a", "plain", sink="udp x")
+    assert not caplog.records[-1].exc_info and caplog.records[-1].sink == "udp x"
+    try:
+        raise OSError("boom")
+    except OSError:
+        rl.warning("b", "with traceback", exc_info=True)
+    assert caplog.records[-1].exc_info[0] is OSError
+
+
+def test_a_queued_item_is_written_at_once_not_after_the_idle_period():
+    written = []
+    w = QueuedWriter("t", 10, written.append, idle_s=60.0).start()
+    w.put(b"now")
+    assert wait_for(lambda: written == [b"now"], 5.0)
+    w.put(b"and now")
+    assert wait_for(lambda: written == [b"now", b"and now"], 5.0)
+    w.close()
+
+
+def test_an_idle_writer_waits_idle_s_between_idle_calls_instead_of_spinning():
+    calls = []
+    w = QueuedWriter("t", 10, lambda item: None, idle=lambda: calls.append(1), idle_s=0.1).start()
+    assert wait_for(lambda: len(calls) >= 2)
+    n = len(calls)
+    assert not wait_for(lambda: len(calls) > n + 20, 0.5)  # about 5 in 0.5 s, never hundreds
     w.close()

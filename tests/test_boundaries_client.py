@@ -164,3 +164,44 @@ def test_the_summary_reports_loss_in_percent_and_latency_statistics():
     s = rx.summary()
     assert s["lost"] == 1 and s["loss_pct"] == 20.0 and s["received"] == 4 and s["frames"] == 4
     assert s["send_latency_us"] == {"n": 4, "mean": 2.8, "max": 5.0}  # (1 + 2 + 3 + 5) / 4 us
+
+
+def test_every_message_received_in_order_is_a_duplicate_when_it_comes_again_within_the_window():
+    t = SeqTracker()
+    for s in range(100, 110):
+        assert t.update(s) == "new"
+    assert [t.update(s) for s in range(100, 110)] == ["duplicate"] * 10
+    assert (t.duplicates, t.lost, t.reordered, t.received) == (10, 0, 0, 10)
+
+
+def test_unknown_types_and_digest_changes_are_counted_one_each():
+    enc = Encoder(LIMBS)
+    rx = Receiver()
+    unknown = enc._pack(9, 1, b"")  # a type this receiver does not know, valid CRC
+    assert rx.feed(unknown) is None
+    assert rx.feed(enc._pack(9, 2, b"")) is None
+    assert rx.unknown == 2 and rx.summary()["unknown"] == 2
+    for k, digest in enumerate(("00112233aabbccdd", "1111111111111111", "2222222222222222")):
+        rx.feed(enc.hello_binary(Hello(3 + k, 7, 0, digest, 40.0, "t", LIMBS, ())))
+    assert rx.digest_changes == 2 and rx.sessions == 1
+
+
+def test_after_a_restart_a_message_numbered_below_its_hello_is_late_in_the_new_session():
+    enc = Encoder(LIMBS)
+    rx = Receiver()
+    rx.feed(enc.hello_binary(hello(1, 0)))
+    for i in range(1, 10):
+        rx.feed(enc.frame_binary(record(i), i, 2_000_000_000))
+    rx.feed(enc.hello_binary(hello(2, 5)))  # not newer than 9: a restart
+    got = rx.feed(enc.frame_binary(record(3), 3, 2_000_000_000))
+    assert got is not None and got.late and got.session == 2
+    assert tuple(got.message.by_name()) == LIMBS
+
+
+def test_the_summary_names_the_session_it_heard():
+    rx = Receiver(same_clock=True)
+    rx.feed(Encoder(LIMBS).hello_binary(Hello(0, 0xAB, 0, "00112233aabbccdd", 40.0, "movitd 9", LIMBS, ("s",))))
+    assert rx.summary()["hello"] == {"session": "000000ab", "daemon": "movitd 9", "digest": "00112233aabbccdd",
+                                     "limbs": list(LIMBS), "singles": ["s"], "fps": 40.0, "proto": "1.1"}
+    assert rx.summary()["recv_latency_us"] == {"n": 0, "mean": None, "max": 0.0}
+    assert "recv_latency_us" not in Receiver().summary()

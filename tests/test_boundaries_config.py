@@ -169,3 +169,41 @@ def test_health_binds_to_an_ip_address_or_localhost():
     assert load(REF + "health: {bind: localhost}\n").health.bind == "localhost"
     assert load(REF + "health: {bind: '::1'}\n").health.bind == "::1"
     assert "must be an IP address" in error(REF + "health: {bind: example.org}\n")
+
+
+def test_messages_end_with_what_is_wrong_and_point_at_the_line():
+    assert error(REF + "outputs:\n  - {type: udp, port: 0}\n") == \
+        "m.yaml:4: outputs[0].port: must be a port number 1..65535, got 0"
+    assert error(REF + "camera: {synthetic: {noise: -0.5}}\n") == "m.yaml:3: camera.synthetic.noise: must be >= 0, got -0.5"
+    assert error(body("ids: [0, 1], layout: tent, fold_deg: 50")) == \
+        "m.yaml:3: markers.reference.fold_deg: must be 60..150 degrees (90-120 recommended), got 50"
+    assert error("markers:\n  bracelets: {}\n  reference: {size_mm: 30}\n") == \
+        "m.yaml:3: markers.reference: give either id (one flat marker) or ids and layout (a rigid body), not neither"
+    text = bracelet("[1, 2, 3]") + "  singles:\n    w: {id: 9, size_mm: 20}\n"
+    assert error(text) == "m.yaml:6: markers.singles.w: name already used by a bracelet"
+
+
+def test_the_defaults_the_docs_promise():
+    """Health on localhost without a token, no HMAC key, the dissertation's limbs and speeds."""
+    h = config.HealthConfig()
+    assert (h.enabled, h.bind, h.port, h.token_file, h.reference_timeout_s) == (True, "127.0.0.1", 8080, None, 2.0)
+    assert config.AuthConfig().key_file is None
+    m = config.MotionConfig()
+    assert (m.max_speed_mm_s, m.blur_gamma) == (304.0, 0.5)
+    c = config.CameraConfig()
+    assert (c.backend, c.fps, c.mode, c.gain, c.timeout_s) == ("synthetic", 40.0, (1296, 972), 2.0, 2.0)
+    s = config.SyntheticConfig()
+    assert (s.age_group, s.cycle_s, s.noise, s.blur_samples, s.cache_mb) == ("9-11", 1.6, 1.0, 6, 48.0)
+    assert config.StatusConfig().interval_s == 5.0
+    u = config.UdpOutput(type="udp")
+    assert (u.host, u.port, u.format, u.ttl, u.broadcast) == ("127.0.0.1", 5005, "json", 1, False)
+    assert (config.SerialOutput(type="serial").baud, config.SerialOutput(type="serial").queue) == (115200, 8)
+    assert config.FileOutput(type="file").rotate_mb == 64.0
+    assert config.MarkersConfig(reference=config.ReferenceConfig(size_mm=60.0, id=0)).dictionary == "DICT_4X4_50"
+
+
+def test_a_literal_typo_gets_a_suggestion_and_a_missing_type_says_which_types_there_are():
+    assert error(REF + "camera: {backend: picamera}\n") == \
+        "m.yaml:3: camera.backend: must be one of picamera2, opencv, images, synthetic; got 'picamera' (did you mean 'picamera2'?)"
+    assert error(REF + "outputs:\n  - {port: 5}\n") == "m.yaml:4: outputs[0].type: missing; one of udp, serial, file"
+    assert error(REF + "outputs: {type: udp}\n") == "m.yaml:3: outputs: must be a list, got a mapping"

@@ -28,7 +28,8 @@ def test_watchdog_usec_0_or_less_turns_the_watchdog_off_and_1_is_a_microsecond(u
 def test_a_watchdog_usec_that_is_no_number_is_said_and_turns_pings_off(caplog):
     with caplog.at_level(logging.WARNING, logger="movitd.notify"):
         n = Notifier.from_environment(env(WATCHDOG_USEC="2s"))
-    assert n.watchdog_s is None and "WATCHDOG_USEC='2s' is not a number" in caplog.text
+    assert n.watchdog_s is None
+    assert [r.getMessage() for r in caplog.records] == ["WATCHDOG_USEC='2s' is not a number: watchdog pings off"]
 
 
 def test_the_watchdog_is_ours_without_watchdog_pid_or_with_our_pid_only():
@@ -98,12 +99,14 @@ def test_ready_goes_once_until_a_reload_and_its_status_is_not_repeated():
     assert sent[4] == "STOPPING=1\nSTATUS=stopping"
 
 
-def test_a_notify_socket_gone_away_is_not_an_error():
+def test_a_notify_socket_gone_away_is_not_an_error_and_is_said_at_debug_level(caplog):
     def gone(message: str) -> bool:
         raise ConnectionRefusedError(111, "Connection refused")
 
     n = Notifier(gone, 1.0)
-    n.ready("x")
-    n.watchdog()
-    n.stopping()
+    with caplog.at_level(logging.DEBUG, logger="movitd.notify"):
+        n.ready("x")
+        n.watchdog()
+        n.stopping()
     assert n.is_ready
+    assert [r.getMessage() for r in caplog.records] == ["sd_notify failed: [Errno 111] Connection refused"] * 3

@@ -246,3 +246,96 @@ def test_the_1_1_extension_sizes_at_their_minimum_are_read_and_one_less_is_malfo
     short[off + 1 + p.REF_EXT.size] = p.OBJ_EXT.size - 1
     with pytest.raises(p.ProtocolError, match="object extensions"):
         p.decode(reframed(bytes(short)))
+
+
+# --- the words of each rejection (what `movitd listen` and the logs show) -------------------------
+
+def _reframe(body: bytes, mtype: int = p.FRAME, major: int = p.MAJOR) -> bytes:
+    head = p.HEADER.pack(p.MAGIC, major, p.MINOR, mtype, 0, len(body), 0)
+    return head + body + struct.pack("<I", binascii.crc32(head + body))
+
+
+def test_each_binary_rejection_says_exactly_what_was_wrong():
+    msg = p.Encoder([]).heartbeat_binary(p.Heartbeat(5, 6, "tracking", 7))
+    cases = [
+        (msg[:9], "truncated: 9 bytes"),
+        (b"XX" + msg[2:], "bad magic"),
+        (msg + b"\x00", f"length mismatch: {len(msg) + 1} bytes, header says {len(msg)}"),
+        (msg[:-1] + bytes([msg[-1] ^ 1]), "CRC mismatch"),
+        (_reframe(b"", p.HEARTBEAT, major=p.MAJOR + 1), f"protocol major {p.MAJOR + 1}, this receiver speaks {p.MAJOR}"),
+    ]
+    for data, message in cases:
+        with pytest.raises(p.ProtocolError) as e:
+            p.decode(data)
+        assert str(e.value) == message
+    with pytest.raises(p.ProtocolError) as e:
+        p.decode(_reframe(b"\x01", p.HEARTBEAT))
+    assert str(e.value).startswith("malformed HEARTBEAT body: ")  # and struct's own words
+    with pytest.raises(p.ProtocolError) as e:
+        p.decode(msg, KEY)
+    assert str(e.value) == "untagged message while a key is configured"
+    tagged = p.Encoder([], key=KEY).heartbeat_binary(p.Heartbeat(5, 6, "tracking", 7))
+    with pytest.raises(p.ProtocolError) as e:
+        p.decode(tagged, b"another key of 16+")
+    assert str(e.value) == "HMAC mismatch"
+
+
+def test_each_json_rejection_says_exactly_what_was_wrong():
+    line = p.Encoder([], key=KEY).heartbeat_json(p.Heartbeat(1, 2, "tracking", 3))
+    cases = [
+        (b'{"class":"HEARTBEAT"}', KEY, "untagged message while a key is configured"),
+        (line.replace(line[-35:-3], b"0" * 31), KEY, "malformed hmac field (32 lowercase hex digits)"),
+        (line.replace(b'"frames":3', b'"frames":4'), KEY, "HMAC mismatch"),
+        (b"{nope", None, "not JSON: Expecting property name enclosed in double quotes: line 1 column 2 (char 1)"),
+        (b'{"v":2,"class":"FRAME"}', None, "protocol major 2, this receiver speaks 1"),
+        (b'{"v":1,"class":"HEARTBEAT","msg_seq":1}', None, "malformed 'HEARTBEAT' message: KeyError('t_sent_ns')"),
+        (b'{"v":1,"class":"STATUS","msg_seq":true}', None,
+         "malformed 'STATUS' message: TypeError('expected an integer, got True')"),
+    ]
+    for data, key, message in cases:
+        with pytest.raises(p.ProtocolError) as e:
+            p.decode(data, key)
+        assert str(e.value) == message, data
+    with pytest.raises(p.ProtocolError) as e:
+        p.decode_json(b"[1]")
+    assert str(e.value) == "not a JSON object"
+
+
+def test_frame_extension_errors_name_the_sizes():
+    rec = FrameRecord(1, 0, 1, 1.0, ReferenceState(True), {"a": ObjectState(True, (1, 2, 3), (1,))})
+    body = bytearray(p.Encoder(["a"]).frame_binary(rec, 0, 0)[p.HEADER.size:-p.CRC_LEN])
+    off = p.FRAME_FIXED.size + p.OBJECT.size
+    short = bytearray(body)
+    short[off] = 2
+    with pytest.raises(p.ProtocolError) as e:
+        p.decode(_reframe(bytes(short)))
+    assert str(e.value) == "FRAME reference extension of 2 bytes, 1.1 needs 3"
+    short = bytearray(body)
+    short[off + 1 + p.REF_EXT.size] = 4
+    with pytest.raises(p.ProtocolError) as e:
+        p.decode(_reframe(bytes(short)))
+    assert str(e.value) == "FRAME object extensions of 4 bytes do not fit the body"
+    with pytest.raises(p.ProtocolError) as e:
+        p.decode(_reframe(bytes(body[:off - 1])))
+    assert str(e.value) == "FRAME body too short for 1 objects"
+
+
+def test_a_json_object_that_is_not_valid_has_no_faces_and_no_position():
+    rec = FrameRecord(1, 0, 1, 1.0, ReferenceState(True), {"a": ObjectState(False)})
+    f = p.decode(p.Encoder(["a"]).frame_json(rec, 3, 0))
+    assert f.objects == (p.Tracked(False, None, 0),) and f.objects[0].n_faces == 0
+    assert f.by_name() == {"a": p.Tracked(False)}
+
+
+def test_json_frames_carry_speed_blur_and_the_held_reference():
+    rec = FrameRecord(1, 0, 1, 1.0, ReferenceState(True, 0.2, True, 30.0),
+                      {"a": ObjectState(True, (1.0, 2.0, 3.0), (1, 2), 0.4, sigma_mm=1.5, speed_mm_s=120.0, too_fast=True)})
+    f = p.decode(p.Encoder(["a"]).frame_json(rec, 3, 0))
+    o = f.objects[0]
+    assert (o.pos_mm, o.n_faces, o.reproj_px, o.sigma_mm, o.speed_mm_s, o.too_fast) == ((1.0, 2.0, 3.0), 2, 0.4, 1.5, 120.0, True)
+    assert f.reference.held and f.reference.age_ms == 30.0
+
+
+def test_hex_vector_lines_take_comments_and_blank_lines():
+    text = "# header\n\na: 0102 # first\nb:ff\n  # more\n"
+    assert list(p.iter_hex_vectors(text)) == [("a", b"\x01\x02"), ("b", b"\xff")]

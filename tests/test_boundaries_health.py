@@ -4,6 +4,7 @@ head's 8192 bytes, max_clients, the token (a prefix or an empty one is no token)
 from __future__ import annotations
 
 import socket
+import time
 
 import pytest
 
@@ -141,3 +142,63 @@ def test_a_token_file_holds_one_word(tmp_path):
             read_token(path)
     with pytest.raises(HealthServerError, match="cannot read"):
         read_token(tmp_path / "missing")
+
+
+@pytest.mark.parametrize("server", [{"token": "s3cret-token"}], indirect=True)
+def test_the_status_line_carries_the_reason_phrase(server):
+    assert raw(server.port, b"GET /healthz HTTP/1.1\r\n\r\n").startswith(b"HTTP/1.1 401 Unauthorized\r\n")
+    assert raw(server.port, b"GET /nope?token=s3cret-token HTTP/1.1\r\n\r\n").startswith(b"HTTP/1.1 404 Not Found\r\n")
+    assert raw(server.port, b"GET /healthz?token=s3cret-token HTTP/1.1\r\n\r\n").startswith(
+        b"HTTP/1.1 503 Service Unavailable\r\n")
+
+
+def test_each_request_is_counted_once(server):
+    raw(server.port, b"GET /healthz HTTP/1.1\r\n\r\n")
+    raw(server.port, b"GET /nope HTTP/1.1\r\n\r\n")
+    assert server.counters["requests"] == 2 and server.counters["bad_requests"] == 0
+
+
+def test_the_cpu_budget_makes_the_thread_wait_for_what_it_overspent_at_its_share():
+    from movitd.health.server import _CpuBudget
+
+    budget = _CpuBudget(share=0.05, burst_s=0.0)
+    end = time.thread_time() + 0.05
+    while time.thread_time() < end:  # 50 ms of this thread's CPU
+        pass
+    # (50 ms - 5 % of the wall time) / 5 %: about a second on an idle machine, > 0.3 s unless the
+    # 50 ms of CPU took over 0.7 s of wall time
+    assert budget.pause_s() > 0.3
+
+
+def test_an_ipv6_endpoint_url_has_brackets():
+    cfg = live_config(bind="::1")
+    s = HealthServer(cfg.health, StatusBoard(cfg, calib.for_camera(None, cfg.camera.mode)))
+    try:
+        s.start()
+    except HealthServerError:
+        pytest.skip("no IPv6 loopback here")
+    try:
+        assert s.url == f"http://[::1]:{s.port}"
+        assert status_of(raw_to(s.url, b"GET /healthz HTTP/1.1\r\n\r\n")) == 503
+    finally:
+        s.stop()
+
+
+def raw_to(url: str, data: bytes) -> bytes:
+    host, port = url[len("http://["):].split("]:")
+    with socket.create_connection((host, int(port)), timeout=5) as s:
+        s.sendall(data)
+        return b"".join(iter(lambda: s.recv(65536), b""))
+
+
+class BrokenStreamer:
+    def stats(self):
+        raise RuntimeError("stats broke")
+
+
+def test_the_status_document_says_when_the_streamer_has_no_numbers():
+    cfg = live_config()
+    board = StatusBoard(cfg, calib.for_camera(None, cfg.camera.mode))
+    assert HealthServer(cfg.health, board).status()["streamer"] is None
+    doc = HealthServer(cfg.health, board, BrokenStreamer()).status()
+    assert doc["streamer"] == {"stats_error": "RuntimeError('stats broke')"} and doc["sinks"] == {}

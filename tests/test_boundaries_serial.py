@@ -178,3 +178,15 @@ def test_a_full_queue_holds_its_length_and_drops_the_oldest(line, monkeypatch):
     finally:
         gate.set()
         sink.close()
+
+
+def test_a_port_that_cannot_be_opened_is_said_with_the_back_off(line, caplog):
+    line.refuse = 10**9
+    sink = SerialSink(SerialOutput(type="serial", port="/dev/fake"), serial_factory=line)
+    try:
+        assert wait_for(lambda: sink.stats()["errors"] >= 1)
+    finally:
+        sink.close()
+    assert caplog.records[0].getMessage() == (
+        "serial /dev/fake 115200 baud: cannot open: could not open port /dev/fake; retrying in 0.1 s "
+        "(back-off up to 5 s), messages dropped meanwhile")

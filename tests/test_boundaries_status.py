@@ -134,3 +134,20 @@ def test_sink_counters_sum_by_meaning_and_ignore_flags_and_text():
     out = sink_counters({"sinks": {"s": raw}})
     assert out == {"s": {"sent": 7, "failed": 10, "dropped": 100, "raw": raw}}
     assert sink_counters(None) == {} and sink_counters({"sinks": None}) == {}
+
+
+def test_ages_are_given_to_the_millisecond():
+    b, clock = board()
+    b.on_frame(frame(0), record(0, True, dict.fromkeys(LIMBS, True)), 5.0)
+    clock.t += 0.12345
+    s = b.summary()
+    assert s["camera"]["last_frame_s"] == 0.123 and s["limbs"]["left_wrist"]["last_seen_s"] == 0.123
+    assert s["reference"]["last_seen_s"] == 0.123
+
+
+def test_the_window_keeps_ten_seconds_at_half_again_the_configured_rate():
+    b, clock = board()  # 15 fps configured: 225 frames kept
+    for i in range(400):  # 40 fps for 10 s: more than the ring holds
+        b.on_frame(frame(i), record(i, True, NONE), 5.0)
+        clock.t += 0.025
+    assert b.summary()["frames_in_window"] == int(15 * WINDOW_S * 1.5)

@@ -62,10 +62,12 @@ def test_each_send_failure_is_counted_under_its_own_kind_alone(scripted, err, co
     sink = UdpSink(UdpOutput(type="udp", host="127.0.0.1", port=scripted.getsockname()[1]), clock=clock)
     Scripted.script = [OSError(err, "scripted") if err not in (errno.ECONNREFUSED, errno.EAGAIN)
                        else (ConnectionRefusedError if err == errno.ECONNREFUSED else BlockingIOError)(err, "scripted")]
+    Scripted.script = Scripted.script * 2
     sink.send(b"abc")
+    sink.send(b"xyz")
     sink.send(b"defg")
     expected = {"sent": 1, "bytes": 4, "errors": 0, "refused": 0, "unreachable": 0, "would_block": 0, "not_ready": 0}
-    expected[counter] += 1
+    expected[counter] += 2
     assert sink.stats() == expected
     assert scripted.recv(100) == b"defg"
     sink.close()
@@ -93,3 +95,15 @@ def test_kinds_of_destination_are_named_in_the_description():
     assert sink.description == "udp 127.0.0.1:5006 binary (unicast)" and sink.format == "binary"
     sink.close()
     sink.close()  # twice is fine
+
+
+def test_what_a_failed_open_and_a_failed_send_say(scripted, caplog):
+    UdpSink(UdpOutput(type="udp", host="239.255.0.1", port=5005, interface="not-an-ip"), clock=Seconds())
+    assert caplog.records[-1].getMessage() == ("udp 239.255.0.1:5005 json (multicast): cannot open: illegal IP address "
+                                               "string passed to inet_aton; retrying every 2 s")
+    sink = UdpSink(UdpOutput(type="udp", host="127.0.0.1", port=scripted.getsockname()[1]), clock=Seconds())
+    Scripted.script = [OSError(errno.EHOSTUNREACH, "No route to host")]
+    sink.send(b"x")
+    assert caplog.records[-1].getMessage() == \
+        f"udp 127.0.0.1:{scripted.getsockname()[1]} json (unicast): send failed: [Errno 113] No route to host"
+    sink.close()

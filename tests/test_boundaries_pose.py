@@ -63,3 +63,21 @@ def test_a_flat_faces_reprojection_error_is_the_rms_corner_distance():
 
 def test_no_detections_no_pose():
     assert PoseSolver(K).solve(SMALL, [], 0) is None
+
+
+def test_a_tracked_bracelets_reprojection_error_is_the_rms_corner_distance():
+    from movitd.vision.geometry import bracelet_model
+
+    wrist = bracelet_model("left_wrist", (1, 2, 3, 4, 5), 32.0, None, 0.0)
+    solver = PoseSolver(K)
+    rng = np.random.default_rng(5)
+    R = cv2.Rodrigues(np.array([0.4, 0.3, 0.0]))[0] @ np.diag([1.0, -1.0, -1.0])
+    for i, t in enumerate((np.array([10.0, 0.0, 400.0]), np.array([11.0, 0.0, 400.0]))):
+        dets = detections(wrist, Pose(R, t), 0.3, rng)
+        got = solver.solve(wrist, dets, i * 25_000_000)
+    assert len(got.faces) >= 2
+    obj = np.concatenate([wrist.face(f).corners for f in got.faces])
+    img = np.concatenate([d.ideal for d in dets if d.id in got.faces])
+    proj = cv2.projectPoints(obj, cv2.Rodrigues(got.pose.R)[0], got.pose.t, K, None)[0].reshape(-1, 2)
+    rms = float(np.sqrt((np.linalg.norm(proj - img, axis=1) ** 2).mean()))
+    assert got.reproj_px == pytest.approx(rms, rel=1e-3)

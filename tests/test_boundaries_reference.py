@@ -123,3 +123,19 @@ def test_after_a_gap_longer_than_the_hold_a_clear_pose_is_a_new_start():
     R = cv2.Rodrigues(np.array([0.0, math.radians(40.0), 0.0]))[0] @ BASE.R
     est = tracker.update(detections(MODEL, Pose(R, BASE.t)), 4 * FRAME_NS + 260_000_000)  # 285 ms later
     assert est is not None and not est.held and angle_deg(est.pose.R, R) < 0.01
+
+
+def test_the_covariance_scales_with_the_square_of_the_fits_corner_noise():
+    trace = [float(np.trace(ReferenceTracker(MODEL, K).update(cornered(d), 0).cov)) for d in (1.0, 2.0)]
+    assert trace[1] / trace[0] == pytest.approx(4.0, rel=0.25)  # twice the residual, four times the variance
+
+
+def test_a_camera_model_floor_above_the_noise_floor_raises_the_reported_covariance_to_its_square():
+    from movitd.vision.uncertainty import DEFAULT_SIGMA_PX
+
+    plain = ReferenceTracker(MODEL, K).update(detections(MODEL, BASE), 0).cov
+    floored = ReferenceTracker(MODEL, K, ReferenceOptions(floor_px=2 * DEFAULT_SIGMA_PX)).update(
+        detections(MODEL, BASE), 0).cov
+    assert np.allclose(floored, 4.0 * plain, rtol=1e-6, atol=0.0)
+    same = ReferenceTracker(MODEL, K, ReferenceOptions(floor_px=DEFAULT_SIGMA_PX)).update(detections(MODEL, BASE), 0).cov
+    assert np.array_equal(same, plain)

@@ -115,3 +115,12 @@ def test_track_leaves_faces_under_20_px_to_the_windows(detector, side_px, refoun
     quad = np.array([[300.0, 200.0], [300.0 + side_px, 200.0], [300.0 + side_px, 200.0 + side_px], [300.0, 200.0 + side_px]])
     found = detector.track(render(quad), quad[None], [3])
     assert len(found) == refound
+
+
+@pytest.mark.parametrize("marker_id", [0, 49])
+def test_the_first_and_last_ids_of_the_dictionary_read_back(marker_id):
+    det = MarkerDetector("DICT_4X4_50", {marker_id}, CAL)
+    img = render(SQUARE, marker_id=marker_id)
+    assert det.code_matches(img, SQUARE[None], [marker_id]).tolist() == [True]
+    assert [d.id for d in det.track(img, SQUARE[None], [marker_id])] == [marker_id]
+    assert [d.id for d in det.detect(img)] == [marker_id]

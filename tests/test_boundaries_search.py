@@ -9,8 +9,9 @@ import pytest
 
 from movitd.calibration import CameraCalibration
 from movitd.vision.detect import MarkerDetector
-from movitd.vision.search import (BORDER_SEARCH_FRAMES, Search, Window, corners_window, decimated, merge_windows,
-                                  power_of_two)
+from movitd.vision.geometry import single_model
+from movitd.vision.search import (BORDER_SEARCH_FRAMES, Outline, Search, Window, corners_window, decimated,
+                                  merge_windows, object_window, power_of_two)
 
 CAL = CameraCalibration(np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]]), np.zeros((1, 5)),
                         (640, 480))
@@ -36,11 +37,11 @@ def test_decimating_is_a_box_mean_over_whole_cells_and_refuses_other_factors():
 
 
 def test_a_window_around_corners_is_pad_faces_sides_around_them_a_side_being_the_diagonal_over_root_2():
-    face = np.array([[[100.0, 100.0], [140.0, 100.0], [140.0, 140.0], [100.0, 140.0]]])  # 40 px, diagonal 56.6
+    face = np.array([[[100.0, 200.0], [140.0, 200.0], [140.0, 240.0], [100.0, 240.0]]])  # 40 px, diagonal 56.6
     w = corners_window(face, 1.0, (640, 480))
     assert w.face_min_px == pytest.approx(40.0, rel=1e-3) and w.face_max_px == pytest.approx(40.0, rel=1e-3)
-    assert (w.x0, w.y0) == (59, 59) and (w.x1, w.y1) == (181, 181)  # a side of 40.0004: int() of 59.9996
-    assert corners_window(face, 0.0, (640, 480)) == Window(100, 100, 141, 141, w.face_min_px, w.face_max_px)
+    assert (w.x0, w.y0) == (59, 159) and (w.x1, w.y1) == (181, 281)  # a side of 40.0004: int() of 59.9996
+    assert corners_window(face, 0.0, (640, 480)) == Window(100, 200, 141, 241, w.face_min_px, w.face_max_px)
 
 
 def test_a_window_clipped_to_less_than_8_px_or_of_no_numbers_is_none():
@@ -98,3 +99,21 @@ def test_the_sweep_takes_the_tiles_in_turn_and_every_other_one_is_the_focus():
     got = [s.next_boxes()[0] for _ in range(4)]
     assert got[0] == got[2] == s.tiles[-1] and got[1] == s.tiles[0] and got[3] == s.tiles[1]
     assert s.next_boxes(whole=True) == [(0, 0, 1296, 972)]
+
+
+def test_an_object_window_clipped_by_the_frame_starts_at_its_first_row_and_column():
+    import cv2
+
+    outline = Outline.of(single_model("s", "single", 7, 40.0))
+    R = np.diag([1.0, -1.0, -1.0])  # facing the camera
+    k, dist = CAL.camera_matrix, CAL.dist_coeffs
+    w = object_window(outline, R, np.array([-240.0, -170.0, 500.0]), k, dist, 10.0, (640, 480))
+    assert w is not None and (w.x0, w.y0) == (0, 0)  # the pad reaches past the top-left corner
+    far = object_window(outline, R, np.array([-700.0, 0.0, 500.0]), k, dist, 10.0, (640, 480))
+    assert far is None  # wholly left of the frame
+    inside = object_window(outline, R, np.array([0.0, 0.0, 500.0]), k, dist, 0.0, (640, 480))
+    corners = cv2.projectPoints(outline.corners, np.zeros(3), np.array([0.0, 0.0, 500.0]), k, dist)[0].reshape(-1, 2)
+    face = 600.0 * 40.0 / 500.0  # 48 px
+    pad = 0.25 * face  # a flat marker: a quarter of a face around it
+    assert inside.x0 == int(corners[:, 0].min() - pad) and inside.y1 == int(corners[:, 1].max() + pad) + 1
+    assert inside.face_min_px == pytest.approx(face) == inside.face_max_px

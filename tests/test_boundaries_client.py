@@ -89,13 +89,19 @@ def hello(session: int, msg_seq: int) -> Hello:
     return Hello(msg_seq, session, 0, "00112233aabbccdd", 40.0, "t", LIMBS, ())
 
 
-def test_a_hello_of_a_new_session_with_an_equal_msg_seq_is_a_restart_and_is_delivered():
-    """Not newer than what was seen: the daemon restarted, so the window starts over at it."""
+def session_1_to_msg_seq_9() -> tuple[Encoder, Receiver]:
+    """A receiver that heard session 1's HELLO (msg_seq 0) and its frames 1..9."""
     enc = Encoder(LIMBS)
     rx = Receiver()
     rx.feed(enc.hello_binary(hello(1, 0)))
     for i in range(1, 10):
         rx.feed(enc.frame_binary(record(i), i, 2_000_000_000))
+    return enc, rx
+
+
+def test_a_hello_of_a_new_session_with_an_equal_msg_seq_is_a_restart_and_is_delivered():
+    """Not newer than what was seen: the daemon restarted, so the window starts over at it."""
+    enc, rx = session_1_to_msg_seq_9()
     got = rx.feed(enc.hello_binary(hello(2, 9)))
     assert got is not None and got.session == 2 and not got.late
     assert rx.hello.session == 2 and rx.sessions == 2
@@ -187,11 +193,7 @@ def test_unknown_types_and_digest_changes_are_counted_one_each():
 
 
 def test_after_a_restart_a_message_numbered_below_its_hello_is_late_in_the_new_session():
-    enc = Encoder(LIMBS)
-    rx = Receiver()
-    rx.feed(enc.hello_binary(hello(1, 0)))
-    for i in range(1, 10):
-        rx.feed(enc.frame_binary(record(i), i, 2_000_000_000))
+    enc, rx = session_1_to_msg_seq_9()
     rx.feed(enc.hello_binary(hello(2, 5)))  # not newer than 9: a restart
     got = rx.feed(enc.frame_binary(record(3), 3, 2_000_000_000))
     assert got is not None and got.late and got.session == 2

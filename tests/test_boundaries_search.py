@@ -117,3 +117,18 @@ def test_an_object_window_clipped_by_the_frame_starts_at_its_first_row_and_colum
     pad = 0.25 * face  # a flat marker: a quarter of a face around it
     assert inside.x0 == int(corners[:, 0].min() - pad) and inside.y1 == int(corners[:, 1].max() + pad) + 1
     assert inside.face_min_px == pytest.approx(face) == inside.face_max_px
+
+
+@pytest.mark.parametrize("d", [2, 4])
+def test_points_found_on_a_decimated_window_map_back_to_the_same_place_in_the_frame(d):
+    """_to_frame's promise: pixel centres map as the box filter (INTER_AREA) places them."""
+    from movitd.vision.search import _to_frame
+
+    frame = np.zeros((120, 160), np.uint8)
+    frame[40:48, 24:32] = 255  # a block whose centre is (27.5, 43.5) in the frame
+    x0, y0 = 8, 16  # the window's offset
+    small = decimated(frame[y0:, x0:], d).astype(float)
+    ys, xs = np.nonzero(small)
+    found = np.array([[[(xs * small[ys, xs]).sum() / small.sum(), (ys * small[ys, xs]).sum() / small.sum()]] * 4])
+    back = _to_frame(found, 1.0 / d, x0, y0)
+    assert back[0, 0] == pytest.approx([27.5, 43.5])

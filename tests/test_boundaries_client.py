@@ -207,3 +207,39 @@ def test_the_summary_names_the_session_it_heard():
                                      "limbs": list(LIMBS), "singles": ["s"], "fps": 40.0, "proto": "1.1"}
     assert rx.summary()["recv_latency_us"] == {"n": 0, "mean": None, "max": 0.0}
     assert "recv_latency_us" not in Receiver().summary()
+
+
+def test_a_frame_that_is_no_cobs_is_counted_and_the_frame_after_it_still_read(tmp_path):
+    """Over a real pty pair: each write is a broken frame and a good one, in one chunk."""
+    import shutil
+    import threading
+    import time
+
+    import serial
+
+    from movitd.client import serial_messages
+    from movitd.protocol import serial_frame
+
+    if shutil.which("socat") is None:
+        pytest.skip("socat not installed (apt install socat)")
+    from test_serial import PtyPair
+
+    pty = PtyPair(tmp_path).start()
+    rx, got = Receiver(), []
+    try:
+        listener = threading.Thread(target=lambda: got.extend(
+            serial_messages(pty.b, receiver=rx, timeout_s=1.0, reopen=False)), daemon=True)
+        listener.start()
+        port = serial.Serial(pty.a, 115200)
+        deadline = time.monotonic() + 20
+        k = 0
+        while not got and time.monotonic() < deadline:  # the listener's open flushes what came before
+            k += 1
+            port.write(b"\x05ab\x00" + serial_frame(Encoder(LIMBS).heartbeat_binary(Heartbeat(k, 0, "tracking", 0))))
+            time.sleep(0.02)
+        port.close()
+        listener.join(10)
+    finally:
+        pty.stop()
+    assert got and all(isinstance(g.message, Heartbeat) for g in got)
+    assert rx.rejected["cobs"] >= len(got)

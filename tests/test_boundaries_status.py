@@ -151,3 +151,21 @@ def test_the_window_keeps_ten_seconds_at_half_again_the_configured_rate():
         b.on_frame(frame(i), record(i, True, NONE), 5.0)
         clock.t += 0.025
     assert b.summary()["frames_in_window"] == int(15 * WINDOW_S * 1.5)
+
+
+def test_the_live_view_reuses_three_buffers_and_leaves_the_held_one_alone():
+    import numpy as np
+
+    b, clock = board()
+    kept = []  # held on to, so that no buffer's id can be reused by a new array
+    for i in range(30):
+        image = np.full((486, 648), i, np.uint8)
+        b.on_frame(frame(i, image), record(i, True, NONE), 5.0)
+        clock.t += 0.3  # beyond VIEW_PERIOD_S: every frame is kept
+        live = b.live_view()
+        assert live.image[0, 0] == i and live.image is not image
+        kept.append(live.image)
+        b.on_frame(frame(100 + i, np.full((486, 648), 200, np.uint8)), record(100 + i, True, NONE), 5.0)
+        clock.t += 0.3
+        assert live.image[0, 0] == i  # the next frame's copy went elsewhere
+    assert len({id(x) for x in kept}) <= 3

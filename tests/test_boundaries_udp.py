@@ -66,10 +66,11 @@ def test_each_send_failure_is_counted_under_its_own_kind_alone(scripted, err, co
     sink.send(b"abc")
     sink.send(b"xyz")
     sink.send(b"defg")
-    expected = {"sent": 1, "bytes": 4, "errors": 0, "refused": 0, "unreachable": 0, "would_block": 0, "not_ready": 0}
+    sink.send(b"hi")
+    expected = {"sent": 2, "bytes": 6, "errors": 0, "refused": 0, "unreachable": 0, "would_block": 0, "not_ready": 0}
     expected[counter] += 2
     assert sink.stats() == expected
-    assert scripted.recv(100) == b"defg"
+    assert (scripted.recv(100), scripted.recv(100)) == (b"defg", b"hi")
     sink.close()
 
 
@@ -106,4 +107,26 @@ def test_what_a_failed_open_and_a_failed_send_say(scripted, caplog):
     sink.send(b"x")
     assert caplog.records[-1].getMessage() == \
         f"udp 127.0.0.1:{scripted.getsockname()[1]} json (unicast): send failed: [Errno 113] No route to host"
+    sink.close()
+
+
+def test_an_open_that_fails_then_succeeds_is_said_once_each(monkeypatch, caplog):
+    caplog.set_level(logging.INFO, logger="movitd.sinks.udp")
+    real = socket.getaddrinfo
+    failures = [socket.gaierror(-3, "Temporary failure in name resolution")]
+
+    def flaky(*args, **kw):
+        if failures:
+            raise failures.pop()
+        return real(*args, **kw)
+
+    monkeypatch.setattr(socket, "getaddrinfo", flaky)
+    clock = Seconds()
+    sink = UdpSink(UdpOutput(type="udp", host="127.0.0.1", port=5009), clock=clock)
+    clock.t += RETRY_S
+    sink.send(b"x")
+    said = [r.getMessage() for r in caplog.records]
+    assert said == ["udp 127.0.0.1:5009 json (unicast): cannot open: [Errno -3] Temporary failure in name resolution; "
+                    "retrying every 2 s", "udp 127.0.0.1:5009 json (unicast): open"]
+    assert sink.stats()["errors"] == 1 and sink.stats()["not_ready"] == 0
     sink.close()

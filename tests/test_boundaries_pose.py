@@ -81,3 +81,23 @@ def test_a_tracked_bracelets_reprojection_error_is_the_rms_corner_distance():
     proj = cv2.projectPoints(obj, cv2.Rodrigues(got.pose.R)[0], got.pose.t, K, None)[0].reshape(-1, 2)
     rms = float(np.sqrt((np.linalg.norm(proj - img, axis=1) ** 2).mean()))
     assert got.reproj_px == pytest.approx(rms, rel=1e-3)
+
+
+@pytest.mark.parametrize("corner", [0, 1, 2, 3])
+def test_a_tracked_bracelet_drops_a_face_with_a_corner_20_px_off(corner):
+    """Its face's residuals sum past 4 px: not taken from the tracked fit; the full search drops the face."""
+    from movitd.vision.detect import Detection
+    from movitd.vision.geometry import bracelet_model
+
+    wrist = bracelet_model("left_wrist", (1, 2, 3, 4, 5), 32.0, None, 0.0)
+    R = cv2.Rodrigues(np.array([0.4, 0.3, 0.0]))[0] @ np.diag([1.0, -1.0, -1.0])
+    t = np.array([10.0, 0.0, 400.0])
+    solver = PoseSolver(K)
+    assert solver.solve(wrist, detections(wrist, Pose(R, t)), 0).faces == (1, 2)
+    moved = Pose(R, t + [1.0, 0.0, 0.0])
+    dets = detections(wrist, moved)
+    img = dets[0].ideal.copy()
+    img[corner] += [20.0, 0.0]
+    dets[0] = Detection(dets[0].id, img, img)
+    got = solver.solve(wrist, dets, 25_000_000)
+    assert got.faces == (2,) and np.linalg.norm(got.pose.t - moved.t) < 0.01

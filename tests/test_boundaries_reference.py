@@ -139,3 +139,19 @@ def test_a_camera_model_floor_above_the_noise_floor_raises_the_reported_covarian
     assert np.allclose(floored, 4.0 * plain, rtol=1e-6, atol=0.0)
     same = ReferenceTracker(MODEL, K, ReferenceOptions(floor_px=DEFAULT_SIGMA_PX)).update(detections(MODEL, BASE), 0).cov
     assert np.array_equal(same, plain)
+
+
+def test_a_tent_down_to_one_face_is_a_flat_marker_again_and_stays_tracked():
+    """Its one hypothesis splits in two when the ambiguity comes back."""
+    from movitd.vision.geometry import tent_model
+
+    model = tent_model("reference", (0, 21), 40.0, 110.0)
+    tracker = ReferenceTracker(model, K)
+    truth = tilted(10, 0.0, 450)
+    for i in range(10):
+        est = tracker.update(detections(model, truth), i * FRAME_NS)
+        assert est is not None and est.faces == (0, 21)
+    for i in range(10, 40):
+        est = tracker.update(detections(model, truth, skip=(21,)), i * FRAME_NS)
+        assert est is not None and not est.held and est.faces == (0,)
+        assert angle_deg(est.pose.R, truth.R) < 0.5

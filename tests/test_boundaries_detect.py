@@ -10,7 +10,8 @@ import pytest
 
 from movitd.calibration import CameraCalibration
 from movitd.vision.detect import (BORDER_PX, CODE_MAX_WRONG_CELLS, CODE_MIN_CONTRAST, EDGE_SCATTER_PX,
-                                  MIN_FORESHORTENING, TRACK_MIN_SIDE_PX, MarkerDetector, foreshortening)
+                                  MIN_FORESHORTENING, TRACK_MIN_SIDE_PX, DetectorOptions, MarkerDetector,
+                                  foreshortening)
 
 W, H = 640, 480
 CAL = CameraCalibration(np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]]), np.zeros((1, 5)), (W, H))
@@ -124,3 +125,24 @@ def test_the_first_and_last_ids_of_the_dictionary_read_back(marker_id):
     assert det.code_matches(img, SQUARE[None], [marker_id]).tolist() == [True]
     assert [d.id for d in det.track(img, SQUARE[None], [marker_id])] == [marker_id]
     assert [d.id for d in det.detect(img)] == [marker_id]
+
+
+@pytest.mark.parametrize("thresholds", ["tuned", "window", "stock", "decimated"])
+def test_every_threshold_mode_finds_a_clean_face_within_its_perimeter_limits(detector, thresholds):
+    img = render(SQUARE)
+    quads, ids = detector.quads(img, (300.0, 500.0), thresholds)
+    assert ids == [3] and np.abs(quads[0] - SQUARE).max() < 1.5
+    assert detector.quads(img, (500.0, 900.0), thresholds)[1] == []  # a 400 px perimeter is below the limits
+    assert detector.quads(img, (100.0, 300.0), thresholds)[1] == []  # and above these
+
+
+def test_arucos_own_refinements_are_what_refine_asks_for():
+    img = render(SQUARE)
+    corners = {}
+    for refine in ("none", "subpix", "contour"):
+        det = MarkerDetector("DICT_4X4_50", {3}, CAL, DetectorOptions(refine=refine))
+        (found,) = det.detect(img)
+        corners[refine] = found.image
+        assert np.abs(found.image - SQUARE).max() < 1.5
+    assert not np.allclose(corners["none"], corners["subpix"], atol=1e-3)
+    assert not np.allclose(corners["none"], corners["contour"], atol=1e-3)

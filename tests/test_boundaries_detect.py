@@ -146,3 +146,16 @@ def test_arucos_own_refinements_are_what_refine_asks_for():
         assert np.abs(found.image - SQUARE).max() < 1.5
     assert not np.allclose(corners["none"], corners["subpix"], atol=1e-3)
     assert not np.allclose(corners["none"], corners["contour"], atol=1e-3)
+
+
+@pytest.mark.parametrize("covered, refound", [(0.5, True), (0.6, False)])
+def test_track_needs_three_of_the_coarse_passs_six_profiles_on_every_edge(detector, covered, refound):
+    """Half the top edge painted over leaves 3 of its 6 coarse profiles (measured): still re-found;
+    six tenths leave 2."""
+    img = render(SQUARE)
+    img[180:200, 270:int(270 + covered * 100)] = 255
+    assert detector.code_matches(img, SQUARE[None], [3]).tolist() == [True]  # the code still reads
+    found = detector.track(img, SQUARE[None], [3])
+    assert len(found) == refound
+    if refound:
+        assert np.abs(found[0].image - SQUARE).max() < 0.1

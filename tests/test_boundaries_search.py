@@ -132,3 +132,13 @@ def test_points_found_on_a_decimated_window_map_back_to_the_same_place_in_the_fr
     found = np.array([[[(xs * small[ys, xs]).sum() / small.sum(), (ys * small[ys, xs]).sum() / small.sum()]] * 4])
     back = _to_frame(found, 1.0 / d, x0, y0)
     assert back[0, 0] == pytest.approx([27.5, 43.5])
+
+
+@pytest.mark.parametrize("face_min, halved", [(44.0, True), (43.0, False)])
+def test_a_window_is_halved_only_while_its_smallest_face_stays_22_px(face_min, halved):
+    """WINDOW_FACE_PX 40 for the largest face, MIN_SCALED_FACE_PX 22 for the smallest: 90 px faces
+    would allow halving, a 43 px one would then be 21.5 px."""
+    s = search()
+    gray = np.full((480, 640), 128, np.uint8)
+    _, _, grow = s._in_window(gray, Window(0, 0, 400, 400, face_min, 90.0))
+    assert grow == (2.0 if halved else 1.0)

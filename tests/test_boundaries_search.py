@@ -142,3 +142,15 @@ def test_a_window_is_halved_only_while_its_smallest_face_stays_22_px(face_min, h
     gray = np.full((480, 640), 128, np.uint8)
     _, _, grow = s._in_window(gray, Window(0, 0, 400, 400, face_min, 90.0))
     assert grow == (2.0 if halved else 1.0)
+
+
+def test_an_exit_beyond_the_frame_is_taken_at_the_frames_last_pixel():
+    """The exit's box reaches BORDER_EXIT_FACES (2.5) faces around where the object was last, clamped
+    into the frame first (x 0..639, y 0..479 at 640x480)."""
+    s = search()
+    s.focus(-50.0, 200.0, 30.0)
+    assert s.next_boxes()[0] == (0, 125, 76, 276)
+    s.focus(700.0, 200.0, 30.0)
+    assert s.next_boxes()[0] == (564, 125, 640, 276)
+    s.focus(300.0, 900.0, 30.0)
+    assert s.next_boxes()[0] == (225, 404, 376, 480)

@@ -130,9 +130,10 @@ def tool_mutants(tree: Path, module: str, sample: int | None, seed: int, log, on
         ids = mutmut.list_mutations(mutmut.Context(filename=source))
     if only is not None:
         text = path.read_text()
-        chosen = [k for k, mid in enumerate(ids)
-                  if (mid.line_number + 1, mutmut.mutate(mutmut.Context(source=text, filename=source, mutation_id=mid))[0]
-                      .split("\n")[mid.line_number].strip()) in only]
+        lines = {line for line, _ in only}  # (mutating the whole file per candidate costs ~0.1 s: those lines only)
+        chosen = [k for k, mid in enumerate(ids) if mid.line_number + 1 in lines
+                  and (mid.line_number + 1, mutmut.mutate(mutmut.Context(source=text, filename=source, mutation_id=mid))[0]
+                       .split("\n")[mid.line_number].strip()) in only]
     else:
         chosen = sorted(random.Random(f"{seed}:{module}").sample(range(len(ids)), sample)) \
             if sample is not None and sample < len(ids) else list(range(len(ids)))

@@ -64,6 +64,7 @@ def test_max_clients_are_served_at_once_and_the_next_waits_for_room(server):
         third.settimeout(0.5)
         with pytest.raises(socket.timeout):  # in the kernel's backlog: two are open
             third.recv(100)
+        assert server.counters["throttled_s"] == 0.0  # and the server waited without spinning on it
         silent[0].close()
         third.settimeout(5)
         assert status_of(third.recv(100)) == 503

@@ -190,3 +190,33 @@ def test_a_port_that_cannot_be_opened_is_said_with_the_back_off(line, caplog):
     assert caplog.records[0].getMessage() == (
         "serial /dev/fake 115200 baud: cannot open: could not open port /dev/fake; retrying in 0.1 s "
         "(back-off up to 5 s), messages dropped meanwhile")
+
+
+def test_after_a_reopen_what_waited_behind_the_lost_write_is_dropped_as_stale(line, monkeypatch):
+    """The message in hand goes out on the new port; the ones queued behind it are seconds old by then."""
+    gate, stuck = threading.Event(), threading.Event()
+    write = Port.write
+    calls = []
+
+    def lost_once(self, data):
+        calls.append(data)
+        if len(calls) == 1:
+            stuck.set()
+            gate.wait(10)
+            raise serial.SerialException("device disconnected")
+        return write(self, data)
+
+    monkeypatch.setattr(Port, "write", lost_once)
+    sink = sink_on(line, queue=8)
+    try:
+        sink.send(b"\x01")
+        assert stuck.wait(10)
+        sink.send(b"\x02")
+        sink.send(b"\x03")
+        gate.set()
+        assert wait_for(lambda: len(line.opens) == 2 and sink.stats()["queued"] == 0 and sink.stats()["sent"] == 1)
+        assert line.written == [b"\x00" + serial_frame(b"\x02")]
+        assert sink.stats()["dropped_queue"] == 1 and sink.stats()["reconnects"] == 1
+    finally:
+        gate.set()
+        sink.close()

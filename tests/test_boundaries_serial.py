@@ -153,20 +153,33 @@ def test_the_write_timeout_is_the_queue_at_the_baud_rate_and_at_least_50_ms(queu
         sink.close()
 
 
-def test_a_full_queue_holds_its_length_and_drops_the_oldest(line, monkeypatch):
+def stall_first_write(monkeypatch, line: Line, queue: int, lose: bool = False):
+    """A sink whose first write (of b"\x01", sent here) blocks until `gate` is set, then goes through or,
+    with `lose`, loses the port; returns the sink and the gate once that write is stuck."""
     gate, stuck = threading.Event(), threading.Event()
     write = Port.write
+    calls = []
 
     def stalled(self, data):
+        calls.append(data)
+        if len(calls) > 1:
+            return write(self, data)
         stuck.set()
         gate.wait(10)
+        if lose:
+            raise serial.SerialException("device disconnected")
         return write(self, data)
 
     monkeypatch.setattr(Port, "write", stalled)
-    sink = sink_on(line, queue=2)
+    sink = sink_on(line, queue=queue)
+    sink.send(b"\x01")
+    assert stuck.wait(10)
+    return sink, gate
+
+
+def test_a_full_queue_holds_its_length_and_drops_the_oldest(line, monkeypatch):
+    sink, gate = stall_first_write(monkeypatch, line, queue=2)
     try:
-        sink.send(b"\x01")
-        assert stuck.wait(10)
         for i in range(2, 11):
             sink.send(bytes([i]))
         assert sink.stats()["dropped_queue"] == 7
@@ -194,23 +207,8 @@ def test_a_port_that_cannot_be_opened_is_said_with_the_back_off(line, caplog):
 
 def test_after_a_reopen_what_waited_behind_the_lost_write_is_dropped_as_stale(line, monkeypatch):
     """The message in hand goes out on the new port; the ones queued behind it are seconds old by then."""
-    gate, stuck = threading.Event(), threading.Event()
-    write = Port.write
-    calls = []
-
-    def lost_once(self, data):
-        calls.append(data)
-        if len(calls) == 1:
-            stuck.set()
-            gate.wait(10)
-            raise serial.SerialException("device disconnected")
-        return write(self, data)
-
-    monkeypatch.setattr(Port, "write", lost_once)
-    sink = sink_on(line, queue=8)
+    sink, gate = stall_first_write(monkeypatch, line, queue=8, lose=True)
     try:
-        sink.send(b"\x01")
-        assert stuck.wait(10)
         sink.send(b"\x02")
         sink.send(b"\x03")
         gate.set()

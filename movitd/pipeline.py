@@ -103,7 +103,7 @@ class Tracker:
         self._last_t: int | None = None
         self._bracelets = frozenset(m.name for m in markers.bracelets)
         self.pursuit = Pursuit()  # which objects the acquisition is after, and how
-        self._edge_on: set[int] = set()  # this frame's faces seen nearly edge-on (_detect)
+        self._fit_out: set[int] = set()  # this frame's faces a bracelet's fit leaves out beside others (_detect)
         self._cam_prev: tuple[int | None, dict[str, tuple]] = (None, {})  # last frame's camera-frame positions
         self._min_face_mm = min(f.size for m in markers.objects for f in m.faces)
         self._largest_face_mm = {m.name: max(f.size for f in m.faces) for m in markers.objects}
@@ -378,17 +378,22 @@ class Tracker:
             all_sides = quad_sides(np.array([d.image for d in found])).tolist()
             face_mm = self._face_mm
             self.search.smallest_face_px = min(max(s) / face_mm[d.id] for s, d in zip(all_sides, found)) * self._min_face_mm
-            # faces seen nearly edge-on, which a bracelet's fit leaves out (_state, detect.MIN_FORESHORTENING)
-            self._edge_on = {d.id for s, d in zip(all_sides, found) if min(s) < MIN_FORESHORTENING * max(s)}
+            # faces a bracelet's fit leaves out beside others (_state): seen nearly edge-on
+            # (detect.MIN_FORESHORTENING), or found only in their own window beside faces the re-find
+            # confirmed (turned far or blurred: fitted too, they moved the normal scene's worst limb
+            # error from 7.2 to 9.6 mm, bench/bench_accuracy.py)
+            held = {self._owner[i][0].name for i in got}
+            self._fit_out = {d.id for s, d in zip(all_sides, found) if min(s) < MIN_FORESHORTENING * max(s)
+                             or d.id not in got and self._owner[d.id][0].name in held}
         else:
-            self._edge_on = set()
+            self._fit_out = set()
         return found
 
     def _face_windows(self, ids: list[int], predicted: np.ndarray, got: set[int], beyond: set[int]) -> list[Window]:
         """Windows around the faces of objects held by other faces that the re-find did not confirm
         (turned far, small, blurred), when predicted wholly inside the frame and large enough for
         ArUco: the tracker must find every face a full-frame detector would, not just enough of them
-        to hold the pose (the pose fit still leaves out the edge-on ones, _state)."""
+        to hold the pose (the pose fit leaves them out beside the confirmed ones, _state)."""
         held = {self._owner[i][0].name for i in got}
         missed = [j for j, i in enumerate(ids) if i not in got and j not in beyond and self._owner[i][0].name in held]
         if not missed:
@@ -508,9 +513,9 @@ class Tracker:
     def _state(self, model: RigidModel, by_object: dict[str, list[Detection]], ref: ReferenceEstimate | None,
                t: int, exposure_us: int) -> "ObjectState | _Positioned":
         dets = by_object.get(model.name, [])
-        if len(dets) > 1 and self._edge_on:
+        if len(dets) > 1 and self._fit_out:
             # a face seen nearly edge-on bends a bracelet's fit more than it adds (detect.MIN_FORESHORTENING)
-            square = [d for d in dets if d.id not in self._edge_on]
+            square = [d for d in dets if d.id not in self._fit_out]
             if square and len(square) < len(dets):
                 dets = square
         track = self._tracks[model.name]

@@ -125,12 +125,14 @@ def test_camera_frames_the_daemon_skipped_are_counted_from_in_order_frames_only(
     for msg_seq, frame_seq in ((1, 100), (2, 101), (3, 102)):
         rx.feed(enc.frame_binary(record(frame_seq), msg_seq, 2_000_000_000))
     assert rx.frame_gaps == 0
-    rx.feed(enc.frame_binary(record(105), 5, 2_000_000_000))  # 103, 104 skipped by the daemon
+    rx.feed(enc.frame_binary(record(105), 4, 2_000_000_000))  # 103, 104 skipped by the daemon, msg_seq in order
     assert rx.frame_gaps == 2
-    late = rx.feed(enc.frame_binary(record(103), 4, 2_000_000_000))  # a late one changes nothing
+    rx.feed(enc.frame_binary(record(107), 6, 2_000_000_000))  # msg_seq 5 lost on the link: 106 no daemon skip
+    assert rx.frame_gaps == 2
+    late = rx.feed(enc.frame_binary(record(106), 5, 2_000_000_000))  # and late, it changes nothing
     assert late.late and rx.frame_gaps == 2
-    rx.feed(enc.frame_binary(record(106), 6, 2_000_000_000))
-    assert rx.frame_gaps == 2 and rx.frames == 6  # the late one is a frame received all the same
+    rx.feed(enc.frame_binary(record(108), 7, 2_000_000_000))
+    assert rx.frame_gaps == 2 and rx.frames == 7  # the late one is a frame received all the same
     assert rx.summary()["frames_skipped_by_daemon"] == 2
 
 

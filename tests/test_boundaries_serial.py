@@ -12,7 +12,7 @@ import pytest
 import serial
 
 from movitd.config import SerialOutput
-from movitd.protocol import serial_frame
+from movitd.protocol import HELLO, serial_frame
 from movitd.sinks.serial import SerialSink
 
 from streaming_helpers import wait_for
@@ -55,6 +55,12 @@ class Line:
         return Port(self)
 
 
+def m(*payload: int) -> bytes:
+    """A message the sink takes at any moment: a HELLO's type byte (every connection starts with a
+    HELLO, docs/protocol.md §5: anything else waits for one), no zero bytes, then `payload`."""
+    return b"\x01\x01\x01\x01" + bytes([HELLO, *payload])
+
+
 @pytest.fixture
 def line():
     return Line()
@@ -69,10 +75,10 @@ def sink_on(line: Line, **cfg) -> SerialSink:
 def test_the_first_frame_after_opening_starts_with_a_delimiter_and_the_next_do_not(line):
     sink = sink_on(line)
     try:
-        sink.send(b"\x01\x02")
-        sink.send(b"\x03")
+        sink.send(m(1, 2))
+        sink.send(m(3))
         assert wait_for(lambda: len(line.written) == 2)
-        assert line.written == [b"\x00" + serial_frame(b"\x01\x02"), serial_frame(b"\x03")]
+        assert line.written == [b"\x00" + serial_frame(m(1, 2)), serial_frame(m(3))]
     finally:
         sink.close()
 
@@ -81,15 +87,15 @@ def test_after_a_write_timeout_the_next_frame_starts_with_a_delimiter(line):
     """A write cut short leaves half a frame on the line: the delimiter ends it, so only it is lost."""
     sink = sink_on(line)
     try:
-        sink.send(b"\x01")
+        sink.send(m(1))
         assert wait_for(lambda: len(line.written) == 1)
         line.fail.append(serial.SerialTimeoutException("Write timeout"))
-        sink.send(b"\x02")  # times out
+        sink.send(m(2))  # times out
         assert wait_for(lambda: sink.stats()["write_timeouts"] == 1)
-        sink.send(b"\x03")
-        sink.send(b"\x04")
+        sink.send(m(3))
+        sink.send(m(4))
         assert wait_for(lambda: len(line.written) == 3)
-        assert line.written[1:] == [b"\x00" + serial_frame(b"\x03"), serial_frame(b"\x04")]
+        assert line.written[1:] == [b"\x00" + serial_frame(m(3)), serial_frame(m(4))]
         s = sink.stats()
         assert (s["sent"], s["write_timeouts"], s["errors"], s["reconnects"]) == (3, 1, 0, 0)
         assert s["bytes"] == sum(map(len, line.written)) and s["connected"]
@@ -102,30 +108,33 @@ def test_a_lost_port_is_reopened_counted_once_and_what_was_queued_before_is_drop
     try:
         assert line.opens[0]["write_timeout"] == sink.write_timeout_s and line.opens[0]["exclusive"]
         line.fail.append(serial.SerialException("device reports readiness to read but returned no data"))
-        sink.send(b"\x01")  # the port is lost on this write
+        sink.send(m(1))  # the port is lost on this write
         assert wait_for(lambda: not sink.stats()["connected"] or len(line.opens) == 2)
         assert wait_for(lambda: len(line.opens) == 2 and sink.stats()["connected"])
         s = sink.stats()
         assert (s["errors"], s["reconnects"], s["sent"]) == (1, 1, 0)
         assert line.closed == 1
-        sink.send(b"\x05")
+        sink.send(m(5))
         assert wait_for(lambda: len(line.written) == 1)
-        assert line.written == [b"\x00" + serial_frame(b"\x05")]  # a fresh start on the new port
+        assert line.written == [b"\x00" + serial_frame(m(5))]  # a fresh start on the new port
     finally:
         sink.close()
 
 
-def test_messages_sent_while_disconnected_are_dropped_and_the_open_after_a_failure_is_a_reconnect(line):
+def test_what_a_session_sends_before_the_first_open_waits_for_it_and_that_open_after_a_failure_is_a_reconnect(line):
+    # (a session's first messages, its HELLO first, wait for the port's first open: docs/protocol.md §5)
     line.refuse = 10**9
     sink = SerialSink(SerialOutput(type="serial", port="/dev/fake"), serial_factory=line)
     try:
         assert wait_for(lambda: sink.stats()["errors"] >= 1)
-        sink.send(b"\x01")
-        sink.send(b"\x02")
-        assert sink.stats()["dropped_disconnected"] == 2 and not sink.stats()["connected"]
+        sink.send(m(1))
+        sink.send(m(2))
+        assert sink.stats()["dropped_disconnected"] == 0 and not sink.stats()["connected"]
         line.refuse = 0
         assert sink.wait_open(10)
-        assert sink.stats()["reconnects"] == 1 and line.written == []
+        assert sink.stats()["reconnects"] == 1
+        assert wait_for(lambda: len(line.written) == 2)
+        assert line.written == [b"\x00" + serial_frame(m(1)), serial_frame(m(2))]
     finally:
         sink.close()
 
@@ -154,7 +163,7 @@ def test_the_write_timeout_is_the_queue_at_the_baud_rate_and_at_least_50_ms(queu
 
 
 def stall_first_write(monkeypatch, line: Line, queue: int, lose: bool = False):
-    """A sink whose first write (of b"\x01", sent here) blocks until `gate` is set, then goes through or,
+    """A sink whose first write (of m(1), sent here) blocks until `gate` is set, then goes through or,
     with `lose`, loses the port; returns the sink and the gate once that write is stuck."""
     gate, stuck = threading.Event(), threading.Event()
     write = Port.write
@@ -172,7 +181,7 @@ def stall_first_write(monkeypatch, line: Line, queue: int, lose: bool = False):
 
     monkeypatch.setattr(Port, "write", stalled)
     sink = sink_on(line, queue=queue)
-    sink.send(b"\x01")
+    sink.send(m(1))
     assert stuck.wait(10)
     return sink, gate
 
@@ -181,12 +190,12 @@ def test_a_full_queue_holds_its_length_and_drops_the_oldest(line, monkeypatch):
     sink, gate = stall_first_write(monkeypatch, line, queue=2)
     try:
         for i in range(2, 11):
-            sink.send(bytes([i]))
+            sink.send(m(i))
         assert sink.stats()["dropped_queue"] == 7
         assert sink.stats()["queued"] == 2  # one in the stalled write, two waiting, the rest dropped
         gate.set()
         assert wait_for(lambda: sink.stats()["queued"] == 0 and sink.stats()["sent"] == 3)
-        assert [f.lstrip(b"\x00") for f in line.written[1:]] == [serial_frame(b"\x09"), serial_frame(b"\x0a")]
+        assert [f.lstrip(b"\x00") for f in line.written[1:]] == [serial_frame(m(9)), serial_frame(m(10))]
         assert sink.stats()["dropped_queue"] == 7
     finally:
         gate.set()
@@ -209,11 +218,11 @@ def test_after_a_reopen_what_waited_behind_the_lost_write_is_dropped_as_stale(li
     """The message in hand goes out on the new port; the ones queued behind it are seconds old by then."""
     sink, gate = stall_first_write(monkeypatch, line, queue=8, lose=True)
     try:
-        sink.send(b"\x02")
-        sink.send(b"\x03")
+        sink.send(m(2))
+        sink.send(m(3))
         gate.set()
         assert wait_for(lambda: len(line.opens) == 2 and sink.stats()["queued"] == 0 and sink.stats()["sent"] == 1)
-        assert line.written == [b"\x00" + serial_frame(b"\x02")]
+        assert line.written == [b"\x00" + serial_frame(m(2))]
         assert sink.stats()["dropped_queue"] == 1 and sink.stats()["reconnects"] == 1
     finally:
         gate.set()

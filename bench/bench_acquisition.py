@@ -141,14 +141,20 @@ def tracker_for(cfg, cal, method: str, row_time_s: float | None) -> Tracker:
 
 # --- 1. recall ------------------------------------------------------------------------------
 
-def recall(name: str, cfg, cal, images: list[np.ndarray], row_time_s: float | None = None) -> dict:
+def recall(name: str, cfg, cal, images: list[np.ndarray], row_time_s: float | None = None,
+           method: str = "movitd") -> dict:
+    """`method` "behind": the sweep on its thread, the frames paced at 40 fps as a camera paces them."""
     ids = set(marker_set(cfg.markers).owner())
     aruco = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, cfg.markers.dictionary)),
                                     cv2.aruco.DetectorParameters())
-    ours, proto = tracker_for(cfg, cal, "movitd", row_time_s), tracker_for(cfg, cal, "prototype", row_time_s)
+    ours, proto = tracker_for(cfg, cal, method, row_time_s), tracker_for(cfg, cal, "prototype", row_time_s)
     ref = marker_set(cfg.markers).reference
-    out = dict(name=name, frames=len(images), faces=0, found=0, ref_movitd=0, ref_prototype=0, ref_seen=0)
+    out = dict(name=name if method == "movitd" else f"{name}, sweep behind", frames=len(images), faces=0, found=0,
+               ref_movitd=0, ref_prototype=0, ref_seen=0)
+    start = time.monotonic()
     for k, image in enumerate(images):
+        if method == "behind":
+            time.sleep(max(0.0, start + k / FPS - time.monotonic()))
         frame = Frame(image, k, int(k / FPS * 1e9), 0, 1.0)
         _, found, _ = aruco.detectMarkers(image)
         seen = {int(i) for i in found.ravel()} & ids if found is not None else set()
@@ -161,14 +167,18 @@ def recall(name: str, cfg, cal, images: list[np.ndarray], row_time_s: float | No
     return out
 
 
-def recall_table(n: int) -> None:
+def recall_table(n: int, n_crawl: int) -> None:
+    """Boards `n` frames each, crawling scenes `n_crawl` (the limb-hidden one's returns need 160)."""
     rows = [recall(name, cfg, cal, frames) for name, cfg, cal, frames in real_sources()]
     rows += [recall(name, cfg, cal, frames) for name, cfg, cal, frames in board_sources(n)]
     for scenario in ("normal", "limb-hidden"):
         for size in ((1296, 972), (640, 480)):
-            cfg, cal, _, _, frames = crawl(0, size, scenario, n)
-            rows.append(recall(f"crawl {scenario} {size[0]}x{size[1]}", cfg, cal, [f.image for f, _, _ in frames],
-                               ov5647_row_time_s(size)))
+            cfg, cal, _, _, frames = crawl(0, size, scenario, n_crawl)
+            for method in ("movitd", "behind"):
+                os.sched_setaffinity(0, {0, 1} if method == "behind" and os.cpu_count() > 1 else {0})
+                rows.append(recall(f"crawl {scenario} {size[0]}x{size[1]}", cfg, cal, [f.image for f, _, _ in frames],
+                                   ov5647_row_time_s(size), method))
+            os.sched_setaffinity(0, {0})
     print("| source | frames | faces the default detector finds | movitd finds | % | reference valid: movitd / prototype / default sees it |")
     print("|---|---|---|---|---|---|")
     for r in rows:
@@ -351,7 +361,7 @@ def main() -> None:
     if a.replay:
         replay(a.replay, a.method, a.frames, tuple(int(x) for x in a.size.split("x")))
         return
-    recall_table(min(a.frames, 40))
+    recall_table(min(a.frames, 40), a.frames)
     print()
     cost_by_state(a.seeds, a.frames)
     if a.callgrind:

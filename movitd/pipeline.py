@@ -39,6 +39,10 @@ FACE_WINDOW_PAD_FACES = 0.75  # a face not re-found is searched this many face s
 # a face of a tracked object that the re-find missed is looked for in a window of its own while its
 # shortest predicted side is at least this share of its longest (~78 degrees from the camera)
 FACE_WINDOW_MIN_FORESHORTENING = 0.2
+# ... reaching this many face sides around its predicted corners: the pose predicts a held bracelet's
+# faces to a few pixels (0.75, the windows' pad for faces of an object not held, cost 2x the ArUco
+# for the same faces found on bench_speed's scene; 0.25 found them all too)
+FACE_OWN_PAD_FACES = 0.3
 # a tracked bracelet's faces turned this far toward the camera are re-found from its predicted pose (the
 # default detector read faces at 70-84 degrees that 70 left out)
 FACING_DEG = 85.0
@@ -405,7 +409,7 @@ class Tracker:
                 if over <= 0.0 and max(s) >= ACQUIRE_MIN_FACE_PX and min(s) >= FACE_WINDOW_MIN_FORESHORTENING * max(s)]
         if not keep:
             return []
-        windows = [corners_window(quads[k:k + 1], FACE_WINDOW_PAD_FACES, self.calibration.size) for k in keep]
+        windows = [corners_window(quads[k:k + 1], FACE_OWN_PAD_FACES, self.calibration.size) for k in keep]
         # sized by the face's longest side: its shortest is foreshortened, and would ask for the
         # small faces' two threshold passes where the one of a face that size finds it
         return [Window(w.x0, w.y0, w.x1, w.y1, max(sides[k]), max(sides[k]))

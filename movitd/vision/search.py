@@ -341,7 +341,7 @@ class Search:
         w, h = image_size
         # as many tiles as make each about as many pixels as `tiles` make of a 1296x972 frame (fewer at
         # 640x480: 12 tiles there kept a returning limb waiting a 24-frame sweep, tracked 95.9 % against
-        # 99.3 % with 3, on bench/bench_speed.py's scene)
+        # 99.3 % with a count of 3, on bench/bench_speed.py's scene; a count of 3 lays out 2 x 2 tiles)
         count = max(1, round(tiles * w * h / (ACQUIRE_TILES_AT[0] * ACQUIRE_TILES_AT[1])))
         overlap = round(ACQUIRE_TILE_OVERLAP_PX * w / ACQUIRE_TILES_AT[0])
         rows = max(1, round(math.sqrt(count * h / w)))

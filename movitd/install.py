@@ -2,7 +2,9 @@
 
 What it does, each step saying what it found and did, and each a no-op when already done:
 the `movitd` system user (systemd-sysusers, else useradd), the unit in /etc/systemd/system/ with
-ExecStart pointing at the movitd that runs this, /etc/movitd/movitd.yaml (an edited config is
+ExecStart pointing at the movitd that runs this (after checking that this movitd's interpreter
+gets READY=1 to a NOTIFY_SOCKET: a Type=notify unit that cannot notify would be killed at
+TimeoutStartSec and restarted forever), /etc/movitd/movitd.yaml (an edited config is
 never overwritten: the shipped one goes beside it as movitd.yaml.dist), and `systemctl enable`.
 Uninstalling disables and removes the unit; the user, an edited config and the session files
 in /var/lib/movitd stay, and it says so.
@@ -14,8 +16,10 @@ import os
 import pwd
 import re
 import shutil
+import socket
 import subprocess
 import sys
+import tempfile
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -69,9 +73,44 @@ def render_unit(command: str) -> str:
     return text
 
 
-def install(root: Path = Path("/"), command: str | None = None, enable: bool = True) -> Report:
+def check_notify(python: str = sys.executable, timeout_s: float = 30.0) -> str:
+    """Run `python -m movitd.notify` under a NOTIFY_SOCKET of our own; what it sent, or InstallError.
+
+    The same interpreter and the same notify path as the unit's ExecStart, so what passes here is
+    what systemd will get."""
+    with tempfile.TemporaryDirectory(prefix="movitd-notify-") as tmp, \
+            socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as listener:
+        address = str(Path(tmp) / "notify")
+        listener.bind(address)
+        env = {k: v for k, v in os.environ.items() if not k.startswith(("NOTIFY_SOCKET", "WATCHDOG_"))}
+        env["NOTIFY_SOCKET"] = address
+        try:
+            p = subprocess.run([python, "-m", "movitd.notify"], env=env, capture_output=True, text=True,
+                               timeout=timeout_s)
+        except (OSError, subprocess.TimeoutExpired) as e:
+            raise InstallError(f"could not run {python} -m movitd.notify to check systemd notify: {e}") from None
+        listener.setblocking(False)
+        try:
+            got = listener.recv(4096).decode(errors="replace")
+        except BlockingIOError:
+            got = ""
+    if "READY=1" not in got:
+        said = (p.stderr or p.stdout).strip().splitlines()
+        raise InstallError(
+            "this movitd cannot tell systemd it is ready, so the Type=notify unit would be killed after "
+            f"TimeoutStartSec and restarted forever ({python} -m movitd.notify exit {p.returncode}"
+            f"{': ' + said[-1] if said else ''}); fix: reinstall movitd into this venv "
+            "(pip install --force-reinstall movitd, or with systemd-python: apt-get install libsystemd-dev pkg-config "
+            "gcc python3-dev, then pip install systemd-python); nothing was installed")
+    return got
+
+
+def install(root: Path = Path("/"), command: str | None = None, enable: bool = True,
+            python: str = sys.executable) -> Report:
     report = Report()
     command = command or movitd_command()
+    check_notify(python)
+    report.did(f"checked: {python} gets READY=1 to a NOTIFY_SOCKET (systemd notify works)")
     live = root.resolve() == Path("/")
     _create_user(root, live, report)
     unit_path = root / UNIT_DIR / UNIT

@@ -1,8 +1,6 @@
 """systemd's notify protocol, through the real systemd-python, to a real NOTIFY_SOCKET datagram socket."""
 
 import os
-import socket
-import struct
 import threading
 import time
 
@@ -13,50 +11,10 @@ from movitd import config
 from movitd.camera.base import CameraError
 from movitd.notify import Notifier
 from movitd.service import Service
+from notify_helpers import NotifySocket
 from service_helpers import Recording, wait_for
 
 pytest.importorskip("systemd.daemon", reason="systemd-python is not installed (.ci/run builds it)")
-
-SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux
-
-
-class NotifySocket:
-    """What systemd listens on: each datagram with the kernel's arrival time (not the reader's)."""
-
-    def __init__(self, path):
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-        self.sock.bind(str(path))
-        self.sock.settimeout(0.1)
-        self.messages: list[tuple[float, dict[str, str]]] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self):
-        while not self._stop.is_set():
-            try:
-                data, anc, _, _ = self.sock.recvmsg(4096, 64)
-            except socket.timeout:
-                continue
-            t = time.time()
-            for level, kind, value in anc:
-                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
-                    sec, nsec = struct.unpack("ll", value[:16])
-                    t = sec + nsec / 1e9
-            fields = dict(line.split("=", 1) for line in data.decode().splitlines() if "=" in line)
-            self.messages.append((t, fields))
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(2)
-        self.sock.close()
-
-    def times(self, key):
-        return [t for t, m in self.messages if key in m]
-
-    def values(self, key):
-        return [m[key] for _, m in self.messages if key in m]
 
 
 @pytest.fixture
@@ -123,14 +81,25 @@ def test_without_notify_socket_the_daemon_says_once_that_notify_is_off(monkeypat
     assert said == ["systemd notify off: not started by systemd (no NOTIFY_SOCKET)"]
 
 
-def test_without_systemd_python_notify_is_off_and_says_why(monkeypatch, caplog):
+def test_without_systemd_python_notify_writes_to_the_socket_itself_and_says_so(monkeypatch, caplog):
     import logging
     import movitd.notify as notify
     monkeypatch.setattr(notify, "_systemd_notify", lambda: None)
     caplog.set_level(logging.INFO, logger="movitd")
     notifier = Notifier.from_environment({"NOTIFY_SOCKET": "/run/systemd/notify"})
+    assert notifier.enabled
+    assert any("systemd-python is not installed; writing to /run/systemd/notify directly" in r.getMessage()
+               for r in caplog.records)
+
+
+def test_a_notify_socket_it_cannot_write_without_systemd_python_is_an_error_not_silence(monkeypatch, caplog):
+    import logging
+    import movitd.notify as notify
+    monkeypatch.setattr(notify, "_systemd_notify", lambda: None)
+    caplog.set_level(logging.INFO, logger="movitd")
+    notifier = Notifier.from_environment({"NOTIFY_SOCKET": "vsock:2:1234"})
     assert not notifier.enabled
-    assert any("systemd-python is not installed" in r.getMessage() for r in caplog.records)
+    assert [r.levelname for r in caplog.records if "will time out waiting for READY=1" in r.getMessage()] == ["ERROR"]
 
 
 def test_watchdog_pings_at_half_the_interval_whatever_the_frame_rate():

@@ -103,6 +103,7 @@ class SyntheticConfig:
     hide_markers_s: tuple[float, float] | None = field(default=None, metadata=check(
         lambda v: None if 0 <= v[0] < v[1] else f"must be [start_s, end_s] with 0 <= start < end, got {list(v)}"))  # every marker covered in this window of scene time
     cache_mb: float = field(default=48.0, metadata=check(_non_negative))  # realtime: frames rendered once and replayed forward and back; 0 = render every frame live
+    faults_file: Path | None = None  # fault injection from outside (bench/soak.py): camera stalls and outages, see camera/synthetic.py
 
 
 @dataclass(frozen=True)

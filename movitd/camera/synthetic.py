@@ -17,14 +17,21 @@ instant it shows. A change of exposure or gain makes the cached frames wrong: th
 and the cycle is rendered again at the new setting the same way. `cache_mb: 0`,
 `realtime: false` (benches, tests: every frame distinct), or a scene with events in time
 (`hide_markers_s`, `scenario: reference-occluded`) renders every frame live.
+
+Faults from outside (`camera.synthetic.faults_file`, for bench/soak.py; the Pi's camera has no
+such hook): the file holds lines `stall_until T` and `gone_until T`, T in CLOCK_MONOTONIC
+seconds. Until a stall's T a read waits, as a sensor that stops streaming does; until a gone's T
+every open and read fails, as a camera whose cable is out. The file is read again when it changes.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -77,6 +84,31 @@ class FrameCache:
         self._allocate(self.slots)
 
 
+class FaultsFile:
+    """Deadlines written by a fault injector: `stall_until T`, `gone_until T` (CLOCK_MONOTONIC s)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._stamp: tuple[int, int] | None = None
+        self.deadlines: dict[str, float] = {}
+
+    def until(self, kind: str) -> float:
+        """The deadline of `kind` as last written, 0 when none (one stat per call: read on change only)."""
+        try:
+            st = os.stat(self.path)
+        except OSError:
+            self._stamp, self.deadlines = None, {}
+            return 0.0
+        if (st.st_mtime_ns, st.st_size) != self._stamp:
+            self._stamp = (st.st_mtime_ns, st.st_size)
+            try:
+                lines = self.path.read_text().split("\n")
+                self.deadlines = {k: float(v) for k, v in (line.split() for line in lines if line.strip())}
+            except (OSError, ValueError):  # a file half written: the next call reads it again
+                self._stamp = None
+        return self.deadlines.get(kind, 0.0)
+
+
 class SyntheticCamera:
     """A `Camera` (camera/base.py) whose sensor looks at movitd.sim's scene."""
 
@@ -98,6 +130,7 @@ class SyntheticCamera:
         self._t_open_ns = 0
         self._index = -1  # sensor frame index of the last frame delivered
         sc = cfg.camera.synthetic
+        self._faults = FaultsFile(sc.faults_file) if sc.faults_file is not None else None
         self.description = (f"synthetic {size[0]}x{size[1]} @ {self.fps:g} fps "
                             f"(seed {sc.seed}, {sc.age_group} months, {sc.scenario}, {sc.background}, "
                             f"{'real time' if self.realtime else 'as fast as read'})")
@@ -125,7 +158,18 @@ class SyntheticCamera:
         n = min(budget, max(int(math.ceil(cycle_s * self.fps)), 2))
         return n if n >= 2 else 0
 
+    def _injected(self) -> None:
+        """Faults from the faults file: a stall waits here, an outage fails."""
+        if self._faults is None:
+            return
+        if time.monotonic() < self._faults.until("gone_until"):
+            time.sleep(0.2)  # a vanished camera fails after a driver's timeout, not at once
+            raise CameraError("simulated camera gone (faults file)")
+        while not self._closing.is_set() and time.monotonic() < self._faults.until("stall_until"):
+            time.sleep(0.02)
+
     def open(self) -> None:
+        self._injected()
         self._closing.clear()
         if self._renderer is None:
             self._renderer = Renderer(self.cfg, self.calibration)
@@ -173,6 +217,7 @@ class SyntheticCamera:
         return truth
 
     def read(self) -> Frame:
+        self._injected()
         renderer = self.renderer
         exposure_us, gain = self._exposure_us, self._gain
         index = self._index + 1

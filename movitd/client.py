@@ -21,10 +21,12 @@ from __future__ import annotations
 
 import collections
 import logging
+import os
 import socket
 import time
 from dataclasses import dataclass
-from typing import Callable, Iterator
+from pathlib import Path
+from typing import Callable, Iterable, Iterator
 
 from .backoff import Backoff
 from .protocol import (Deframer, Frame, Heartbeat, Hello, Message, ProtocolError, Status, Unknown, cobs_decode,
@@ -287,6 +289,36 @@ def udp_messages(port: int | None = None, group: str | None = None, interface: s
     finally:
         if sock is None:
             s.close()
+
+
+def session_messages(paths: str | os.PathLike | Iterable[str | os.PathLike], receiver: Receiver | None = None
+                     ) -> Iterator[Received]:
+    """Decoded messages from session files (NDJSON, docs/protocol.md), a session's parts in order.
+
+    A file whose last line has no newline was cut short by a crash or a power cut in the middle of
+    a write: that line is skipped, with a warning that says so (`receiver.rejected["cut-short"]`).
+    A bad line anywhere else is corruption, counted like a bad datagram and logged with its line
+    number. Every line is stamped with its file's modification time as the receive time.
+    """
+    rx = receiver or Receiver()
+    for path in [paths] if isinstance(paths, (str, os.PathLike)) else paths:
+        path = Path(path)
+        with open(path, "rb") as f:
+            t_file_ns = os.fstat(f.fileno()).st_mtime_ns
+            for number, line in enumerate(f, 1):
+                if not line.endswith(b"\n"):
+                    rx.rejected["cut-short"] += 1
+                    log.warning("%s: the last line (%d, %d bytes) was cut short (the daemon stopped mid-write); "
+                                "skipped", path, number, len(line))
+                    break
+                if not line.strip():
+                    continue
+                before = sum(rx.rejected.values())
+                got = rx.feed(line, t_file_ns)
+                if sum(rx.rejected.values()) > before:
+                    log.warning("%s:%d: bad line skipped (%s)", path, number, line[:60])
+                if got is not None:
+                    yield got
 
 
 def serial_messages(device: str, baud: int = 115200, receiver: Receiver | None = None,

@@ -5,6 +5,11 @@ thread, so an SD card pausing for garbage collection cannot stall tracking; the 
 (DEFAULT_QUEUE lines, minutes of frames) so only a disk stalled that long drops anything, and
 that is counted. A missing folder is created; a full disk or a permission error is reported,
 the line is counted as lost, and writing resumes as soon as the disk takes data again.
+
+Flush and fsync policy (README, "Session files"): each line is one write(2), unbuffered, so a
+crash or kill -9 loses only the lines still queued in the process and at most cuts the last one
+short; the file is fdatasync'ed at most once per SYNC_S (and at rotation and close), so a power
+cut loses at most about that much of what the kernel had not yet written back.
 """
 
 from __future__ import annotations
@@ -21,13 +26,14 @@ log = logging.getLogger(__name__)
 
 DEFAULT_QUEUE = 10_000
 RETRY_S = 2.0
+SYNC_S = 1.0  # a power cut loses at most about this much; each sync costs the card a journal commit
 
 
 class FileSink:
     format = "json"
 
     def __init__(self, cfg: FileOutput, session: int = 0, queue: int = DEFAULT_QUEUE, wall_clock=time.time,
-                 clock=time.monotonic, retry_s: float = RETRY_S):
+                 clock=time.monotonic, retry_s: float = RETRY_S, sync_s: float = SYNC_S):
         self.cfg = cfg
         self.folder = Path(cfg.path)
         self.description = f"file {self.folder}"
@@ -36,6 +42,8 @@ class FileSink:
         self.stem = f"movitd-{stamp}-{session & 0xFFFFFFFF:08x}"
         self.clock = clock
         self.retry_s = retry_s
+        self.sync_s = sync_s
+        self._synced_at = clock()
         self._log = RateLimitedLog(log)
         self._file = None
         self._part = 0
@@ -43,7 +51,7 @@ class FileSink:
         self._retry_at = 0.0
         self.path: Path | None = None  # the file being written
         self.files: list[Path] = []  # all files of this session, in order
-        self.counters = {"written": 0, "bytes": 0, "errors": 0, "lost": 0, "rotations": 0}
+        self.counters = {"written": 0, "bytes": 0, "errors": 0, "lost": 0, "rotations": 0, "syncs": 0}
         self._writer = QueuedWriter(f"movitd-file {self.folder}", queue, self._write)
         self._writer.start()
 
@@ -105,6 +113,19 @@ class FileSink:
         self.counters["written"] += 1
         self.counters["bytes"] += n
         self._log.recovered("write", f"{self.description}: writing again")
+        if self.clock() - self._synced_at >= self.sync_s:
+            self._sync()
+
+    def _sync(self) -> None:
+        """What is written so far onto the card, so a power cut loses at most the last SYNC_S."""
+        self._synced_at = self.clock()
+        try:
+            os.fdatasync(self._file.fileno())
+        except OSError as e:
+            self.counters["errors"] += 1
+            self._log.warning("sync", f"{self.description}: fdatasync failed: {e}")
+            return
+        self.counters["syncs"] += 1
 
     def _close_file(self) -> None:
         f, self._file = self._file, None

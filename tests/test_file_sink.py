@@ -151,3 +151,49 @@ def test_disk_full_while_reopening_does_not_stop_the_writer(tmp_path, monkeypatc
     sink.close()
     assert sink.stats()["written"] == 3 and sink.stats()["lost"] == 1
     assert part.read_bytes() == b'{"n":0}\n{"n":1, "cut\n{"n":3}\n{"n":4}\n{"n":5}\n'
+
+
+def test_a_line_the_full_disk_took_only_part_of_is_cut_off_again(tmp_path, monkeypatch):
+    import builtins
+
+    import movitd.sinks.file as file_module
+    from movitd.client import Receiver, session_messages
+
+    sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=64), session=1, retry_s=0.05)
+    lines = [b'{"class":"HEARTBEAT","v":1,"msg_seq":%d,"t_sent_ns":1,"state":"no-reference","frames":0}\n' % i
+             for i in range(6)]
+    full = [False]
+
+    class FillsUp:
+        """The disk fills in the middle of a line: write(2) takes its first 10 bytes."""
+
+        def __init__(self, f):
+            self.f = f
+
+        def write(self, b):
+            return self.f.write(b[:10]) if full[0] else self.f.write(b)
+
+        def fileno(self):
+            return self.f.fileno()
+
+        def close(self):
+            self.f.close()
+
+    real_open = builtins.open
+    monkeypatch.setattr(file_module, "open", lambda path, mode="r", **kw:
+                        FillsUp(real_open(path, mode, **kw)) if "a" in mode else real_open(path, mode, **kw),
+                        raising=False)
+    sink.send(lines[0])
+    assert wait_for(lambda: sink.stats()["written"] == 1)
+    full[0] = True
+    sink.send(lines[1])
+    assert wait_for(lambda: sink.stats()["lost"] == 1)
+    full[0] = False  # space again
+    time.sleep(0.1)
+    for line in lines[2:]:
+        sink.send(line)
+    assert wait_for(lambda: sink.stats()["written"] == 5)
+    sink.close()
+    assert sink.part_path(0).read_bytes() == lines[0] + b"".join(lines[2:])
+    rx = Receiver()
+    assert [g.message.msg_seq for g in session_messages(sink.files, rx)] == [0, 2, 3, 4, 5] and not rx.rejected

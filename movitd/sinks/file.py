@@ -106,6 +106,7 @@ class FileSink:
             self.counters["errors"] += 1
             self.counters["lost"] += 1
             self._log.warning("write", f"{self.description}: write failed: {e}; line lost")
+            self._cut_back()
             self._close_file()
             self._retry_at = self.clock() + self.retry_s
             return
@@ -115,6 +116,13 @@ class FileSink:
         self._log.recovered("write", f"{self.description}: writing again")
         if self.clock() - self._synced_at >= self.sync_s:
             self._sync()
+
+    def _cut_back(self) -> None:
+        """A full disk took part of a line: cut it off, so only a crash can leave a cut-short line."""
+        try:
+            os.ftruncate(self._file.fileno(), self._size)
+        except OSError:
+            pass  # then the reopen's newline puts the fragment on a line of its own
 
     def _sync(self) -> None:
         """What is written so far onto the card, so a power cut loses at most the last SYNC_S."""

@@ -1,0 +1,1127 @@
+#!/usr/bin/env python3
+"""Soak and chaos: `movitd run` on the simulated camera for a set time while faults come at random.
+
+    python3 bench/soak.py [--minutes 60] [--short] [--seed N] [--workdir DIR] [--log FILE]
+
+Every output is on: UDP JSON and UDP binary to two receivers on loopback, serial over a socat pty
+pair, session files on a small tmpfs of their own (as root; else a plain folder and no disk-full
+fault). Each receiver decodes with `movitd.client.Receiver`, the session files are read with
+`movitd.client.session_messages`. The daemon runs under a NOTIFY_SOCKET this script listens on,
+with WATCHDOG_USEC set. Faults, at random times, overlapping, each in a thread of its own:
+
+    camera-stall 0.5-5 s, camera-gone 10-30 s   (camera.synthetic.faults_file)
+    pty-gone     the socat pair killed, made again 2-15 s later
+    udp-gone     one UDP receiver's socket closed for 2-15 s
+    disk-full    the session tmpfs filled for 5-20 s, then freed
+    sighup-good / sighup-bad   a changed config / one with a mistake, then SIGHUP
+    http-hold    70 connections that ask for the live view and never read, 10-30 s
+    http-flood   8 clients asking /status back to back, 5-15 s
+    http-bad     a burst of malformed requests
+    cpu-starve   two busy processes competing for the 2 cores, 10-30 s
+    sigstop      SIGSTOP for 1.2-2x the watchdog interval, then SIGCONT
+    kill9        kill -9, then a restart (only in the first 40 % of the run, so the resource
+                 figures of the second half come from one process); its session files are
+                 checked: everything up to the last second before the kill parses
+
+Then it counts, per output, messages sent (the highest msg_seq any output saw, per process)
+against received, each gap explained by an injected fault of that output, by the daemon's own
+counters in /status, or unexplained; frames the daemon skipped (FRAME seq gaps), inside or
+outside faults; RSS, fds and threads once a minute; watchdog pings missed outside injected
+stalls; the tracking loop's longest stall outside camera faults. It prints a table (markdown) and
+keeps its log (--log, default WORKDIR/soak.log; the daemon's own log beside it).
+
+--short: a CI-sized run (default 1 minute, every kind of fault once, shorter faults, a 2 s
+watchdog). Only loopback traffic. Exit 0 when every bar is met, 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import collections
+import json
+import os
+import random
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.error
+import urllib.request
+from dataclasses import dataclass, field
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from movitd.client import Receiver, session_messages  # noqa: E402
+from movitd.protocol import Deframer, Frame, Hello, ProtocolError, Status, cobs_decode  # noqa: E402
+
+OUTPUTS = ("udp-json", "udp-binary", "serial", "file")
+# which injected fault can explain a lost message on which output
+EXPLAINS = {"udp-json": {"udp-gone:udp-json"}, "udp-binary": {"udp-gone:udp-binary"},
+            "serial": {"pty-gone"}, "file": {"disk-full"}}
+CAMERA_FAULTS = {"camera-stall", "camera-gone"}
+STALLS = CAMERA_FAULTS | {"sigstop", "kill9"}  # the loop is meant to stop during these
+
+
+def now() -> float:
+    return time.monotonic()
+
+
+class Log:
+    """The soak's log: every event with its monotonic time and the wall clock."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._f = open(path, "a", buffering=1)
+        self._lock = threading.Lock()
+
+    def __call__(self, text: str) -> None:
+        line = f"{time.strftime('%H:%M:%S')} {now():.3f} {text}"
+        with self._lock:
+            self._f.write(line + "\n")
+        print(line, flush=True)
+
+
+@dataclass
+class Fault:
+    kind: str
+    start: float
+    end: float | None = None
+    detail: str = ""
+
+    def overlaps(self, a: float, b: float, margin: float = 0.0) -> bool:
+        end = self.end if self.end is not None else now()
+        return self.start - margin <= b and a <= end + margin
+
+
+@dataclass
+class Got:
+    """One accepted message on one output."""
+
+    t: float
+    msg_seq: int
+    cls: str
+    seq: int | None = None
+    t_ns: int | None = None  # t_capture_ns of a FRAME, t_sent_ns of the others
+    state: str | None = None
+    latency_us: int | None = None
+
+
+# --- the outputs' far ends ------------------------------------------------------------------------
+
+class UdpReceiver:
+    def __init__(self, name: str, port: int, log: Log):
+        self.name, self.port, self.log = name, port, log
+        self.rx = Receiver()
+        self.got: list[Got] = []
+        self.sock: socket.socket | None = None
+        self._gone = threading.Event()
+        self._stop = threading.Event()
+        self._open()
+        self.thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self.thread.start()
+
+    def _open(self) -> None:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)  # a starved reader must not overflow
+        s.bind(("127.0.0.1", self.port))
+        s.settimeout(0.1)
+        self.sock = s
+
+    def gone(self, seconds: float) -> None:
+        self._gone.set()
+        time.sleep(seconds)
+        self._gone.clear()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if self._gone.is_set():
+                if self.sock is not None:
+                    self.sock.close()
+                    self.sock = None
+                time.sleep(0.02)
+                continue
+            if self.sock is None:
+                self._open()
+            try:
+                data = self.sock.recv(65535)
+            except socket.timeout:
+                continue
+            except OSError:
+                continue
+            record(self, data)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.thread.join(2)
+
+
+class SerialReceiver:
+    """The receiving end of the socat pair; reopens it when the pair is made again."""
+
+    def __init__(self, path: Path, log: Log):
+        self.name, self.path, self.log = "serial", path, log
+        self.rx = Receiver()
+        self.got: list[Got] = []
+        self.cobs_errors = 0
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="serial-rx", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        import termios
+        import tty
+        while not self._stop.is_set():
+            try:
+                fd = os.open(self.path, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+            except OSError:
+                time.sleep(0.05)
+                continue
+            try:
+                tty.setraw(fd)
+            except termios.error:
+                pass
+            deframer = Deframer()
+            try:
+                while not self._stop.is_set():
+                    import select
+                    r, _, _ = select.select([fd], [], [], 0.1)
+                    if not r:
+                        continue
+                    data = os.read(fd, 65536)
+                    if not data:
+                        break  # the other side closed: socat went away
+                    for frame in deframer.feed(data):
+                        try:
+                            message = cobs_decode(frame)
+                        except ProtocolError:
+                            self.cobs_errors += 1
+                            continue
+                        record(self, message)
+            except OSError:
+                pass  # EIO: the pty pair is gone
+            finally:
+                os.close(fd)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.thread.join(2)
+
+
+def record(receiver, data: bytes) -> None:
+    got = receiver.rx.feed(data)
+    if got is None:
+        return
+    m = got.message
+    if isinstance(m, Frame):
+        receiver.got.append(Got(now(), m.msg_seq, "FRAME", m.seq, m.t_capture_ns, latency_us=m.send_latency_us))
+    else:
+        receiver.got.append(Got(now(), m.msg_seq, type(m).__name__.upper(), t_ns=getattr(m, "t_sent_ns", None),
+                                state=getattr(m, "state", None)))
+
+
+class NotifyListener:
+    """The NOTIFY_SOCKET systemd would listen on."""
+
+    def __init__(self, path: Path):
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(path))
+        self.sock.settimeout(0.2)
+        self.messages: list[tuple[float, dict[str, str]]] = []
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="notify", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(4096)
+            except socket.timeout:
+                continue
+            fields = dict(line.split("=", 1) for line in data.decode(errors="replace").splitlines() if "=" in line)
+            self.messages.append((now(), fields))
+
+    def times(self, key: str) -> list[float]:
+        return [t for t, m in self.messages if key in m]
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.thread.join(2)
+
+
+# --- the daemon ----------------------------------------------------------------------------------
+
+class Daemon:
+    """`python -m movitd run` as systemd would run it (NOTIFY_SOCKET, WATCHDOG_USEC)."""
+
+    def __init__(self, config: Path, notify: Path, watchdog_s: float, log_path: Path, log: Log, sessions: Path):
+        self.config, self.notify, self.watchdog_s, self.log_path, self.log = config, notify, watchdog_s, log_path, log
+        self.sessions = sessions
+        self.proc: subprocess.Popen | None = None
+        self.processes: list[dict] = []  # pid, start, end, how it ended
+
+    def start(self) -> None:
+        env = {**os.environ, "NOTIFY_SOCKET": str(self.notify), "WATCHDOG_USEC": str(int(self.watchdog_s * 1e6)),
+               "PYTHONPATH": os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])}
+        out = open(self.log_path, "a")
+        out.write(f"=== soak: starting the daemon at monotonic {now():.3f} ===\n")
+        out.flush()
+        self.proc = subprocess.Popen([sys.executable, "-m", "movitd", "run", "--config", str(self.config)],
+                                     env=env, stdout=out, stderr=subprocess.STDOUT, cwd=REPO)
+        out.close()
+        self.processes.append({"pid": self.proc.pid, "start": now(), "end": None, "ended": None,
+                               "files_before": {p.name for p in self.sessions.glob("*.ndjson")}})
+        self.log(f"daemon started: pid {self.proc.pid}")
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def signal(self, sig: int) -> None:
+        self.proc.send_signal(sig)
+
+    def kill9(self) -> float:
+        t = now()
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(10)
+        self.processes[-1].update(end=t, ended="kill -9")
+        return t
+
+    def stop(self) -> int | None:
+        if self.proc is None or self.proc.poll() is not None:
+            return self.proc.returncode if self.proc else None
+        self.proc.send_signal(signal.SIGCONT)
+        self.proc.terminate()
+        try:
+            code = self.proc.wait(30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            code = self.proc.wait(10)
+        self.processes[-1].update(end=now(), ended=f"SIGTERM, exit {code}")
+        return code
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def process_at(self, t: float) -> int | None:
+        for i, p in enumerate(self.processes):
+            if p["start"] <= t and (p["end"] is None or t <= p["end"] + 0.5):
+                return i
+        return None
+
+
+def proc_sample(pid: int) -> dict:
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+        fields = dict(line.split(":", 1) for line in status.splitlines() if ":" in line)
+        return {"rss_mb": int(fields["VmRSS"].split()[0]) / 1024, "threads": int(fields["Threads"]),
+                "fds": len(os.listdir(f"/proc/{pid}/fd"))}
+    except (OSError, KeyError, ValueError):
+        return {}
+
+
+# --- the soak ------------------------------------------------------------------------------------
+
+class Soak:
+    def __init__(self, args: argparse.Namespace):
+        self.args = args
+        self.rng = random.Random(args.seed)
+        self.short = args.short
+        self.seconds = args.minutes * 60
+        self.work = Path(args.workdir or tempfile.mkdtemp(prefix="movitd-soak-"))
+        self.work.mkdir(parents=True, exist_ok=True)
+        self.log = Log(Path(args.log) if args.log else self.work / "soak.log")
+        self.watchdog_s = 3.0 if self.short else 5.0
+        self.faults: list[Fault] = []
+        self.faults_lock = threading.Lock()
+        self.busy: set[str] = set()
+        self.kills: list[dict] = []
+        self.polls: list[tuple[float, dict | None]] = []
+        self.poll_failures: list[tuple[float, str]] = []
+        self.samples: list[dict] = []
+        self.poll_lock = threading.Lock()  # the sampler counts fds with no poll of ours connected
+        self.notes: list[str] = []
+        self.mounted = False
+        self.socat: subprocess.Popen | None = None
+        self.t0 = self.t_end = now()
+        self.healthy_at_end = "not reached"
+        self.exit_code: int | None = None
+
+    # set-up
+
+    def free_port(self, kind: int) -> int:
+        with socket.socket(socket.AF_INET, kind) as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    def setup(self) -> None:
+        w = self.work
+        self.sessions = w / "sessions"
+        self.sessions.mkdir(exist_ok=True)
+        if os.geteuid() == 0:
+            size = "32m" if self.short else "512m"
+            p = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(self.sessions)],
+                               capture_output=True, text=True)
+            self.mounted = p.returncode == 0
+            if not self.mounted:
+                self.notes.append(f"no tmpfs for the session files ({p.stderr.strip()}): disk-full not injected")
+        else:
+            self.notes.append("not root: no tmpfs for the session files, disk-full not injected")
+        self.faults_file = w / "camera-faults"
+        self.pty_daemon, self.pty_rx = w / "ttyDaemon", w / "ttyReceiver"
+        self.ports = {"udp-json": self.free_port(socket.SOCK_DGRAM), "udp-binary": self.free_port(socket.SOCK_DGRAM)}
+        self.health_port = self.free_port(socket.SOCK_STREAM)
+        self.config = w / "movitd.yaml"
+        self.good_config = self.config_text(gain=6.0)
+        self.config.write_text(self.good_config)
+        self.start_socat()
+        self.receivers = {name: UdpReceiver(name, port, self.log) for name, port in self.ports.items()}
+        self.receivers["serial"] = SerialReceiver(self.pty_rx, self.log)
+        self.notify = NotifyListener(w / "notify")
+        self.daemon = Daemon(self.config, w / "notify", self.watchdog_s, w / "daemon.log", self.log, self.sessions)
+        self.log(f"soak: {self.args.minutes:g} min, seed {self.args.seed}, work {w}, watchdog {self.watchdog_s:g} s, "
+                 f"health :{self.health_port}, udp {self.ports}, commit {git_commit()}")
+
+    def config_text(self, gain: float) -> str:
+        return f"""# bench/soak.py
+camera:
+  backend: synthetic
+  mode: [640, 480]
+  fps: 40
+  gain: {gain}
+  timeout_s: 2.0
+  synthetic: {{seed: 1, illumination: 0.35, background: cluttered, cache_mb: 48, faults_file: {self.faults_file}}}
+markers:
+  reference: {{id: 0, size_mm: 60}}
+outputs:
+  - {{type: udp, host: 127.0.0.1, port: {self.ports['udp-json']}, format: json}}
+  - {{type: udp, host: 127.0.0.1, port: {self.ports['udp-binary']}, format: binary}}
+  - {{type: serial, port: {self.pty_daemon}, baud: 115200}}
+  - {{type: file, path: {self.sessions}, rotate_mb: 16}}
+status: {{interval_s: 5}}
+health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
+"""
+
+    def start_socat(self) -> None:
+        self.socat = subprocess.Popen(["socat", f"pty,raw,echo=0,link={self.pty_daemon}",
+                                       f"pty,raw,echo=0,link={self.pty_rx}"],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        end = now() + 5
+        while not (self.pty_daemon.exists() and self.pty_rx.exists()) and now() < end:
+            time.sleep(0.01)
+
+    # faults
+
+    def fault(self, kind: str, detail: str = "") -> Fault:
+        f = Fault(kind, now(), detail=detail)
+        with self.faults_lock:
+            self.faults.append(f)
+        self.log(f"fault {kind} begins {detail}")
+        return f
+
+    def done(self, f: Fault, detail: str = "") -> None:
+        f.end = now()
+        if detail:
+            f.detail = f"{f.detail} {detail}".strip()
+        self.log(f"fault {f.kind} ends after {f.end - f.start:.1f} s {detail}")
+
+    def camera_deadline(self, kind: str, until: float) -> None:
+        with self.faults_lock:
+            text = self.faults_file.read_text() if self.faults_file.exists() else ""
+            lines = {k: v for k, v in (line.split() for line in text.splitlines() if line.strip())}
+            lines[kind] = f"{until:.3f}"
+            tmp = self.faults_file.with_suffix(".tmp")
+            tmp.write_text("".join(f"{k} {v}\n" for k, v in lines.items()))
+            os.replace(tmp, self.faults_file)
+
+    def d(self, lo: float, hi: float, short: tuple[float, float]) -> float:
+        a, b = short if self.short else (lo, hi)
+        return self.rng.uniform(a, b)
+
+    def f_camera_stall(self):
+        s = self.d(0.5, 5, (0.5, 2))
+        f = self.fault("camera-stall", f"{s:.1f} s")
+        self.camera_deadline("stall_until", now() + s)
+        time.sleep(s)
+        self.done(f)
+
+    def f_camera_gone(self):
+        s = self.d(10, 30, (3, 5))
+        f = self.fault("camera-gone", f"{s:.1f} s")
+        self.camera_deadline("gone_until", now() + s)
+        time.sleep(s)
+        self.done(f)
+
+    def f_pty_gone(self):
+        s = self.d(2, 15, (1, 3))
+        f = self.fault("pty-gone", f"{s:.1f} s")
+        self.socat.terminate()
+        self.socat.wait(5)
+        time.sleep(s)
+        self.start_socat()
+        self.done(f)
+
+    def f_udp_gone(self):
+        name = self.rng.choice(["udp-json", "udp-binary"])
+        s = self.d(2, 15, (1, 3))
+        f = self.fault(f"udp-gone:{name}", f"{s:.1f} s")
+        self.receivers[name].gone(s)
+        self.done(f)
+
+    def f_disk_full(self):
+        if not self.mounted:
+            return
+        s = self.d(5, 20, (1, 3))
+        f = self.fault("disk-full", f"{s:.1f} s")
+        filler = self.sessions / "filler"
+        try:
+            with open(filler, "wb") as out:
+                block = b"\0" * (1 << 20)
+                while True:
+                    try:
+                        out.write(block)
+                        out.flush()
+                    except OSError:
+                        break
+                for size in (65536, 4096, 512, 64, 1):  # every last byte: a line must not fit
+                    try:
+                        while True:
+                            out.write(b"\0" * size)
+                            out.flush()
+                    except OSError:
+                        continue
+        except OSError:
+            pass
+        time.sleep(s)
+        filler.unlink()
+        self.done(f)
+
+    def f_sighup_good(self):
+        gain = self.rng.choice([5.0, 6.0, 7.0])
+        f = self.fault("sighup-good", f"gain {gain}")
+        self.config.write_text(self.config_text(gain))
+        self.daemon.signal(signal.SIGHUP)
+        time.sleep(3)
+        self.done(f)
+
+    def f_sighup_bad(self):
+        f = self.fault("sighup-bad", "camera.fsp: a typo")
+        good = self.config.read_text()
+        self.config.write_text(good.replace("  fps: 40", "  fsp: 40"))
+        self.daemon.signal(signal.SIGHUP)
+        time.sleep(2)  # the loop reads it at its next turn
+        self.config.write_text(good)
+        self.done(f)
+
+    def f_http_hold(self):
+        s = self.d(10, 30, (2, 4))
+        f = self.fault("http-hold", f"70 connections for {s:.1f} s")
+        socks = []
+        for _ in range(70):
+            try:
+                c = socket.create_connection(("127.0.0.1", self.health_port), timeout=2)
+                c.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+                c.sendall(b"GET /view.jpg HTTP/1.1\r\nHost: soak\r\n\r\n")
+                socks.append(c)
+            except OSError:
+                break
+        time.sleep(s)
+        for c in socks:
+            c.close()
+        self.done(f, f"({len(socks)} connected)")
+
+    def f_http_flood(self):
+        s = self.d(5, 15, (1, 3))
+        f = self.fault("http-flood", f"8 clients for {s:.1f} s")
+        end = now() + s
+        counts = collections.Counter()
+
+        def client():
+            while now() < end:
+                try:
+                    with urllib.request.urlopen(f"http://127.0.0.1:{self.health_port}/status", timeout=5) as r:
+                        r.read()
+                        counts[r.status] += 1
+                except urllib.error.HTTPError as e:
+                    counts[e.code] += 1
+                except OSError as e:
+                    counts[type(e).__name__] += 1
+
+        threads = [threading.Thread(target=client, daemon=True) for _ in range(8)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(s + 15)
+        self.done(f, json.dumps(dict(counts), default=str))
+
+    BAD_REQUESTS = [b"\x00\xff\xfe garbage\r\n\r\n", b"GET / HTTP/9.9\r\n\r\n", b"POST /status HTTP/1.1\r\n\r\n",
+                    b"GET /" + b"a" * 100_000 + b" HTTP/1.1\r\n\r\n", b"GET /status HTTP/1.1\r\n" + b"X: y\r\n" * 5000,
+                    b"GET /status HTTP/1.1\r\nHost", b"\r\n\r\n", b"GET /../../etc/passwd HTTP/1.0\r\n\r\n",
+                    b"GET /status?token=%ff%00 HTTP/1.1\r\n\r\n", b"HEAD /view.jpg HTTP/1.1\r\n\r\n"]
+
+    def f_http_bad(self):
+        f = self.fault("http-bad")
+        answers = collections.Counter()
+        for _ in range(5):
+            for req in self.BAD_REQUESTS:
+                try:
+                    with socket.create_connection(("127.0.0.1", self.health_port), timeout=3) as c:
+                        try:
+                            c.sendall(req)
+                        except OSError:
+                            pass
+                        c.shutdown(socket.SHUT_WR) if self.rng.random() < 0.5 else None
+                        head = c.recv(64)
+                        answers[head.split(b"\r\n")[0].decode(errors="replace")[:40] or "closed"] += 1
+                except OSError as e:
+                    answers[type(e).__name__] += 1
+        self.done(f, json.dumps(dict(answers)))
+
+    def f_cpu_starve(self):
+        s = self.d(10, 30, (2, 4))
+        f = self.fault("cpu-starve", f"2 busy processes for {s:.1f} s")
+        hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+        time.sleep(s)
+        for h in hogs:
+            h.kill()
+            h.wait()
+        self.done(f)
+
+    def f_sigstop(self):
+        s = self.watchdog_s * self.rng.uniform(1.2, 2.0)
+        f = self.fault("sigstop", f"{s:.1f} s (watchdog {self.watchdog_s:g} s)")
+        self.daemon.signal(signal.SIGSTOP)
+        time.sleep(s)
+        self.daemon.signal(signal.SIGCONT)
+        self.done(f)
+
+    def f_kill9(self):
+        f = self.fault("kill9")
+        process = len(self.daemon.processes) - 1
+        t_kill = self.daemon.kill9()
+        time.sleep(1.0)  # what was in flight is read before the next process speaks
+        self.kills.append({"t": t_kill, "process": process})
+        self.daemon.start()
+        self.wait_ready(len(self.notify.times("READY")) + 1, 60)
+        self.done(f, f"pid now {self.daemon.pid}")
+
+    KINDS = {"camera-stall": (f_camera_stall, {"camera"}), "camera-gone": (f_camera_gone, {"camera"}),
+             "pty-gone": (f_pty_gone, {"pty"}), "udp-gone": (f_udp_gone, {"udp"}),
+             "disk-full": (f_disk_full, {"disk"}), "sighup-good": (f_sighup_good, {"process"}),
+             "sighup-bad": (f_sighup_bad, {"process"}), "http-hold": (f_http_hold, {"http-hold"}),
+             "http-flood": (f_http_flood, {"http-flood"}), "http-bad": (f_http_bad, {"http-bad"}),
+             "cpu-starve": (f_cpu_starve, {"cpu"}), "sigstop": (f_sigstop, {"process"}),
+             "kill9": (f_kill9, {"process", "disk"})}
+
+    def launch(self, kind: str) -> bool:
+        fn, needs = self.KINDS[kind]
+        with self.faults_lock:
+            if needs & self.busy:
+                return False
+            self.busy |= needs
+
+        def run():
+            try:
+                fn(self)
+            except Exception as e:  # a broken injector is the soak's bug: said, and the run goes on
+                self.log(f"injector {kind} failed: {e!r}")
+            finally:
+                with self.faults_lock:
+                    self.busy -= needs
+
+        threading.Thread(target=run, name=kind, daemon=True).start()
+        return True
+
+    def schedule(self, t0: float) -> None:
+        """Faults until the last stretch of the run, which stays quiet for the end-of-run check."""
+        quiet = 15 if self.short else 120
+        stop_at = t0 + self.seconds - quiet
+        kill_until = t0 + 0.4 * self.seconds
+        kinds = list(self.KINDS)
+        first_round = kinds[:]
+        self.rng.shuffle(first_round)  # every kind at least once
+        gap = (self.seconds - quiet - 10) / len(kinds) if self.short else None
+        while now() < stop_at:
+            wait = gap if self.short else self.rng.uniform(5, 45)
+            time.sleep(min(wait, max(0.0, stop_at - now())))
+            if now() >= stop_at:
+                break
+            pool = first_round if first_round else kinds
+            choices = [k for k in pool if k != "kill9" or now() < kill_until]
+            if not choices:
+                first_round.clear()
+                continue
+            kind = choices[0] if first_round else self.rng.choice(choices)
+            if self.launch(kind) and first_round and kind in first_round:
+                first_round.remove(kind)
+            elif first_round and kind in first_round:  # busy: it goes to the back of the round
+                first_round.remove(kind)
+                first_round.append(kind)
+
+    # watching
+
+    def wait_ready(self, n: int, timeout: float) -> bool:
+        end = now() + timeout
+        while len(self.notify.times("READY")) < n and now() < end:
+            time.sleep(0.05)
+        return len(self.notify.times("READY")) >= n
+
+    def poll(self, stop: threading.Event) -> None:
+        while not stop.wait(1.0):
+            t = now()
+            try:
+                with self.poll_lock, urllib.request.urlopen(f"http://127.0.0.1:{self.health_port}/status",
+                                                            timeout=3) as r:
+                    doc = json.loads(r.read())
+            except (OSError, ValueError) as e:
+                self.poll_failures.append((t, type(e).__name__))
+                continue
+            self.polls.append((t, {"state": doc.get("state"), "camera": doc.get("camera", {}).get("state"),
+                                   "skipped": doc.get("camera", {}).get("skipped_frames"),
+                                   "sinks": {k: (v["sent"], v["failed"], v["dropped"])
+                                             for k, v in (doc.get("sinks") or {}).items()}}))
+
+    NOISY = ("http", "pty-gone", "cpu-starve", "sighup", "kill9", "camera-gone", "sigstop", "disk-full")
+
+    def sample(self, stop: threading.Event, t0: float) -> None:
+        """Once a minute, at a moment no fault that opens or closes fds or threads is under way (<= 40 s later)."""
+        interval = 15.0 if self.short else 60.0
+        due = now()
+        while True:
+            while now() < due + 40 and any(f.kind.startswith(self.NOISY) and f.overlaps(now() - 5, now())
+                                           for f in self.faults):
+                if stop.wait(1.0):
+                    return
+            active = sorted({f.kind for f in self.faults if f.overlaps(now() - 5, now())})
+            with self.poll_lock:
+                time.sleep(0.2)  # the daemon closes its side of our last poll
+                s = {"t": now(), "minute": round((now() - t0) / 60), "pid": self.daemon.pid,
+                     "load": os.getloadavg()[0], **proc_sample(self.daemon.pid), "during": active}
+            self.samples.append(s)
+            self.log(f"sample {json.dumps(s)}")
+            due = max(due + interval, now() + interval / 2)
+            if stop.wait(max(0.0, due - now())):
+                return
+
+    # the run
+
+    def run(self) -> int:
+        self.setup()
+        stop = threading.Event()
+        try:
+            self.daemon.start()
+            if not self.wait_ready(1, 120):
+                self.log("the daemon never said READY=1")
+                return 1
+            t0 = now()
+            self.t0 = t0
+            watchers = [threading.Thread(target=self.poll, args=(stop,), daemon=True),
+                        threading.Thread(target=self.sample, args=(stop, t0), daemon=True)]
+            for w in watchers:
+                w.start()
+            sched = threading.Thread(target=self.schedule, args=(t0,), daemon=True)
+            sched.start()
+            while now() < t0 + self.seconds:
+                time.sleep(0.5)
+                if not self.daemon.alive() and not any(f.kind == "kill9" and f.end is None for f in self.faults):
+                    self.log(f"the daemon died by itself: exit {self.daemon.proc.returncode}")
+                    self.notes.append(f"the daemon died by itself (exit {self.daemon.proc.returncode})")
+                    self.daemon.processes[-1].update(end=now(), ended=f"died, exit {self.daemon.proc.returncode}")
+                    self.daemon.start()
+            sched.join(60)
+            self.t_end = now()
+            self.healthy_at_end = self.healthz()
+            stop.set()
+            for w in watchers:
+                w.join(5)
+            self.exit_code = self.daemon.stop()
+            time.sleep(2.0)  # the serial queue and the receivers catch up
+        finally:
+            stop.set()
+            self.daemon.stop()
+            for r in getattr(self, "receivers", {}).values():
+                r.stop()
+            if getattr(self, "notify", None):
+                self.notify.stop()
+            if self.socat is not None:
+                self.socat.terminate()
+        try:
+            return self.report()
+        finally:
+            if self.mounted:
+                self.keep_files()
+                subprocess.run(["umount", str(self.sessions)], capture_output=True)
+
+    def keep_files(self) -> None:
+        """The session files outlive the tmpfs: copied beside the log."""
+        dest = self.work / "sessions-kept"
+        dest.mkdir(exist_ok=True)
+        for p in self.sessions.glob("*.ndjson"):
+            shutil.copy2(p, dest / p.name)
+
+    def healthz(self) -> str:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{self.health_port}/healthz", timeout=5) as r:
+                return f"{r.status} {r.read().decode().strip()[:60]}"
+        except urllib.error.HTTPError as e:
+            return f"{e.code} {e.read().decode().strip()[:80]}"
+        except OSError as e:
+            return f"no answer ({e})"
+
+    # analysis
+
+    def file_messages(self) -> tuple[list[Got], Receiver]:
+        rx = Receiver()
+        got: list[Got] = []
+        # parts and sessions in the order they were written: by the time of their first message
+        by_start = []
+        for p in self.session_files():
+            first = next(iter(session_messages(p, Receiver())), None)
+            by_start.append((message_time(first.message) if first else 0.0, p.name, p))
+        for _, _, p in sorted(by_start):
+            for g in session_messages(p, rx):
+                m = g.message
+                t = message_time(m)
+                got.append(Got(t, m.msg_seq, type(m).__name__.upper(), m.seq if isinstance(m, Frame) else None,
+                               int(t * 1e9), state=getattr(m, "state", None)))
+        return got, rx
+
+    def session_files(self) -> list[Path]:
+        folder = self.sessions if self.sessions.is_mount() or not (self.work / "sessions-kept").exists() \
+            else self.work / "sessions-kept"
+        return sorted(folder.glob("*.ndjson"))
+
+    def counted_by_daemon(self, output: str, a: float, b: float) -> int:
+        """failed + dropped of that sink in /status, between the polls around [a, b]."""
+        key = {"udp-json": f"udp 127.0.0.1:{self.ports['udp-json']} ",
+               "udp-binary": f"udp 127.0.0.1:{self.ports['udp-binary']} ", "serial": "serial", "file": "file"}[output]
+        before = after = None
+        for t, doc in self.polls:
+            for name, (sent, failed, dropped) in doc["sinks"].items():
+                if not name.startswith(key):
+                    continue
+                if t <= a:
+                    before = failed + dropped
+                elif after is None and t >= b:
+                    after = failed + dropped
+        if before is None or after is None:
+            return -1  # no poll around it (a stopped or restarted daemon)
+        return max(after - before, 0) if after >= before else after  # a new session counts from 0
+
+    def report(self) -> int:
+        out = []
+        procs = self.daemon.processes
+        per_output: dict[str, list[Got]] = {n: r.got for n, r in self.receivers.items()}
+        file_got, file_rx = self.file_messages()
+        per_output["file"] = file_got
+        rejects = {n: dict(r.rx.rejected) for n, r in self.receivers.items()}
+        rejects["file"] = dict(file_rx.rejected)
+
+        def proc_of(g: Got, name: str) -> int | None:
+            if name == "file":  # the file's times are the daemon's own clock, the same CLOCK_MONOTONIC
+                return self.daemon.process_at(g.t)
+            return self.daemon.process_at(g.t)
+
+        # what each process sent: the highest msg_seq any output saw from it
+        sent = collections.defaultdict(int)
+        by_proc: dict[str, dict[int, list[Got]]] = {n: collections.defaultdict(list) for n in per_output}
+        for name, got in per_output.items():
+            for g in got:
+                k = proc_of(g, name)
+                if k is None:
+                    continue
+                by_proc[name][k].append(g)
+                sent[k] = max(sent[k], g.msg_seq + 1)
+        gaps = []
+        for name in per_output:
+            for k, got in by_proc[name].items():
+                seen = sorted({g.msg_seq for g in got})
+                t_of = {}
+                for g in got:
+                    t_of.setdefault(g.msg_seq, g.t)
+                missing = sorted(set(range(sent[k])) - set(seen))
+                for a, b in runs(missing):
+                    prev = [s for s in seen if s < a]
+                    nxt = [s for s in seen if s > b]
+                    ta = t_of[prev[-1]] if prev else procs[k]["start"]
+                    tb = t_of[nxt[0]] if nxt else (procs[k]["end"] or self.t_end)
+                    gaps.append(self.explain(name, k, a, b, ta, tb))
+        # sensor frames the daemon skipped, from the UDP JSON receiver's FRAMEs (in msg_seq order)
+        skipped_in, skipped_out, stall_list, starve_stalls = 0, 0, [], []
+        period = 1 / 40
+        union = {}  # (process, msg_seq) -> FRAME, from whichever output has it
+        for name in per_output:
+            for k, got in by_proc[name].items():
+                for g in got:
+                    if g.cls == "FRAME":
+                        union.setdefault((k, g.msg_seq), g)
+        frames = [union[key] for key in sorted(union)]
+        frame_times = sorted(g.t_ns / 1e9 for g in frames)
+
+        def back(t: float) -> float:
+            """The first frame after t (the camera reopened, the session restarted), + 5 s."""
+            i = bisect.bisect_right(frame_times, t)
+            return (frame_times[i] if i < len(frame_times) else self.t_end) + 5.0
+
+        # the loop is meant to stop in these; the simulated camera, (re)opened, renders its frame cache
+        # for its first seconds, which a Pi camera does not
+        excused = [(f.start, back(f.end or self.t_end)) for f in self.faults
+                   if f.kind in STALLS or f.kind.startswith("sighup")]
+        excused += [(p["start"], back(p["start"])) for p in procs]
+        last = None
+        for g in frames:
+            if g.t_ns / 1e9 > self.t_end:  # the daemon is being stopped
+                break
+            if last is not None and g.seq > last.seq:  # a new session numbers its frames from 0
+                a, b = last.t_ns / 1e9, g.t_ns / 1e9
+                dt = b - a
+                skipped = g.seq - last.seq - 1
+                starving = any(f.kind == "cpu-starve" and f.overlaps(a, b) for f in self.faults)
+                if any(s <= b and a <= e for s, e in excused):
+                    skipped_in += skipped
+                else:
+                    skipped_out += skipped
+                    (starve_stalls if starving else stall_list).append((dt, b, g.seq))
+            last = g
+        stall_list.sort(reverse=True)
+        starve_stalls.sort(reverse=True)
+        # watchdog
+        pings = sorted(self.notify.times("WATCHDOG") + self.notify.times("READY"))
+        misses, excused, reloads = [], [], []
+        longest_reload = 0.0
+        for a, b in zip(pings, pings[1:]):
+            reloading = any(f.overlaps(a, b) and f.kind == "sighup-good" for f in self.faults)
+            if reloading:
+                longest_reload = max(longest_reload, b - a)
+            if b - a > self.watchdog_s:
+                why = [f.kind for f in self.faults if f.overlaps(a, b) and f.kind in STALLS]
+                (excused if why else reloads if reloading else misses).append((a, b, why))
+        # resources
+        out.append(f"# movitd soak: {self.args.minutes:g} min, commit {git_commit()}, seed {self.args.seed}")
+        out.append("")
+        out.append(f"{len(procs)} daemon process(es): " + "; ".join(
+            f"pid {p['pid']} {p['start'] - self.t0:+.0f}..{(p['end'] or self.t_end) - self.t0:+.0f} s ({p['ended']})"
+            for p in procs))
+        kinds = collections.Counter(f.kind.split(":")[0] for f in self.faults)
+        out.append("faults injected: " + ", ".join(f"{k} {n}" for k, n in sorted(kinds.items())))
+        overlaps = sum(1 for i, f in enumerate(self.faults) for g in self.faults[i + 1:]
+                       if g.start < (f.end or self.t_end))
+        out.append(f"overlapping fault pairs: {overlaps}")
+        out.append("timeline: " + "; ".join(f"{f.start - self.t0:+.0f}..{(f.end or self.t_end) - self.t0:+.0f} {f.kind}"
+                                             for f in self.faults))
+        out.append("")
+        out.append("| output | sent (msg_seq) | received | lost | gaps | explained by a fault | by the daemon only "
+                   "| unexplained | rejected |")
+        out.append("|---|---|---|---|---|---|---|---|---|")
+        total_sent = sum(sent.values())
+        unexplained = 0
+        for name in OUTPUTS:
+            got_n = sum(len({g.msg_seq for g in v}) for v in by_proc[name].values())
+            mine = [g for g in gaps if g["output"] == name]
+            lost = sum(g["n"] for g in mine)
+            by_fault = sum(1 for g in mine if g["why"] == "fault")
+            by_daemon = sum(1 for g in mine if g["why"] == "daemon")
+            bad = sum(1 for g in mine if g["why"] == "unexplained")
+            unexplained += bad
+            out.append(f"| {name} | {total_sent} | {got_n} | {lost} | {len(mine)} | {by_fault} | {by_daemon} | {bad} "
+                       f"| {rejects.get(name) or 0} |")
+        out.append("")
+        if gaps:
+            out.append("gaps (output, process, msg_seq range, messages, seconds, why):")
+            for g in gaps:
+                out.append(f"- {g['output']} p{g['process']} {g['a']}..{g['b']} ({g['n']}, {g['tb'] - g['ta']:.1f} s "
+                           f"at {g['ta'] - self.t0:+.1f} s): {g['why']} {g['detail']}")
+            out.append("")
+        n_frames = sum(1 for g in frames if g.cls == "FRAME")
+        out.append(f"frames tracked: {n_frames}; sensor frames skipped by the daemon: {skipped_in} during injected "
+                   f"stalls and reloads (each counted to 5 s after the first frame after its end) and process starts, "
+                   f"{skipped_out} outside them")
+        def active(t: float) -> str:
+            kinds = sorted({f.kind for f in self.faults if f.overlaps(t - 1, t)})
+            return "/".join(kinds) or "no fault"
+
+        top = ", ".join(f"{dt * 1e3:.0f} ms at {t - self.t0:+.0f} s ({active(t)})" for dt, t, _ in stall_list[:8])
+        by_fault = collections.Counter(active(t) for dt, t, _ in stall_list if dt >= 2 * period - 1e-4)
+        out.append(f"longest loop stall outside camera faults, SIGSTOP, kill -9, reloads and CPU starvation: "
+                   f"{stall_list[0][0] * 1e3:.0f} ms = {stall_list[0][0] / period:.1f} frame periods" if stall_list else
+                   "no stall measured")
+        out.append(f"  the longest: {top}")
+        over = [s for s in stall_list if s[0] >= 2 * period - 1e-4]
+        out.append(f"  frame intervals of >= 2 periods outside those: {len(over)} of {n_frames}, by what was "
+                   f"injected then: {dict(by_fault)}")
+        if starve_stalls:
+            out.append(f"longest loop stall during CPU starvation: {starve_stalls[0][0] * 1e3:.0f} ms")
+        out.append(f"watchdog (WATCHDOG_USEC {self.watchdog_s:g} s): {len(pings)} pings, {len(excused)} intervals over "
+                   f"it during injected stalls, {len(reloads)} during a reload (the longest interval across a reload "
+                   f"{longest_reload:.1f} s), {len(misses)} outside them" +
+                   ("".join(f"\n- missed {a - self.t0:+.1f}..{b - self.t0:+.1f} s ({b - a:.1f} s)" for a, b, _ in misses)))
+        starve_lat = [g.latency_us for g in per_output["udp-json"] if g.latency_us is not None and any(
+            f.kind == "cpu-starve" and f.overlaps(g.t, g.t) for f in self.faults)]
+        ends = [f.end for f in self.faults if f.kind == "cpu-starve" and f.end]
+        after = [g.latency_us for g in per_output["udp-json"] if g.latency_us is not None and any(
+            e + 0.5 <= g.t <= e + 2.0 for e in ends)]
+        quiet = sorted(g.latency_us for g in per_output["udp-json"] if g.latency_us is not None and not any(
+            f.overlaps(g.t, g.t, margin=2.0) for f in self.faults))
+        if starve_lat:
+            out.append(f"send latency (capture -> sent): while the CPU was starved max {max(starve_lat) / 1e3:.1f} ms; "
+                       f"0.5-2 s after it ended max {max(after, default=0) / 1e3:.1f} ms; with no fault p50 "
+                       f"{quiet[len(quiet) // 2] / 1e3 if quiet else 0:.1f}, p99 "
+                       f"{quiet[int(len(quiet) * 0.99)] / 1e3 if quiet else 0:.1f} ms (no backlog: frames dropped, "
+                       f"not queued)")
+        # kill -9 checks
+        if self.kills:
+            out.append("")
+            out.append("| kill -9 | at | last message in the files before it | cut-short lines | bad lines |")
+            out.append("|---|---|---|---|---|")
+            for i, k in enumerate(self.kills):
+                c = self.kill_check(k)
+                out.append(f"| {i + 1} | {k['t'] - self.t0:+.1f} s | {c['lag_s']:.3f} s before | {c['cut']} | {c['bad']} |")
+        # resources
+        out.append("")
+        out.append("| minute | pid | RSS MB | fds | threads | load | faults under way |")
+        out.append("|---|---|---|---|---|---|---|")
+        for s in self.samples:
+            out.append(f"| {s['minute']} | {s['pid']} | {s.get('rss_mb', 0):.1f} | {s.get('fds', '-')} | "
+                       f"{s.get('threads', '-')} | {s['load']:.2f} | {', '.join(s['during']) or '-'} |")
+        flat = self.flatness()
+        out.append("")
+        out.append(f"resources, last half against its first sample (same process): {flat['text']}")
+        fails = [f for f in self.poll_failures if not any(
+            x.overlaps(f[0] - 3, f[0]) and x.kind in ("sigstop", "kill9") for x in self.faults)]
+        out.append(f"/status polls: {len(self.polls)} answered, {len(self.poll_failures)} failed "
+                   f"({len(fails)} outside SIGSTOP and kill -9)")
+        out.append(f"at the end: /healthz {self.healthy_at_end}; the daemon stopped with exit {self.exit_code}")
+        for n in self.notes:
+            out.append(f"note: {n}")
+        load = [s["load"] for s in self.samples]
+        if load:
+            out.append(f"machine load (1-min average, 2 cores, shared): min {min(load):.1f}, max {max(load):.1f}")
+        summary = {"unexplained_gaps": unexplained, "gaps": len(gaps), "watchdog_misses": len(misses),
+                   "watchdog_over_in_reloads": len(reloads), "longest_reload_ping_s": longest_reload,
+                   "watchdog_over_in_stalls": len(excused), "pings": len(pings),
+                   "loop_stall_periods": stall_list[0][0] / period if stall_list else 0.0,
+                   "flat": flat["ok"], "healthy_at_end": self.healthy_at_end, "exit_code": self.exit_code,
+                   "kills": [self.kill_check(k) for k in self.kills], "faults": dict(kinds),
+                   "processes": len(procs), "frames": n_frames, "died": [n for n in self.notes if "died" in n],
+                   "rejected": rejects}
+        (self.work / "soak-report.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
+        ok = (unexplained == 0 and not misses and flat["ok"] and self.healthy_at_end.startswith("200")
+              and self.exit_code == 0 and all(self.kill_check(k)["ok"] for k in self.kills)
+              and (not stall_list or stall_list[0][0] < 2 * period))
+        out.append(f"bars: {'all met' if ok else 'NOT all met'}")
+        text = "\n".join(out)
+        self.log("report\n" + text)
+        (self.work / "soak-report.md").write_text(text + "\n")
+        return 0 if ok else 1
+
+    def explain(self, output: str, k: int, a: int, b: int, ta: float, tb: float) -> dict:
+        n = b - a + 1
+        faults = [f for f in self.faults if f.overlaps(ta, tb, margin=1.0) and
+                  (f.kind in EXPLAINS[output] or f.kind == "kill9" and f.start >= ta - 1.0)]
+        counted = self.counted_by_daemon(output, ta, tb)
+        if faults:
+            why, detail = "fault", ", ".join(sorted({f.kind for f in faults})) + f"; the daemon counted {counted}"
+        elif counted > 0:
+            why, detail = "daemon", f"not injected, the daemon's /status counted {counted} failed/dropped"
+        else:
+            near = sorted({f.kind for f in self.faults if f.overlaps(ta, tb, margin=1.0)})
+            why, detail = "unexplained", f"(faults nearby: {', '.join(near) or 'none'}; daemon counted {counted})"
+        return {"output": output, "process": k, "a": a, "b": b, "n": n, "ta": ta, "tb": tb, "why": why,
+                "detail": detail}
+
+    def kill_check(self, k: dict) -> dict:
+        if "result" in k:
+            return k["result"]
+        proc = self.daemon.processes[k["process"]]
+        after = self.daemon.processes[k["process"] + 1]["files_before"] if k["process"] + 1 < len(
+            self.daemon.processes) else None
+        files = [p for p in self.session_files() if p.name not in proc["files_before"]
+                 and (after is None or p.name in after)]
+        rx = Receiver()
+        last = 0.0
+        for p in files:
+            for g in session_messages(p, rx):
+                t = message_time(g.message)
+                if proc["start"] <= t <= k["t"]:
+                    last = max(last, t)
+        cut = rx.rejected.get("cut-short", 0)
+        bad = sum(v for key, v in rx.rejected.items() if key != "cut-short")
+        lag = k["t"] - last if last else float("inf")
+        disk = any(f.kind == "disk-full" and f.overlaps(k["t"] - 1, k["t"]) for f in self.faults)
+        k["result"] = {"lag_s": lag, "cut": cut, "bad": bad, "ok": (lag <= 1.0 or disk) and cut <= 1}
+        return k["result"]
+
+    def flatness(self) -> dict:
+        if not self.samples:
+            return {"ok": False, "text": "no samples"}
+        mid = self.samples[len(self.samples) // 2]
+        tail = [s for s in self.samples if s["t"] >= mid["t"] and s["pid"] == mid["pid"] and "rss_mb" in s
+                and not any(k.startswith(self.NOISY) for k in s["during"])]
+        parts, ok = [], True
+        for key in ("rss_mb", "fds", "threads"):
+            base = mid.get(key)
+            if not base:
+                return {"ok": False, "text": f"no {key} at the middle sample"}
+            dev = max(abs(s[key] / base - 1) for s in tail)
+            ok &= dev <= 0.05
+            parts.append(f"{key} {base:g} -> max deviation {100 * dev:.1f} %")
+        return {"ok": ok, "text": f"minute {mid['minute']}: " + ", ".join(parts) + f" over {len(tail)} samples"}
+
+
+def message_time(m) -> float:
+    """The daemon's CLOCK_MONOTONIC of a message, in seconds: capture of a FRAME, sending of the others."""
+    return (m.t_capture_ns if isinstance(m, Frame) else getattr(m, "t_sent_ns", 0)) / 1e9
+
+
+def runs(numbers: list[int]):
+    """Consecutive runs [a, b] of a sorted list."""
+    start = prev = None
+    for x in numbers:
+        if start is None:
+            start = prev = x
+        elif x == prev + 1:
+            prev = x
+        else:
+            yield start, prev
+            start = prev = x
+    if start is not None:
+        yield start, prev
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True).stdout.strip()
+        return out + ("+changes" if dirty else "")
+    except OSError:
+        return "unknown"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--minutes", type=float, default=None, help="how long (default 60, --short 1)")
+    ap.add_argument("--short", action="store_true", help="a CI-sized run: every fault once, shorter")
+    ap.add_argument("--seed", type=int, default=None, help="the faults' random schedule (default: from the clock)")
+    ap.add_argument("--workdir", default=None, help="where the config, ptys, logs and session files go")
+    ap.add_argument("--log", default=None, help="the soak's log (default WORKDIR/soak.log)")
+    args = ap.parse_args()
+    if args.minutes is None:
+        args.minutes = 1.0 if args.short else 60.0
+    if args.seed is None:
+        args.seed = int(time.time()) % 100000
+    if shutil.which("socat") is None:
+        print("socat is not installed (apt-get install socat)", file=sys.stderr)
+        return 2
+    return Soak(args).run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -47,3 +47,54 @@ def test_a_whole_file_reads_without_a_warning(tmp_path, caplog):
     rx = Receiver()
     assert len(list(session_messages(path, rx))) == 4 and not rx.rejected
     assert not caplog.records
+
+
+SIM = ("camera: {backend: synthetic, mode: [320, 240], fps: 40, synthetic: {seed: 1, background: clean, cache_mb: 0}}\n"
+       "markers:\n  reference: {id: 0, size_mm: 60}\n"
+       "health: {enabled: false}\n"
+       "outputs:\n  - {type: file, path: SESSIONS}\n")
+
+
+def test_kill_9_at_20_random_moments_leaves_files_that_parse_up_to_the_last_second(tmp_path):
+    import os
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from movitd.protocol import Frame
+
+    sessions = tmp_path / "sessions"
+    config = tmp_path / "movitd.yaml"
+    config.write_text(SIM.replace("SESSIONS", str(sessions)))
+    rng = random.Random(25)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[1]),
+                                                         *filter(None, [os.environ.get("PYTHONPATH")])])}
+    results = []
+    for kill in range(20):
+        before = set(sessions.glob("*.ndjson")) if sessions.exists() else set()
+        daemon = subprocess.Popen([sys.executable, "-m", "movitd", "run", "--config", str(config)], env=env,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            end = time.monotonic() + 60
+            while time.monotonic() < end and not any(p.stat().st_size > 2000 for p in
+                                                     set(sessions.glob("*.ndjson")) - before):
+                time.sleep(0.02)
+            time.sleep(rng.uniform(0.0, 1.5))  # a random moment while frames are written
+            t_kill = time.monotonic()
+            daemon.send_signal(signal.SIGKILL)
+        finally:
+            daemon.kill()
+            daemon.wait(10)
+        files = sorted(set(sessions.glob("*.ndjson")) - before)
+        assert files, f"kill {kill}: no session file"
+        rx = Receiver()
+        got = list(session_messages(files, rx))
+        last = max(g.message.t_capture_ns for g in got if isinstance(g.message, Frame)) / 1e9
+        seqs = [g.message.msg_seq for g in got]
+        results.append((kill, round(t_kill - last, 3), dict(rx.rejected)))
+        print(f"kill {kill}: last message {t_kill - last:.3f} s before, rejected {dict(rx.rejected)}")
+        assert seqs == list(range(len(seqs))), f"kill {kill}: every message before the last, in order"
+        assert t_kill - last <= 1.0, results
+        assert set(rx.rejected) <= {"cut-short"} and rx.rejected["cut-short"] <= 1, results

@@ -495,7 +495,7 @@ def decode_json(data: bytes, key: bytes | None = None) -> Message:
         if not hmac.compare_digest(sent, tag(key, data[:marker] + b"}")):
             raise ProtocolError("HMAC mismatch")
     try:
-        d = json.loads(data)
+        d = json.loads(data, parse_constant=_not_json_constant, parse_float=_finite_float)
     except (ValueError, RecursionError) as e:
         raise ProtocolError(f"not JSON: {e}") from None
     if not isinstance(d, dict):
@@ -505,27 +505,41 @@ def decode_json(data: bytes, key: bytes | None = None) -> Message:
         if d.get("v") != MAJOR:
             raise ProtocolError(f"protocol major {d.get('v')!r}, this receiver speaks {MAJOR}")
         cls = d["class"]
-        msg_seq = _int(d["msg_seq"])
+        msg_seq = _int(d["msg_seq"], 32)
         if cls == "FRAME":
             return _frame_json(d, msg_seq, auth)
         if cls == "HELLO":
-            return Hello(msg_seq, _int(d["session"]), _int(d["t_sent_ns"]), str(d["digest"]), float(d["fps"]),
+            return Hello(msg_seq, _int(d["session"], 32), _int(d["t_sent_ns"]), str(d["digest"]), _float(d["fps"]),
                          str(d["daemon"]), _names(d["limbs"]), _names(d.get("singles", [])),
-                         _int(d["proto_major"]), _int(d["proto_minor"]), str(d.get("clock", CLOCK)), auth)
+                         _int(d["proto_major"], 8), _int(d["proto_minor"], 8), str(d.get("clock", CLOCK)), auth)
         if cls == "HEARTBEAT":
-            return Heartbeat(msg_seq, _int(d["t_sent_ns"]), str(d["state"]), _int(d["frames"]), auth)
+            return Heartbeat(msg_seq, _int(d["t_sent_ns"]), str(d["state"]), _int(d["frames"], 32), auth)
         if cls == "STATUS":
             return Status(msg_seq, _int(d["t_sent_ns"]), str(d["state"]), str(d["detail"]), auth)
         return Unknown(msg_seq, str(cls), auth)
-    except (KeyError, TypeError, ValueError, AttributeError) as e:
+    except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as e:
         if isinstance(e, ProtocolError):
             raise
         raise ProtocolError(f"malformed {d.get('class')!r} message: {e!r}") from None
 
 
-def _int(v) -> int:
+def _not_json_constant(name: str):
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def _finite_float(text: str) -> float:
+    v = float(text)
+    if not math.isfinite(v):
+        raise ValueError(f"{text[:20]} is out of range")
+    return v
+
+
+def _int(v, bits: int = 64) -> int:
+    """Every integer of the protocol is unsigned: u64 times, u32 counters and numbers (the binary's widths)."""
     if isinstance(v, bool) or not isinstance(v, int):
         raise TypeError(f"expected an integer, got {v!r}")
+    if not 0 <= v < 1 << bits:
+        raise ValueError(f"{v} is not a u{bits}")
     return v
 
 
@@ -543,7 +557,7 @@ def _tracked_json(o: dict) -> Tracked:
     if pos is not None:
         if not isinstance(pos, list) or len(pos) != 3:
             raise TypeError(f"pos_mm must be [x, y, z], got {pos!r}")
-        pos = tuple(float(c) for c in pos)
+        pos = tuple(_float(c) for c in pos)
     faces = o.get("faces", [])
     if not isinstance(faces, list):
         raise TypeError(f"faces must be a list, got {faces!r}")
@@ -559,7 +573,14 @@ def _number(v) -> float | None:
         return None
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise TypeError(f"expected a number, got {v!r}")
-    return float(v)
+    return float(v)  # an integer too large for a float raises OverflowError: malformed
+
+
+def _float(v) -> float:
+    """A number that must be there: not a string that float() would read ("nan"), not null."""
+    if v is None:
+        raise TypeError("expected a number, got null")
+    return _number(v)
 
 
 def _bool(v) -> bool:
@@ -575,8 +596,8 @@ def _frame_json(d: dict, msg_seq: int, auth: bool) -> Frame:
     names = tuple(limbs) + tuple(singles)
     objects = tuple(_tracked_json(o) for o in list(limbs.values()) + list(singles.values()))
     t_cap = _int(d["t_capture_ns"])
-    return Frame(msg_seq, _int(d["seq"]), t_cap, _int(d["latency_us"]), _int(d.get("proc_us", 0)),
-                 _int(d["exposure_us"]), float(d["gain"]), _tracked_json(d["reference"]), objects, names, auth)
+    return Frame(msg_seq, _int(d["seq"], 32), t_cap, _int(d["latency_us"], 32), _int(d.get("proc_us", 0), 32),
+                 _int(d["exposure_us"], 32), _float(d["gain"]), _tracked_json(d["reference"]), objects, names, auth)
 
 
 # --- COBS framing (serial) ---------------------------------------------------------------------

@@ -444,19 +444,17 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         a, b = short if self.short else (lo, hi)
         return self.rng.uniform(a, b)
 
-    def f_camera_stall(self):
-        s = self.d(0.5, 5, (0.5, 2))
-        f = self.fault("camera-stall", f"{s:.1f} s")
-        self.camera_deadline("stall_until", now() + s)
-        time.sleep(s)
+    def camera_fault(self, kind: str, deadline: str, seconds: float) -> None:
+        f = self.fault(kind, f"{seconds:.1f} s")
+        self.camera_deadline(deadline, now() + seconds)
+        time.sleep(seconds)
         self.done(f)
 
+    def f_camera_stall(self):
+        self.camera_fault("camera-stall", "stall_until", self.d(0.5, 5, (0.5, 2)))
+
     def f_camera_gone(self):
-        s = self.d(10, 30, (3, 5))
-        f = self.fault("camera-gone", f"{s:.1f} s")
-        self.camera_deadline("gone_until", now() + s)
-        time.sleep(s)
-        self.done(f)
+        self.camera_fault("camera-gone", "gone_until", self.d(10, 30, (3, 5)))
 
     def f_pty_gone(self):
         s = self.d(2, 15, (1, 3))

@@ -115,35 +115,21 @@ def test_the_log_keeps_every_frame_while_the_network_receiver_is_down(tmp_path):
 
 
 def test_disk_full_while_reopening_does_not_stop_the_writer(tmp_path, monkeypatch):
-    import builtins
     import errno
 
-    import movitd.sinks.file as file_module
+    import movitd.sinks.file
 
     sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=64), session=1, retry_s=0.05)
     part = sink.part_path(0)
     part.write_bytes(b'{"n":0}\n{"n":1, "cut')  # a line cut short by an earlier failure
 
-    class FullDisk:
-        def __init__(self, f):
-            self.f = f
+    def full(f, b):
+        raise OSError(errno.ENOSPC, "No space left on device")
 
-        def write(self, b):
-            raise OSError(errno.ENOSPC, "No space left on device")
-
-        def fileno(self):
-            return self.f.fileno()
-
-        def close(self):
-            self.f.close()
-
-    real_open = builtins.open
-    monkeypatch.setattr(file_module, "open", lambda path, mode="r", **kw:
-                        FullDisk(real_open(path, mode, **kw)) if "a" in mode else real_open(path, mode, **kw),
-                        raising=False)
+    real_open = wrap_appends(monkeypatch, full)
     sink.send(b'{"n":2}\n')  # the reopen's newline hits the full disk
     assert wait_for(lambda: sink.stats()["lost"] == 1)
-    monkeypatch.setattr(file_module, "open", real_open, raising=False)  # space is back
+    monkeypatch.setattr(movitd.sinks.file, "open", real_open, raising=False)  # space is back
     time.sleep(0.1)  # longer than retry_s: the next line may try again
     for i in range(3, 6):
         sink.send(b'{"n":%d}\n' % i)
@@ -154,9 +140,6 @@ def test_disk_full_while_reopening_does_not_stop_the_writer(tmp_path, monkeypatc
 
 
 def test_a_line_the_full_disk_took_only_part_of_is_cut_off_again(tmp_path, monkeypatch):
-    import builtins
-
-    import movitd.sinks.file as file_module
     from movitd.client import Receiver, session_messages
 
     sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=64), session=1, retry_s=0.05)
@@ -164,25 +147,8 @@ def test_a_line_the_full_disk_took_only_part_of_is_cut_off_again(tmp_path, monke
              for i in range(6)]
     full = [False]
 
-    class FillsUp:
-        """The disk fills in the middle of a line: write(2) takes its first 10 bytes."""
-
-        def __init__(self, f):
-            self.f = f
-
-        def write(self, b):
-            return self.f.write(b[:10]) if full[0] else self.f.write(b)
-
-        def fileno(self):
-            return self.f.fileno()
-
-        def close(self):
-            self.f.close()
-
-    real_open = builtins.open
-    monkeypatch.setattr(file_module, "open", lambda path, mode="r", **kw:
-                        FillsUp(real_open(path, mode, **kw)) if "a" in mode else real_open(path, mode, **kw),
-                        raising=False)
+    # the disk fills in the middle of a line: write(2) takes its first 10 bytes
+    wrap_appends(monkeypatch, lambda f, b: f.write(b[:10]) if full[0] else f.write(b))
     sink.send(lines[0])
     assert wait_for(lambda: sink.stats()["written"] == 1)
     full[0] = True
@@ -197,3 +163,29 @@ def test_a_line_the_full_disk_took_only_part_of_is_cut_off_again(tmp_path, monke
     assert sink.part_path(0).read_bytes() == lines[0] + b"".join(lines[2:])
     rx = Receiver()
     assert [g.message.msg_seq for g in session_messages(sink.files, rx)] == [0, 2, 3, 4, 5] and not rx.rejected
+
+
+def wrap_appends(monkeypatch, write):
+    """Files the sink opens for appending get `write(real_file, data)` in place of theirs; returns open."""
+    import builtins
+
+    import movitd.sinks.file
+
+    class Wrapped:
+        def __init__(self, f):
+            self.f = f
+
+        def write(self, b):
+            return write(self.f, b)
+
+        def fileno(self):
+            return self.f.fileno()
+
+        def close(self):
+            self.f.close()
+
+    real_open = builtins.open
+    monkeypatch.setattr(movitd.sinks.file, "open", lambda path, mode="r", **kw:
+                        Wrapped(real_open(path, mode, **kw)) if "a" in mode else real_open(path, mode, **kw),
+                        raising=False)
+    return real_open

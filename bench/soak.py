@@ -62,6 +62,17 @@ from movitd.client import Receiver, session_messages  # noqa: E402
 from movitd.protocol import Deframer, Frame, Hello, ProtocolError, Status, cobs_decode  # noqa: E402
 
 OUTPUTS = ("udp-json", "udp-binary", "serial", "file")
+# a process of its own that sleeps 5 ms at a time and writes down every wake-up more than 20 ms late:
+# a loop stall at the same moment is the machine's (other processes had the cores), not the daemon's
+PROBE = """import sys, time
+out = open(sys.argv[1], "a", buffering=1)
+while True:
+    t = time.monotonic()
+    time.sleep(0.005)
+    late = time.monotonic() - t - 0.005
+    if late > 0.020:
+        out.write(f"{time.monotonic():.3f} {late * 1e3:.1f}\\n")
+"""
 # which injected fault can explain a lost message on which output
 EXPLAINS = {"udp-json": {"udp-gone:udp-json"}, "udp-binary": {"udp-gone:udp-binary"},
             "serial": {"pty-gone"}, "file": {"disk-full"}}
@@ -381,6 +392,7 @@ class Soak:
         self.good_config = self.config_text(gain=6.0)
         self.config.write_text(self.good_config)
         self.start_socat()
+        self.probe = subprocess.Popen([sys.executable, "-c", PROBE, str(w / "probe.log")])
         self.receivers = {name: UdpReceiver(name, port, self.log) for name, port in self.ports.items()}
         self.receivers["serial"] = SerialReceiver(self.pty_rx, self.log)
         self.notify = NotifyListener(w / "notify")
@@ -749,12 +761,14 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                 self.notify.stop()
             if self.socat is not None:
                 self.socat.terminate()
-        try:
-            return self.report()
-        finally:
-            if self.mounted:
-                self.keep_files()
-                subprocess.run(["umount", str(self.sessions)], capture_output=True)
+            if getattr(self, "probe", None) is not None:
+                self.probe.kill()
+        self.collect()
+        if self.mounted:
+            self.keep_files()
+            subprocess.run(["umount", str(self.sessions)], capture_output=True)
+        self.save()
+        return self.report()
 
     def keep_files(self) -> None:
         """The session files outlive the tmpfs: copied beside the log."""
@@ -791,9 +805,8 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         return got, rx
 
     def session_files(self) -> list[Path]:
-        folder = self.sessions if self.sessions.is_mount() or not (self.work / "sessions-kept").exists() \
-            else self.work / "sessions-kept"
-        return sorted(folder.glob("*.ndjson"))
+        kept = self.work / "sessions-kept"
+        return sorted((kept if kept.exists() else self.sessions).glob("*.ndjson"))
 
     def counted_by_daemon(self, output: str, a: float, b: float) -> int:
         """failed + dropped of that sink in /status, between the polls around [a, b]."""
@@ -812,19 +825,55 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
             return -1  # no poll around it (a stopped or restarted daemon)
         return max(after - before, 0) if after >= before else after  # a new session counts from 0
 
+    # what the run saw, kept on disk before any analysis: `--analyse WORKDIR` reports it again
+
+    SAVED = ("t0", "t_end", "healthy_at_end", "exit_code", "ports", "health_port", "watchdog_s", "seconds", "short",
+             "polls", "poll_failures", "samples", "notes", "kills", "procs", "got_by_output", "rejects_by_output",
+             "notify_times", "mounted")
+
+    def collect(self) -> None:
+        self.procs = [{**p, "files_before": sorted(p["files_before"])} for p in self.daemon.processes]
+        self.got_by_output = {n: r.got for n, r in self.receivers.items()}
+        self.rejects_by_output = {n: dict(r.rx.rejected) for n, r in self.receivers.items()}
+        self.notify_times = {k: self.notify.times(k) for k in ("READY", "WATCHDOG", "STOPPING", "RELOADING")}
+
+    def save(self) -> None:
+        data = {k: getattr(self, k) for k in self.SAVED}
+        data["got_by_output"] = {n: [list(vars(g).values()) for g in got] for n, got in self.got_by_output.items()}
+        data["faults"] = [vars(f) for f in self.faults]
+        data["minutes"], data["seed"] = self.args.minutes, self.args.seed
+        (self.work / "soak-data.json").write_text(json.dumps(data, default=str))
+
+    @classmethod
+    def load(cls, args: argparse.Namespace) -> "Soak":
+        self = cls(args)
+        data = json.loads((self.work / "soak-data.json").read_text())
+        for k in cls.SAVED:
+            setattr(self, k, data[k])
+        self.got_by_output = {n: [Got(*g) for g in got] for n, got in data["got_by_output"].items()}
+        self.faults = [Fault(**f) for f in data["faults"]]
+        self.args.minutes, self.args.seed = data["minutes"], data["seed"]
+        self.sessions = self.work / "sessions"
+        return self
+
+    def process_at(self, t: float) -> int | None:
+        for i, p in enumerate(self.procs):
+            if p["start"] <= t and (p["end"] is None or t <= p["end"] + 0.5):
+                return i
+        return None
+
     def report(self) -> int:
         out = []
-        procs = self.daemon.processes
-        per_output: dict[str, list[Got]] = {n: r.got for n, r in self.receivers.items()}
+        procs = self.procs
+        per_output: dict[str, list[Got]] = dict(self.got_by_output)
         file_got, file_rx = self.file_messages()
         per_output["file"] = file_got
-        rejects = {n: dict(r.rx.rejected) for n, r in self.receivers.items()}
+        rejects = dict(self.rejects_by_output)
         rejects["file"] = dict(file_rx.rejected)
 
         def proc_of(g: Got, name: str) -> int | None:
-            if name == "file":  # the file's times are the daemon's own clock, the same CLOCK_MONOTONIC
-                return self.daemon.process_at(g.t)
-            return self.daemon.process_at(g.t)
+            # a receiver's time, or a session file's (the daemon's own clock: the same CLOCK_MONOTONIC)
+            return self.process_at(g.t)
 
         # what each process sent: the highest msg_seq any output saw from it
         sent = collections.defaultdict(int)
@@ -890,7 +939,7 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         stall_list.sort(reverse=True)
         starve_stalls.sort(reverse=True)
         # watchdog
-        pings = sorted(self.notify.times("WATCHDOG") + self.notify.times("READY"))
+        pings = sorted(self.notify_times["WATCHDOG"] + self.notify_times["READY"])
         misses, excused, reloads = [], [], []
         longest_reload = 0.0
         for a, b in zip(pings, pings[1:]):
@@ -946,13 +995,21 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
 
         top = ", ".join(f"{dt * 1e3:.0f} ms at {t - self.t0:+.0f} s ({active(t)})" for dt, t, _ in stall_list[:8])
         by_fault = collections.Counter(active(t) for dt, t, _ in stall_list if dt >= 2 * period - 1e-4)
+        probe = self.probe_lateness()
+
+        def machine(t: float, dt: float) -> bool:
+            """The probe woke late too, within the stall (the frame at t came dt after the one before)."""
+            i = bisect.bisect_left(probe, t - dt - 0.05)
+            return i < len(probe) and probe[i] <= t + 0.05
         out.append(f"longest loop stall outside camera faults, SIGSTOP, kill -9, reloads and CPU starvation: "
                    f"{stall_list[0][0] * 1e3:.0f} ms = {stall_list[0][0] / period:.1f} frame periods" if stall_list else
                    "no stall measured")
         out.append(f"  the longest: {top}")
         over = [s for s in stall_list if s[0] >= 2 * period - 1e-4]
         out.append(f"  frame intervals of >= 2 periods outside those: {len(over)} of {n_frames}, by what was "
-                   f"injected then: {dict(by_fault)}")
+                   f"injected then: {dict(by_fault)}; {sum(machine(t, dt) for dt, t, _ in over)} of them while the "
+                   f"probe process (5 ms sleeps) also woke > 20 ms late: the machine's load ({len(probe)} late "
+                   f"wake-ups of the probe in the run)")
         if starve_stalls:
             out.append(f"longest loop stall during CPU starvation: {starve_stalls[0][0] * 1e3:.0f} ms")
         out.append(f"watchdog (WATCHDOG_USEC {self.watchdog_s:g} s): {len(pings)} pings, {len(excused)} intervals over "
@@ -975,11 +1032,13 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         # kill -9 checks
         if self.kills:
             out.append("")
-            out.append("| kill -9 | at | last message in the files before it | cut-short lines | bad lines |")
-            out.append("|---|---|---|---|---|")
+            out.append("| kill -9 | at | messages heard over UDP up to 1 s before it, missing from its files "
+                       "| the newest line in them, heard before the kill | cut-short lines | bad lines |")
+            out.append("|---|---|---|---|---|---|")
             for i, k in enumerate(self.kills):
                 c = self.kill_check(k)
-                out.append(f"| {i + 1} | {k['t'] - self.t0:+.1f} s | {c['lag_s']:.3f} s before | {c['cut']} | {c['bad']} |")
+                out.append(f"| {i + 1} | {k['t'] - self.t0:+.1f} s | {c['missing']} | {c['lag_s']:.3f} s "
+                           f"| {c['cut']} | {c['bad']} |")
         # resources
         out.append("")
         out.append("| minute | pid | RSS MB | fds | threads | load | faults under way |")
@@ -1018,6 +1077,13 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         (self.work / "soak-report.md").write_text(text + "\n")
         return 0 if ok else 1
 
+    def probe_lateness(self) -> list[float]:
+        try:
+            return sorted(float(line.split()[0]) for line in (self.work / "probe.log").read_text().splitlines()
+                          if line.strip())
+        except (OSError, ValueError, IndexError):
+            return []
+
     def explain(self, output: str, k: int, a: int, b: int, ta: float, tb: float) -> dict:
         n = b - a + 1
         faults = [f for f in self.faults if f.overlaps(ta, tb, margin=1.0) and
@@ -1034,38 +1100,38 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                 "detail": detail}
 
     def kill_check(self, k: dict) -> dict:
+        """Every message the UDP receivers heard from the killed process up to 1 s before the kill is in its files."""
         if "result" in k:
             return k["result"]
-        proc = self.daemon.processes[k["process"]]
-        after = self.daemon.processes[k["process"] + 1]["files_before"] if k["process"] + 1 < len(
-            self.daemon.processes) else None
-        files = [p for p in self.session_files() if p.name not in proc["files_before"]
+        proc = self.procs[k["process"]]
+        after = set(self.procs[k["process"] + 1]["files_before"]) if k["process"] + 1 < len(self.procs) else None
+        files = [p for p in self.session_files() if p.name not in set(proc["files_before"])
                  and (after is None or p.name in after)]
         rx = Receiver()
-        last = 0.0
-        for p in files:
-            for g in session_messages(p, rx):
-                t = message_time(g.message)
-                if proc["start"] <= t <= k["t"]:
-                    last = max(last, t)
+        in_file = {g.message.msg_seq for p in files for g in session_messages(p, rx)}
+        heard = {g.msg_seq: g.t for name in ("udp-json", "udp-binary") for g in self.got_by_output[name]
+                 if proc["start"] <= g.t <= k["t"]}
+        due = {seq for seq, t in heard.items() if t <= k["t"] - 1.0}
+        newest = max((t for seq, t in heard.items() if seq in in_file), default=proc["start"])
         cut = rx.rejected.get("cut-short", 0)
         bad = sum(v for key, v in rx.rejected.items() if key != "cut-short")
-        lag = k["t"] - last if last else float("inf")
-        disk = any(f.kind == "disk-full" and f.overlaps(k["t"] - 1, k["t"]) for f in self.faults)
-        k["result"] = {"lag_s": lag, "cut": cut, "bad": bad, "ok": (lag <= 1.0 or disk) and cut <= 1}
+        disk = any(f.kind == "disk-full" and f.overlaps(k["t"] - 5, k["t"]) for f in self.faults)
+        missing = len(due - in_file)
+        k["result"] = {"lag_s": k["t"] - newest, "missing": missing, "cut": cut, "bad": bad,
+                       "ok": (missing == 0 or disk) and cut <= 1 and bad == 0}
         return k["result"]
 
     def flatness(self) -> dict:
-        if not self.samples:
-            return {"ok": False, "text": "no samples"}
-        mid = self.samples[len(self.samples) // 2]
-        tail = [s for s in self.samples if s["t"] >= mid["t"] and s["pid"] == mid["pid"] and "rss_mb" in s
-                and not any(k.startswith(self.NOISY) for k in s["during"])]
+        """The last half's samples (same process, no fault under way) against the first of them."""
+        quiet = [s for s in self.samples if "rss_mb" in s and not any(k.startswith(self.NOISY) for k in s["during"])]
+        if not quiet:
+            return {"ok": False, "text": "no quiet sample"}
+        half = self.t0 + self.seconds / 2
+        mid = next((s for s in quiet if s["t"] >= half), quiet[-1])
+        tail = [s for s in quiet if s["t"] >= mid["t"] and s["pid"] == mid["pid"]]
         parts, ok = [], True
         for key in ("rss_mb", "fds", "threads"):
-            base = mid.get(key)
-            if not base:
-                return {"ok": False, "text": f"no {key} at the middle sample"}
+            base = mid[key]
             dev = max(abs(s[key] / base - 1) for s in tail)
             ok &= dev <= 0.05
             parts.append(f"{key} {base:g} -> max deviation {100 * dev:.1f} %")
@@ -1110,11 +1176,14 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=None, help="the faults' random schedule (default: from the clock)")
     ap.add_argument("--workdir", default=None, help="where the config, ptys, logs and session files go")
     ap.add_argument("--log", default=None, help="the soak's log (default WORKDIR/soak.log)")
+    ap.add_argument("--analyse", action="store_true", help="report again from WORKDIR/soak-data.json, run nothing")
     args = ap.parse_args()
     if args.minutes is None:
         args.minutes = 1.0 if args.short else 60.0
     if args.seed is None:
         args.seed = int(time.time()) % 100000
+    if args.analyse:
+        return Soak.load(args).report()
     if shutil.which("socat") is None:
         print("socat is not installed (apt-get install socat)", file=sys.stderr)
         return 2

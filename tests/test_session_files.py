@@ -52,10 +52,47 @@ def test_a_whole_file_reads_without_a_warning(tmp_path, caplog):
 SIM = ("camera: {backend: synthetic, mode: [320, 240], fps: 40, synthetic: {seed: 1, background: clean, cache_mb: 0}}\n"
        "markers:\n  reference: {id: 0, size_mm: 60}\n"
        "health: {enabled: false}\n"
-       "outputs:\n  - {type: file, path: SESSIONS}\n")
+       "outputs:\n  - {type: file, path: SESSIONS}\n  - {type: udp, host: 127.0.0.1, port: PORT, format: json}\n")
 
 
-def test_kill_9_at_20_random_moments_leaves_files_that_parse_up_to_the_last_second(tmp_path):
+class Heard:
+    """What the daemon sent, as a UDP receiver heard it: msg_seq -> when (CLOCK_MONOTONIC)."""
+
+    def __init__(self):
+        import socket
+        import threading
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.port = self.sock.getsockname()[1]
+        self.rx = Receiver()
+        self.heard: dict[int, float] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        import socket
+        import time
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(65535)
+            except socket.timeout:
+                continue
+            got = self.rx.feed(data)
+            if got is not None:
+                self.heard[got.message.msg_seq] = time.monotonic()
+
+    def restart(self):
+        self.rx, self.heard = Receiver(), {}
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(2)
+        self.sock.close()
+
+
+def test_kill_9_at_20_random_moments_leaves_files_that_hold_every_message_up_to_the_last_second(tmp_path):
     import os
     import random
     import signal
@@ -63,38 +100,41 @@ def test_kill_9_at_20_random_moments_leaves_files_that_parse_up_to_the_last_seco
     import sys
     import time
 
-    from movitd.protocol import Frame
-
     sessions = tmp_path / "sessions"
+    udp = Heard()
     config = tmp_path / "movitd.yaml"
-    config.write_text(SIM.replace("SESSIONS", str(sessions)))
+    config.write_text(SIM.replace("SESSIONS", str(sessions)).replace("PORT", str(udp.port)))
     rng = random.Random(25)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[1]),
                                                          *filter(None, [os.environ.get("PYTHONPATH")])])}
     results = []
-    for kill in range(20):
-        before = set(sessions.glob("*.ndjson")) if sessions.exists() else set()
-        daemon = subprocess.Popen([sys.executable, "-m", "movitd", "run", "--config", str(config)], env=env,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            end = time.monotonic() + 60
-            while time.monotonic() < end and not any(p.stat().st_size > 2000 for p in
-                                                     set(sessions.glob("*.ndjson")) - before):
-                time.sleep(0.02)
-            time.sleep(rng.uniform(0.0, 1.5))  # a random moment while frames are written
-            t_kill = time.monotonic()
-            daemon.send_signal(signal.SIGKILL)
-        finally:
-            daemon.kill()
-            daemon.wait(10)
-        files = sorted(set(sessions.glob("*.ndjson")) - before)
-        assert files, f"kill {kill}: no session file"
-        rx = Receiver()
-        got = list(session_messages(files, rx))
-        last = max(g.message.t_capture_ns for g in got if isinstance(g.message, Frame)) / 1e9
-        seqs = [g.message.msg_seq for g in got]
-        results.append((kill, round(t_kill - last, 3), dict(rx.rejected)))
-        print(f"kill {kill}: last message {t_kill - last:.3f} s before, rejected {dict(rx.rejected)}")
-        assert seqs == list(range(len(seqs))), f"kill {kill}: every message before the last, in order"
-        assert t_kill - last <= 1.0, results
-        assert set(rx.rejected) <= {"cut-short"} and rx.rejected["cut-short"] <= 1, results
+    try:
+        for kill in range(20):
+            before = set(sessions.glob("*.ndjson")) if sessions.exists() else set()
+            udp.restart()
+            daemon = subprocess.Popen([sys.executable, "-m", "movitd", "run", "--config", str(config)], env=env,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            try:
+                end = time.monotonic() + 60
+                while time.monotonic() < end and len(udp.heard) < 40:  # frames flow
+                    time.sleep(0.02)
+                time.sleep(rng.uniform(0.0, 1.5))  # a random moment while frames are written
+                t_kill = time.monotonic()
+                daemon.send_signal(signal.SIGKILL)
+            finally:
+                daemon.kill()
+                daemon.wait(10)
+            files = sorted(set(sessions.glob("*.ndjson")) - before)
+            assert files, f"kill {kill}: no session file"
+            rx = Receiver()
+            in_file = [g.message.msg_seq for g in session_messages(files, rx)]
+            sent_before = {seq for seq, t in udp.heard.items() if t <= t_kill - 1.0}
+            lag = t_kill - max(t for seq, t in udp.heard.items() if seq in set(in_file))
+            results.append((kill, f"newest line heard {lag:.3f} s before the kill", dict(rx.rejected)))
+            print(f"kill {kill}: {len(in_file)} messages in the file, the newest heard {lag:.3f} s before the kill, "
+                  f"rejected {dict(rx.rejected)}")
+            assert in_file == list(range(len(in_file))), f"kill {kill}: every message before the last, in order"
+            assert sent_before <= set(in_file), (kill, sorted(sent_before - set(in_file))[:10], results)
+            assert set(rx.rejected) <= {"cut-short"} and rx.rejected["cut-short"] <= 1, results
+    finally:
+        udp.close()

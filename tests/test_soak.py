@@ -31,7 +31,7 @@ def test_a_short_soak_explains_every_gap_and_ends_healthy(tmp_path):
     assert r["unexplained_gaps"] == 0, said
     assert r["watchdog_misses"] == 0, said
     assert r["watchdog_over_in_stalls"] >= 1, "SIGSTOP is long enough to trip the watchdog's timing"
-    assert r["kills"] and all(k["ok"] and k["lag_s"] <= 1.0 for k in r["kills"]), said
+    assert r["kills"] and all(k["ok"] and k["missing"] == 0 for k in r["kills"]), said
     assert r["healthy_at_end"].startswith("200") and r["exit_code"] == 0, said
     kinds = {"camera-stall", "camera-gone", "pty-gone", "udp-gone", "sighup-good", "sighup-bad", "http-hold",
              "http-flood", "http-bad", "cpu-starve", "sigstop", "kill9"} | ({"disk-full"} if os.geteuid() == 0 else set())

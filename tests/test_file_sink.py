@@ -189,3 +189,17 @@ def wrap_appends(monkeypatch, write):
                         Wrapped(real_open(path, mode, **kw)) if "a" in mode else real_open(path, mode, **kw),
                         raising=False)
     return real_open
+
+
+def test_the_status_document_counts_every_line_a_full_disk_lost(tmp_path):
+    from movitd.status import sink_counters
+
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("a file where the session folder should be")
+    sink = FileSink(FileOutput(type="file", path=blocker / "sessions"), session=6, retry_s=60)
+    for i in range(50):
+        sink.send(b'{"n":%d}\n' % i)
+    assert wait_for(lambda: sink.stats()["lost"] == 50)
+    sink.close()
+    counted = sink_counters({"sinks": {sink.description: sink.stats()}})[sink.description]
+    assert counted["failed"] + counted["dropped"] == 50 and counted["failed"] == 1, counted

@@ -51,7 +51,8 @@ class FileSink:
         self._retry_at = 0.0
         self.path: Path | None = None  # the file being written
         self.files: list[Path] = []  # all files of this session, in order
-        self.counters = {"written": 0, "bytes": 0, "errors": 0, "lost": 0, "rotations": 0, "syncs": 0}
+        # lost = errors (each failed open or write loses its line) + not_ready (lines while it waits to retry)
+        self.counters = {"written": 0, "bytes": 0, "errors": 0, "not_ready": 0, "lost": 0, "rotations": 0, "syncs": 0}
         self._writer = QueuedWriter(f"movitd-file {self.folder}", queue, self._write)
         self._writer.start()
 
@@ -68,6 +69,7 @@ class FileSink:
         if self._file is not None:
             return True
         if self.clock() < self._retry_at:
+            self.counters["not_ready"] += 1  # lost without a failure of its own: /status counts it dropped
             return False
         path = self.part_path(self._part)
         try:

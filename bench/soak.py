@@ -21,14 +21,18 @@ with WATCHDOG_USEC set. Faults, at random times, overlapping, each in a thread o
     sigstop      SIGSTOP for 1.2-2x the watchdog interval, then SIGCONT
     kill9        kill -9, then a restart (only in the first 40 % of the run, so the resource
                  figures of the second half come from one process); its session files are
-                 checked: everything up to the last second before the kill parses
+                 checked: every message the UDP receivers heard up to 1 s before the kill is in
+                 them, and they parse (at most a cut-short last line)
 
 Then it counts, per output, messages sent (the highest msg_seq any output saw, per process)
 against received, each gap explained by an injected fault of that output, by the daemon's own
 counters in /status, or unexplained; frames the daemon skipped (FRAME seq gaps), inside or
 outside faults; RSS, fds and threads once a minute; watchdog pings missed outside injected
-stalls; the tracking loop's longest stall outside camera faults. It prints a table (markdown) and
-keeps its log (--log, default WORKDIR/soak.log; the daemon's own log beside it).
+stalls; the tracking loop's longest stall outside camera faults, and whether a probe process
+(5 ms sleeps) woke late at the same moment, which makes it the machine's load. It prints a table
+(markdown, also WORKDIR/soak-report.md and .json) and keeps its log (--log, default
+WORKDIR/soak.log; the daemon's own log, the probe's and soak-data.json beside it: `--analyse
+--workdir DIR` reports a finished run again from them).
 
 --short: a CI-sized run (default 1 minute, every kind of fault once, shorter faults, a 2 s
 watchdog). Only loopback traffic. Exit 0 when every bar is met, 1 otherwise.
@@ -1159,6 +1163,9 @@ def runs(numbers: list[int]):
 
 
 def git_commit() -> str:
+    """The commit this runs (a tree exported with git archive carries it in a COMMIT file)."""
+    if (REPO / "COMMIT").exists():
+        return (REPO / "COMMIT").read_text().strip()
     try:
         out = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
                              text=True).stdout.strip()

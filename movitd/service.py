@@ -203,7 +203,9 @@ class Service:
         last_status = last_frame = time.monotonic()
         # what start-up made (modules, lens tables, models: ~34k objects) is never garbage: left out of the
         # collector's scans, a full collection takes ~0 instead of ~10 ms on x86 (on a Pi 3, at issue 7's
-        # 10-20x per-core estimate, several frames' stall at 40 fps); what frames make is collected as before
+        # 10-20x per-core estimate, several frames' stall at 40 fps); what frames make is collected as before.
+        # Collected first: a reload's previous session left cycles behind, which frozen would never be freed
+        gc.collect()
         gc.freeze()
         try:
             while not self._stopping:

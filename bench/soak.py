@@ -1070,7 +1070,7 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                    "flat": flat["ok"], "healthy_at_end": self.healthy_at_end, "exit_code": self.exit_code,
                    "kills": [self.kill_check(k) for k in self.kills], "faults": dict(kinds),
                    "processes": len(procs), "frames": n_frames, "died": [n for n in self.notes if "died" in n],
-                   "rejected": rejects}
+                   "rejected": rejects, "tmpfs": bool(self.mounted), "notes": self.notes}
         (self.work / "soak-report.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
         ok = (unexplained == 0 and not misses and flat["ok"] and self.healthy_at_end.startswith("200")
               and self.exit_code == 0 and all(self.kill_check(k)["ok"] for k in self.kills)

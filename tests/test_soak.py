@@ -34,6 +34,6 @@ def test_a_short_soak_explains_every_gap_and_ends_healthy(tmp_path):
     assert r["kills"] and all(k["ok"] and k["missing"] == 0 for k in r["kills"]), said
     assert r["healthy_at_end"].startswith("200") and r["exit_code"] == 0, said
     kinds = {"camera-stall", "camera-gone", "pty-gone", "udp-gone", "sighup-good", "sighup-bad", "http-hold",
-             "http-flood", "http-bad", "cpu-starve", "sigstop", "kill9"} | ({"disk-full"} if os.geteuid() == 0 else set())
+             "http-flood", "http-bad", "cpu-starve", "sigstop", "kill9"} | ({"disk-full"} if r["tmpfs"] else set())
     assert kinds <= set(r["faults"]), r["faults"]
     assert all(not v for k, v in r["rejected"].items() if k != "serial"), r["rejected"]  # serial: a pty cut mid-frame

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import mmap
 import os
 import threading
 import time
@@ -54,7 +55,10 @@ class FrameCache:
 
     def _allocate(self, slots: int) -> None:
         w, h = self.size
-        self.images = np.zeros((slots, h, w), np.uint8)  # zeroed = touched: the RSS is paid up front
+        # its own anonymous mapping, unmapped when the last view goes: the allocator's heap would keep a
+        # freed cache (~20 MB at 640x480) and a reload's new one beside it
+        self.images = np.frombuffer(mmap.mmap(-1, slots * h * w), np.uint8).reshape(slots, h, w)
+        self.images.fill(0)  # touched: the RSS is paid up front
         self.truths: list[SceneTruth | None] = [None] * slots
 
     @property

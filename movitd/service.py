@@ -196,6 +196,9 @@ class Service:
                  self.camera.description, self.exposure.exposure_us, self.exposure.budget_us,
                  self.exposure.gain, len(self.cfg.outputs))
         self.notifier.status(f"starting: opening {self.camera.description}")
+        # a reload's previous session left cycles behind (its last frames, views into its camera's buffers):
+        # freed before this session's camera takes its own, and never frozen with this session's start-up
+        gc.collect()
         self.streamer.start()
         self._start_health()
         self.capture.start()
@@ -203,9 +206,7 @@ class Service:
         last_status = last_frame = time.monotonic()
         # what start-up made (modules, lens tables, models: ~34k objects) is never garbage: left out of the
         # collector's scans, a full collection takes ~0 instead of ~10 ms on x86 (on a Pi 3, at issue 7's
-        # 10-20x per-core estimate, several frames' stall at 40 fps); what frames make is collected as before.
-        # Collected first: a reload's previous session left cycles behind, which frozen would never be freed
-        gc.collect()
+        # 10-20x per-core estimate, several frames' stall at 40 fps); what frames make is collected as before
         gc.freeze()
         try:
             while not self._stopping:

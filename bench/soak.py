@@ -948,10 +948,10 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         longest_reload = 0.0
         for a, b in zip(pings, pings[1:]):
             reloading = any(f.overlaps(a, b) and f.kind == "sighup-good" for f in self.faults)
-            if reloading:
+            why = [f.kind for f in self.faults if f.overlaps(a, b) and f.kind in STALLS]
+            if reloading and not why:
                 longest_reload = max(longest_reload, b - a)
             if b - a > self.watchdog_s:
-                why = [f.kind for f in self.faults if f.overlaps(a, b) and f.kind in STALLS]
                 (excused if why else reloads if reloading else misses).append((a, b, why))
         # resources
         out.append(f"# movitd soak: {self.args.minutes:g} min, commit {git_commit()}, seed {self.args.seed}")
@@ -998,7 +998,6 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
             return "/".join(kinds) or "no fault"
 
         top = ", ".join(f"{dt * 1e3:.0f} ms at {t - self.t0:+.0f} s ({active(t)})" for dt, t, _ in stall_list[:8])
-        by_fault = collections.Counter(active(t) for dt, t, _ in stall_list if dt >= 2 * period - 1e-4)
         probe = self.probe_lateness()
 
         def machine(t: float, dt: float) -> bool:
@@ -1010,14 +1009,16 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                    "no stall measured")
         out.append(f"  the longest: {top}")
         over = [s for s in stall_list if s[0] >= 2 * period - 1e-4]
-        out.append(f"  frame intervals of >= 2 periods outside those: {len(over)} of {n_frames}, by what was "
-                   f"injected then: {dict(by_fault)}; {sum(machine(t, dt) for dt, t, _ in over)} of them while the "
-                   f"probe process (5 ms sleeps) also woke > 20 ms late: the machine's load ({len(probe)} late "
-                   f"wake-ups of the probe in the run)")
+        by_fault = collections.Counter(active(t) for dt, t, _ in over)
+        with_probe = collections.Counter(active(t) for dt, t, _ in over if machine(t, dt))
+        out.append(f"  frame intervals of >= 2 periods outside those: {len(over)} of {n_frames}; by what was "
+                   f"injected then (of which the probe process, sleeping 5 ms at a time, also woke > 20 ms late: "
+                   f"the machine's load): " + ", ".join(f"{k} {n} ({with_probe[k]})" for k, n in by_fault.most_common())
+                   + f"; {len(probe)} late wake-ups of the probe in the run")
         if starve_stalls:
             out.append(f"longest loop stall during CPU starvation: {starve_stalls[0][0] * 1e3:.0f} ms")
         out.append(f"watchdog (WATCHDOG_USEC {self.watchdog_s:g} s): {len(pings)} pings, {len(excused)} intervals over "
-                   f"it during injected stalls, {len(reloads)} during a reload (the longest interval across a reload "
+                   f"it during injected stalls, {len(reloads)} during a reload (the longest interval across a reload with no stall "
                    f"{longest_reload:.1f} s), {len(misses)} outside them" +
                    ("".join(f"\n- missed {a - self.t0:+.1f}..{b - self.t0:+.1f} s ({b - a:.1f} s)" for a, b, _ in misses)))
         starve_lat = [g.latency_us for g in per_output["udp-json"] if g.latency_us is not None and any(
@@ -1115,7 +1116,9 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         in_file = {g.message.msg_seq for p in files for g in session_messages(p, rx)}
         heard = {g.msg_seq: g.t for name in ("udp-json", "udp-binary") for g in self.got_by_output[name]
                  if proc["start"] <= g.t <= k["t"]}
-        due = {seq for seq, t in heard.items() if t <= k["t"] - 1.0}
+        # a disk-full earlier in the process lost lines of its own (the file's gaps say so): not the kill's
+        full = [(f.start, (f.end or self.t_end) + 3.0) for f in self.faults if f.kind == "disk-full"]
+        due = {seq for seq, t in heard.items() if t <= k["t"] - 1.0 and not any(a <= t <= b for a, b in full)}
         newest = max((t for seq, t in heard.items() if seq in in_file), default=proc["start"])
         cut = rx.rejected.get("cut-short", 0)
         bad = sum(v for key, v in rx.rejected.items() if key != "cut-short")

@@ -833,9 +833,10 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
 
     SAVED = ("t0", "t_end", "healthy_at_end", "exit_code", "ports", "health_port", "watchdog_s", "seconds", "short",
              "polls", "poll_failures", "samples", "notes", "kills", "procs", "got_by_output", "rejects_by_output",
-             "notify_times", "mounted")
+             "notify_times", "mounted", "commit")
 
     def collect(self) -> None:
+        self.commit = git_commit()
         self.procs = [{**p, "files_before": sorted(p["files_before"])} for p in self.daemon.processes]
         self.got_by_output = {n: r.got for n, r in self.receivers.items()}
         self.rejects_by_output = {n: dict(r.rx.rejected) for n, r in self.receivers.items()}
@@ -853,7 +854,7 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         self = cls(args)
         data = json.loads((self.work / "soak-data.json").read_text())
         for k in cls.SAVED:
-            setattr(self, k, data[k])
+            setattr(self, k, data.get(k, "unknown" if k == "commit" else None))
         self.got_by_output = {n: [Got(*g) for g in got] for n, got in data["got_by_output"].items()}
         self.faults = [Fault(**f) for f in data["faults"]]
         self.args.minutes, self.args.seed = data["minutes"], data["seed"]
@@ -954,7 +955,8 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
             if b - a > self.watchdog_s:
                 (excused if why else reloads if reloading else misses).append((a, b, why))
         # resources
-        out.append(f"# movitd soak: {self.args.minutes:g} min, commit {git_commit()}, seed {self.args.seed}")
+        out.append(f"# movitd soak: {self.args.minutes:g} min, commit {self.commit}, seed {self.args.seed}"
+                   + ("" if self.commit == git_commit() else f" (reported by {git_commit()})"))
         out.append("")
         out.append(f"{len(procs)} daemon process(es): " + "; ".join(
             f"pid {p['pid']} {p['start'] - self.t0:+.0f}..{(p['end'] or self.t_end) - self.t0:+.0f} s ({p['ended']})"

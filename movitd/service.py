@@ -243,6 +243,9 @@ class Service:
                  self.camera.description, self.calibration.source, self.exposure.exposure_us,
                  self.exposure.budget_us, self.exposure.gain, len(self.cfg.outputs))
         self.notifier.status(f"starting: opening {self.camera.description}")
+        # a reload's previous session left cycles behind (its last frames, views into its camera's buffers):
+        # freed before this session's camera takes its own, and never frozen with this session's start-up
+        gc.collect()
         self.streamer.start()
         self._start_health()
         self.capture.start()

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import json
 import os
+import time
 
 from movitd.config import FileOutput
 from movitd.protocol import Frame, Hello, decode
 from movitd.sinks.file import FileSink
 from movitd.stream import Streamer
 
-from streaming_helpers import Seconds, free_udp_port, make_config, record, wait_for
-
+from streaming_helpers import free_udp_port, make_config, record, wait_for
 
 
 def lines_of(paths) -> list[bytes]:
@@ -58,8 +58,7 @@ def test_close_writes_out_everything_queued(tmp_path):
 
 
 def test_disk_full_is_reported_counted_and_writing_resumes_when_space_returns(tmp_path, caplog):
-    clock = Seconds()
-    sink = FileSink(FileOutput(type="file", path=tmp_path), session=3, retry_s=0.05, clock=clock)
+    sink = FileSink(FileOutput(type="file", path=tmp_path), session=3, retry_s=0.05)
     full = sink.part_path(0)
     full.symlink_to("/dev/full")  # every write(2) to it fails with ENOSPC, as on a full SD card
     for i in range(5):
@@ -67,7 +66,7 @@ def test_disk_full_is_reported_counted_and_writing_resumes_when_space_returns(tm
     assert wait_for(lambda: sink.stats()["lost"] == 5)
     assert "No space left on device" in caplog.text
     full.unlink()  # space again
-    clock.t += 0.05  # the retry is due
+    time.sleep(0.1)
     for i in range(5, 10):
         sink.send(b'{"n":%d}\n' % i)
     sink.close()
@@ -78,13 +77,12 @@ def test_disk_full_is_reported_counted_and_writing_resumes_when_space_returns(tm
 def test_folder_that_cannot_be_created_is_reported_not_raised(tmp_path, caplog):
     blocker = tmp_path / "not-a-folder"
     blocker.write_text("a file where the session folder should be")
-    clock = Seconds()
-    sink = FileSink(FileOutput(type="file", path=blocker / "sessions"), session=4, retry_s=0.05, clock=clock)
+    sink = FileSink(FileOutput(type="file", path=blocker / "sessions"), session=4, retry_s=0.05)
     sink.send(b'{"n":0}\n')
     assert wait_for(lambda: sink.stats()["lost"] == 1)
     assert "cannot open" in caplog.text
     blocker.unlink()  # someone fixes it
-    clock.t += 0.05  # the retry is due
+    time.sleep(0.1)
     sink.send(b'{"n":1}\n')
     sink.close()
     assert lines_of(sink.files) == [b'{"n":1}\n']
@@ -117,22 +115,68 @@ def test_the_log_keeps_every_frame_while_the_network_receiver_is_down(tmp_path):
 
 
 def test_disk_full_while_reopening_does_not_stop_the_writer(tmp_path, monkeypatch):
-    import builtins
     import errno
 
-    import movitd.sinks.file as file_module
+    import movitd.sinks.file
 
-    clock = Seconds()
-    sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=64), session=1, retry_s=0.05, clock=clock)
+    sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=64), session=1, retry_s=0.05)
     part = sink.part_path(0)
     part.write_bytes(b'{"n":0}\n{"n":1, "cut')  # a line cut short by an earlier failure
 
-    class FullDisk:
+    def full(f, b):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    real_open = wrap_appends(monkeypatch, full)
+    sink.send(b'{"n":2}\n')  # the reopen's newline hits the full disk
+    assert wait_for(lambda: sink.stats()["lost"] == 1)
+    monkeypatch.setattr(movitd.sinks.file, "open", real_open, raising=False)  # space is back
+    time.sleep(0.1)  # longer than retry_s: the next line may try again
+    for i in range(3, 6):
+        sink.send(b'{"n":%d}\n' % i)
+    assert wait_for(lambda: sink.stats()["written"] == 3)
+    sink.close()
+    assert sink.stats()["written"] == 3 and sink.stats()["lost"] == 1
+    assert part.read_bytes() == b'{"n":0}\n{"n":1, "cut\n{"n":3}\n{"n":4}\n{"n":5}\n'
+
+
+def test_a_line_the_full_disk_took_only_part_of_is_cut_off_again(tmp_path, monkeypatch):
+    from movitd.client import Receiver, session_messages
+
+    sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=64), session=1, retry_s=0.05)
+    lines = [b'{"class":"HEARTBEAT","v":1,"msg_seq":%d,"t_sent_ns":1,"state":"no-reference","frames":0}\n' % i
+             for i in range(6)]
+    full = [False]
+
+    # the disk fills in the middle of a line: write(2) takes its first 10 bytes
+    wrap_appends(monkeypatch, lambda f, b: f.write(b[:10]) if full[0] else f.write(b))
+    sink.send(lines[0])
+    assert wait_for(lambda: sink.stats()["written"] == 1)
+    full[0] = True
+    sink.send(lines[1])
+    assert wait_for(lambda: sink.stats()["lost"] == 1)
+    full[0] = False  # space again
+    time.sleep(0.1)
+    for line in lines[2:]:
+        sink.send(line)
+    assert wait_for(lambda: sink.stats()["written"] == 5)
+    sink.close()
+    assert sink.part_path(0).read_bytes() == lines[0] + b"".join(lines[2:])
+    rx = Receiver()
+    assert [g.message.msg_seq for g in session_messages(sink.files, rx)] == [0, 2, 3, 4, 5] and not rx.rejected
+
+
+def wrap_appends(monkeypatch, write):
+    """Files the sink opens for appending get `write(real_file, data)` in place of theirs; returns open."""
+    import builtins
+
+    import movitd.sinks.file
+
+    class Wrapped:
         def __init__(self, f):
             self.f = f
 
         def write(self, b):
-            raise OSError(errno.ENOSPC, "No space left on device")
+            return write(self.f, b)
 
         def fileno(self):
             return self.f.fileno()
@@ -141,16 +185,21 @@ def test_disk_full_while_reopening_does_not_stop_the_writer(tmp_path, monkeypatc
             self.f.close()
 
     real_open = builtins.open
-    monkeypatch.setattr(file_module, "open", lambda path, mode="r", **kw:
-                        FullDisk(real_open(path, mode, **kw)) if "a" in mode else real_open(path, mode, **kw),
+    monkeypatch.setattr(movitd.sinks.file, "open", lambda path, mode="r", **kw:
+                        Wrapped(real_open(path, mode, **kw)) if "a" in mode else real_open(path, mode, **kw),
                         raising=False)
-    sink.send(b'{"n":2}\n')  # the reopen's newline hits the full disk
-    assert wait_for(lambda: sink.stats()["lost"] == 1)
-    monkeypatch.setattr(file_module, "open", real_open, raising=False)  # space is back
-    clock.t += 0.05  # retry_s later: the next line may try again
-    for i in range(3, 6):
+    return real_open
+
+
+def test_the_status_document_counts_every_line_a_full_disk_lost(tmp_path):
+    from movitd.status import sink_counters
+
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("a file where the session folder should be")
+    sink = FileSink(FileOutput(type="file", path=blocker / "sessions"), session=6, retry_s=60)
+    for i in range(50):
         sink.send(b'{"n":%d}\n' % i)
-    assert wait_for(lambda: sink.stats()["written"] == 3)
+    assert wait_for(lambda: sink.stats()["lost"] == 50)
     sink.close()
-    assert sink.stats()["written"] == 3 and sink.stats()["lost"] == 1
-    assert part.read_bytes() == b'{"n":0}\n{"n":1, "cut\n{"n":3}\n{"n":4}\n{"n":5}\n'
+    counted = sink_counters({"sinks": {sink.description: sink.stats()}})[sink.description]
+    assert counted["failed"] + counted["dropped"] == 50 and counted["failed"] == 1, counted

@@ -271,8 +271,9 @@ class Tracker:
         direct = self.detector.track(image, predicted_all[keep] if beyond else predicted_all,
                                      [ids[i] for i in keep]) if keep else []
         got = {d.id for d in direct}
+        held = {self._owner[i][0].name for i in got}  # objects the re-find holds
         windows: dict[str, Window] = {}
-        face_windows = self._face_windows(ids, predicted_all, got, beyond) if ids else []
+        face_windows = self._face_windows(ids, predicted_all, got, held, beyond) if ids else []
         acquire = whole = False
         lost_now = False  # an object lost this frame (its exit is this frame's extra work)
         for model in self.markers.objects:
@@ -358,9 +359,9 @@ class Tracker:
                 by_id.setdefault(d.id, d)
         # most of what the last frame held is gone at once (the camera jerked, a photo of another view):
         # the whole frame is searched now rather than each object left to the tile sweep
-        held = [m.name for m in self.markers.objects if self._tracks[m.name].found_last]
-        gone = sum(1 for name in held if not any(i in by_id for i in self._outlines[name].ids))
-        jumped = gone >= SCATTERED_MIN and SCATTERED_SHARE * len(held) <= gone and not (acquire and whole)
+        had = [m.name for m in self.markers.objects if self._tracks[m.name].found_last]
+        gone = sum(1 for name in had if not any(i in by_id for i in self._outlines[name].ids))
+        jumped = gone >= SCATTERED_MIN and SCATTERED_SHARE * len(had) <= gone and not (acquire and whole)
         if jumped:
             for d in self.search.find(image, [], True, whole=True, known=set(by_id)):
                 by_id.setdefault(d.id, d)
@@ -386,19 +387,18 @@ class Tracker:
             # (detect.MIN_FORESHORTENING), or found only in their own window beside faces the re-find
             # confirmed (turned far or blurred: fitted too, they moved the normal scene's worst limb
             # error from 7.2 to 9.6 mm, bench/bench_accuracy.py)
-            held = {self._owner[i][0].name for i in got}
             self._fit_out = {d.id for s, d in zip(all_sides, found) if min(s) < MIN_FORESHORTENING * max(s)
                              or d.id not in got and self._owner[d.id][0].name in held}
         else:
             self._fit_out = set()
         return found
 
-    def _face_windows(self, ids: list[int], predicted: np.ndarray, got: set[int], beyond: set[int]) -> list[Window]:
+    def _face_windows(self, ids: list[int], predicted: np.ndarray, got: set[int], held: set[str],
+                      beyond: set[int]) -> list[Window]:
         """Windows around the faces of objects held by other faces that the re-find did not confirm
         (turned far, small, blurred), when predicted wholly inside the frame and large enough for
         ArUco: the tracker must find every face a full-frame detector would, not just enough of them
         to hold the pose (the pose fit leaves them out beside the confirmed ones, _state)."""
-        held = {self._owner[i][0].name for i in got}
         missed = [j for j, i in enumerate(ids) if i not in got and j not in beyond and self._owner[i][0].name in held]
         if not missed:
             return []

@@ -26,9 +26,9 @@ IDLE_EXIT_S = 1.0
 class BehindSearch:
     """ArUco over a job's crops on a worker thread; finds are taken by the tracking thread."""
 
-    def __init__(self, detector: MarkerDetector, shrink):
+    def __init__(self, detector: MarkerDetector, find):
         self._detector = detector.for_thread()
-        self._shrink = shrink  # (crop, d) -> the crop decimated by d (search.decimated)
+        self._find = find  # the acquisition's step (search.boxed_quads): quads in frame pixels, ids
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
         self._job: tuple | None = None
@@ -75,14 +75,11 @@ class BehindSearch:
             t0 = time.thread_time()
             anything = False
             for x0, y0, crop in crops:
-                q, ids = self._detector.quads(self._shrink(crop, d) if d > 1 else crop, perimeter, thresholds)
+                q, ids = self._find(self._detector, crop, x0, y0, d, perimeter, thresholds)
                 if ids:
                     anything = True
-                    out = (q + 0.5) * d - 0.5
-                    out[..., 0] += x0
-                    out[..., 1] += y0
                     with self._lock:
-                        self._finds.append((out, ids))
+                        self._finds.append((q, ids))
             with self._lock:
                 self._done.append((d, anything))
                 self._busy = False

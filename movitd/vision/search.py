@@ -331,7 +331,7 @@ class Search:
                  behind: bool = False):
         self.detector = detector
         # the sweep over the tiles on a thread of its own (vision/behind.py), or inline (deterministic)
-        self.behind = BehindSearch(detector, decimated) if behind else None
+        self.behind = BehindSearch(detector, boxed_quads) if behind else None
         self.size = image_size
         self.decimate = decimate
         self._tile = 0
@@ -500,12 +500,8 @@ class Search:
             if border is not None and any(i not in known for i in ids):
                 border.postpone()
                 break
-            crop = gray[y0:y1, x0:x1]
-            if d > 1:
-                crop = decimated(crop, d)
-            q, i = self.detector.quads(crop, perimeter, thresholds)
+            q, i = boxed_quads(self.detector, gray[y0:y1, x0:x1], x0, y0, d, perimeter, thresholds)
             if i:
-                q = _to_frame(q, 1.0 / d, x0, y0)
                 if not whole:
                     # a face the frame's border cuts waits until it is wholly in view, a frame or two as
                     # it comes in: its edges cannot be measured across the border, and refining it cost
@@ -668,6 +664,14 @@ def decimated(crop: np.ndarray, d: int) -> np.ndarray:
         crop = cv2.resize(crop[:h * 2, :w * 2], (w, h), interpolation=cv2.INTER_AREA)
         d //= 2
     return crop
+
+
+def boxed_quads(detector: MarkerDetector, crop: np.ndarray, x0: int, y0: int, d: int,
+                perimeter: tuple[float, float], thresholds: str) -> tuple[np.ndarray, list[int]]:
+    """ArUco's quads in a box of the frame whose top-left is (x0, y0), decimated by d, in frame pixels:
+    the acquisition's one step, inline and behind."""
+    q, ids = detector.quads(decimated(crop, d) if d > 1 else crop, perimeter, thresholds)
+    return (_to_frame(q, 1.0 / d, x0, y0) if ids else q), ids
 
 
 def _to_frame(quads: np.ndarray, scale: float, x0: int, y0: int) -> np.ndarray:

@@ -184,10 +184,13 @@ def recall_table(n: int, n_crawl: int) -> None:
     for r in rows:
         print(f"| {r['name']} | {r['frames']} | {r['faces']} | {r['found']} | {100 * r['found'] / max(r['faces'], 1):.1f} | "
               f"{r['ref_movitd']} / {r['ref_prototype']} / {r['ref_seen']} |")
-    faces, found = sum(r["faces"] for r in rows), sum(r["found"] for r in rows)
-    print(f"| pooled | {sum(r['frames'] for r in rows)} | {faces} | {found} | {100 * found / max(faces, 1):.1f} | "
-          f"{sum(r['ref_movitd'] for r in rows)} / {sum(r['ref_prototype'] for r in rows)} / "
-          f"{sum(r['ref_seen'] for r in rows)} |")
+    # each crawling scene ran twice (inline, behind): a pooled row for each, every source once in it
+    for mode, behind in (("inline", False), ("the crawls' sweep behind", True)):
+        pool = [r for r in rows if not r["name"].startswith("crawl") or r["name"].endswith("sweep behind") == behind]
+        faces, found = sum(r["faces"] for r in pool), sum(r["found"] for r in pool)
+        print(f"| pooled, {mode} | {sum(r['frames'] for r in pool)} | {faces} | {found} | "
+              f"{100 * found / max(faces, 1):.1f} | {sum(r['ref_movitd'] for r in pool)} / "
+              f"{sum(r['ref_prototype'] for r in pool)} / {sum(r['ref_seen'] for r in pool)} |")
 
 
 # --- 2. cost by state -----------------------------------------------------------------------

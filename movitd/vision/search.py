@@ -16,13 +16,15 @@ Objects not being tracked are (re)acquired by a reduced full-frame search: the f
 (as far as the smallest face seen allows), cut into overlapping tiles (12 at 1296x972, as many
 by area at other sizes), one tile per frame in turn and every other one the tile where a lost object
 was last, so that no single frame pays for a whole search and a marker that comes back is found
-within a sweep. An object lost at the frame's border has left the view, and can only come back
+within a sweep; or, in the daemon, the whole sweep on a thread of its own (vision/behind.py), whose
+finds are looked for again in the current frame. An object lost at the frame's border has left the view, and can only come back
 through the border: for BORDER_SEARCH_FRAMES the acquisition then searches only there, around where
 it left, and every other frame a piece of the border's band too (each a third of a tile's cost; on
 the bench scene the wrists swing out of view for most of its frames, and come back within a face of
 where they left). An object whose window found none of its faces is left to this search until it
-is seen again. While the reference is lost (no position is valid anyway) the whole decimated frame
-is searched every frame. Nothing of this runs while every configured object is tracked.
+is seen again. While the reference is lost (no position is valid anyway) the whole frame is searched
+every frame, at full size with ArUco's own passes until a face was seen, then halved and at full size
+in turn while halved finds nothing. Nothing of this runs while every configured object is tracked.
 """
 
 from __future__ import annotations

@@ -271,7 +271,11 @@ class Tracker:
         direct = self.detector.track(image, predicted_all[keep] if beyond else predicted_all,
                                      [ids[i] for i in keep]) if keep else []
         got = {d.id for d in direct}
-        held = {self._owner[i][0].name for i in got}  # objects the re-find holds
+        # a face turned far (detect.MIN_FORESHORTENING) is re-found for the record but holds no object:
+        # one only such faces hold is searched for in its window, as if none of its faces were re-found
+        holding = {d.id for d, s in zip(direct, quad_sides(np.array([d.image for d in direct])).tolist())
+                   if min(s) >= MIN_FORESHORTENING * max(s)} if direct else set()
+        held = {self._owner[i][0].name for i in holding}  # objects the re-find holds
         windows: dict[str, Window] = {}
         face_windows = self._face_windows(ids, predicted_all, got, held, beyond) if ids else []
         acquire = whole = False
@@ -281,7 +285,7 @@ class Tracker:
             # faces seen last frame and still findable (square enough, detect.MIN_FORESHORTENING, and inside)
             expected = [f.id for f in model.faces if f.id in self._corners and f.id in seen
                         and f.id not in unfindable]
-            if any(f.id in got for f in model.faces):
+            if any(f.id in holding for f in model.faces):
                 # the faces re-found hold the pose; those not re-found are tried again from it next
                 # frame (facing_faces) rather than searched for in a window now (on the bench scene
                 # such windows were 43 of 59, and without them the limbs came out more accurate:
@@ -323,7 +327,7 @@ class Tracker:
                     out = model.name in pursuit.exited and all(
                         self._tracks[o.name].found_last or o.name in pursuit.exited for o in self.markers.objects)
                     pursuit.lost[model.name] = t
-                    self.search.focus(x, y, face_px if out else None)
+                    self.search.focus(x, y, face_px if out else None, model.name)
                     lost_now = True
             else:
                 # a limb's window is searched halved (Window's own constructor: dataclasses.replace costs ~10 us)
@@ -336,19 +340,22 @@ class Tracker:
         if (acquire and not windows and self.search.behind is None
                 and pursuit.resting(t, ref_name, self._tracks[ref_name].found_last)):
             acquire = False  # every object searched for has stayed away a while: this frame rests (not behind)
-        if windows or face_windows or acquire:
-            # without the reference no position is valid: while it is lost (missed last frame, and not
-            # re-found now), search all of the frame, beside its window (a hand-held camera's jerk carried
-            # the real video's reference out of the window its motion predicted, frames 92-93)
-            ref_lost = (not self._tracks[self.markers.reference.name].found_last
-                        and not any(i in got for i in self.markers.reference.ids))
+        # without the reference no position is valid: while it is lost (missed last frame, and not
+        # re-found now), search all of the frame, beside its window (a hand-held camera's jerk carried
+        # the real video's reference out of the window its motion predicted, frames 92-93)
+        ref_lost = (not self._tracks[self.markers.reference.name].found_last
+                    and not any(i in got for i in self.markers.reference.ids))
+        if windows or acquire or face_windows and ref_lost:
             # a frame with windows to search, or an object to give up, has no time to spare for the
             # border's band (Search.next_boxes): its piece waits a frame
             whole = ref_lost or not windows and not direct
-            for d in self.search.find(image, list(windows.values()) + face_windows, acquire,
+            for d in self.search.find(image, list(windows.values()), acquire,
                                       whole=whole, known=got, spare=not lost_now):
                 by_id.setdefault(d.id, d)
             acquisition = self.search.last_acquisition
+        if face_windows:
+            for d in self.search.find_faces(image, face_windows, known=set(by_id)):
+                by_id[d.id] = d
         # a flat marker's window (the reference, a single) that found none of its faces: a second look
         # with ArUco's own threshold passes (tightly spaced markers, printed boards: the window's single
         # 25 px pass found 2 of 14 markers of a chessboard board whose markers touch at their corners)
@@ -484,6 +491,8 @@ class Tracker:
         else:
             if self.pursuit.seen(model.name):
                 self.search.focus(None)
+            else:
+                self.search.unfocus(model.name)
             track.seen(t, pose.R, pose.t)
             self._unposed.pop(model.name, None)
 

@@ -10,8 +10,8 @@ import pytest
 
 from movitd.calibration import CameraCalibration
 from movitd.vision.detect import (BORDER_PX, CODE_MAX_WRONG_CELLS, CODE_MIN_CONTRAST, EDGE_SCATTER_PX,
-                                  MIN_FORESHORTENING, TRACK_MIN_SIDE_PX, DetectorOptions, MarkerDetector,
-                                  foreshortening)
+                                  TRACK_MIN_FORESHORTENING, TRACK_MIN_SIDE_PX, DetectorOptions,
+                                  MarkerDetector, foreshortening)
 
 W, H = 640, 480
 CAL = CameraCalibration(np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]]), np.zeros((1, 5)), (W, H))
@@ -78,8 +78,11 @@ def test_a_code_is_read_as_its_own_id_only(detector):
     assert detector.code_matches(img, SQUARE[None, [1, 2, 3, 0]], [3]).tolist() == [False]  # turned a quarter
 
 
-@pytest.mark.parametrize("ratio, refound", [(MIN_FORESHORTENING + 0.01, True), (MIN_FORESHORTENING - 0.01, False)])
-def test_track_refinds_a_face_foreshortened_to_0_41_and_leaves_one_at_0_39(detector, ratio, refound):
+@pytest.mark.parametrize("ratio, refound", [(TRACK_MIN_FORESHORTENING + 0.01, True),
+                                             (TRACK_MIN_FORESHORTENING - 0.01, False)])
+def test_track_refinds_a_face_foreshortened_to_0_21_and_leaves_one_at_0_19(detector, ratio, refound):
+    """Turned far (under MIN_FORESHORTENING, 0.4) a face is still re-found, for the record: the fit
+    leaves it out beside squarer faces, and no object is held by it alone (pipeline)."""
     quad = np.array([[300.0, 190.0], [300.0 + 100 * ratio, 190.0], [300.0 + 100 * ratio, 290.0], [300.0, 290.0]])
     assert foreshortening(quad[None]) == pytest.approx([ratio])
     found = detector.track(render(quad), quad[None], [3])

@@ -88,7 +88,7 @@ def test_the_border_alone_is_searched_for_border_search_frames_then_the_sweep_ag
         assert s.on_border
     s.next_boxes()
     assert not s.on_border
-    assert s.next_boxes() == [s.tiles[s._focus]]  # the exit's tile first, then the sweep
+    assert s.next_boxes() == [s.tiles[s.focus_tile]]  # the exit's tile first, then the sweep
 
 
 def test_the_sweep_takes_the_tiles_in_turn_and_every_other_one_is_the_focus():
@@ -99,6 +99,19 @@ def test_the_sweep_takes_the_tiles_in_turn_and_every_other_one_is_the_focus():
     got = [s.next_boxes()[0] for _ in range(4)]
     assert got[0] == got[2] == s.tiles[-1] and got[1] == s.tiles[0] and got[3] == s.tiles[1]
     assert s.next_boxes(whole=True) == [(0, 0, 1296, 972)]
+
+
+def test_each_lost_object_keeps_its_tile_and_the_focus_turns_take_them_in_turn():
+    s = search((1296, 972))
+    s.focus(1200.0, 900.0, name="right_ankle")  # the last tile
+    s.focus(60.0, 40.0, name="left_wrist")  # the first
+    focus_turns = [s.next_boxes()[0] for _ in range(8)][0::2]
+    assert focus_turns == [s.tiles[-1], s.tiles[0], s.tiles[-1], s.tiles[0]]
+    s.unfocus("right_ankle")  # found again
+    assert [s.next_boxes()[0] for _ in range(4)][0::2] == [s.tiles[0], s.tiles[0]]
+    assert s.sweep()[0] == s.tiles[0]
+    s.focus(None)  # nothing lost any more: the plain sweep
+    assert s.focus_tile is None and s.sweep() == s.tiles
 
 
 def test_an_object_window_clipped_by_the_frame_starts_at_its_first_row_and_column():

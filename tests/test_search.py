@@ -96,7 +96,13 @@ def test_windows_are_a_fraction_of_the_frame():
         calls.append((acquire, whole))
         return find(gray, windows, acquire, whole, **kw)
 
-    tracker.search.find = spy
+    find_faces = tracker.search.find_faces
+
+    def spy_faces(gray, windows, **kw):
+        areas.append((frame, sum(w.area for w in merge_windows(windows))))
+        return find_faces(gray, windows, **kw)
+
+    tracker.search.find, tracker.search.find_faces = spy, spy_faces
     for frame in range(20):
         image, _ = renderer.render(frame / 40, 4000, 2.0, t_ns=frame * FRAME_NS)
         tracker.process(Frame(image, frame, frame * FRAME_NS, 4000, 2.0))
@@ -511,7 +517,7 @@ def test_an_object_lost_at_the_border_is_looked_for_on_the_border_alone_for_a_wh
         fx, fy = {0: (a, b), 1: (a, h - face - b), 2: (b, a), 3: (w - face - b, a)}[edge]
         assert any(x0 <= fx and fx + face <= x1 and y0 <= fy and fy + face <= y1 for x0, y0, x1, y1 in pieces)
     # then the sweep again, the exit's tile first
-    assert not search.on_border and search.next_boxes() == [search.tiles[search._focus]]
+    assert not search.on_border and search.next_boxes() == [search.tiles[search.focus_tile]]
 
 
 def test_the_borders_piece_waits_for_a_frame_with_time_to_spare():

@@ -44,6 +44,9 @@ TRACK_MIN_SIDE_PX = 20.0
 # edges' profiles lie in the blur, its corners came out 1-1.4 px off at 73-81 degrees, and the
 # bracelet fitted over it moved ~8 mm as it turned away (a speed spike, tests/test_motion.py)
 MIN_FORESHORTENING = 0.4
+# ... but track() re-finds it down to 0.2 (~78 degrees), for the record: the default detector reads
+# such faces, and a window's ArUco for each cost several times the batch's share
+TRACK_MIN_FORESHORTENING = 0.2
 BORDER_PX = 1.0  # a quad this near the frame's border is a face the border cuts (cut_by_border)
 # the threshold offset (grey levels) on a frame decimated by 2 or 3: its box filter halves the noise,
 # and at the usual 10 its texture still made many contours; at 15 the acquisition's tiles of the
@@ -214,7 +217,7 @@ class MarkerDetector:
         return p
 
     def refine(self, gray: np.ndarray, quads: np.ndarray, marker_ids: list[int],
-               found_at: np.ndarray | None = None) -> list[Detection]:
+               found_at: np.ndarray | None = None, checked: bool = True) -> list[Detection]:
         """Detections from ArUco quads in full-frame pixels: corners re-measured on `gray` at full resolution.
 
         `found_at` is, per quad, how many full-resolution pixels one pixel of the image ArUco
@@ -222,7 +225,7 @@ class MarkerDetector:
         in a window or tile. Those are first re-found as a tracked face is (track(): one batch, the
         edges' own checks and the code, no square fit per quad; 66 of 89 on the bench scene, at
         about a third of the cost), and only the ones it does not confirm go through the full corner
-        checks and their mend.
+        checks and their mend; without `checked`, those are kept as ArUco read them.
         """
         if not marker_ids:
             return []
@@ -233,10 +236,16 @@ class MarkerDetector:
             have = {d.id for d in confirmed}
             rest = [i for i, marker_id in enumerate(marker_ids) if marker_id not in have]
             if rest:
-                confirmed += self._refine_edges(gray, quads[rest], [marker_ids[i] for i in rest], found_at[rest])
+                rest_ids = [marker_ids[i] for i in rest]
+                confirmed += (self._refine_edges(gray, quads[rest], rest_ids, found_at[rest]) if checked
+                              else self.as_read(quads[rest], rest_ids))
             return confirmed
+        return self.as_read(quads, marker_ids)
+
+    def as_read(self, quads: np.ndarray, marker_ids: list[int]) -> list[Detection]:
+        """Detections of ArUco's quads (n, 4, 2 frame pixels) as it read them, unrefined."""
         ideal = self._undistort(quads)
-        return [Detection(marker_ids[i], quads[i], ideal[i]) for i in range(len(marker_ids))]
+        return [Detection(marker_id, quads[i], ideal[i]) for i, marker_id in enumerate(marker_ids)]
 
     @property
     def cells(self) -> int:
@@ -269,7 +278,7 @@ class MarkerDetector:
         # any profile is spent on them
         # (a dozen faces: plain floats cost less than numpy's calls)
         keep = [i for i, s in enumerate(quad_sides(predicted).tolist())
-                if s[0] + s[1] + s[2] + s[3] >= 4 * TRACK_MIN_SIDE_PX and min(s) >= MIN_FORESHORTENING * max(s)]
+                if s[0] + s[1] + s[2] + s[3] >= 4 * TRACK_MIN_SIDE_PX and min(s) >= TRACK_MIN_FORESHORTENING * max(s)]
         if len(keep) < len(marker_ids):
             if not keep:
                 return []

@@ -349,7 +349,9 @@ class Search:
         rows = max(1, round(math.sqrt(count * h / w)))
         cols = max(1, math.ceil(count / rows))
         self.tiles = [(x0, y0, x1, y1) for y0, y1 in _spans(h, rows, overlap) for x0, x1 in _spans(w, cols, overlap)]
-        self._focus: int | None = None
+        # the tile where each lost object was last, by name: the focus turns take them in turn
+        self._foci: dict[str, int] = {}
+        self._next_focus = 0
         self._on_focus = True
         self._border: _Border | None = None
         self._full_turn = False  # this turn of the acquisition runs at full size (decimation)
@@ -357,29 +359,45 @@ class Search:
 
     def reset(self) -> None:
         self._tile = 0
-        self._focus = None
+        self._foci.clear()
         self._border = None
         self.smallest_face_px = None
         self._full_turn = False
         if self.behind is not None:
             self.behind.take()  # what it found belongs to the frames before
 
-    def focus(self, x: float | None, y: float | None = None, face_px: float | None = None) -> None:
-        """Every other acquisition looks at the tile around (x, y) (clamped into the frame), where a
-        just-lost object was last: a limb that went under the body comes back there. With its face
+    def focus(self, x: float | None, y: float | None = None, face_px: float | None = None,
+              name: str = "") -> None:
+        """Every other acquisition looks at the tile around (x, y) (clamped into the frame), where the
+        just-lost object `name` was last: a limb that went under the body comes back there. Each lost
+        object keeps its tile, and the focus turns take them in turn: with the last loss's tile
+        alone, a wrist lost before an ankle waited for the plain sweep. With its face
         size `face_px`, an object lost within a face of the border has left the view there: the
         acquisition searches the border alone for a while (BORDER_SEARCH_FRAMES). None: back to the
         plain sweep."""
         self._border = None
         if x is None:
-            self._focus = None
+            self._foci.clear()
             return
         w, h = self.size
         x, y = min(max(x, 0.0), w - 1.0), min(max(y, 0.0), h - 1.0)
         centre = [abs((x0 + x1) / 2 - x) + abs((y0 + y1) / 2 - y) for x0, y0, x1, y1 in self.tiles]
-        self._focus = centre.index(min(centre))
+        self._foci.pop(name, None)
+        self._foci[name] = centre.index(min(centre))
         if face_px is not None and self.left_view(x, y, face_px):
             self._border = _Border.around(x, y, face_px, self.size)
+
+    def unfocus(self, name: str) -> None:
+        """`name` found again: its tile leaves the focus turns."""
+        self._foci.pop(name, None)
+
+    @property
+    def focus_tile(self) -> int | None:
+        """The tile (index into `tiles`) the next focus turn looks at: the lost objects' in turn."""
+        if not self._foci:
+            return None
+        tiles = list(self._foci.values())
+        return tiles[self._next_focus % len(tiles)]
 
     def left_view(self, x: float, y: float, face_px: float) -> bool:
         """Whether an object last at (x, y), faces face_px wide, was lost at the frame's border (within
@@ -430,6 +448,27 @@ class Search:
             all_quads, ids, grow = all_quads[order], [ids[k] for k in order], [grow[k] for k in order]
         return self.detector.refine(gray, all_quads, ids, np.array(grow))
 
+    def find_faces(self, gray: np.ndarray, windows: list[Window],
+                   known: set[int] | frozenset[int] = frozenset()) -> list[Detection]:
+        """Faces of held objects that the re-find missed, each in its own window: re-found from ArUco's
+        corners as a tracked face is, or else kept as ArUco read them.
+
+        Without the full corner checks: the bracelet's fit leaves such faces out beside the faces that
+        hold it (pipeline._fit_out), and those checks (mostly on faces turned far) cost 2-4x the
+        window's ArUco. The re-find is for next frame's: its corners extrapolated from ArUco's own
+        read the limbs less well."""
+        quads: list[np.ndarray] = []
+        ids: list[int] = []
+        grow: list[float] = []
+        for w in merge_windows(windows):
+            q, i, g = self._in_window(gray, w)
+            for k, marker_id in enumerate(i):
+                if marker_id not in known and marker_id not in ids:
+                    quads.append(q[k])
+                    ids.append(marker_id)
+                    grow.append(g)
+        return self.detector.refine(gray, np.array(quads), ids, np.array(grow), checked=False) if ids else []
+
     def find_again(self, gray: np.ndarray, window: Window) -> list[Detection]:
         """A second, thorough look at one window (ArUco's three threshold passes): the reference's recall."""
         q, ids, g = self._in_window(gray, window, "stock")
@@ -473,9 +512,11 @@ class Search:
             if self._border.left == 0:
                 self._border = None  # not back through the border: the sweep, every other tile the exit's
             return boxes
-        if self._focus is not None and self._on_focus:
+        focus = self.focus_tile
+        if focus is not None and self._on_focus:
             self._on_focus = False
-            return [self.tiles[self._focus]]
+            self._next_focus += 1
+            return [self.tiles[focus]]
         box = self.tiles[self._tile]
         self._tile = (self._tile + 1) % len(self.tiles)
         self._on_focus = True
@@ -534,9 +575,8 @@ class Search:
 
     def sweep(self) -> list[Box]:
         """Every tile, the focus's first (where a just-lost object was last): the sweep behind."""
-        if self._focus is None:
-            return list(self.tiles)
-        return [self.tiles[self._focus]] + [t for i, t in enumerate(self.tiles) if i != self._focus]
+        first = list(dict.fromkeys(reversed(self._foci.values())))  # the latest loss's first
+        return [self.tiles[i] for i in first] + [t for i, t in enumerate(self.tiles) if i not in first]
 
     def _carried(self, gray: np.ndarray, known: set[int] | frozenset[int]) -> list[Window]:
         """The sweep behind: a new one over this frame once the last is done, and windows in this

@@ -100,6 +100,16 @@ def test_track_leaves_a_face_with_one_scattered_edge_to_the_full_checks(detector
     assert len(found) == 1 and np.abs(found[0].image - SQUARE).max() < 1.0
 
 
+def test_a_found_face_the_re_find_does_not_confirm_is_kept_as_read_without_the_full_checks(detector):
+    """Search.find_faces: faces the fit leaves out need no mend, only their id and where they are."""
+    img = render(SQUARE, wavy_px=2)  # track() leaves it to the full checks
+    read = SQUARE + 0.7  # ArUco's corners, a little off
+    kept = detector.refine(img, read[None], [3], np.array([1.0]), checked=False)
+    assert [d.id for d in kept] == [3] and np.array_equal(kept[0].image, read) and kept[0].sigma_px is None
+    checked = detector.refine(img, read[None], [3], np.array([1.0]))
+    assert len(checked) == 1 and np.abs(checked[0].image - SQUARE).max() < 1.0
+
+
 @pytest.mark.parametrize("x0, cut", [(0.5, True), (1.0 - 1e-6, True), (1.0 + 1e-6, False), (5.0, False)])
 def test_a_face_within_a_pixel_of_the_frames_border_is_cut_by_it(detector, x0, cut):
     quad = SQUARE + (x0 - SQUARE[:, 0].min()) * np.array([1.0, 0.0])

@@ -733,3 +733,23 @@ def test_each_frames_search_plan_says_what_it_searched():
     # the right ankle back (2.0 s, frame 80), only the wrist away, for over LOST_SLOW_S: every other frame rests
     assert [p.acquisition.kind for p in plans[84:88]] in (["tiles", "none"] * 2, ["none", "tiles"] * 2)
     assert not any(valid[20:90])
+
+
+def test_faces_found_in_their_own_windows_are_reported_but_left_out_of_the_bracelets_fit():
+    renderer, markers = scene(seed=1, background="cluttered")
+    tracker = Tracker(markers, "DICT_4X4_50", CAL)
+    owner = markers.owner()
+    left_out = 0
+    for frame in range(60):
+        image, _ = renderer.render(frame / 40, 4000, 2.0, t_ns=frame * FRAME_NS)
+        record = tracker.process(Frame(image, frame, frame * FRAME_NS, 4000, 2.0))
+        plan = tracker.last_plan
+        for d in tracker.last_detections:
+            name = owner[d.id][0].name
+            if not plan.face_windows or d.id in plan.confirmed or name not in record.limbs:
+                continue
+            held_by = set(plan.confirmed) & set(record.limbs[name].faces)
+            if held_by:  # found in a face window beside faces the re-find confirmed
+                assert d.id not in record.limbs[name].faces
+                left_out += 1
+    assert left_out > 0  # the scene has such faces: the check above ran

@@ -56,6 +56,7 @@ TESTS = {
     "vision/pose": ["test_pose_tracked.py", "test_reference.py", "test_uncertainty.py"],
     "vision/detect": ["test_corner_checks.py", "test_edges.py"],  # (test_search.py too would cost 30-90 s a survivor)
     "vision/search": ["test_search.py"],
+    "vision/behind": ["test_behind.py"],
 }
 EXTRA = {"sinks/base": ["base", "serial", "udp", "file"], "status": ["status", "health"],
          "health/server": ["health"], "protocol": ["protocol", "client"], "vision/pose": ["pose", "reference"]}
@@ -120,8 +121,12 @@ def baseline(tree: Path, tests: list[str], label: str) -> float:
     return 3.0 * seconds + 15.0
 
 
-def tool_mutants(tree: Path, module: str, sample: int | None, seed: int, log, only: set | None = None) -> dict:
-    """`only`: (line, mutated line) pairs to run (the survivors of an earlier run), instead of a sample."""
+def tool_mutants(tree: Path, module: str, sample: int | None, seed: int, log, only: set | None = None,
+                 skip: int = 0, progress=None) -> dict:
+    """`only`: (line, mutated line) pairs to run (the survivors of an earlier run), instead of a sample.
+
+    The sample is the first `sample` of a seeded shuffle of every mutant, so a larger sample holds a
+    smaller one and `skip` draws only what a run of `skip` did not (to extend a run without redoing it)."""
     import mutmut
 
     source = f"movitd/{module}.py"
@@ -135,12 +140,14 @@ def tool_mutants(tree: Path, module: str, sample: int | None, seed: int, log, on
                   and (mid.line_number + 1, mutmut.mutate(mutmut.Context(source=text, filename=source, mutation_id=mid))[0]
                        .split("\n")[mid.line_number].strip()) in only]
     else:
-        chosen = sorted(random.Random(f"{seed}:{module}").sample(range(len(ids)), sample)) \
-            if sample is not None and sample < len(ids) else list(range(len(ids)))
+        order = list(range(len(ids)))
+        random.Random(f"{seed}:{module}").shuffle(order)
+        chosen = sorted(order[skip:sample])
     tests = test_files(module, tree)
     timeout_s = baseline(tree, tests, module)
     original = path.read_text()
     results = []
+    row = {"module": module, "mutants": len(ids), "run": len(chosen), "tests": tests, "results": results}
     try:
         for k in chosen:
             mid = ids[k]
@@ -154,10 +161,12 @@ def tool_mutants(tree: Path, module: str, sample: int | None, seed: int, log, on
             results.append({"line": line + 1, "before": original.split("\n")[line].strip(),
                             "after": mutated.split("\n")[line].strip(), "status": status, "s": round(seconds, 1)})
             log(f"{module}:{line + 1} {status} ({seconds:.1f} s): {results[-1]['after']}")
+            if progress:
+                progress(row)
     finally:
         path.write_text(original)
         drop_pyc(tree, source)
-    return {"module": module, "mutants": len(ids), "run": len(chosen), "tests": tests, "results": results}
+    return row
 
 
 def hand_mutants(tree: Path, log) -> list[dict]:
@@ -209,6 +218,7 @@ def main() -> None:
     ap.add_argument("--modules", default=",".join(ORDER), help="comma-separated, of: " + ", ".join(ORDER))
     ap.add_argument("--sample", type=int, default=None, help="mutants per module, drawn at random (seeded)")
     ap.add_argument("--seed", type=int, default=29)
+    ap.add_argument("--skip", type=int, default=0, help="leave out the first SKIP of the sample (a run of --sample SKIP did them)")
     ap.add_argument("--hand", action="store_true", help="the patches of bench/mutants/ instead of mutmut's")
     ap.add_argument("--out", type=Path, help="every mutant's result as JSON")
     ap.add_argument("--rerun", type=Path, help="an earlier run's --out: run its survivors (and timeouts) again")
@@ -234,10 +244,13 @@ def main() -> None:
                     again = {r["module"]: {(x["line"], x["after"]) for x in r["results"] if x["status"] != "killed"}
                              for r in json.loads(args.rerun.read_text())}
                     modules = [m for m in modules if again.get(m)]
+                def progress(row: dict) -> None:  # as it goes: a long run stopped early keeps what it measured
+                    if args.out:
+                        args.out.write_text(json.dumps(rows + [row], indent=1))
+
                 for m in modules:
-                    rows.append(tool_mutants(tree, m, args.sample, args.seed, log, None if again is None else again[m]))
-                    if args.out:  # as it goes: a long run stopped early keeps what it measured
-                        args.out.write_text(json.dumps(rows, indent=1))
+                    rows.append(tool_mutants(tree, m, args.sample, args.seed, log, None if again is None else again[m],
+                                             args.skip, progress))
         finally:
             if args.out:
                 args.out.write_text(json.dumps(rows, indent=1))

@@ -64,12 +64,14 @@ class FakeClock:
 
 class Seconds:
     """time.monotonic stand-in in seconds, moved by the test (`clock.t += RETRY_S`): a retry is due when
-    the test says so, not after a sleep."""
+    the test says so, not after a sleep. `step`: each read is that much later than the one before (time
+    passes), for a test that cannot know when the thread it races last reads the clock."""
 
-    def __init__(self, t: float = 1000.0):
-        self.t = t
+    def __init__(self, t: float = 1000.0, step: float = 0.0):
+        self.t, self.step = t, step
 
     def __call__(self) -> float:
+        self.t += self.step
         return self.t
 
 

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import json
 import os
-import time
 
 from movitd.config import FileOutput
 from movitd.protocol import Frame, Hello, decode
 from movitd.sinks.file import FileSink
 from movitd.stream import Streamer
 
-from streaming_helpers import free_udp_port, make_config, record, wait_for
+from streaming_helpers import Seconds, free_udp_port, make_config, record, wait_for
 
 
 def lines_of(paths) -> list[bytes]:
@@ -58,7 +57,8 @@ def test_close_writes_out_everything_queued(tmp_path):
 
 
 def test_disk_full_is_reported_counted_and_writing_resumes_when_space_returns(tmp_path, caplog):
-    sink = FileSink(FileOutput(type="file", path=tmp_path), session=3, retry_s=0.05)
+    clock = Seconds()
+    sink = FileSink(FileOutput(type="file", path=tmp_path), session=3, retry_s=0.05, clock=clock)
     full = sink.part_path(0)
     full.symlink_to("/dev/full")  # every write(2) to it fails with ENOSPC, as on a full SD card
     for i in range(5):
@@ -66,7 +66,7 @@ def test_disk_full_is_reported_counted_and_writing_resumes_when_space_returns(tm
     assert wait_for(lambda: sink.stats()["lost"] == 5)
     assert "No space left on device" in caplog.text
     full.unlink()  # space again
-    time.sleep(0.1)
+    clock.t += 0.05  # the retry is due
     for i in range(5, 10):
         sink.send(b'{"n":%d}\n' % i)
     sink.close()
@@ -77,12 +77,13 @@ def test_disk_full_is_reported_counted_and_writing_resumes_when_space_returns(tm
 def test_folder_that_cannot_be_created_is_reported_not_raised(tmp_path, caplog):
     blocker = tmp_path / "not-a-folder"
     blocker.write_text("a file where the session folder should be")
-    sink = FileSink(FileOutput(type="file", path=blocker / "sessions"), session=4, retry_s=0.05)
+    clock = Seconds()
+    sink = FileSink(FileOutput(type="file", path=blocker / "sessions"), session=4, retry_s=0.05, clock=clock)
     sink.send(b'{"n":0}\n')
     assert wait_for(lambda: sink.stats()["lost"] == 1)
     assert "cannot open" in caplog.text
     blocker.unlink()  # someone fixes it
-    time.sleep(0.1)
+    clock.t += 0.05  # the retry is due
     sink.send(b'{"n":1}\n')
     sink.close()
     assert lines_of(sink.files) == [b'{"n":1}\n']
@@ -119,7 +120,8 @@ def test_disk_full_while_reopening_does_not_stop_the_writer(tmp_path, monkeypatc
 
     import movitd.sinks.file
 
-    sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=64), session=1, retry_s=0.05)
+    clock = Seconds()
+    sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=64), session=1, retry_s=0.05, clock=clock)
     part = sink.part_path(0)
     part.write_bytes(b'{"n":0}\n{"n":1, "cut')  # a line cut short by an earlier failure
 
@@ -130,7 +132,7 @@ def test_disk_full_while_reopening_does_not_stop_the_writer(tmp_path, monkeypatc
     sink.send(b'{"n":2}\n')  # the reopen's newline hits the full disk
     assert wait_for(lambda: sink.stats()["lost"] == 1)
     monkeypatch.setattr(movitd.sinks.file, "open", real_open, raising=False)  # space is back
-    time.sleep(0.1)  # longer than retry_s: the next line may try again
+    clock.t += 0.05  # retry_s later: the next line may try again
     for i in range(3, 6):
         sink.send(b'{"n":%d}\n' % i)
     assert wait_for(lambda: sink.stats()["written"] == 3)
@@ -142,7 +144,8 @@ def test_disk_full_while_reopening_does_not_stop_the_writer(tmp_path, monkeypatc
 def test_a_line_the_full_disk_took_only_part_of_is_cut_off_again(tmp_path, monkeypatch):
     from movitd.client import Receiver, session_messages
 
-    sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=64), session=1, retry_s=0.05)
+    clock = Seconds()
+    sink = FileSink(FileOutput(type="file", path=tmp_path, rotate_mb=64), session=1, retry_s=0.05, clock=clock)
     lines = [b'{"class":"HEARTBEAT","v":1,"msg_seq":%d,"t_sent_ns":1,"state":"no-reference","frames":0}\n' % i
              for i in range(6)]
     full = [False]
@@ -155,7 +158,9 @@ def test_a_line_the_full_disk_took_only_part_of_is_cut_off_again(tmp_path, monke
     sink.send(lines[1])
     assert wait_for(lambda: sink.stats()["lost"] == 1)
     full[0] = False  # space again
-    time.sleep(0.1)
+    # time passes: the writer may still be setting its retry after the failure, so no one jump of the
+    # clock is sure to land after that; a second a read is
+    clock.step = 1.0
     for line in lines[2:]:
         sink.send(line)
     assert wait_for(lambda: sink.stats()["written"] == 5)

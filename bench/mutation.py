@@ -17,6 +17,7 @@ A mutant is killed when its tests fail, survives when they pass, and times out w
     nice -n 19 .venv/bin/python bench/mutation.py --modules protocol,client --sample 20
     nice -n 19 .venv/bin/python bench/mutation.py --hand
     nice -n 19 .venv/bin/python bench/mutation.py --rerun run1.json   # the survivors again, after new tests
+    nice -n 19 .venv/bin/python bench/mutation.py --sample 60 --resume run1.json --out run2.json  # run1 stopped
 
 prints a table: module, mutants (generated), run, killed, survived, timeout, score; with `--out`,
 every mutant's result as JSON (the survivors' changed lines too, to kill or explain).
@@ -122,11 +123,12 @@ def baseline(tree: Path, tests: list[str], label: str) -> float:
 
 
 def tool_mutants(tree: Path, module: str, sample: int | None, seed: int, log, only: set | None = None,
-                 skip: int = 0, progress=None) -> dict:
+                 skip: int = 0, progress=None, done: list | None = None) -> dict:
     """`only`: (line, mutated line) pairs to run (the survivors of an earlier run), instead of a sample.
 
     The sample is the first `sample` of a seeded shuffle of every mutant, so a larger sample holds a
-    smaller one and `skip` draws only what a run of `skip` did not (to extend a run without redoing it)."""
+    smaller one and `skip` draws only what a run of `skip` did not (to extend a run without redoing it).
+    `done`: this module's results from a run that stopped (--resume): kept, and not run again."""
     import mutmut
 
     source = f"movitd/{module}.py"
@@ -143,11 +145,17 @@ def tool_mutants(tree: Path, module: str, sample: int | None, seed: int, log, on
         order = list(range(len(ids)))
         random.Random(f"{seed}:{module}").shuffle(order)
         chosen = sorted(order[skip:sample])
+    original = path.read_text()
+    results = list(done or [])
+    if done:
+        seen = {(x["line"], x["after"]) for x in done}
+        chosen = [k for k in chosen if (ids[k].line_number + 1, mutmut.mutate(mutmut.Context(
+            source=original, filename=source, mutation_id=ids[k]))[0].split("\n")[ids[k].line_number].strip()) not in seen]
+        log(f"{module}: {len(done)} kept from the stopped run, {len(chosen)} to run")
     tests = test_files(module, tree)
     timeout_s = baseline(tree, tests, module)
-    original = path.read_text()
-    results = []
-    row = {"module": module, "mutants": len(ids), "run": len(chosen), "tests": tests, "results": results}
+    row = {"module": module, "mutants": len(ids), "run": len(chosen) + len(done or []), "tests": tests,
+           "results": results}
     try:
         for k in chosen:
             mid = ids[k]
@@ -222,6 +230,7 @@ def main() -> None:
     ap.add_argument("--hand", action="store_true", help="the patches of bench/mutants/ instead of mutmut's")
     ap.add_argument("--out", type=Path, help="every mutant's result as JSON")
     ap.add_argument("--rerun", type=Path, help="an earlier run's --out: run its survivors (and timeouts) again")
+    ap.add_argument("--resume", type=Path, help="the --out of a run that stopped: keep its results, run the rest")
     args = ap.parse_args()
     modules = [m.strip() for m in args.modules.split(",") if m.strip()]
     unknown = [m for m in modules if m not in TESTS]
@@ -248,9 +257,10 @@ def main() -> None:
                     if args.out:
                         args.out.write_text(json.dumps(rows + [row], indent=1))
 
+                stopped = {r["module"]: r["results"] for r in json.loads(args.resume.read_text())} if args.resume else {}
                 for m in modules:
                     rows.append(tool_mutants(tree, m, args.sample, args.seed, log, None if again is None else again[m],
-                                             args.skip, progress))
+                                             args.skip, progress, stopped.get(m)))
         finally:
             if args.out:
                 args.out.write_text(json.dumps(rows, indent=1))

@@ -1,0 +1,60 @@
+"""How the detector reads a face: each code cell from its four quarters alike (a cell is what covers
+most of it, not one corner of it), and ArUco's own and halved passes over a whole frame, without a
+perimeter limit."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from movitd.vision.detect import MarkerDetector
+
+from test_boundaries_detect import CAL, DICT, H, SQUARE, W
+
+CELL = 32
+TL, TR, BL, BR = (0, 0), (0, 1), (1, 0), (1, 1)  # (down, right) halves of a cell
+
+
+def render_quarters(corners: np.ndarray, paint: dict, marker_id: int = 3) -> np.ndarray:
+    """Marker `marker_id` (test_boundaries_detect.render's face) with quarters of code cells painted:
+    paint[(row, col)] = {quarter: grey}."""
+    code = cv2.aruco.generateImageMarker(DICT, marker_id, 6 * CELL)
+    half = CELL // 2
+    for (r, c), quarters in paint.items():
+        for (down, right), grey in quarters.items():
+            y, x = r * CELL + down * half, c * CELL + right * half
+            code[y:y + half, x:x + half] = grey
+    face = np.full((8 * CELL, 8 * CELL), 255, np.uint8)
+    face[CELL:7 * CELL, CELL:7 * CELL] = code
+    src = np.float32([[CELL, CELL], [7 * CELL, CELL], [7 * CELL, 7 * CELL], [CELL, 7 * CELL]]) - 0.5
+    homography = cv2.getPerspectiveTransform(src, np.float32(corners))
+    img = np.full((H, W), 128, np.uint8)
+    warped = cv2.warpPerspective(face, homography, (W, H), flags=cv2.INTER_AREA)
+    inside = cv2.warpPerspective(np.full_like(face, 255), homography, (W, H), flags=cv2.INTER_NEAREST)
+    img[inside > 0] = warped[inside > 0]
+    return cv2.GaussianBlur(img, (0, 0), 0.8)
+
+
+@pytest.fixture(scope="module")
+def detector():
+    return MarkerDetector("DICT_4X4_50", {3}, CAL)
+
+
+# two white cells of marker 3, each mostly white, (255 + 255 + 100 + 0) / 4 = 152 on the average of its
+# quarters: white. Read from three of its quarters with one twice it would be black (either way round).
+@pytest.mark.parametrize("dark", [(TL, BR), (BL, TR), (TR, BL), (BR, TL)])
+def test_a_cell_reads_as_the_average_of_its_four_quarters(detector, dark):
+    grey, black = dark
+    paint = {cell: {grey: 100, black: 0} for cell in ((1, 1), (2, 4))}
+    img = render_quarters(SQUARE, paint)
+    assert detector.code_matches(img, SQUARE[None], [3]).tolist() == [True]
+    # the same two cells wholly dark: two wrong cells, no longer marker 3
+    dark_cells = {cell: {q: 0 for q in (TL, TR, BL, BR)} for cell in ((1, 1), (2, 4))}
+    assert detector.code_matches(render_quarters(SQUARE, dark_cells), SQUARE[None], [3]).tolist() == [False]
+
+
+@pytest.mark.parametrize("thresholds", ["stock", "window", "decimated"])
+def test_a_whole_frames_search_without_a_perimeter_limit_finds_the_face(detector, thresholds):
+    quads, ids = detector.quads(render_quarters(SQUARE, {}), None, thresholds)
+    assert ids == [3] and np.abs(quads[0] - SQUARE).max() < 1.5

@@ -58,3 +58,17 @@ def test_a_cell_reads_as_the_average_of_its_four_quarters(detector, dark):
 def test_a_whole_frames_search_without_a_perimeter_limit_finds_the_face(detector, thresholds):
     quads, ids = detector.quads(render_quarters(SQUARE, {}), None, thresholds)
     assert ids == [3] and np.abs(quads[0] - SQUARE).max() < 1.5
+
+
+def test_track_takes_a_faces_size_from_all_four_sides():
+    """A face turned so that its sides are 21, 24, 16 and 24.5 px: their mean is 21.4, over the 20 px
+    limit, though its top and bottom alone (or either pair of opposite sides twice) would not be."""
+    from movitd.vision.detect import TRACK_MIN_SIDE_PX
+    from movitd.vision.edges import quad_sides
+    from test_boundaries_detect import render
+
+    quad = np.array([[300.0, 200.0], [321.0, 200.0], [321.0, 224.0], [305.0, 224.0]])
+    sides = quad_sides(quad[None])[0]
+    assert sides.sum() >= 4 * TRACK_MIN_SIDE_PX > sides[0] + 2 * sides[2] + sides[3]
+    found = MarkerDetector("DICT_4X4_50", {3}, CAL).track(render(quad), quad[None], [3])
+    assert [d.id for d in found] == [3] and np.abs(found[0].image - quad).max() < 0.5

@@ -1,0 +1,31 @@
+"""The border's band, searched for an object that left the view: two faces deep (of the faces that
+left), never under 16 px, and never over half the frame."""
+
+from __future__ import annotations
+
+import pytest
+
+from movitd.vision.search import BORDER_SEARCH_FRAMES
+
+from test_boundaries_search import search
+
+
+def band_depth(face_px: float, size=(640, 480)) -> int:
+    """How deep the border's pieces reach in from their edge (each is longer than it is deep), over the
+    border's whole schedule."""
+    w, h = size
+    s = search(size)
+    s.focus(w - 5.0, h / 2, face_px)  # left through the right edge
+    assert s.on_border
+    depths = []
+    for _ in range(BORDER_SEARCH_FRAMES):
+        for x0, y0, x1, y1 in s.next_boxes()[1:]:  # after the exit's box, a piece of the band
+            assert x0 == 0 or y0 == 0 or x1 == w or y1 == h
+            depths.append(min(x1 - x0, y1 - y0))
+    assert depths
+    return max(depths)
+
+
+@pytest.mark.parametrize("face_px, depth", [(50.0, 100), (30.4, 60), (8.0, 16), (5.0, 16), (200.0, 240)])
+def test_the_border_band_is_two_faces_deep_at_least_16_px_at_most_half_the_frame(face_px, depth):
+    assert band_depth(face_px) == depth

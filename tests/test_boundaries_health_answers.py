@@ -184,3 +184,35 @@ def test_a_server_held_back_by_its_cpu_share_counts_the_wait_and_goes_on_serving
         assert status_of(raw(s.port, b"GET /healthz HTTP/1.1\r\n\r\n")) == 503  # still there (no frame yet)
     finally:
         s.stop()
+
+
+# --- a failed accept (out of file descriptors) is counted once, said, and the next client served ---
+
+class FailingOnce:
+    """The listening socket, whose next accept() fails as it does when the process is out of fds."""
+
+    def __init__(self, sock):
+        self.sock, self.failed = sock, False
+
+    def accept(self):
+        if not self.failed:
+            self.failed = True
+            raise OSError(24, "Too many open files")
+        return self.sock.accept()
+
+    def __getattr__(self, name):
+        return getattr(self.sock, name)
+
+
+def test_a_failed_accept_is_counted_once_said_and_the_client_is_served_after(caplog):
+    s = make()
+    with caplog.at_level(logging.WARNING, logger="movitd.health"):
+        s.start()
+        try:
+            s._listener = FailingOnce(s._listener)
+            assert status_of(raw(s.port, b"GET /healthz HTTP/1.1\r\n\r\n")) == 503
+        finally:
+            s.stop()
+    assert s._listener.failed and s.counters["errors"] == 1
+    assert [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING] == [
+        "health endpoint: accept failed: [Errno 24] Too many open files"]

@@ -72,3 +72,12 @@ def test_track_takes_a_faces_size_from_all_four_sides():
     assert sides.sum() >= 4 * TRACK_MIN_SIDE_PX > sides[0] + 2 * sides[2] + sides[3]
     found = MarkerDetector("DICT_4X4_50", {3}, CAL).track(render(quad), quad[None], [3])
     assert [d.id for d in found] == [3] and np.abs(found[0].image - quad).max() < 0.5
+
+
+@pytest.mark.parametrize("thresholds", ["stock", "window", "decimated"])
+def test_a_search_without_a_perimeter_limit_forgets_the_last_windows_limit(detector, thresholds):
+    img = render_quarters(SQUARE, {})
+    assert detector.quads(img, (500.0, 900.0), thresholds)[1] == []  # a window expecting larger faces
+    assert detector.quads(img, None, thresholds)[1] == [3]  # then the whole frame: every size again
+    assert detector.quads(img, (100.0, 300.0), thresholds)[1] == []  # and one expecting smaller
+    assert detector.quads(img, None, thresholds)[1] == [3]

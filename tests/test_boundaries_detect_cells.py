@@ -81,3 +81,20 @@ def test_a_search_without_a_perimeter_limit_forgets_the_last_windows_limit(detec
     assert detector.quads(img, None, thresholds)[1] == [3]  # then the whole frame: every size again
     assert detector.quads(img, (100.0, 300.0), thresholds)[1] == []  # and one expecting smaller
     assert detector.quads(img, None, thresholds)[1] == [3]
+
+
+def test_a_face_cut_by_the_border_that_fails_its_checks_is_dropped_and_the_next_face_still_found():
+    """The cut face's corner 8 px off (ArUco's polygon put it there): with the border through it there is
+    nothing to mend it from, so it is dropped, without the mend; the face after it in the list is kept."""
+    from test_boundaries_detect import render
+
+    det = MarkerDetector("DICT_4X4_50", {3, 4}, CAL)
+    cut = np.array([[-30.0, 100.0], [70.0, 100.0], [70.0, 200.0], [-30.0, 200.0]])
+    beside, inside = render(cut, marker_id=4), render(SQUARE, marker_id=3)
+    img = np.where(inside != 128, inside, beside)
+    assert det.cut_by_border(img, cut[None]) == [True]
+    bad = cut.copy()
+    bad[2] += [8.0, 8.0]
+    assert det.refine(img, bad[None], [4]) == []
+    found = det.refine(img, np.stack([bad, SQUARE]), [4, 3])
+    assert [d.id for d in found] == [3] and np.abs(found[0].image - SQUARE).max() < 0.1

@@ -98,3 +98,18 @@ def test_a_face_cut_by_the_border_that_fails_its_checks_is_dropped_and_the_next_
     assert det.refine(img, bad[None], [4]) == []
     found = det.refine(img, np.stack([bad, SQUARE]), [4, 3])
     assert [d.id for d in found] == [3] and np.abs(found[0].image - SQUARE).max() < 0.1
+
+
+@pytest.mark.parametrize("off_px, refound", [(12.0, True), (20.0, False)])
+def test_track_leaves_a_face_whose_corner_moves_over_half_a_cell_in_the_fine_passes(detector, off_px, refound):
+    """A predicted corner 12 px off (each way) is pulled in by the wide pass; 20 px off, the fine passes
+    still move it over half a cell (8.3 px on this 100 px face; measured: 17 px off is the first left),
+    and the window's full checks take it."""
+    from test_boundaries_detect import render
+
+    predicted = SQUARE.copy()
+    predicted[2] += [off_px, off_px]
+    found = detector.track(render(SQUARE), predicted[None], [3])
+    assert len(found) == refound
+    if refound:
+        assert np.abs(found[0].image - SQUARE).max() < 0.1

@@ -1,4 +1,5 @@
-"""The border's band, searched for an object that left the view: two faces deep (of the faces that
+"""Where the acquisition looks for a lost object: the tile nearest where it was lost, and for one that left
+the view the border's band, two faces deep (of the faces that
 left), never under 16 px, and never over half the frame."""
 
 from __future__ import annotations
@@ -29,3 +30,11 @@ def band_depth(face_px: float, size=(640, 480)) -> int:
 @pytest.mark.parametrize("face_px, depth", [(50.0, 100), (30.4, 60), (8.0, 16), (5.0, 16), (200.0, 240)])
 def test_the_border_band_is_two_faces_deep_at_least_16_px_at_most_half_the_frame(face_px, depth):
     assert band_depth(face_px) == depth
+
+
+@pytest.mark.parametrize("size", [(640, 480), (1296, 972)])
+def test_the_focus_is_the_tile_whose_centre_is_nearest_where_the_object_was_lost(size):
+    for k, (x0, y0, x1, y1) in enumerate(search(size).tiles):
+        s = search(size)
+        s.focus((x0 + x1) / 2, (y0 + y1) / 2)  # lost at a tile's centre (well inside the view)
+        assert s.next_boxes()[0] == s.tiles[k]

@@ -1,6 +1,6 @@
-"""Where the acquisition looks for a lost object: the tile nearest where it was lost, and for one that left
-the view the border's band, two faces deep (of the faces that
-left), never under 16 px, and never over half the frame."""
+"""Where the acquisition looks for a lost object: the tile nearest where it was lost, and for one that
+left the view the border's band, two faces deep (of the faces that left), never under 16 px, and
+never over half the frame."""
 
 from __future__ import annotations
 

@@ -185,6 +185,11 @@ def hand_mutants(tree: Path, log) -> list[dict]:
         source = next(line[6:] for line in text.splitlines() if line.startswith("+++ b/"))
         module = source[len("movitd/"):-len(".py")]
         tests = test_files(module, tree)
+        if subprocess.run(["patch", "-s", "-p1", "--dry-run", "-i", str(patch)], cwd=tree,
+                          capture_output=True).returncode:
+            # the code it was made for has changed: said, not counted (port it to the new code)
+            log(f"{patch.name}: does not apply to this tree; left out")
+            continue
         if module not in budgets:
             budgets[module] = baseline(tree, tests, module)
         subprocess.run(["patch", "-s", "-p1", "-i", str(patch)], cwd=tree, check=True)

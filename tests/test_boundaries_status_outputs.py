@@ -43,3 +43,34 @@ def test_the_frame_count_starts_at_0():
     for i in range(3):
         b.on_frame(frame(i), record(i, True, NONE), 5.0)
     assert b.summary()["frames"] == 3
+
+
+def test_the_status_documents_outputs_say_whether_each_delivers_how_long_ago_and_why():
+    b, clock = board()
+    udp = Delivery(clock=clock, quiet_s=0.0)
+    b.watch_outputs([("udp 127.0.0.1:5005", udp)])
+    udp.ok()
+    udp.ok()  # delivered
+    clock.t += 0.12345
+    assert b.summary()["outputs"] == {"udp 127.0.0.1:5005": {
+        "required": True, "delivering": True, "last_delivered_s": 0.123, "since_s": None, "reason": ""}}
+    udp.failed("connection refused")
+    clock.t += 2.0
+    assert b.summary()["outputs"]["udp 127.0.0.1:5005"] == {
+        "required": True, "delivering": False, "last_delivered_s": 2.123, "since_s": 2.1, "reason": "connection refused"}
+
+
+def test_a_limb_seen_in_the_last_frame_is_valid_in_the_status_document_and_one_unseen_is_not():
+    from test_health import LIMBS
+
+    b, clock = board()
+    seen = {name: k % 2 == 0 for k, name in enumerate(LIMBS)}
+    b.on_frame(frame(0), record(0, True, seen), 5.0)
+    limbs = b.summary()["limbs"]
+    assert {name: limbs[name]["valid"] for name in LIMBS} == seen
+
+
+def test_uptime_is_in_tenths_of_a_second():
+    b, clock = board()
+    clock.t += 12.3456
+    assert b.summary()["uptime_s"] == 12.3

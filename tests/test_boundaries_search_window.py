@@ -1,0 +1,37 @@
+"""A window's search at its edges: halved once its largest face is 2 x WINDOW_FACE_PX (40 px) wide,
+and taking only faces within PERIMETER_RANGE (0.3-1.5) of the sizes it expects, halved or not."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from movitd.vision.detect import MarkerDetector
+from movitd.vision.search import Search, Window
+
+from test_boundaries_detect import render
+from test_boundaries_search import CAL
+
+
+def square(side: float, x0: float = 150.0, y0: float = 100.0) -> np.ndarray:
+    return np.array([[x0, y0], [x0 + side, y0], [x0 + side, y0 + side], [x0, y0 + side]])
+
+
+@pytest.fixture(scope="module")
+def search():
+    return Search(MarkerDetector("DICT_4X4_50", {3}, CAL), CAL.size)
+
+
+@pytest.mark.parametrize("largest, halved", [(80.0, True), (79.5, False)])
+def test_a_window_is_halved_once_its_largest_face_is_80_px(search, largest, halved):
+    gray = np.full((480, 640), 128, np.uint8)
+    _, _, grow = search._in_window(gray, Window(0, 0, 400, 400, 60.0, largest))
+    assert grow == (2.0 if halved else 1.0)
+
+
+@pytest.mark.parametrize("side, found", [(90.0, True), (130.0, True), (140.0, False), (30.0, True), (24.0, False)])
+def test_a_halved_window_takes_faces_from_0_3_to_1_5_times_the_perimeter_it_expects(search, side, found):
+    """Expecting 90 px faces (halved: 45 px): perimeters from 108 to 540 full-frame px, 27-135 px sides."""
+    window = Window(100, 50, 400, 350, 90.0, 90.0)
+    got = search.find(render(square(side)), [window], acquire=False)
+    assert [d.id for d in got] == ([3] if found else [])

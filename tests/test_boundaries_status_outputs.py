@@ -74,3 +74,12 @@ def test_uptime_is_in_tenths_of_a_second():
     b, clock = board()
     clock.t += 12.3456
     assert b.summary()["uptime_s"] == 12.3
+
+
+def test_the_camera_section_says_its_state_and_detail_as_the_capture_reported_them():
+    b, clock = board()
+    camera = b.summary()["camera"]
+    assert (camera["state"], camera["detail"]) == ("streaming", "synthetic")
+    b.on_camera("reopening", "frontend has timed out")
+    camera = b.summary()["camera"]
+    assert (camera["state"], camera["detail"]) == ("reopening", "frontend has timed out")

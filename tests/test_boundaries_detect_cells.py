@@ -91,7 +91,7 @@ def test_a_face_cut_by_the_border_that_fails_its_checks_is_dropped_and_the_next_
     det = MarkerDetector("DICT_4X4_50", {3, 4}, CAL)
     cut = np.array([[-30.0, 100.0], [70.0, 100.0], [70.0, 200.0], [-30.0, 200.0]])
     beside, inside = render(cut, marker_id=4), render(SQUARE, marker_id=3)
-    img = np.where(inside != 128, inside, beside)
+    img = np.where(inside != 127, inside, beside)  # (render's grey is 127)
     assert det.cut_by_border(img, cut[None]) == [True]
     bad = cut.copy()
     bad[2] += [8.0, 8.0]

@@ -38,3 +38,26 @@ def test_the_focus_is_the_tile_whose_centre_is_nearest_where_the_object_was_lost
         s = search(size)
         s.focus((x0 + x1) / 2, (y0 + y1) / 2)  # lost at a tile's centre (well inside the view)
         assert s.next_boxes()[0] == s.tiles[k]
+
+
+def test_a_face_found_in_the_borders_piece_keeps_its_own_corners_beside_a_tracked_one_in_the_exit_box():
+    """The exit's box holds a face already tracked (4), the band's first piece a new one (3): both boxes
+    are searched (the tracked face is no reason to wait), and the new face is reported where it is."""
+    import numpy as np
+
+    from movitd.vision.detect import MarkerDetector
+    from movitd.vision.search import Search
+
+    from test_boundaries_detect import render
+    from test_boundaries_search import CAL
+
+    new = np.array([[30.0, 15.0], [80.0, 15.0], [80.0, 65.0], [30.0, 65.0]])  # in the top band's first piece
+    tracked = new + [530.0, 185.0]  # (560-610, 200-250): in the exit's box
+    a, b = render(new, marker_id=3), render(tracked, marker_id=4)
+    gray = np.where(b != 127, b, a)  # (render's grey is 127)
+    s = Search(MarkerDetector("DICT_4X4_50", {3, 4}, CAL), CAL.size)
+    s.focus(635.0, 240.0, 40.0)  # left through the right edge
+    assert s.on_border
+    found = s.find(gray, [], acquire=True, known={4})
+    assert len(s.last_acquisition.boxes) == 2  # the exit's box and a piece
+    assert [d.id for d in found] == [3] and np.abs(found[0].image - new).max() < 0.1

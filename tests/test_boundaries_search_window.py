@@ -35,3 +35,32 @@ def test_a_halved_window_takes_faces_from_0_3_to_1_5_times_the_perimeter_it_expe
     window = Window(100, 50, 400, 350, 90.0, 90.0)
     got = search.find(render(square(side)), [window], acquire=False)
     assert [d.id for d in got] == ([3] if found else [])
+
+
+class Passes:
+    """The detector with the threshold passes that quads() was asked for recorded."""
+
+    def __init__(self, detector):
+        self.detector, self.asked = detector, []
+
+    def quads(self, image, perimeter_px=None, thresholds="tuned"):
+        self.asked.append(thresholds)
+        return self.detector.quads(image, perimeter_px, thresholds)
+
+    def __getattr__(self, name):
+        return getattr(self.detector, name)
+
+
+@pytest.mark.parametrize("limb, face_min, face_max, passes", [
+    (True, 60.0, 90.0, "decimated"),  # a limb's window, halved: the halved pass (threshold offset for a box mean)
+    (True, 30.0, 40.0, "decimated"),  # halved for a limb while its faces stay 15 px, as the acquisition's tiles
+    (True, 29.0, 40.0, "tuned"),  # 29 px would be 14.5: not halved, and faces under 30 px get both passes
+    (False, 60.0, 90.0, "window"),  # a flat marker's, halved: the 25 px pass alone
+    (False, 40.0, 60.0, "window"),  # not halved, faces 30 px or more: the 25 px pass
+    (False, 28.0, 40.0, "tuned"),  # faces under 30 px: the 5 px pass too
+])
+def test_each_window_gets_the_threshold_passes_its_faces_need(search, limb, face_min, face_max, passes):
+    spy = Passes(search.detector)
+    s = Search(spy, CAL.size)
+    s.find(np.full((480, 640), 127, np.uint8), [Window(100, 50, 400, 350, face_min, face_max, limb)], acquire=False)
+    assert spy.asked == [passes]

@@ -1,5 +1,6 @@
 """A window's search at its edges: halved once its largest face is 2 x WINDOW_FACE_PX (40 px) wide,
-and taking only faces within PERIMETER_RANGE (0.3-1.5) of the sizes it expects, halved or not."""
+taking only faces within PERIMETER_RANGE (0.3-1.5) of the sizes it expects, halved or not, with the
+threshold passes its faces need; and the plan before any frame, empty."""
 
 from __future__ import annotations
 
@@ -64,3 +65,12 @@ def test_each_window_gets_the_threshold_passes_its_faces_need(search, limb, face
     s = Search(spy, CAL.size)
     s.find(np.full((480, 640), 127, np.uint8), [Window(100, 50, 400, 350, face_min, face_max, limb)], acquire=False)
     assert spy.asked == [passes]
+
+
+def test_the_plan_before_any_frame_searched_nothing():
+    from movitd.vision.search import Acquisition, SearchPlan
+
+    plan = SearchPlan()  # Tracker.last_plan until the first frame
+    assert (plan.refind, plan.confirmed, plan.face_windows, plan.windows, plan.second_looks) == ((),) * 5
+    assert plan.acquisition == Acquisition("none", (), 1) and plan.jumped is False
+    assert sum(len(w) for w in (plan.face_windows, plan.windows, plan.second_looks)) == 0

@@ -61,3 +61,17 @@ def test_a_face_found_in_the_borders_piece_keeps_its_own_corners_beside_a_tracke
     found = s.find(gray, [], acquire=True, known={4})
     assert len(s.last_acquisition.boxes) == 2  # the exit's box and a piece
     assert [d.id for d in found] == [3] and np.abs(found[0].image - new).max() < 0.1
+
+
+@pytest.mark.parametrize("face_px, across, down", [(40.0, 4, 3), (30.0, 5, 4), (100.0, 2, 1)])
+def test_the_border_band_is_cut_into_pieces_as_long_as_the_exit_box_is_wide(face_px, across, down):
+    """The exit's box is 2 x 2.5 faces wide: the top and bottom edges take ceil(640 / 5 faces) pieces
+    each, the sides ceil(480 / 5 faces), none longer than that and the 1.5 faces they overlap by."""
+    w, h = 640, 480
+    s = search((w, h))
+    s.focus(w - 5.0, h / 2, face_px)
+    pieces = set()
+    for _ in range(BORDER_SEARCH_FRAMES):
+        pieces.update(s.next_boxes()[1:])
+    assert len(pieces) == 2 * across + 2 * down
+    assert max(max(x1 - x0, y1 - y0) for x0, y0, x1, y1 in pieces) <= 6.5 * face_px + 1

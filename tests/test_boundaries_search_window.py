@@ -74,3 +74,35 @@ def test_the_plan_before_any_frame_searched_nothing():
     assert (plan.refind, plan.confirmed, plan.face_windows, plan.windows, plan.second_looks) == ((),) * 5
     assert plan.acquisition == Acquisition("none", (), 1) and plan.jumped is False
     assert sum(len(w) for w in (plan.face_windows, plan.windows, plan.second_looks)) == 0
+
+
+class Behind:
+    """The sweep's thread, done at once: each sweep submitted is finished by the next frame, finding
+    nothing (or, with `finds`, something new)."""
+
+    busy = False
+
+    def __init__(self, finds: bool = False):
+        self.finds, self.submitted = finds, []
+
+    def submit(self, gray, boxes, d, perimeter, thresholds) -> bool:
+        self.submitted.append(d)
+        return True
+
+    def take(self):
+        return [], [(d, self.finds) for d in self.submitted[-1:]]
+
+
+@pytest.mark.parametrize("finds, decimations", [(False, [2, 1, 2, 1]), (True, [2, 2, 2, 2])])
+def test_a_fruitless_halved_sweep_behind_is_followed_by_one_at_full_size(search, finds, decimations):
+    """Touching markers merge when halved: while halved sweeps find nothing new, every other one runs
+    at full size; while they find, they stay halved."""
+    s = Search(search.detector, CAL.size)
+    s.smallest_face_px = 40.0  # faces seen so far: halving keeps them 20 px
+    s.behind = Behind(finds)
+    got = []
+    for _ in range(4):
+        s.find(np.full((480, 640), 127, np.uint8), [], acquire=True)
+        assert s.last_acquisition.kind == "behind"
+        got.append(s.last_acquisition.decimation)
+    assert got == decimations == s.behind.submitted

@@ -1,6 +1,7 @@
 """The JSON and serial framing, field by field: a HELLO read back whole (daemon, singles), a FRAME's
 pose-ready latency, malformed messages refused with their reason, COBS's own errors, and the
-deframer's limit (the longest binary message, its worst-case COBS overhead, fits; a byte more does not)."""
+deframer's limit (the longest binary message at its worst-case COBS overhead fits, with a byte to spare;
+a byte more does not), and a key file others may read refused with the fix."""
 
 from __future__ import annotations
 
@@ -79,6 +80,19 @@ def test_the_deframer_takes_the_longest_message_at_its_worst_overhead_and_not_a_
     assert len(worst) == MAX_BINARY
     d = Deframer()
     assert [cobs_decode(f) for f in d.feed(serial_frame(worst))] == [worst] and d.overruns == 0
-    longest = len(cobs_encode(worst))
-    assert d.feed(b"\x01" * (d.max_frame + 1) + b"\x00") == [] and d.overruns == 1
-    assert longest <= d.max_frame
+    assert len(cobs_encode(worst)) == 4113 and d.max_frame == MAX_BINARY + 16 + 2 == 4114  # a byte of slack
+    assert len(d.feed(b"\x01" * 4114 + b"\x00")) == 1 and d.overruns == 0
+    assert d.feed(b"\x01" * 4115 + b"\x00") == [] and d.overruns == 1
+
+
+def test_a_key_file_others_may_read_is_refused_with_the_fix(tmp_path):
+    import os
+
+    from movitd.protocol import KeyFileError, load_key
+
+    path = tmp_path / "key"
+    path.write_bytes(b"k" * 32)
+    os.chmod(path, 0o640)
+    with pytest.raises(KeyFileError) as e:
+        load_key(path)
+    assert str(e.value) == f"key file {path}: mode -rw-r----- lets group/others access it; run: chmod 600 {path}"

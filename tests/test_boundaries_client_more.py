@@ -47,12 +47,14 @@ def test_a_message_refused_for_no_named_reason_counts_as_malformed():
     assert rx.rejected == {"malformed": 1}
 
 
-def test_a_session_files_cut_short_last_line_is_counted(tmp_path):
+def test_a_session_files_cut_short_last_line_is_counted_and_said(tmp_path, caplog):
     path = tmp_path / "s.ndjson"
     path.write_bytes(hello(0, 1) + b'{"class": "HEARTB')
     rx = Receiver()
     assert len(list(session_messages(path, rx))) == 1
     assert rx.rejected == {"cut-short": 1}
+    assert [r.getMessage() for r in caplog.records] == [
+        f"{path}: the last line (2, 17 bytes) was cut short (the daemon stopped mid-write); skipped"]
 
 
 def test_a_socket_for_a_multicast_group_is_bound_to_the_group():

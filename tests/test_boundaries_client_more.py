@@ -76,3 +76,21 @@ def test_a_udp_port_in_use_is_named_with_the_systems_reason():
     finally:
         taken.close()
     assert e.value.strerror == f"cannot listen on UDP port {port} of 127.0.0.1: Address already in use"
+
+
+def test_a_serial_device_that_is_missing_or_unreadable_is_named_with_the_fix(tmp_path, monkeypatch):
+    import os
+
+    from movitd.client import serial_messages
+
+    missing = tmp_path / "ttyUSB9"
+    with pytest.raises(FileNotFoundError) as e:
+        next(serial_messages(str(missing)))
+    assert e.value.strerror == (f"{missing}: no such device (is the adapter plugged in? "
+                                "ls /dev/serial/by-id/ lists the serial devices there are)")
+    there = tmp_path / "ttyUSB0"
+    there.write_bytes(b"")
+    monkeypatch.setattr(os, "access", lambda path, mode: False)  # (as root every file is readable)
+    with pytest.raises(PermissionError) as e:
+        next(serial_messages(str(there)))
+    assert e.value.strerror == f"{there}: not readable by this user (add it to the dialout group, or run as root)"

@@ -11,15 +11,16 @@ never touched:
   per module, seeded) and give each module its own tests. Without `--sample` every mutant runs.
 - `--hand`: the patch files in bench/mutants/ (one hand-made bug each), applied with `git apply`.
 
-A mutant is killed when its tests fail, survives when they pass, and times out when they run over
-3x the unmutated run plus 15 s; a timeout is not counted as killed in the score (killed / run).
+A mutant is killed when its tests fail (and the test that failed fails again alone: a kill it does
+not repeat is "flaky", a timing test on a loaded machine), survives when they pass, and times out
+when they run over 3x the unmutated run plus 15 s; only kills count in the score (killed / run).
 
     nice -n 19 .venv/bin/python bench/mutation.py --modules protocol,client --sample 20
     nice -n 19 .venv/bin/python bench/mutation.py --hand
     nice -n 19 .venv/bin/python bench/mutation.py --rerun run1.json   # the survivors again, after new tests
     nice -n 19 .venv/bin/python bench/mutation.py --sample 60 --resume run1.json --out run2.json  # run1 stopped
 
-prints a table: module, mutants (generated), run, killed, survived, timeout, score; with `--out`,
+prints a table: module, mutants (generated), run, killed, survived, flaky, timeout, score; with `--out`,
 every mutant's result as JSON (the survivors' changed lines too, to kill or explain).
 """
 
@@ -98,25 +99,38 @@ def drop_pyc(tree: Path, source: str) -> None:
         p.unlink()
 
 
-def run_tests(tree: Path, tests: list[str], timeout_s: float | None) -> tuple[str, float]:
+def run_tests(tree: Path, tests: list[str], timeout_s: float | None) -> tuple[str, float, str | None]:
+    """(status, seconds, the first failed test). A kill is checked: the failed test alone runs again on
+    the same mutant, and a kill it does not repeat is "flaky" (a timing test on a loaded machine), not
+    counted as killed."""
     env = {**os.environ, "PYTHONPATH": str(tree), "MOVITD_REQUIRE_KERNEL": "1", "PYTHONDONTWRITEBYTECODE": "1"}
-    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests,
+    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-rf",
            *(a for d in DESELECT for a in ("--deselect", d))]
     t0 = time.monotonic()
-    try:
-        # its own session: a timed-out run's children (daemons, socat) go with it
-        p = subprocess.Popen(cmd, cwd=tree, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                             start_new_session=True)
-        rc = p.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        os.killpg(p.pid, 9)
-        p.wait()
-        return "timeout", time.monotonic() - t0
-    return ("survived" if rc == 0 else "killed"), time.monotonic() - t0
+    with tempfile.TemporaryFile("w+") as out:
+        try:
+            # its own session: a timed-out run's children (daemons, socat) go with it
+            p = subprocess.Popen(cmd + tests, cwd=tree, env=env, stdout=out, stderr=subprocess.DEVNULL,
+                                 start_new_session=True)
+            rc = p.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, 9)
+            p.wait()
+            return "timeout", time.monotonic() - t0, None
+        if rc == 0:
+            return "survived", time.monotonic() - t0, None
+        out.seek(0)
+        failed = next((line.split()[1] for line in out if line.startswith(("FAILED ", "ERROR "))), None)
+    if failed is not None and "::" in failed:
+        again = subprocess.run(cmd + [failed], cwd=tree, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               start_new_session=True, timeout=timeout_s)
+        if again.returncode == 0:
+            return "flaky", time.monotonic() - t0, failed
+    return "killed", time.monotonic() - t0, failed
 
 
 def baseline(tree: Path, tests: list[str], label: str) -> float:
-    status, seconds = run_tests(tree, tests, None)
+    status, seconds, _ = run_tests(tree, tests, None)
     if status != "survived":
         raise SystemExit(f"{label}: the unmutated tests fail ({' '.join(tests)}); fix them first")
     return 3.0 * seconds + 15.0
@@ -162,12 +176,13 @@ def tool_mutants(tree: Path, module: str, sample: int | None, seed: int, log, on
             with contextlib.chdir(tree):
                 _, mutated = mutmut.mutate_file(False, mutmut.Context(filename=source, mutation_id=mid))
             drop_pyc(tree, source)
-            status, seconds = run_tests(tree, tests, timeout_s)
+            status, seconds, failed = run_tests(tree, tests, timeout_s)
             path.write_text(original)
             drop_pyc(tree, source)
             line = mid.line_number
             results.append({"line": line + 1, "before": original.split("\n")[line].strip(),
-                            "after": mutated.split("\n")[line].strip(), "status": status, "s": round(seconds, 1)})
+                            "after": mutated.split("\n")[line].strip(), "status": status, "s": round(seconds, 1),
+                            "failed": failed})
             log(f"{module}:{line + 1} {status} ({seconds:.1f} s): {results[-1]['after']}")
             if progress:
                 progress(row)
@@ -195,7 +210,7 @@ def hand_mutants(tree: Path, log) -> list[dict]:
         subprocess.run(["patch", "-s", "-p1", "-i", str(patch)], cwd=tree, check=True)
         drop_pyc(tree, source)
         try:
-            status, seconds = run_tests(tree, tests, budgets[module])
+            status, seconds, failed = run_tests(tree, tests, budgets[module])
         finally:
             subprocess.run(["patch", "-s", "-R", "-p1", "-i", str(patch)], cwd=tree, check=True)
             drop_pyc(tree, source)
@@ -203,26 +218,27 @@ def hand_mutants(tree: Path, log) -> list[dict]:
         row["mutants"] += 1
         row["run"] += 1
         row["results"].append({"patch": patch.name, "why": text.splitlines()[0], "status": status,
-                               "s": round(seconds, 1)})
+                               "s": round(seconds, 1), "failed": failed})
         log(f"{patch.name}: {status} ({seconds:.1f} s)")
     return list(rows.values())
 
 
 def table(rows: list[dict]) -> str:
-    lines = [f"{'module':18} {'mutants':>7} {'run':>5} {'killed':>6} {'survived':>8} {'timeout':>7} {'score':>6}"]
-    tot = {"mutants": 0, "run": 0, "killed": 0, "survived": 0, "timeout": 0}
+    kinds = ("killed", "survived", "flaky", "timeout")
+    lines = [f"{'module':18} {'mutants':>7} {'run':>5} " + " ".join(f"{k:>8}" for k in kinds) + f" {'score':>6}"]
+    tot = dict.fromkeys(("mutants", "run", *kinds), 0)
     for r in rows:
-        c = {s: sum(1 for x in r["results"] if x["status"] == s) for s in ("killed", "survived", "timeout")}
-        for k in ("mutants", "run"):
-            tot[k] += r[k]
+        c = {k: sum(1 for x in r["results"] if x["status"] == k) for k in kinds}
+        tot["mutants"] += r["mutants"]
         for k, v in c.items():
             tot[k] += v
         n = len(r["results"])
-        lines.append(f"{r['module']:18} {r['mutants']:7} {n:5} {c['killed']:6} {c['survived']:8} {c['timeout']:7} "
-                     f"{100.0 * c['killed'] / n if n else 0:5.1f}%")
-    n = tot["killed"] + tot["survived"] + tot["timeout"]
-    lines.append(f"{'all':18} {tot['mutants']:7} {n:5} {tot['killed']:6} {tot['survived']:8} {tot['timeout']:7} "
-                 f"{100.0 * tot['killed'] / n if n else 0:5.1f}%")
+        tot["run"] += n
+        lines.append(f"{r['module']:18} {r['mutants']:7} {n:5} " + " ".join(f"{c[k]:8}" for k in kinds)
+                     + f" {100.0 * c['killed'] / n if n else 0:5.1f}%")
+    n = tot["run"]
+    lines.append(f"{'all':18} {tot['mutants']:7} {n:5} " + " ".join(f"{tot[k]:8}" for k in kinds)
+                 + f" {100.0 * tot['killed'] / n if n else 0:5.1f}%")
     return "\n".join(lines)
 
 

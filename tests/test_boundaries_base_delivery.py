@@ -56,3 +56,16 @@ def test_an_output_is_blamed_after_a_failure_and_timeout_s_without_a_delivery():
     clock.t = 104.0
     d.failed("no route")
     assert d.problem(2.0, 104.99) is None and d.problem(2.0, 105.0) == (103.0, "no route")
+
+
+def test_what_a_queue_drops_adds_up_over_clears_and_refusals():
+    from movitd.sinks.base import QueuedWriter
+
+    q = QueuedWriter("t", 10, lambda item: None)  # never started: the items stay queued
+    for i in range(3):
+        q.put(b"%d" % i)
+    assert q.clear() == 3 and q.dropped == 3
+    q.put(b"HELLO")
+    assert q.keep_if(lambda first: first == b"HELLO") and q.dropped == 3 and len(q) == 1
+    q.put(b"x")
+    assert not q.keep_if(lambda first: first == b"nope") and q.dropped == 5 and len(q) == 0

@@ -265,6 +265,7 @@ def main() -> None:
         tree = Path(tmp)
         copy_tree(tree)
         rows = []
+        current: list[dict] = []  # the module under way (its results so far)
         try:
             if args.hand:
                 rows = hand_mutants(tree, log)
@@ -275,6 +276,7 @@ def main() -> None:
                              for r in json.loads(args.rerun.read_text())}
                     modules = [m for m in modules if again.get(m)]
                 def progress(row: dict) -> None:  # as it goes: a long run stopped early keeps what it measured
+                    current[:] = [row]
                     if args.out:
                         args.out.write_text(json.dumps(rows + [row], indent=1))
 
@@ -283,8 +285,8 @@ def main() -> None:
                     rows.append(tool_mutants(tree, m, args.sample, args.seed, log, None if again is None else again[m],
                                              args.skip, progress, stopped.get(m)))
         finally:
-            if args.out:
-                args.out.write_text(json.dumps(rows, indent=1))
+            if args.out:  # with the module under way when it stopped (--resume takes it up)
+                args.out.write_text(json.dumps(rows + [r for r in current if r not in rows], indent=1))
     kind = "hand-made mutants (bench/mutants/)" if args.hand else f"the survivors of {args.rerun}, again" if args.rerun \
         else f"mutmut 2.5.1 mutants{'' if args.sample is None else f', a seeded sample of {args.sample} per module (seed {args.seed})'}"
     print(f"{kind}; score = killed / run\n{table(rows)}")

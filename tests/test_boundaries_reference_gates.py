@@ -158,3 +158,18 @@ def test_psd_part_is_none_exactly_for_a_negative_semidefinite_matrix():
             assert got is None
         else:
             assert got is not None and np.allclose(got, psd_by_eigen(m), atol=1e-12)
+
+
+def test_a_body_of_two_faces_drops_the_one_whose_corners_are_off_and_fits_the_other():
+    """A tent of two faces, one with a corner 10 px off (over max_reproj_px on its own): the joint fit
+    leaves it out and refits on the other face alone."""
+    from movitd.vision.geometry import tent_model
+
+    model = tent_model("reference", (0, 21), 40.0, 110.0)
+    truth = tilted(10, 0.0, 450)
+    dets = detections(model, truth)
+    assert [d.id for d in dets] == [0, 21]
+    bad = dets[1].ideal.copy()
+    bad[2] += [10.0, 0.0]
+    fit = ReferenceTracker(model, K)._fit(truth, [dets[0], Detection(21, bad, bad)])
+    assert fit.faces == (0,) and fit.rms < 1e-6 and angle_deg(fit.pose.R, truth.R) < 1e-4

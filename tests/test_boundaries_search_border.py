@@ -75,3 +75,17 @@ def test_the_border_band_is_cut_into_pieces_as_long_as_the_exit_box_is_wide(face
         pieces.update(s.next_boxes()[1:])
     assert len(pieces) == 2 * across + 2 * down
     assert max(max(x1 - x0, y1 - y0) for x0, y0, x1, y1 in pieces) <= 6.5 * face_px + 1
+
+
+@pytest.mark.parametrize("size, tiles, face", [((640, 480), 12, 54), ((1296, 972), 12, 110), ((1296, 972), 4, 110)])
+def test_the_tiles_overlap_so_a_face_up_to_the_overlap_lies_wholly_in_one(size, tiles, face):
+    """ACQUIRE_TILE_OVERLAP_PX, 110 px at 1296x972 and in proportion elsewhere (54 at 640x480)."""
+    import numpy as np
+
+    w, h = size
+    s = search(size, tiles=tiles)
+    assert len(s.tiles) > 1
+    rng = np.random.default_rng(0)
+    for _ in range(400):
+        x, y = rng.uniform(0, w - face), rng.uniform(0, h - face)
+        assert any(x0 <= x and x + face <= x1 and y0 <= y and y + face <= y1 for x0, y0, x1, y1 in s.tiles), (x, y)

@@ -76,3 +76,23 @@ def test_a_broadcast_sink_may_broadcast():
     sink = UdpSink(UdpOutput(type="udp", host="127.255.255.255", port=5005, broadcast=True))
     assert sink._sock.getsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST) == 1
     sink.close()
+
+
+def test_a_receiver_that_takes_messages_again_for_retry_s_is_said_to_be_back_once(scripted, caplog):  # noqa: F811
+    from movitd.sinks.udp import RETRY_S
+
+    port = scripted.getsockname()[1]
+    clock = Seconds(100.0)
+    sink = UdpSink(UdpOutput(type="udp", host="127.0.0.1", port=port), clock=clock)
+    sink._log.clock = clock  # the log's own clock, moved with the sink's
+    Scripted.script = [ConnectionRefusedError(errno.ECONNREFUSED, "x")]
+    with caplog.at_level(logging.INFO, logger="movitd.sinks.udp"):
+        sink.send(b"a")  # refused
+        clock.t += RETRY_S - 0.01
+        sink.send(b"b")
+        assert "receiver back" not in caplog.text
+        clock.t += 0.01
+        sink.send(b"c")
+        sink.send(b"d")
+    assert [r.getMessage() for r in caplog.records][1:] == [f"udp 127.0.0.1:{port} json (unicast): receiver back"]
+    sink.close()

@@ -53,3 +53,26 @@ def test_a_new_connection_drops_what_comes_before_its_hello_one_count_each_and_a
         assert sink.stats()["dropped_no_hello"] == 2
     finally:
         sink.close()
+
+
+def test_a_write_timeout_and_a_lost_port_are_said_and_given_to_health_in_words(caplog):
+    import logging
+
+    line = Line()
+    sink = sink_on(line)
+    try:
+        with caplog.at_level(logging.WARNING, logger="movitd.sinks.serial"):
+            line.fail.append(serial.SerialTimeoutException("Write timeout"))
+            sink.send(m(1))
+            assert wait_for(lambda: sink.stats()["write_timeouts"] == 1)
+            timeout_reason = sink.delivery.reason
+            lose_the_port(line, sink, 0)
+            assert wait_for(lambda: sink.stats()["connected"] and len(line.opens) == 2)
+        said = [r.getMessage() for r in caplog.records]
+        assert said[0].startswith("serial /dev/fake 115200 baud: write timed out (reader too slow or line stalled); ")
+        assert timeout_reason == "write timed out: nobody reads the line, or it stalled"
+        assert said[1] == ("serial /dev/fake 115200 baud: port lost: device reports readiness to read but returned "
+                           "no data; reopening")
+        assert sink.delivery.reason == "port lost: device reports readiness to read but returned no data"
+    finally:
+        sink.close()

@@ -96,3 +96,9 @@ def test_a_receiver_that_takes_messages_again_for_retry_s_is_said_to_be_back_onc
         sink.send(b"d")
     assert [r.getMessage() for r in caplog.records][1:] == [f"udp 127.0.0.1:{port} json (unicast): receiver back"]
     sink.close()
+
+
+def test_a_host_name_is_unicast():
+    sink = UdpSink(UdpOutput(type="udp", host="localhost", port=5005))
+    assert sink.description == "udp localhost:5005 json (unicast)" and not sink.multicast
+    sink.close()

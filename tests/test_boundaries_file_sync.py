@@ -18,6 +18,10 @@ from movitd.sinks.file import DEFAULT_QUEUE, RETRY_S, SYNC_S, FileSink
 from streaming_helpers import Seconds, wait_for
 from test_file_sink import wrap_appends
 
+# a line through the writer thread takes milliseconds; 5 s is generous on a loaded machine, and short of
+# bench/mutation.py's time limit for these tests (a mutant that never writes fails here, not times out)
+WAIT_S = 5.0
+
 
 @pytest.fixture
 def synced(monkeypatch):
@@ -49,14 +53,14 @@ def test_the_file_is_synced_once_a_second_has_passed_since_the_last_sync(tmp_pat
     for k, t in enumerate((100.0, 100.5, 100.999)):
         clock.t = t
         sink.send(b'{"n":%d}\n' % k)
-        assert wait_for(lambda: sink.stats()["written"] == k + 1)
+        assert wait_for(lambda: sink.stats()["written"] == k + 1, WAIT_S)
     assert synced == [] and sink.stats()["syncs"] == 0
     clock.t = 101.0  # exactly SYNC_S after the sink started
     sink.send(b'{"n":3}\n')
-    assert wait_for(lambda: sink.stats()["syncs"] == 1)
+    assert wait_for(lambda: sink.stats()["syncs"] == 1, WAIT_S)
     clock.t = 101.5
     sink.send(b'{"n":4}\n')
-    assert wait_for(lambda: sink.stats()["written"] == 5)
+    assert wait_for(lambda: sink.stats()["written"] == 5, WAIT_S)
     assert sink.stats()["syncs"] == 1 and len(synced) == 1
     sink.close()
     stats = sink.stats()
@@ -74,7 +78,7 @@ def test_a_failed_fdatasync_is_counted_once_each_said_and_writing_goes_on(tmp_pa
         for k in range(3):
             clock.t += 1.0
             sink.send(b'{"n":%d}\n' % k)
-            assert wait_for(lambda: sink.stats()["errors"] == k + 1)
+            assert wait_for(lambda: sink.stats()["errors"] == k + 1, WAIT_S)
         sink.close()
     stats = sink.stats()
     assert stats["written"] == 3 and stats["syncs"] == 0 and stats["errors"] == 3 and stats["lost"] == 0
@@ -85,7 +89,7 @@ def test_stats_name_the_file_being_written_and_the_queue(tmp_path):
     sink = FileSink(FileOutput(type="file", path=tmp_path), session=1)
     assert sink.stats()["file"] is None
     sink.send(b'{"n":0}\n')
-    assert wait_for(lambda: sink.stats()["written"] == 1)
+    assert wait_for(lambda: sink.stats()["written"] == 1, WAIT_S)
     stats = sink.stats()
     assert stats["file"] == str(sink.part_path(0)) and stats["dropped_queue"] == 0 and stats["queued"] == 0
     sink.close()
@@ -98,12 +102,12 @@ def test_a_short_write_is_said_in_full_and_the_recovery_once(tmp_path, monkeypat
     sink = FileSink(FileOutput(type="file", path=tmp_path), session=1, clock=clock, retry_s=0.5)
     with caplog.at_level(logging.INFO, logger="movitd.sinks.file"):
         sink.send(b'{"n":0}\n')
-        assert wait_for(lambda: sink.stats()["lost"] == 1)
+        assert wait_for(lambda: sink.stats()["lost"] == 1, WAIT_S)
         short[0] = False
         clock.step = 1.0  # time passes (past retry_s)
         for k in (1, 2):
             sink.send(b'{"n":%d}\n' % k)
-        assert wait_for(lambda: sink.stats()["written"] == 2)
+        assert wait_for(lambda: sink.stats()["written"] == 2, WAIT_S)
         sink.close()
     said = [r.getMessage() for r in caplog.records]
     assert f"file {tmp_path}: write failed: short write (3 of 8 bytes); line lost" in said

@@ -34,10 +34,15 @@ def render(corners: np.ndarray, marker_id: int = 3, white: int = 255, black: int
             face[cell - wavy_px:cell, x0:x0 + cell // 2] = 0
         else:
             face[cell:cell + wavy_px, x0:x0 + cell // 2] = 255
-    face = np.where(face > 127, white, black).astype(np.uint8)
+    return placed(np.where(face > 127, white, black).astype(np.uint8), corners, cell, (white + black) // 2)
+
+
+def placed(face: np.ndarray, corners: np.ndarray, cell: int, grey: int) -> np.ndarray:
+    """A face image (8 x 8 cells of `cell` px, the black square's corners 1 cell in) warped onto
+    `corners` in a W x H frame of `grey`, lightly blurred."""
     src = np.float32([[cell, cell], [7 * cell, cell], [7 * cell, 7 * cell], [cell, 7 * cell]]) - 0.5
     homography = cv2.getPerspectiveTransform(src, np.float32(corners))
-    img = np.full((H, W), (white + black) // 2, np.uint8)
+    img = np.full((H, W), grey, np.uint8)
     warped = cv2.warpPerspective(face, homography, (W, H), flags=cv2.INTER_AREA)
     inside = cv2.warpPerspective(np.full_like(face, 255), homography, (W, H), flags=cv2.INTER_NEAREST)
     img[inside > 0] = warped[inside > 0]

@@ -10,7 +10,7 @@ import pytest
 
 from movitd.vision.detect import MarkerDetector
 
-from test_boundaries_detect import CAL, DICT, H, SQUARE, W
+from test_boundaries_detect import CAL, DICT, SQUARE, placed
 
 CELL = 32
 TL, TR, BL, BR = (0, 0), (0, 1), (1, 0), (1, 1)  # (down, right) halves of a cell
@@ -27,13 +27,7 @@ def render_quarters(corners: np.ndarray, paint: dict, marker_id: int = 3) -> np.
             code[y:y + half, x:x + half] = grey
     face = np.full((8 * CELL, 8 * CELL), 255, np.uint8)
     face[CELL:7 * CELL, CELL:7 * CELL] = code
-    src = np.float32([[CELL, CELL], [7 * CELL, CELL], [7 * CELL, 7 * CELL], [CELL, 7 * CELL]]) - 0.5
-    homography = cv2.getPerspectiveTransform(src, np.float32(corners))
-    img = np.full((H, W), 128, np.uint8)
-    warped = cv2.warpPerspective(face, homography, (W, H), flags=cv2.INTER_AREA)
-    inside = cv2.warpPerspective(np.full_like(face, 255), homography, (W, H), flags=cv2.INTER_NEAREST)
-    img[inside > 0] = warped[inside > 0]
-    return cv2.GaussianBlur(img, (0, 0), 0.8)
+    return placed(face, corners, CELL, 128)
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,10 @@ never touched:
   venv; not a CI dependency, this is too slow for CI). Its own list of mutants per module is
   generated with mutmut's library (`mutmut.list_mutations`) and each is applied with
   `mutmut.mutate_file`; this script runs the tests per mutant, so that it can sample (`--sample N`
-  per module, seeded) and give each module its own tests. Without `--sample` every mutant runs.
-- `--hand`: the patch files in bench/mutants/ (one hand-made bug each), applied with `git apply`.
+  per module: the first N of a seeded shuffle of its mutants, so a larger N holds a smaller one) and
+  give each module its own tests. Without `--sample` every mutant runs.
+- `--hand`: the patch files in bench/mutants/ (one hand-made bug each), applied with `patch -p1`; a
+  patch the code has moved away from is said and left out (port it).
 
 A mutant is killed when its tests fail (and the test that failed fails again alone: a kill it does
 not repeat is "flaky", a timing test on a loaded machine), survives when they pass, and times out

@@ -1,7 +1,8 @@
 """The detector's limits hold on both of its paths: the compiled kernel and the numpy fallback that runs
 where the kernel is not built (each decision is written twice, and each copy is tested at its edge):
 a code with one wrong cell and with two, 25 grey levels of contrast and 24, a re-find of a clean face,
-of one foreshortened past 0.4, of one with a scattered edge."""
+of one with a scattered edge, a square's fit. (The foreshortening limit is checked before the paths
+part: test_boundaries_detect's.)"""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 from movitd.vision import detect as detect_module
-from movitd.vision.detect import MIN_FORESHORTENING, MarkerDetector
+from movitd.vision.detect import MarkerDetector
 from movitd.vision.edges import compiled
 
 from test_boundaries_detect import CAL, SQUARE, render
@@ -38,12 +39,6 @@ def test_a_clean_face_is_refound_where_it_is(detector):
     predicted = SQUARE + [1.5, -1.0]  # last frame's corners, a little off
     (found,) = detector.track(render(SQUARE), predicted[None], [3])
     assert found.id == 3 and np.abs(found.image - SQUARE).max() < 0.1 and 0 < found.sigma_px < 0.1
-
-
-@pytest.mark.parametrize("ratio, refound", [(MIN_FORESHORTENING + 0.01, True), (MIN_FORESHORTENING - 0.01, False)])
-def test_a_face_foreshortened_past_0_4_is_left_to_the_windows(detector, ratio, refound):
-    quad = np.array([[300.0, 190.0], [300.0 + 100 * ratio, 190.0], [300.0 + 100 * ratio, 290.0], [300.0, 290.0]])
-    assert len(detector.track(render(quad), quad[None], [3])) == refound
 
 
 @pytest.mark.parametrize("wavy_px, refound", [(1, True), (2, False)])

@@ -8,6 +8,8 @@ from movitd.sinks.file import FileSink
 
 from streaming_helpers import Seconds, wait_for
 
+WAIT_S = 5.0  # a line through the writer takes milliseconds: generous, and short of bench/mutation.py's limit
+
 
 
 def test_a_part_may_reach_rotate_mb_exactly_and_the_next_byte_starts_a_new_one(tmp_path):
@@ -36,15 +38,15 @@ def test_after_a_failed_write_lines_are_lost_without_a_retry_until_retry_s_has_p
     sink.part_path(0).symlink_to("/dev/full")  # every write fails with ENOSPC
     for i in range(3):
         sink.send(b'{"n":%d}\n' % i)
-    assert wait_for(lambda: sink.stats()["lost"] == 3)
+    assert wait_for(lambda: sink.stats()["lost"] == 3, WAIT_S)
     assert sink.stats()["errors"] == 1  # one failed write; the next two waited for the retry
     clock.t += 1.99
     sink.send(b'{"n":3}\n')
-    assert wait_for(lambda: sink.stats()["lost"] == 4)
+    assert wait_for(lambda: sink.stats()["lost"] == 4, WAIT_S)
     assert sink.stats()["errors"] == 1
     clock.t += 0.01
     sink.send(b'{"n":4}\n')
-    assert wait_for(lambda: sink.stats()["lost"] == 5)
+    assert wait_for(lambda: sink.stats()["lost"] == 5, WAIT_S)
     assert sink.stats()["errors"] == 2  # retried on time, and failed again
     sink.close()
     assert sink.stats()["written"] == 0
@@ -90,7 +92,7 @@ def test_writing_again_after_a_failure_is_said_once(tmp_path, caplog):
     blocker.write_text("a file where the folder should be")
     sink = FileSink(FileOutput(type="file", path=blocker / "s"), session=1, retry_s=2.0, clock=clock)
     sink.send(b"1\n")
-    assert wait_for(lambda: sink.stats()["lost"] == 1)
+    assert wait_for(lambda: sink.stats()["lost"] == 1, WAIT_S)
     blocker.unlink()
     clock.t += 2.0
     sink.send(b"2\n")

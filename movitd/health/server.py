@@ -118,6 +118,13 @@ class _CpuBudget:
         return 0.0 if self.tokens >= 0 else -self.tokens / self.share
 
 
+def thread_names() -> dict[str, int]:
+    """The process's Python threads by name, e.g. whether the acquisition's sweep (movitd-acquire) runs now:
+    some threads come and go by design, and a count from /proc cannot tell them from a leak."""
+    names = collections.Counter(t.name for t in threading.enumerate())
+    return dict(sorted(names.items()))
+
+
 class HealthServer:
     def __init__(self, cfg: HealthConfig, board: StatusBoard, streamer: Any | None = None, *,
                  max_clients: int = 64, request_timeout_s: float = 5.0, write_timeout_s: float = 10.0,
@@ -427,6 +434,7 @@ class HealthServer:
                 stats = {"stats_error": repr(e)}
         doc = self.board.summary(stats)
         doc["pi"] = self.pi.read()
+        doc["threads"] = thread_names()
         doc["http"] = {**self.counters, "throttled_s": round(self.counters["throttled_s"], 3),
                        "cpu_s": round(self.counters["cpu_s"], 3), **self.answer_quantiles(),
                        "clients": len(self._conns), "view_renders": self.view.renders,

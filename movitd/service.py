@@ -185,7 +185,8 @@ class Service:
 
     def __init__(self, cfg: Config, streamer: Streamer | None = None, notifier: Notifier | None = None,
                  setup: Setup | None = None, first_msg_seq: int = 0,
-                 claim: Callable[[Config], None] = lambda cfg: None):
+                 claim: Callable[[Config], None] = lambda cfg: None, health: HealthServer | None = None):
+        """`health`: the endpoint a reloaded session served, kept listening when this config's is the same."""
         setup = setup if setup is not None else Setup.of(cfg)
         self.cfg = cfg = setup.cfg
         self.calibration = setup.calibration
@@ -205,7 +206,13 @@ class Service:
         self.queue = FrameQueue(depth=1)  # always the newest frame: latency over completeness
         self.board = StatusBoard(cfg, self.calibration)  # what the health endpoint reads
         self.board.watch_outputs(self.streamer.deliveries())
-        self.health = HealthServer(cfg.health, self.board, self.streamer) if cfg.health.enabled else None
+        if health is not None and health.running and cfg.health.enabled and health.cfg == cfg.health:
+            health.attach(self.board, self.streamer)  # clients never meet a closed port at a reload
+            self.health: HealthServer | None = health
+        else:
+            if health is not None:
+                health.stop()
+            self.health = HealthServer(cfg.health, self.board, self.streamer) if cfg.health.enabled else None
         self.capture = Capture(self.camera, self.queue, on_state=self._camera_state)
         self.frames = 0  # processed this session
         self.interval = LoopStats()  # since the last status line
@@ -323,16 +330,21 @@ class Service:
             self._report_camera_events()
             if self.interval.tally.frames:  # the last, partial interval is logged too
                 self._status_line(time.monotonic() - last_status, to_systemd=False)
-            if self.health is not None:
+            if self.health is not None and not self.hands_over_health:
                 self.health.stop()
             self.streamer.close()
             log.info("movitd %s after %d frames (%d dropped)",
                      "reloading" if self.next_setup is not None else "stopped", self.frames, self.dropped)
         return exit_code
 
+    @property
+    def hands_over_health(self) -> bool:
+        """The next session (a reload) serves on this endpoint: its health config is the same."""
+        return self.health is not None and self.next_setup is not None and self.next_setup.cfg.health == self.cfg.health
+
     def _start_health(self) -> None:
         """The endpoint is for people; a port in use must not keep the robot from being fed."""
-        if self.health is None:
+        if self.health is None or self.health.running:  # running: handed over by the session a reload replaced
             return
         try:
             self.health.start()
@@ -440,6 +452,7 @@ class Daemon:
         self.notifier = notifier
         self.claim, self.settled = claim, settled
         self.service: Service | None = None
+        self._health: HealthServer | None = None  # the endpoint a reload hands to the next session
         self._stopping = False
 
     def stop(self) -> None:
@@ -456,13 +469,20 @@ class Daemon:
             service.request_reload()
 
     def run(self, max_frames: int | None = None) -> int:
+        try:
+            return self._run(max_frames)
+        finally:  # an endpoint handed to a session that never ran (SIGTERM during the reload)
+            if self._health is not None:
+                self._health.stop()
+
+    def _run(self, max_frames: int | None) -> int:
         setup, previous = self.setup, None
         reload_error = ""
         msg_seq = 0  # msg_seq counts the process's messages: each session continues it (protocol.md §7)
         while True:
             try:
                 service = Service(setup.cfg, notifier=self.notifier, setup=setup, first_msg_seq=msg_seq,
-                                  claim=self.claim)
+                                  claim=self.claim, health=self._health)
             except SETUP_ERRORS as e:  # e.g. a camera backend that cannot be built
                 if previous is None:
                     raise
@@ -479,7 +499,9 @@ class Daemon:
             reload_error = ""
             if self._stopping:  # a signal came while the session was being built
                 service.stop()
+            self._health = None
             code = service.run(max_frames)
+            self._health = service.health if service.hands_over_health else None
             if service.next_setup is None:
                 return code
             if self._stopping:  # SIGTERM while the reload was under way

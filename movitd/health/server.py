@@ -197,6 +197,17 @@ class HealthServer:
         self._thread.start()
 
     @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def attach(self, board: StatusBoard, streamer: Any | None = None) -> None:
+        """Serve another session's board from now on, on the same socket (a reload keeps the port open)."""
+        view = LiveView(board, max_fps=1.0 / self.view.min_period_s, clock=self.view.clock)
+        view.render_cpu_s = self.view.render_cpu_s  # the CPU budget counts on from it
+        self.board, self.streamer, self.view = board, streamer, view
+        self._doc, self._bodies = None, {}
+
+    @property
     def port(self) -> int:
         return self.address[1] if self.address else self.cfg.port
 

@@ -29,7 +29,7 @@ log = logging.getLogger(__name__)
 
 BACKOFF_START_S = 0.1
 BACKOFF_MAX_S = 5.0
-FIRST_OPEN_S = 1.0  # what a session sends within this of the sink's start waits for the port's first open
+FIRST_OPEN_S = 1.0  # what a session sends within this of its first message waits for the port's first open
 
 
 class SerialSink:
@@ -50,7 +50,9 @@ class SerialSink:
         self._resync = False  # a write was cut short: start the next one with a delimiter
         self._backoff = Backoff(BACKOFF_START_S, BACKOFF_MAX_S)
         self._ever_open = False
-        self._created = time.monotonic()
+        # the session's first message, not the sink's construction: a reload builds the session (camera,
+        # tracker, a full collection of the old one's garbage) between the two, seconds on a loaded Pi
+        self._first_sent: float | None = None
         self._await_hello = False  # this connection has not had its HELLO yet: nothing else goes first
         self.wants_hello = False  # read by the Streamer: send a HELLO now
         self.counters = {"sent": 0, "bytes": 0, "dropped_disconnected": 0, "dropped_no_hello": 0,
@@ -61,8 +63,10 @@ class SerialSink:
 
     def send(self, message: bytes) -> None:
         is_hello = len(message) > 4 and message[4] == HELLO
+        if self._first_sent is None:
+            self._first_sent = time.monotonic()
         if not self._connected.is_set():
-            if not self._ever_open and time.monotonic() - self._created < FIRST_OPEN_S:
+            if not self._ever_open and time.monotonic() - self._first_sent < FIRST_OPEN_S:
                 # the session's first messages, sent while the port opens: they wait for it
                 self._writer.put(serial_frame(message))
                 return
@@ -104,7 +108,8 @@ class SerialSink:
         if self.counters["errors"] or self.counters["reconnects"]:
             self.counters["reconnects"] += 1
         # what waits is fresh only before the first open, and only if the HELLO heads it
-        fresh = not self._ever_open and time.monotonic() - self._created < FIRST_OPEN_S
+        first = self._first_sent
+        fresh = not self._ever_open and first is not None and time.monotonic() - first < FIRST_OPEN_S
         if not (fresh and self._writer.keep_if(_is_hello_frame)):
             self._writer.clear()
             self._await_hello = self.wants_hello = True

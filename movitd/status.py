@@ -1,7 +1,7 @@
 """The StatusBoard: what the live loop knows about itself, for the health endpoint (movitd/health/).
 
-The tracking thread writes (`on_frame` once per frame, `on_camera`, `on_dropped`), the HTTP thread
-reads (`summary`, `health`, `live_view`). Writing must cost the loop next to nothing, so
+The tracking thread writes (`on_frame` once per frame, `on_dropped`; the capture thread `on_camera`),
+the HTTP thread reads (`summary`, `health`, `live_view`). Writing must cost the loop next to nothing, so
 `on_frame` only stores a handful of numbers into preallocated rings (no lock, no allocation
 beyond the ints and floats themselves) and, a few times a second, copies the frame's pixels
 into a spare buffer: the camera wants its buffer back when the loop releases the frame, and the
@@ -334,7 +334,8 @@ def _quantile(sorted_values: list[float], q: float) -> float | None:
 # sink counters differ by kind; these are the keys that mean "sent", "failed", "dropped" in each
 _SENT = ("sent", "written")
 _FAILED = ("errors", "write_timeouts", "unreachable", "refused")
-_DROPPED = ("dropped_queue", "dropped_disconnected", "dropped_no_hello", "would_block", "not_ready")  # a file sink's "lost" are its errors
+# a file sink's "lost" is its errors plus its not_ready, both summed already: not counted again
+_DROPPED = ("dropped_queue", "dropped_disconnected", "dropped_no_hello", "would_block", "not_ready")
 
 
 def sink_counters(streamer_stats: dict | None) -> dict[str, dict]:

@@ -33,7 +33,8 @@ outside faults; RSS, fds and threads once a minute; watchdog pings missed outsid
 stalls; the tracking loop's longest stall outside camera faults, and whether a probe process
 (5 ms sleeps) woke late at the same moment, which makes it the machine's load. It prints a table
 (markdown, also WORKDIR/soak-report.md and .json) and keeps its log (--log, default
-WORKDIR/soak.log; the daemon's own log, the probe's and soak-data.json beside it: `--analyse
+WORKDIR/soak.log; the daemon's own log, the probe's, the loop thread's run-queue samples
+(runqueue.log) and soak-data.json beside it: `--analyse
 --workdir DIR` reports a finished run again from them).
 
 --short: a CI-sized run (default 1 minute, every kind of fault once, shorter faults, a 2 s
@@ -757,6 +758,19 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
             if stop.wait(max(0.0, due - now())):
                 return
 
+    def runqueue(self, stop: threading.Event) -> None:
+        """Every 20 ms, the daemon's main thread (its tracking loop) from /proc: CPU time and time spent
+        runnable but waiting for a CPU (schedstat). A stall the loop spent on the run queue is the
+        machine's load; one it spent off it (the GIL, a lock, I/O) or running is the daemon's own."""
+        with open(self.work / "runqueue.log", "a", buffering=1 << 16) as out:
+            while not stop.wait(0.02):
+                pid = self.daemon.pid
+                try:
+                    run, wait, _ = Path(f"/proc/{pid}/task/{pid}/schedstat").read_text().split()
+                except (OSError, ValueError):
+                    continue
+                out.write(f"{now():.4f} {pid} {run} {wait}\n")
+
     def transient_threads(self) -> dict:
         """Threads that come and go by design, by name from /status, with /proc's count at the same moment.
 
@@ -790,7 +804,8 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
             t0 = now()
             self.t0 = t0
             watchers = [threading.Thread(target=self.poll, args=(stop,), daemon=True),
-                        threading.Thread(target=self.sample, args=(stop, t0), daemon=True)]
+                        threading.Thread(target=self.sample, args=(stop, t0), daemon=True),
+                        threading.Thread(target=self.runqueue, args=(stop,), daemon=True)]
             for w in watchers:
                 w.start()
             sched = threading.Thread(target=self.schedule, args=(t0,), daemon=True)
@@ -1064,6 +1079,26 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                    f"{stall_list[0][0] * 1e3:.0f} ms = {stall_list[0][0] / period:.1f} frame periods" if stall_list else
                    "no stall measured")
         out.append(f"  the longest: {top}")
+        rq = self.runqueue_samples()
+        if rq:
+            parts, queued = [], 0
+            for dt, t, _ in stall_list[:8]:
+                w = self.loop_waits(rq, (self.procs[self.process_at(t)]["pid"] if self.process_at(t) is not None
+                                         else None), t - dt, t)
+                parts.append(f"{dt * 1e3:.0f} ms: " + ("no samples" if w is None else
+                                                       f"{w[0] * 1e3:.0f} ms on the run queue, {w[1] * 1e3:.0f} ms CPU"))
+            for dt, t, _ in stall_list:
+                if dt < 2 * period - 1e-4:
+                    break
+                k = self.process_at(t)
+                w = self.loop_waits(rq, self.procs[k]["pid"] if k is not None else None, t - dt, t)
+                if w is not None and w[0] >= 0.5 * (dt - period):
+                    queued += 1
+            n_over = sum(1 for dt, _, _ in stall_list if dt >= 2 * period - 1e-4)
+            out.append(f"  the tracking loop's thread in them (schedstat, sampled every 20 ms, the samples around "
+                       f"each): " + "; ".join(parts))
+            out.append(f"  intervals of >= 2 periods in which the loop waited on the run queue (runnable, no CPU "
+                       f"free: the machine's load) for at least half the time beyond one period: {queued} of {n_over}")
         over = [s for s in stall_list if s[0] >= 2 * period - 1e-4]
         by_fault = collections.Counter(active(t) for dt, t, _ in over)
         with_probe = collections.Counter(active(t) for dt, t, _ in over if machine(t, dt))
@@ -1143,6 +1178,36 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         self.log("report\n" + text)
         (self.work / "soak-report.md").write_text(text + "\n")
         return 0 if ok else 1
+
+    def runqueue_samples(self) -> dict[int, tuple[list[float], list[int], list[int]]]:
+        """runqueue.log by pid: times, CPU ns, run-queue wait ns."""
+        by: dict[int, tuple[list[float], list[int], list[int]]] = {}
+        try:
+            lines = (self.work / "runqueue.log").read_text().splitlines()
+        except OSError:
+            return by
+        for line in lines:
+            try:
+                t, pid, run, wait = line.split()
+                ts, runs_, waits = by.setdefault(int(pid), ([], [], []))
+                ts.append(float(t))
+                runs_.append(int(run))
+                waits.append(int(wait))
+            except ValueError:
+                continue
+        return by
+
+    @staticmethod
+    def loop_waits(rq: dict, pid: int | None, a: float, b: float) -> tuple[float, float] | None:
+        """The loop thread's (run-queue wait, CPU) in seconds over [a, b], from the samples around it."""
+        if pid is None or pid not in rq:
+            return None
+        ts, runs_, waits = rq[pid]
+        i = bisect.bisect_right(ts, a) - 1
+        j = bisect.bisect_left(ts, b)
+        if i < 0 or j >= len(ts):
+            return None
+        return (waits[j] - waits[i]) / 1e9, (runs_[j] - runs_[i]) / 1e9
 
     def probe_lateness(self) -> list[float]:
         try:

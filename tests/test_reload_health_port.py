@@ -16,11 +16,23 @@ def free_port():
         return s.getsockname()[1]
 
 
-def config_text(sessions, port, fps):
+def config_text(sessions, port, fps, token_file=None):
+    token = f", token_file: {token_file}" if token_file else ""
     return ("camera: {backend: synthetic, mode: [640, 480], fps: %g, synthetic: {seed: 2}}\n"
             "markers:\n  reference: {id: 0, size_mm: 60}\n"
             "outputs:\n  - {type: file, path: %s}\n"
-            "health: {enabled: true, bind: 127.0.0.1, port: %d}\n") % (fps, sessions, port)
+            "health: {enabled: true, bind: 127.0.0.1, port: %d%s}\n") % (fps, sessions, port, token)
+
+
+def status_code(port, token):
+    import urllib.error
+    import urllib.request
+    request = urllib.request.Request(f"http://127.0.0.1:{port}/healthz", headers={"Authorization": f"Bearer {token}"})
+    try:
+        with urllib.request.urlopen(request, timeout=5) as r:
+            return r.status
+    except urllib.error.HTTPError as e:
+        return e.code
 
 
 class Knocker:
@@ -95,6 +107,27 @@ def test_a_reload_onto_another_port_moves_the_endpoint(tmp_path):
         except ConnectionRefusedError:
             old_open = False
         assert not old_open, "the old port was closed"
+    finally:
+        d.p.send_signal(signal.SIGTERM)
+        assert d.p.wait(20) == 0, d.stderr()
+
+
+def test_a_reload_reads_the_token_file_again_on_the_same_endpoint(tmp_path):
+    port, token = free_port(), tmp_path / "token"
+    token.write_text("first-token\n")
+    cfg = tmp_path / "movitd.yaml"
+    cfg.write_text(config_text(tmp_path / "sessions", port, 30, token))
+    d = DaemonProcess("run", "--config", cfg, "--lock-dir", tmp_path / "run")
+    try:
+        assert d.wait_for("camera open", 60), d.stderr()
+        assert status_code(port, "first-token") != 401
+        token.write_text("second-token\n")  # the token changed, the config's path to it did not
+        cfg.write_text(config_text(tmp_path / "sessions", port, 25, token))
+        mark = len(d.lines)
+        d.p.send_signal(signal.SIGHUP)
+        assert d.wait_for("camera open", 30, after=mark), d.stderr()
+        assert status_code(port, "first-token") == 401
+        assert status_code(port, "second-token") != 401
     finally:
         d.p.send_signal(signal.SIGTERM)
         assert d.p.wait(20) == 0, d.stderr()

@@ -201,7 +201,11 @@ class HealthServer:
         return self._thread is not None and self._thread.is_alive()
 
     def attach(self, board: StatusBoard, streamer: Any | None = None) -> None:
-        """Serve another session's board from now on, on the same socket (a reload keeps the port open)."""
+        """Serve another session's board from now on, on the same socket (a reload keeps the port open).
+
+        The token file is read again: the same path may hold a new token (Setup.of has checked it)."""
+        if self.cfg.token_file is not None:
+            self.token = read_token(self.cfg.token_file)
         view = LiveView(board, max_fps=1.0 / self.view.min_period_s, clock=self.view.clock)
         view.render_cpu_s = self.view.render_cpu_s  # the CPU budget counts on from it
         self.board, self.streamer, self.view = board, streamer, view

@@ -1094,11 +1094,24 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                 w = self.loop_waits(rq, self.procs[k]["pid"] if k is not None else None, t - dt, t)
                 if w is not None and w[0] >= 0.5 * (dt - period):
                     queued += 1
+            own = []  # stalls the run queue does not explain: the daemon's own
+            for dt, t, _ in stall_list:
+                k = self.process_at(t)
+                w = self.loop_waits(rq, self.procs[k]["pid"] if k is not None else None, t - dt, t)
+                if w is None or w[0] < 0.5 * (dt - period):
+                    own.append((dt, t, w))
+                    break
             n_over = sum(1 for dt, _, _ in stall_list if dt >= 2 * period - 1e-4)
             out.append(f"  the tracking loop's thread in them (schedstat, sampled every 20 ms, the samples around "
                        f"each): " + "; ".join(parts))
             out.append(f"  intervals of >= 2 periods in which the loop waited on the run queue (runnable, no CPU "
                        f"free: the machine's load) for at least half the time beyond one period: {queued} of {n_over}")
+            if own:
+                dt, t, w = own[0]
+                out.append(f"  the longest interval the run queue does not explain so: {dt * 1e3:.0f} ms = "
+                           f"{dt / period:.1f} frame periods at {t - self.t0:+.0f} s ({active(t)}; "
+                           + ("no samples" if w is None else f"{w[0] * 1e3:.0f} ms on the run queue, "
+                              f"{w[1] * 1e3:.0f} ms CPU") + ")")
         over = [s for s in stall_list if s[0] >= 2 * period - 1e-4]
         by_fault = collections.Counter(active(t) for dt, t, _ in over)
         with_probe = collections.Counter(active(t) for dt, t, _ in over if machine(t, dt))

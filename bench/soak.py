@@ -449,6 +449,7 @@ class Soak:
         self.socat: subprocess.Popen | None = None
         self.t0 = self.t_end = now()
         self.healthy_at_end = "not reached"
+        self.settled_rule = not getattr(args, "as_sampled", False)
         self.exit_code: int | None = None
 
     # set-up
@@ -742,8 +743,8 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         interval = 15.0 if self.short else 60.0
         due = now()
         while True:
-            while now() < due + 40 and any(f.kind.startswith(self.NOISY) and f.overlaps(now() - 5, now())
-                                           for f in self.faults):
+            while now() < due + 40 and (any(f.kind.startswith(self.NOISY) and f.overlaps(now() - 5, now())
+                                            for f in self.faults) or not self.camera_settled(now())):
                 if stop.wait(1.0):
                     return
             active = sorted({f.kind for f in self.faults if f.overlaps(now() - 5, now())})
@@ -757,6 +758,13 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
             due = max(due + interval, now() + interval / 2)
             if stop.wait(max(0.0, due - now())):
                 return
+
+    def camera_settled(self, t: float) -> bool:
+        """The camera streamed for the last 5 s by /status (polled every second). A camera back from a fault
+        reopens after the daemon's back-off, not when the fault ends, and the simulated one then renders its
+        frame cache: memory a Pi camera never takes, not a leak."""
+        recent = [(tp, p) for tp, p in self.polls if t - 6.0 <= tp <= t and p is not None]
+        return bool(recent) and all(p.get("camera") == "streaming" for _, p in recent)
 
     def runqueue(self, stop: threading.Event) -> None:
         """Every 20 ms, the daemon's main thread (its tracking loop) from /proc: CPU time and time spent
@@ -1270,7 +1278,13 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
 
     def flatness(self) -> dict:
         """The last half's samples (same process, no fault under way) against the first of them."""
-        quiet = [s for s in self.samples if "rss_mb" in s and not any(k.startswith(self.NOISY) for k in s["during"])]
+        quiet = [s for s in self.samples if "rss_mb" in s and not any(k.startswith(self.NOISY) for k in s["during"])
+                 and (self.camera_settled(s["t"]) or not self.settled_rule)]
+        if self.settled_rule:  # samples the run took while the camera was (re)opening
+            left = [s["minute"] for s in self.samples if "rss_mb" in s and not self.camera_settled(s["t"])]
+            note = f"; left out, the camera not streaming for the 5 s before them: minutes {left}" if left else ""
+        else:
+            note = ""
         if not quiet:
             return {"ok": False, "text": "no quiet sample"}
         half = self.t0 + self.seconds / 2
@@ -1287,7 +1301,8 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
             most = {k: max(s.get("threads_transient", {}).get(k, 0) for s in tail) for k in TRANSIENT_THREADS}
             parts.append(f"(all threads {mid['threads']:g} -> max deviation {100 * raw:.1f} %; at most "
                          + ", ".join(f"{n} {k}" for k, n in most.items()) + " at a sample)")
-        return {"ok": ok, "text": f"minute {mid['minute']}: " + ", ".join(parts) + f" over {len(tail)} samples"}
+        return {"ok": ok, "text": f"minute {mid['minute']}: " + ", ".join(parts) + f" over {len(tail)} samples"
+                + note}
 
 
 def message_time(m) -> float:
@@ -1332,6 +1347,8 @@ def main() -> int:
     ap.add_argument("--workdir", default=None, help="where the config, ptys, logs and session files go")
     ap.add_argument("--log", default=None, help="the soak's log (default WORKDIR/soak.log)")
     ap.add_argument("--analyse", action="store_true", help="report again from WORKDIR/soak-data.json, run nothing")
+    ap.add_argument("--as-sampled", action="store_true",
+                    help="with --analyse: judge flatness on every quiet sample, also those taken as the camera reopened")
     ap.add_argument("--http-client", choices=("flood", "hold", "bad"), help=argparse.SUPPRESS)  # http_fault's child
     ap.add_argument("--port", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--seconds", type=float, help=argparse.SUPPRESS)

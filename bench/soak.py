@@ -485,8 +485,9 @@ class Soak:
         self.receivers["serial"] = SerialReceiver(self.pty_rx, self.log)
         self.notify = NotifyListener(w / "notify")
         self.daemon = Daemon(self.config, w / "notify", self.watchdog_s, w / "daemon.log", self.log, self.sessions)
+        self.commit = git_commit()  # at the start: the tree may be committed to while the run goes on
         self.log(f"soak: {self.args.minutes:g} min, seed {self.args.seed}, work {w}, watchdog {self.watchdog_s:g} s, "
-                 f"health :{self.health_port}, udp {self.ports}, commit {git_commit()}")
+                 f"health :{self.health_port}, udp {self.ports}, commit {self.commit}")
 
     def config_text(self, gain: float) -> str:
         return f"""# bench/soak.py
@@ -913,7 +914,7 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
              "notify_times", "mounted", "commit")
 
     def collect(self) -> None:
-        self.commit = git_commit()
+        self.commit = getattr(self, "commit", None) or git_commit()  # the run's, read at its start
         self.procs = [{**p, "files_before": sorted(p["files_before"])} for p in self.daemon.processes]
         self.got_by_output = {n: r.got for n, r in self.receivers.items()}
         self.rejects_by_output = {n: dict(r.rx.rejected) for n, r in self.receivers.items()}

@@ -17,6 +17,8 @@ with WATCHDOG_USEC set. Faults, at random times, overlapping, each in a thread o
     http-hold    70 connections that ask for the live view and never read, 10-30 s
     http-flood   8 clients asking /status back to back, 5-15 s
     http-bad     a burst of malformed requests
+                 (the HTTP clients run in a process of their own at nice 19: a laptop's browser
+                 on the robot's network, whose CPU is not the daemon's)
     cpu-starve   two busy processes competing for the 2 cores, 10-30 s
     sigstop      SIGSTOP for 1.2-2x the watchdog interval, then SIGCONT
     kill9        kill -9, then a restart (only in the first 40 % of the run, so the resource
@@ -31,7 +33,8 @@ outside faults; RSS, fds and threads once a minute; watchdog pings missed outsid
 stalls; the tracking loop's longest stall outside camera faults, and whether a probe process
 (5 ms sleeps) woke late at the same moment, which makes it the machine's load. It prints a table
 (markdown, also WORKDIR/soak-report.md and .json) and keeps its log (--log, default
-WORKDIR/soak.log; the daemon's own log, the probe's and soak-data.json beside it: `--analyse
+WORKDIR/soak.log; the daemon's own log, the probe's, the loop thread's run-queue samples
+(runqueue.log) and soak-data.json beside it: `--analyse
 --workdir DIR` reports a finished run again from them).
 
 --short: a CI-sized run (default 1 minute, every kind of fault once, shorter faults, a 2 s
@@ -82,6 +85,7 @@ EXPLAINS = {"udp-json": {"udp-gone:udp-json"}, "udp-binary": {"udp-gone:udp-bina
             "serial": {"pty-gone"}, "file": {"disk-full"}}
 CAMERA_FAULTS = {"camera-stall", "camera-gone"}
 STALLS = CAMERA_FAULTS | {"sigstop", "kill9"}  # the loop is meant to stop during these
+TRANSIENT_THREADS = ("movitd-acquire", "synthetic-cache")  # Soak.transient_threads
 
 
 def now() -> float:
@@ -341,6 +345,85 @@ def proc_sample(pid: int) -> dict:
         return {}
 
 
+# --- the HTTP faults' clients -----------------------------------------------------------------------
+# On the robot these are a laptop's browser on the network: their CPU is not the Pi's. Here they share
+# the daemon's two cores, so they run in a process of their own at nice 19, and what the daemon's loop
+# loses to a flood is the server's doing, not the clients'. (In this process, at the daemon's priority,
+# 8 clients asking back to back took the core from the loop: 30 frames skipped in 15 s with the daemon
+# and the clients on one CPU, 1 with the clients at nice 19, the server answering as many requests.)
+HTTP_NICE = 19
+BAD_REQUESTS = [b"\x00\xff\xfe garbage\r\n\r\n", b"GET / HTTP/9.9\r\n\r\n", b"POST /status HTTP/1.1\r\n\r\n",
+                b"GET /" + b"a" * 100_000 + b" HTTP/1.1\r\n\r\n", b"GET /status HTTP/1.1\r\n" + b"X: y\r\n" * 5000,
+                b"GET /status HTTP/1.1\r\nHost", b"\r\n\r\n", b"GET /../../etc/passwd HTTP/1.0\r\n\r\n",
+                b"GET /status?token=%ff%00 HTTP/1.1\r\n\r\n", b"HEAD /view.jpg HTTP/1.1\r\n\r\n"]
+
+
+def http_fault(kind: str, port: int, seconds: float, seed: int = 0, clients: int = 8, nice: int = HTTP_NICE) -> dict:
+    """One HTTP fault (flood, hold, bad) from a child process at `nice`; what its clients got."""
+    p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--http-client", kind, "--port", str(port),
+                        "--seconds", str(seconds), "--seed", str(seed), "--clients", str(clients), "--nice", str(nice)],
+                       capture_output=True, text=True, timeout=seconds + 120)
+    try:
+        return json.loads(p.stdout.strip().splitlines()[-1])
+    except (IndexError, ValueError):
+        return {"client_failed": p.returncode, "stderr": p.stderr[-500:]}
+
+
+def http_client_main(kind: str, port: int, seconds: float, seed: int, clients: int, nice: int) -> dict:
+    """The child's side of http_fault."""
+    os.nice(nice)
+    counts: collections.Counter = collections.Counter()
+    if kind == "flood":  # clients asking /status back to back
+        end = now() + seconds
+
+        def client():
+            while now() < end:
+                try:
+                    with urllib.request.urlopen(f"http://127.0.0.1:{port}/status", timeout=5) as r:
+                        r.read()
+                        counts[r.status] += 1
+                except urllib.error.HTTPError as e:
+                    counts[e.code] += 1
+                except OSError as e:
+                    counts[type(e).__name__] += 1
+
+        threads = [threading.Thread(target=client, daemon=True) for _ in range(clients)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(seconds + 15)
+    elif kind == "hold":  # connections that ask for the live view and never read
+        socks = []
+        for _ in range(70):
+            try:
+                c = socket.create_connection(("127.0.0.1", port), timeout=2)
+                c.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+                c.sendall(b"GET /view.jpg HTTP/1.1\r\nHost: soak\r\n\r\n")
+                socks.append(c)
+            except OSError:
+                break
+        time.sleep(seconds)
+        for c in socks:
+            c.close()
+        counts["connected"] = len(socks)
+    elif kind == "bad":  # malformed requests, half of them half-closed
+        rng = random.Random(seed)
+        for _ in range(5):
+            for req in BAD_REQUESTS:
+                try:
+                    with socket.create_connection(("127.0.0.1", port), timeout=3) as c:
+                        try:
+                            c.sendall(req)
+                        except OSError:
+                            pass
+                        c.shutdown(socket.SHUT_WR) if rng.random() < 0.5 else None
+                        head = c.recv(64)
+                        counts[head.split(b"\r\n")[0].decode(errors="replace")[:40] or "closed"] += 1
+                except OSError as e:
+                    counts[type(e).__name__] += 1
+    return {str(k): v for k, v in counts.items()}
+
+
 # --- the soak ------------------------------------------------------------------------------------
 
 class Soak:
@@ -366,6 +449,7 @@ class Soak:
         self.socat: subprocess.Popen | None = None
         self.t0 = self.t_end = now()
         self.healthy_at_end = "not reached"
+        self.settled_rule = not getattr(args, "as_sampled", False)
         self.exit_code: int | None = None
 
     # set-up
@@ -401,8 +485,9 @@ class Soak:
         self.receivers["serial"] = SerialReceiver(self.pty_rx, self.log)
         self.notify = NotifyListener(w / "notify")
         self.daemon = Daemon(self.config, w / "notify", self.watchdog_s, w / "daemon.log", self.log, self.sessions)
+        self.commit = git_commit()  # at the start: the tree may be committed to while the run goes on
         self.log(f"soak: {self.args.minutes:g} min, seed {self.args.seed}, work {w}, watchdog {self.watchdog_s:g} s, "
-                 f"health :{self.health_port}, udp {self.ports}, commit {git_commit()}")
+                 f"health :{self.health_port}, udp {self.ports}, commit {self.commit}")
 
     def config_text(self, gain: float) -> str:
         return f"""# bench/soak.py
@@ -536,66 +621,17 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
     def f_http_hold(self):
         s = self.d(10, 30, (2, 4))
         f = self.fault("http-hold", f"70 connections for {s:.1f} s")
-        socks = []
-        for _ in range(70):
-            try:
-                c = socket.create_connection(("127.0.0.1", self.health_port), timeout=2)
-                c.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-                c.sendall(b"GET /view.jpg HTTP/1.1\r\nHost: soak\r\n\r\n")
-                socks.append(c)
-            except OSError:
-                break
-        time.sleep(s)
-        for c in socks:
-            c.close()
-        self.done(f, f"({len(socks)} connected)")
+        result = http_fault("hold", self.health_port, s)
+        self.done(f, f"({result.get('connected', 0)} connected)")
 
     def f_http_flood(self):
         s = self.d(5, 15, (1, 3))
         f = self.fault("http-flood", f"8 clients for {s:.1f} s")
-        end = now() + s
-        counts = collections.Counter()
-
-        def client():
-            while now() < end:
-                try:
-                    with urllib.request.urlopen(f"http://127.0.0.1:{self.health_port}/status", timeout=5) as r:
-                        r.read()
-                        counts[r.status] += 1
-                except urllib.error.HTTPError as e:
-                    counts[e.code] += 1
-                except OSError as e:
-                    counts[type(e).__name__] += 1
-
-        threads = [threading.Thread(target=client, daemon=True) for _ in range(8)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(s + 15)
-        self.done(f, json.dumps(dict(counts), default=str))
-
-    BAD_REQUESTS = [b"\x00\xff\xfe garbage\r\n\r\n", b"GET / HTTP/9.9\r\n\r\n", b"POST /status HTTP/1.1\r\n\r\n",
-                    b"GET /" + b"a" * 100_000 + b" HTTP/1.1\r\n\r\n", b"GET /status HTTP/1.1\r\n" + b"X: y\r\n" * 5000,
-                    b"GET /status HTTP/1.1\r\nHost", b"\r\n\r\n", b"GET /../../etc/passwd HTTP/1.0\r\n\r\n",
-                    b"GET /status?token=%ff%00 HTTP/1.1\r\n\r\n", b"HEAD /view.jpg HTTP/1.1\r\n\r\n"]
+        self.done(f, json.dumps(http_fault("flood", self.health_port, s)))
 
     def f_http_bad(self):
         f = self.fault("http-bad")
-        answers = collections.Counter()
-        for _ in range(5):
-            for req in self.BAD_REQUESTS:
-                try:
-                    with socket.create_connection(("127.0.0.1", self.health_port), timeout=3) as c:
-                        try:
-                            c.sendall(req)
-                        except OSError:
-                            pass
-                        c.shutdown(socket.SHUT_WR) if self.rng.random() < 0.5 else None
-                        head = c.recv(64)
-                        answers[head.split(b"\r\n")[0].decode(errors="replace")[:40] or "closed"] += 1
-                except OSError as e:
-                    answers[type(e).__name__] += 1
-        self.done(f, json.dumps(dict(answers)))
+        self.done(f, json.dumps(http_fault("bad", self.health_port, 0.0, seed=self.rng.randrange(1 << 30))))
 
     def f_cpu_starve(self):
         s = self.d(10, 30, (2, 4))
@@ -708,20 +744,61 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         interval = 15.0 if self.short else 60.0
         due = now()
         while True:
-            while now() < due + 40 and any(f.kind.startswith(self.NOISY) and f.overlaps(now() - 5, now())
-                                           for f in self.faults):
+            while now() < due + 40 and (any(f.kind.startswith(self.NOISY) and f.overlaps(now() - 5, now())
+                                            for f in self.faults) or not self.camera_settled(now())):
                 if stop.wait(1.0):
                     return
             active = sorted({f.kind for f in self.faults if f.overlaps(now() - 5, now())})
             with self.poll_lock:
                 time.sleep(0.2)  # the daemon closes its side of our last poll
                 s = {"t": now(), "minute": round((now() - t0) / 60), "pid": self.daemon.pid,
-                     "load": os.getloadavg()[0], **proc_sample(self.daemon.pid), "during": active}
+                     "load": os.getloadavg()[0], **proc_sample(self.daemon.pid), "during": active,
+                     **self.transient_threads()}
             self.samples.append(s)
             self.log(f"sample {json.dumps(s)}")
             due = max(due + interval, now() + interval / 2)
             if stop.wait(max(0.0, due - now())):
                 return
+
+    def camera_settled(self, t: float) -> bool:
+        """The camera streamed for the last 5 s by /status (polled every second). A camera back from a fault
+        reopens after the daemon's back-off, not when the fault ends, and the simulated one then renders its
+        frame cache: memory a Pi camera never takes, not a leak."""
+        recent = [(tp, p) for tp, p in self.polls if t - 6.0 <= tp <= t and p is not None]
+        return bool(recent) and all(p.get("camera") == "streaming" for _, p in recent)
+
+    def runqueue(self, stop: threading.Event) -> None:
+        """Every 20 ms, the daemon's main thread (its tracking loop) from /proc: CPU time and time spent
+        runnable but waiting for a CPU (schedstat). A stall the loop spent on the run queue is the
+        machine's load; one it spent off it (the GIL, a lock, I/O) or running is the daemon's own."""
+        with open(self.work / "runqueue.log", "a", buffering=1 << 16) as out:
+            while not stop.wait(0.02):
+                pid = self.daemon.pid
+                try:
+                    run, wait, _ = Path(f"/proc/{pid}/task/{pid}/schedstat").read_text().split()
+                except (OSError, ValueError):
+                    continue
+                out.write(f"{now():.4f} {pid} {run} {wait}\n")
+
+    def transient_threads(self) -> dict:
+        """Threads that come and go by design, by name from /status, with /proc's count at the same moment.
+
+        The acquisition's sweep (movitd-acquire) runs while a limb is lost and ends after 1 s idle; the
+        simulator's cache filler (synthetic-cache) runs after each camera open until the cache is full.
+        `threads_steady` is /proc's count without them: the flatness bar's figure (a leak of any other
+        thread, or of these, shows in it or in their own count)."""
+        for _ in range(3):
+            before = proc_sample(self.daemon.pid).get("threads")
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{self.health_port}/status", timeout=3) as r:
+                    names = json.loads(r.read()).get("threads") or {}
+            except (OSError, ValueError):
+                return {}
+            after = proc_sample(self.daemon.pid).get("threads")
+            if before is not None and before == after:
+                transient = {k: names.get(k, 0) for k in TRANSIENT_THREADS}
+                return {"threads_transient": transient, "threads_steady": after - sum(transient.values())}
+        return {}
 
     # the run
 
@@ -736,7 +813,8 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
             t0 = now()
             self.t0 = t0
             watchers = [threading.Thread(target=self.poll, args=(stop,), daemon=True),
-                        threading.Thread(target=self.sample, args=(stop, t0), daemon=True)]
+                        threading.Thread(target=self.sample, args=(stop, t0), daemon=True),
+                        threading.Thread(target=self.runqueue, args=(stop,), daemon=True)]
             for w in watchers:
                 w.start()
             sched = threading.Thread(target=self.schedule, args=(t0,), daemon=True)
@@ -836,7 +914,7 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
              "notify_times", "mounted", "commit")
 
     def collect(self) -> None:
-        self.commit = git_commit()
+        self.commit = getattr(self, "commit", None) or git_commit()  # the run's, read at its start
         self.procs = [{**p, "files_before": sorted(p["files_before"])} for p in self.daemon.processes]
         self.got_by_output = {n: r.got for n, r in self.receivers.items()}
         self.rejects_by_output = {n: dict(r.rx.rejected) for n, r in self.receivers.items()}
@@ -1010,6 +1088,39 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                    f"{stall_list[0][0] * 1e3:.0f} ms = {stall_list[0][0] / period:.1f} frame periods" if stall_list else
                    "no stall measured")
         out.append(f"  the longest: {top}")
+        rq = self.runqueue_samples()
+        if rq:
+            parts, queued = [], 0
+            for dt, t, _ in stall_list[:8]:
+                w = self.loop_waits(rq, (self.procs[self.process_at(t)]["pid"] if self.process_at(t) is not None
+                                         else None), t - dt, t)
+                parts.append(f"{dt * 1e3:.0f} ms: " + ("no samples" if w is None else
+                                                       f"{w[0] * 1e3:.0f} ms on the run queue, {w[1] * 1e3:.0f} ms CPU"))
+            for dt, t, _ in stall_list:
+                if dt < 2 * period - 1e-4:
+                    break
+                k = self.process_at(t)
+                w = self.loop_waits(rq, self.procs[k]["pid"] if k is not None else None, t - dt, t)
+                if w is not None and w[0] >= 0.5 * (dt - period):
+                    queued += 1
+            own = []  # stalls the run queue does not explain: the daemon's own
+            for dt, t, _ in stall_list:
+                k = self.process_at(t)
+                w = self.loop_waits(rq, self.procs[k]["pid"] if k is not None else None, t - dt, t)
+                if w is None or w[0] < 0.5 * (dt - period):
+                    own.append((dt, t, w))
+                    break
+            n_over = sum(1 for dt, _, _ in stall_list if dt >= 2 * period - 1e-4)
+            out.append(f"  the tracking loop's thread in them (schedstat, sampled every 20 ms, the samples around "
+                       f"each): " + "; ".join(parts))
+            out.append(f"  intervals of >= 2 periods in which the loop waited on the run queue (runnable, no CPU "
+                       f"free: the machine's load) for at least half the time beyond one period: {queued} of {n_over}")
+            if own:
+                dt, t, w = own[0]
+                out.append(f"  the longest interval the run queue does not explain so: {dt * 1e3:.0f} ms = "
+                           f"{dt / period:.1f} frame periods at {t - self.t0:+.0f} s ({active(t)}; "
+                           + ("no samples" if w is None else f"{w[0] * 1e3:.0f} ms on the run queue, "
+                              f"{w[1] * 1e3:.0f} ms CPU") + ")")
         over = [s for s in stall_list if s[0] >= 2 * period - 1e-4]
         by_fault = collections.Counter(active(t) for dt, t, _ in over)
         with_probe = collections.Counter(active(t) for dt, t, _ in over if machine(t, dt))
@@ -1048,11 +1159,17 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                            f"| {c['cut']} | {c['bad']} |")
         # resources
         out.append("")
-        out.append("| minute | pid | RSS MB | fds | threads | load | faults under way |")
-        out.append("|---|---|---|---|---|---|---|")
+        out.append("| minute | pid | RSS MB | fds | threads | of them transient (acquire, cache) | steady | load "
+                   "| faults under way |")
+        out.append("|---|---|---|---|---|---|---|---|---|")
         for s in self.samples:
+            tr = s.get("threads_transient")
             out.append(f"| {s['minute']} | {s['pid']} | {s.get('rss_mb', 0):.1f} | {s.get('fds', '-')} | "
-                       f"{s.get('threads', '-')} | {s['load']:.2f} | {', '.join(s['during']) or '-'} |")
+                       f"{s.get('threads', '-')} | "
+                       f"{', '.join(str(tr.get(k, 0)) for k in TRANSIENT_THREADS) if tr else '-'} | "
+                       f"{s.get('threads_steady', '-')} | {s['load']:.2f} | {', '.join(s['during']) or '-'} |")
+        out.append("(threads: /proc's count; steady: without the threads that come and go by design, named by "
+                   "/status at the same moment: the flatness bar uses it)")
         flat = self.flatness()
         out.append("")
         out.append(f"resources, last half against its first sample (same process): {flat['text']}")
@@ -1083,6 +1200,36 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         self.log("report\n" + text)
         (self.work / "soak-report.md").write_text(text + "\n")
         return 0 if ok else 1
+
+    def runqueue_samples(self) -> dict[int, tuple[list[float], list[int], list[int]]]:
+        """runqueue.log by pid: times, CPU ns, run-queue wait ns."""
+        by: dict[int, tuple[list[float], list[int], list[int]]] = {}
+        try:
+            lines = (self.work / "runqueue.log").read_text().splitlines()
+        except OSError:
+            return by
+        for line in lines:
+            try:
+                t, pid, run, wait = line.split()
+                ts, runs_, waits = by.setdefault(int(pid), ([], [], []))
+                ts.append(float(t))
+                runs_.append(int(run))
+                waits.append(int(wait))
+            except ValueError:
+                continue
+        return by
+
+    @staticmethod
+    def loop_waits(rq: dict, pid: int | None, a: float, b: float) -> tuple[float, float] | None:
+        """The loop thread's (run-queue wait, CPU) in seconds over [a, b], from the samples around it."""
+        if pid is None or pid not in rq:
+            return None
+        ts, runs_, waits = rq[pid]
+        i = bisect.bisect_right(ts, a) - 1
+        j = bisect.bisect_left(ts, b)
+        if i < 0 or j >= len(ts):
+            return None
+        return (waits[j] - waits[i]) / 1e9, (runs_[j] - runs_[i]) / 1e9
 
     def probe_lateness(self) -> list[float]:
         try:
@@ -1132,19 +1279,31 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
 
     def flatness(self) -> dict:
         """The last half's samples (same process, no fault under way) against the first of them."""
-        quiet = [s for s in self.samples if "rss_mb" in s and not any(k.startswith(self.NOISY) for k in s["during"])]
+        quiet = [s for s in self.samples if "rss_mb" in s and not any(k.startswith(self.NOISY) for k in s["during"])
+                 and (self.camera_settled(s["t"]) or not self.settled_rule)]
+        if self.settled_rule:  # samples the run took while the camera was (re)opening
+            left = [s["minute"] for s in self.samples if "rss_mb" in s and not self.camera_settled(s["t"])]
+            note = f"; left out, the camera not streaming for the 5 s before them: minutes {left}" if left else ""
+        else:
+            note = ""
         if not quiet:
             return {"ok": False, "text": "no quiet sample"}
         half = self.t0 + self.seconds / 2
         mid = next((s for s in quiet if s["t"] >= half), quiet[-1])
         tail = [s for s in quiet if s["t"] >= mid["t"] and s["pid"] == mid["pid"]]
         parts, ok = [], True
-        for key in ("rss_mb", "fds", "threads"):
+        for key in ("rss_mb", "fds", "threads_steady" if "threads_steady" in mid else "threads"):
             base = mid[key]
-            dev = max(abs(s[key] / base - 1) for s in tail)
+            dev = max(abs(s[key] / base - 1) for s in tail if key in s)
             ok &= dev <= 0.05
             parts.append(f"{key} {base:g} -> max deviation {100 * dev:.1f} %")
-        return {"ok": ok, "text": f"minute {mid['minute']}: " + ", ".join(parts) + f" over {len(tail)} samples"}
+        if "threads_steady" in mid:  # what the steady count leaves out, said beside it
+            raw = max(abs(s["threads"] / mid["threads"] - 1) for s in tail)
+            most = {k: max(s.get("threads_transient", {}).get(k, 0) for s in tail) for k in TRANSIENT_THREADS}
+            parts.append(f"(all threads {mid['threads']:g} -> max deviation {100 * raw:.1f} %; at most "
+                         + ", ".join(f"{n} {k}" for k, n in most.items()) + " at a sample)")
+        return {"ok": ok, "text": f"minute {mid['minute']}: " + ", ".join(parts) + f" over {len(tail)} samples"
+                + note}
 
 
 def message_time(m) -> float:
@@ -1189,7 +1348,18 @@ def main() -> int:
     ap.add_argument("--workdir", default=None, help="where the config, ptys, logs and session files go")
     ap.add_argument("--log", default=None, help="the soak's log (default WORKDIR/soak.log)")
     ap.add_argument("--analyse", action="store_true", help="report again from WORKDIR/soak-data.json, run nothing")
+    ap.add_argument("--as-sampled", action="store_true",
+                    help="with --analyse: judge flatness on every quiet sample, also those taken as the camera reopened")
+    ap.add_argument("--http-client", choices=("flood", "hold", "bad"), help=argparse.SUPPRESS)  # http_fault's child
+    ap.add_argument("--port", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--seconds", type=float, help=argparse.SUPPRESS)
+    ap.add_argument("--clients", type=int, default=8, help=argparse.SUPPRESS)
+    ap.add_argument("--nice", type=int, default=HTTP_NICE, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.http_client:
+        print(json.dumps(http_client_main(args.http_client, args.port, args.seconds, args.seed or 0, args.clients,
+                                          args.nice)))
+        return 0
     if args.minutes is None:
         args.minutes = 1.0 if args.short else 60.0
     if args.seed is None:

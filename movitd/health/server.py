@@ -118,6 +118,13 @@ class _CpuBudget:
         return 0.0 if self.tokens >= 0 else -self.tokens / self.share
 
 
+def thread_names() -> dict[str, int]:
+    """The process's Python threads by name, e.g. whether the acquisition's sweep (movitd-acquire) runs now:
+    some threads come and go by design, and a count from /proc cannot tell them from a leak."""
+    names = collections.Counter(t.name for t in threading.enumerate())
+    return dict(sorted(names.items()))
+
+
 class HealthServer:
     def __init__(self, cfg: HealthConfig, board: StatusBoard, streamer: Any | None = None, *,
                  max_clients: int = 64, request_timeout_s: float = 5.0, write_timeout_s: float = 10.0,
@@ -188,6 +195,21 @@ class HealthServer:
             log.info("health endpoint on http://%s:%d/", host, self.port)
         self._thread = threading.Thread(target=self._run, name="movitd-health", daemon=True)
         self._thread.start()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def attach(self, board: StatusBoard, streamer: Any | None = None) -> None:
+        """Serve another session's board from now on, on the same socket (a reload keeps the port open).
+
+        The token file is read again: the same path may hold a new token (Setup.of has checked it)."""
+        if self.cfg.token_file is not None:
+            self.token = read_token(self.cfg.token_file)
+        view = LiveView(board, max_fps=1.0 / self.view.min_period_s, clock=self.view.clock)
+        view.render_cpu_s = self.view.render_cpu_s  # the CPU budget counts on from it
+        self.board, self.streamer, self.view = board, streamer, view
+        self._doc, self._bodies = None, {}
 
     @property
     def port(self) -> int:
@@ -427,6 +449,7 @@ class HealthServer:
                 stats = {"stats_error": repr(e)}
         doc = self.board.summary(stats)
         doc["pi"] = self.pi.read()
+        doc["threads"] = thread_names()
         doc["http"] = {**self.counters, "throttled_s": round(self.counters["throttled_s"], 3),
                        "cpu_s": round(self.counters["cpu_s"], 3), **self.answer_quantiles(),
                        "clients": len(self._conns), "view_renders": self.view.renders,

@@ -343,7 +343,7 @@ class Tracker:
         # without the reference no position is valid: while it is lost (missed last frame, and not
         # re-found now), search all of the frame, beside its window (a hand-held camera's jerk carried
         # the real video's reference out of the window its motion predicted, frames 92-93)
-        ref_lost = (not self._tracks[self.markers.reference.name].found_last
+        ref_lost = (not self._tracks[ref_name].found_last
                     and not any(i in got for i in self.markers.reference.ids))
         if windows or acquire or face_windows and ref_lost:
             # a frame with windows to search, or an object to give up, has no time to spare for the

@@ -3,6 +3,8 @@
 import json
 import time
 
+from streaming_helpers import DatagramListener, udp_on_loopback
+
 
 class Recording:
     """A sink (movitd/sinks/base.py) that keeps what it is sent, decoded."""
@@ -72,33 +74,18 @@ class DaemonProcess:
         return self.p.returncode
 
 
-class UdpCollector:
+class UdpCollector(DatagramListener):
     """A real UDP receiver on loopback that keeps every JSON message it is sent, in arrival order."""
 
-    def __init__(self):
-        import socket
-        import threading
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.1)
-        self.port = self.sock.getsockname()[1]
-        self.messages: list[dict] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
+    skipped = (OSError,)
 
-    def _run(self):
-        while not self._stop.is_set():
-            try:
-                data = self.sock.recv(65536)
-            except OSError:
-                continue
-            self.messages.append(json.loads(data))
+    def __init__(self):
+        self.messages: list[dict] = []
+        super().__init__(udp_on_loopback())
+        self.port = self.sock.getsockname()[1]
+
+    def receive(self):
+        self.messages.append(json.loads(self.sock.recv(65536)))
 
     def frames(self):
         return [m for m in self.messages if m["class"] == "FRAME"]
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(2)
-        self.sock.close()

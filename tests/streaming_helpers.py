@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import socket
+import threading
 import time
 
 from movitd import config
@@ -109,3 +110,38 @@ def drain(sock: socket.socket, timeout_s: float = 0.3) -> list[bytes]:
             out.append(sock.recv(65535))
         except socket.timeout:
             return out
+
+
+class DatagramListener:
+    """A socket read on a thread of its own until close(): each datagram goes to `receive()`.
+    `skipped`: the errors a read shrugs off (its 0.1 s timeout at least)."""
+
+    skipped: tuple[type[BaseException], ...] = (socket.timeout,)
+
+    def __init__(self, sock: socket.socket):
+        self.sock = sock
+        self.sock.settimeout(0.1)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def receive(self) -> None:
+        raise NotImplementedError
+
+    def _run(self):
+        while not self._stop.is_set():
+            try:
+                self.receive()
+            except self.skipped:
+                continue
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(2)
+        self.sock.close()
+
+
+def udp_on_loopback() -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    return sock

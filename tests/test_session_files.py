@@ -8,6 +8,7 @@ import logging
 from pathlib import Path
 
 from movitd.client import Receiver, session_messages
+from streaming_helpers import DatagramListener, udp_on_loopback
 
 GOLDEN = Path(__file__).parent / "golden" / "json.ndjson"
 
@@ -55,41 +56,23 @@ SIM = ("camera: {backend: synthetic, mode: [320, 240], fps: 40, synthetic: {seed
        "outputs:\n  - {type: file, path: SESSIONS}\n  - {type: udp, host: 127.0.0.1, port: PORT, format: json}\n")
 
 
-class Heard:
+class Heard(DatagramListener):
     """What the daemon sent, as a UDP receiver heard it: msg_seq -> when (CLOCK_MONOTONIC)."""
 
     def __init__(self):
-        import socket
-        import threading
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.1)
-        self.port = self.sock.getsockname()[1]
         self.rx = Receiver()
         self.heard: dict[int, float] = {}
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
+        super().__init__(udp_on_loopback())
+        self.port = self.sock.getsockname()[1]
 
-    def _run(self):
-        import socket
+    def receive(self):
         import time
-        while not self._stop.is_set():
-            try:
-                data = self.sock.recv(65535)
-            except socket.timeout:
-                continue
-            got = self.rx.feed(data)
-            if got is not None:
-                self.heard[got.message.msg_seq] = time.monotonic()
+        got = self.rx.feed(self.sock.recv(65535))
+        if got is not None:
+            self.heard[got.message.msg_seq] = time.monotonic()
 
     def restart(self):
         self.rx, self.heard = Receiver(), {}
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(2)
-        self.sock.close()
 
 
 def test_kill_9_at_20_random_moments_leaves_files_that_hold_every_message_up_to_the_last_second(tmp_path):

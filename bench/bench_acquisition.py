@@ -258,7 +258,7 @@ def cost_by_state(seeds: int, n: int, size=(1296, 972)) -> None:
                 records.append(tracker.process(frame))
                 ms[m].append(1e3 * (time.thread_time() - t0))
             if m == "behind":
-                worker_ms += 1e3 * tracker.search.behind.cpu_s
+                worker_ms += 1e3 * tracker.planner.search.behind.cpu_s
                 os.sched_setaffinity(0, {0})
             s, d = states_of(markers, cal, frames, records)
             states[m] += s

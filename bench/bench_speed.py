@@ -194,14 +194,14 @@ def search_kinds(tracker: Tracker, frames: list[Frame]) -> list[str]:
     nothing ("plain"), an acquisition tile, the border (a limb out of view), a window (with or
     without an acquisition), or the whole frame."""
     out = []
-    find = tracker.search.find
+    find = tracker.planner.search.find
 
     def spy(gray, windows, acquire, whole=False, **kw):
-        acquisition = "border" if tracker.search.on_border else "tile"
+        acquisition = "border" if tracker.planner.search.on_border else "tile"
         out[-1] = "whole frame" if whole else "window" if windows else acquisition if acquire else out[-1]
         return find(gray, windows, acquire, whole, **kw)
 
-    tracker.search.find = spy
+    tracker.planner.search.find = spy
     for frame in frames:
         out.append("plain")
         tracker.process(frame)

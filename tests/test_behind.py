@@ -82,5 +82,5 @@ def test_a_wrist_back_from_under_the_body_is_found_at_once_with_the_sweep_behind
         valid.append(tracker.process(frame).limbs["left_wrist"].valid)
         time.sleep(max(0.0, 0.025 - (time.monotonic() - start)))
     assert valid[5] and not any(valid[20:88])  # tracked, then hidden
-    assert tracker.search.behind.jobs > 0  # swept for it behind while it hid
+    assert tracker.planner.search.behind.jobs > 0  # swept for it behind while it hid
     assert any(valid[90:93])  # back in view from frame 90 (2.25 s): valid within 3 frames

@@ -89,20 +89,20 @@ def test_windows_are_a_fraction_of_the_frame():
     tracker = Tracker(markers, "DICT_4X4_50", CAL)
     areas = []
     calls = []
-    find = tracker.search.find
+    find = tracker.planner.search.find
 
     def spy(gray, windows, acquire, whole=False, **kw):
         areas.append((frame, sum(w.area for w in merge_windows(windows))))
         calls.append((acquire, whole))
         return find(gray, windows, acquire, whole, **kw)
 
-    find_faces = tracker.search.find_faces
+    find_faces = tracker.planner.search.find_faces
 
     def spy_faces(gray, windows, **kw):
         areas.append((frame, sum(w.area for w in merge_windows(windows))))
         return find_faces(gray, windows, **kw)
 
-    tracker.search.find, tracker.search.find_faces = spy, spy_faces
+    tracker.planner.search.find, tracker.planner.search.find_faces = spy, spy_faces
     for frame in range(20):
         image, _ = renderer.render(frame / 40, 4000, 2.0, t_ns=frame * FRAME_NS)
         tracker.process(Frame(image, frame, frame * FRAME_NS, 4000, 2.0))
@@ -119,13 +119,13 @@ def test_a_limb_its_window_did_not_find_is_left_to_the_acquisition_until_seen_ag
     renderer, markers = scene(seed=1)
     tracker = Tracker(markers, "DICT_4X4_50", CAL)
     windows = {}
-    find = tracker.search.find
+    find = tracker.planner.search.find
 
     def spy(gray, ws, acquire, whole=False, **kw):
         windows.setdefault(frame, len(ws))  # the windows' search (a whole frame's may follow: all vanished at once)
         return find(gray, ws, acquire, whole, **kw)
 
-    tracker.search.find = spy
+    tracker.planner.search.find = spy
     for frame in range(20):
         hidden = 10 <= frame < 14  # every marker gone for four frames (100 ms: the tracks still coast)
         image, _ = renderer.render(frame / 40, 4000, 2.0, t_ns=frame * FRAME_NS, draw_markers=not hidden)
@@ -139,13 +139,13 @@ def test_without_re_finding_windows_are_a_fraction_of_the_frame():
     renderer, markers = scene(seed=1)
     tracker = Tracker(markers, "DICT_4X4_50", CAL, TrackerOptions(refind=False))
     areas = []
-    find = tracker.search.find
+    find = tracker.planner.search.find
 
     def spy(gray, windows, acquire, whole=False, **kw):
         areas.append(sum(w.area for w in merge_windows(windows)))
         return find(gray, windows, acquire, whole, **kw)
 
-    tracker.search.find = spy
+    tracker.planner.search.find = spy
     for i in range(20):
         image, _ = renderer.render(i / 40, 4000, 2.0, t_ns=i * FRAME_NS)
         tracker.process(Frame(image, i, i * FRAME_NS, 4000, 2.0))
@@ -257,7 +257,7 @@ markers:
     renderer, markers = Renderer(cfg, CAL), marker_set(cfg.markers)
     tracker = Tracker(markers, "DICT_4X4_50", CAL)
     missed = eligible = 0
-    sweep = len(tracker.search.tiles)  # a limb the first, whole-frame search missed is found within one sweep
+    sweep = len(tracker.planner.search.tiles)  # a limb the first, whole-frame search missed is found within one sweep
     for i in range(sweep + 6):
         image, truth = renderer.render(i / 40, 2500, 8.0, t_ns=i * FRAME_NS)
         record = tracker.process(Frame(image, i, i * FRAME_NS, 2500, 8.0))
@@ -266,7 +266,7 @@ markers:
             for name, limb in record.limbs.items():
                 eligible += seen[name] and seen["reference"]
                 missed += seen[name] and seen["reference"] and not limb.valid
-    assert tracker.search.smallest_face_px < 36  # so the acquisition ran undecimated
+    assert tracker.planner.search.smallest_face_px < 36  # so the acquisition ran undecimated
     assert eligible > 10 and missed == 0
 
 
@@ -349,7 +349,7 @@ def test_no_window_is_searched_for_a_face_predicted_partly_outside_the_frame(mon
     # the whole view pans left, 12 px a frame: faces cross the left border one after another.
     # ArUco cannot find a face that is not wholly inside, so no window is spent around one
     # (on the bench scene whose wrists leave the frame a third of the windows were such)
-    import movitd.pipeline as pipeline
+    import movitd.vision.planner as planner
     renderer, markers = scene(seed=1)
     tracker = Tracker(markers, "DICT_4X4_50", CAL)
     w, h = CAL.size
@@ -358,8 +358,8 @@ def test_no_window_is_searched_for_a_face_predicted_partly_outside_the_frame(mon
     side = lambda q: float(np.linalg.norm(q - np.roll(q, 1, axis=0), axis=1).max())
     beyond = lambda q: max(-q.min(axis=0).min(), (q.max(axis=0) - (w - 1, h - 1)).max()) > side(q) / 6
     windowed, predicted_out, predicted_beyond = [], 0, 0
-    corners_window = pipeline.corners_window
-    monkeypatch.setattr(pipeline, "corners_window",
+    corners_window = planner.corners_window
+    monkeypatch.setattr(planner, "corners_window",
                         lambda quads, *a: (windowed.append(partly_outside(quads)), corners_window(quads, *a))[1])
     track = tracker.detector.track
 
@@ -593,19 +593,19 @@ def test_a_wrist_that_swings_out_of_view_is_searched_for_on_the_border_and_found
     renderer, markers = bench_scene()
     tracker = Tracker(markers, "DICT_4X4_50", CAL)
     boxes = []
-    next_boxes = tracker.search.next_boxes
+    next_boxes = tracker.planner.search.next_boxes
 
     def spy(whole=False, spare=True):
-        boxes.append((frame, tracker.search.on_border, whole))
+        boxes.append((frame, tracker.planner.search.on_border, whole))
         return next_boxes(whole, spare)
 
-    tracker.search.next_boxes = spy
+    tracker.planner.search.next_boxes = spy
     out = back = None
     for frame in range(24):
         image, truth = renderer.render(frame / 40, 2500, 6.0, t_ns=frame * FRAME_NS)
         record = tracker.process(Frame(image, frame, frame * FRAME_NS, 2500, 6.0))
         in_view = visible_objects(renderer, markers, truth, CAL.size)["left_wrist"]
-        if out is None and "left_wrist" in tracker.pursuit.lost:
+        if out is None and "left_wrist" in tracker.planner.pursuit.lost:
             out = frame
         if out is not None and back is None and in_view:
             back = frame
@@ -681,7 +681,7 @@ def test_a_wrist_back_in_view_is_re_found_the_next_frame_where_its_face_moved(mo
     def refound_after_return(follow: bool) -> bool:
         tracker = Tracker(markers, "DICT_4X4_50", CAL)
         if not follow:
-            monkeypatch.setattr(tracker._appearances, "moved", lambda *a: None)
+            monkeypatch.setattr(tracker.planner._appearances, "moved", lambda *a: None)
         direct = []
         track = tracker.detector.track
         tracker.detector.track = lambda g, p, ids: direct.append(track(g, p, ids)) or direct[-1]
@@ -693,9 +693,9 @@ def test_a_wrist_back_in_view_is_re_found_the_next_frame_where_its_face_moved(mo
             if back is not None:
                 # the first track() of a frame is the re-find of last frame's faces
                 return bool(direct) and any(d.id in wrist for d in direct[0]) and record.limbs["left_wrist"].valid
-            if frame > 5 and "left_wrist" not in tracker.pursuit.lost and frame - 1 in lost_at:
+            if frame > 5 and "left_wrist" not in tracker.planner.pursuit.lost and frame - 1 in lost_at:
                 back = frame
-            if "left_wrist" in tracker.pursuit.lost:
+            if "left_wrist" in tracker.planner.pursuit.lost:
                 lost_at.add(frame)
         raise AssertionError("the left wrist leaves the view and comes back in this scene")
 
@@ -715,7 +715,7 @@ def test_each_frames_search_plan_says_what_it_searched():
     for i in range(90):
         image, _ = renderer.render(i / 40, 2500, 6.0, t_ns=i * FRAME_NS)
         valid.append(tracker.process(Frame(image, i, i * FRAME_NS, 2500, 6.0)).limbs["left_wrist"].valid)
-        plans.append(tracker.last_plan)
+        plans.append(tracker.planner.last_plan)
     # nothing tracked yet: the whole frame at full size
     assert plans[0].acquisition.kind == "whole" and plans[0].acquisition.decimation == 1 and not plans[0].refind
     # all tracked: every visible face re-found, nothing acquired
@@ -743,7 +743,7 @@ def test_faces_found_in_their_own_windows_are_reported_but_left_out_of_the_brace
     for frame in range(60):
         image, _ = renderer.render(frame / 40, 4000, 2.0, t_ns=frame * FRAME_NS)
         record = tracker.process(Frame(image, frame, frame * FRAME_NS, 4000, 2.0))
-        plan = tracker.last_plan
+        plan = tracker.planner.last_plan
         for d in tracker.last_detections:
             name = owner[d.id][0].name
             if not plan.face_windows or d.id in plan.confirmed or name not in record.limbs:

@@ -36,7 +36,7 @@ EDGE_MISS_PX = 3.0  # edge_support_px's distance for a profile that found no edg
 PREDICTED_HALFWIDTH_Q = 0.6  # track(): profiles reach this far into the borders (q), catching ±0.5q
 # track() leaves smaller faces to the windows, where their edge profiles lie in the blur. From
 # corners predicted on a line this had to be 30 px (at 20, 640x480 read 5.0 mm mean against 4.2); from
-# the parabola (pipeline._predicted_corners) 20 px reads better than 30 did (640x480 bench scene:
+# the parabola (planner._predicted_corners) 20 px reads better than 30 did (640x480 bench scene:
 # 4.8 / 2.4 mm against 5.0 / 2.7) and the cost there falls from 2.6 to 1.5-1.9 ms a frame
 TRACK_MIN_SIDE_PX = 20.0
 # A face turned further than ~65 degrees from the camera (its shortest side under 0.4 of its

@@ -113,7 +113,7 @@ class Acquisition:
 
 @dataclass(frozen=True)
 class SearchPlan:
-    """What one frame searched, in the order it ran (Tracker.last_plan): the faces re-found from
+    """What one frame searched, in the order it ran (Planner.last_plan): the faces re-found from
     their predicted corners and those confirmed, windows around faces of held objects the re-find
     missed, windows around objects none of whose faces it confirmed, the flat markers' windows
     searched again with ArUco's own passes, the acquisition, and whether the view jumped (most of
@@ -454,7 +454,7 @@ class Search:
         corners as a tracked face is, or else kept as ArUco read them.
 
         Without the full corner checks: the bracelet's fit leaves such faces out beside the faces that
-        hold it (pipeline._fit_out), and those checks (mostly on faces turned far) cost 2-4x the
+        hold it (planner.fit_out), and those checks (mostly on faces turned far) cost 2-4x the
         window's ArUco. The re-find is for next frame's: its corners extrapolated from ArUco's own
         read the limbs less well."""
         quads: list[np.ndarray] = []

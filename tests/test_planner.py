@@ -1,0 +1,78 @@
+"""The search policy's plan (vision/planner.py), frame by frame, on a cluttered crawling scene."""
+
+from movitd import config
+from movitd.calibration import nominal_ov5647
+from movitd.camera.base import Frame
+from movitd.pipeline import Tracker
+from movitd.sim.render import Renderer
+from movitd.vision.detect import MIN_FORESHORTENING
+from movitd.vision.edges import quad_sides
+from movitd.vision.geometry import marker_set
+
+CAL = nominal_ov5647((1296, 972))
+FRAME_NS = 25_000_000
+LIMB_HIDDEN = ("camera: {backend: synthetic, mode: [1296, 972], exposure_us: 2500, gain: 6,\n"
+               "         synthetic: {seed: 0, scenario: limb-hidden}}\n"
+               "markers: {dictionary: DICT_4X4_50, reference: {id: 0, size_mm: 60}}\n")
+
+
+def run(frames: int):
+    cfg = config.parse(LIMB_HIDDEN)
+    markers = marker_set(cfg.markers)
+    renderer = Renderer(cfg, CAL)
+    tracker = Tracker(markers, "DICT_4X4_50", CAL)
+    for i in range(frames):
+        image, _ = renderer.render(i / 40, 2500, 6.0, t_ns=i * FRAME_NS)
+        frame = Frame(image, i, i * FRAME_NS, 2500, 6.0)
+        yield tracker, frame, tracker.process(frame)
+
+
+def test_a_window_is_planned_only_for_an_object_the_re_find_does_not_hold():
+    # an object is held when a face square enough to fit (detect.MIN_FORESHORTENING) was re-found
+    checked = 0
+    for tracker, _, _ in run(60):
+        plan = tracker.planner.last_plan
+        owner = tracker.markers.owner()
+        confirmed = [d for d in tracker.last_detections if d.id in plan.confirmed]
+        held = {owner[d.id][0].name for d in confirmed
+                if min(s := quad_sides(d.image[None])[0]) >= MIN_FORESHORTENING * max(s)}
+        for name, _ in plan.windows:
+            assert name not in held
+            checked += 1
+        # a face window is for a face of a held object, beside the faces that hold it
+        assert not plan.face_windows or held
+    assert checked > 0  # the scene's limbs were searched for in windows
+
+
+def test_the_acquisition_runs_only_while_the_pursuit_is_after_something():
+    cfg = config.parse(LIMB_HIDDEN)
+    tracker = Tracker(marker_set(cfg.markers), "DICT_4X4_50", CAL)
+    renderer = Renderer(cfg, CAL)
+    planner, kinds, ref_valid = tracker.planner, set(), False
+    for i in range(90):
+        after = set(planner.pursuit.lost)  # what the acquisition is after as the frame starts
+        image, _ = renderer.render(i / 40, 2500, 6.0, t_ns=i * FRAME_NS)
+        record = tracker.process(Frame(image, i, i * FRAME_NS, 2500, 6.0))
+        plan = planner.last_plan
+        kinds.add(plan.acquisition.kind)
+        if ref_valid and not plan.jumped and plan.acquisition.kind != "none":
+            # the reference held: only a lost object (or one just lost now) is searched for
+            assert after or planner.pursuit.lost, i
+        if ref_valid and not after and not planner.pursuit.lost:
+            assert plan.acquisition.kind == "none", i
+        ref_valid = record.reference.valid
+    assert {"none", "tiles"} <= kinds  # the left wrist hides from frame 10: both kinds were planned
+
+
+def test_reset_forgets_every_frame_before():
+    frames = run(30)
+    for tracker, frame, _ in frames:
+        pass
+    planner = tracker.planner
+    assert planner.last_plan.refind  # tracking: faces predicted
+    tracker.reset()
+    assert not planner.pursuit.lost and not planner.fit_out and not planner.last_plan.refind
+    tracker.process(frame)
+    plan = planner.last_plan
+    # nothing to predict from: the whole frame, at full size, and nothing re-found
+    assert not plan.refind and plan.acquisition.kind == "whole" and plan.acquisition.decimation == 1

@@ -57,6 +57,10 @@ DECIMATED_THRESHOLD_OFFSET = 15
 # the fine passes may move a re-found face's corners this far (grid cells) from where the coarse pass
 # put them: an oblique face's coarse corners are off by up to half a cell, and its code is checked anyway
 TRACK_MAX_MOVE_Q = 0.5
+# track()'s passes of the usual width after its wide one: a second moved the reference's corners from
+# 0.05 to 0.01 px of the truth, but the poses read the same within the benches' noise, and it cost
+# an eighth of a tracked frame
+TRACK_FINE_PASSES = 1
 COARSE_SAMPLES_PER_EDGE = 6  # track()'s first, wide pass only brings the corners near: half the profiles
 COARSE_PROFILE_SAMPLES = 13
 CODE_MIN_CONTRAST = 25.0  # grey levels between the code's white and black cells
@@ -283,22 +287,21 @@ class MarkerDetector:
             if not keep:
                 return []
             predicted, marker_ids = predicted[keep], [marker_ids[i] for i in keep]
-        # a wide coarse pass, then two of the usual width: the area under a profile is exact for an
-        # edge near its middle, and the wide pass leaves it up to ~q/10 off (after one pass the
-        # reference's corners were 0.05 px further from the truth than from ArUco's start, after two 0.01)
+        # a wide coarse pass, then TRACK_FINE_PASSES of the usual width: the area under a profile is
+        # exact for an edge near its middle, and the wide pass leaves it up to ~q/10 off
         if compiled is not None:
             hq = self.options.profile_halfwidth_q
             image, ideal, st = track_passes(gray, predicted, self._coarse, PREDICTED_HALFWIDTH_Q,
                                             self._max_half_px(PREDICTED_HALFWIDTH_Q), self._fine, hq,
-                                            self._max_half_px(hq), 2, self.lens, self._corner_gain)
+                                            self._max_half_px(hq), TRACK_FINE_PASSES, self.lens, self._corner_gain)
             rows = st.tolist()
         else:
             fit, ideal0, image0 = self._pass(gray, predicted, self._undistort(predicted), PREDICTED_HALFWIDTH_Q,
                                              coarse=True, plane=False)
             coarse_kept = fit.w.sum(axis=-1).min(axis=-1)
             ideal, image = ideal0, image0
-            for last in (False, True):  # the levels' plane (edges.plane_levels) for the pass that measures them
-                fit, ideal, image = self._pass(gray, image, ideal, plane=last)
+            for k in range(TRACK_FINE_PASSES):  # the levels' plane (edges.plane_levels) for the pass that measures them
+                fit, ideal, image = self._pass(gray, image, ideal, plane=k == TRACK_FINE_PASSES - 1)
             side = np.sqrt(((image0 - image0[:, NEXT]) ** 2).sum(axis=2)).sum(axis=1) * 0.25
             move = np.sqrt(((image - image0) ** 2).sum(axis=2)).max(axis=1)
             kept, edge_rms = fit.w.sum(axis=-1).min(axis=-1), fit.edge_rms_px().max(axis=1)

@@ -266,7 +266,7 @@ class MarkerDetector:
         """Markers re-found from their predicted corners (n, 4, 2 image pixels) without ArUco, all in one batch.
 
         A wide edge pass (profiles reaching PREDICTED_HALFWIDTH_Q into each border, so a corner
-        predicted within ~q/2 is caught) brings the corners in, two passes of the usual width
+        predicted within ~q/2 is caught) brings the corners in, TRACK_FINE_PASSES of the usual width
         measure them, and the id is confirmed by reading the code cells under the new corners
         (one call for every face). Each step is one vectorized pass over all faces: per face
         calls are what made a re-find cost as much as a window's ArUco call. A face whose edges

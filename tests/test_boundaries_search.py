@@ -101,12 +101,23 @@ def test_the_sweep_takes_the_tiles_in_turn_and_every_other_one_is_the_focus():
     assert s.next_boxes(whole=True) == [(0, 0, 1296, 972)]
 
 
+def test_a_resting_frame_passes_over_a_plain_tile_never_a_lost_objects_own():
+    s = search((1296, 972))
+    s.focus(1200.0, 900.0, name="right_ankle")  # the last tile
+    assert s.focus_due and s.next_boxes() == [s.tiles[-1]]
+    assert not s.focus_due  # a plain turn next: a resting frame may pass over it
+    s.rest()
+    assert s.focus_due and s.next_boxes() == [s.tiles[-1]]  # the ankle's tile again
+    assert s.next_boxes() == [s.tiles[0]]  # and the plain sweep where it was
+
+
 def test_each_lost_object_keeps_its_tile_and_the_focus_turns_take_them_in_turn():
     s = search((1296, 972))
     s.focus(1200.0, 900.0, name="right_ankle")  # the last tile
     s.focus(60.0, 40.0, name="left_wrist")  # the first
-    focus_turns = [s.next_boxes()[0] for _ in range(8)][0::2]
-    assert focus_turns == [s.tiles[-1], s.tiles[0], s.tiles[-1], s.tiles[0]]
+    # every lost object's tile in a row, then one tile of the plain sweep
+    turns = [s.next_boxes()[0] for _ in range(6)]
+    assert turns == [s.tiles[-1], s.tiles[0], s.tiles[0], s.tiles[-1], s.tiles[0], s.tiles[1]]
     s.unfocus("right_ankle")  # found again
     assert [s.next_boxes()[0] for _ in range(4)][0::2] == [s.tiles[0], s.tiles[0]]
     assert s.sweep()[0] == s.tiles[0]

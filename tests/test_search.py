@@ -730,8 +730,11 @@ def test_each_frames_search_plan_says_what_it_searched():
     # and none of the wrist's faces is predicted for the re-find while it is lost
     wrist = {f.id for m in markers.bracelets if m.name == "left_wrist" for f in m.faces}
     assert not any(wrist & set(p.refind) for p in hidden)
-    # the right ankle back (2.0 s, frame 80), only the wrist away, for over LOST_SLOW_S: every other frame rests
-    assert [p.acquisition.kind for p in plans[84:88]] in (["tiles", "none"] * 2, ["none", "tiles"] * 2)
+    # the right ankle back (2.0 s, frame 80), only the wrist away, for over LOST_SLOW_S: the wrist's own
+    # tile still every other frame, and every other plain tile rests
+    later = plans[82:90]
+    assert all(focus in (a.acquisition.boxes, b.acquisition.boxes) for a, b in zip(later, later[1:]))
+    assert [p.acquisition.kind for p in later].count("none") == 2
     assert not any(valid[20:90])
 
 

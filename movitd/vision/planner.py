@@ -118,9 +118,12 @@ class Planner:
         by_id = {d.id: d for d in direct}
         acquisition = Acquisition()
         ref_name = self.markers.reference.name
-        if (acquire and not windows and self.search.behind is None
+        if (acquire and not windows and self.search.behind is None and not self.search.focus_due
                 and pursuit.resting(t, ref_name, self._tracks[ref_name].found_last)):
-            acquire = False  # every object searched for has stayed away a while: this frame rests (not behind)
+            # every object searched for has stayed away a while: this frame's plain tile rests (not
+            # behind); the lost objects' own tiles never do
+            acquire = False
+            self.search.rest()
         # without the reference no position is valid: while it is lost (missed last frame, and not
         # re-found now), search all of the frame, beside its window (a hand-held camera's jerk carried
         # the real video's reference out of the window its motion predicted, frames 92-93)
@@ -272,7 +275,7 @@ class Planner:
             if w is None:
                 acquire = True
                 if model.name not in pursuit.lost and track.filter.started:
-                    # just lost: every other acquisition looks where it was last (Search.focus); lost
+                    # just lost: the acquisition looks where it was last (Search.focus); lost
                     # at the border, it left the view, and when every object not tracked did (one never
                     # found yet may be anywhere), only the border is searched for a while
                     x, y = self._image_point(track.filter.x)

@@ -14,9 +14,9 @@ cost; the real video's soft reference faces were not).
 
 Objects not being tracked are (re)acquired by a reduced full-frame search: the frame decimated
 (as far as the smallest face seen allows), cut into overlapping tiles (12 at 1296x972, as many
-by area at other sizes), one tile per frame in turn and every other one the tile where a lost object
-was last, so that no single frame pays for a whole search and a marker that comes back is found
-within a sweep; or, in the daemon, the whole sweep on a thread of its own (vision/behind.py), whose
+by area at other sizes), one tile per frame: each lost object's tile (where it was last) in a row,
+then the sweep's next, so that no single frame pays for a whole search, a limb that comes back
+where it went is found within a few frames, and one that comes back elsewhere within a sweep; or, in the daemon, the whole sweep on a thread of its own (vision/behind.py), whose
 finds are looked for again in the current frame. An object lost at the frame's border has left the view, and can only come back
 through the border: for BORDER_SEARCH_FRAMES the acquisition then searches only there, around where
 it left, and every other frame a piece of the border's band too (each a third of a tile's cost; on
@@ -128,7 +128,7 @@ class SearchPlan:
     jumped: bool = False
 
 
-# every object searched for lost this long: the inline acquisition runs every other frame
+# every object searched for lost this long: the inline acquisition rests every other plain tile
 LOST_SLOW_S = 1.0
 
 
@@ -160,10 +160,11 @@ class Pursuit:
         return not self.lost
 
     def resting(self, t: int, reference: str, reference_held: bool) -> bool:
-        """Whether the inline acquisition skips this frame: every object it searches for has been lost
-        for LOST_SLOW_S or more (a limb tucked under the body for long), the reference is held, and it
-        ran last frame. Its sweep then takes twice as long, and a limb that shows a face again waits a
-        frame more on average (bench/bench_acquisition.py)."""
+        """Whether the inline acquisition passes over this frame's plain tile (asked on plain turns only:
+        a lost object's own tile never rests): every object it searches for has been lost for
+        LOST_SLOW_S or more (a limb tucked under the body for long), the reference is held, and the
+        last plain turn ran. The plain sweep then takes twice as long; a limb that comes back where it
+        went is still looked for within 1 + (objects lost) frames (bench/bench_acquisition.py)."""
         if (not self.lost or reference in self.lost or not reference_held
                 or any(t - since < LOST_SLOW_S * 1e9 for since in self.lost.values())):
             self.rested = False
@@ -368,10 +369,11 @@ class Search:
 
     def focus(self, x: float | None, y: float | None = None, face_px: float | None = None,
               name: str = "") -> None:
-        """Every other acquisition looks at the tile around (x, y) (clamped into the frame), where the
-        just-lost object `name` was last: a limb that went under the body comes back there. Each lost
-        object keeps its tile, and the focus turns take them in turn: with the last loss's tile
-        alone, a wrist lost before an ankle waited for the plain sweep. With its face
+        """The acquisition looks at the tile around (x, y) (clamped into the frame), where the just-lost
+        object `name` was last: a limb that went under the body comes back there. Each lost object keeps
+        its tile, and the focus turns take them all in a row before the sweep's next tile: with the
+        last loss's tile alone, a wrist lost before an ankle waited for the plain sweep; with one focus
+        tile between plain ones, a limb back while two were lost waited up to 5 frames. With its face
         size `face_px`, an object lost within a face of the border has left the view there: the
         acquisition searches the border alone for a while (BORDER_SEARCH_FRAMES). None: back to the
         plain sweep."""
@@ -398,6 +400,15 @@ class Search:
             return None
         tiles = list(self._foci.values())
         return tiles[self._next_focus % len(tiles)]
+
+    @property
+    def focus_due(self) -> bool:
+        """Whether the next turn is a lost object's tile (a focus turn, which never rests)."""
+        return self._border is None and bool(self._foci) and self._on_focus
+
+    def rest(self) -> None:
+        """A plain turn passed over: the focus turns come next."""
+        self._on_focus = True
 
     def left_view(self, x: float, y: float, face_px: float) -> bool:
         """Whether an object last at (x, y), faces face_px wide, was lost at the frame's border (within
@@ -504,7 +515,7 @@ class Search:
         """Where the acquisition looks this frame (x0, y0, x1, y1 each), and on to the next: the whole
         frame; while an object is out of view, around where it left and every other frame a piece of
         the border too (not on a frame without time to spare: `spare` False, the piece waits for the
-        next frame); or the sweep's next tile (every other one the focus's)."""
+        next frame); or the next lost object's tile (each in a row), or the sweep's next tile."""
         if whole:
             return [(0, 0, self.size[0], self.size[1])]
         if self._border is not None:
@@ -514,8 +525,9 @@ class Search:
             return boxes
         focus = self.focus_tile
         if focus is not None and self._on_focus:
-            self._on_focus = False
+            # every lost object's tile in a row, then one plain tile
             self._next_focus += 1
+            self._on_focus = self._next_focus % len(self._foci) != 0
             return [self.tiles[focus]]
         box = self.tiles[self._tile]
         self._tile = (self._tile + 1) % len(self.tiles)

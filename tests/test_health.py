@@ -33,7 +33,7 @@ from movitd.health.pi import PiSensors, decode_throttled
 from movitd.health.view import Overlay
 from movitd.pipeline import Tracker
 from movitd.records import NOT_SEEN, FrameRecord, ObjectState, ReferenceState
-from movitd.status import LiveFrame, StatusBoard
+from movitd.status import FPS_WINDOW_S, LiveFrame, StatusBoard
 from movitd.camera.base import Frame
 from movitd.stream import Streamer
 from movitd.vision.geometry import marker_set
@@ -76,7 +76,7 @@ class LiveLoop:
         self.queue = FrameQueue(depth=1)
         self.capture = Capture(make_camera(cfg, self.calibration, exposure.exposure_us), self.queue,
                                on_state=self.board.on_camera)
-        self.times: list[float] = []
+        self.times: list[float] = []  # the board's own stamp of each frame it was handed
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="tracking", daemon=True)
 
@@ -104,7 +104,7 @@ class LiveLoop:
                 self.board.on_frame(frame, record, (time.perf_counter() - t0) * 1e3,
                                     self.tracker.last_detections, self.tracker.last_reference_pose)
                 self.board.on_dropped(self.queue.dropped)
-                self.times.append(time.monotonic())
+                self.times.append(self.board.last_frame_t)
             finally:
                 frame.release()
             self.streamer.tick()
@@ -120,6 +120,18 @@ class LiveLoop:
         n0, t0 = len(self.times), time.monotonic()
         time.sleep(seconds)
         return (len(self.times) - n0) / (time.monotonic() - t0)
+
+
+def handed_rates(times: list[float], t_asked: float, t_answered: float) -> tuple[float, float]:
+    """The least and the most the board's achieved rate can be for frames handed to it at `times`,
+    asked at some moment between `t_asked` and `t_answered`: intervals over time within FPS_WINDOW_S."""
+    moments = [t_asked, t_answered] + [x for x in times if t_asked <= x <= t_answered] + \
+        [x + FPS_WINDOW_S + 1e-9 for x in times if t_asked <= x + FPS_WINDOW_S <= t_answered]
+    rates = []
+    for now in moments:
+        recent = [x for x in times if now - FPS_WINDOW_S <= x <= now]
+        rates.append((len(recent) - 1) / (recent[-1] - recent[0]) if len(recent) >= 2 and recent[-1] > recent[0] else 0.0)
+    return min(rates), max(rates)
 
 
 @pytest.fixture(scope="module")
@@ -265,14 +277,19 @@ def test_healthz_status_metrics_and_the_view_answer_while_tracking(live):
     loop, server = live
     code, headers, body = get(server.url + "/healthz")
     assert (code, body) == (200, b"ok\n")
+    t_asked = time.monotonic()
     code, headers, body = get(server.url + "/status")
+    t_answered = time.monotonic()
     assert code == 200 and headers["Content-Type"] == "application/json"
     s = json.loads(body)
     assert s["healthy"] and s["state"] in ("tracking", "nothing-tracked") and s["version"]
     assert len(s["config_digest"]) == 16
     cam = s["camera"]
     assert cam["mode"] == [648, 486] and cam["fps_configured"] == FPS and cam["state"] == "streaming"
-    assert 0 < cam["fps"] < 1.2 * FPS  # a loaded machine may not keep up with the 15 fps it is set to
+    # the rate of the frames the loop handed over, whatever rate a loaded machine keeps up
+    assert wait_for(lambda: loop.times[-1] > t_answered)  # every frame handed before the answer is listed
+    low, high = handed_rates(list(loop.times), t_asked, t_answered)
+    assert cam["fps"] > 0 and low - 0.01 <= cam["fps"] <= high + 0.01  # /status rounds to 0.01
     assert cam["exposure_us"] > 0 and cam["gain"] > 0
     assert set(s["limbs"]) == set(LIMBS)
     assert all(0 <= o["tracked_pct"] <= 100 for o in s["limbs"].values())

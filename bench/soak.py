@@ -132,6 +132,28 @@ class Got:
     latency_us: int | None = None
 
 
+@dataclass
+class Sched:
+    """One daemon process's samples from runqueue.log: its main thread's (the loop's) CPU and run-queue ns,
+    the CPU it was on, each CPU's steal ticks, and every other thread's (times, CPU, run-queue)."""
+
+    ts: list[float] = field(default_factory=list)
+    run: list[int] = field(default_factory=list)
+    wait: list[int] = field(default_factory=list)
+    cpu: list[int] = field(default_factory=list)
+    steal: list[list[int]] = field(default_factory=list)
+    threads: dict[str, tuple[list[float], list[int], list[int]]] = field(default_factory=dict)
+
+    @staticmethod
+    def between(ts: list[float], wait: list[int], run: list[int], a: float, b: float) -> tuple[float, float] | None:
+        """(run-queue wait, CPU) in seconds over [a, b], from the samples just outside it."""
+        i = bisect.bisect_right(ts, a) - 1
+        j = bisect.bisect_left(ts, b)
+        if i < 0 or j >= len(ts):
+            return None
+        return (wait[j] - wait[i]) / 1e9, (run[j] - run[i]) / 1e9
+
+
 # --- the outputs' far ends ------------------------------------------------------------------------
 
 class UdpReceiver:
@@ -441,6 +463,7 @@ class Soak:
         self.busy: set[str] = set()
         self.kills: list[dict] = []
         self.polls: list[tuple[float, dict | None]] = []
+        self.thread_ids: dict[str, str] = {}  # the daemon's kernel thread ids -> Python thread names (/status)
         self.poll_failures: list[tuple[float, str]] = []
         self.samples: list[dict] = []
         self.poll_lock = threading.Lock()  # the sampler counts fds with no poll of ours connected
@@ -732,6 +755,7 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
             except (OSError, ValueError) as e:
                 self.poll_failures.append((t, type(e).__name__))
                 continue
+            self.thread_ids.update(doc.get("thread_ids") or {})  # which kernel thread is which, for runqueue.log
             self.polls.append((t, {"state": doc.get("state"), "camera": doc.get("camera", {}).get("state"),
                                    "skipped": doc.get("camera", {}).get("skipped_frames"),
                                    "sinks": {k: (v["sent"], v["failed"], v["dropped"])
@@ -768,17 +792,54 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         return bool(recent) and all(p.get("camera") == "streaming" for _, p in recent)
 
     def runqueue(self, stop: threading.Event) -> None:
-        """Every 20 ms, the daemon's main thread (its tracking loop) from /proc: CPU time and time spent
-        runnable but waiting for a CPU (schedstat). A stall the loop spent on the run queue is the
-        machine's load; one it spent off it (the GIL, a lock, I/O) or running is the daemon's own."""
-        with open(self.work / "runqueue.log", "a", buffering=1 << 16) as out:
-            while not stop.wait(0.02):
-                pid = self.daemon.pid
-                try:
-                    run, wait, _ = Path(f"/proc/{pid}/task/{pid}/schedstat").read_text().split()
-                except (OSError, ValueError):
-                    continue
-                out.write(f"{now():.4f} {pid} {run} {wait}\n")
+        """Every 20 ms, from /proc: each of the daemon's threads' CPU time and time spent runnable but waiting
+        for a CPU (schedstat), the CPU its main thread (the tracking loop) is on, and each CPU's steal time (the
+        hypervisor running something else on this VM's virtual CPU). A stall the loop spent on the run queue is
+        the machine's load, one its CPU spent stolen is the host's; one it spent off both (the GIL, a lock, I/O,
+        a frame not delivered) or running is the daemon's own. Line: `t pid run wait cpu=C steal=S0,S1 tid:run:wait
+        ...` (ns; steal in /proc/stat's 10 ms ticks)."""
+        fds: dict[int, int] = {}  # tid -> its schedstat, kept open and read again from offset 0 (cheap)
+        seen_pid, scanned, stat_fd = None, 0.0, os.open("/proc/stat", os.O_RDONLY)
+        loop_stat: int | None = None
+
+        def close_all() -> None:
+            for fd in [*fds.values(), *([loop_stat] if loop_stat is not None else [])]:
+                os.close(fd)
+            fds.clear()
+        try:
+            with open(self.work / "runqueue.log", "a", buffering=1 << 16) as out:
+                while not stop.wait(0.02):
+                    pid = self.daemon.pid
+                    try:
+                        if pid != seen_pid or loop_stat is None:
+                            close_all()
+                            loop_stat, seen_pid = None, pid
+                            loop_stat = os.open(f"/proc/{pid}/task/{pid}/stat", os.O_RDONLY)
+                        if now() - scanned > 0.5:  # threads come and go (the cache filler, the sweep)
+                            scanned = now()
+                            tids = {int(t) for t in os.listdir(f"/proc/{pid}/task")}
+                            for tid in set(fds) - tids:
+                                os.close(fds.pop(tid))
+                            for tid in tids - set(fds):
+                                fds[tid] = os.open(f"/proc/{pid}/task/{tid}/schedstat", os.O_RDONLY)
+                        t = now()
+                        steal = [line.split()[8] for line in os.pread(stat_fd, 1 << 14, 0).decode().splitlines()
+                                 if line.startswith("cpu") and line[3:4].isdigit()]
+                        cpu = os.pread(loop_stat, 4096, 0).decode().rsplit(")", 1)[1].split()[36]
+                        threads = {tid: os.pread(fd, 256, 0).split()[:2] for tid, fd in fds.items()}
+                    except (OSError, ValueError, IndexError):
+                        seen_pid = None if not Path(f"/proc/{pid}").exists() else seen_pid
+                        scanned = 0.0
+                        continue
+                    if pid not in threads:
+                        continue
+                    run, wait = (int(x) for x in threads[pid])
+                    out.write(f"{t:.4f} {pid} {run} {wait} cpu={cpu} steal={','.join(steal)} "
+                              + " ".join(f"{tid}:{int(r)}:{int(w)}" for tid, (r, w) in threads.items() if tid != pid)
+                              + "\n")
+        finally:
+            close_all()
+            os.close(stat_fd)
 
     def transient_threads(self) -> dict:
         """Threads that come and go by design, by name from /status, with /proc's count at the same moment.
@@ -911,7 +972,7 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
 
     SAVED = ("t0", "t_end", "healthy_at_end", "exit_code", "ports", "health_port", "watchdog_s", "seconds", "short",
              "polls", "poll_failures", "samples", "notes", "kills", "procs", "got_by_output", "rejects_by_output",
-             "notify_times", "mounted", "commit")
+             "notify_times", "mounted", "commit", "thread_ids")
 
     def collect(self) -> None:
         self.commit = getattr(self, "commit", None) or git_commit()  # the run's, read at its start
@@ -1090,37 +1151,44 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         out.append(f"  the longest: {top}")
         rq = self.runqueue_samples()
         if rq:
-            parts, queued = [], 0
+            def pid_at(t: float) -> int | None:
+                k = self.process_at(t)
+                return self.procs[k]["pid"] if k is not None else None
+
+            def why(dt: float, t: float) -> str:
+                return self.stall_cause(rq, pid_at(t), dt, t, period)
+            parts = []
             for dt, t, _ in stall_list[:8]:
-                w = self.loop_waits(rq, (self.procs[self.process_at(t)]["pid"] if self.process_at(t) is not None
-                                         else None), t - dt, t)
+                pid = pid_at(t)
+                w = self.loop_waits(rq, pid, t - dt, t + 0.02)
+                st = self.stolen(rq, pid, t - dt, t + 0.02)
+                others = self.threads_in(rq, pid, t - dt, t + 0.02)
+                capture = [f"capture {c * 1e3:.0f} ms CPU, {q * 1e3:.0f} ms on the run queue"
+                           for name, c, q in others if name == "capture"]
+                busiest = [f"busiest other: {name} {c * 1e3:.0f} ms CPU" for name, c, q in others
+                           if name != "capture"][:1]
                 parts.append(f"{dt * 1e3:.0f} ms: " + ("no samples" if w is None else
-                                                       f"{w[0] * 1e3:.0f} ms on the run queue, {w[1] * 1e3:.0f} ms CPU"))
-            for dt, t, _ in stall_list:
-                if dt < 2 * period - 1e-4:
-                    break
-                k = self.process_at(t)
-                w = self.loop_waits(rq, self.procs[k]["pid"] if k is not None else None, t - dt, t)
-                if w is not None and w[0] >= 0.5 * (dt - period):
-                    queued += 1
-            own = []  # stalls the run queue does not explain: the daemon's own
-            for dt, t, _ in stall_list:
-                k = self.process_at(t)
-                w = self.loop_waits(rq, self.procs[k]["pid"] if k is not None else None, t - dt, t)
-                if w is None or w[0] < 0.5 * (dt - period):
-                    own.append((dt, t, w))
-                    break
-            n_over = sum(1 for dt, _, _ in stall_list if dt >= 2 * period - 1e-4)
-            out.append(f"  the tracking loop's thread in them (schedstat, sampled every 20 ms, the samples around "
-                       f"each): " + "; ".join(parts))
-            out.append(f"  intervals of >= 2 periods in which the loop waited on the run queue (runnable, no CPU "
-                       f"free: the machine's load) for at least half the time beyond one period: {queued} of {n_over}")
+                             f"{w[0] * 1e3:.0f} ms on the run queue, {w[1] * 1e3:.0f} ms CPU")
+                             + ("" if st is None else f", its CPU stolen by the host {st * 1e3:.0f} ms")
+                             + "".join(f", {x}" for x in capture + busiest))
+            over2 = [(dt, t) for dt, t, _ in stall_list if dt >= 2 * period - 1e-4]
+            causes = collections.Counter(why(dt, t) for dt, t in over2)
+            own = [(dt, t) for dt, t, _ in stall_list if why(dt, t) == "own"][:1]
+            out.append(f"  the tracking loop's thread in them (schedstat and /proc/stat's steal, sampled every 20 ms, "
+                       f"the samples around each): " + "; ".join(parts))
+            out.append(f"  intervals of >= 2 periods in which, for at least half the time beyond one period, the loop "
+                       f"waited on the run queue (runnable, no CPU free: the machine's load): {causes['run queue']} "
+                       f"of {len(over2)}; its CPU was stolen by the host (the VM's virtual CPU not running): "
+                       f"{causes['steal']}; neither (the daemon's own): {causes['own']}")
             if own:
-                dt, t, w = own[0]
-                out.append(f"  the longest interval the run queue does not explain so: {dt * 1e3:.0f} ms = "
+                dt, t = own[0]
+                w = self.loop_waits(rq, pid_at(t), t - dt, t + 0.02)
+                out.append(f"  the longest interval neither explains: {dt * 1e3:.0f} ms = "
                            f"{dt / period:.1f} frame periods at {t - self.t0:+.0f} s ({active(t)}; "
                            + ("no samples" if w is None else f"{w[0] * 1e3:.0f} ms on the run queue, "
                               f"{w[1] * 1e3:.0f} ms CPU") + ")")
+            else:
+                out.append("  the longest interval neither explains: none")
         over = [s for s in stall_list if s[0] >= 2 * period - 1e-4]
         by_fault = collections.Counter(active(t) for dt, t, _ in over)
         with_probe = collections.Counter(active(t) for dt, t, _ in over if machine(t, dt))
@@ -1201,21 +1269,30 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         (self.work / "soak-report.md").write_text(text + "\n")
         return 0 if ok else 1
 
-    def runqueue_samples(self) -> dict[int, tuple[list[float], list[int], list[int]]]:
-        """runqueue.log by pid: times, CPU ns, run-queue wait ns."""
-        by: dict[int, tuple[list[float], list[int], list[int]]] = {}
+    def runqueue_samples(self) -> dict[int, "Sched"]:
+        """runqueue.log by pid (lines of runqueue(); a log of an older soak has only the first four fields)."""
+        by: dict[int, Sched] = {}
         try:
             lines = (self.work / "runqueue.log").read_text().splitlines()
         except OSError:
             return by
         for line in lines:
             try:
-                t, pid, run, wait = line.split()
-                ts, runs_, waits = by.setdefault(int(pid), ([], [], []))
-                ts.append(float(t))
-                runs_.append(int(run))
-                waits.append(int(wait))
-            except ValueError:
+                t, pid, run, wait, *rest = line.split()
+                sc = by.setdefault(int(pid), Sched())
+                sc.ts.append(float(t))
+                sc.run.append(int(run))
+                sc.wait.append(int(wait))
+                if rest:
+                    sc.cpu.append(int(rest[0].removeprefix("cpu=")))
+                    sc.steal.append([int(x) for x in rest[1].removeprefix("steal=").split(",")])
+                    for item in rest[2:]:
+                        tid, r, w = item.split(":")
+                        th = sc.threads.setdefault(tid, ([], [], []))
+                        th[0].append(float(t))
+                        th[1].append(int(r))
+                        th[2].append(int(w))
+            except (ValueError, IndexError):
                 continue
         return by
 
@@ -1224,12 +1301,41 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         """The loop thread's (run-queue wait, CPU) in seconds over [a, b], from the samples around it."""
         if pid is None or pid not in rq:
             return None
-        ts, runs_, waits = rq[pid]
-        i = bisect.bisect_right(ts, a) - 1
-        j = bisect.bisect_left(ts, b)
-        if i < 0 or j >= len(ts):
+        sc = rq[pid]
+        return Sched.between(sc.ts, sc.wait, sc.run, a, b)
+
+    def stolen(self, rq: dict, pid: int | None, a: float, b: float) -> float | None:
+        """Seconds the host took the CPU(s) the loop thread was on over [a, b] (the most on any one of them)."""
+        sc = rq.get(pid) if pid is not None else None
+        if sc is None or not sc.cpu:
             return None
-        return (waits[j] - waits[i]) / 1e9, (runs_[j] - runs_[i]) / 1e9
+        i = bisect.bisect_right(sc.ts, a) - 1
+        j = bisect.bisect_left(sc.ts, b)
+        if i < 0 or j >= len(sc.ts) or len(sc.cpu) != len(sc.ts):
+            return None
+        cpus = set(sc.cpu[i:j + 1])
+        return max((sc.steal[j][c] - sc.steal[i][c]) * 0.01 for c in cpus)
+
+    def stall_cause(self, rq: dict, pid: int | None, dt: float, t: float, period: float) -> str:
+        """Why the loop tracked no frame for dt before the frame captured at t: "run queue" (the machine's load)
+        or "steal" (the host) when the loop thread spent at least half the time beyond one period so, else "own"
+        (the daemon's: the GIL, a lock, I/O, a frame not delivered, or its own CPU time)."""
+        excess = 0.5 * (dt - period)
+        w = self.loop_waits(rq, pid, t - dt, t + 0.02)  # + 0.02: the frame at t is tracked just after it
+        if w is not None and w[0] >= excess:
+            return "run queue"
+        st = self.stolen(rq, pid, t - dt, t + 0.02)
+        return "steal" if st is not None and st >= excess else "own"
+
+    def threads_in(self, rq: dict, pid: int | None, a: float, b: float) -> list[tuple[str, float, float]]:
+        """The daemon's other threads over [a, b]: (name, CPU s, run-queue wait s), the busiest first."""
+        sc = rq.get(pid) if pid is not None else None
+        out = []
+        for tid, (ts, run, wait) in (sc.threads.items() if sc is not None else ()):
+            w = Sched.between(ts, wait, run, a, b)
+            if w is not None:
+                out.append((self.thread_ids.get(tid, f"native-thread-{tid}").split(" ")[0], w[1], w[0]))
+        return sorted(out, key=lambda x: -(x[1] + x[2]))
 
     def probe_lateness(self) -> list[float]:
         try:

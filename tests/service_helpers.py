@@ -1,7 +1,10 @@
 """What the service tests share: a sink that keeps what it is sent, and waiting without fixed sleeps."""
 
+import importlib.util
 import json
+import sys
 import time
+from pathlib import Path
 
 from streaming_helpers import DatagramListener, udp_on_loopback
 
@@ -89,3 +92,12 @@ class UdpCollector(DatagramListener):
 
     def frames(self):
         return [m for m in self.messages if m["class"] == "FRAME"]
+
+
+def soak_module():
+    """bench/soak.py as a module (it is a script, not a package's)."""
+    spec = importlib.util.spec_from_file_location("soak", Path(__file__).resolve().parents[1] / "bench" / "soak.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("soak", module)  # its dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module

@@ -298,6 +298,7 @@ def test_healthz_status_metrics_and_the_view_answer_while_tracking(live):
     (sink,) = s["sinks"].values()
     assert sink["sent"] > 0 and {"failed", "dropped", "raw"} <= set(sink)
     assert "cpu_temp_c" in s["pi"] and "throttled" in s["pi"]
+    assert s["thread_ids"][str(loop._thread.native_id)] == "tracking"  # the kernel's id of each thread, named
     code, headers, body = get(server.url + "/view.jpg")
     assert code == 200 and headers["Content-Type"] == "image/jpeg"
     image = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)

@@ -10,27 +10,17 @@ from the loop only with other load on the machine (30 frames skipped in 15 s aga
 load of ~5); alone on that CPU this test passes with them at nice 0 too.
 """
 
-import importlib.util
 import os
 import socket
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
-from service_helpers import DaemonProcess, UdpCollector, wait_for
+from service_helpers import DaemonProcess, UdpCollector, soak_module, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 WINDOW_S = 10.0
-
-
-def soak_module():
-    spec = importlib.util.spec_from_file_location("soak", REPO / "bench" / "soak.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("soak", module)  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
 
 
 def free_port():

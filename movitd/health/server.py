@@ -125,6 +125,12 @@ def thread_names() -> dict[str, int]:
     return dict(sorted(names.items()))
 
 
+def thread_ids() -> dict[str, str]:
+    """The kernel's id of each Python thread (`top -H`, /proc/PID/task/ID) -> its name: Python 3.11 leaves
+    every thread's /proc name "python3", so this is how a look at one thread's CPU time finds the thread."""
+    return {str(t.native_id): t.name for t in threading.enumerate() if t.native_id is not None}
+
+
 class HealthServer:
     def __init__(self, cfg: HealthConfig, board: StatusBoard, streamer: Any | None = None, *,
                  max_clients: int = 64, request_timeout_s: float = 5.0, write_timeout_s: float = 10.0,
@@ -450,6 +456,7 @@ class HealthServer:
         doc = self.board.summary(stats)
         doc["pi"] = self.pi.read()
         doc["threads"] = thread_names()
+        doc["thread_ids"] = thread_ids()
         doc["http"] = {**self.counters, "throttled_s": round(self.counters["throttled_s"], 3),
                        "cpu_s": round(self.counters["cpu_s"], 3), **self.answer_quantiles(),
                        "clients": len(self._conns), "view_renders": self.view.renders,

@@ -1150,6 +1150,7 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                    "no stall measured")
         out.append(f"  the longest: {top}")
         rq = self.runqueue_samples()
+        own_periods = None  # the longest stall neither the run queue nor steal explains, in frame periods
         if rq:
             def pid_at(t: float) -> int | None:
                 k = self.process_at(t)
@@ -1180,6 +1181,7 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                        f"waited on the run queue (runnable, no CPU free: the machine's load): {causes['run queue']} "
                        f"of {len(over2)}; its CPU was stolen by the host (the VM's virtual CPU not running): "
                        f"{causes['steal']}; neither (the daemon's own): {causes['own']}")
+            own_periods = own[0][0] / period if own else 0.0
             if own:
                 dt, t = own[0]
                 w = self.loop_waits(rq, pid_at(t), t - dt, t + 0.02)
@@ -1189,6 +1191,8 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                               f"{w[1] * 1e3:.0f} ms CPU") + ")")
             else:
                 out.append("  the longest interval neither explains: none")
+            out.append(f"  the bar (< 2 periods) judges the longest stall above, whatever its cause; the daemon's own "
+                       f"longest, without those the run queue or steal explain: {own_periods:.1f} periods")
         over = [s for s in stall_list if s[0] >= 2 * period - 1e-4]
         by_fault = collections.Counter(active(t) for dt, t, _ in over)
         with_probe = collections.Counter(active(t) for dt, t, _ in over if machine(t, dt))
@@ -1255,6 +1259,7 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                    "watchdog_over_in_reloads": len(reloads), "longest_reload_ping_s": longest_reload,
                    "watchdog_over_in_stalls": len(excused), "pings": len(pings),
                    "loop_stall_periods": stall_list[0][0] / period if stall_list else 0.0,
+                   "loop_stall_own_periods": own_periods,
                    "flat": flat["ok"], "healthy_at_end": self.healthy_at_end, "exit_code": self.exit_code,
                    "kills": [self.kill_check(k) for k in self.kills], "faults": dict(kinds),
                    "processes": len(procs), "frames": n_frames, "died": [n for n in self.notes if "died" in n],

@@ -1267,7 +1267,7 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         (self.work / "soak-report.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
         ok = (unexplained == 0 and not misses and flat["ok"] and self.healthy_at_end.startswith("200")
               and self.exit_code == 0 and all(self.kill_check(k)["ok"] for k in self.kills)
-              and (not stall_list or stall_list[0][0] < 2 * period))
+              and (not stall_list or stall_list[0][0] < 2 * period - 1e-4))  # 1e-4: capture times in float s
         out.append(f"bars: {'all met' if ok else 'NOT all met'}")
         text = "\n".join(out)
         self.log("report\n" + text)

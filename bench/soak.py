@@ -142,6 +142,7 @@ class Sched:
     wait: list[int] = field(default_factory=list)
     cpu: list[int] = field(default_factory=list)
     steal: list[list[int]] = field(default_factory=list)
+    majflt: list[list[int]] = field(default_factory=list)  # the loop thread's and the process's, so far
     threads: dict[str, tuple[list[float], list[int], list[int]]] = field(default_factory=dict)
 
     @staticmethod
@@ -797,13 +798,15 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         hypervisor running something else on this VM's virtual CPU). A stall the loop spent on the run queue is
         the machine's load, one its CPU spent stolen is the host's; one it spent off both (the GIL, a lock, I/O,
         a frame not delivered) or running is the daemon's own. Line: `t pid run wait cpu=C steal=S0,S1 tid:run:wait
-        ...` (ns; steal in /proc/stat's 10 ms ticks)."""
+        ...` (ns; steal in /proc/stat's 10 ms ticks), with `mf=LOOP,PROCESS` the major page faults so far
+        (a page read back from disk: code or a file evicted while unused, waited for with the GIL held)."""
         fds: dict[int, int] = {}  # tid -> its schedstat, kept open and read again from offset 0 (cheap)
         seen_pid, scanned, stat_fd = None, 0.0, os.open("/proc/stat", os.O_RDONLY)
         loop_stat: int | None = None
+        proc_stat: int | None = None
 
         def close_all() -> None:
-            for fd in [*fds.values(), *([loop_stat] if loop_stat is not None else [])]:
+            for fd in [*fds.values(), *(x for x in (loop_stat, proc_stat) if x is not None)]:
                 os.close(fd)
             fds.clear()
         try:
@@ -813,7 +816,8 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                     try:
                         if pid != seen_pid or loop_stat is None:
                             close_all()
-                            loop_stat, seen_pid = None, pid
+                            loop_stat, proc_stat, seen_pid = None, None, pid
+                            proc_stat = os.open(f"/proc/{pid}/stat", os.O_RDONLY)
                             loop_stat = os.open(f"/proc/{pid}/task/{pid}/stat", os.O_RDONLY)
                         if now() - scanned > 0.5:  # threads come and go (the cache filler, the sweep)
                             scanned = now()
@@ -825,7 +829,9 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                         t = now()
                         steal = [line.split()[8] for line in os.pread(stat_fd, 1 << 14, 0).decode().splitlines()
                                  if line.startswith("cpu") and line[3:4].isdigit()]
-                        cpu = os.pread(loop_stat, 4096, 0).decode().rsplit(")", 1)[1].split()[36]
+                        loop = os.pread(loop_stat, 4096, 0).decode().rsplit(")", 1)[1].split()
+                        cpu, loop_majflt = loop[36], loop[9]  # fields 39 and 12 of stat(5)
+                        majflt = os.pread(proc_stat, 4096, 0).decode().rsplit(")", 1)[1].split()[9]
                         threads = {tid: os.pread(fd, 256, 0).split()[:2] for tid, fd in fds.items()}
                     except (OSError, ValueError, IndexError):
                         seen_pid = None if not Path(f"/proc/{pid}").exists() else seen_pid
@@ -834,7 +840,7 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                     if pid not in threads:
                         continue
                     run, wait = (int(x) for x in threads[pid])
-                    out.write(f"{t:.4f} {pid} {run} {wait} cpu={cpu} steal={','.join(steal)} "
+                    out.write(f"{t:.4f} {pid} {run} {wait} cpu={cpu} steal={','.join(steal)} mf={loop_majflt},{majflt} "
                               + " ".join(f"{tid}:{int(r)}:{int(w)}" for tid, (r, w) in threads.items() if tid != pid)
                               + "\n")
         finally:
@@ -1168,9 +1174,11 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                            for name, c, q in others if name == "capture"]
                 busiest = [f"busiest other: {name} {c * 1e3:.0f} ms CPU" for name, c, q in others
                            if name != "capture"][:1]
+                mf = self.page_faults(rq, pid, t - dt, t + 0.02)
                 parts.append(f"{dt * 1e3:.0f} ms: " + ("no samples" if w is None else
                              f"{w[0] * 1e3:.0f} ms on the run queue, {w[1] * 1e3:.0f} ms CPU")
                              + ("" if st is None else f", its CPU stolen by the host {st * 1e3:.0f} ms")
+                             + ("" if mf is None else f", major page faults {mf[0]} in the loop, {mf[1]} in the process")
                              + "".join(f", {x}" for x in capture + busiest))
             over2 = [(dt, t) for dt, t, _ in stall_list if dt >= 2 * period - 1e-4]
             causes = collections.Counter(why(dt, t) for dt, t in over2)
@@ -1181,6 +1189,11 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                        f"waited on the run queue (runnable, no CPU free: the machine's load): {causes['run queue']} "
                        f"of {len(over2)}; its CPU was stolen by the host (the VM's virtual CPU not running): "
                        f"{causes['steal']}; neither (the daemon's own): {causes['own']}")
+            faulted = [(dt, t) for dt, t in over2 if (mf := self.page_faults(rq, pid_at(t), t - dt, t + 0.02))
+                       and mf[1] > 0]
+            total_mf = sum(sc.majflt[-1][1] - sc.majflt[0][1] for sc in rq.values() if sc.majflt)
+            out.append(f"  major page faults (a page read back from disk) in the daemon over the run: {total_mf}; "
+                       f"intervals of >= 2 periods with one or more in the process: {len(faulted)} of {len(over2)}")
             own_periods = own[0][0] / period if own else 0.0
             if own:
                 dt, t = own[0]
@@ -1291,6 +1304,8 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                 if rest:
                     sc.cpu.append(int(rest[0].removeprefix("cpu=")))
                     sc.steal.append([int(x) for x in rest[1].removeprefix("steal=").split(",")])
+                    if rest[2:3] and rest[2].startswith("mf="):
+                        sc.majflt.append([int(x) for x in rest.pop(2).removeprefix("mf=").split(",")])
                     for item in rest[2:]:
                         tid, r, w = item.split(":")
                         th = sc.threads.setdefault(tid, ([], [], []))
@@ -1320,6 +1335,17 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
             return None
         cpus = set(sc.cpu[i:j + 1])
         return max((sc.steal[j][c] - sc.steal[i][c]) * 0.01 for c in cpus)
+
+    def page_faults(self, rq: dict, pid: int | None, a: float, b: float) -> tuple[int, int] | None:
+        """Major page faults over [a, b]: (the loop thread's, the whole process's)."""
+        sc = rq.get(pid) if pid is not None else None
+        if sc is None or not sc.majflt or len(sc.majflt) != len(sc.ts):
+            return None
+        i = bisect.bisect_right(sc.ts, a) - 1
+        j = bisect.bisect_left(sc.ts, b)
+        if i < 0 or j >= len(sc.ts):
+            return None
+        return sc.majflt[j][0] - sc.majflt[i][0], sc.majflt[j][1] - sc.majflt[i][1]
 
     def stall_cause(self, rq: dict, pid: int | None, dt: float, t: float, period: float) -> str:
         """Why the loop tracked no frame for dt before the frame captured at t: "run queue" (the machine's load)

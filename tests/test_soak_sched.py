@@ -58,3 +58,10 @@ def test_an_older_log_without_steal_still_reads(tmp_path):
     assert s.loop_waits(rq, PID, 10.01, 10.11) == (0.007, 0.004)
     assert s.stolen(rq, PID, 10.01, 10.11) is None
     assert s.stall_cause(rq, PID, 0.100, 10.11, PERIOD) == "own"
+
+
+def test_major_page_faults_in_a_stall_are_counted_for_the_loop_and_the_process(tmp_path):
+    s, rq = soak_reading(tmp_path, [f"10.0000 {PID} 100000000 50000000 cpu=0 steal=500,700 mf=3,40 4243:0:0",
+                                    f"10.1400 {PID} 104000000 57000000 cpu=0 steal=500,700 mf=5,47 4243:0:0"])
+    assert s.page_faults(rq, PID, 10.01, 10.11) == (2, 7)
+    assert s.threads_in(rq, PID, 10.01, 10.11)[0][0] == "capture"  # the other threads still read after mf=

@@ -40,6 +40,7 @@ FACE_OWN_PAD_FACES = 0.3
 # default detector read faces at 70-84 degrees that 70 left out)
 FACING_DEG = 85.0
 
+
 class Planner:
     """Decides and runs each frame's searches; keeps what they need over frames: the faces' last
     corners, objects seen without a pose, the acquisition's pursuit (Pursuit) and its sweep (Search)."""
@@ -60,8 +61,6 @@ class Planner:
         self._min_face_mm = min(f.size for m in markers.objects for f in m.faces)
         self._largest_face_mm = {m.name: max(f.size for f in m.faces) for m in markers.objects}
         self._face_mm = {marker_id: face.size for marker_id, (_, face) in owner.items()}  # black-square size, mm
-        # faces re-found from their predictions: all of them
-        self._refind_ids = frozenset(f.id for m in markers.objects for f in m.faces)
         self.search = Search(detector, calibration.size, acquire_decimate, acquire_tiles, acquire_behind)
         self.pursuit = Pursuit()  # which objects the acquisition is after, and how
         self._unposed: dict[str, tuple[int, list[Detection]]] = {}  # seen last frame, but with no pose to predict from
@@ -174,7 +173,7 @@ class Planner:
         this frame, and the indices of those predicted too far out to re-find."""
         k, dist = self.calibration.camera_matrix, self.calibration.dist_coeffs
         pursuit = self.pursuit
-        seen, predicted, static = self._predicted_corners(t, self._refind_ids) if self._refind else ([], None, set())
+        seen, predicted, static = self._predicted_corners(t) if self._refind else ([], None, set())
         for i in static:
             # seen once, of an object with no velocity: where its appearance went (vision/appearance.py)
             if self._tracks[self._owner[i][0].name].filter.updates < 2:
@@ -186,7 +185,7 @@ class Planner:
         predictions = {}  # each object's predicted pose, where one was asked for (Track.prediction: ~7 us)
         for model in self.markers.objects:
             track = self._tracks[model.name]
-            if not self._refind or model.faces[0].id not in self._refind_ids:
+            if not self._refind:
                 continue
             moving = track.filter.updates >= 2  # the filter has a velocity: its pose predicts a face better than a still copy
             if len(model.faces) == 1 and not (moving and model.faces[0].id in static):
@@ -351,7 +350,7 @@ class Planner:
         x, y = self.detector.lens.distort(np.array([u, v])).tolist()
         return x, y
 
-    def _predicted_corners(self, t: int, among: set[int] | frozenset[int]) -> tuple[list[int], np.ndarray, set[int]]:
+    def _predicted_corners(self, t: int) -> tuple[list[int], np.ndarray, set[int]]:
         """Faces seen in the last frame and where their corners will be now, and those of them with no
         image velocity yet (seen one frame only: their last corners).
 
@@ -365,7 +364,7 @@ class Planner:
         a_s, b_s, c_s, wa, wb, wc = [], [], [], [], [], []
         for marker_id, seen in self._corners.items():
             t_last = seen[-1][0]
-            if t_last != self._last_t or t <= t_last or marker_id not in among:
+            if t_last != self._last_t or t <= t_last:
                 continue
             gap = t - t_last
             c = seen[-1][1]

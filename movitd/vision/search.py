@@ -16,8 +16,9 @@ Objects not being tracked are (re)acquired by a reduced full-frame search: the f
 (as far as the smallest face seen allows), cut into overlapping tiles (12 at 1296x972, as many
 by area at other sizes), one tile per frame: each lost object's tile (where it was last) in a row,
 then the sweep's next, so that no single frame pays for a whole search, a limb that comes back
-where it went is found within a few frames, and one that comes back elsewhere within a sweep; or, in the daemon, the whole sweep on a thread of its own (vision/behind.py), whose
-finds are looked for again in the current frame. An object lost at the frame's border has left the view, and can only come back
+where it went is found within a few frames, and one that comes back elsewhere within a sweep; or,
+in the daemon, the whole sweep on a thread of its own (vision/behind.py), whose finds are looked
+for again in the current frame. An object lost at the frame's border has left the view, and can only come back
 through the border: for BORDER_SEARCH_FRAMES the acquisition then searches only there, around where
 it left, and every other frame a piece of the border's band too (each a third of a tile's cost; on
 the bench scene the wrists swing out of view for most of its frames, and come back within a face of

@@ -11,7 +11,7 @@ from movitd.calibration import CameraCalibration
 from movitd.vision.detect import MarkerDetector
 from movitd.vision.geometry import single_model
 from movitd.vision.search import (BORDER_SEARCH_FRAMES, Outline, Search, Window, corners_window, decimated,
-                                  merge_windows, object_window, power_of_two)
+                                  merge_windows, object_window, points_window, power_of_two)
 
 CAL = CameraCalibration(np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]]), np.zeros((1, 5)),
                         (640, 480))
@@ -42,6 +42,18 @@ def test_a_window_around_corners_is_pad_faces_sides_around_them_a_side_being_the
     assert w.face_min_px == pytest.approx(40.0, rel=1e-3) and w.face_max_px == pytest.approx(40.0, rel=1e-3)
     assert (w.x0, w.y0) == (59, 159) and (w.x1, w.y1) == (181, 281)  # a side of 40.0004: int() of 59.9996
     assert corners_window(face, 0.0, (640, 480)) == Window(100, 200, 141, 241, w.face_min_px, w.face_max_px)
+
+
+def test_a_window_around_several_faces_spans_them_all_and_expects_the_smallest_to_the_largest():
+    small = np.array([[100.0, 200.0], [120.0, 200.0], [120.0, 220.0], [100.0, 220.0]])  # 20 px
+    large = small * [1.0, 1.0] + [200.0, 50.0]
+    large[1:3, 0] += 20.0
+    large[2:, 1] += 20.0  # 40 px, from (300, 250) to (340, 290)
+    w = corners_window(np.stack([small, large]), 0.5, (640, 480))
+    assert w.face_min_px == pytest.approx(20.0, rel=1e-3) and w.face_max_px == pytest.approx(40.0, rel=1e-3)
+    # padded by half the largest face's side (40.0004 from its diagonal: int() of 79.9998 is 79)
+    assert (w.x0, w.y0, w.x1, w.y1) == (79, 179, 361, 311)
+    assert points_window(np.stack([small, large]).reshape(-1, 2).tolist(), 0.5, (640, 480)) == w
 
 
 def test_a_window_clipped_to_less_than_8_px_or_of_no_numbers_is_none():

@@ -358,9 +358,12 @@ def test_no_window_is_searched_for_a_face_predicted_partly_outside_the_frame(mon
     side = lambda q: float(np.linalg.norm(q - np.roll(q, 1, axis=0), axis=1).max())
     beyond = lambda q: max(-q.min(axis=0).min(), (q.max(axis=0) - (w - 1, h - 1)).max()) > side(q) / 6
     windowed, predicted_out, predicted_beyond = [], 0, 0
-    corners_window = planner.corners_window
-    monkeypatch.setattr(planner, "corners_window",
-                        lambda quads, *a: (windowed.append(partly_outside(quads)), corners_window(quads, *a))[1])
+    # every window around predicted corners is made by points_window (the faces' own, and corners_window's)
+    import movitd.vision.search as search
+    points_window = search.points_window
+    spy_window = lambda pts, *a: (windowed.append(partly_outside(np.array(pts))), points_window(pts, *a))[1]
+    monkeypatch.setattr(planner, "points_window", spy_window)
+    monkeypatch.setattr(search, "points_window", spy_window)
     track = tracker.detector.track
 
     def spy(gray, predicted, ids, *a):

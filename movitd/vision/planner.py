@@ -19,7 +19,8 @@ from .edges import past_border_px, quad_sides
 from .geometry import MarkerSet
 from .motion import Track
 from .search import (ACQUIRE_MIN_FACE_PX, Acquisition, Outline, Pursuit, Search, SearchPlan, Window,
-                     corners_window, detection_window, facing_faces, merge_windows, object_window)
+                     corners_window, detection_window, facing_faces, merge_windows, object_window,
+                     points_window)
 from .shutter import RollingShutter
 
 UNPOSED_MAX_NS = 60_000_000  # an unposed sighting guides the next frame or two (40 fps)
@@ -328,13 +329,15 @@ class Planner:
         if not missed:
             return []
         quads = predicted[missed]
-        inside = past_border_px(quads.min(axis=1).tolist(), quads.max(axis=1).tolist(), self.calibration.size)
+        corners = quads.tolist()  # (a face or two: plain floats cost less than numpy's calls)
+        inside = past_border_px([[min(p[0] for p in q), min(p[1] for p in q)] for q in corners],
+                                [[max(p[0] for p in q), max(p[1] for p in q)] for q in corners], self.calibration.size)
         sides = quad_sides(quads).tolist()
         keep = [k for k, (over, s) in enumerate(zip(inside, sides))
                 if over <= 0.0 and max(s) >= ACQUIRE_MIN_FACE_PX and min(s) >= FACE_WINDOW_MIN_FORESHORTENING * max(s)]
         if not keep:
             return []
-        windows = [corners_window(quads[k:k + 1], FACE_OWN_PAD_FACES, self.calibration.size) for k in keep]
+        windows = [points_window(corners[k], FACE_OWN_PAD_FACES, self.calibration.size) for k in keep]
         # sized by the face's longest side: its shortest is foreshortened, and would ask for the
         # small faces' two threshold passes where the one of a face that size finds it
         return [Window(w.x0, w.y0, w.x1, w.y1, max(sides[k]), max(sides[k]))

@@ -288,23 +288,31 @@ def facing_faces(outline: Outline, R: np.ndarray, t, camera_matrix: np.ndarray, 
 
 def detection_window(detections: list[Detection], pad_faces: float, image_size: tuple[int, int]) -> Window | None:
     """A window around markers seen without a usable pose (yet), from their corners: pad_faces face sides around."""
-    return corners_window(np.array([d.image for d in detections]), pad_faces, image_size)
+    return points_window([p for d in detections for p in d.image.tolist()], pad_faces, image_size)
 
 
 def corners_window(quads: np.ndarray, pad_faces: float, image_size: tuple[int, int]) -> Window | None:
     """A window around faces' corners (n, 4, 2), pad_faces face sides around them; None when that is
     (nearly) all outside the frame, or the corners are no numbers (a prediction gone wild)."""
-    pts = quads.reshape(-1, 2)
-    if not np.isfinite(pts).all():
+    return points_window(quads.reshape(-1, 2).tolist(), pad_faces, image_size)
+
+
+def points_window(pts: list[list[float]], pad_faces: float, image_size: tuple[int, int]) -> Window | None:
+    """corners_window of faces' corners as plain floats, four [x, y] a face (a face or two: numpy's
+    dozen calls cost more than the arithmetic)."""
+    xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+    if not all(map(math.isfinite, xs + ys)):
         return None
-    sides = np.sqrt(((quads[:, 0] - quads[:, 2]) ** 2).sum(axis=1)) / 1.4142
-    pad = pad_faces * float(sides.max())
+    # a face's side from its diagonal (corner 0 to corner 2)
+    sides = [math.sqrt((xs[k] - xs[k + 2]) * (xs[k] - xs[k + 2]) + (ys[k] - ys[k + 2]) * (ys[k] - ys[k + 2])) / 1.4142
+             for k in range(0, len(xs), 4)]
+    pad = pad_faces * max(sides)
     w, h = image_size
-    x0, y0 = max(int(pts[:, 0].min() - pad), 0), max(int(pts[:, 1].min() - pad), 0)
-    x1, y1 = min(int(pts[:, 0].max() + pad) + 1, w), min(int(pts[:, 1].max() + pad) + 1, h)
+    x0, y0 = max(int(min(xs) - pad), 0), max(int(min(ys) - pad), 0)
+    x1, y1 = min(int(max(xs) + pad) + 1, w), min(int(max(ys) + pad) + 1, h)
     if x1 - x0 < 8 or y1 - y0 < 8:
         return None  # outside the frame (as object_window)
-    return Window(x0, y0, x1, y1, float(sides.min()), float(sides.max()))
+    return Window(x0, y0, x1, y1, min(sides), max(sides))
 
 
 def merge_windows(windows: list[Window]) -> list[Window]:

@@ -21,7 +21,7 @@ Three parts, each against a baseline in the same run:
    more registers but OpenCV's NEON paths are narrower than its AVX2 ones) and instructions a cycle
    at 1.2 GHz (0.5-0.8, the A53's in-order pipeline on this code: an estimate, issue 24's).
 
-    taskset -c 0 python3 bench/bench_acquisition.py [--frames 160] [--seeds 2] [--callgrind]
+    taskset -c 0 python3 bench/bench_acquisition.py [--frames 160] [--seeds 2] [--repeats 3] [--callgrind]
 """
 
 from __future__ import annotations
@@ -234,10 +234,13 @@ def _inside(cal, p: np.ndarray) -> bool:
     return 0 <= u < cal.size[0] and 0 <= v < cal.size[1]
 
 
-def cost_by_state(seeds: int, n: int, size=(1296, 972)) -> None:
-    """ms/frame by state: movitd inline and the prototype over the same frames as fast as they go;
-    then movitd with its sweep behind, paced at 40 fps as the camera paces the daemon (the worker needs
-    the frame's time to run in), its tracking thread's CPU time a frame and the worker's beside it."""
+def cost_by_state(seeds: int, n: int, size=(1296, 972), repeats: int = 3) -> None:
+    """ms/frame by state: movitd inline and the prototype over the same frames as fast as they go,
+    each run `repeats` times in turn with each frame's least time kept (both methods are
+    deterministic, so every run sees the same frames in the same states; the least time is the one
+    the machine disturbed least: this VM's host takes a vCPU for tens of ms at a time); then movitd
+    with its sweep behind, once, paced at 40 fps as the camera paces the daemon (the worker needs the
+    frame's time to run in), its tracking thread's CPU time a frame and the worker's beside it."""
     methods = ("movitd", "behind", "prototype")
     states = {m: [] for m in methods}
     ms = {m: [] for m in methods}
@@ -245,26 +248,35 @@ def cost_by_state(seeds: int, n: int, size=(1296, 972)) -> None:
     worker_ms = 0.0
     for seed in range(seeds):
         cfg, cal, _, markers, frames = crawl(seed, size, "limb-hidden", n)
+        runs = {m: [] for m in methods}
+        for turn in range(repeats):
+            for m in methods:
+                if m == "behind" and turn:
+                    continue
+                tracker = tracker_for(cfg, cal, m, ov5647_row_time_s(size))
+                # the sweep behind on the other core (the worker inherits the tracking thread's cores)
+                os.sched_setaffinity(0, {0, 1} if m == "behind" and os.cpu_count() > 1 else {0})
+                records, times = [], []
+                start = time.monotonic()
+                for k, (frame, _, _) in enumerate(frames):
+                    if m == "behind":  # the camera's pace
+                        time.sleep(max(0.0, start + k / FPS - time.monotonic()))
+                    t0 = time.thread_time()
+                    records.append(tracker.process(frame))
+                    times.append(1e3 * (time.thread_time() - t0))
+                if m == "behind":
+                    worker_ms += 1e3 * tracker.planner.search.behind.cpu_s
+                    os.sched_setaffinity(0, {0})
+                if not turn:
+                    s, d = states_of(markers, cal, frames, records)
+                    states[m] += s
+                    delays[m] += d
+                runs[m].append(times)
         for m in methods:
-            tracker = tracker_for(cfg, cal, m, ov5647_row_time_s(size))
-            # the sweep behind on the other core (the worker inherits the tracking thread's cores)
-            os.sched_setaffinity(0, {0, 1} if m == "behind" and os.cpu_count() > 1 else {0})
-            records = []
-            start = time.monotonic()
-            for k, (frame, _, _) in enumerate(frames):
-                if m == "behind":  # the camera's pace
-                    time.sleep(max(0.0, start + k / FPS - time.monotonic()))
-                t0 = time.thread_time()
-                records.append(tracker.process(frame))
-                ms[m].append(1e3 * (time.thread_time() - t0))
-            if m == "behind":
-                worker_ms += 1e3 * tracker.planner.search.behind.cpu_s
-                os.sched_setaffinity(0, {0})
-            s, d = states_of(markers, cal, frames, records)
-            states[m] += s
-            delays[m] += d
+            ms[m] += np.min(np.array(runs[m]), axis=0).tolist()
     print(f"cost by state, limb-hidden scene {size[0]}x{size[1]}, {seeds} seeds x {n} frames, one core (ms/frame, "
-          f"the tracking thread's CPU time; the states are each method's own):")
+          f"the tracking thread's CPU time, each frame's least over {repeats} runs, the sweep behind's over 1; "
+          f"the states are each method's own):")
     print("| state | frames | movitd p50 / p95 | sweep behind p50 / p95 | prototype p50 / p95 | ratio p50 / p95 | behind: ratio p50 / p95 |")
     print("|---|---|---|---|---|---|---|")
     for state in STATES + ("all",):
@@ -355,6 +367,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=160, help="per scene, at 40 fps (160: one limb-hidden period)")
     ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3, help="runs of the cost by state; each frame's least time is kept")
     ap.add_argument("--callgrind", action="store_true", help="also count instructions per frame by state (slow)")
     ap.add_argument("--replay", help=argparse.SUPPRESS)
     ap.add_argument("--method", default="movitd", help=argparse.SUPPRESS)
@@ -366,7 +379,7 @@ def main() -> None:
         return
     recall_table(min(a.frames, 40), a.frames)
     print()
-    cost_by_state(a.seeds, a.frames)
+    cost_by_state(a.seeds, a.frames, repeats=a.repeats)
     if a.callgrind:
         print()
         callgrind(a.frames)

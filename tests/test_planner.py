@@ -1,5 +1,7 @@
 """The search policy's plan (vision/planner.py), frame by frame, on a cluttered crawling scene."""
 
+import numpy as np
+
 from movitd import config
 from movitd.calibration import nominal_ov5647
 from movitd.camera.base import Frame
@@ -76,3 +78,27 @@ def test_reset_forgets_every_frame_before():
     plan = planner.last_plan
     # nothing to predict from: the whole frame, at full size, and nothing re-found
     assert not plan.refind and plan.acquisition.kind == "whole" and plan.acquisition.decimation == 1
+
+
+def test_a_face_window_is_opened_only_for_a_face_aruco_could_read_wholly_inside_the_frame():
+    cfg = config.parse(LIMB_HIDDEN)
+    tracker = Tracker(marker_set(cfg.markers), "DICT_4X4_50", CAL)
+    planner, wrist = tracker.planner, tracker.markers.bracelets[0]
+    ids = [f.id for f in wrist.faces[:4]]
+
+    def face(x, y, side, across=None):
+        across = side if across is None else across
+        return [[x, y], [x + side, y], [x + side, y + across], [x, y + across]]
+
+    w, h = CAL.size
+    predicted = np.array([face(600.0, 400.0, 40.0),  # inside, square: its window
+                          face(w - 20.0, 400.0, 40.0),  # half past the right border
+                          face(300.0, 300.0, 8.0),  # smaller than the acquisition looks for
+                          face(800.0, 600.0, 40.0, across=4.0)])  # nearly edge-on
+    windows = planner._face_windows(ids, predicted, set(), {wrist.name}, set())
+    assert len(windows) == 1
+    assert (windows[0].x0, windows[0].y0) == (587, 387)  # 0.3 of its side (40.0004 from the diagonal) around it
+    # the same face re-found, or its object not held, or predicted beyond: no window
+    assert planner._face_windows(ids[:1], predicted[:1], {ids[0]}, {wrist.name}, set()) == []
+    assert planner._face_windows(ids[:1], predicted[:1], set(), set(), set()) == []
+    assert planner._face_windows(ids[:1], predicted[:1], set(), {wrist.name}, {0}) == []

@@ -22,7 +22,7 @@ from typing import Callable
 
 from . import calibration as calib
 from . import config as config_mod
-from .camera import make_camera, row_time_s
+from .camera import Camera, make_camera, row_time_s
 from .capture import Capture, FrameQueue
 from .config import Config, SerialOutput
 from .exposure import ExposurePlan, plan_exposure
@@ -185,8 +185,11 @@ class Service:
 
     def __init__(self, cfg: Config, streamer: Streamer | None = None, notifier: Notifier | None = None,
                  setup: Setup | None = None, first_msg_seq: int = 0,
-                 claim: Callable[[Config], None] = lambda cfg: None, health: HealthServer | None = None):
-        """`health`: the endpoint a reloaded session served, kept listening when this config's is the same."""
+                 claim: Callable[[Config], None] = lambda cfg: None, health: HealthServer | None = None,
+                 camera: Camera | None = None):
+        """`health`: the endpoint a reloaded session served, kept listening when this config's is the same;
+        `camera`: the camera it closed, gone on with when it serves this config (its `serves(cfg, calibration)`;
+        the simulated camera's: the same scene, whose renderer a rebuild would make again)."""
         setup = setup if setup is not None else Setup.of(cfg)
         self.cfg = cfg = setup.cfg
         self.calibration = setup.calibration
@@ -199,7 +202,9 @@ class Service:
                                TrackerOptions(blur_gamma=cfg.motion.blur_gamma, row_time_s=row_time_s(cfg),
                                               # the acquisition's sweep beside the loop, never waited for
                                               acquire_behind=True))
-        self.camera = make_camera(cfg, self.calibration, self.exposure.exposure_us)
+        serves = getattr(camera, "serves", None)
+        kept = serves is not None and serves(cfg, self.calibration)
+        self.camera = camera if kept else make_camera(cfg, self.calibration, self.exposure.exposure_us)
         self.camera.set_exposure(self.exposure.exposure_us, self.exposure.gain)  # the plan's gain, clipped
         # last: nothing opened before can fail; msg_seq goes on from the session a reload replaced
         self.streamer = streamer if streamer is not None else Streamer(cfg, first_msg_seq=first_msg_seq)
@@ -453,6 +458,7 @@ class Daemon:
         self.claim, self.settled = claim, settled
         self.service: Service | None = None
         self._health: HealthServer | None = None  # the endpoint a reload hands to the next session
+        self._camera: Camera | None = None  # the camera a reload hands to the next session
         self._stopping = False
 
     def stop(self) -> None:
@@ -482,7 +488,7 @@ class Daemon:
         while True:
             try:
                 service = Service(setup.cfg, notifier=self.notifier, setup=setup, first_msg_seq=msg_seq,
-                                  claim=self.claim, health=self._health)
+                                  claim=self.claim, health=self._health, camera=self._camera)
             except SETUP_ERRORS as e:  # e.g. a camera backend that cannot be built
                 if previous is None:
                     raise
@@ -499,9 +505,11 @@ class Daemon:
             reload_error = ""
             if self._stopping:  # a signal came while the session was being built
                 service.stop()
-            self._health = None
+            self._health, self._camera = None, None
             code = service.run(max_frames)
             self._health = service.health if service.hands_over_health else None
+            # only a camera whose thread has ended: one still inside a read (a stall) is not free to reopen
+            self._camera = service.camera if service.next_setup is not None and not service.capture.running else None
             if service.next_setup is None:
                 return code
             if self._stopping:  # SIGTERM while the reload was under way

@@ -16,7 +16,13 @@ the turn, only the motion reversing). The truth of a replayed frame is the truth
 instant it shows. A change of exposure or gain makes the cached frames wrong: they are dropped
 and the cycle is rendered again at the new setting the same way. `cache_mb: 0`,
 `realtime: false` (benches, tests: every frame distinct), or a scene with events in time
-(`hide_markers_s`, `scenario: reference-occluded`) renders every frame live.
+(`hide_markers_s`, `scenario: reference-occluded`) renders every frame live. A camera closed and
+opened again (a fault's reopen) keeps its scene and its cache, as a real sensor reopened shows the
+same scene: rebuilding them cost every reopen the renderer's build (~100 MB of temporaries, whose
+freed heap stayed in the process) and a refill.
+
+The cache is a memfd mapping named `movitd-synthetic-frame-cache` (CACHE_NAME): /proc/PID/smaps shows
+it by name, so a measurement of the daemon's memory can take the simulator's cache out (bench/soak.py).
 
 Faults from outside (`camera.synthetic.faults_file`, for bench/soak.py; the Pi's camera has no
 such hook): the file holds lines `stall_until T` and `gone_until T`, T in CLOCK_MONOTONIC
@@ -44,6 +50,9 @@ from ..sim.scene import SceneTruth
 from .base import CameraError, Frame
 
 
+CACHE_NAME = "movitd-synthetic-frame-cache"  # smaps: /memfd:movitd-synthetic-frame-cache (deleted)
+
+
 class FrameCache:
     """Rendered sensor frames of one exposure/gain setting, slot j showing scene time j / fps."""
 
@@ -55,9 +64,15 @@ class FrameCache:
 
     def _allocate(self, slots: int) -> None:
         w, h = self.size
-        # its own anonymous mapping, unmapped when the last view goes: the allocator's heap would keep a
-        # freed cache (~20 MB at 640x480) and a reload's new one beside it
-        self.images = np.frombuffer(mmap.mmap(-1, slots * h * w), np.uint8).reshape(slots, h, w)
+        # its own mapping, unmapped when the last view goes: the allocator's heap would keep a freed cache
+        # (~20 MB at 640x480) and a reload's new one beside it; named, so smaps tells it from the daemon's
+        fd = os.memfd_create(CACHE_NAME, os.MFD_CLOEXEC)
+        try:
+            os.ftruncate(fd, slots * h * w)
+            buffer = mmap.mmap(fd, slots * h * w)
+        finally:
+            os.close(fd)  # the mapping keeps the memory; it goes with the mapping
+        self.images = np.frombuffer(buffer, np.uint8).reshape(slots, h, w)
         self.images.fill(0)  # touched: the RSS is paid up front
         self.truths: list[SceneTruth | None] = [None] * slots
 
@@ -119,6 +134,7 @@ class SyntheticCamera:
     def __init__(self, cfg: Config, calibration: CameraCalibration, exposure_us: int):
         self.cfg = cfg
         size = tuple(cfg.camera.mode)
+        self._calibration_in = calibration  # as given: what serves() compares a reload's with
         self.calibration = calibration if tuple(calibration.size) == size else calibration.scaled(size)
         self.fps = cfg.camera.fps
         self.realtime = cfg.camera.synthetic.realtime
@@ -130,7 +146,8 @@ class SyntheticCamera:
         self.cache_filled_s: float | None = None  # how long the last fill took (from open or invalidation)
         self._lock = threading.Lock()  # the renderer's buffers and the cache serve one thread at a time
         self._filler: threading.Thread | None = None
-        self._closing = threading.Event()
+        self._closing = threading.Event()  # set while closed (and to stop the filler)
+        self._closing.set()
         self._t_open_ns = 0
         self._index = -1  # sensor frame index of the last frame delivered
         sc = cfg.camera.synthetic
@@ -138,6 +155,17 @@ class SyntheticCamera:
         self.description = (f"synthetic {size[0]}x{size[1]} @ {self.fps:g} fps "
                             f"(seed {sc.seed}, {sc.age_group} months, {sc.scenario}, {sc.background}, "
                             f"{'real time' if self.realtime else 'as fast as read'})")
+
+    def serves(self, cfg: Config, calibration: CameraCalibration) -> bool:
+        """Whether a reload's config can go on with this camera, closed and opened again: the same scene
+        through the same lens (the same camera section but for gain and exposure, which set_exposure
+        changes, the same markers and calibration). Kept, a reload does not build the renderer again."""
+        def scene(c: Config):
+            return dataclasses.replace(c.camera, gain=0.0, exposure_us=None), c.markers
+        return (scene(cfg) == scene(self.cfg) and calibration.size == self._calibration_in.size
+                and calibration.source == self._calibration_in.source
+                and np.array_equal(calibration.camera_matrix, self._calibration_in.camera_matrix)
+                and np.array_equal(calibration.dist_coeffs, self._calibration_in.dist_coeffs))
 
     def _clamp(self, exposure_us: int, gain: float) -> tuple[int, float]:
         """The simulated sensor obeys the OV5647's limits, the very ones the exposure planner uses."""
@@ -173,8 +201,8 @@ class SyntheticCamera:
             time.sleep(0.02)
 
     def open(self) -> None:
+        self._closing.clear()  # first: close() interrupts a stall met here too
         self._injected()
-        self._closing.clear()
         if self._renderer is None:
             self._renderer = Renderer(self.cfg, self.calibration)
             slots = self.cache_slots(self._renderer)
@@ -182,12 +210,14 @@ class SyntheticCamera:
             release_freed_memory()  # the renderer's build temporaries
         if self.cache is not None and self.cache.setting != (self._exposure_us, self._gain):
             self._refill((self._exposure_us, self._gain))
+        elif self.cache is not None and self.cache.filled < self.cache.slots:  # a close stopped the last fill
+            self._fill_in_background()
         self._t_open_ns = time.monotonic_ns()
         self._index = -1
 
     @property
     def renderer(self) -> Renderer:
-        if self._renderer is None:
+        if self._renderer is None or self._closing.is_set():
             raise CameraError("synthetic camera read before open()")
         return self._renderer
 
@@ -197,6 +227,9 @@ class SyntheticCamera:
             # not while the filler renders a slot: it would mark the new buffers' slot filled with
             # its render in the old ones (a black frame, seen once in a loaded test run)
             self.cache.invalidate(setting)
+        self._fill_in_background()
+
+    def _fill_in_background(self) -> None:
         self._filler = threading.Thread(target=self._fill_ahead, args=(self.cache, self.cache.generation),
                                         name="synthetic-cache", daemon=True)
         self._filler.start()
@@ -257,9 +290,8 @@ class SyntheticCamera:
         self._exposure_us, self._gain = self._clamp(exposure_us, gain)
 
     def close(self) -> None:
+        """Stops the cache filler; the scene and the cache stay for the next open (module docstring)."""
         self._closing.set()
         if self._filler is not None:
             self._filler.join(timeout=5.0)  # it stops after the frame it is rendering
             self._filler = None
-        self._renderer = None
-        self.cache = None

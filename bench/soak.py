@@ -29,9 +29,15 @@ with WATCHDOG_USEC set. Faults, at random times, overlapping, each in a thread o
 Then it counts, per output, messages sent (the highest msg_seq any output saw, per process)
 against received, each gap explained by an injected fault of that output, by the daemon's own
 counters in /status, or unexplained; frames the daemon skipped (FRAME seq gaps), inside or
-outside faults; RSS, fds and threads once a minute; watchdog pings missed outside injected
-stalls; the tracking loop's longest stall outside camera faults, and whether a probe process
-(5 ms sleeps) woke late at the same moment, which makes it the machine's load. It prints a table
+outside faults; RSS, fds and threads once a minute, with the simulated camera's frame cache
+measured apart (the Rss of its named mapping in smaps: the simulator's memory, not the daemon's;
+the flatness bar judges RSS less the cache); watchdog pings missed outside injected stalls; the
+tracking loop's longest stall outside camera faults, and whether a probe process (5 ms sleeps) woke
+late at the same moment, which makes it the machine's load. The loop-stall bar leaves out the
+intervals the host's steal explains, by a strict rule (steal_explains: the steal measured on the
+loop's CPU over the interval covers all of its excess over one period), and says in one line the
+raw longest, the steal in it and the verdict on both. The daemon keeps its locks in WORKDIR/locks;
+one that exits before READY=1 ends the run at once, its last log lines shown. It prints a table
 (markdown, also WORKDIR/soak-report.md and .json) and keeps its log (--log, default
 WORKDIR/soak.log; the daemon's own log, the probe's, the loop thread's run-queue samples
 (runqueue.log) and soak-data.json beside it: `--analyse
@@ -314,7 +320,11 @@ class Daemon:
         out = open(self.log_path, "a")
         out.write(f"=== soak: starting the daemon at monotonic {now():.3f} ===\n")
         out.flush()
-        self.proc = subprocess.Popen([sys.executable, "-m", "movitd", "run", "--config", str(self.config)],
+        self.log_offset = self.log_path.stat().st_size  # where this start's lines begin
+        # its locks in the soak's own folder: a soak beside another (or beside the test suite) must not
+        # meet their locks on a reused pty number or port
+        self.proc = subprocess.Popen([sys.executable, "-m", "movitd", "run", "--config", str(self.config),
+                                      "--lock-dir", str(self.config.parent / "locks")],
                                      env=env, stdout=out, stderr=subprocess.STDOUT, cwd=REPO)
         out.close()
         self.processes.append({"pid": self.proc.pid, "start": now(), "end": None, "ended": None,
@@ -351,6 +361,16 @@ class Daemon:
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
 
+    def log_tail(self, lines: int = 15) -> str:
+        """The last lines this start of the daemon wrote (its stderr and stdout)."""
+        try:
+            with open(self.log_path, "rb") as f:
+                f.seek(self.log_offset)
+                text = f.read().decode(errors="replace")
+        except (OSError, AttributeError):
+            return "(no log)"
+        return "\n".join(text.splitlines()[-lines:]) or "(nothing)"
+
     def process_at(self, t: float) -> int | None:
         for i, p in enumerate(self.processes):
             if p["start"] <= t and (p["end"] is None or t <= p["end"] + 0.5):
@@ -358,11 +378,32 @@ class Daemon:
         return None
 
 
+# the simulated camera's frame cache, by the name its memfd mapping carries in smaps (camera/synthetic.py's
+# CACHE_NAME): the simulator's memory, which a Pi camera does not take, measured and reported apart
+FRAME_CACHE_MAPPING = "/memfd:movitd-synthetic-frame-cache"
+
+
+def frame_cache_mb(smaps: str) -> float:
+    """The resident size of the simulator's frame-cache mappings in a /proc/PID/smaps text, MB."""
+    kb, in_cache = 0, False
+    for line in smaps.splitlines():
+        head = line.split(maxsplit=5)
+        if len(head) >= 5 and "-" in head[0] and not head[0].endswith(":"):  # a mapping's first line
+            in_cache = len(head) == 6 and head[5].startswith(FRAME_CACHE_MAPPING)
+        elif in_cache and line.startswith("Rss:"):
+            kb += int(line.split()[1])
+    return kb / 1024
+
+
 def proc_sample(pid: int) -> dict:
+    """RSS (all of it), the simulator's frame cache in it, the daemon's own (RSS less the cache), fds, threads."""
     try:
         status = Path(f"/proc/{pid}/status").read_text()
         fields = dict(line.split(":", 1) for line in status.splitlines() if ":" in line)
-        return {"rss_mb": int(fields["VmRSS"].split()[0]) / 1024, "threads": int(fields["Threads"]),
+        rss = int(fields["VmRSS"].split()[0]) / 1024
+        cache = frame_cache_mb(Path(f"/proc/{pid}/smaps").read_text())
+        return {"rss_mb": rss, "cache_mb": cache, "daemon_mb": rss - cache,
+                "rss_anon_mb": int(fields["RssAnon"].split()[0]) / 1024, "threads": int(fields["Threads"]),
                 "fds": len(os.listdir(f"/proc/{pid}/fd"))}
     except (OSError, KeyError, ValueError):
         return {}
@@ -682,7 +723,8 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         time.sleep(1.0)  # what was in flight is read before the next process speaks
         self.kills.append({"t": t_kill, "process": process})
         self.daemon.start()
-        self.wait_ready(len(self.notify.times("READY")) + 1, 60)
+        if not self.wait_ready(len(self.notify.times("READY")) + 1, 60):
+            self.log(self.not_ready(60))
         self.done(f, f"pid now {self.daemon.pid}")
 
     KINDS = {"camera-stall": (f_camera_stall, {"camera"}), "camera-gone": (f_camera_gone, {"camera"}),
@@ -741,10 +783,20 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
     # watching
 
     def wait_ready(self, n: int, timeout: float) -> bool:
+        """READY=1 number n within timeout; False at once when the daemon exits first (say why: not_ready())."""
         end = now() + timeout
         while len(self.notify.times("READY")) < n and now() < end:
+            if not self.daemon.alive():
+                return len(self.notify.times("READY")) >= n
             time.sleep(0.05)
         return len(self.notify.times("READY")) >= n
+
+    def not_ready(self, timeout: float) -> str:
+        """Why a start never said READY=1, with the daemon's own last lines."""
+        code = self.daemon.proc.poll() if self.daemon.proc is not None else None
+        why = (f"the daemon exited with code {code} before READY=1" if code is not None
+               else f"the daemon never said READY=1 in {timeout:g} s")
+        return f"{why}; its last lines ({self.daemon.log_path}):\n{self.daemon.log_tail()}"
 
     def poll(self, stop: threading.Event) -> None:
         while not stop.wait(1.0):
@@ -875,7 +927,7 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         try:
             self.daemon.start()
             if not self.wait_ready(1, 120):
-                self.log("the daemon never said READY=1")
+                self.log(self.not_ready(120))
                 return 1
             t0 = now()
             self.t0 = t0
@@ -889,7 +941,8 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
             while now() < t0 + self.seconds:
                 time.sleep(0.5)
                 if not self.daemon.alive() and not any(f.kind == "kill9" and f.end is None for f in self.faults):
-                    self.log(f"the daemon died by itself: exit {self.daemon.proc.returncode}")
+                    self.log(f"the daemon died by itself: exit {self.daemon.proc.returncode}; its last lines:\n"
+                             f"{self.daemon.log_tail()}")
                     self.notes.append(f"the daemon died by itself (exit {self.daemon.proc.returncode})")
                     self.daemon.processes[-1].update(end=now(), ended=f"died, exit {self.daemon.proc.returncode}")
                     self.daemon.start()
@@ -1185,10 +1238,10 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
             own = [(dt, t) for dt, t, _ in stall_list if why(dt, t) == "own"][:1]
             out.append(f"  the tracking loop's thread in them (schedstat and /proc/stat's steal, sampled every 20 ms, "
                        f"the samples around each): " + "; ".join(parts))
-            out.append(f"  intervals of >= 2 periods in which, for at least half the time beyond one period, the loop "
-                       f"waited on the run queue (runnable, no CPU free: the machine's load): {causes['run queue']} "
-                       f"of {len(over2)}; its CPU was stolen by the host (the VM's virtual CPU not running): "
-                       f"{causes['steal']}; neither (the daemon's own): {causes['own']}")
+            out.append(f"  intervals of >= 2 periods: {len(over2)}; the loop's CPU stolen by the host (the VM's virtual "
+                       f"CPU not running) for all of the time beyond one period: {causes['steal']}; else the loop "
+                       f"waiting on the run queue (runnable, no CPU free: the machine's load) for at least half of it: "
+                       f"{causes['run queue']}; neither (the daemon's own): {causes['own']}")
             faulted = [(dt, t) for dt, t in over2 if (mf := self.page_faults(rq, pid_at(t), t - dt, t + 0.02))
                        and mf[1] > 0]
             total_mf = sum(sc.majflt[-1][1] - sc.majflt[0][1] for sc in rq.values() if sc.majflt)
@@ -1204,8 +1257,8 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                               f"{w[1] * 1e3:.0f} ms CPU") + ")")
             else:
                 out.append("  the longest interval neither explains: none")
-            out.append(f"  the bar (< 2 periods) judges the longest stall above, whatever its cause; the daemon's own "
-                       f"longest, without those the run queue or steal explain: {own_periods:.1f} periods")
+        verdict = self.loop_stall_verdict(stall_list, rq, period)
+        out.append(verdict["line"])
         over = [s for s in stall_list if s[0] >= 2 * period - 1e-4]
         by_fault = collections.Counter(active(t) for dt, t, _ in over)
         with_probe = collections.Counter(active(t) for dt, t, _ in over if machine(t, dt))
@@ -1244,17 +1297,23 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                            f"| {c['cut']} | {c['bad']} |")
         # resources
         out.append("")
-        out.append("| minute | pid | RSS MB | fds | threads | of them transient (acquire, cache) | steady | load "
-                   "| faults under way |")
-        out.append("|---|---|---|---|---|---|---|---|---|")
+        out.append("| minute | pid | RSS MB | simulator's frame cache MB | daemon MB (RSS less the cache) | fds "
+                   "| threads | of them transient (acquire, cache) | steady | load | faults under way |")
+        out.append("|---|---|---|---|---|---|---|---|---|---|---|")
+
+        def mb(x) -> str:
+            return "-" if x is None else f"{x:.1f}"
         for s in self.samples:
             tr = s.get("threads_transient")
-            out.append(f"| {s['minute']} | {s['pid']} | {s.get('rss_mb', 0):.1f} | {s.get('fds', '-')} | "
+            out.append(f"| {s['minute']} | {s['pid']} | {s.get('rss_mb', 0):.1f} | {mb(s.get('cache_mb'))} "
+                       f"| {mb(s.get('daemon_mb'))} | {s.get('fds', '-')} | "
                        f"{s.get('threads', '-')} | "
                        f"{', '.join(str(tr.get(k, 0)) for k in TRANSIENT_THREADS) if tr else '-'} | "
                        f"{s.get('threads_steady', '-')} | {s['load']:.2f} | {', '.join(s['during']) or '-'} |")
-        out.append("(threads: /proc's count; steady: without the threads that come and go by design, named by "
-                   "/status at the same moment: the flatness bar uses it)")
+        out.append("(memory: VmRSS, the Rss of the simulated camera's frame-cache mapping (smaps, "
+                   f"{FRAME_CACHE_MAPPING}), and the difference, the daemon's own: the flatness bar uses it; threads: "
+                   "/proc's count; steady: without the threads that come and go by design, named by /status at the "
+                   "same moment: the flatness bar uses it)")
         flat = self.flatness()
         out.append("")
         out.append(f"resources, last half against its first sample (same process): {flat['text']}")
@@ -1272,6 +1331,8 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
                    "watchdog_over_in_reloads": len(reloads), "longest_reload_ping_s": longest_reload,
                    "watchdog_over_in_stalls": len(excused), "pings": len(pings),
                    "loop_stall_periods": stall_list[0][0] / period if stall_list else 0.0,
+                   "loop_stall_raw_steal_ms": verdict["raw_steal_ms"],
+                   "loop_stall_judged_periods": verdict["judged_periods"], "loop_stall_met": verdict["met"],
                    "loop_stall_own_periods": own_periods,
                    "flat": flat["ok"], "healthy_at_end": self.healthy_at_end, "exit_code": self.exit_code,
                    "kills": [self.kill_check(k) for k in self.kills], "faults": dict(kinds),
@@ -1280,7 +1341,7 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         (self.work / "soak-report.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
         ok = (unexplained == 0 and not misses and flat["ok"] and self.healthy_at_end.startswith("200")
               and self.exit_code == 0 and all(self.kill_check(k)["ok"] for k in self.kills)
-              and (not stall_list or stall_list[0][0] < 2 * period - 1e-4))  # 1e-4: capture times in float s
+              and verdict["met"])
         out.append(f"bars: {'all met' if ok else 'NOT all met'}")
         text = "\n".join(out)
         self.log("report\n" + text)
@@ -1324,8 +1385,16 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         sc = rq[pid]
         return Sched.between(sc.ts, sc.wait, sc.run, a, b)
 
+    # the sampler's own period (runqueue()): a window measured from the samples around an interval is at
+    # most this much longer at each end; a longer one (the sampler late too) measures steal outside it
+    SAMPLE_S = 0.02
+    WINDOW_SLACK_S = 3 * SAMPLE_S
+
     def stolen(self, rq: dict, pid: int | None, a: float, b: float) -> float | None:
-        """Seconds the host took the CPU(s) the loop thread was on over [a, b] (the most on any one of them)."""
+        """Seconds the host took the loop thread's CPU over [a, b], from the samples just around it: None when
+        there are none, when they lie more than WINDOW_SLACK_S beyond [a, b] (the sampler was held up too: what
+        it measured is not this interval's), or when the loop was on more than one CPU (then the least of
+        them: the steal of a CPU it was not on cannot have held it up)."""
         sc = rq.get(pid) if pid is not None else None
         if sc is None or not sc.cpu:
             return None
@@ -1333,8 +1402,21 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         j = bisect.bisect_left(sc.ts, b)
         if i < 0 or j >= len(sc.ts) or len(sc.cpu) != len(sc.ts):
             return None
+        if (sc.ts[j] - sc.ts[i]) - (b - a) > self.WINDOW_SLACK_S:
+            return None
         cpus = set(sc.cpu[i:j + 1])
-        return max((sc.steal[j][c] - sc.steal[i][c]) * 0.01 for c in cpus)
+        return min((sc.steal[j][c] - sc.steal[i][c]) * 0.01 for c in cpus)
+
+    def steal_explains(self, rq: dict, pid: int | None, dt: float, t: float, period: float) -> bool:
+        """The strict rule by which an interval of dt before the frame captured at t is the host's, not the
+        daemon's: the steal measured on the loop's CPU over it (stolen()) covers all of its excess over one
+        frame period. The window ends 20 ms after t: the frame at t is tracked just after it, and a vCPU's
+        stolen time is accounted at its first tick after it runs again."""
+        excess = dt - period
+        if excess < 1e-4:  # one period is no stall: nothing to explain (capture times in float s)
+            return False
+        st = self.stolen(rq, pid, t - dt, t + self.SAMPLE_S)
+        return st is not None and st >= excess - 1e-9
 
     def page_faults(self, rq: dict, pid: int | None, a: float, b: float) -> tuple[int, int] | None:
         """Major page faults over [a, b]: (the loop thread's, the whole process's)."""
@@ -1347,16 +1429,50 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
             return None
         return sc.majflt[j][0] - sc.majflt[i][0], sc.majflt[j][1] - sc.majflt[i][1]
 
+    def loop_stall_verdict(self, stalls: list[tuple], rq: dict, period: float) -> dict:
+        """The loop-stall bar (< 2 frame periods), judged on the intervals the host's measured steal does not
+        explain (steal_explains: the lead's rule for a VM whose host stops a vCPU for 30-40 ms); said in one
+        line with the raw longest interval, the steal measured in it, and the verdict on both. `stalls`:
+        (dt, t of the frame that ended it, seq), the longest first."""
+        def pid_at(t: float) -> int | None:
+            k = self.process_at(t)
+            return self.procs[k]["pid"] if k is not None else None
+
+        def steal_ms(dt: float, t: float) -> float | None:
+            st = self.stolen(rq, pid_at(t), t - dt, t + self.SAMPLE_S)
+            return None if st is None else st * 1e3
+
+        limit = 2 * period - 1e-4  # 1e-4: capture times in float s; exactly 2 periods fails
+        if not stalls:
+            return {"line": "loop-stall bar (< 2 frame periods): no interval measured: NOT met", "met": False,
+                    "raw_steal_ms": None, "judged_periods": None}
+        raw_dt, raw_t = stalls[0][0], stalls[0][1]
+        judged = next(((dt, t) for dt, t, *_ in stalls if not self.steal_explains(rq, pid_at(t), dt, t, period)),
+                      None)
+        raw_st = steal_ms(raw_dt, raw_t)
+        raw_ok, judged_ok = raw_dt < limit, judged is None or judged[0] < limit
+
+        def where(dt: float, t: float) -> str:
+            return f"{dt * 1e3:.0f} ms = {dt / period:.1f} periods at {t - self.t0:+.0f} s"
+        line = (f"loop-stall bar (< 2 frame periods, judged on intervals not explained by measured host steal, i.e. "
+                f"steal on the loop's CPU over the interval >= its excess over one period): raw longest "
+                f"{where(raw_dt, raw_t)}, excess {(raw_dt - period) * 1e3:.0f} ms, steal measured "
+                + ("none (no samples)" if raw_st is None else f"{raw_st:.0f} ms")
+                + f": raw {'met' if raw_ok else 'NOT met'}; longest not explained by steal "
+                + ("none" if judged is None else where(*judged))
+                + f": {'met' if judged_ok else 'NOT met'} -> bar {'met' if judged_ok else 'NOT met'}")
+        return {"line": line, "met": judged_ok, "raw_steal_ms": raw_st,
+                "judged_periods": 0.0 if judged is None else judged[0] / period}
+
     def stall_cause(self, rq: dict, pid: int | None, dt: float, t: float, period: float) -> str:
-        """Why the loop tracked no frame for dt before the frame captured at t: "run queue" (the machine's load)
-        or "steal" (the host) when the loop thread spent at least half the time beyond one period so, else "own"
-        (the daemon's: the GIL, a lock, I/O, a frame not delivered, or its own CPU time)."""
-        excess = 0.5 * (dt - period)
-        w = self.loop_waits(rq, pid, t - dt, t + 0.02)  # + 0.02: the frame at t is tracked just after it
-        if w is not None and w[0] >= excess:
-            return "run queue"
-        st = self.stolen(rq, pid, t - dt, t + 0.02)
-        return "steal" if st is not None and st >= excess else "own"
+        """Why the loop tracked no frame for dt before the frame captured at t: "steal" (the host) by
+        steal_explains(); else "run queue" (the machine's load) when the loop thread waited for a CPU at least
+        half the time beyond one period; else "own" (the daemon's: the GIL, a lock, I/O, a frame not delivered,
+        or its own CPU time). Only "steal" is left out of the loop-stall bar."""
+        if self.steal_explains(rq, pid, dt, t, period):
+            return "steal"
+        w = self.loop_waits(rq, pid, t - dt, t + self.SAMPLE_S)  # + 20 ms: the frame at t is tracked just after it
+        return "run queue" if w is not None and w[0] >= 0.5 * (dt - period) else "own"
 
     def threads_in(self, rq: dict, pid: int | None, a: float, b: float) -> list[tuple[str, float, float]]:
         """The daemon's other threads over [a, b]: (name, CPU s, run-queue wait s), the busiest first."""
@@ -1429,7 +1545,8 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         mid = next((s for s in quiet if s["t"] >= half), quiet[-1])
         tail = [s for s in quiet if s["t"] >= mid["t"] and s["pid"] == mid["pid"]]
         parts, ok = [], True
-        for key in ("rss_mb", "fds", "threads_steady" if "threads_steady" in mid else "threads"):
+        memory = "daemon_mb" if "daemon_mb" in mid else "rss_mb"  # a run before the cache was measured apart
+        for key in (memory, "fds", "threads_steady" if "threads_steady" in mid else "threads"):
             base = mid[key]
             dev = max(abs(s[key] / base - 1) for s in tail if key in s)
             ok &= dev <= 0.05
@@ -1439,6 +1556,11 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
             most = {k: max(s.get("threads_transient", {}).get(k, 0) for s in tail) for k in TRANSIENT_THREADS}
             parts.append(f"(all threads {mid['threads']:g} -> max deviation {100 * raw:.1f} %; at most "
                          + ", ".join(f"{n} {k}" for k, n in most.items()) + " at a sample)")
+        if memory == "daemon_mb":  # the whole RSS and the simulator's cache, apart from the bar's figure
+            raw = max(abs(s["rss_mb"] / mid["rss_mb"] - 1) for s in tail)
+            cache = [s["cache_mb"] for s in tail]
+            parts.append(f"(RSS with the simulator's frame cache {mid['rss_mb']:.1f} -> max deviation "
+                         f"{100 * raw:.1f} %; the cache {min(cache):.1f}..{max(cache):.1f} MB)")
         return {"ok": ok, "text": f"minute {mid['minute']}: " + ", ".join(parts) + f" over {len(tail)} samples"
                 + note}
 

@@ -11,6 +11,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -37,3 +38,23 @@ def test_a_short_soak_explains_every_gap_and_ends_healthy(tmp_path):
              "http-flood", "http-bad", "cpu-starve", "sigstop", "kill9"} | ({"disk-full"} if r["tmpfs"] else set())
     assert kinds <= set(r["faults"]), r["faults"]
     assert all(not v for k, v in r["rejected"].items() if k != "serial"), r["rejected"]  # serial: a pty cut mid-frame
+
+
+@pytest.mark.skipif(shutil.which("socat") is None, reason="socat is not installed (apt-get install socat)")
+def test_a_daemon_that_cannot_start_ends_the_soak_at_once_with_its_own_error(tmp_path):
+    # another movitd holds the soak's config (the soak keeps its locks in WORKDIR/locks)
+    sys.path.insert(0, str(REPO))
+    from movitd.instance import InstanceLock, config_key
+    held = InstanceLock(tmp_path / "locks", [config_key(tmp_path / "movitd.yaml")]).acquire()
+    try:
+        t0 = time.monotonic()
+        p = subprocess.run([sys.executable, str(REPO / "bench" / "soak.py"), "--short", "--seed", "7",
+                            "--workdir", str(tmp_path)], capture_output=True, text=True, timeout=110,
+                           env={**os.environ, "PYTHONPATH": str(REPO)})
+        took = time.monotonic() - t0
+    finally:
+        held.release()
+    assert p.returncode == 1, p.stdout[-2000:]
+    assert "the daemon exited with code 2 before READY=1" in p.stdout, p.stdout[-2000:]
+    assert "another movitd" in p.stdout, "the daemon's own error line is shown"
+    assert took < 30, f"{took:.0f} s: it waited for a READY that could not come"

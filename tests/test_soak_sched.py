@@ -65,3 +65,48 @@ def test_major_page_faults_in_a_stall_are_counted_for_the_loop_and_the_process(t
                                     f"10.1400 {PID} 104000000 57000000 cpu=0 steal=500,700 mf=5,47 4243:0:0"])
     assert s.page_faults(rq, PID, 10.01, 10.11) == (2, 7)
     assert s.threads_in(rq, PID, 10.01, 10.11)[0][0] == "capture"  # the other threads still read after mf=
+
+
+def test_steal_must_cover_all_of_a_stalls_excess_over_one_period_to_explain_it(tmp_path):
+    # 100 ms: 75 ms beyond one period; the loop's CPU stolen 40 ms of it (half the excess would have done before)
+    s, rq = soak_reading(tmp_path, [line(10.00, 100, 50, 1, (500, 700)), line(10.14, 104, 51, 1, (500, 704))])
+    assert s.stolen(rq, PID, 10.01, 10.13) == 0.04
+    assert not s.steal_explains(rq, PID, 0.100, 10.11, PERIOD)
+    assert s.stall_cause(rq, PID, 0.100, 10.11, PERIOD) == "own"
+    s, rq = soak_reading(tmp_path, [line(10.00, 100, 50, 1, (500, 700)), line(10.14, 104, 51, 1, (500, 708))])
+    assert s.steal_explains(rq, PID, 0.100, 10.11, PERIOD)  # 80 ms stolen >= 75
+
+
+def test_steal_from_samples_far_outside_the_stall_explains_nothing(tmp_path):
+    # the sampler itself was 200 ms late: the 90 ms it saw stolen may lie anywhere in its 300 ms
+    s, rq = soak_reading(tmp_path, [line(10.00, 100, 50, 1, (500, 700)), line(10.30, 104, 51, 1, (500, 709))])
+    assert s.stolen(rq, PID, 10.01, 10.13) is None
+    assert not s.steal_explains(rq, PID, 0.100, 10.11, PERIOD)
+
+
+def test_a_loop_that_moved_between_cpus_is_excused_only_by_the_least_stolen_of_them(tmp_path):
+    s, rq = soak_reading(tmp_path, [line(10.00, 100, 50, 0, (500, 700)), line(10.07, 102, 50, 1, (509, 700)),
+                                    line(10.14, 104, 51, 1, (509, 709))])
+    assert s.stolen(rq, PID, 10.01, 10.13) == 0.09  # each stolen 90 ms
+    s, rq = soak_reading(tmp_path, [line(10.00, 100, 50, 0, (500, 700)), line(10.07, 102, 50, 1, (509, 700)),
+                                    line(10.14, 104, 51, 1, (509, 701))])
+    assert s.stolen(rq, PID, 10.01, 10.13) == 0.01
+
+
+def verdict(tmp_path, lines, stalls):
+    s, rq = soak_reading(tmp_path, lines)
+    s.procs, s.t0 = [{"pid": PID, "start": 0.0, "end": None}], 0.0
+    return s.loop_stall_verdict(stalls, rq, PERIOD)
+
+
+def test_the_loop_stall_bar_leaves_out_only_what_measured_steal_explains_and_says_both_in_one_line(tmp_path):
+    lines = [line(10.00 + 0.02 * i, 100 + i, 50, 1, (500, 700 + (3 if i >= 5 else 0))) for i in range(20)]
+    # 50 ms (2 periods) at 10.11 with 30 ms stolen on the loop's CPU; 25 ms elsewhere with none
+    v = verdict(tmp_path, lines, [(0.050, 10.11, 9), (0.025, 10.31, 20)])
+    assert v["met"] and v["judged_periods"] == 1.0 and v["raw_steal_ms"] == 30.0
+    assert "raw longest 50 ms = 2.0 periods at +10 s" in v["line"] and "steal measured 30 ms: raw NOT met" in v["line"]
+    assert v["line"].endswith("longest not explained by steal 25 ms = 1.0 periods at +10 s: met -> bar met")
+    # the same 50 ms with no steal measured in it fails the bar; so does exactly 2 periods, whatever else
+    lines = [line(10.00 + 0.02 * i, 100 + i, 50, 1, (500, 700)) for i in range(20)]
+    v = verdict(tmp_path, lines, [(0.050, 10.11, 9), (0.025, 10.31, 20)])
+    assert not v["met"] and v["judged_periods"] == 2.0 and v["line"].endswith("-> bar NOT met")

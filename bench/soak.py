@@ -928,6 +928,7 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
             self.daemon.start()
             if not self.wait_ready(1, 120):
                 self.log(self.not_ready(120))
+                self.unmount()
                 return 1
             t0 = now()
             self.t0 = t0
@@ -968,9 +969,15 @@ health: {{enabled: true, bind: 127.0.0.1, port: {self.health_port}}}
         self.collect()
         if self.mounted:
             self.keep_files()
-            subprocess.run(["umount", str(self.sessions)], capture_output=True)
+        self.unmount()
         self.save()
         return self.report()
+
+    def unmount(self) -> None:
+        """The session tmpfs goes, however the run ends (a mount left behind outlives the work folder)."""
+        if self.mounted and not getattr(self, "unmounted", False):
+            subprocess.run(["umount", str(self.sessions)], capture_output=True)
+            self.unmounted = True  # `mounted` stays: the report says the run had its tmpfs
 
     def keep_files(self) -> None:
         """The session files outlive the tmpfs: copied beside the log."""

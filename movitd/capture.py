@@ -99,6 +99,11 @@ class Capture:
         self._thread.join(timeout)
         self.queue.close()
 
+    def join(self, timeout: float) -> bool:
+        """After stop(): wait up to `timeout` more for the thread to end (a read held by a stall); True once it has."""
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
     @property
     def running(self) -> bool:
         return self._thread.is_alive()

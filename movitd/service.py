@@ -40,6 +40,7 @@ from .vision.geometry import MarkerSet, marker_set
 log = logging.getLogger("movitd")
 
 OUTPUT_CHECK_S = 0.5  # how often the loop looks at its outputs' delivery (a few float compares)
+HANDOVER_WAIT_S = 5.0  # at a reload, how much longer a camera the next session can go on with is waited for
 
 
 @dataclass
@@ -508,8 +509,10 @@ class Daemon:
             self._health, self._camera = None, None
             code = service.run(max_frames)
             self._health = service.health if service.hands_over_health else None
-            # only a camera whose thread has ended: one still inside a read (a stall) is not free to reopen
-            self._camera = service.camera if service.next_setup is not None and not service.capture.running else None
+            # only a camera whose thread has ended: one still inside a read (a stall) is not free to reopen.
+            # One that could go on is waited for: a stalled camera delivers nothing meanwhile anyway
+            keep = service.next_setup is not None and hasattr(service.camera, "serves")
+            self._camera = service.camera if keep and service.capture.join(HANDOVER_WAIT_S) else None
             if service.next_setup is None:
                 return code
             if self._stopping:  # SIGTERM while the reload was under way

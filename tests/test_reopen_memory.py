@@ -120,3 +120,18 @@ def test_a_reopened_camera_keeps_its_cache_and_fills_in_only_what_a_close_cut_sh
         assert "before open" in str(e)
     else:
         raise AssertionError("a closed camera must not deliver frames")
+
+
+def test_a_reload_during_a_camera_stall_waits_for_the_camera_and_goes_on_with_it(tmp_path, monkeypatch):
+    built = counting_renderers(monkeypatch)
+    run = Running(tmp_path)
+    try:
+        camera = run.daemon.service.camera
+        # longer than the capture thread's 3 s to stop: its read is still held when the session ends
+        (tmp_path / "faults").write_text(f"stall_until {time.monotonic() + 4.0:.3f}\n")
+        time.sleep(0.3)
+        run.reload(5.0)
+        assert run.daemon.service.camera is camera
+    finally:
+        run.stop()
+    assert len(built) == 1

@@ -58,3 +58,5 @@ def test_a_daemon_that_cannot_start_ends_the_soak_at_once_with_its_own_error(tmp
     assert "the daemon exited with code 2 before READY=1" in p.stdout, p.stdout[-2000:]
     assert "another movitd" in p.stdout, "the daemon's own error line is shown"
     assert took < 30, f"{took:.0f} s: it waited for a READY that could not come"
+    if os.geteuid() == 0:
+        assert str(tmp_path / "sessions") not in Path("/proc/mounts").read_text(), "the session tmpfs is unmounted"

@@ -32,6 +32,7 @@ from .notify import Notifier
 from .pipeline import FrameSizeError, Tracker, TrackerOptions
 from .protocol import MAX_BINARY, load_key
 from .records import FrameRecord, Tally
+from .sim.render import release_freed_memory
 from .sinks.base import RateLimitedLog
 from .status import StatusBoard
 from .stream import Streamer, message_sizes
@@ -236,6 +237,10 @@ class Service:
         self._interval_t0 = time.monotonic()
         self._degraded: tuple[str, ...] = ()  # the outputs systemd was last told deliver nothing
         self._outputs_checked = 0.0
+        # once the frames after a camera (re)open settle on a state: what the open and the re-acquisition freed goes back to
+        # the OS at a moment the same each time, not whenever a later cache fill trims (bench/soak.py's daemon
+        # swung 119-126 MB with it: +2.5 MB after a reopen, +4.5 after a reload, gone at the next fill's trim)
+        self._give_back_heap = True
 
     def _camera_state(self, state: str, detail: str) -> None:
         # called from the capture thread: only record it, the loop reports it (the board's fields are plain stores)
@@ -294,6 +299,9 @@ class Service:
                         announce = self._tracking.update(tracking_state(record))
                         if announce is not None:
                             self._announce(announce, "", now - last_status)
+                            if self._give_back_heap:  # the first state the frames after an open settle on
+                                self._give_back_heap = False
+                                release_freed_memory()
                     except FrameSizeError as e:
                         log.error("%s", e)
                         self.streamer.status("bad-frame-size", str(e))
@@ -424,6 +432,7 @@ class Service:
                 # frames decide between tracking / no-reference / nothing-tracked
                 self.tracker.reset()
                 self._tracking.reset()
+                self._give_back_heap = True
                 # cleared here, not by the next frame: a frame queued before a failure may be tracked
                 # after the failure was reported, and must not erase why the camera is about to be lost
                 self._camera_error = ""

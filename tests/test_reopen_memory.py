@@ -135,3 +135,20 @@ def test_a_reload_during_a_camera_stall_waits_for_the_camera_and_goes_on_with_it
     finally:
         run.stop()
     assert len(built) == 1
+
+
+def test_freed_heap_goes_back_once_tracking_resumes_after_each_open(tmp_path, monkeypatch):
+    import movitd.service as service
+    trims = []
+    monkeypatch.setattr(service, "release_freed_memory", lambda: trims.append(time.monotonic()))
+    run = Running(tmp_path)
+    try:
+        assert wait_for(lambda: len(trims) == 1), "the first session's start"
+        run.camera_gone()
+        assert wait_for(lambda: len(trims) == 2), "after a reopen"
+        run.reload(5.0)
+        assert wait_for(lambda: len(trims) == 3), "after a reload"
+        time.sleep(0.5)
+    finally:
+        run.stop()
+    assert len(trims) == 3, "once per open, not at every state change"

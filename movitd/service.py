@@ -22,7 +22,7 @@ from typing import Callable
 
 from . import calibration as calib
 from . import config as config_mod
-from .camera import make_camera, row_time_s
+from .camera import Camera, make_camera, row_time_s
 from .capture import Capture, FrameQueue
 from .config import Config, SerialOutput
 from .exposure import ExposurePlan, plan_exposure
@@ -32,6 +32,7 @@ from .notify import Notifier
 from .pipeline import FrameSizeError, Tracker, TrackerOptions
 from .protocol import MAX_BINARY, load_key
 from .records import FrameRecord, Tally
+from .sim.render import release_freed_memory
 from .sinks.base import RateLimitedLog
 from .status import StatusBoard
 from .stream import Streamer, message_sizes
@@ -40,6 +41,7 @@ from .vision.geometry import MarkerSet, marker_set
 log = logging.getLogger("movitd")
 
 OUTPUT_CHECK_S = 0.5  # how often the loop looks at its outputs' delivery (a few float compares)
+HANDOVER_WAIT_S = 5.0  # at a reload, how much longer a camera the next session can go on with is waited for
 
 
 @dataclass
@@ -185,8 +187,11 @@ class Service:
 
     def __init__(self, cfg: Config, streamer: Streamer | None = None, notifier: Notifier | None = None,
                  setup: Setup | None = None, first_msg_seq: int = 0,
-                 claim: Callable[[Config], None] = lambda cfg: None, health: HealthServer | None = None):
-        """`health`: the endpoint a reloaded session served, kept listening when this config's is the same."""
+                 claim: Callable[[Config], None] = lambda cfg: None, health: HealthServer | None = None,
+                 camera: Camera | None = None):
+        """`health`: the endpoint a reloaded session served, kept listening when this config's is the same;
+        `camera`: the camera it closed, gone on with when it serves this config (its `serves(cfg, calibration)`;
+        the simulated camera's: the same scene, whose renderer a rebuild would make again)."""
         setup = setup if setup is not None else Setup.of(cfg)
         self.cfg = cfg = setup.cfg
         self.calibration = setup.calibration
@@ -199,7 +204,9 @@ class Service:
                                TrackerOptions(blur_gamma=cfg.motion.blur_gamma, row_time_s=row_time_s(cfg),
                                               # the acquisition's sweep beside the loop, never waited for
                                               acquire_behind=True))
-        self.camera = make_camera(cfg, self.calibration, self.exposure.exposure_us)
+        serves = getattr(camera, "serves", None)
+        kept = serves is not None and serves(cfg, self.calibration)
+        self.camera = camera if kept else make_camera(cfg, self.calibration, self.exposure.exposure_us)
         self.camera.set_exposure(self.exposure.exposure_us, self.exposure.gain)  # the plan's gain, clipped
         # last: nothing opened before can fail; msg_seq goes on from the session a reload replaced
         self.streamer = streamer if streamer is not None else Streamer(cfg, first_msg_seq=first_msg_seq)
@@ -230,6 +237,10 @@ class Service:
         self._interval_t0 = time.monotonic()
         self._degraded: tuple[str, ...] = ()  # the outputs systemd was last told deliver nothing
         self._outputs_checked = 0.0
+        # once the frames after a camera (re)open settle on a state: what the open and the re-acquisition freed goes back to
+        # the OS at a moment the same each time, not whenever a later cache fill trims (bench/soak.py's daemon
+        # swung 119-126 MB with it: +2.5 MB after a reopen, +4.5 after a reload, gone at the next fill's trim)
+        self._give_back_heap = True
 
     def _camera_state(self, state: str, detail: str) -> None:
         # called from the capture thread: only record it, the loop reports it (the board's fields are plain stores)
@@ -288,6 +299,9 @@ class Service:
                         announce = self._tracking.update(tracking_state(record))
                         if announce is not None:
                             self._announce(announce, "", now - last_status)
+                            if self._give_back_heap:  # the first state the frames after an open settle on
+                                self._give_back_heap = False
+                                release_freed_memory()
                     except FrameSizeError as e:
                         log.error("%s", e)
                         self.streamer.status("bad-frame-size", str(e))
@@ -418,6 +432,7 @@ class Service:
                 # frames decide between tracking / no-reference / nothing-tracked
                 self.tracker.reset()
                 self._tracking.reset()
+                self._give_back_heap = True
                 # cleared here, not by the next frame: a frame queued before a failure may be tracked
                 # after the failure was reported, and must not erase why the camera is about to be lost
                 self._camera_error = ""
@@ -453,6 +468,7 @@ class Daemon:
         self.claim, self.settled = claim, settled
         self.service: Service | None = None
         self._health: HealthServer | None = None  # the endpoint a reload hands to the next session
+        self._camera: Camera | None = None  # the camera a reload hands to the next session
         self._stopping = False
 
     def stop(self) -> None:
@@ -482,7 +498,7 @@ class Daemon:
         while True:
             try:
                 service = Service(setup.cfg, notifier=self.notifier, setup=setup, first_msg_seq=msg_seq,
-                                  claim=self.claim, health=self._health)
+                                  claim=self.claim, health=self._health, camera=self._camera)
             except SETUP_ERRORS as e:  # e.g. a camera backend that cannot be built
                 if previous is None:
                     raise
@@ -499,9 +515,13 @@ class Daemon:
             reload_error = ""
             if self._stopping:  # a signal came while the session was being built
                 service.stop()
-            self._health = None
+            self._health, self._camera = None, None
             code = service.run(max_frames)
             self._health = service.health if service.hands_over_health else None
+            # only a camera whose thread has ended: one still inside a read (a stall) is not free to reopen.
+            # One that could go on is waited for: a stalled camera delivers nothing meanwhile anyway
+            keep = service.next_setup is not None and hasattr(service.camera, "serves")
+            self._camera = service.camera if keep and service.capture.join(HANDOVER_WAIT_S) else None
             if service.next_setup is None:
                 return code
             if self._stopping:  # SIGTERM while the reload was under way

@@ -30,7 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from movitd import config  # noqa: E402
 from movitd.calibration import nominal_ov5647  # noqa: E402
 from movitd.camera.synthetic import SyntheticCamera  # noqa: E402
-from movitd.sim.render import Renderer, release_freed_memory  # noqa: E402
+from movitd.heap import release_freed_memory  # noqa: E402
+from movitd.sim.render import Renderer  # noqa: E402
 
 SCENE = """
 camera: {{synthetic: {{seed: {seed}, background: {background}, illumination: {illumination}}}}}

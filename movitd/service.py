@@ -26,13 +26,13 @@ from .camera import Camera, make_camera, row_time_s
 from .capture import Capture, FrameQueue
 from .config import Config, SerialOutput
 from .exposure import ExposurePlan, plan_exposure
+from .heap import release_freed_memory
 from .health import HealthServer, HealthServerError
 from .health.server import read_token
 from .notify import Notifier
 from .pipeline import FrameSizeError, Tracker, TrackerOptions
 from .protocol import MAX_BINARY, load_key
 from .records import FrameRecord, Tally
-from .sim.render import release_freed_memory
 from .sinks.base import RateLimitedLog
 from .status import StatusBoard
 from .stream import Streamer, message_sizes
@@ -237,9 +237,8 @@ class Service:
         self._interval_t0 = time.monotonic()
         self._degraded: tuple[str, ...] = ()  # the outputs systemd was last told deliver nothing
         self._outputs_checked = 0.0
-        # once the frames after a camera (re)open settle on a state: what the open and the re-acquisition freed goes back to
-        # the OS at a moment the same each time, not whenever a later cache fill trims (bench/soak.py's daemon
-        # swung 119-126 MB with it: +2.5 MB after a reopen, +4.5 after a reload, gone at the next fill's trim)
+        # once the frames after a camera (re)open settle on a state, what the open and the re-acquisition
+        # freed goes back to the OS: at the same moment each time, not whenever a later cache fill trims
         self._give_back_heap = True
 
     def _camera_state(self, state: str, detail: str) -> None:

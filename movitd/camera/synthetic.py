@@ -45,7 +45,8 @@ import numpy as np
 from ..calibration import CameraCalibration
 from ..config import Config
 from ..exposure import limits_for
-from ..sim.render import Renderer, release_freed_memory
+from ..heap import release_freed_memory
+from ..sim.render import Renderer
 from ..sim.scene import SceneTruth
 from .base import CameraError, Frame
 

@@ -18,7 +18,6 @@ an alpha channel so their outline is anti-aliased too.
 
 from __future__ import annotations
 
-import ctypes
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -47,18 +46,6 @@ READ_NOISE_E = 3.0
 # less than this (px) from one band to the next (0.5 left the corners 0.1 px further off)
 RS_BAND_PX = 0.2
 FLAT_VELOCITY_S = 5e-3  # a flat marker's image velocity is taken from its poses this far either side
-
-
-def release_freed_memory() -> None:
-    """Give the heap's freed pages back to the OS (glibc keeps a build's large temporaries otherwise).
-
-    Building a renderer makes ~100 MB of full-frame temporaries; glibc's raised mmap threshold
-    leaves them in the heap, so RSS would stay ~90 MB above what the renderer holds. No-op elsewhere.
-    """
-    try:
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):
-        pass
 
 
 class Optics:

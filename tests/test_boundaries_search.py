@@ -10,7 +10,7 @@ import pytest
 from movitd.calibration import CameraCalibration
 from movitd.vision.detect import MarkerDetector
 from movitd.vision.geometry import single_model
-from movitd.vision.search import (BORDER_SEARCH_FRAMES, Outline, Search, Window, corners_window, decimated,
+from movitd.vision.search import (BORDER_SEARCH_FRAMES, Outline, Pursuit, Search, Window, corners_window, decimated,
                                   merge_windows, object_window, points_window, power_of_two)
 
 CAL = CameraCalibration(np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]]), np.zeros((1, 5)),
@@ -121,6 +121,18 @@ def test_a_resting_frame_passes_over_a_plain_tile_never_a_lost_objects_own():
     s.rest()
     assert s.focus_due and s.next_boxes() == [s.tiles[-1]]  # the ankle's tile again
     assert s.next_boxes() == [s.tiles[0]]  # and the plain sweep where it was
+
+
+def test_a_frame_busy_with_face_windows_rests_every_other_plain_tile_even_just_after_a_loss():
+    pursuit = Pursuit()
+    pursuit.lost["left_wrist"] = t = 1_000_000_000  # lost this frame: not resting yet by itself
+    assert not pursuit.resting(t, "reference", True)
+    busy = [pursuit.resting(t + k, "reference", True, busy=True) for k in range(4)]
+    assert busy == [True, False, True, False]  # never two plain turns in a row
+    assert not pursuit.resting(t, "reference", False, busy=True)  # the reference not held: never
+    pursuit.lost["reference"] = t
+    assert not pursuit.resting(t, "reference", True, busy=True)  # the reference lost: never
+    assert not Pursuit().resting(t, "reference", True, busy=True)  # nothing lost: nothing to rest
 
 
 def test_each_lost_object_keeps_its_tile_and_the_focus_turns_take_them_in_turn():

@@ -723,12 +723,14 @@ def test_each_frames_search_plan_says_what_it_searched():
     assert plans[0].acquisition.kind == "whole" and plans[0].acquisition.decimation == 1 and not plans[0].refind
     # all tracked: every visible face re-found, nothing acquired
     assert all(p.acquisition.kind == "none" and p.refind and set(p.confirmed) <= set(p.refind) for p in plans[3:9])
-    # the wrist hidden inside the view: one halved tile a frame, every other one where it went
+    # the wrist hidden inside the view: one halved tile a frame, every other one where it went; a
+    # frame with face windows to search passes over every other plain tile
     hidden = plans[14:40]
     assert all(p.acquisition.kind == "tiles" and len(p.acquisition.boxes) == 1 and p.acquisition.decimation == 2
-               for p in hidden)
-    focus = hidden[0].acquisition.boxes if hidden[0].acquisition.boxes[0] == hidden[2].acquisition.boxes[0] \
-        else hidden[1].acquisition.boxes
+               or p.acquisition.kind == "none" and p.face_windows for p in hidden)
+    assert any(p.acquisition.kind == "none" for p in hidden)  # such frames are in the scene
+    boxes = [p.acquisition.boxes for p in hidden if p.acquisition.kind == "tiles"]
+    focus = max(boxes, key=boxes.count)
     assert sum(p.acquisition.boxes == focus for p in hidden) >= len(hidden) // 2
     # and none of the wrist's faces is predicted for the re-find while it is lost
     wrist = {f.id for m in markers.bracelets if m.name == "left_wrist" for f in m.faces}

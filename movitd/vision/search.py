@@ -160,14 +160,15 @@ class Pursuit:
         self.fruitless.discard(name)
         return not self.lost
 
-    def resting(self, t: int, reference: str, reference_held: bool) -> bool:
+    def resting(self, t: int, reference: str, reference_held: bool, busy: bool = False) -> bool:
         """Whether the inline acquisition passes over this frame's plain tile (asked on plain turns only:
         a lost object's own tile never rests): every object it searches for has been lost for
-        LOST_SLOW_S or more (a limb tucked under the body for long), the reference is held, and the
-        last plain turn ran. The plain sweep then takes twice as long; a limb that comes back where it
-        went is still looked for within 1 + (objects lost) frames (bench/bench_acquisition.py)."""
+        LOST_SLOW_S or more (a limb tucked under the body for long), or the frame is `busy` (face
+        windows of its own to search), the reference is held, and the last plain turn ran. The plain
+        sweep then takes twice as long; a limb that comes back where it went is still looked for within
+        1 + (objects lost) frames (bench/bench_acquisition.py)."""
         if (not self.lost or reference in self.lost or not reference_held
-                or any(t - since < LOST_SLOW_S * 1e9 for since in self.lost.values())):
+                or not busy and any(t - since < LOST_SLOW_S * 1e9 for since in self.lost.values())):
             self.rested = False
             return False
         self.rested = not self.rested

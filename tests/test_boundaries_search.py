@@ -123,12 +123,24 @@ def test_a_resting_frame_passes_over_a_plain_tile_never_a_lost_objects_own():
     assert s.next_boxes() == [s.tiles[0]]  # and the plain sweep where it was
 
 
+def test_only_the_sweeps_plain_tile_may_rest_never_the_borders_exit_box_nor_a_lost_objects_tile():
+    s = search()
+    assert s.may_rest  # the plain sweep
+    s.focus(5.0, 200.0, 30.0, name="left_wrist")  # left through the left edge
+    for _ in range(BORDER_SEARCH_FRAMES):
+        assert s.on_border and not s.may_rest  # the exit's box, every frame it is due
+        s.next_boxes()
+    assert s.focus_due and not s.may_rest  # then the exit's tile
+    s.next_boxes()
+    assert s.may_rest  # and a plain tile
+
+
 def test_a_frame_busy_with_face_windows_rests_every_other_plain_tile_even_just_after_a_loss():
     pursuit = Pursuit()
     pursuit.lost["left_wrist"] = t = 1_000_000_000  # lost this frame: not resting yet by itself
     assert not pursuit.resting(t, "reference", True)
     busy = [pursuit.resting(t + k, "reference", True, busy=True) for k in range(4)]
-    assert busy == [True, False, True, False]  # never two plain turns in a row
+    assert busy == [True, False, True, False]  # every other plain turn: never two rests in a row
     assert not pursuit.resting(t, "reference", False, busy=True)  # the reference not held: never
     pursuit.lost["reference"] = t
     assert not pursuit.resting(t, "reference", True, busy=True)  # the reference lost: never

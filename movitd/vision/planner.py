@@ -118,11 +118,10 @@ class Planner:
         by_id = {d.id: d for d in direct}
         acquisition = Acquisition()
         ref_name = self.markers.reference.name
-        if (acquire and not windows and self.search.behind is None and not self.search.focus_due
-                and pursuit.resting(t, ref_name, self._tracks[ref_name].found_last,
-                                busy=bool(face_windows) and not self.search.on_border)):
+        if (acquire and not windows and self.search.may_rest
+                and pursuit.resting(t, ref_name, self._tracks[ref_name].found_last, busy=bool(face_windows))):
             # every object searched for has stayed away a while, or the face windows are this frame's
-            # search: its plain tile rests (not behind); the lost objects' own tiles never do
+            # search: its plain tile rests; the border's and the lost objects' own tiles never do
             acquire = False
             self.search.rest()
         # without the reference no position is valid: while it is lost (missed last frame, and not

@@ -161,10 +161,10 @@ class Pursuit:
         return not self.lost
 
     def resting(self, t: int, reference: str, reference_held: bool, busy: bool = False) -> bool:
-        """Whether the inline acquisition passes over this frame's plain tile (asked on plain turns only:
-        a lost object's own tile never rests): every object it searches for has been lost for
-        LOST_SLOW_S or more (a limb tucked under the body for long), or the frame is `busy` (face
-        windows of its own to search), the reference is held, and the last plain turn ran. The plain
+        """Whether the inline acquisition passes over this frame's plain tile (asked only when one is
+        due, Search.may_rest): while the reference is held and other objects are lost, every other plain
+        turn rests when every lost object has been lost for LOST_SLOW_S or more (a limb tucked under the body
+        for long), or at once when the frame is `busy` (face windows of its own to search). The plain
         sweep then takes twice as long; a limb that comes back where it went is still looked for within
         1 + (objects lost) frames (bench/bench_acquisition.py)."""
         if (not self.lost or reference in self.lost or not reference_held
@@ -415,6 +415,13 @@ class Search:
     def focus_due(self) -> bool:
         """Whether the next turn is a lost object's tile (a focus turn, which never rests)."""
         return self._border is None and bool(self._foci) and self._on_focus
+
+    @property
+    def may_rest(self) -> bool:
+        """Whether the next inline turn is the sweep's plain tile, the one turn a frame may pass over
+        (Pursuit.resting): the border's exit box and a lost object's own tile are searched whenever due,
+        and the sweep behind has no inline turn."""
+        return self.behind is None and not self.on_border and not self.focus_due
 
     def rest(self) -> None:
         """A plain turn passed over: the focus turns come next."""

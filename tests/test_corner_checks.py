@@ -1,6 +1,9 @@
 """Corner checks: one bad corner is caught and mended, and every detection carries its corner noise."""
 
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -53,6 +56,30 @@ def with_stripe(img):
     image = img.image.copy()
     cv2.line(image, tuple(int(v) for v in np.round(p0)), tuple(int(v) for v in np.round(p1)), 25, int(q * 0.8))
     return image
+
+
+def test_the_mend_loads_no_module_in_the_tracking_loop():
+    # np.median imports numpy.ma (~10 ms here, more on a Pi 3) the first time it runs: in the live
+    # loop that was a stalled frame at the first corner mended
+    script = f"""
+import sys
+sys.path.insert(0, {str(Path(__file__).parent)!r})
+from test_corner_checks import CAL, MarkerDetector, Optics, Pose, Sensor, cv2, np, render_single_marker, with_stripe
+R = cv2.Rodrigues(np.array([0.3, -0.2, 0.0]))[0] @ np.diag([1.0, -1.0, -1.0])
+img = render_single_marker(CAL, "DICT_4X4_50", 0, 50.0, Pose(R, np.array([30.0, -20.0, 600.0])),
+                           optics=Optics(CAL), sensor=Sensor(CAL.size, 0, 1.0))
+det = MarkerDetector("DICT_4X4_50", {{0}}, CAL)
+image = with_stripe(img)
+mended = []
+support = det.edge_support_px
+det.edge_support_px = lambda gray, cands: mended.append(1) or support(gray, cands)
+before = set(sys.modules)
+assert len(det.detect(image)) == 1 and mended
+print(sorted(set(sys.modules) - before))
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
 
 
 def test_a_dark_stripe_along_the_white_border_does_not_drag_a_corner(marker):

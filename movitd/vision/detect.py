@@ -21,8 +21,8 @@ import cv2
 import numpy as np
 
 from ..calibration import CameraCalibration
-from .edges import (NEXT, EdgeFit, EdgeProfiles, LensMap, compiled, past_border_px, quad_sides, rows_contiguous,
-                    track_passes)
+from .edges import (NEXT, EdgeFit, EdgeProfiles, LensMap, compiled, median, past_border_px, quad_sides,
+                    rows_contiguous, track_passes)
 
 
 REFINE_MAX_MOVE_Q = 1.0 / 3.0  # grid cells a refined corner may move from the (grown) ArUco corner
@@ -450,7 +450,8 @@ class MarkerDetector:
         dist = np.abs(np.sum((edge_pts - a) * nrm, axis=-1))  # (k, 4, m)
         # profiles with no edge in reach count as far off (the window's half-width)
         dist = np.where(good, dist, EDGE_MISS_PX)
-        return np.median(dist.reshape(len(candidates), -1), axis=1)
+        # (np.median imports numpy.ma on its first call: a stall in the tracking loop at the first mend)
+        return median(dist.reshape(len(candidates), -1), axis=1)
 
     def _mend(self, gray: np.ndarray, fit: "EdgeFit", i: int, refined: np.ndarray, aruco: np.ndarray,
               limit: float, refined_err: float, only_aruco: bool) -> tuple[np.ndarray, float] | None:

@@ -15,6 +15,7 @@ distortion) and `image` (in the distorted frame, for reporting).
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -335,11 +336,16 @@ class MarkerDetector:
         key = tuple(marker_ids)
         if key != self._code_key:
             # the same faces as the last call, most frames: their expected cells are gathered once
-            rows = np.array(marker_ids)
-            valid = (rows >= 0) & (rows < len(self._known))
-            rows = np.where(valid, rows, 0)
+            if 0 <= min(key) and max(key) < len(self._known):  # every id has its row (in plain ints: one face or a few)
+                rows = list(key)
+                known = self._known[rows]
+            else:
+                rows = np.array(marker_ids)
+                valid = (rows >= 0) & (rows < len(self._known))
+                rows = np.where(valid, rows, 0)
+                known = self._known[rows] & valid
             expect = self._expect[rows]  # (n, 36) True = white
-            self._code_key, self._code_cells = key, (self._known[rows] & valid, expect, expect.view(np.uint8))
+            self._code_key, self._code_cells = key, (known, expect, expect.view(np.uint8))
         known, expect, expect_u8 = self._code_cells
         if compiled is not None:
             out = np.zeros(n, np.bool_)
@@ -422,7 +428,7 @@ class MarkerDetector:
             compiled.ippe_square(np.ascontiguousarray(quads, np.float64), self._kc, 1.0,
                                  np.empty((len(quads), 2, 3, 3)), np.empty((len(quads), 2, 3)), err)
             fits = err[:, 0]
-            if np.isfinite(fits).all():
+            if all(map(math.isfinite, fits.tolist())):  # (a face or two: ndarray.all's wrapper costs more)
                 return fits
             bad = np.flatnonzero(~np.isfinite(fits))
             fits[bad] = [self._square_fit_cv2(quads[i]) for i in bad]  # (a degenerate square: cv2 says why)
@@ -500,9 +506,11 @@ def _grown(quads: np.ndarray, found_at: float | np.ndarray, side: np.ndarray | N
     """ArUco's quads trace the centres of the dark boundary pixels, half a pixel (of the image it ran
     on) inside the true edge: the quads grown by that much, from where one refinement pass is
     usually enough."""
+    # (the sums by the ufunc's own reduce, a quarter of them exactly their mean: a frame calls this for
+    # every face a search found, and ndarray.mean and np.linalg.norm each run a Python wrapper first)
     if side is None:
-        side = np.linalg.norm(quads - quads[:, NEXT], axis=2).mean(axis=1)
-    centre = quads.mean(axis=1, keepdims=True)
+        side = np.add.reduce(quad_sides(quads), axis=1) * 0.25
+    centre = np.add.reduce(quads, axis=1, keepdims=True) * 0.25
     return centre + (quads - centre) * ((side + found_at) / side)[:, None, None]
 
 

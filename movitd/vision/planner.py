@@ -222,9 +222,10 @@ class Planner:
         unfindable = set()
         beyond = set()  # of them, those predicted more than a grid cell outside (none of 263 on the bench was re-found)
         if ids:
-            # (a dozen faces: plain floats cost less than numpy's calls)
-            past = past_border_px(predicted_all.min(axis=1).tolist(), predicted_all.max(axis=1).tolist(),
-                                  self.calibration.size)
+            # (a dozen faces: plain floats cost less than numpy's calls; the ufuncs' own reduce skips
+            # the Python wrapper of ndarray.min and .max)
+            past = past_border_px(np.minimum.reduce(predicted_all, axis=1).tolist(),
+                                  np.maximum.reduce(predicted_all, axis=1).tolist(), self.calibration.size)
             cells = self.detector.cells
             for i, (s, over) in enumerate(zip(quad_sides(predicted_all).tolist(), past)):
                 if over > 0.0 or not min(s) >= MIN_FORESHORTENING * max(s):
@@ -396,9 +397,9 @@ class Planner:
             ids.append(marker_id)
         if not ids:
             return ids, np.zeros((0, 4, 2)), static
-        out = np.array(wa)[:, None, None] * np.array(a_s)
-        out += np.array(wb)[:, None, None] * np.array(b_s)
-        out += np.array(wc)[:, None, None] * np.array(c_s)
+        # the three terms in one product, summed in the order written (a reduce over three adds them left to right)
+        sightings = np.array(a_s + b_s + c_s).reshape(3, len(ids), 4, 2)
+        out = np.add.reduce(np.array((wa, wb, wc))[..., None, None] * sightings, axis=0)
         return ids, out, static
 
     def _remember_corners(self, found: list[Detection], t: int) -> None:

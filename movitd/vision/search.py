@@ -275,7 +275,7 @@ def facing_faces(outline: Outline, R: np.ndarray, t, camera_matrix: np.ndarray, 
         facing = [i for i, m in enumerate(mask.tolist()) if m]
         if len(facing) == n:
             return list(outline.ids), uv
-        return [outline.ids[i] for i in facing], uv[facing]
+        return [outline.ids[i] for i in facing], uv.take(facing, axis=0)  # (take: no fancy index's set-up)
     centres = outline.centres @ R.T + t
     normals = outline.normals @ R.T
     cos = -(normals * centres).sum(axis=1) / np.sqrt((centres * centres).sum(axis=1))
@@ -447,23 +447,23 @@ class Search:
         quads: list[np.ndarray] = []
         ids: list[int] = []
         grow: list[float] = []
+
+        def add(q: np.ndarray, found: list[int], g: float, skip: set[int] | frozenset[int]) -> None:
+            keep = [k for k, marker_id in enumerate(found) if marker_id not in skip]
+            if keep:  # (most searches find nothing new: no index of an empty array then)
+                quads.append(q if len(keep) == len(found) else q[keep])
+                ids.extend(found[k] for k in keep)
+                grow.extend([g] * len(keep))
+
         self.last_acquisition = Acquisition()
         if acquire and self.behind is not None and not whole and self._border is None:
             # the sweep runs behind; what it found is looked for again here, in this frame
             windows, acquire = list(windows) + self._carried(gray, known), False
         for w in merge_windows(windows):
-            q, i, g = self._in_window(gray, w)
-            keep = [k for k, marker_id in enumerate(i) if marker_id not in known]
-            quads.append(q[keep])
-            ids += [i[k] for k in keep]
-            grow += [g] * len(keep)
+            add(*self._in_window(gray, w), known)
         if acquire:
             seen = set(ids) | set(known)
-            q, i, g = self._acquire(gray, whole, spare and not windows, seen)
-            keep = [k for k, marker_id in enumerate(i) if marker_id not in seen]
-            quads.append(q[keep])
-            ids += [i[k] for k in keep]
-            grow += [g] * len(keep)
+            add(*self._acquire(gray, whole, spare and not windows, seen), seen)
         if not ids:
             return []
         # one id found twice (two windows that touch without overlapping): the first is kept

@@ -83,7 +83,7 @@ class RollingShutter:
             t_next = h[0]
         ids = [d.id for d in detections]
         now = np.array([d.ideal for d in detections])
-        rows = np.array([d.image[:, 1] for d in detections])
+        rows = np.array([d.image for d in detections])[:, :, 1].copy()  # (one stack, not a slice a face)
         index = {i: j for j, i in enumerate(ids)}
         if len(index) < len(ids):  # an id seen twice: neither copy is followed
             for i in {i for i in ids if ids.count(i) > 1}:

@@ -376,7 +376,7 @@ class MarkerDetector:
 
     def _refine_edges(self, gray: np.ndarray, quads: np.ndarray, marker_ids: list[int],
                       found_at: np.ndarray | None) -> list[Detection]:
-        side = np.linalg.norm(quads - quads[:, NEXT], axis=2).mean(axis=1)
+        side = _mean_side(quads)
         grown = _grown(quads, 1.0 if found_at is None else found_at, side)
         grown_ideal = self._undistort(grown)
         image_pts, ideal_pts = grown, grown_ideal
@@ -506,12 +506,17 @@ def _grown(quads: np.ndarray, found_at: float | np.ndarray, side: np.ndarray | N
     """ArUco's quads trace the centres of the dark boundary pixels, half a pixel (of the image it ran
     on) inside the true edge: the quads grown by that much, from where one refinement pass is
     usually enough."""
-    # (the sums by the ufunc's own reduce, a quarter of them exactly their mean: a frame calls this for
-    # every face a search found, and ndarray.mean and np.linalg.norm each run a Python wrapper first)
     if side is None:
-        side = np.add.reduce(quad_sides(quads), axis=1) * 0.25
-    centre = np.add.reduce(quads, axis=1, keepdims=True) * 0.25
+        side = _mean_side(quads)
+    centre = np.add.reduce(quads, axis=1, keepdims=True) * 0.25  # (ndarray.mean's wrapper costs more)
     return centre + (quads - centre) * ((side + found_at) / side)[:, None, None]
+
+
+def _mean_side(quads: np.ndarray) -> np.ndarray:
+    """Each quad's mean side (px): the ufunc's own reduce, a quarter of it exactly the mean (a frame
+    asks this for every face a search found; ndarray.mean and np.linalg.norm each run a Python
+    wrapper first)."""
+    return np.add.reduce(quad_sides(quads), axis=1) * 0.25
 
 
 def foreshortening(quads: np.ndarray) -> np.ndarray:

@@ -748,6 +748,5 @@ def boxed_quads(detector: MarkerDetector, crop: np.ndarray, x0: int, y0: int, d:
 def _to_frame(quads: np.ndarray, scale: float, x0: int, y0: int) -> np.ndarray:
     """Quads found in a window scaled by `scale` -> full-frame pixels (pixel centres map as INTER_AREA does)."""
     out = (quads + 0.5) / scale - 0.5
-    out[..., 0] += x0
-    out[..., 1] += y0
+    out += (x0, y0)  # (one add, not two through indexed views)
     return out

@@ -81,6 +81,9 @@ def test_a_code_is_read_as_its_own_id_only(detector):
     assert other.code_matches(img, np.stack([SQUARE, SQUARE]), [3, 4]).tolist() == [True, False]
     assert detector.code_matches(img, SQUARE[None], [4]).tolist() == [False]  # not configured
     assert detector.code_matches(img, SQUARE[None, [1, 2, 3, 0]], [3]).tolist() == [False]  # turned a quarter
+    # ids the dictionary lacks (50 codes) or no dictionary has: read as no code, beside one that reads
+    lacking = MarkerDetector("DICT_4X4_50", {3, 60}, CAL)
+    assert lacking.code_matches(img, np.stack([SQUARE] * 3), [3, 60, -1]).tolist() == [True, False, False]
 
 
 @pytest.mark.parametrize("ratio, refound", [(TRACK_MIN_FORESHORTENING + 0.01, True),

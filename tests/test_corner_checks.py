@@ -17,13 +17,17 @@ from movitd.vision.geometry import Pose
 CAL = nominal_ov5647((1296, 972))
 
 
-@pytest.fixture(scope="module")
-def marker():
-    """A 60 mm reference-sized marker ~105 px across, turned 20° away."""
+def turned_marker():
+    """A 60 mm reference-sized marker ~105 px across, turned 20° away, and its detector."""
     R = cv2.Rodrigues(np.array([0.3, -0.2, 0.0]))[0] @ np.diag([1.0, -1.0, -1.0])
     img = render_single_marker(CAL, "DICT_4X4_50", 0, 50.0, Pose(R, np.array([30.0, -20.0, 600.0])),
                                optics=Optics(CAL), sensor=Sensor(CAL.size, 0, 1.0))
     return img, MarkerDetector("DICT_4X4_50", {0}, CAL)
+
+
+@pytest.fixture(scope="module")
+def marker():
+    return turned_marker()
 
 
 def corner_errors(found, truth):
@@ -64,16 +68,14 @@ def test_the_mend_loads_no_module_in_the_tracking_loop():
     script = f"""
 import sys
 sys.path.insert(0, {str(Path(__file__).parent)!r})
-from test_corner_checks import CAL, MarkerDetector, Optics, Pose, Sensor, cv2, np, render_single_marker, with_stripe
-R = cv2.Rodrigues(np.array([0.3, -0.2, 0.0]))[0] @ np.diag([1.0, -1.0, -1.0])
-img = render_single_marker(CAL, "DICT_4X4_50", 0, 50.0, Pose(R, np.array([30.0, -20.0, 600.0])),
-                           optics=Optics(CAL), sensor=Sensor(CAL.size, 0, 1.0))
-det = MarkerDetector("DICT_4X4_50", {{0}}, CAL)
+from test_corner_checks import turned_marker, with_stripe
+img, det = turned_marker()
 image = with_stripe(img)
 mended = []
 support = det.edge_support_px
 det.edge_support_px = lambda gray, cands: mended.append(1) or support(gray, cands)
 before = set(sys.modules)
+assert "numpy.ma" not in before  # (loaded already, its import could not be caught)
 assert len(det.detect(image)) == 1 and mended
 print(sorted(set(sys.modules) - before))
 """

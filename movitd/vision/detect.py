@@ -125,10 +125,11 @@ class MarkerDetector:
         aruco_dict = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
         self._aruco = cv2.aruco.ArucoDetector(aruco_dict, self._params)
         self._cells = aruco_dict.markerSize + 2  # grid cells across the black square (6 for MoViT)
-        # every configured id's cells as printed, by id (an id the dictionary lacks: no cells, never matched)
+        # every configured id's cells as printed, by id, and past them one row no id matches: where
+        # code_matches looks up an id the dictionary lacks (no cells, never matched)
         top = max(1, min(max(self.ids, default=0) + 1, len(aruco_dict.bytesList)))
-        self._expect = np.zeros((top, (aruco_dict.markerSize + 2) ** 2), bool)
-        self._known = np.zeros(top, bool)
+        self._expect = np.zeros((top + 1, (aruco_dict.markerSize + 2) ** 2), bool)
+        self._known = np.zeros(top + 1, bool)
         for i in self.ids:
             if 0 <= i < top:
                 self._expect[i], self._known[i] = _expected_cells(aruco_dict, i), True
@@ -303,7 +304,7 @@ class MarkerDetector:
             ideal, image = ideal0, image0
             for k in range(TRACK_FINE_PASSES):  # the levels' plane (edges.plane_levels) for the pass that measures them
                 fit, ideal, image = self._pass(gray, image, ideal, plane=k == TRACK_FINE_PASSES - 1)
-            side = np.sqrt(((image0 - image0[:, NEXT]) ** 2).sum(axis=2)).sum(axis=1) * 0.25
+            side = _mean_side(image0)
             move = np.sqrt(((image - image0) ** 2).sum(axis=2)).max(axis=1)
             kept, edge_rms = fit.w.sum(axis=-1).min(axis=-1), fit.edge_rms_px().max(axis=1)
             sigma = fit.corner_sigma_px(self._corner_gain)
@@ -336,16 +337,10 @@ class MarkerDetector:
         key = tuple(marker_ids)
         if key != self._code_key:
             # the same faces as the last call, most frames: their expected cells are gathered once
-            if 0 <= min(key) and max(key) < len(self._known):  # every id has its row (in plain ints: one face or a few)
-                rows = list(key)
-                known = self._known[rows]
-            else:
-                rows = np.array(marker_ids)
-                valid = (rows >= 0) & (rows < len(self._known))
-                rows = np.where(valid, rows, 0)
-                known = self._known[rows] & valid
+            none = len(self._known) - 1  # the row no id matches
+            rows = [i if 0 <= i < none else none for i in key]  # (plain ints: one face or a few)
             expect = self._expect[rows]  # (n, 36) True = white
-            self._code_key, self._code_cells = key, (known, expect, expect.view(np.uint8))
+            self._code_key, self._code_cells = key, (self._known[rows], expect, expect.view(np.uint8))
         known, expect, expect_u8 = self._code_cells
         if compiled is not None:
             out = np.zeros(n, np.bool_)

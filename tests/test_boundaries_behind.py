@@ -1,7 +1,8 @@
 """The sweep behind at its edges: idle before any job, its thread gone after IDLE_EXIT_S (1 s, the
 time the module's docstring promises) without work, nothing taken before anything was found; one
 sweep at a time on a daemon thread, each finished sweep saying whether it found anything, its finds
-in frame pixels, and the worker's CPU time adding up (with a stand-in for search.boxed_quads)."""
+in frame pixels, and the worker's CPU time adding up (with a stand-in for search.boxed_quads); the
+frame copied once a sweep, into one buffer every sweep reuses."""
 
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ class Find:
     def __init__(self, cpu_s: float = 0.0, hold: bool = False):
         import threading
 
-        self.cpu_s, self.go, self.calls = cpu_s, threading.Event(), 0
+        self.cpu_s, self.go, self.calls, self.crops = cpu_s, threading.Event(), 0, []
         if not hold:
             self.go.set()
 
@@ -40,6 +41,7 @@ class Find:
 
         self.go.wait(10)
         self.calls += 1
+        self.crops.append(crop)
         end = time.thread_time() + self.cpu_s
         while time.thread_time() < end:
             pass
@@ -100,3 +102,40 @@ def test_the_workers_cpu_time_adds_up_over_its_sweeps():
         assert wait_for(lambda: b.jobs == k)
         spent.append(b.cpu_s)
     assert 0.03 <= spent[0] < 0.06 and 0.03 <= spent[1] - spent[0] < 0.06  # (thread CPU: the load does not count)
+
+
+def test_the_sweep_reads_its_own_copy_of_the_frame_not_the_cameras_buffer():
+    """The camera takes its buffer back once the frame is processed, while the sweep is still under way."""
+    import numpy as np
+
+    from streaming_helpers import wait_for
+
+    find = Find(hold=True)
+    b = sweep(find)
+    gray = np.zeros((100, 100), np.uint8)
+    gray[60, 60] = 255
+    assert b.submit(gray, [(0, 0, 50, 50), (60, 60, 100, 100)], 1, (10.0, 100.0), "stock")
+    gray[:] = 0  # the buffer overwritten by the next frame
+    find.go.set()
+    assert wait_for(lambda: b.jobs == 1)
+    finds, done = b.take()
+    assert done == [(1, True)] and [ids for _, ids in finds] == [[7]]
+
+
+def test_each_sweep_copies_the_frame_once_into_the_buffer_the_sweeps_share():
+    """Its tiles are views of one copy, not a copy each (they overlap), and the next sweep reuses it."""
+    import numpy as np
+
+    from streaming_helpers import wait_for
+
+    find = Find()
+    b = sweep(find)
+    boxes = [(0, 0, 60, 60), (40, 0, 100, 60), (0, 40, 60, 100), (40, 40, 100, 100)]
+    for k, value in enumerate((10, 20), start=1):
+        gray = np.full((100, 100), value, np.uint8)
+        assert b.submit(gray, boxes, 2, (10.0, 100.0), "decimated")
+        assert wait_for(lambda: b.jobs == k)
+    shared = find.crops[0].base
+    assert shared is not None and shared.shape == (100, 100)
+    assert all(crop.base is shared for crop in find.crops) and len(find.crops) == 8
+    assert [int(crop[0, 0]) for crop in find.crops] == [20] * 8  # the buffer holds the second frame now

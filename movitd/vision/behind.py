@@ -2,7 +2,7 @@
 
 While a limb stays hidden inside the view (under the body, behind the other limb) the sweep over
 the frame's tiles is most of a frame's cost: ArUco over a tile, every frame, for as long as the
-limb stays away. Here it runs beside the tracking loop instead, over copies of the newest frame's
+limb stays away. Here it runs beside the tracking loop instead, over a copy of the newest frame's
 tiles (the frame's own buffer goes back to the camera once the frame is processed), with its own
 ArUco detector. OpenCV releases the GIL inside detectMarkers, so on the Pi 3 it has a core of its
 own. What it finds is only where to look: the tracking loop looks there again in its current frame,
@@ -34,6 +34,7 @@ class BehindSearch:
         self._job: tuple | None = None
         self._busy = False
         self._thread: threading.Thread | None = None
+        self._frame: np.ndarray | None = None  # the sweeps' copy of the frame, kept from one to the next
         self._finds: list[tuple[np.ndarray, list[int]]] = []
         self._done: list[tuple[int, bool]] = []  # (decimation, found anything) of each finished job
         self.cpu_s = 0.0  # the worker's CPU time so far (the bench's)
@@ -45,11 +46,21 @@ class BehindSearch:
 
     def submit(self, gray: np.ndarray, boxes: list[tuple[int, int, int, int]], d: int,
                perimeter: tuple[float, float], thresholds: str) -> bool:
-        """Start a sweep over `boxes` of `gray` (copied now) unless one is under way; whether it started."""
+        """Start a sweep over `boxes` of `gray` (copied now) unless one is under way; whether it started.
+
+        What the boxes cover is copied once, into a frame-sized buffer the sweeps reuse (none is
+        under way while the next is submitted), and the crops are views of it: not a copy a tile,
+        since the tiles overlap and new memory each sweep is paged in again on the tracking thread."""
         with self._lock:
             if self._busy:
                 return False
-            crops = [(x0, y0, np.array(gray[y0:y1, x0:x1])) for x0, y0, x1, y1 in boxes]
+            if self._frame is None or self._frame.shape != gray.shape or self._frame.dtype != gray.dtype:
+                self._frame = np.empty_like(gray)
+            if boxes:
+                x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+                x1, y1 = max(b[2] for b in boxes), max(b[3] for b in boxes)
+                self._frame[y0:y1, x0:x1] = gray[y0:y1, x0:x1]
+            crops = [(x0, y0, self._frame[y0:y1, x0:x1]) for x0, y0, x1, y1 in boxes]
             self._job, self._busy = (crops, d, perimeter, thresholds), True
             if self._thread is None:
                 self._thread = threading.Thread(target=self._run, name="movitd-acquire", daemon=True)

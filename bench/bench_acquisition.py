@@ -7,7 +7,9 @@ Three parts, each against a baseline in the same run:
    frame, pooled per source: the real images of ../shared/testdata (ChArUco photos, the ArUco video),
    printed boards rendered through a hand-held camera (markers touching at their corners, tight and
    spaced grids, oblique, small faces at 640x480) and the crawling scenes (normal, limb-hidden).
-   Also the frames with a valid reference, movitd against the prototype's method.
+   Also the frames with a valid reference, movitd against the prototype's method, and on the boards,
+   whose true pose is known, how far each valid reference is turned from it (a small flat reference
+   seen head-on pins its turn down poorly: a frame's two IPPE poses then both lie degrees off).
 2. Cost by state on the limb-hidden scene (bracelets tucked under the body inside the view): every
    frame is put in one state, "re-acquiring" (a limb shows a face but is not valid yet), "hidden
    inside" (a limb's bracelet hidden while it is inside the view), "outside" (a limb out of view),
@@ -53,6 +55,7 @@ from movitd.pipeline import Tracker, TrackerOptions  # noqa: E402
 from movitd.sim import boards  # noqa: E402
 from movitd.sim.render import Renderer  # noqa: E402
 from movitd.vision.geometry import marker_set  # noqa: E402
+from movitd.vision.pose import angle_deg  # noqa: E402
 
 TESTDATA = Path(__file__).resolve().parents[2] / "shared" / "testdata"
 SCENE = """\
@@ -102,7 +105,8 @@ def real_sources():
 
 
 def board_sources(n: int):
-    """Printed boards through a hand-held camera at 640x480: every layout, head-on to oblique."""
+    """Printed boards through a hand-held camera at 640x480: every layout, head-on to oblique; with
+    each frame's true turn of the reference (its marker frame: the board's, y and z flipped)."""
     size = (640, 480)
     cal = nominal_ov5647(size)
     for layout in boards.LAYOUTS:
@@ -110,10 +114,13 @@ def board_sources(n: int):
             board = boards.Board.make("DICT_ARUCO_ORIGINAL", layout, 5, 7, 20.0)
             rng = np.random.default_rng(tilt)
             sheet = board.sheet()
-            frames = [boards.render(board, sheet, pose, cal.camera_matrix, size, rng)[0]
-                      for pose in boards.shaky(boards.view(distance, tilt, 10), n, rng)]
+            poses = boards.shaky(boards.view(distance, tilt, 10), n, rng)
+            frames = [boards.render(board, sheet, pose, cal.camera_matrix, size, rng)[0] for pose in poses]
             yield (f"board {layout} {tilt} deg", flat_config("DICT_ARUCO_ORIGINAL", board.centre_id(), board.ids, 20.0),
-                   cal, frames)
+                   cal, frames, [pose.R @ _MARKER_FROM_BOARD for pose in poses])
+
+
+_MARKER_FROM_BOARD = np.diag([1.0, -1.0, -1.0])  # a marker's z points out of the sheet, the board's into it
 
 
 def crawl(seed: int, size: tuple[int, int], scenario: str, n: int, distance: float = 450.0):
@@ -142,15 +149,16 @@ def tracker_for(cfg, cal, method: str, row_time_s: float | None) -> Tracker:
 # --- 1. recall ------------------------------------------------------------------------------
 
 def recall(name: str, cfg, cal, images: list[np.ndarray], row_time_s: float | None = None,
-           method: str = "movitd") -> dict:
-    """`method` "behind": the sweep on its thread, the frames paced at 40 fps as a camera paces them."""
+           method: str = "movitd", truth: list[np.ndarray] | None = None) -> dict:
+    """`method` "behind": the sweep on its thread, the frames paced at 40 fps as a camera paces them.
+    `truth`: each frame's true reference rotation, for the turn error of each valid reference."""
     ids = set(marker_set(cfg.markers).owner())
     aruco = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, cfg.markers.dictionary)),
                                     cv2.aruco.DetectorParameters())
     ours, proto = tracker_for(cfg, cal, method, row_time_s), tracker_for(cfg, cal, "prototype", row_time_s)
     ref = marker_set(cfg.markers).reference
     out = dict(name=name if method == "movitd" else f"{name}, sweep behind", frames=len(images), faces=0, found=0,
-               ref_movitd=0, ref_prototype=0, ref_seen=0)
+               ref_movitd=0, ref_prototype=0, ref_seen=0, err_movitd=[], err_prototype=[])
     start = time.monotonic()
     for k, image in enumerate(images):
         if method == "behind":
@@ -161,8 +169,14 @@ def recall(name: str, cfg, cal, images: list[np.ndarray], row_time_s: float | No
         record = ours.process(frame)
         out["faces"] += len(seen)
         out["found"] += len(seen & {d.id for d in ours.last_detections})
+        proto_record = proto.process(frame)
         out["ref_movitd"] += record.reference.valid
-        out["ref_prototype"] += proto.process(frame).reference.valid
+        out["ref_prototype"] += proto_record.reference.valid
+        if truth is not None:
+            for key, tracker, valid in (("err_movitd", ours, record.reference.valid),
+                                        ("err_prototype", proto, proto_record.reference.valid)):
+                if valid and tracker.last_reference_pose is not None:
+                    out[key].append(angle_deg(tracker.last_reference_pose.R, truth[k]))
         out["ref_seen"] += any(i in seen for i in ref.ids)
     return out
 
@@ -170,7 +184,7 @@ def recall(name: str, cfg, cal, images: list[np.ndarray], row_time_s: float | No
 def recall_table(n: int, n_crawl: int) -> None:
     """Boards `n` frames each, crawling scenes `n_crawl` (the limb-hidden one's returns need 160)."""
     rows = [recall(name, cfg, cal, frames) for name, cfg, cal, frames in real_sources()]
-    rows += [recall(name, cfg, cal, frames) for name, cfg, cal, frames in board_sources(n)]
+    rows += [recall(name, cfg, cal, frames, truth=turns) for name, cfg, cal, frames, turns in board_sources(n)]
     for scenario in ("normal", "limb-hidden"):
         for size in ((1296, 972), (640, 480)):
             cfg, cal, _, _, frames = crawl(0, size, scenario, n_crawl)
@@ -179,18 +193,28 @@ def recall_table(n: int, n_crawl: int) -> None:
                 rows.append(recall(f"crawl {scenario} {size[0]}x{size[1]}", cfg, cal, [f.image for f, _, _ in frames],
                                    ov5647_row_time_s(size), method))
             os.sched_setaffinity(0, {0})
-    print("| source | frames | faces the default detector finds | movitd finds | % | reference valid: movitd / prototype / default sees it |")
-    print("|---|---|---|---|---|---|")
+    print("| source | frames | faces the default detector finds | movitd finds | % | reference valid: movitd / prototype / default sees it "
+          "| valid reference's turn from the truth, p50 / p90 / max deg: movitd; prototype |")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['name']} | {r['frames']} | {r['faces']} | {r['found']} | {100 * r['found'] / max(r['faces'], 1):.1f} | "
-              f"{r['ref_movitd']} / {r['ref_prototype']} / {r['ref_seen']} |")
+              f"{r['ref_movitd']} / {r['ref_prototype']} / {r['ref_seen']} | {_turn_errors(r)} |")
     # each crawling scene ran twice (inline, behind): a pooled row for each, every source once in it
     for mode, behind in (("inline", False), ("the crawls' sweep behind", True)):
         pool = [r for r in rows if not r["name"].startswith("crawl") or r["name"].endswith("sweep behind") == behind]
         faces, found = sum(r["faces"] for r in pool), sum(r["found"] for r in pool)
         print(f"| pooled, {mode} | {sum(r['frames'] for r in pool)} | {faces} | {found} | "
               f"{100 * found / max(faces, 1):.1f} | {sum(r['ref_movitd'] for r in pool)} / "
-              f"{sum(r['ref_prototype'] for r in pool)} / {sum(r['ref_seen'] for r in pool)} |")
+              f"{sum(r['ref_prototype'] for r in pool)} / {sum(r['ref_seen'] for r in pool)} | |")
+
+
+def _turn_errors(row: dict) -> str:
+    """p50 / p90 / max of each method's valid references' turn from the truth, where it is known."""
+    parts = []
+    for key in ("err_movitd", "err_prototype"):
+        e = row[key]
+        parts.append(f"{np.median(e):.1f} / {np.percentile(e, 90):.1f} / {max(e):.1f}" if e else "-")
+    return "; ".join(parts) if row["err_movitd"] or row["err_prototype"] else ""
 
 
 # --- 2. cost by state -----------------------------------------------------------------------

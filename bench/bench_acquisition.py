@@ -104,6 +104,9 @@ def real_sources():
            calibration.load(folder / "intrinsics.yml"), frames)
 
 
+_MARKER_FROM_BOARD = np.diag([1.0, -1.0, -1.0])  # a marker's z points out of the sheet, the board's into it
+
+
 def board_sources(n: int):
     """Printed boards through a hand-held camera at 640x480: every layout, head-on to oblique; with
     each frame's true turn of the reference (its marker frame: the board's, y and z flipped)."""
@@ -119,8 +122,6 @@ def board_sources(n: int):
             yield (f"board {layout} {tilt} deg", flat_config("DICT_ARUCO_ORIGINAL", board.centre_id(), board.ids, 20.0),
                    cal, frames, [pose.R @ _MARKER_FROM_BOARD for pose in poses])
 
-
-_MARKER_FROM_BOARD = np.diag([1.0, -1.0, -1.0])  # a marker's z points out of the sheet, the board's into it
 
 
 def crawl(seed: int, size: tuple[int, int], scenario: str, n: int, distance: float = 450.0):

@@ -63,8 +63,8 @@ def with_stripe(img):
 
 
 def test_the_mend_loads_no_module_in_the_tracking_loop():
-    # np.median imports numpy.ma (~10 ms here, more on a Pi 3) the first time it runs: in the live
-    # loop that was a stalled frame at the first corner mended
+    # np.median imports numpy.ma (~10 ms on the development machine) the first time it runs: in the
+    # live loop that was a stalled frame at the first corner mended
     script = f"""
 import sys
 sys.path.insert(0, {str(Path(__file__).parent)!r})

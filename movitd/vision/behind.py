@@ -48,18 +48,15 @@ class BehindSearch:
                perimeter: tuple[float, float], thresholds: str) -> bool:
         """Start a sweep over `boxes` of `gray` (copied now) unless one is under way; whether it started.
 
-        What the boxes cover is copied once, into a frame-sized buffer the sweeps reuse (none is
-        under way while the next is submitted), and the crops are views of it: not a copy a tile,
-        since the tiles overlap and new memory each sweep is paged in again on the tracking thread."""
+        The frame is copied once, into a buffer the sweeps reuse (none is under way while the next is
+        submitted), and the crops are views of it: not a copy a tile, since the tiles (which cover the
+        frame) overlap, and new memory each sweep is paged in again on the tracking thread."""
         with self._lock:
             if self._busy:
                 return False
             if self._frame is None or self._frame.shape != gray.shape or self._frame.dtype != gray.dtype:
                 self._frame = np.empty_like(gray)
-            if boxes:
-                x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
-                x1, y1 = max(b[2] for b in boxes), max(b[3] for b in boxes)
-                self._frame[y0:y1, x0:x1] = gray[y0:y1, x0:x1]
+            np.copyto(self._frame, gray)
             crops = [(x0, y0, self._frame[y0:y1, x0:x1]) for x0, y0, x1, y1 in boxes]
             self._job, self._busy = (crops, d, perimeter, thresholds), True
             if self._thread is None:

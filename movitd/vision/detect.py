@@ -22,8 +22,8 @@ import cv2
 import numpy as np
 
 from ..calibration import CameraCalibration
-from .edges import (NEXT, EdgeFit, EdgeProfiles, LensMap, compiled, median, past_border_px, quad_sides,
-                    rows_contiguous, track_passes)
+from .edges import (NEXT, EdgeFit, EdgeProfiles, LensMap, compiled, median, past_border_px, quad_bounds,
+                    quad_sides, rows_contiguous, track_passes)
 
 
 REFINE_MAX_MOVE_Q = 1.0 / 3.0  # grid cells a refined corner may move from the (grown) ArUco corner
@@ -261,7 +261,7 @@ class MarkerDetector:
     def cut_by_border(self, gray: np.ndarray, quads: np.ndarray) -> list[bool]:
         """Per quad: does it touch the frame's border? ArUco takes such a face (minDistanceToBorder 0),
         but a profile reaching past the border measures nothing there."""
-        past = past_border_px(quads.min(axis=1).tolist(), quads.max(axis=1).tolist(), gray.shape[1::-1])
+        past = past_border_px(*quad_bounds(quads), gray.shape[1::-1])
         return [p > -BORDER_PX for p in past]
 
     def track(self, gray: np.ndarray, predicted: np.ndarray, marker_ids: list[int]) -> list[Detection]:

@@ -319,6 +319,12 @@ def quad_sides(quads: np.ndarray) -> np.ndarray:
     return np.sqrt(((quads - quads[:, NEXT]) ** 2).sum(axis=2))
 
 
+def quad_bounds(quads: np.ndarray) -> tuple[list[list[float]], list[list[float]]]:
+    """Per quad (n, 4, 2): its corners' least and greatest x and y, in plain floats (past_border_px's,
+    windows'): the ufuncs' own reduce, without the Python wrapper of ndarray.min and .max."""
+    return np.minimum.reduce(quads, axis=1).tolist(), np.maximum.reduce(quads, axis=1).tolist()
+
+
 def past_border_px(lo: list[list[float]], hi: list[list[float]], size: tuple[int, int]) -> list[float]:
     """Per quad, from its corners' least (lo) and greatest (hi) x and y in plain floats: how far its
     farthest corner lies past the frame's border, px (negative: that far inside). One test of the

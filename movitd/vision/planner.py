@@ -15,7 +15,7 @@ import numpy as np
 from ..calibration import CameraCalibration
 from .appearance import Appearances
 from .detect import MIN_FORESHORTENING, Detection, MarkerDetector
-from .edges import past_border_px, quad_sides
+from .edges import past_border_px, quad_bounds, quad_sides
 from .geometry import MarkerSet
 from .motion import Track
 from .search import (ACQUIRE_MIN_FACE_PX, Acquisition, Outline, Pursuit, Search, SearchPlan, Window,
@@ -222,10 +222,8 @@ class Planner:
         unfindable = set()
         beyond = set()  # of them, those predicted more than a grid cell outside (none of 263 on the bench was re-found)
         if ids:
-            # (a dozen faces: plain floats cost less than numpy's calls; the ufuncs' own reduce skips
-            # the Python wrapper of ndarray.min and .max)
-            past = past_border_px(np.minimum.reduce(predicted_all, axis=1).tolist(),
-                                  np.maximum.reduce(predicted_all, axis=1).tolist(), self.calibration.size)
+            # (a dozen faces: plain floats cost less than numpy's calls)
+            past = past_border_px(*quad_bounds(predicted_all), self.calibration.size)
             cells = self.detector.cells
             for i, (s, over) in enumerate(zip(quad_sides(predicted_all).tolist(), past)):
                 if over > 0.0 or not min(s) >= MIN_FORESHORTENING * max(s):
@@ -338,8 +336,7 @@ class Planner:
             return []
         quads = predicted[missed]
         corners = quads.tolist()  # (a face or two: plain floats cost less than numpy's calls)
-        inside = past_border_px([[min(p[0] for p in q), min(p[1] for p in q)] for q in corners],
-                                [[max(p[0] for p in q), max(p[1] for p in q)] for q in corners], self.calibration.size)
+        inside = past_border_px(*quad_bounds(quads), self.calibration.size)
         sides = quad_sides(quads).tolist()
         keep = [k for k, (over, s) in enumerate(zip(inside, sides))
                 if over <= 0.0 and max(s) >= ACQUIRE_MIN_FACE_PX and min(s) >= FACE_WINDOW_MIN_FORESHORTENING * max(s)]

@@ -39,7 +39,7 @@ import numpy as np
 
 from .behind import BehindSearch
 from .detect import Detection, MarkerDetector
-from .edges import FOCAL_CENTRE, LensMap, compiled, past_border_px
+from .edges import FOCAL_CENTRE, LensMap, compiled, past_border_px, quad_bounds
 from .geometry import RigidModel
 
 WINDOW_FACE_PX = 40.0  # windows are scaled down so that their largest face is about this wide
@@ -222,7 +222,7 @@ def object_window(outline: Outline, R: np.ndarray, t: np.ndarray, camera_matrix:
         uv, _ = cv2.projectPoints(cam, _ZERO3, _ZERO3, camera_matrix, dist_coeffs)
     # (a bracelet's 20 corners: plain floats cost less than numpy's calls, ~40 of them here before)
     quads = uv.reshape(-1, 4, 2)
-    lo, hi = quads.min(axis=1).tolist(), quads.max(axis=1).tolist()
+    lo, hi = quad_bounds(quads)
     fx = float(camera_matrix[0, 0])
     faces = [fx * s / d for s, d in zip(outline.sizes.tolist(), z)]
     pad = fx * pad_mm / min(z) + (0.5 if len(faces) > 1 else 0.25) * max(faces)
